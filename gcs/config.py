@@ -1,0 +1,386 @@
+"""Scenario configuration: TOML parsed once, at the boundary, into frozen dataclasses.
+
+Every type and range check lives here. Errors are :class:`ConfigError` with one line that
+names the key (``limits.v_min_mps``), what was expected and what was received. Angles in
+files are in degrees (``*_deg``); the dataclasses carry radians.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path as FsPath
+from typing import Any
+
+import numpy as np
+
+from gcs.errors import ConfigError, GcsError, describe
+from gcs.formation.law import LawParams
+from gcs.formation.shapes import (
+    Formation,
+    make_formation,
+    parallelogram_lattice,
+    rotated,
+    square_triangle,
+    triangle_lattice,
+)
+from gcs.planning.dubins import WORDS
+from gcs.planning.obstacles import Obstacle
+
+_MISSING = object()
+
+
+class _Section:
+    """Typed reads from one TOML table, tracking the dotted key for messages and unknown keys."""
+
+    def __init__(self, data: Mapping[str, Any], prefix: str) -> None:
+        if not isinstance(data, Mapping):
+            raise ConfigError(f"{prefix}: expected a table, got {describe(data)}")
+        self.data = data
+        self.prefix = prefix
+        self.used: set[str] = set()
+
+    def key(self, name: str) -> str:
+        return f"{self.prefix}.{name}" if self.prefix else name
+
+    def _get(self, name: str, default: Any) -> Any:
+        self.used.add(name)
+        if name in self.data:
+            return self.data[name]
+        if default is _MISSING:
+            raise ConfigError(f"{self.key(name)}: expected a value, got nothing (the key is missing)")
+        return default
+
+    def number(
+        self,
+        name: str,
+        default: Any = _MISSING,
+        *,
+        lo: float | None = None,
+        hi: float | None = None,
+        lo_open: bool = False,
+    ) -> float:
+        v = self._get(name, default)
+        if isinstance(v, bool) or not isinstance(v, int | float):
+            raise ConfigError(f"{self.key(name)}: expected a number, got {describe(v)}")
+        v = float(v)
+        if not math.isfinite(v):
+            raise ConfigError(f"{self.key(name)}: expected a finite number, got {describe(v)}")
+        if lo is not None and (v <= lo if lo_open else v < lo):
+            raise ConfigError(
+                f"{self.key(name)}: expected a number {'>' if lo_open else '>='} {lo:g}, got {v:g}"
+            )
+        if hi is not None and v > hi:
+            raise ConfigError(f"{self.key(name)}: expected a number <= {hi:g}, got {v:g}")
+        return v
+
+    def integer(
+        self, name: str, default: Any = _MISSING, *, lo: int | None = None, hi: int | None = None
+    ) -> int:
+        v = self._get(name, default)
+        if isinstance(v, bool) or not isinstance(v, int):
+            raise ConfigError(f"{self.key(name)}: expected an integer, got {describe(v)}")
+        if lo is not None and v < lo:
+            raise ConfigError(f"{self.key(name)}: expected an integer >= {lo}, got {v}")
+        if hi is not None and v > hi:
+            raise ConfigError(f"{self.key(name)}: expected an integer <= {hi}, got {v}")
+        return v
+
+    def boolean(self, name: str, default: Any = _MISSING) -> bool:
+        v = self._get(name, default)
+        if not isinstance(v, bool):
+            raise ConfigError(f"{self.key(name)}: expected true or false, got {describe(v)}")
+        return v
+
+    def string(self, name: str, default: Any = _MISSING, *, choices: tuple[str, ...] | None = None) -> str:
+        v = self._get(name, default)
+        if not isinstance(v, str):
+            raise ConfigError(f"{self.key(name)}: expected a string, got {describe(v)}")
+        if choices is not None and v not in choices:
+            raise ConfigError(
+                f"{self.key(name)}: expected one of {', '.join(repr(c) for c in choices)}, got {v!r}"
+            )
+        return v
+
+    def vector(self, name: str, length: int | None, default: Any = _MISSING) -> tuple[float, ...]:
+        v = self._get(name, default)
+        if v is None:
+            return ()
+        what = f"a list of {length} numbers" if length else "a list of numbers"
+        if not isinstance(v, list | tuple) or (length is not None and len(v) != length):
+            raise ConfigError(f"{self.key(name)}: expected {what}, got {describe(v)}")
+        for k, x in enumerate(v):
+            if isinstance(x, bool) or not isinstance(x, int | float) or not math.isfinite(float(x)):
+                raise ConfigError(f"{self.key(name)}[{k}]: expected a finite number, got {describe(x)}")
+        return tuple(float(x) for x in v)
+
+    def table(self, name: str, required: bool = False) -> _Section:
+        v = self._get(name, _MISSING if required else {})
+        return _Section(v, self.key(name))
+
+    def check_unknown(self) -> None:
+        extra = sorted(set(self.data) - self.used)
+        if extra:
+            raise ConfigError(
+                f"{self.key(extra[0])}: expected one of the known keys "
+                f"({', '.join(sorted(self.used))}), got an unknown key"
+            )
+
+
+@dataclass(frozen=True)
+class GainsConfig:
+    method: str = "sdp"
+    gain_max_per_s: float = 1.0
+    formulation: str = "auto"
+
+
+@dataclass(frozen=True)
+class InitialConfig:
+    mode: str = "chaotic"  # "chaotic" (uniform box) or "near-nominal" (nominal + noise)
+    centre_m: tuple[float, float] = (0.0, 0.0)
+    spread_m: float = 40.0
+    heading_spread_deg: float = 180.0
+    seed: int = 1
+
+
+@dataclass(frozen=True)
+class AssemblyConfig:
+    distance_tol_m: float = 0.5
+    heading_tol_deg: float = 2.0
+    dwell_s: float = 2.0
+    timeout_s: float = 600.0
+
+
+@dataclass(frozen=True)
+class PathConfig:
+    start: tuple[float, float, float]  # x_m, y_m, psi_rad
+    goal: tuple[float, float, float]
+    radius_m: float
+    word: str | None = None
+    waypoints: int = 6
+    anchor: str = "replan"  # "replan" from the formation's pose, or "translate" the planned path
+    margin_m: float = 5.0
+
+
+@dataclass(frozen=True)
+class TrackingConfig:
+    enabled: bool = False  # False: the paper's law, p(t) = path tangent at the time-based reference
+    lookahead_m: float = 20.0
+
+
+@dataclass(frozen=True)
+class ReportConfig:
+    agents: tuple[int, ...] = ()
+    safety_distance_m: float = 1.0
+    paper_waypoint_errors_m: dict[int, tuple[float, ...]] = field(default_factory=dict)
+
+
+@dataclass(frozen=True, eq=False)
+class ScenarioConfig:
+    """One scenario: formation, gains, law, limits, start states, path and obstacles."""
+
+    name: str
+    formation: Formation  # nominal, already rotated to heading_rad
+    heading_rad: float
+    gains: GainsConfig
+    law: LawParams
+    tracking: TrackingConfig
+    initial: InitialConfig
+    assembly: AssemblyConfig
+    path: PathConfig | None
+    obstacles: tuple[Obstacle, ...]
+    dt_s: float
+    max_time_s: float
+    report: ReportConfig
+    source: str = ""
+
+
+def _formation(sec: _Section) -> Formation:
+    shape = sec.string("shape", choices=("triangle", "square-triangle", "lattice", "explicit"))
+    name = sec.string("name", shape)
+    try:
+        if shape == "explicit":
+            pos = sec._get("positions_m", _MISSING)
+            edges = sec._get("edges", _MISSING)
+            if not isinstance(edges, list) or not all(
+                isinstance(e, list)
+                and len(e) == 2
+                and all(isinstance(k, int) and not isinstance(k, bool) for k in e)
+                for e in edges
+            ):
+                raise ConfigError(
+                    f"{sec.key('edges')}: expected a list of [agent, agent] id pairs (1-based), "
+                    f"got {describe(edges)}"
+                )
+            dist = sec._get("distances_m", None)
+            e0 = np.array(edges, dtype=np.int64) - 1
+            return make_formation(pos, e0, dist, name=name)
+        spacing = sec.number("spacing_m", lo=0.0, lo_open=True)
+        rows = sec.integer("rows", lo=2, hi=2000)
+        if shape == "triangle":
+            return triangle_lattice(rows, spacing, name)
+        if shape == "square-triangle":
+            return square_triangle(rows, spacing, name)
+        return parallelogram_lattice(rows, sec.integer("cols", lo=2, hi=2000), spacing, name)
+    except ConfigError:
+        raise
+    except GcsError as exc:
+        raise ConfigError(f"{sec.prefix}.{exc}") from None
+
+
+def _pose(sec: _Section, name: str) -> tuple[float, float, float]:
+    x, y, psi_deg = sec.vector(name, 3)
+    return (x, y, math.radians(psi_deg))
+
+
+def parse(data: Mapping[str, Any], source: str = "") -> ScenarioConfig:
+    """Validate a parsed TOML document into a :class:`ScenarioConfig`."""
+    root = _Section(data, "")
+    name = root.string("name")
+    fsec = root.table("formation", required=True)
+    heading_rad = math.radians(fsec.number("heading_deg", 0.0))
+    formation = rotated(_formation(fsec), heading_rad)
+    fsec.check_unknown()
+
+    gsec = root.table("gains")
+    gains = GainsConfig(
+        gsec.string("method", "sdp", choices=("sdp", "closed-form")),
+        gsec.number("gain_max_per_s", 1.0, lo=0.0, lo_open=True),
+        gsec.string("formulation", "auto", choices=("auto", "dense", "anchored")),
+    )
+    gsec.check_unknown()
+
+    lim = root.table("limits", required=True)
+    v_min = lim.number("v_min_mps", lo=0.0, lo_open=True)
+    v_max = lim.number("v_max_mps", lo=0.0, lo_open=True)
+    if v_min > v_max:
+        raise ConfigError(
+            f"limits.v_min_mps: expected a number <= limits.v_max_mps ({v_max:g}), got {v_min:g}"
+        )
+    omega_max = lim.number("omega_max_radps", lo=0.0, lo_open=True)
+    lim.check_unknown()
+
+    lsec = root.table("law", required=True)
+    c = lsec.number("c_mps", lo=0.0, lo_open=True)
+    if not v_min <= c <= v_max:
+        raise ConfigError(f"law.c_mps: expected a speed within limits [{v_min:g}, {v_max:g}] m/s, got {c:g}")
+    law = LawParams(c, lsec.number("m", 3.0, lo=0.0, lo_open=True), v_min, v_max, omega_max)
+    tracking = TrackingConfig(
+        lsec.boolean("path_tracking", False), lsec.number("tracking_lookahead_m", 20.0, lo=0.0, lo_open=True)
+    )
+    lsec.check_unknown()
+
+    isec = root.table("initial")
+    centre = isec.vector("centre_m", 2, [0.0, 0.0])
+    initial = InitialConfig(
+        isec.string("mode", "chaotic", choices=("chaotic", "near-nominal")),
+        (centre[0], centre[1]),
+        isec.number("spread_m", 40.0, lo=0.0),
+        isec.number("heading_spread_deg", 180.0, lo=0.0, hi=180.0),
+        isec.integer("seed", 1, lo=0),
+    )
+    isec.check_unknown()
+
+    asec = root.table("assembly")
+    assembly = AssemblyConfig(
+        asec.number("distance_tol_m", 0.5, lo=0.0, lo_open=True),
+        asec.number("heading_tol_deg", 2.0, lo=0.0, lo_open=True),
+        asec.number("dwell_s", 2.0, lo=0.0),
+        asec.number("timeout_s", 600.0, lo=0.0, lo_open=True),
+    )
+    asec.check_unknown()
+
+    path = None
+    if "path" in data:
+        psec = root.table("path")
+        word = psec._get("word", None)
+        if word is not None and word not in WORDS:
+            raise ConfigError(f"path.word: expected one of {', '.join(WORDS)}, got {describe(word)}")
+        path = PathConfig(
+            _pose(psec, "start"),
+            _pose(psec, "goal"),
+            psec.number("radius_m", lo=0.0, lo_open=True),
+            word,
+            psec.integer("waypoints", 6, lo=2, hi=1000),
+            psec.string("anchor", "replan", choices=("replan", "translate")),
+            psec.number("margin_m", 5.0, lo=0.0),
+        )
+        psec.check_unknown()
+        if path.radius_m * omega_max < c * (1 - 1e-9):
+            raise ConfigError(
+                f"path.radius_m: expected a turning radius >= law.c_mps / limits.omega_max_radps "
+                f"({c / omega_max:.2f} m) so the formation can fly the arcs, got {path.radius_m:g}"
+            )
+    raw_obs = root._get("obstacles", [])
+    if not isinstance(raw_obs, list):
+        raise ConfigError(f"obstacles: expected an array of tables ([[obstacles]]), got {describe(raw_obs)}")
+    obstacles = []
+    for k, ob in enumerate(raw_obs):
+        osec = _Section(ob, f"obstacles[{k}]")
+        cx, cy = osec.vector("centre_m", 2)
+        obstacles.append(Obstacle(cx, cy, osec.number("radius_m", lo=0.0, lo_open=True)))
+        osec.check_unknown()
+    if obstacles and path is None:
+        raise ConfigError(
+            "obstacles: expected a [path] table to plan around them, got obstacles without a path"
+        )
+    if obstacles and path is not None and path.anchor == "translate":
+        raise ConfigError(
+            "path.anchor: expected 'replan' when obstacles are present ('translate' would move the "
+            "path relative to them), got 'translate'"
+        )
+
+    rsec = root.table("run")
+    dt = rsec.number("dt_s", 0.05, lo=0.0, lo_open=True, hi=1.0)
+    max_time = rsec.number("max_time_s", 1200.0, lo=0.0, lo_open=True)
+    rsec.check_unknown()
+
+    repsec = root.table("report")
+    agents = tuple(int(a) for a in repsec.vector("agents", None, []))
+    for a in agents:
+        if not 1 <= a <= formation.n:
+            raise ConfigError(f"report.agents: expected agent ids in 1..{formation.n}, got {a}")
+    paper_tab = repsec.table("paper_waypoint_errors_m")
+    paper: dict[int, tuple[float, ...]] = {}
+    for key in list(paper_tab.data):
+        if not key.isdigit() or not 1 <= int(key) <= formation.n:
+            raise ConfigError(
+                f"report.paper_waypoint_errors_m.{key}: expected an agent id in 1..{formation.n}"
+            )
+        paper[int(key)] = paper_tab.vector(key, None)
+    report = ReportConfig(agents, repsec.number("safety_distance_m", 1.0, lo=0.0), paper)
+    repsec.check_unknown()
+    root._get("description", "")
+    root.check_unknown()
+    return ScenarioConfig(
+        name,
+        formation,
+        heading_rad,
+        gains,
+        law,
+        tracking,
+        initial,
+        assembly,
+        path,
+        tuple(obstacles),
+        dt,
+        max_time,
+        report,
+        source,
+    )
+
+
+def load(path: str | FsPath) -> ScenarioConfig:
+    """Read and validate a scenario TOML file."""
+    p = FsPath(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ConfigError(f"config: expected a readable TOML file, got {str(p)!r} ({exc.strerror})") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"config: expected valid TOML in {str(p)!r}, got a syntax error: {exc}") from None
+    return parse(data, str(p))

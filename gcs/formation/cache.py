@@ -1,0 +1,89 @@
+"""On-disk cache of gain designs, keyed by a hash of the formation and the method.
+
+A thin I/O adapter around the pure designers: a cached design is verified again when it is
+loaded (cheap), so a corrupt or stale file is never used; it is re-designed and rewritten.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from gcs.formation.gains import GainDesign, design, verify
+from gcs.formation.shapes import Formation
+
+FORMAT_VERSION = 1
+
+
+def default_dir() -> Path:
+    """``$GCS_CACHE_DIR``, else ``$XDG_CACHE_HOME/gcs/gains``, else ``~/.cache/gcs/gains``."""
+    if os.environ.get("GCS_CACHE_DIR"):
+        return Path(os.environ["GCS_CACHE_DIR"])
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "gcs" / "gains"
+
+
+def design_key(formation: Formation, method: str, gain_max: float, formulation: str) -> str:
+    h = hashlib.sha256()
+    h.update(f"v{FORMAT_VERSION}|{method}|{formulation}|{gain_max!r}|".encode())
+    h.update(formation.key())
+    return h.hexdigest()[:32]
+
+
+def cached_design(
+    formation: Formation,
+    method: str,
+    gain_max: float,
+    formulation: str = "auto",
+    directory: Path | None = None,
+    on_status: Callable[[str], None] | None = None,
+) -> GainDesign:
+    """Load a verified design from the cache, or design, verify and store it."""
+    say = on_status or (lambda _m: None)
+    root = directory or default_dir()
+    key = design_key(formation, method, gain_max, formulation if method == "sdp" else "triangles")
+    npz, meta_path = root / f"{key}.npz", root / f"{key}.json"
+    if npz.exists() and meta_path.exists():
+        try:
+            w = np.load(npz)["edge_gains"]
+            meta = json.loads(meta_path.read_text(encoding="utf-8"))
+            ver = verify(formation, w)
+            if ver.ok:
+                return GainDesign(
+                    method=meta["method"],
+                    formulation=meta["formulation"],
+                    edge_gains=w,
+                    gain_max=float(meta["gain_max"]),
+                    design_time_s=float(meta["design_time_s"]),
+                    verification=ver,
+                    certificate_eps=float(meta["certificate_eps"]),
+                    solver_status=meta["solver_status"],
+                    from_cache=True,
+                )
+            say(f"cached design {key} failed verification ({ver.reason}); designing again")
+        except (OSError, ValueError, KeyError, json.JSONDecodeError) as exc:
+            say(f"cached design {key} unreadable ({exc}); designing again")
+    kw = {"formulation": formulation, "on_status": on_status} if method == "sdp" else {}
+    d = design(formation, method, gain_max, **kw)
+    try:
+        root.mkdir(parents=True, exist_ok=True)
+        np.savez(npz, edge_gains=d.edge_gains)
+        meta = {
+            "method": d.method,
+            "formulation": d.formulation,
+            "gain_max": d.gain_max,
+            "design_time_s": d.design_time_s,
+            "certificate_eps": d.certificate_eps,
+            "solver_status": d.solver_status,
+            "formation": formation.name,
+            "n": formation.n,
+        }
+        meta_path.write_text(json.dumps(meta, allow_nan=True), encoding="utf-8")
+    except OSError as exc:
+        say(f"could not write the design cache in {root} ({exc.strerror}); continuing without it")
+    return d

@@ -1,0 +1,209 @@
+"""Nominal formation geometries and their neighbour graphs (paper Fig. 8, Sec. 5).
+
+A formation is the agents' nominal positions ``q*`` (an arbitrary embedding of the desired
+shape, eq. 16), an undirected neighbour graph, and the desired distances ``d*_ij`` on its
+edges. Agents are indexed 0..n-1 here; vehicle ``k`` (system id) is agent ``k - 1``.
+Nominal positions are in the formation's own frame with its front toward ``+x``; use
+:func:`rotated` to point the front along a heading.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+from numpy.typing import ArrayLike, NDArray
+from scipy.sparse.csgraph import connected_components
+
+from gcs.errors import InputError, expected
+
+
+@dataclass(frozen=True, eq=False)
+class Formation:
+    """Nominal shape + undirected neighbour graph + desired edge distances."""
+
+    name: str
+    positions_m: NDArray[np.float64]  # (n, 2) nominal q*
+    edges: NDArray[np.int64]  # (E, 2), i < j, sorted, unique
+    distances_m: NDArray[np.float64]  # (E,) desired d*_ij
+
+    @property
+    def n(self) -> int:
+        return int(self.positions_m.shape[0])
+
+    @property
+    def radius_m(self) -> float:
+        """Largest distance of an agent from the formation centre (for obstacle inflation)."""
+        c = self.positions_m.mean(axis=0)
+        return float(np.max(np.linalg.norm(self.positions_m - c, axis=1)))
+
+    def neighbours(self, i: int) -> NDArray[np.int64]:
+        """Sorted neighbour indices of agent ``i``."""
+        e = self.edges
+        return np.sort(np.concatenate([e[e[:, 0] == i, 1], e[e[:, 1] == i, 0]]))
+
+    def degrees(self) -> NDArray[np.int64]:
+        return np.bincount(self.edges.ravel(), minlength=self.n)
+
+    def triangles(self) -> NDArray[np.int64]:
+        """All 3-cliques (i < j < k) of the graph, shape (T, 3)."""
+        adj: list[set[int]] = [set() for _ in range(self.n)]
+        for i, j in self.edges:
+            adj[int(i)].add(int(j))
+            adj[int(j)].add(int(i))
+        tris = [
+            (i, j, k) for i, j in ((int(a), int(b)) for a, b in self.edges) for k in adj[i] & adj[j] if k > j
+        ]
+        return np.array(sorted(tris), dtype=np.int64).reshape(-1, 3)
+
+    def key(self) -> bytes:
+        """Stable bytes identifying the formation (for design caches)."""
+        return (
+            np.round(self.positions_m, 9).astype("<f8").tobytes()
+            + self.edges.astype("<i8").tobytes()
+            + np.round(self.distances_m, 9).astype("<f8").tobytes()
+        )
+
+
+def make_formation(
+    positions_m: ArrayLike,
+    edges: ArrayLike,
+    distances_m: ArrayLike | None = None,
+    name: str = "formation",
+) -> Formation:
+    """Validate and build a :class:`Formation`.
+
+    ``distances_m`` defaults to the nominal edge lengths. Raises :class:`InputError` naming
+    the field for a wrong shape, a non-finite value, a self-loop, a repeated edge, an index
+    out of range, two agents at one point, or a disconnected graph.
+    """
+    try:
+        q = np.array(positions_m, dtype=float)
+    except (TypeError, ValueError):
+        raise InputError(expected("positions_m", "an (n, 2) array of numbers", positions_m)) from None
+    if q.ndim != 2 or q.shape[1] != 2 or q.shape[0] < 3:
+        raise InputError(expected("positions_m", "an (n, 2) array with n >= 3", f"shape {q.shape}"))
+    if not np.all(np.isfinite(q)):
+        raise InputError(expected("positions_m", "finite numbers", "NaN or infinity"))
+    n = q.shape[0]
+    try:
+        e = np.array(edges, dtype=np.int64)
+    except (TypeError, ValueError):
+        raise InputError(expected("edges", "an (E, 2) array of agent indices", edges)) from None
+    if e.ndim != 2 or e.shape[1] != 2 or e.shape[0] == 0:
+        raise InputError(expected("edges", "a non-empty (E, 2) array of agent indices", f"shape {e.shape}"))
+    if e.min() < 0 or e.max() >= n:
+        raise InputError(expected("edges", f"agent indices in 0..{n - 1}", f"{int(e.min())}..{int(e.max())}"))
+    if np.any(e[:, 0] == e[:, 1]):
+        k = int(np.flatnonzero(e[:, 0] == e[:, 1])[0])
+        raise InputError(expected(f"edges[{k}]", "two different agents", e[k].tolist()))
+    e = np.sort(e, axis=1)
+    order = np.lexsort((e[:, 1], e[:, 0]))
+    e = e[order]
+    dup = np.flatnonzero(np.all(e[1:] == e[:-1], axis=1))
+    if dup.size:
+        raise InputError(expected("edges", "each edge once", f"{e[dup[0]].tolist()} repeated"))
+    nominal = np.linalg.norm(q[e[:, 1]] - q[e[:, 0]], axis=1)
+    if np.any(nominal < 1e-9):
+        k = int(np.argmin(nominal))
+        raise InputError(
+            expected("positions_m", "distinct agent positions", f"agents {e[k].tolist()} coincide")
+        )
+    if distances_m is None:
+        d = nominal
+    else:
+        d = np.array(distances_m, dtype=float).reshape(-1)
+        if d.shape != (e.shape[0],):
+            raise InputError(expected("distances_m", f"{e.shape[0]} distances, one per edge", f"{d.size}"))
+        d = d[order]
+        if not np.all(np.isfinite(d) & (d > 0)):
+            raise InputError(expected("distances_m", "positive finite distances", d.tolist()))
+    graph = sp.coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n))
+    ncomp, labels = connected_components(graph, directed=False)
+    if ncomp > 1:
+        alone = np.flatnonzero(labels != labels[0]).tolist()
+        raise InputError(
+            expected(
+                "edges",
+                "a connected neighbour graph",
+                f"{ncomp} components; agents {alone[:8]} are cut off from agent 0",
+            )
+        )
+    return Formation(name, q, e, d)
+
+
+def _edges_at(q: NDArray[np.float64], lengths_m: tuple[float, ...]) -> NDArray[np.int64]:
+    """All pairs whose distance equals one of ``lengths_m`` (to 1e-6 relative)."""
+    diff = np.linalg.norm(q[:, None, :] - q[None, :, :], axis=2)
+    mask = np.zeros_like(diff, dtype=bool)
+    for length in lengths_m:
+        mask |= np.abs(diff - length) < 1e-6 * length
+    i, j = np.nonzero(np.triu(mask, 1))
+    return np.stack([i, j], axis=1)
+
+
+def triangle_lattice(rows: int, spacing_m: float, name: str | None = None) -> Formation:
+    """Equilateral triangle of ``rows`` rows (1, 2, ..., rows agents), all edges ``spacing_m``.
+
+    ``rows=3`` is the paper's 6-agent formation (Fig. 8a, 10 m), ``rows=4`` its 10-agent one
+    (Sec. 5.3, 20 m). Agent 0 is the apex at the front (+x).
+    """
+    _check_count(rows, "rows")
+    h = spacing_m * math.sqrt(3.0) / 2.0
+    q = np.array([(-r * h, (k - r / 2.0) * spacing_m) for r in range(rows) for k in range(r + 1)])
+    return make_formation(q, _edges_at(q, (spacing_m,)), name=name or f"triangle-{len(q)}")
+
+
+def square_triangle(rows: int, spacing_m: float, name: str | None = None) -> Formation:
+    """Right-isosceles triangle on a square grid: rows of 1, 3, 5, ... agents.
+
+    ``rows=4`` with 40 m is the paper's 16-agent formation (Fig. 8b): 40 m between agents
+    inside, 40 sqrt(2) m along the two slanted boundary sides. The paper does not print the
+    graph's interior edges; each interior 40 m square is split by one diagonal (away from
+    the centre line) so the graph is a triangulation, which both gain designers need.
+    """
+    _check_count(rows, "rows")
+    s = spacing_m
+    pts = [(r, j) for r in range(rows) for j in range(-r, r + 1)]
+    index = {p: k for k, p in enumerate(pts)}
+    q = np.array([(-r * s, j * s) for r, j in pts], dtype=float)
+    e: list[tuple[int, int]] = []
+    for (r, j), k in index.items():
+        for nb in ((r, j + 1), (r + 1, j)):
+            if nb in index:
+                e.append((k, index[nb]))
+        # diagonals: the boundary sides and one per interior square, mirrored about j = 0
+        for diag in ((r + 1, j + 1),) * (j >= 0) + ((r + 1, j - 1),) * (j <= 0):
+            if diag in index:
+                e.append((k, index[diag]))
+    return make_formation(q, e, name=name or f"square-triangle-{len(q)}")
+
+
+def parallelogram_lattice(rows: int, cols: int, spacing_m: float, name: str | None = None) -> Formation:
+    """``rows x cols`` agents on a triangular lattice (a rigid triangulation), for scale tests."""
+    _check_count(rows, "rows")
+    _check_count(cols, "cols")
+    h = spacing_m * math.sqrt(3.0) / 2.0
+    r, c = np.meshgrid(np.arange(rows), np.arange(cols), indexing="ij")
+    q = np.stack([-(r * h).ravel(), (c * spacing_m + r * spacing_m / 2.0).ravel()], axis=1)
+    idx = r * cols + c
+    e = [
+        np.stack([idx[:, :-1].ravel(), idx[:, 1:].ravel()], axis=1),
+        np.stack([idx[:-1, :].ravel(), idx[1:, :].ravel()], axis=1),
+        np.stack([idx[:-1, 1:].ravel(), idx[1:, :-1].ravel()], axis=1),
+    ]
+    return make_formation(q, np.concatenate(e), name=name or f"lattice-{rows}x{cols}")
+
+
+def rotated(formation: Formation, heading_rad: float) -> Formation:
+    """The same formation with its front (+x of its frame) turned to ``heading_rad``."""
+    c, s = math.cos(heading_rad), math.sin(heading_rad)
+    q = formation.positions_m @ np.array([[c, s], [-s, c]])
+    return Formation(formation.name, q, formation.edges, formation.distances_m)
+
+
+def _check_count(value: object, field: str) -> None:
+    if not isinstance(value, int) or isinstance(value, bool) or value < 2:
+        raise InputError(expected(field, "an integer >= 2", value))

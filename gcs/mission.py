@@ -1,0 +1,176 @@
+"""Mission phases and the formation law for all agents: states in, commands out.
+
+Phases (paper Fig. 3): ``assemble`` (formation control from any start while moving along the
+path's start heading) -> ``path`` (the formation, now one rigid body, flies the Dubins path
+planned once at the switch) -> ``done``. The switch happens when every distance error and
+heading error has been within tolerance for ``dwell_s``, not after a fixed time.
+
+No clocks and no I/O: the caller passes the time. Model runs and the live supervisor drive the
+same :class:`Mission`, so they give the same commands for the same states.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from gcs.config import ScenarioConfig
+from gcs.formation.gains import GainDesign
+from gcs.formation.law import LawGraph, formation_step
+from gcs.planning.dubins import Path
+from gcs.planning.obstacles import Plan, plan
+from gcs.planning.reference import Reference, SampledPath, guidance_directions
+
+ASSEMBLE, PATH, DONE = "assemble", "path", "done"
+PHASES = (ASSEMBLE, PATH, DONE)
+
+
+def wrap_rad(a: NDArray[np.float64] | float) -> NDArray[np.float64]:
+    """Angle wrapped to ``(-pi, pi]``."""
+    return np.pi - np.mod(np.pi - np.asarray(a, dtype=float), 2.0 * np.pi)
+
+
+def distance_errors_m(
+    formation_edges: NDArray[np.int64], d_star_m: NDArray[np.float64], q: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """``e_ij = |q_j - q_i| - d*_ij`` per edge (paper Fig. 12a)."""
+    return np.linalg.norm(q[formation_edges[:, 1]] - q[formation_edges[:, 0]], axis=1) - d_star_m
+
+
+def plan_for(cfg: ScenarioConfig, start: tuple[float, float, float]) -> Plan:
+    """Formation-aware plan from ``start`` to the goal: obstacles grown by the formation's
+    radius plus the path margin, so every agent (not only the centre) clears them."""
+    assert cfg.path is not None
+    return plan(
+        start,
+        cfg.path.goal,
+        cfg.path.radius_m,
+        cfg.obstacles,
+        inflate_m=cfg.formation.radius_m + cfg.path.margin_m,
+        word=cfg.path.word,
+        margin_m=cfg.path.margin_m,
+    )
+
+
+@dataclass(frozen=True)
+class Command:
+    """One tick's output: per-agent commands, the phase and the reference."""
+
+    v_mps: NDArray[np.float64]
+    omega_radps: NDArray[np.float64]
+    phase: str
+    p: NDArray[np.float64]  # desired direction (2,)
+    ref_pose: NDArray[np.float64] | None  # formation-centre reference (x, y, psi) in the path phase
+
+
+class Mission:
+    """Phase logic around the formation law (centralised form: all agents in one step)."""
+
+    def __init__(self, cfg: ScenarioConfig, design: GainDesign) -> None:
+        self.cfg = cfg
+        self.design = design
+        self.graph = LawGraph.build(cfg.formation, design)
+        self.phase = ASSEMBLE
+        psi0 = cfg.path.start[2] if cfg.path is not None else cfg.heading_rad
+        self.p0 = np.array([math.cos(psi0), math.sin(psi0)])
+        self._ok_since: float | None = None
+        self.assembly_time_s: float | None = None
+        self.reference: Reference | None = None
+        self.plan: Plan | None = None
+        self.plan_time_s: float | None = None
+        self.offsets_m: NDArray[np.float64] | None = None
+        self.anchor_offset_m: float | None = None
+        self.done_time_s: float | None = None
+        self._sampled: SampledPath | None = None
+        self._s_prev: NDArray[np.float64] | None = None
+        self._nominal_plan = plan_for(cfg, cfg.path.start) if cfg.path is not None else None
+
+    @property
+    def nominal_plan(self) -> Plan | None:
+        """The plan between the configured start and goal (what ``gcs plan`` shows)."""
+        return self._nominal_plan
+
+    def errors(
+        self,
+        q: NDArray[np.float64],
+        psi: NDArray[np.float64],
+        p: NDArray[np.float64],
+        active: NDArray[np.bool_] | None = None,
+    ) -> tuple[float, float]:
+        """Max |distance error| over live edges (m) and max |heading error| (rad)."""
+        e = self.cfg.formation.edges
+        err = np.abs(distance_errors_m(e, self.cfg.formation.distances_m, q))
+        herr = np.abs(wrap_rad(psi - math.atan2(p[1], p[0])))
+        if active is not None:
+            err = err[active[e[:, 0]] & active[e[:, 1]]]
+            herr = herr[active]
+        return (float(err.max()) if err.size else 0.0, float(herr.max()) if herr.size else 0.0)
+
+    def _switch(self, t_s: float, q: NDArray[np.float64], active: NDArray[np.bool_] | None) -> None:
+        self.assembly_time_s = t_s
+        cfg = self.cfg
+        if cfg.path is None:
+            self.phase, self.done_time_s = DONE, t_s
+            return
+        sel = slice(None) if active is None else active
+        centre = q[sel].mean(axis=0)
+        psi = math.atan2(self.p0[1], self.p0[0])
+        t0 = time.perf_counter()
+        if cfg.path.anchor == "translate":
+            assert self._nominal_plan is not None
+            sx, sy, _ = cfg.path.start
+            path: Path = self._nominal_plan.path.translated(centre[0] - sx, centre[1] - sy)
+            self.plan = self._nominal_plan
+        else:
+            self.plan = plan_for(cfg, (float(centre[0]), float(centre[1]), psi))
+            path = self.plan.path
+        self.plan_time_s = time.perf_counter() - t0
+        self.anchor_offset_m = float(math.hypot(centre[0] - cfg.path.start[0], centre[1] - cfg.path.start[1]))
+        self.reference = Reference(path, cfg.law.c_mps, t_s)
+        self.offsets_m = q - centre
+        self.phase = PATH
+
+    def step(
+        self,
+        t_s: float,
+        q: NDArray[np.float64],
+        psi: NDArray[np.float64],
+        active: NDArray[np.bool_] | None = None,
+    ) -> Command:
+        """Commands for time ``t_s`` from positions ``q`` (n, 2) and headings ``psi`` (n,)."""
+        cfg = self.cfg
+        if self.phase == ASSEMBLE:
+            d_err, h_err = self.errors(q, psi, self.p0, active)
+            ok = d_err < cfg.assembly.distance_tol_m and h_err < math.radians(cfg.assembly.heading_tol_deg)
+            if not ok:
+                self._ok_since = None
+            elif self._ok_since is None:
+                self._ok_since = t_s
+            if self._ok_since is not None and t_s - self._ok_since >= cfg.assembly.dwell_s:
+                self._switch(t_s, q, active)
+        if self.phase == PATH:
+            assert self.reference is not None and self.offsets_m is not None
+            if self.reference.finished(t_s):
+                self.phase, self.done_time_s = DONE, t_s
+        ref_pose = None
+        if self.phase == PATH or (self.phase == DONE and self.reference is not None):
+            assert self.reference is not None and self.offsets_m is not None
+            ref_pose = self.reference.pose(t_s)
+            p = np.array([math.cos(ref_pose[2]), math.sin(ref_pose[2])])
+            if cfg.tracking.enabled and self.phase == PATH:
+                centres = q - self.offsets_m
+                if self._sampled is None or self._s_prev is None:
+                    self._sampled = SampledPath.of(self.reference.path)
+                    self._s_prev = np.zeros(len(q))
+                self._s_prev = self._sampled.project(centres, self._s_prev)
+                p = guidance_directions(
+                    self._sampled, centres, self._s_prev, cfg.law.c_mps, cfg.tracking.lookahead_m
+                )
+        else:
+            p = self.p0
+        v, omega = formation_step(q, psi, self.graph, cfg.law, p, None, active)
+        return Command(v, omega, self.phase, p, ref_pose)

@@ -1,0 +1,160 @@
+"""Ideal-kinematics runs: every agent an exact unicycle (paper eq. 1), no sockets, no clocks.
+
+Fast reproduction of the paper's scenarios; deterministic for a seed. Live runs (over
+MAVLink) record the same :class:`Trajectory` so the same report applies to both.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from gcs.config import InitialConfig, ScenarioConfig
+from gcs.formation.gains import GainDesign
+from gcs.mission import DONE, PHASES, Mission
+from gcs.planning.dubins import Path
+
+
+def unicycle_step(
+    positions_m: NDArray[np.float64],
+    psi_rad: NDArray[np.float64],
+    v_mps: NDArray[np.float64],
+    omega_radps: NDArray[np.float64],
+    dt_s: float,
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Exact unicycle integration (eq. 1) over ``dt_s`` with constant ``v``, ``omega``.
+
+    ``x += v * chord * cos(psi + omega dt / 2)``, ``chord = 2 sin(omega dt / 2) / omega``
+    (-> ``dt`` as ``omega -> 0``, series below 1e-9 rad per step).
+    """
+    dpsi = omega_radps * dt_s
+    small = np.abs(dpsi) < 1e-9
+    safe_w = np.where(small, 1.0, omega_radps)
+    chord = np.where(small, dt_s * (1.0 - dpsi**2 / 24.0), 2.0 * np.sin(dpsi / 2.0) / safe_w)
+    mid = psi_rad + dpsi / 2.0
+    step = np.stack([v_mps * chord * np.cos(mid), v_mps * chord * np.sin(mid)], axis=1)
+    return positions_m + step, psi_rad + dpsi
+
+
+def initial_states(
+    cfg: ScenarioConfig, initial: InitialConfig | None = None, seed: int | None = None
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Start positions (n, 2) and headings (n,): a chaotic box or the nominal shape plus noise."""
+    ini = initial or cfg.initial
+    rng = np.random.default_rng(ini.seed if seed is None else seed)
+    n = cfg.formation.n
+    centre = np.asarray(ini.centre_m)
+    if ini.mode == "chaotic":
+        q = centre + rng.uniform(-ini.spread_m, ini.spread_m, (n, 2))
+    else:
+        nominal = cfg.formation.positions_m - cfg.formation.positions_m.mean(axis=0)
+        q = centre + nominal + rng.uniform(-ini.spread_m, ini.spread_m, (n, 2))
+    psi0 = cfg.path.start[2] if cfg.path is not None else cfg.heading_rad
+    spread = math.radians(ini.heading_spread_deg)
+    psi = psi0 + rng.uniform(-spread, spread, n)
+    return q, psi
+
+
+@dataclass
+class Trajectory:
+    """Recorded states and commands; phases as indices into :data:`gcs.mission.PHASES`."""
+
+    t_s: list[float] = field(default_factory=list)
+    q_m: list[NDArray[np.float64]] = field(default_factory=list)
+    psi_rad: list[NDArray[np.float64]] = field(default_factory=list)
+    v_mps: list[NDArray[np.float64]] = field(default_factory=list)
+    omega_radps: list[NDArray[np.float64]] = field(default_factory=list)
+    phase: list[int] = field(default_factory=list)
+    ref: list[NDArray[np.float64]] = field(default_factory=list)  # (x, y, psi) or NaN
+
+    def append(
+        self,
+        t: float,
+        q: NDArray[np.float64],
+        psi: NDArray[np.float64],
+        v: NDArray[np.float64],
+        w: NDArray[np.float64],
+        phase: str,
+        ref: NDArray[np.float64] | None,
+    ) -> None:
+        self.t_s.append(t)
+        self.q_m.append(q.copy())
+        self.psi_rad.append(psi.copy())
+        self.v_mps.append(v.copy())
+        self.omega_radps.append(w.copy())
+        self.phase.append(PHASES.index(phase))
+        self.ref.append(np.full(3, np.nan) if ref is None else ref.copy())
+
+    def arrays(self) -> dict[str, NDArray[np.float64]]:
+        """Stacked arrays: t (T,), q (T, n, 2), psi/v/omega (T, n), phase (T,), ref (T, 3)."""
+        return {
+            "t_s": np.asarray(self.t_s),
+            "q_m": np.stack(self.q_m),
+            "psi_rad": np.stack(self.psi_rad),
+            "v_mps": np.stack(self.v_mps),
+            "omega_radps": np.stack(self.omega_radps),
+            "phase": np.asarray(self.phase),
+            "ref": np.stack(self.ref),
+        }
+
+
+@dataclass(frozen=True, eq=False)
+class RunResult:
+    """What a run produced: the trajectory, the mission's events and the flown path."""
+
+    cfg: ScenarioConfig
+    design: GainDesign
+    data: dict[str, NDArray[np.float64]]
+    assembly_time_s: float | None
+    path: Path | None
+    offsets_m: NDArray[np.float64] | None
+    plan_method: str | None
+    plan_time_s: float | None
+    anchor_offset_m: float | None
+    completed: bool
+    seed: int
+
+
+def run(
+    cfg: ScenarioConfig,
+    design: GainDesign,
+    seed: int | None = None,
+    initial: InitialConfig | None = None,
+    record_every: int = 1,
+) -> RunResult:
+    """Fly the scenario with ideal kinematics until the mission is done or time runs out."""
+    q, psi = initial_states(cfg, initial, seed)
+    mission = Mission(cfg, design)
+    traj = Trajectory()
+    dt = cfg.dt_s
+    steps = math.ceil(cfg.max_time_s / dt)
+    timeout_steps = math.ceil(cfg.assembly.timeout_s / dt)
+    completed = False
+    for k in range(steps + 1):
+        t = k * dt
+        cmd = mission.step(t, q, psi)
+        if k % record_every == 0 or cmd.phase == DONE:
+            traj.append(t, q, psi, cmd.v_mps, cmd.omega_radps, cmd.phase, cmd.ref_pose)
+        if cmd.phase == DONE:
+            completed = True
+            break
+        if mission.assembly_time_s is None and k >= timeout_steps:
+            break
+        q, psi = unicycle_step(q, psi, cmd.v_mps, cmd.omega_radps, dt)
+    ref = mission.reference
+    return RunResult(
+        cfg=cfg,
+        design=design,
+        data=traj.arrays(),
+        assembly_time_s=mission.assembly_time_s,
+        path=ref.path if ref is not None else None,
+        offsets_m=mission.offsets_m,
+        plan_method=mission.plan.method if mission.plan is not None else None,
+        plan_time_s=mission.plan_time_s,
+        anchor_offset_m=mission.anchor_offset_m,
+        completed=completed,
+        seed=(initial or cfg.initial).seed if seed is None else seed,
+    )

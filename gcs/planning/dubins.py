@@ -1,0 +1,378 @@
+"""Closed-form Dubins paths (paper Sec. 4.3, Tables 1-2, Algorithm 1).
+
+Poses are ``(x_m, y_m, psi_rad)`` in the paper's planar frame: ``psi`` counter-clockwise
+from ``+x``. A left turn (``L``) is counter-clockwise, a right turn (``R``) clockwise.
+
+The paper's four CSC words are built from the tangent of two turning circles; this
+module uses one closed form for all four, valid also for unequal circle radii (which the
+obstacle re-planner needs for an enlarged start or end arc): with circle centres ``S``
+and ``F``, turn signs ``d_s``, ``d_f`` (+1 left, -1 right) and radii ``r_s``, ``r_f``,
+the tangent direction ``t`` and straight length ``L`` solve
+``F - S = L t + k n(t)`` with ``k = d_f r_f - d_s r_s`` and ``n(t)`` the left normal, so
+``L = sqrt(|F - S|^2 - k^2)`` and ``t = (L I - k J)(F - S) / |F - S|^2``.
+For equal radii this is the paper's ``theta_mn = 0`` (LSL, RSR) and
+``theta_mn = arcsin(2R / len_SF)`` (LSR, RSL). The CCC words (LRL, RLR) make short,
+tight queries right as well.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from gcs.errors import InputError, expected
+
+TWO_PI = 2.0 * math.pi
+_ANGLE_SNAP = 1e-10
+WORDS: tuple[str, ...] = ("LSL", "LSR", "RSR", "RSL", "RLR", "LRL")
+CSC_WORDS: tuple[str, ...] = WORDS[:4]
+_TURN = {"L": 1, "R": -1, "S": 0}
+
+Pose = tuple[float, float, float]
+
+
+def _sweep(delta_rad: float) -> float:
+    """Angle in ``[0, 2 pi)``, with round-off next to ``2 pi`` snapped to 0."""
+    d = delta_rad % TWO_PI
+    return 0.0 if d > TWO_PI - _ANGLE_SNAP else d
+
+
+def _sweep_np(delta_rad: NDArray[np.float64]) -> NDArray[np.float64]:
+    d = np.mod(delta_rad, TWO_PI)
+    return np.where(d > TWO_PI - _ANGLE_SNAP, 0.0, d)
+
+
+def as_pose(value: ArrayLike, field: str = "pose") -> Pose:
+    """Validate a ``(x_m, y_m, psi_rad)`` triple of finite numbers."""
+    try:
+        arr = np.asarray(value, dtype=float).reshape(-1)
+    except (TypeError, ValueError):
+        raise InputError(expected(field, "three numbers (x_m, y_m, psi_rad)", value)) from None
+    if arr.shape != (3,) or not np.all(np.isfinite(arr)):
+        raise InputError(expected(field, "three finite numbers (x_m, y_m, psi_rad)", value))
+    return (float(arr[0]), float(arr[1]), float(arr[2]))
+
+
+def _check_radius(radius_m: float, field: str = "radius_m") -> float:
+    try:
+        r = float(radius_m)
+    except (TypeError, ValueError):
+        raise InputError(expected(field, "a positive finite number of metres", radius_m)) from None
+    if not (math.isfinite(r) and r > 0.0):
+        raise InputError(expected(field, "a positive finite number of metres", radius_m))
+    return r
+
+
+@dataclass(frozen=True)
+class Segment:
+    """One piece of a path: ``kind`` is ``'L'``, ``'S'`` or ``'R'``; arcs carry a radius."""
+
+    kind: str
+    length_m: float
+    radius_m: float = math.inf
+
+    @property
+    def turn(self) -> int:
+        """+1 for a left (counter-clockwise) arc, -1 for right, 0 for straight."""
+        return _TURN[self.kind]
+
+    @property
+    def curvature_per_m(self) -> float:
+        """Signed curvature, positive counter-clockwise."""
+        return 0.0 if self.kind == "S" else self.turn / self.radius_m
+
+
+def advance(pose: Pose, segment: Segment, s_m: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Exact poses after travelling ``s_m`` (array) along ``segment`` from ``pose``; shape (N, 3)."""
+    x0, y0, p0 = pose
+    s = np.asarray(s_m, dtype=float)
+    out = np.empty((s.size, 3))
+    if segment.kind == "S":
+        out[:, 0] = x0 + s * math.cos(p0)
+        out[:, 1] = y0 + s * math.sin(p0)
+        out[:, 2] = p0
+        return out
+    d, r = segment.turn, segment.radius_m
+    psi = p0 + d * s / r
+    out[:, 0] = x0 + d * r * (np.sin(psi) - math.sin(p0))
+    out[:, 1] = y0 - d * r * (np.cos(psi) - math.cos(p0))
+    out[:, 2] = psi
+    return out
+
+
+def _advance1(pose: Pose, segment: Segment, s_m: float) -> Pose:
+    x0, y0, p0 = pose
+    if segment.kind == "S":
+        return (x0 + s_m * math.cos(p0), y0 + s_m * math.sin(p0), p0)
+    d, r = segment.turn, segment.radius_m
+    psi = p0 + d * s_m / r
+    return (x0 + d * r * (math.sin(psi) - math.sin(p0)), y0 - d * r * (math.cos(psi) - math.cos(p0)), psi)
+
+
+@dataclass(frozen=True)
+class Path:
+    """A curvature-bounded path: a start pose and a sequence of segments.
+
+    Poses are exact anywhere along it (arcs are arcs, not polylines).
+    """
+
+    start: Pose
+    segments: tuple[Segment, ...]
+    word: str = ""
+
+    @property
+    def length_m(self) -> float:
+        """Total length, the sum of the segment lengths."""
+        return float(sum(seg.length_m for seg in self.segments))
+
+    @property
+    def segment_lengths_m(self) -> tuple[float, ...]:
+        return tuple(seg.length_m for seg in self.segments)
+
+    def segment_starts(self) -> list[Pose]:
+        """Pose at the start of each segment, then the end pose (len = segments + 1)."""
+        poses = [self.start]
+        for seg in self.segments:
+            poses.append(_advance1(poses[-1], seg, seg.length_m))
+        return poses
+
+    @property
+    def end(self) -> Pose:
+        return self.segment_starts()[-1]
+
+    def pose_at(self, s_m: ArrayLike) -> NDArray[np.float64]:
+        """Poses at arc lengths ``s_m`` (clipped to ``[0, length]``); shape (N, 3), psi unwrapped."""
+        s = np.clip(np.atleast_1d(np.asarray(s_m, dtype=float)), 0.0, self.length_m)
+        out = np.empty((s.size, 3))
+        starts = self.segment_starts()
+        offset = 0.0
+        done = np.zeros(s.size, dtype=bool)
+        for k, seg in enumerate(self.segments):
+            last = k == len(self.segments) - 1
+            sel = ~done & ((s <= offset + seg.length_m) | last)
+            if np.any(sel):
+                out[sel] = advance(starts[k], seg, s[sel] - offset)
+                done |= sel
+            offset += seg.length_m
+        if not self.segments:
+            out[:] = self.start
+        return out
+
+    def sample(self, spacing_m: float) -> NDArray[np.float64]:
+        """Poses every ``spacing_m`` metres from start to end (end included); shape (N, 3)."""
+        spacing = _check_radius(spacing_m, "spacing_m")
+        n = max(1, math.ceil(self.length_m / spacing))
+        return self.pose_at(np.linspace(0.0, self.length_m, n + 1))
+
+    def then(self, other: Path) -> Path:
+        """Concatenate ``other`` (which must start where this path ends)."""
+        word = f"{self.word}|{other.word}" if self.word and other.word else self.word + other.word
+        return Path(self.start, self.segments + other.segments, word)
+
+    def translated(self, dx_m: float, dy_m: float) -> Path:
+        x, y, p = self.start
+        return Path((x + dx_m, y + dy_m, p), self.segments, self.word)
+
+
+@dataclass(frozen=True)
+class Candidate:
+    """One Dubins word between two poses; ``path`` is None when the word is infeasible."""
+
+    word: str
+    path: Path | None
+
+    @property
+    def feasible(self) -> bool:
+        return self.path is not None
+
+    @property
+    def length_m(self) -> float:
+        return self.path.length_m if self.path is not None else math.inf
+
+
+def _circle_centre(x: float, y: float, psi: float, turn: int, r: float) -> tuple[float, float]:
+    return (x - turn * r * math.sin(psi), y + turn * r * math.cos(psi))
+
+
+def csc_lengths(
+    start: Pose, goal: Pose, word: str, r_start_m: float, r_end_m: float
+) -> tuple[float, float, float] | None:
+    """Segment lengths of a CSC word with start/end circle radii; None if infeasible."""
+    ds, df = _TURN[word[0]], _TURN[word[2]]
+    x0, y0, p0 = start
+    x1, y1, p1 = goal
+    sx, sy = _circle_centre(x0, y0, p0, ds, r_start_m)
+    fx, fy = _circle_centre(x1, y1, p1, df, r_end_m)
+    dx, dy = fx - sx, fy - sy
+    d2 = dx * dx + dy * dy
+    k = df * r_end_m - ds * r_start_m
+    l2sq = d2 - k * k
+    if l2sq < 0.0:
+        if l2sq < -1e-9 * max(1.0, d2):
+            return None
+        l2sq = 0.0
+    straight = math.sqrt(l2sq)
+    # concentric circles of equal signed radius: a single arc
+    theta = p1 if d2 < 1e-18 else math.atan2(straight * dy - k * dx, straight * dx + k * dy)
+    arc_s = r_start_m * _sweep(ds * (theta - p0))
+    arc_f = r_end_m * _sweep(df * (p1 - theta))
+    return (arc_s, straight, arc_f)
+
+
+def ccc_lengths(start: Pose, goal: Pose, word: str, r_m: float) -> tuple[float, float, float] | None:
+    """Segment lengths of the shorter of the two LRL (or RLR) solutions; None if infeasible."""
+    d_out = _TURN[word[0]]
+    x0, y0, p0 = start
+    x1, y1, p1 = goal
+    sx, sy = _circle_centre(x0, y0, p0, d_out, r_m)
+    fx, fy = _circle_centre(x1, y1, p1, d_out, r_m)
+    dx, dy = fx - sx, fy - sy
+    d = math.hypot(dx, dy)
+    if d > 4.0 * r_m or d < 1e-12:
+        return None
+    phi = math.atan2(dy, dx)
+    alpha = math.acos(d / (4.0 * r_m))
+    best: tuple[float, float, float] | None = None
+    for sign in (1.0, -1.0):
+        cx = sx + 2.0 * r_m * math.cos(phi + sign * alpha)
+        cy = sy + 2.0 * r_m * math.sin(phi + sign * alpha)
+        h1 = math.atan2(cy - sy, cx - sx) + d_out * math.pi / 2.0
+        h2 = math.atan2(fy - cy, fx - cx) - d_out * math.pi / 2.0
+        lengths = (
+            r_m * _sweep(d_out * (h1 - p0)),
+            r_m * _sweep(-d_out * (h2 - h1)),
+            r_m * _sweep(d_out * (p1 - h2)),
+        )
+        if best is None or sum(lengths) < sum(best):
+            best = lengths
+    return best
+
+
+def word_path(
+    start: Pose, goal: Pose, word: str, radius_m: float, r_end_m: float | None = None
+) -> Path | None:
+    """The path of one word (``r_end_m`` sets a different end-circle radius for CSC words)."""
+    if word not in WORDS:
+        raise InputError(expected("word", f"one of {', '.join(WORDS)}", word))
+    r_end = radius_m if r_end_m is None else r_end_m
+    if word in CSC_WORDS:
+        lengths = csc_lengths(start, goal, word, radius_m, r_end)
+        radii = (radius_m, math.inf, r_end)
+    else:
+        lengths = ccc_lengths(start, goal, word, radius_m)
+        radii = (radius_m, radius_m, radius_m)
+    if lengths is None:
+        return None
+    segs = tuple(Segment(kind, length, rad) for kind, length, rad in zip(word, lengths, radii, strict=True))
+    return Path(start, segs, word)
+
+
+def candidates(
+    start: ArrayLike, goal: ArrayLike, radius_m: float, words: Sequence[str] = WORDS
+) -> list[Candidate]:
+    """Every requested word between two poses, feasible or not, in ``words`` order."""
+    s, g, r = as_pose(start, "start"), as_pose(goal, "goal"), _check_radius(radius_m)
+    return [Candidate(w, word_path(s, g, w, r)) for w in words]
+
+
+def shortest(start: ArrayLike, goal: ArrayLike, radius_m: float, words: Sequence[str] = WORDS) -> Path:
+    """The shortest feasible path among ``words`` (all six by default)."""
+    s, g, r = as_pose(start, "start"), as_pose(goal, "goal"), _check_radius(radius_m)
+    best_word, best_len, best_l = "", math.inf, None
+    for w in words:
+        lengths = csc_lengths(s, g, w, r, r) if w in CSC_WORDS else ccc_lengths(s, g, w, r)
+        if lengths is not None and sum(lengths) < best_len:
+            best_word, best_len, best_l = w, sum(lengths), lengths
+    if best_l is None:  # CSC words are always feasible for equal radii: cannot happen with CSC in words
+        raise InputError(expected("words", "at least one CSC word", list(words)))
+    radii = (r, math.inf if best_word in CSC_WORDS else r, r)
+    return Path(
+        s, tuple(Segment(k, ln, rad) for k, ln, rad in zip(best_word, best_l, radii, strict=True)), best_word
+    )
+
+
+# ----------------------------------------------------------------------------- batch form
+
+
+@dataclass(frozen=True)
+class BatchResult:
+    """Vectorised Dubins results for N queries over the six words (``WORDS`` order).
+
+    ``segment_lengths_m`` has shape (N, 6, 3) with NaN for infeasible words;
+    ``lengths_m`` (N, 6) with +inf for infeasible; ``best`` (N,) index of the shortest word.
+    """
+
+    segment_lengths_m: NDArray[np.float64]
+    lengths_m: NDArray[np.float64]
+    best: NDArray[np.int64]
+
+    @property
+    def best_length_m(self) -> NDArray[np.float64]:
+        return self.lengths_m[np.arange(self.best.size), self.best]
+
+    @property
+    def best_word(self) -> list[str]:
+        return [WORDS[i] for i in self.best]
+
+
+def batch(starts: ArrayLike, goals: ArrayLike, radius_m: ArrayLike) -> BatchResult:
+    """All six words for N queries at once (numpy, no Python loop over queries)."""
+    S = np.asarray(starts, dtype=float)
+    G = np.asarray(goals, dtype=float)
+    if S.ndim != 2 or S.shape[1] != 3 or S.shape != G.shape:
+        raise InputError(expected("starts/goals", "two (N, 3) arrays of equal shape", (S.shape, G.shape)))
+    R = np.broadcast_to(np.asarray(radius_m, dtype=float), (S.shape[0],))
+    if not (np.all(np.isfinite(S)) and np.all(np.isfinite(G))):
+        raise InputError(expected("starts/goals", "finite numbers", "non-finite values"))
+    if not np.all((R > 0) & np.isfinite(R)):
+        raise InputError(expected("radius_m", "positive finite radii", radius_m))
+    x0, y0, p0 = S.T
+    x1, y1, p1 = G.T
+    n = S.shape[0]
+    seg = np.full((n, 6, 3), np.nan)
+    for w_idx, word in enumerate(CSC_WORDS):
+        ds, df = _TURN[word[0]], _TURN[word[2]]
+        sx, sy = x0 - ds * R * np.sin(p0), y0 + ds * R * np.cos(p0)
+        fx, fy = x1 - df * R * np.sin(p1), y1 + df * R * np.cos(p1)
+        dx, dy = fx - sx, fy - sy
+        d2 = dx * dx + dy * dy
+        k = (df - ds) * R
+        l2sq = d2 - k * k
+        ok = l2sq >= -1e-9 * np.maximum(1.0, d2)
+        straight = np.sqrt(np.maximum(l2sq, 0.0))
+        theta = np.where(d2 < 1e-18, p1, np.arctan2(straight * dy - k * dx, straight * dx + k * dy))
+        seg[ok, w_idx, 0] = (R * _sweep_np(ds * (theta - p0)))[ok]
+        seg[ok, w_idx, 1] = straight[ok]
+        seg[ok, w_idx, 2] = (R * _sweep_np(df * (p1 - theta)))[ok]
+    for w_idx, word in ((4, "RLR"), (5, "LRL")):
+        d_out = _TURN[word[0]]
+        sx, sy = x0 - d_out * R * np.sin(p0), y0 + d_out * R * np.cos(p0)
+        fx, fy = x1 - d_out * R * np.sin(p1), y1 + d_out * R * np.cos(p1)
+        dx, dy = fx - sx, fy - sy
+        d = np.hypot(dx, dy)
+        ok = (d <= 4.0 * R) & (d >= 1e-12)
+        phi = np.arctan2(dy, dx)
+        alpha = np.arccos(np.clip(d / (4.0 * R), -1.0, 1.0))
+        best_l = np.full((n, 3), np.inf)
+        for sign in (1.0, -1.0):
+            cx = sx + 2.0 * R * np.cos(phi + sign * alpha)
+            cy = sy + 2.0 * R * np.sin(phi + sign * alpha)
+            h1 = np.arctan2(cy - sy, cx - sx) + d_out * math.pi / 2.0
+            h2 = np.arctan2(fy - cy, fx - cx) - d_out * math.pi / 2.0
+            lens = np.stack(
+                [
+                    R * _sweep_np(d_out * (h1 - p0)),
+                    R * _sweep_np(-d_out * (h2 - h1)),
+                    R * _sweep_np(d_out * (p1 - h2)),
+                ],
+                axis=1,
+            )
+            better = lens.sum(axis=1) < best_l.sum(axis=1)
+            best_l[better] = lens[better]
+        seg[ok, w_idx] = best_l[ok]
+    totals = np.where(np.isnan(seg[:, :, 0]), np.inf, np.nansum(seg, axis=2))
+    return BatchResult(seg, totals, np.argmin(totals, axis=1))
