@@ -26,8 +26,14 @@ class PlanningError(GcsError, ValueError):
     """No feasible (or no safe) path exists for the query."""
 
 
+class Shown(str):
+    """A description of the received value that is printed as is (not quoted)."""
+
+
 def describe(value: object) -> str:
     """Short, quoted description of a received value for error messages."""
+    if isinstance(value, Shown):
+        return str(value)
     text = repr(value)
     if len(text) > 60:
         text = text[:57] + "..."

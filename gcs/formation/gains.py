@@ -38,7 +38,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from numpy.typing import NDArray
 
-from gcs.errors import DesignError, InputError, expected
+from gcs.errors import DesignError, InputError, Shown, expected
 from gcs.formation.shapes import Formation
 
 DENSE_SPECTRUM_MAX_N = 1500
@@ -177,7 +177,7 @@ def verify(formation: Formation, edge_gains: NDArray[np.complex128]) -> Verifica
     w = np.asarray(edge_gains)
     if w.shape != (len(formation.edges),) or not np.all(np.isfinite(w)):
         raise InputError(
-            expected("edge_gains", f"{len(formation.edges)} finite complex gains", f"shape {w.shape}")
+            expected("edge_gains", f"{len(formation.edges)} finite complex gains", Shown(f"shape {w.shape}"))
         )
     L = laplacian(formation, w)
     A = real_form(L)

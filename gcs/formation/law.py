@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from gcs.errors import InputError, expected
+from gcs.errors import InputError, Shown, expected
 from gcs.formation.gains import GainDesign
 from gcs.formation.shapes import Formation
 
@@ -104,7 +104,7 @@ def saturate(
 
 def _finite(name: str, arr: NDArray[np.float64]) -> None:
     if not np.all(np.isfinite(arr)):
-        raise InputError(expected(name, "finite numbers", "NaN or infinity"))
+        raise InputError(expected(name, "finite numbers", Shown("NaN or infinity")))
 
 
 def formation_step(

@@ -17,7 +17,7 @@ import scipy.sparse as sp
 from numpy.typing import ArrayLike, NDArray
 from scipy.sparse.csgraph import connected_components
 
-from gcs.errors import InputError, expected
+from gcs.errors import InputError, Shown, expected
 
 
 @dataclass(frozen=True, eq=False)
@@ -84,18 +84,20 @@ def make_formation(
     except (TypeError, ValueError):
         raise InputError(expected("positions_m", "an (n, 2) array of numbers", positions_m)) from None
     if q.ndim != 2 or q.shape[1] != 2 or q.shape[0] < 3:
-        raise InputError(expected("positions_m", "an (n, 2) array with n >= 3", f"shape {q.shape}"))
+        raise InputError(expected("positions_m", "an (n, 2) array with n >= 3", Shown(f"shape {q.shape}")))
     if not np.all(np.isfinite(q)):
-        raise InputError(expected("positions_m", "finite numbers", "NaN or infinity"))
+        raise InputError(expected("positions_m", "finite numbers", Shown("NaN or infinity")))
     n = q.shape[0]
     try:
         e = np.array(edges, dtype=np.int64)
     except (TypeError, ValueError):
         raise InputError(expected("edges", "an (E, 2) array of agent indices", edges)) from None
     if e.ndim != 2 or e.shape[1] != 2 or e.shape[0] == 0:
-        raise InputError(expected("edges", "a non-empty (E, 2) array of agent indices", f"shape {e.shape}"))
+        raise InputError(
+            expected("edges", "a non-empty (E, 2) array of agent indices", Shown(f"shape {e.shape}"))
+        )
     if e.min() < 0 or e.max() >= n:
-        raise InputError(expected("edges", f"agent indices in 0..{n - 1}", f"{int(e.min())}..{int(e.max())}"))
+        raise InputError(f"edges: expected agent indices in 0..{n - 1}, got {int(e.min())}..{int(e.max())}")
     if np.any(e[:, 0] == e[:, 1]):
         k = int(np.flatnonzero(e[:, 0] == e[:, 1])[0])
         raise InputError(expected(f"edges[{k}]", "two different agents", e[k].tolist()))
@@ -104,33 +106,32 @@ def make_formation(
     e = e[order]
     dup = np.flatnonzero(np.all(e[1:] == e[:-1], axis=1))
     if dup.size:
-        raise InputError(expected("edges", "each edge once", f"{e[dup[0]].tolist()} repeated"))
+        raise InputError(f"edges: expected each edge once, got agents {(e[dup[0]] + 1).tolist()} twice")
     nominal = np.linalg.norm(q[e[:, 1]] - q[e[:, 0]], axis=1)
     if np.any(nominal < 1e-9):
         k = int(np.argmin(nominal))
         raise InputError(
-            expected("positions_m", "distinct agent positions", f"agents {e[k].tolist()} coincide")
+            expected(
+                "positions_m", "distinct agent positions", Shown(f"agents {(e[k] + 1).tolist()} at one point")
+            )
         )
     if distances_m is None:
         d = nominal
     else:
         d = np.array(distances_m, dtype=float).reshape(-1)
         if d.shape != (e.shape[0],):
-            raise InputError(expected("distances_m", f"{e.shape[0]} distances, one per edge", f"{d.size}"))
+            raise InputError(
+                expected("distances_m", f"{e.shape[0]} distances, one per edge", Shown(f"{d.size}"))
+            )
         d = d[order]
         if not np.all(np.isfinite(d) & (d > 0)):
             raise InputError(expected("distances_m", "positive finite distances", d.tolist()))
     graph = sp.coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n))
     ncomp, labels = connected_components(graph, directed=False)
     if ncomp > 1:
-        alone = np.flatnonzero(labels != labels[0]).tolist()
-        raise InputError(
-            expected(
-                "edges",
-                "a connected neighbour graph",
-                f"{ncomp} components; agents {alone[:8]} are cut off from agent 0",
-            )
-        )
+        alone = (np.flatnonzero(labels != labels[0]) + 1).tolist()
+        got = Shown(f"{ncomp} components (agents {alone[:8]} are cut off from agent 1)")
+        raise InputError(expected("edges", "a connected neighbour graph", got))
     return Formation(name, q, e, d)
 
 

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from gcs.errors import InputError, expected
+from gcs.errors import InputError, Shown, expected
 
 TWO_PI = 2.0 * math.pi
 _ANGLE_SNAP = 1e-10
@@ -327,7 +327,7 @@ def batch(starts: ArrayLike, goals: ArrayLike, radius_m: ArrayLike) -> BatchResu
         raise InputError(expected("starts/goals", "two (N, 3) arrays of equal shape", (S.shape, G.shape)))
     R = np.broadcast_to(np.asarray(radius_m, dtype=float), (S.shape[0],))
     if not (np.all(np.isfinite(S)) and np.all(np.isfinite(G))):
-        raise InputError(expected("starts/goals", "finite numbers", "non-finite values"))
+        raise InputError(expected("starts/goals", "finite numbers", Shown("non-finite values")))
     if not np.all((R > 0) & np.isfinite(R)):
         raise InputError(expected("radius_m", "positive finite radii", radius_m))
     x0, y0, p0 = S.T

@@ -1,0 +1,144 @@
+"""Dubins planner: the paper's lengths, and invariants over generated queries."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from gcs.errors import InputError
+from gcs.planning import dubins as D
+
+PAPER = [
+    # Example 1 (Sec. 5.2, Fig. 10)
+    ("0,0,180", "380,0,180", {"LSL": 945.4867, "RSR": 945.4867, "LSR": 1104.7414, "RSL": 1104.7414}),
+    # Example 2 (Fig. 14), goal y = -100 (the paper's text dropped the minus sign)
+    ("0,50,180", "350,-100,90", {"LSL": 690.9483, "RSL": 958.9849, "LSR": 1163.5421, "RSR": 1208.0569}),
+]
+
+
+def _plan_json(*args: str) -> dict:
+    out = subprocess.run(
+        [sys.executable, "-m", "gcs.cli", "plan", *args, "--json"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=True,
+    )
+    return json.loads(out.stdout)
+
+
+@pytest.mark.parametrize(("start", "goal", "lengths"), PAPER)
+def test_gcs_plan_reproduces_paper_lengths(start: str, goal: str, lengths: dict[str, float]) -> None:
+    obj = _plan_json(f"--start={start}", f"--goal={goal}", "--radius", "90")
+    got = {c["word"]: c["length"] for c in obj["candidates"] if c["feasible"]}
+    for word, length in lengths.items():
+        assert got[word] == pytest.approx(length, abs=1e-4), word
+    assert obj["length"] == pytest.approx(min(lengths.values()), abs=1e-4)
+    for c in obj["candidates"]:
+        if c["feasible"]:
+            assert sum(c["segments"]) == pytest.approx(c["length"], rel=1e-12)
+    assert obj["plan_time_s"] < 1.0
+
+
+def test_obstacle_scenario_rsl_shortest_safe() -> None:
+    obj = _plan_json(
+        "--start=500,200,0",
+        "--goal=100,100,225",
+        "--radius",
+        "90",
+        "--obstacle",
+        "450,100,40",
+        "--obstacle",
+        "240,225,70",
+    )
+    by_word = {c["word"]: c for c in obj["candidates"]}
+    assert by_word["LSL"]["collides"] and by_word["LSR"]["collides"]
+    assert not by_word["RSL"]["collides"] and not by_word["RSR"]["collides"]
+    assert obj["chosen"] == "RSL" and obj["method"] == "direct"
+    # the paper's RSL passes about 24 m from the first circle
+    assert 20.0 < obj["clearance_m"] < 28.0
+
+
+poses = st.tuples(
+    st.floats(-500, 500, allow_nan=False),
+    st.floats(-500, 500, allow_nan=False),
+    st.floats(-2 * math.pi, 2 * math.pi, allow_nan=False),
+)
+radii = st.floats(1.0, 200.0, allow_nan=False)
+
+
+def _angle_err(a: float, b: float) -> float:
+    return abs((a - b + math.pi) % (2 * math.pi) - math.pi)
+
+
+@settings(max_examples=300, deadline=None)
+@given(poses, poses, radii)
+def test_every_candidate_reaches_goal_with_bounded_curvature(s, g, r) -> None:
+    cands = D.candidates(s, g, r)
+    assert any(c.feasible for c in cands[:4])  # CSC always exists for equal radii
+    for c in cands:
+        if c.path is None:
+            continue
+        p = c.path
+        assert p.length_m == pytest.approx(sum(p.segment_lengths_m), rel=1e-12, abs=1e-12)
+        end = p.pose_at(p.length_m)[0]
+        assert math.hypot(end[0] - g[0], end[1] - g[1]) < 1e-6 * max(1.0, r)
+        assert _angle_err(end[2], g[2]) < 1e-6
+        # sampled poses: curvature (heading change per metre) never above 1/R
+        s_m = np.linspace(0.0, p.length_m, 201)
+        pts = p.pose_at(s_m)
+        dpsi = np.abs(np.diff(pts[:, 2]))
+        assert np.all(dpsi <= np.diff(s_m) / r * (1 + 1e-9) + 1e-12)
+        # and the positions move no faster than arc length (unit speed)
+        chord = np.hypot(np.diff(pts[:, 0]), np.diff(pts[:, 1]))
+        assert np.all(chord <= np.diff(s_m) * (1 + 1e-9) + 1e-9)
+        assert all(seg.radius_m >= r * (1 - 1e-12) for seg in p.segments if seg.kind != "S")
+
+
+@settings(max_examples=300, deadline=None)
+@given(poses, poses, radii)
+def test_shortest_is_no_longer_than_any_word(s, g, r) -> None:
+    best = D.shortest(s, g, r)
+    for c in D.candidates(s, g, r):
+        assert best.length_m <= c.length_m + 1e-9
+
+
+@settings(max_examples=50, deadline=None)
+@given(st.lists(st.tuples(poses, poses, radii), min_size=1, max_size=40))
+def test_batch_equals_single(queries) -> None:
+    S = np.array([q[0] for q in queries])
+    G = np.array([q[1] for q in queries])
+    R = np.array([q[2] for q in queries])
+    res = D.batch(S, G, R)
+    for k, (s, g, r) in enumerate(queries):
+        for w, c in enumerate(D.candidates(s, g, r)):
+            if c.path is None:
+                assert math.isinf(res.lengths_m[k, w])
+            else:
+                np.testing.assert_allclose(res.segment_lengths_m[k, w], c.path.segment_lengths_m, atol=1e-7)
+        assert res.best_length_m[k] == pytest.approx(D.shortest(s, g, r).length_m, abs=1e-7)
+
+
+def test_pose_at_is_exact_on_arcs() -> None:
+    # a full left circle of radius 50 from the origin heading +x: centre (0, 50)
+    p = D.Path((0.0, 0.0, 0.0), (D.Segment("L", 2 * math.pi * 50, 50.0),), "L")
+    s = np.linspace(0, p.length_m, 37)
+    xy = p.pose_at(s)[:, :2]
+    np.testing.assert_allclose(np.hypot(xy[:, 0], xy[:, 1] - 50.0), 50.0, atol=1e-9)
+
+
+@pytest.mark.parametrize(
+    ("start", "goal", "radius"),
+    [((0, 0), (1, 1, 1), 10), ((0, 0, float("nan")), (1, 1, 1), 10), ((0, 0, 0), (1, 1, 1), -3)],
+)
+def test_bad_queries_name_the_field(start, goal, radius) -> None:
+    with pytest.raises(InputError) as exc:
+        D.shortest(start, goal, radius)
+    assert any(f in str(exc.value) for f in ("start", "radius_m"))

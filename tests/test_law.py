@@ -1,0 +1,98 @@
+"""The hybrid law: vectorised and per-agent forms agree; saturations always hold; equilibrium."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from gcs.errors import InputError
+from gcs.formation import gains as G
+from gcs.formation.law import LawGraph, LawParams, agent_step, formation_step
+from gcs.formation.shapes import rotated, square_triangle, triangle_lattice
+from gcs.model import unicycle_step
+
+F16 = square_triangle(4, 40.0)
+D16 = G.design_sdp(F16, 1.0)
+GRAPH = LawGraph.build(F16, D16)
+PARAMS = LawParams(8.0, 3.0, 8.0, 15.0, math.pi / 35)
+
+
+def _per_agent(q, psi, p, extra=None, active=None):
+    v = np.full(len(q), np.nan)
+    w = np.full(len(q), np.nan)
+    for i in range(len(q)):
+        if active is not None and not active[i]:
+            continue
+        nb, a, b, d = GRAPH.row(i)
+        if active is not None:
+            keep = active[nb]
+            nb, a, b, d = nb[keep], a[keep], b[keep], d[keep]
+        ex = None if extra is None else extra[i]
+        v[i], w[i] = agent_step(psi[i], q[nb] - q[i], a, b, d, PARAMS, p[i], ex)
+    return v, w
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.floats(1.0, 500.0), st.booleans())
+def test_vectorised_equals_per_agent(seed: int, spread: float, drop: bool) -> None:
+    rng = np.random.default_rng(seed)
+    q = rng.uniform(-spread, spread, (16, 2))
+    psi = rng.uniform(-math.pi, math.pi, 16)
+    ang = rng.uniform(-math.pi, math.pi, 16)
+    p = np.stack([np.cos(ang), np.sin(ang)], axis=1)
+    active = rng.random(16) > 0.2 if drop else None
+    v1, w1 = formation_step(q, psi, GRAPH, PARAMS, p, None, active)
+    v2, w2 = _per_agent(q, psi, p, None, active)
+    np.testing.assert_allclose(v1, v2, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(w1, w2, rtol=0, atol=1e-12)
+    live = ~np.isnan(v1)
+    assert np.all((v1[live] >= PARAMS.v_min_mps) & (v1[live] <= PARAMS.v_max_mps))
+    assert np.all(np.abs(w1[live]) <= PARAMS.omega_max_radps)
+
+
+def test_rigid_motion_is_an_equilibrium() -> None:
+    """Nominal shape in any rotation/translation, all headings along p: v = c, omega = 0 (eq. 16)."""
+    f = rotated(F16, 0.9)
+    q = f.positions_m + [123.0, -45.0]
+    p = np.array([math.cos(2.0), math.sin(2.0)])
+    psi = np.full(16, 2.0)
+    v, w = formation_step(q, psi, GRAPH, PARAMS, p)
+    np.testing.assert_allclose(v, PARAMS.c_mps, atol=1e-9)
+    np.testing.assert_allclose(w, 0.0, atol=1e-9)
+
+
+def test_distance_term_pushes_toward_desired_scale() -> None:
+    f6 = triangle_lattice(3, 10.0)
+    d = G.design_closed_form(f6, 1.0)
+    g = LawGraph.build(f6, d)
+    params = LawParams(4.0, 3.0, 0.1, 100.0, 10.0)
+    # the nominal shape scaled up 1.5x is in the barycentric kernel; only the distance term acts
+    q = 1.5 * (f6.positions_m - f6.positions_m.mean(axis=0))
+    psi = np.arctan2(-q[:, 1], -q[:, 0])  # every agent faces the centre
+    v, _ = formation_step(q, psi, g, params, np.zeros(2))
+    outer = np.linalg.norm(q, axis=1) > 1.0
+    assert np.all(v[outer] > params.v_min_mps)  # they speed toward the centre to shrink
+
+
+def test_non_finite_inputs_are_refused() -> None:
+    q = F16.positions_m.copy()
+    q[3, 0] = np.nan
+    with pytest.raises(InputError, match="positions_m: expected finite numbers"):
+        formation_step(q, np.zeros(16), GRAPH, PARAMS, np.array([1.0, 0.0]))
+    with pytest.raises(InputError, match="rel_m"):
+        agent_step(0.0, [[np.inf, 0.0]], [1.0], [0.0], [10.0], PARAMS, [1.0, 0.0])
+
+
+def test_unicycle_step_is_exact_on_a_circle() -> None:
+    q = np.zeros((1, 2))
+    psi = np.zeros(1)
+    v, w = np.array([10.0]), np.array([0.1])  # radius 100, centre (0, 100)
+    for _ in range(1000):
+        q, psi = unicycle_step(q, psi, v, w, 0.05)
+    t = 50.0
+    expect = np.array([100 * math.sin(0.1 * t), 100 * (1 - math.cos(0.1 * t))])
+    np.testing.assert_allclose(q[0], expect, atol=1e-9)

@@ -1,0 +1,97 @@
+"""Model runs reproduce the paper's scenarios (Sec. 5) with ideal unicycle kinematics."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from gcs import model, report
+from gcs.config import InitialConfig
+
+
+def test_six_agents_assemble_from_100_chaotic_starts(designs) -> None:
+    cfg, d = designs("paper-assembly-6")
+    worst_t, worst_e, worst_h, min_pair = 0.0, 0.0, 0.0, math.inf
+    for seed in range(100):
+        r = model.run(cfg, d, seed=seed)
+        m = report.metrics(r)
+        assert m["converged"], f"seed {seed}: no convergence within {cfg.assembly.timeout_s} s"
+        assert m["final_distance_error_max_m"] < 0.1
+        assert m["final_heading_error_max_deg"] < 1.0
+        worst_t = max(worst_t, m["assembly_time_s"])
+        worst_e = max(worst_e, m["final_distance_error_max_m"])
+        worst_h = max(worst_h, m["final_heading_error_max_deg"])
+        min_pair = min(min_pair, m["min_interagent_distance_m"])
+    print(
+        f"6-agent chaotic assembly, 100 seeds: worst time {worst_t:.1f} s, worst distance error "
+        f"{worst_e:.3f} m, worst heading error {worst_h:.3f} deg, closest pass {min_pair:.2f} m"
+    )
+
+
+def test_runs_are_deterministic_for_a_seed(designs) -> None:
+    cfg, d = designs("paper-assembly-6")
+    a, b = model.run(cfg, d, seed=7), model.run(cfg, d, seed=7)
+    np.testing.assert_array_equal(a.data["q_m"], b.data["q_m"])
+    c = model.run(cfg, d, seed=8)
+    assert a.data["q_m"].shape != c.data["q_m"].shape or not np.array_equal(a.data["q_m"], c.data["q_m"])
+
+
+PAPER_MAX = {"paper-example1-16": 2.98, "paper-example2-16": 4.21}
+
+
+@pytest.mark.parametrize("name", list(PAPER_MAX))
+def test_examples_reproduce_waypoint_tables(designs, name: str, tmp_path) -> None:
+    cfg, d = designs(name)
+    r = model.run(cfg, d)
+    m = report.write(r, tmp_path)
+    assert m["converged"] and m["completed"]
+    assert m["path_word"] == cfg.path.word
+    assert m["path_length_m"] == pytest.approx({"RSR": 945.4867, "LSR": 1163.5421}[cfg.path.word], abs=1e-3)
+    wp = m["waypoint_errors_m"]
+    paper = cfg.report.paper_waypoint_errors_m
+    assert set(map(int, wp)) == set(paper)
+    for agent, errs in wp.items():
+        assert len(errs) == len(paper[int(agent)]) == cfg.path.waypoints - 1
+    # the paper's law alone: no worse than the paper's table
+    assert m["waypoint_error_max_m"] <= PAPER_MAX[name]
+    assert m["min_interagent_distance_m"] >= cfg.report.safety_distance_m
+    # with the path-tracking guidance: below the paper's, and below the law alone
+    tracked = dataclasses.replace(cfg, tracking=dataclasses.replace(cfg.tracking, enabled=True))
+    mt = report.metrics(model.run(tracked, d))
+    assert mt["waypoint_error_max_m"] < m["waypoint_error_max_m"]
+    assert mt["waypoint_error_max_m"] < PAPER_MAX[name]
+    print(
+        f"{name}: waypoint error max {m['waypoint_error_max_m']:.2f} m (law only), "
+        f"{mt['waypoint_error_max_m']:.2f} m (tracking), paper {PAPER_MAX[name]:.2f} m"
+    )
+    for png in ("trajectories.png", "errors.png", "commands.png"):
+        assert (tmp_path / png).stat().st_size > 10_000
+
+
+def test_obstacle_run_replans_and_every_agent_clears_both_circles(designs) -> None:
+    cfg, d = designs("paper-obstacles-10")
+    r = model.run(cfg, d)
+    m = report.metrics(r)
+    assert m["converged"] and m["completed"]
+    # the paper's RSL passes 24 m from circle 1, less than the formation radius (34.6 m): re-planned
+    assert m["plan_method"] in ("via-point", "enlarged-radius")
+    assert m["min_obstacle_clearance_m"] > 0.0
+    q = r.data["q_m"]
+    for ob in cfg.obstacles:
+        assert np.min(np.linalg.norm(q - [ob.x_m, ob.y_m], axis=2)) > ob.radius_m
+    assert m["min_interagent_distance_m"] >= cfg.report.safety_distance_m
+    print(
+        f"obstacles: {m['plan_method']} {m['path_word']} {m['path_length_m']:.1f} m, "
+        f"clearance {m['min_obstacle_clearance_m']:.2f} m, "
+        f"closest agents {m['min_interagent_distance_m']:.2f} m"
+    )
+
+
+def test_near_nominal_start_is_quick(designs) -> None:
+    cfg, d = designs("paper-obstacles-10")
+    ini = InitialConfig("near-nominal", (420.0, 200.0), 0.5, 2.0, 3)
+    r = model.run(cfg, d, initial=ini)
+    assert r.assembly_time_s is not None and r.assembly_time_s < 30.0
