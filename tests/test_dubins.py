@@ -142,3 +142,12 @@ def test_bad_queries_name_the_field(start, goal, radius) -> None:
     with pytest.raises(InputError) as exc:
         D.shortest(start, goal, radius)
     assert any(f in str(exc.value) for f in ("start", "radius_m"))
+
+
+@settings(max_examples=100, deadline=None)
+@given(poses, poses, radii)
+def test_shortest_word_matches_shortest(s, g, r) -> None:
+    word, lengths = D.shortest_word(s, g, r)
+    path = D.shortest(s, g, r)
+    assert word == path.word
+    np.testing.assert_allclose(lengths, path.segment_lengths_m, atol=1e-9)

@@ -49,12 +49,18 @@ def _sweep_np(delta_rad: NDArray[np.float64]) -> NDArray[np.float64]:
 def as_pose(value: ArrayLike, field: str = "pose") -> Pose:
     """Validate a ``(x_m, y_m, psi_rad)`` triple of finite numbers."""
     try:
-        arr = np.asarray(value, dtype=float).reshape(-1)
+        if isinstance(value, tuple | list) and len(value) == 3:
+            x, y, p = float(value[0]), float(value[1]), float(value[2])
+        else:
+            arr = np.asarray(value, dtype=float).reshape(-1)
+            if arr.shape != (3,):
+                raise ValueError
+            x, y, p = float(arr[0]), float(arr[1]), float(arr[2])
     except (TypeError, ValueError):
         raise InputError(expected(field, "three numbers (x_m, y_m, psi_rad)", value)) from None
-    if arr.shape != (3,) or not np.all(np.isfinite(arr)):
+    if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(p)):
         raise InputError(expected(field, "three finite numbers (x_m, y_m, psi_rad)", value))
-    return (float(arr[0]), float(arr[1]), float(arr[2]))
+    return (x, y, p)
 
 
 def _check_radius(radius_m: float, field: str = "radius_m") -> float:
@@ -67,7 +73,7 @@ def _check_radius(radius_m: float, field: str = "radius_m") -> float:
     return r
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class Segment:
     """One piece of a path: ``kind`` is ``'L'``, ``'S'`` or ``'R'``; arcs carry a radius."""
 
@@ -279,20 +285,84 @@ def candidates(
     return [Candidate(w, word_path(s, g, w, r)) for w in words]
 
 
+def _shortest_lengths(
+    x0: float, y0: float, p0: float, x1: float, y1: float, p1: float, r: float, ccc: bool
+) -> tuple[int, float, float, float]:
+    """Index into ``WORDS`` and segment lengths of the shortest word (trig shared by all words)."""
+    s0, c0, s1, c1 = math.sin(p0), math.cos(p0), math.sin(p1), math.cos(p1)
+    # left (+1) and right (-1) circle centres at start and goal
+    lsx, lsy, rsx, rsy = x0 - r * s0, y0 + r * c0, x0 + r * s0, y0 - r * c0
+    lfx, lfy, rfx, rfy = x1 - r * s1, y1 + r * c1, x1 + r * s1, y1 - r * c1
+    best, bw, b1, b2, b3 = math.inf, -1, 0.0, 0.0, 0.0
+    two_pi = TWO_PI
+    for w, ds, df, sx, sy, fx, fy in (
+        (0, 1, 1, lsx, lsy, lfx, lfy),
+        (1, 1, -1, lsx, lsy, rfx, rfy),
+        (2, -1, -1, rsx, rsy, rfx, rfy),
+        (3, -1, 1, rsx, rsy, lfx, lfy),
+    ):
+        dx, dy = fx - sx, fy - sy
+        d2 = dx * dx + dy * dy
+        k = (df - ds) * r
+        l2sq = d2 - k * k
+        if l2sq < 0.0:
+            if l2sq < -1e-9 * max(1.0, d2):
+                continue
+            l2sq = 0.0
+        straight = math.sqrt(l2sq)
+        th = p1 if d2 < 1e-18 else math.atan2(straight * dy - k * dx, straight * dx + k * dy)
+        a = (ds * (th - p0)) % two_pi
+        b = (df * (p1 - th)) % two_pi
+        if a > two_pi - _ANGLE_SNAP:
+            a = 0.0
+        if b > two_pi - _ANGLE_SNAP:
+            b = 0.0
+        total = r * (a + b) + straight
+        if total < best:
+            best, bw, b1, b2, b3 = total, w, r * a, straight, r * b
+    if not ccc:
+        return bw, b1, b2, b3
+    half_pi = math.pi / 2.0
+    for w, d_out, sx, sy, fx, fy in ((4, -1, rsx, rsy, rfx, rfy), (5, 1, lsx, lsy, lfx, lfy)):
+        dx, dy = fx - sx, fy - sy
+        d = math.sqrt(dx * dx + dy * dy)
+        if d > 4.0 * r or d < 1e-12:
+            continue
+        phi = math.atan2(dy, dx)
+        alpha = math.acos(d / (4.0 * r))
+        for sign in (1.0, -1.0):
+            cx = sx + 2.0 * r * math.cos(phi + sign * alpha)
+            cy = sy + 2.0 * r * math.sin(phi + sign * alpha)
+            h1 = math.atan2(cy - sy, cx - sx) + d_out * half_pi
+            h2 = math.atan2(fy - cy, fx - cx) - d_out * half_pi
+            a, m, b = _sweep(d_out * (h1 - p0)), _sweep(-d_out * (h2 - h1)), _sweep(d_out * (p1 - h2))
+            total = r * (a + m + b)
+            if total < best:
+                best, bw, b1, b2, b3 = total, w, r * a, r * m, r * b
+    return bw, b1, b2, b3
+
+
+def shortest_word(
+    start: ArrayLike, goal: ArrayLike, radius_m: float
+) -> tuple[str, tuple[float, float, float]]:
+    """Word and segment lengths of the shortest of the six words, without building a :class:`Path`."""
+    s, g, r = as_pose(start, "start"), as_pose(goal, "goal"), _check_radius(radius_m)
+    w, l1, l2, l3 = _shortest_lengths(*s, *g, r, True)
+    return WORDS[w], (l1, l2, l3)
+
+
 def shortest(start: ArrayLike, goal: ArrayLike, radius_m: float, words: Sequence[str] = WORDS) -> Path:
     """The shortest feasible path among ``words`` (all six by default)."""
     s, g, r = as_pose(start, "start"), as_pose(goal, "goal"), _check_radius(radius_m)
-    best_word, best_len, best_l = "", math.inf, None
-    for w in words:
-        lengths = csc_lengths(s, g, w, r, r) if w in CSC_WORDS else ccc_lengths(s, g, w, r)
-        if lengths is not None and sum(lengths) < best_len:
-            best_word, best_len, best_l = w, sum(lengths), lengths
-    if best_l is None:  # CSC words are always feasible for equal radii: cannot happen with CSC in words
-        raise InputError(expected("words", "at least one CSC word", list(words)))
-    radii = (r, math.inf if best_word in CSC_WORDS else r, r)
-    return Path(
-        s, tuple(Segment(k, ln, rad) for k, ln, rad in zip(best_word, best_l, radii, strict=True)), best_word
-    )
+    if tuple(words) in (WORDS, CSC_WORDS):
+        w, l1, l2, l3 = _shortest_lengths(*s, *g, r, len(words) == 6)
+        word = WORDS[w]
+        mid = r if w >= 4 else math.inf
+        return Path(s, (Segment(word[0], l1, r), Segment(word[1], l2, mid), Segment(word[2], l3, r)), word)
+    paths = [p for w in words if (p := word_path(s, g, w, r)) is not None]
+    if not paths:
+        raise InputError(expected("words", "at least one feasible word", list(words)))
+    return min(paths, key=lambda p: p.length_m)
 
 
 # ----------------------------------------------------------------------------- batch form

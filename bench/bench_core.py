@@ -1,0 +1,130 @@
+"""Benchmarks of the pure core: Dubins single and batch, the control step, gain design.
+
+Run: ``make bench`` (or ``.venv/bin/python bench/bench_core.py``). Every line gives a median
+and, where a baseline exists, the ratio baseline / ours measured in this same process.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from bench.common import fmt_s, median_s
+from gcs.formation import gains as G
+from gcs.formation.law import LawGraph, LawParams, agent_step, formation_step
+from gcs.formation.shapes import parallelogram_lattice, square_triangle, triangle_lattice
+from gcs.planning import dubins as D
+
+
+def baseline_dubins(start, goal, r):
+    """A straightforward per-query implementation: the paper's Algorithm 1 with numpy arrays."""
+    s, g = np.asarray(start, float), np.asarray(goal, float)
+    best = math.inf
+    for ds in (1, -1):
+        for df in (1, -1):
+            S = s[:2] + r * np.array([-math.sin(s[2]), math.cos(s[2])]) * ds
+            F = g[:2] + r * np.array([-math.sin(g[2]), math.cos(g[2])]) * df
+            d = np.linalg.norm(F - S)
+            k = (df - ds) * r
+            if d * d < k * k:
+                continue
+            L = math.sqrt(d * d - k * k)
+            t = (np.array([[L, k], [-k, L]]) @ (F - S)) / (d * d)
+            th = math.atan2(t[1], t[0])
+            a1 = np.mod(ds * (th - s[2]), 2 * np.pi)
+            a2 = np.mod(df * (g[2] - th), 2 * np.pi)
+            best = min(best, r * (a1 + a2) + L)
+    return best
+
+
+def bench_dubins() -> None:
+    rng = np.random.default_rng(0)
+    n = 100_000
+    S = np.column_stack([rng.uniform(-1000, 1000, (n, 2)), rng.uniform(-np.pi, np.pi, n)])
+    Gq = np.column_stack([rng.uniform(-1000, 1000, (n, 2)), rng.uniform(-np.pi, np.pi, n)])
+    s0, g0 = tuple(S[0]), tuple(Gq[0])
+    t_word = median_s(lambda: D.shortest_word(s0, g0, 90.0), repeat=7, number=5000)
+    t_ours = median_s(lambda: D.shortest(s0, g0, 90.0), repeat=7, number=5000)
+    t_base = median_s(lambda: baseline_dubins(s0, g0, 90.0), repeat=7, number=2000)
+    print(
+        f"dubins single query (6 words): lengths {fmt_s(t_word)}, Path object {fmt_s(t_ours)}   "
+        f"baseline (numpy per query, 4 words) {fmt_s(t_base)}   ratio {t_base / t_word:6.1f}x"
+    )
+    t_batch = median_s(lambda: D.batch(S, Gq, 90.0), repeat=5)
+    m = 5000
+    t_loop = (
+        median_s(lambda: [D.shortest(tuple(S[k]), tuple(Gq[k]), 90.0) for k in range(m)], repeat=3) * n / m
+    )
+    print(
+        f"dubins batch of {n} (6 words)  ours {fmt_s(t_batch)}   loop of single queries {fmt_s(t_loop)}   "
+        f"ratio {t_loop / t_batch:6.1f}x   ({n / t_batch:,.0f} queries/s)"
+    )
+
+
+def _bench_step(f) -> None:
+    d = G.design_closed_form(f, 1.0)
+    g = LawGraph.build(f, d)
+    params = LawParams(8.0, 3.0, 8.0, 15.0, math.pi / 35)
+    rng = np.random.default_rng(1)
+    q = f.positions_m + rng.normal(0, 3, f.positions_m.shape)
+    psi = rng.uniform(-np.pi, np.pi, f.n)
+    p = np.array([1.0, 0.0])
+    rows = [g.row(i) for i in range(f.n)]
+
+    def per_agent() -> None:
+        for i, (nb, a, b, ds) in enumerate(rows):
+            agent_step(psi[i], q[nb] - q[i], a, b, ds, params, p)
+
+    t_vec = median_s(lambda: formation_step(q, psi, g, params, p), repeat=9, number=50)
+    t_loop = median_s(per_agent, repeat=5, number=1)
+    print(
+        f"control step n={f.n:5d} ({len(g.src):5d} directed edges)  vectorised {fmt_s(t_vec)}   "
+        f"per-agent loop {fmt_s(t_loop)}   ratio {t_loop / t_vec:6.1f}x"
+    )
+
+
+def bench_law() -> None:
+    for f in (
+        square_triangle(4, 40.0),
+        parallelogram_lattice(10, 10, 20.0),
+        parallelogram_lattice(25, 40, 20.0),
+    ):
+        _bench_step(f)
+
+
+def bench_gains() -> None:
+    for f in (
+        triangle_lattice(3, 10.0),
+        square_triangle(4, 40.0),
+        parallelogram_lattice(10, 10, 10.0),
+        parallelogram_lattice(25, 40, 10.0),
+        parallelogram_lattice(100, 100, 10.0),
+    ):
+        t = median_s(lambda f=f: G.design_closed_form(f, 1.0), repeat=3)
+        print(f"gains closed-form (design + verify) n={f.n:6d}  {fmt_s(t)}")
+    for f, form in (
+        (triangle_lattice(3, 10.0), "dense"),
+        (triangle_lattice(4, 20.0), "dense"),
+        (square_triangle(4, 40.0), "dense"),
+        (square_triangle(4, 40.0), "anchored"),
+        (parallelogram_lattice(6, 6, 10.0), "anchored"),
+        (parallelogram_lattice(8, 8, 10.0), "anchored"),
+    ):
+        t = median_s(lambda f=f, form=form: G.design_sdp(f, 1.0, formulation=form), repeat=1)
+        d = G.design_sdp(f, 1.0, formulation=form)
+        cf = G.design_closed_form(f, 1.0)
+        print(
+            f"gains sdp ({form:8s}) n={f.n:4d}  {fmt_s(t)}   rate {d.rate_per_s:.4f}/s  "
+            f"(closed form {cf.rate_per_s:.4f}/s, ratio {d.rate_per_s / cf.rate_per_s:.2f}x)"
+        )
+
+
+if __name__ == "__main__":
+    bench_dubins()
+    bench_law()
+    bench_gains()

@@ -1,0 +1,26 @@
+"""Timing helpers: medians of repeated runs, ratios against a baseline timed in the same process."""
+
+from __future__ import annotations
+
+import statistics
+import time
+from collections.abc import Callable
+
+
+def median_s(fn: Callable[[], object], repeat: int = 7, number: int = 1) -> float:
+    """Median wall time of ``number`` calls, over ``repeat`` rounds, per call."""
+    fn()  # warm up
+    rounds = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        for _ in range(number):
+            fn()
+        rounds.append((time.perf_counter() - t0) / number)
+    return statistics.median(rounds)
+
+
+def fmt_s(seconds: float) -> str:
+    for unit, scale in (("s", 1.0), ("ms", 1e-3), ("us", 1e-6)):
+        if seconds >= scale:
+            return f"{seconds / scale:8.2f} {unit}"
+    return f"{seconds * 1e9:8.1f} ns"
