@@ -124,11 +124,10 @@ def _design(
     from gcs.formation.gains import design
 
     formation = cfg_or_formation
-    t0 = time.perf_counter()
     with _status(err, f"designing gains ({method}, {formation.n} agents)") as status:
 
         def say(msg: str) -> None:
-            status.update(f"gains ({method}, {formation.n} agents): {msg} [{time.perf_counter() - t0:.1f} s]")
+            status.update(f"gains ({method}, {formation.n} agents): {msg}")
 
         if use_cache:
             return cached_design(formation, method, gain_max, formulation, on_status=say)
@@ -198,7 +197,7 @@ def cmd_model(args: argparse.Namespace, out: Console, err: Console) -> int:
     if args.json:
         print(report.to_json(m))
         return 0
-    out.print((out_dir / "report.md").read_text(encoding="utf-8"))
+    print((out_dir / "report.md").read_text(encoding="utf-8"))
     out.print(f"report written to [bold]{out_dir}[/bold]")
     return 0 if m["converged"] else 1
 
