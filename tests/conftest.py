@@ -3,6 +3,10 @@
 from __future__ import annotations
 
 import os
+
+# pymavlink's mavutil picks its dialect from this variable when first imported: MAVLink 2
+# everywhere in the tests (the project's own modules import the v2.0 dialect directly).
+os.environ["MAVLINK20"] = "1"
 from pathlib import Path
 
 import pytest

@@ -1,0 +1,1 @@
+"""Simulated MAVLink 2 vehicles (a pool of unicycle autopilots); independent of gcs."""

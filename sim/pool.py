@@ -1,0 +1,386 @@
+"""The vehicle pool: N simulated autopilots, one UDP socket each, one event loop for all.
+
+Vehicle ``k`` listens on ``udpin:HOST:(base_port + k)`` (or an ephemeral port when
+``base_port`` is 0) and sends telemetry to whoever spoke valid MAVLink to it. A physics tick
+runs at ``rate_hz`` of simulated time; ``speedup`` runs simulated time faster than real time;
+``lockstep`` advances only on a ``step`` request on the control port.
+
+The control port (UDP, one JSON object per datagram, on loopback) answers ``ping``,
+``ports``, ``step``, ``state``, ``stats``, ``kill``, ``restart``, ``faults``, ``set_params``
+and ``shutdown``; see ``docs/sim.md``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import math
+import selectors
+import socket
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+from sim.endpoint import Endpoint
+from sim.faults import FaultChannel, FaultSpec
+from sim.vehicle import Mode, Vehicle, VehicleParams, set_param
+
+log = logging.getLogger("gcs_sim")
+
+Address = tuple[str, int]
+MAX_DATAGRAMS_PER_READ = 256
+RESYNC_BEHIND_S = 1.0
+
+
+@dataclass(frozen=True)
+class VehicleSpec:
+    """How to (re)start one vehicle."""
+
+    sysid: int
+    north_m: float = 0.0
+    east_m: float = 0.0
+    yaw_rad: float = 0.0
+    params: VehicleParams = field(default_factory=VehicleParams)
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class PoolConfig:
+    host: str = "127.0.0.1"
+    base_port: int = 14600  # vehicle k on base_port + k; 0: ephemeral ports
+    rate_hz: float = 50.0
+    speedup: float = 1.0
+    lockstep: bool = False
+    control_port: int | None = None  # 0: ephemeral
+    mav_type: int = 1
+    signing_key: bytes | None = None
+    home_lat_deg: float = -35.363261
+    home_lon_deg: float = 149.165230
+    home_alt_m: float = 584.0
+    altitude_m: float = 100.0
+
+
+class Slot:
+    """One vehicle with its endpoint, socket and fault channels."""
+
+    def __init__(self, spec: VehicleSpec, cfg: PoolConfig) -> None:
+        self.spec = spec
+        self.cfg = cfg
+        self.sock: socket.socket | None = None
+        self.port = 0
+        self.alive = False
+        self.restarts = 0
+        self.up: FaultChannel | None = None
+        self.down: FaultChannel | None = None
+        self.boot(0.0)
+
+    def boot(self, t_s: float) -> None:
+        sp = self.spec
+        params = dataclasses.replace(sp.params)
+        self.vehicle = Vehicle(sp.sysid, params, sp.north_m, sp.east_m, sp.yaw_rad, seed=sp.seed)
+        self.vehicle.state.t_s = t_s
+        c = self.cfg
+        self.endpoint = Endpoint(
+            self.vehicle,
+            c.mav_type,
+            c.signing_key,
+            c.home_lat_deg,
+            c.home_lon_deg,
+            c.home_alt_m,
+            c.altitude_m,
+        )
+        self.boot_time_s = t_s
+
+    def summary(self) -> dict[str, Any]:
+        st = self.vehicle.state
+        ep = self.endpoint
+        senders = {
+            f"{k[0]}/{k[1]}": {
+                "received": t.received,
+                "lost": t.lost,
+                "duplicates": t.duplicates,
+                "reordered": t.reordered,
+            }
+            for k, t in ep.senders.items()
+        }
+        return {
+            "id": self.spec.sysid,
+            "port": self.port,
+            "alive": self.alive,
+            "restarts": self.restarts,
+            "t_s": st.t_s,
+            "north_m": st.north_m,
+            "east_m": st.east_m,
+            "yaw_rad": st.yaw_rad,
+            "v_mps": st.v_mps,
+            "yaw_rate_radps": st.yaw_rate_radps,
+            "armed": st.armed,
+            "mode": Mode(st.mode).name,
+            "failsafe": st.failsafe,
+            "counters": ep.counters(),
+            "peers": len(ep.peers),
+            "rx_datagrams": ep.stats.rx_datagrams,
+            "rx_frames": ep.stats.rx_frames,
+            "tx_frames": ep.stats.tx_frames,
+            "senders": senders,
+            "faults_up": _channel_stats(self.up),
+            "faults_down": _channel_stats(self.down),
+        }
+
+
+def _channel_stats(ch: FaultChannel | None) -> dict[str, int] | None:
+    if ch is None:
+        return None
+    return {
+        "dropped": ch.dropped,
+        "duplicated": ch.duplicated,
+        "reordered": ch.reordered,
+        "queued": len(ch.queue),
+    }
+
+
+class Pool:
+    """All vehicles and their sockets; :meth:`serve` runs the event loop until stopped."""
+
+    def __init__(self, cfg: PoolConfig, specs: list[VehicleSpec]) -> None:
+        ids = [s.sysid for s in specs]
+        if len(set(ids)) != len(ids) or not all(1 <= k <= 250 for k in ids):
+            raise ValueError(f"vehicle ids: expected distinct system ids in 1..250, got {ids[:10]}")
+        if not (math.isfinite(cfg.rate_hz) and 0 < cfg.rate_hz <= 2000):
+            raise ValueError(f"rate_hz: expected a physics rate in (0, 2000] Hz, got {cfg.rate_hz!r}")
+        if not (math.isfinite(cfg.speedup) and 0 < cfg.speedup <= 1000):
+            raise ValueError(f"speedup: expected a factor in (0, 1000], got {cfg.speedup!r}")
+        self.cfg = cfg
+        self.dt_s = 1.0 / cfg.rate_hz
+        self.slots: dict[int, Slot] = {s.sysid: Slot(s, cfg) for s in specs}
+        self.sel = selectors.DefaultSelector()
+        self.control: socket.socket | None = None
+        self.control_port = 0
+        self.t_s = 0.0
+        self.ticks = self.late_ticks = 0
+        self.max_behind_s = 0.0
+        self.send_errors = 0
+        self._stop = threading.Event()
+        self._by_fd: dict[int, Slot] = {}
+
+    # ------------------------------------------------------------------ sockets
+
+    def _bind(self, slot: Slot) -> None:
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+        port = slot.port or (0 if self.cfg.base_port == 0 else self.cfg.base_port + slot.spec.sysid)
+        s.bind((self.cfg.host, port))
+        s.setblocking(False)
+        slot.sock, slot.port, slot.alive = s, s.getsockname()[1], True
+        self.sel.register(s, selectors.EVENT_READ, slot)
+
+    def _unbind(self, slot: Slot) -> None:
+        if slot.sock is not None:
+            self.sel.unregister(slot.sock)
+            slot.sock.close()
+        slot.sock, slot.alive = None, False
+
+    def open(self) -> None:
+        """Bind every vehicle's socket (and the control socket)."""
+        for slot in self.slots.values():
+            self._bind(slot)
+        if self.cfg.control_port is not None:
+            c = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            c.bind((self.cfg.host, self.cfg.control_port))
+            c.setblocking(False)
+            self.control, self.control_port = c, c.getsockname()[1]
+            self.sel.register(c, selectors.EVENT_READ, None)
+
+    def close(self) -> None:
+        for slot in self.slots.values():
+            self._unbind(slot)
+        if self.control is not None:
+            self.sel.unregister(self.control)
+            self.control.close()
+            self.control = None
+        self.sel.close()
+
+    @property
+    def ports(self) -> dict[int, int]:
+        return {k: s.port for k, s in self.slots.items()}
+
+    def stop(self) -> None:
+        self._stop.set()
+
+    # ------------------------------------------------------------------ data path
+
+    def _send(self, slot: Slot, out: list[tuple[bytes, Address]]) -> None:
+        if slot.down is not None:
+            for data, addr in out:
+                slot.down.push(self.t_s, data, addr)
+            out = slot.down.pop_ready(self.t_s)
+        if slot.sock is None:
+            return
+        for data, addr in out:
+            try:
+                slot.sock.sendto(data, addr)
+            except OSError:  # peer gone, buffer full: counted, the vehicle carries on
+                self.send_errors += 1
+
+    def _guard(self, slot: Slot, what: str, fn: Any, *args: Any) -> Any:
+        """Run one vehicle's code; a crash is logged and that vehicle alone is rebooted."""
+        try:
+            return fn(*args)
+        except Exception:
+            log.exception("vehicle %d crashed in %s; rebooting it", slot.spec.sysid, what)
+            slot.restarts += 1
+            slot.boot(self.t_s)
+            return []
+
+    def _deliver(self, slot: Slot, data: bytes, addr: Address) -> None:
+        if slot.up is not None:
+            slot.up.push(self.t_s, data, addr)
+            return
+        self._send(slot, self._guard(slot, "receive", slot.endpoint.receive, data, addr))
+
+    def _drain(self, slot: Slot) -> None:
+        sock = slot.sock
+        for _ in range(MAX_DATAGRAMS_PER_READ):
+            if sock is None:
+                return
+            try:
+                data, addr = sock.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:
+                self.send_errors += 1
+                return
+            self._deliver(slot, data, addr)
+
+    def drain_all(self) -> None:
+        for slot in self.slots.values():
+            if slot.alive:
+                self._drain(slot)
+
+    def tick(self) -> None:
+        """One physics step of every live vehicle, then its due telemetry."""
+        self.t_s += self.dt_s
+        self.ticks += 1
+        for slot in self.slots.values():
+            if not slot.alive:
+                continue
+            if slot.up is not None:
+                for data, addr in slot.up.pop_ready(self.t_s):
+                    self._send(slot, self._guard(slot, "receive", slot.endpoint.receive, data, addr))
+            self._guard(slot, "step", slot.vehicle.step, self.dt_s)
+            self._send(slot, self._guard(slot, "tick", slot.endpoint.tick))
+
+    # ------------------------------------------------------------------ control
+
+    def _control(self) -> None:
+        assert self.control is not None
+        for _ in range(64):
+            try:
+                data, addr = self.control.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                return
+            try:
+                req = json.loads(data)
+                if not isinstance(req, dict):
+                    raise ValueError("expected a JSON object")
+                reply = self.handle_control(req)
+            except (ValueError, KeyError, TypeError) as exc:
+                reply = {"ok": False, "error": str(exc)}
+            if isinstance(req, dict) and "rid" in req:
+                reply["rid"] = req["rid"]
+            self.control.sendto(json.dumps(reply).encode(), addr)
+
+    def _slot(self, req: dict[str, Any]) -> Slot:
+        k = req.get("id")
+        if k not in self.slots:
+            raise KeyError(f"id: expected one of the pool's vehicle ids, got {k!r}")
+        return self.slots[k]
+
+    def handle_control(self, req: dict[str, Any]) -> dict[str, Any]:
+        cmd = req.get("cmd")
+        if cmd == "ping":
+            return {"ok": True, "t_s": self.t_s}
+        if cmd == "ports":
+            return {"ok": True, "vehicles": {str(k): p for k, p in self.ports.items()}}
+        if cmd == "step":
+            n = req.get("n", 1)
+            if not isinstance(n, int) or not 0 <= n <= 1_000_000:
+                raise ValueError(f"n: expected a tick count in 0..1000000, got {n!r}")
+            self.drain_all()
+            for _ in range(n):
+                self.tick()
+            return {"ok": True, "t_s": self.t_s, "ticks": self.ticks}
+        if cmd == "state":
+            return {"ok": True, **self._slot(req).summary()}
+        if cmd == "stats":
+            return {
+                "ok": True,
+                "t_s": self.t_s,
+                "ticks": self.ticks,
+                "late_ticks": self.late_ticks,
+                "max_behind_s": self.max_behind_s,
+                "send_errors": self.send_errors,
+                "vehicles": [s.summary() for s in self.slots.values()],
+            }
+        if cmd == "kill":
+            slot = self._slot(req)
+            self._unbind(slot)
+            return {"ok": True, "id": slot.spec.sysid}
+        if cmd == "restart":
+            slot = self._slot(req)
+            if slot.alive:
+                self._unbind(slot)
+            slot.restarts += 1
+            slot.boot(self.t_s)
+            self._bind(slot)
+            return {"ok": True, "id": slot.spec.sysid, "port": slot.port}
+        if cmd == "faults":
+            slot = self._slot(req)
+            seed = int(req.get("seed", slot.spec.sysid))
+            up, down = req.get("up"), req.get("down")
+            slot.up = FaultChannel(FaultSpec.from_dict(up, "up"), seed) if up else None
+            slot.down = FaultChannel(FaultSpec.from_dict(down, "down"), seed + 1000) if down else None
+            return {"ok": True}
+        if cmd == "set_params":
+            slot = self._slot(req)
+            for name, value in dict(req.get("params", {})).items():
+                why = set_param(slot.vehicle.params, name, float(value))
+                if why is not None:
+                    raise ValueError(why)
+            return {"ok": True}
+        if cmd == "shutdown":
+            self.stop()
+            return {"ok": True}
+        raise ValueError(
+            f"cmd: expected ping, ports, step, state, stats, kill, restart, faults, set_params or "
+            f"shutdown, got {cmd!r}"
+        )
+
+    # ------------------------------------------------------------------ loop
+
+    def serve(self) -> None:
+        """Run until :meth:`stop` (or a ``shutdown`` request). Sockets must be open."""
+        period = self.dt_s / self.cfg.speedup
+        next_tick = time.monotonic() + period
+        while not self._stop.is_set():
+            now = time.monotonic()
+            timeout = 0.1 if self.cfg.lockstep else max(0.0, min(next_tick - now, 0.1))
+            for key, _ in self.sel.select(timeout):
+                if key.data is None:
+                    self._control()
+                else:
+                    self._drain(key.data)
+            if self.cfg.lockstep:
+                continue
+            now = time.monotonic()
+            if now >= next_tick:
+                behind = now - next_tick
+                self.max_behind_s = max(self.max_behind_s, behind)
+                if behind > period:
+                    self.late_ticks += 1
+                self.tick()
+                next_tick += period
+                if now - next_tick > RESYNC_BEHIND_S:  # far behind: drop the backlog, keep real time
+                    next_tick = now + period

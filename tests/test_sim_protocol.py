@@ -1,0 +1,259 @@
+"""The vehicle pool over real UDP on loopback, with pymavlink as the ground station."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from simtools import Gcs, arm_guided, running_pool
+
+from sim.endpoint import SeqTracker
+from sim.pool import VehicleSpec
+from sim.vehicle import VehicleParams
+
+DT = 0.02  # 50 Hz physics
+
+
+def f32(x: float) -> float:
+    return float(np.float32(x))
+
+
+@pytest.fixture()
+def one():
+    with running_pool([VehicleSpec(1, 0.0, 0.0, 0.0, VehicleParams(), seed=1)], lockstep=True) as (pool, ctl):
+        gcs = Gcs(pool.ports[1])
+        try:
+            yield pool, ctl, gcs
+        finally:
+            gcs.close()
+
+
+def _types(msgs, name):
+    return [m for m in msgs if m.get_type() == name]
+
+
+def test_heartbeat_and_telemetry_at_their_rates(one) -> None:
+    _, ctl, gcs = one
+    gcs.heartbeat()
+    ctl.step(250)  # 5 s of simulated time
+    msgs = gcs.drain()
+    hb = _types(msgs, "HEARTBEAT")
+    assert 5 <= len(hb) <= 6 and hb[0].autopilot == 3 and hb[0].type == 1
+    assert 20 <= len(_types(msgs, "LOCAL_POSITION_NED")) <= 21
+    for name in ("SYS_STATUS", "ATTITUDE", "GLOBAL_POSITION_INT", "VFR_HUD"):
+        assert _types(msgs, name), name
+    # SET_MESSAGE_INTERVAL: LOCAL_POSITION_NED at 25 Hz, ATTITUDE off
+    gcs.command(511, 32, 40_000)
+    gcs.command(511, 30, -1)
+    ctl.step(100)  # 2 s
+    msgs = gcs.drain()
+    assert [(a.command, a.result) for a in _types(msgs, "COMMAND_ACK")] == [(511, 0), (511, 0)]
+    assert 50 <= len(_types(msgs, "LOCAL_POSITION_NED")) <= 51
+    assert not _types(msgs, "ATTITUDE")
+    # REQUEST_DATA_STREAM (MAVProxy-style): EXTRA1 (ATTITUDE) at 10 Hz
+    gcs.mav.request_data_stream_send(1, 1, 10, 10, 1)
+    ctl.step(50)
+    assert 10 <= len(_types(gcs.drain(), "ATTITUDE")) <= 11
+    # REQUEST_MESSAGE and AUTOPILOT_VERSION
+    gcs.command(512, 148)
+    ctl.step(1)
+    msgs = gcs.drain()
+    assert _types(msgs, "COMMAND_ACK")[0].result == 0
+    av = _types(msgs, "AUTOPILOT_VERSION")
+    assert av and av[0].capabilities & 8192 and av[0].uid == 1
+
+
+def _expected_ned(n, e, yaw, v, w, ticks):
+    for _ in range(ticks):
+        if abs(w) < 1e-12:
+            n, e = n + v * DT * math.cos(yaw), e + v * DT * math.sin(yaw)
+        else:
+            n += v / w * (math.sin(yaw + w * DT) - math.sin(yaw))
+            e += -v / w * (math.cos(yaw + w * DT) - math.cos(yaw))
+        yaw += w * DT
+    return n, e, yaw
+
+
+def test_guided_commands_move_the_vehicle_as_the_unicycle_says(one) -> None:
+    _, ctl, gcs = one
+    gcs.mav.param_set_send(1, 1, b"CMD_TTL", 100.0, 9)
+    arm_guided(gcs, ctl)  # one tick at cruise, straight north
+    st = ctl.state(1)
+    n, e, yaw = st["north_m"], st["east_m"], st["yaw_rad"]
+    assert (n, e, yaw) == (pytest.approx(11.5 * DT), 0.0, 0.0)
+    for v, w, ticks in ((10.0, 0.0, 50), (12.0, 0.05, 100), (9.0, -0.08, 75), (14.0, 0.0, 25)):
+        gcs.velocity(v, w)
+        ctl.step(ticks)
+        n, e, yaw = _expected_ned(n, e, yaw, f32(v), f32(w), ticks)
+    st = ctl.state(1)
+    assert st["north_m"] == pytest.approx(n, abs=1e-6)
+    assert st["east_m"] == pytest.approx(e, abs=1e-6)
+    assert math.remainder(st["yaw_rad"] - yaw, 2 * math.pi) == pytest.approx(0.0, abs=1e-9)
+    gcs.command(511, 32, 20_000)  # LOCAL_POSITION_NED every tick
+    ctl.step(3)
+    gcs.drain()
+    ctl.step(1)  # the telemetry agrees to float32 precision
+    pos = _types(gcs.drain(), "LOCAL_POSITION_NED")[-1]
+    st = ctl.state(1)
+    assert pos.x == pytest.approx(st["north_m"], abs=1e-3) and pos.y == pytest.approx(st["east_m"], abs=1e-3)
+
+
+def test_positive_yaw_rate_turns_clockwise_seen_from_above(one) -> None:
+    _, ctl, gcs = one
+    arm_guided(gcs, ctl)
+    gcs.velocity(10.0, 0.05)
+    ctl.step(20)
+    st = ctl.state(1)
+    # heading north, turning clockwise (seen from above, north up): toward east
+    assert st["yaw_rad"] > 0 and st["east_m"] > 0 and st["north_m"] > 0
+    att = _types(gcs.drain(), "ATTITUDE")[-1]
+    assert att.yawspeed > 0 and att.roll > 0  # right wing down in a right turn
+
+
+def test_every_bad_command_is_rejected_and_counted(one) -> None:
+    _, ctl, gcs = one
+    gcs.heartbeat()
+    gcs.velocity(10.0, 0.0)  # disarmed
+    gcs.command(400, 1)
+    ctl.step(1)
+    gcs.velocity(10.0, 0.0)  # armed but MANUAL
+    gcs.command(176, 1, 15)
+    ctl.step(1)
+    gcs.velocity(10.0, 0.0, frame=7)  # MAV_FRAME_LOCAL_OFFSET_NED
+    gcs.velocity(10.0, 0.0, mask=0)  # position + everything
+    gcs.velocity(float("nan"), 0.0)
+    gcs.velocity(10.0, float("inf"))
+    gcs.velocity(50.0, 1.0)  # valid, clamped to the limits
+    ctl.step(1)
+    st = ctl.state(1)
+    c = st["counters"]
+    assert c["rejected_disarmed"] == 1 and c["rejected_mode"] == 1
+    assert c["rejected_frame"] == 1 and c["rejected_mask"] == 1 and c["rejected_non_finite"] == 2
+    assert c["commands"] == 1 and c["clamped"] == 1
+    texts = [m.text for m in _types(gcs.drain(), "STATUSTEXT")]
+    assert any("rejected_frame" in t for t in texts) and any("rejected_non_finite" in t for t in texts)
+    ctl.step(10)
+    st = ctl.state(1)
+    assert st["v_mps"] == pytest.approx(15.0) and st["yaw_rate_radps"] == pytest.approx(math.pi / 35)
+    # LOCAL_NED velocity (MAVSDK mask 1479) is accepted too
+    gcs.velocity(9.0, 0.0, frame=1, mask=1479)
+    ctl.step(1)
+    assert ctl.state(1)["counters"]["commands"] == 2
+
+
+def test_command_ttl_then_hold_then_loiter_then_resume(one) -> None:
+    _, ctl, gcs = one
+    gcs.mav.param_set_send(1, 1, b"CMD_TTL", 0.5, 9)
+    gcs.mav.param_set_send(1, 1, b"FS_HOLD_S", 2.0, 9)
+    gcs.mav.param_set_send(1, 1, b"FS_GCS_TIMEOUT", 1000.0, 9)
+    arm_guided(gcs, ctl)
+    gcs.velocity(14.0, 0.06)
+    ctl.step(25)  # 0.5 s: still the command
+    st = ctl.state(1)
+    assert st["failsafe"] == "" and st["yaw_rate_radps"] == pytest.approx(0.06, abs=1e-6)
+    ctl.step(2)  # 0.54 s: time-to-live passed -> straight at cruise
+    st = ctl.state(1)
+    assert st["failsafe"] == "hold" and st["yaw_rate_radps"] == 0.0 and st["v_mps"] == pytest.approx(11.5)
+    ctl.step(98)  # 2.5 s: still holding
+    assert ctl.state(1)["failsafe"] == "hold"
+    ctl.step(2)  # 2.54 s: loiter at v_min on the tightest circle
+    st = ctl.state(1)
+    assert st["failsafe"] == "loiter" and st["v_mps"] == pytest.approx(8.0)
+    assert st["yaw_rate_radps"] == pytest.approx(math.pi / 35)
+    assert st["mode"] == "GUIDED"
+    gcs.velocity(12.0, -0.02)
+    ctl.step(1)
+    st = ctl.state(1)
+    assert st["failsafe"] == "" and st["v_mps"] == pytest.approx(12.0)
+    texts = [m.text for m in _types(gcs.drain(), "STATUSTEXT")]
+    assert any("holding heading" in t for t in texts) and any("loitering" in t for t in texts)
+
+
+def test_gcs_heartbeat_loss_switches_to_loiter(one) -> None:
+    _, ctl, gcs = one
+    gcs.mav.param_set_send(1, 1, b"CMD_TTL", 100.0, 9)
+    arm_guided(gcs, ctl)
+    gcs.velocity(10.0, 0.0)
+    ctl.step(245)  # 4.9 s after the last heartbeat
+    assert ctl.state(1)["mode"] == "GUIDED"
+    ctl.step(10)  # 5.1 s
+    st = ctl.state(1)
+    assert st["mode"] == "LOITER" and st["counters"]["failsafe_gcs"] == 1
+    ctl.step(50)  # the next 1 Hz heartbeat reports it
+    msgs = gcs.drain()
+    assert _types(msgs, "HEARTBEAT")[-1].custom_mode == 12
+    assert any("GCS heartbeat lost" in m.text for m in _types(msgs, "STATUSTEXT"))
+    gcs.heartbeat()  # the link comes back: the mode stays LOITER until the GCS sets one
+    ctl.step(5)
+    assert ctl.state(1)["mode"] == "LOITER"
+
+
+def test_exactly_one_ack_per_command(one) -> None:
+    _, ctl, gcs = one
+    gcs.heartbeat()
+    sent = [
+        (400, (1,), 0),
+        (400, (1,), 0),
+        (176, (1, 15), 0),
+        (176, (1, 99), 2),
+        (176, (0, 15), 2),
+        (9999, (), 3),
+        (511, (33, 100_000), 0),
+        (511, (999, 1000), 2),
+        (512, (148,), 0),
+        (512, (7,), 2),
+        (410, (), 0),
+        (520, (1,), 0),
+        (400, (0,), 2),
+        (400, (0, 21196), 0),
+    ]
+    for cmd, params, _ in sent:
+        gcs.command(cmd, *params)
+    gcs.mav.command_int_send(1, 1, 0, 176, 0, 0, 1, 12, 0, 0, 0, 0, 0)
+    gcs.mav.set_mode_send(1, 1, 15)
+    ctl.step(1)
+    acks = _types(gcs.drain(), "COMMAND_ACK")
+    assert [(a.command, a.result) for a in acks] == [(c, r) for c, _, r in sent] + [(176, 0), (11, 0)]
+    assert all(a.target_system == 255 and a.target_component == 190 for a in acks)
+
+
+def test_parameter_read_set_round_trip(one) -> None:
+    _, ctl, gcs = one
+    gcs.mav.param_request_list_send(1, 1)
+    ctl.step(1)
+    values = _types(gcs.drain(), "PARAM_VALUE")
+    names = {v.param_id for v in values}
+    assert {"SIM_V_MIN", "SIM_V_MAX", "SIM_OMEGA_MAX", "CMD_TTL", "FS_GCS_TIMEOUT"} <= names
+    assert all(v.param_count == len(values) for v in values)
+    assert sorted(v.param_index for v in values) == list(range(len(values)))
+    gcs.mav.param_set_send(1, 1, b"CMD_TTL", 1.25, 9)
+    gcs.mav.param_request_read_send(1, 1, b"CMD_TTL", -1)
+    gcs.mav.param_set_send(1, 1, b"SIM_V_MIN", 99.0, 9)  # above SIM_V_MAX: refused
+    gcs.mav.param_set_send(1, 1, b"NO_SUCH", 1.0, 9)
+    ctl.step(1)
+    msgs = gcs.drain()
+    vals = [(v.param_id, round(v.param_value, 4)) for v in _types(msgs, "PARAM_VALUE")]
+    assert vals == [("CMD_TTL", 1.25), ("CMD_TTL", 1.25), ("SIM_V_MIN", 8.0)]
+    assert any("SIM_V_MIN" in m.text for m in _types(msgs, "STATUSTEXT"))
+    assert ctl.state(1)["counters"]["param_unknown"] == 1
+
+
+def test_messages_for_another_system_are_ignored(one) -> None:
+    _, ctl, gcs = one
+    gcs.heartbeat()
+    gcs.command(400, 1, target=7)
+    gcs.velocity(10.0, 0.0, target=7)
+    ctl.step(1)
+    assert not _types(gcs.drain(), "COMMAND_ACK")
+    st = ctl.state(1)
+    assert not st["armed"] and st["counters"]["other_target"] == 2
+
+
+def test_sequence_tracking_is_windowed() -> None:
+    t = SeqTracker()
+    for s in [250, 251, 253, 252, 252, 254, 255, 0, 1, 3]:  # reorder, duplicate, wrap, one loss (2)
+        t.add(s)
+    assert (t.received, t.duplicates, t.reordered, t.lost) == (9, 1, 1, 1)
+    t.add(2)  # late but inside the window: not lost after all
+    assert (t.lost, t.reordered) == (0, 2)
