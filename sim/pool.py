@@ -32,6 +32,7 @@ log = logging.getLogger("gcs_sim")
 Address = tuple[str, int]
 MAX_DATAGRAMS_PER_READ = 256
 RESYNC_BEHIND_S = 1.0
+MAX_CONTROL_REPLY = 60_000
 
 
 @dataclass(frozen=True)
@@ -290,7 +291,18 @@ class Pool:
                 reply = {"ok": False, "error": str(exc)}
             if isinstance(req, dict) and "rid" in req:
                 reply["rid"] = req["rid"]
-            self.control.sendto(json.dumps(reply).encode(), addr)
+            body = json.dumps(reply).encode()
+            if len(body) > MAX_CONTROL_REPLY:
+                reply = {
+                    "ok": False,
+                    "rid": reply.get("rid"),
+                    "error": f"reply of {len(body)} bytes exceeds one datagram; ask for fewer vehicles",
+                }
+                body = json.dumps(reply).encode()
+            try:
+                self.control.sendto(body, addr)
+            except OSError as exc:  # the asker went away: the pool carries on
+                log.warning("control reply to %s failed: %s", addr, exc)
 
     def _slot(self, req: dict[str, Any]) -> Slot:
         k = req.get("id")
@@ -315,6 +327,11 @@ class Pool:
         if cmd == "state":
             return {"ok": True, **self._slot(req).summary()}
         if cmd == "stats":
+            ids = req.get("ids", [])
+            totals: dict[str, int] = {}
+            for slot in self.slots.values():
+                for k, n in slot.endpoint.counters().items():
+                    totals[k] = totals.get(k, 0) + n
             return {
                 "ok": True,
                 "t_s": self.t_s,
@@ -322,7 +339,9 @@ class Pool:
                 "late_ticks": self.late_ticks,
                 "max_behind_s": self.max_behind_s,
                 "send_errors": self.send_errors,
-                "vehicles": [s.summary() for s in self.slots.values()],
+                "alive": sum(s.alive for s in self.slots.values()),
+                "counters": totals,
+                "vehicles": [self._slot({"id": k}).summary() for k in ids],
             }
         if cmd == "kill":
             slot = self._slot(req)

@@ -1,0 +1,127 @@
+"""Vehicle pool benchmarks: real-time capacity and per-message cost.
+
+Run: ``.venv/bin/python bench/bench_pool.py`` (part of ``make bench``).
+
+* capacity: ``gcs-sim`` with N vehicles at 50 Hz physics, default telemetry rates, every
+  vehicle streaming to a ground-station socket that heartbeats all of them; after 10 s the
+  pool reports ticks, late ticks and its worst lag behind real time.
+* per-message cost: the endpoint handling one guided command and producing one telemetry
+  message, against a raw loopback UDP send + receive of a datagram of the same size, in
+  this process.
+"""
+
+from __future__ import annotations
+
+import json
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from pymavlink.dialects.v20 import ardupilotmega as mav2  # noqa: E402
+
+from bench.common import fmt_s, median_s  # noqa: E402
+from sim.control import PoolControl  # noqa: E402
+from sim.endpoint import Endpoint  # noqa: E402
+from sim.vehicle import Vehicle  # noqa: E402
+
+RATE_HZ = 50.0
+
+
+def capacity(count: int, seconds: float = 10.0, workers: int = 1, base_port: int = 0) -> dict:
+    args = [sys.executable, "-m", "sim.cli", "--count", str(count), "--rate-hz", str(RATE_HZ)]
+    if workers > 1:
+        args += ["--workers", str(workers), "--base-port", str(base_port)]
+    else:
+        args += ["--base-port", "0", "--control-port", "0"]
+    proc = subprocess.Popen(args, stdout=subprocess.PIPE, text=True)
+    try:
+        readies = [json.loads(proc.stdout.readline()) for _ in range(workers)]
+        ports = [int(p) for r in readies for p in r["vehicles"].values()]
+        gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        gcs.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
+        gcs.setblocking(False)
+        enc = mav2.MAVLink(None, srcSystem=255, srcComponent=190)
+        hb = mav2.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3)
+        received = 0
+        t0 = time.monotonic()
+        next_hb = t0
+        while time.monotonic() - t0 < seconds:
+            if time.monotonic() >= next_hb:
+                for p in ports:
+                    gcs.sendto(hb.pack(enc), ("127.0.0.1", p))
+                    enc.seq = (enc.seq + 1) % 256
+                next_hb += 1.0
+            try:
+                while True:
+                    gcs.recvfrom(2048)
+                    received += 1
+            except BlockingIOError:
+                time.sleep(0.002)
+        stats = []
+        if workers == 1:
+            with PoolControl("127.0.0.1", readies[0]["control"], timeout_s=10) as ctl:
+                s = ctl.request("stats")
+                stats.append(s)
+        elapsed = time.monotonic() - t0
+        gcs.close()
+    finally:
+        proc.terminate()
+        proc.wait(20)
+    out = {"vehicles": count, "workers": workers, "telemetry_msgs_per_s": received / elapsed}
+    if stats:
+        s = stats[0]
+        out.update(ticks=s["ticks"], expected_ticks=int(elapsed * RATE_HZ), late_ticks=s["late_ticks"],
+                   max_behind_ms=1e3 * s["max_behind_s"])
+    return out
+
+
+def per_message() -> None:
+    v = Vehicle(1)
+    v.arm(True)
+    v.set_mode(15)
+    v.params.cmd_ttl_s = 1e9
+    ep = Endpoint(v)
+    gcs = mav2.MAVLink(None, srcSystem=255, srcComponent=190)
+    frame = mav2.MAVLink_set_position_target_local_ned_message(0, 1, 1, 8, 1511, 0, 0, 0, 10.0, 0, 0, 0, 0, 0, 0,
+                                                              0.02).pack(gcs)
+    addr = ("127.0.0.1", 9)
+    ep.receive(frame, addr)
+    t_cmd = median_s(lambda: ep.receive(frame, addr), repeat=7, number=5000)
+
+    def telemetry() -> None:
+        ep._send_message(mav2.MAVLINK_MSG_ID_LOCAL_POSITION_NED)
+        ep.out.frames.clear()
+
+    t_tel = median_s(telemetry, repeat=7, number=5000)
+    a = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    b = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    b.bind(("127.0.0.1", 0))
+    dst = b.getsockname()
+
+    def raw() -> None:
+        a.sendto(frame, dst)
+        b.recvfrom(2048)
+
+    t_raw = median_s(raw, repeat=7, number=5000)
+    a.close()
+    b.close()
+    print(f"per message: guided command in (parse + handle) {fmt_s(t_cmd)}, telemetry out (pack) {fmt_s(t_tel)}, "
+          f"raw loopback UDP send+recv {fmt_s(t_raw)}: ratios {t_cmd / t_raw:.2f}x and {t_tel / t_raw:.2f}x")
+
+
+if __name__ == "__main__":
+    per_message()
+    for n in (16, 64, 128, 250):
+        r = capacity(n)
+        held = r["ticks"] >= 0.99 * r["expected_ticks"] and r["late_ticks"] <= 0.01 * r["ticks"]
+        print(f"pool capacity: {n:3d} vehicles x {RATE_HZ:.0f} Hz: ticks {r['ticks']}/{r['expected_ticks']}, late "
+              f"{r['late_ticks']} ({100 * r['late_ticks'] / max(r['ticks'], 1):.2f} %), worst lag "
+              f"{r['max_behind_ms']:.1f} ms, telemetry {r['telemetry_msgs_per_s']:,.0f} msg/s -> "
+              f"{'held in real time' if held else 'FELL BEHIND'}")
+    r = capacity(250, workers=2, base_port=24000)
+    print(f"pool capacity: 250 vehicles x {RATE_HZ:.0f} Hz over 2 workers: telemetry "
+          f"{r['telemetry_msgs_per_s']:,.0f} msg/s (expected about {250 * 18:,})")
