@@ -74,8 +74,12 @@ def capacity(count: int, seconds: float = 10.0, workers: int = 1, base_port: int
     out = {"vehicles": count, "workers": workers, "telemetry_msgs_per_s": received / elapsed}
     if stats:
         s = stats[0]
-        out.update(ticks=s["ticks"], expected_ticks=int(elapsed * RATE_HZ), late_ticks=s["late_ticks"],
-                   max_behind_ms=1e3 * s["max_behind_s"])
+        out.update(
+            ticks=s["ticks"],
+            expected_ticks=int(elapsed * RATE_HZ),
+            late_ticks=s["late_ticks"],
+            max_behind_ms=1e3 * s["max_behind_s"],
+        )
     return out
 
 
@@ -86,8 +90,9 @@ def per_message() -> None:
     v.params.cmd_ttl_s = 1e9
     ep = Endpoint(v)
     gcs = mav2.MAVLink(None, srcSystem=255, srcComponent=190)
-    frame = mav2.MAVLink_set_position_target_local_ned_message(0, 1, 1, 8, 1511, 0, 0, 0, 10.0, 0, 0, 0, 0, 0, 0,
-                                                              0.02).pack(gcs)
+    frame = mav2.MAVLink_set_position_target_local_ned_message(
+        0, 1, 1, 8, 1511, 0, 0, 0, 10.0, 0, 0, 0, 0, 0, 0, 0.02
+    ).pack(gcs)
     addr = ("127.0.0.1", 9)
     ep.receive(frame, addr)
     t_cmd = median_s(lambda: ep.receive(frame, addr), repeat=7, number=5000)
@@ -109,8 +114,10 @@ def per_message() -> None:
     t_raw = median_s(raw, repeat=7, number=5000)
     a.close()
     b.close()
-    print(f"per message: guided command in (parse + handle) {fmt_s(t_cmd)}, telemetry out (pack) {fmt_s(t_tel)}, "
-          f"raw loopback UDP send+recv {fmt_s(t_raw)}: ratios {t_cmd / t_raw:.2f}x and {t_tel / t_raw:.2f}x")
+    print(
+        f"per message: guided command in (parse + handle) {fmt_s(t_cmd)}, telemetry out (pack) {fmt_s(t_tel)}, "
+        f"raw loopback UDP send+recv {fmt_s(t_raw)}: ratios {t_cmd / t_raw:.2f}x and {t_tel / t_raw:.2f}x"
+    )
 
 
 if __name__ == "__main__":
@@ -118,10 +125,14 @@ if __name__ == "__main__":
     for n in (16, 64, 128, 250):
         r = capacity(n)
         held = r["ticks"] >= 0.99 * r["expected_ticks"] and r["late_ticks"] <= 0.01 * r["ticks"]
-        print(f"pool capacity: {n:3d} vehicles x {RATE_HZ:.0f} Hz: ticks {r['ticks']}/{r['expected_ticks']}, late "
-              f"{r['late_ticks']} ({100 * r['late_ticks'] / max(r['ticks'], 1):.2f} %), worst lag "
-              f"{r['max_behind_ms']:.1f} ms, telemetry {r['telemetry_msgs_per_s']:,.0f} msg/s -> "
-              f"{'held in real time' if held else 'FELL BEHIND'}")
+        print(
+            f"pool capacity: {n:3d} vehicles x {RATE_HZ:.0f} Hz: ticks {r['ticks']}/{r['expected_ticks']}, late "
+            f"{r['late_ticks']} ({100 * r['late_ticks'] / max(r['ticks'], 1):.2f} %), worst lag "
+            f"{r['max_behind_ms']:.1f} ms, telemetry {r['telemetry_msgs_per_s']:,.0f} msg/s -> "
+            f"{'held in real time' if held else 'FELL BEHIND'}"
+        )
     r = capacity(250, workers=2, base_port=24000)
-    print(f"pool capacity: 250 vehicles x {RATE_HZ:.0f} Hz over 2 workers: telemetry "
-          f"{r['telemetry_msgs_per_s']:,.0f} msg/s (expected about {250 * 18:,})")
+    print(
+        f"pool capacity: 250 vehicles x {RATE_HZ:.0f} Hz over 2 workers: telemetry "
+        f"{r['telemetry_msgs_per_s']:,.0f} msg/s (expected about {250 * 18:,})"
+    )

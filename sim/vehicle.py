@@ -12,8 +12,8 @@ Behaviour follows ArduPlane where it matters to a ground station:
   the limits, and live for ``CMD_TTL`` seconds; then the vehicle holds its heading at cruise
   for ``FS_HOLD_S`` seconds, then loiters (a fixed wing cannot stop), until the next valid
   command;
-* no ground-station heartbeat for ``FS_GCS_TIMEOUT`` seconds while armed switches the mode
-  to LOITER (and it stays there until a ground station sets another mode, as ArduPilot does).
+* no ground-station heartbeat for ``FS_GCS_TIMEOUT`` seconds while armed in GUIDED switches
+  the mode to LOITER (and it stays there until a ground station sets another mode, as ArduPilot does).
 """
 
 from __future__ import annotations
@@ -262,7 +262,7 @@ class Vehicle:
         cruise = min(max(p.cruise_mps, p.v_min_mps), p.v_max_mps)
         if (
             st.armed
-            and st.mode != Mode.LOITER
+            and st.mode == Mode.GUIDED
             and st.gcs_time_s is not None
             and (st.t_s - st.gcs_time_s > p.gcs_timeout_s)
         ):
