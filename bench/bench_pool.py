@@ -21,12 +21,12 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from pymavlink.dialects.v20 import ardupilotmega as mav2  # noqa: E402
+from pymavlink.dialects.v20 import ardupilotmega as mav2
 
-from bench.common import fmt_s, median_s  # noqa: E402
-from sim.control import PoolControl  # noqa: E402
-from sim.endpoint import Endpoint  # noqa: E402
-from sim.vehicle import Vehicle  # noqa: E402
+from bench.common import fmt_s, median_s
+from sim.control import PoolControl
+from sim.endpoint import Endpoint
+from sim.vehicle import Vehicle
 
 RATE_HZ = 50.0
 
