@@ -115,7 +115,8 @@ def per_message() -> None:
     a.close()
     b.close()
     print(
-        f"per message: guided command in (parse + handle) {fmt_s(t_cmd)}, telemetry out (pack) {fmt_s(t_tel)}, "
+        f"per message: guided command in (parse + handle) {fmt_s(t_cmd)}, "
+        f"telemetry out (pack) {fmt_s(t_tel)}, "
         f"raw loopback UDP send+recv {fmt_s(t_raw)}: ratios {t_cmd / t_raw:.2f}x and {t_tel / t_raw:.2f}x"
     )
 
@@ -126,7 +127,8 @@ if __name__ == "__main__":
         r = capacity(n)
         held = r["ticks"] >= 0.99 * r["expected_ticks"] and r["late_ticks"] <= 0.01 * r["ticks"]
         print(
-            f"pool capacity: {n:3d} vehicles x {RATE_HZ:.0f} Hz: ticks {r['ticks']}/{r['expected_ticks']}, late "
+            f"pool capacity: {n:3d} vehicles x {RATE_HZ:.0f} Hz: "
+            f"ticks {r['ticks']}/{r['expected_ticks']}, late "
             f"{r['late_ticks']} ({100 * r['late_ticks'] / max(r['ticks'], 1):.2f} %), worst lag "
             f"{r['max_behind_ms']:.1f} ms, telemetry {r['telemetry_msgs_per_s']:,.0f} msg/s -> "
             f"{'held in real time' if held else 'FELL BEHIND'}"
