@@ -7,6 +7,7 @@ stderr, ``gcs: error: <field>: expected ..., got ...``, and exit status 2, never
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import sys
 import time
@@ -202,6 +203,205 @@ def cmd_model(args: argparse.Namespace, out: Console, err: Console) -> int:
     return 0 if m["converged"] else 1
 
 
+def _status_table(rows: list[dict[str, Any]], title: str) -> Table:
+    t = Table(title=title)
+    for col in (
+        "id",
+        "mode",
+        "armed",
+        "x (m)",
+        "y (m)",
+        "speed",
+        "omega",
+        "loss",
+        "heard",
+        "error",
+        "in law",
+    ):
+        t.add_column(col, justify="right")
+    for r in rows:
+        t.add_row(
+            str(r["id"]),
+            r["mode"],
+            "yes" if r["armed"] else "no",
+            f"{r['x']:.1f}",
+            f"{r['y']:.1f}",
+            f"{r['speed']:.1f}",
+            f"{r['omega']:+.3f}",
+            f"{100 * r['loss']:.1f}%",
+            f"{r['age']:.2f}s",
+            "-" if r["err"] is None else f"{r['err']:.2f}",
+            "yes" if r.get("active") else "no",
+        )
+    return t
+
+
+def _fleet_rows(fleet: Any) -> list[dict[str, Any]]:
+    import numpy as np
+
+    from gcs.mission import distance_errors_m
+
+    sup = fleet.supervisor
+    q, _psi, active = sup.observe()
+    f = fleet.cfg.formation
+    e = np.abs(distance_errors_m(f.edges, f.distances_m, q))
+    rows = []
+    for k, lk in enumerate(sup.by_agent):
+        h = lk.health()
+        inc = (f.edges[:, 0] == k) | (f.edges[:, 1] == k)
+        err = e[inc]
+        err = err[np.isfinite(err)]
+        rows.append(
+            {
+                "id": k + 1,
+                "mode": h.mode,
+                "armed": h.armed,
+                "x": q[k, 0],
+                "y": q[k, 1],
+                "speed": math.hypot(lk.tel.vn_mps, lk.tel.ve_mps),
+                "omega": -lk.tel.yaw_rate_radps,
+                "loss": h.loss,
+                "age": h.last_heard_age_s,
+                "err": float(err.max()) if err.size else None,
+                "active": bool(active[k]),
+            }
+        )
+    return rows
+
+
+def cmd_run(args: argparse.Namespace, out: Console, err: Console) -> int:
+    import signal
+
+    from rich.console import Group
+    from rich.live import Live
+    from rich.progress_bar import ProgressBar
+
+    from gcs.fleet import Fleet
+    from gcs.link.mavlink import LinkError
+
+    interactive = out.is_terminal and not args.json
+    with _status(err, "starting: gains, vehicle pool, links"):
+        fleet = Fleet.connect(
+            args.config,
+            sim=args.sim,
+            out_dir=args.out,
+            rate_hz=args.rate_hz,
+            speedup=args.speedup,
+            forward=args.forward,
+        )
+    refused: list[str] = []
+    with fleet:
+        sup = fleet.supervisor
+        signal.signal(signal.SIGUSR1, lambda *_: sup.pause())
+        signal.signal(signal.SIGUSR2, lambda *_: sup.resume())
+        live = Live(console=out, refresh_per_second=4, transient=False) if interactive else None
+        last_draw = [0.0]
+
+        def draw(s: Any) -> None:
+            if live is None or time.monotonic() - last_draw[0] < 0.25:
+                return
+            last_draw[0] = time.monotonic()
+            title = (
+                f"{fleet.cfg.name}: {s.state}, phase {s.phase}, t = {s.mission_time():.1f} s, "
+                f"ticks {s.stats.ticks}, late {s.stats.late_ticks}"
+            )
+            live.update(
+                Group(
+                    _status_table(_fleet_rows(fleet), title),
+                    ProgressBar(total=1.0, completed=s.progress(), width=60),
+                )
+            )
+
+        try:
+            fleet.arm()
+            if live is not None:
+                live.start()
+            try:
+                final = fleet.fly(on_tick=draw)
+            finally:
+                if live is not None:
+                    live.stop()
+        except KeyboardInterrupt:
+            refused = fleet.abort()
+            final = "aborted"
+        except LinkError:
+            fleet.hold()
+            raise
+        m = fleet.write_report(compare_model=not args.no_compare)
+    for r in refused:
+        err.print(f"gcs: {r}")
+    if args.json:
+        print(__import__("gcs.report", fromlist=["to_json"]).to_json(m))
+    else:
+        print((fleet.out_dir / "report.md").read_text(encoding="utf-8"))
+        out.print(f"run folder: [bold]{fleet.out_dir}[/bold] (state {final})")
+    return 0 if final == "done" else 1
+
+
+def cmd_status(args: argparse.Namespace, out: Console) -> int:
+    from gcs.link.mavlink import LinkSet, VehicleLink
+
+    links = LinkSet([VehicleLink(u) for u in args.urls])
+    try:
+        t_end = time.monotonic() + args.duration
+        links.wait(lambda: all(lk.tel.mode is not None for lk in links.links), min(args.duration, 5.0))
+        rows: list[dict[str, Any]] = []
+        while True:
+            links.wait(lambda: False, 0.5)
+            rows = []
+            for lk in links.links:
+                h = lk.health()
+                rows.append(
+                    {
+                        "id": lk.sysid or "?",
+                        "mode": h.mode,
+                        "armed": h.armed,
+                        "x": lk.tel.east_m,
+                        "y": lk.tel.north_m,
+                        "speed": math.hypot(lk.tel.vn_mps, lk.tel.ve_mps),
+                        "omega": -lk.tel.yaw_rate_radps,
+                        "loss": h.loss,
+                        "age": h.last_heard_age_s,
+                        "err": None,
+                        "active": h.up,
+                    }
+                )
+            if time.monotonic() >= t_end:
+                break
+        if args.json:
+            print(
+                json.dumps(
+                    [
+                        {
+                            k: (v if not isinstance(v, float) or math.isfinite(v) else None)
+                            for k, v in r.items()
+                        }
+                        for r in rows
+                    ]
+                )
+            )
+        else:
+            out.print(_status_table(rows, "vehicles (x = east, y = north; not commanded)"))
+        return 0 if all(r["mode"] != "?" for r in rows) else 1
+    finally:
+        links.close()
+
+
+def cmd_report(args: argparse.Namespace, out: Console) -> int:
+    from gcs import report
+
+    result = report.load_run(args.run_dir)
+    if args.from_tlog:
+        result = report.from_tlog(result, FsPath(args.run_dir) / "flight.tlog")
+    dest = FsPath(args.out or args.run_dir)
+    m = report.write(result, dest)
+    if args.json:
+        print(report.to_json(m))
+    else:
+        print((dest / "report.md").read_text(encoding="utf-8"))
+    return 0
+
+
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="gcs", description="Formation-flight ground station (Liu, Xie, Ji 2024)."
@@ -240,6 +440,31 @@ def parser() -> argparse.ArgumentParser:
     )
     mo.add_argument("--no-tracking", dest="tracking", action="store_false", help="the paper's law only")
     mo.add_argument("--json", action="store_true")
+
+    ru = sub.add_parser(
+        "run", help="fly a scenario live over MAVLink (with --sim: against a started vehicle pool)"
+    )
+    ru.add_argument("config")
+    ru.add_argument(
+        "--sim", action="store_true", help="start gcs-sim on free loopback ports and stop it at the end"
+    )
+    ru.add_argument("--out", metavar="DIR", help="run folder (default runs/<name>-live-<time>)")
+    ru.add_argument("--rate-hz", type=float, help="control loop rate (vehicle time)")
+    ru.add_argument("--speedup", type=float, help="with --sim: simulated seconds per real second")
+    ru.add_argument("--forward", metavar="udpout:HOST:PORT", help="copy all traffic to a ground station")
+    ru.add_argument("--no-compare", action="store_true", help="skip the model run the report compares with")
+    ru.add_argument("--json", action="store_true")
+
+    st = sub.add_parser("status", help="show vehicles' mode and position without commanding them")
+    st.add_argument("urls", nargs="+", metavar="URL")
+    st.add_argument("--duration", type=float, default=3.0, help="seconds to listen")
+    st.add_argument("--json", action="store_true")
+
+    rp = sub.add_parser("report", help="rebuild a run's figures and tables from its recorded data")
+    rp.add_argument("run_dir")
+    rp.add_argument("--from-tlog", action="store_true", help="rebuild the trajectories from flight.tlog")
+    rp.add_argument("--out", metavar="DIR", help="write here instead of the run folder")
+    rp.add_argument("--json", action="store_true")
     return p
 
 
@@ -254,6 +479,12 @@ def main(argv: Sequence[str] | None = None) -> int:
             return cmd_gains(args, out, err)
         if args.command == "model":
             return cmd_model(args, out, err)
+        if args.command == "run":
+            return cmd_run(args, out, err)
+        if args.command == "status":
+            return cmd_status(args, out)
+        if args.command == "report":
+            return cmd_report(args, out)
     except GcsError as exc:
         print(f"gcs: error: {exc}", file=sys.stderr)
         return EXIT_USAGE

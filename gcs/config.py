@@ -177,6 +177,26 @@ class ReportConfig:
     paper_waypoint_errors_m: dict[int, tuple[float, ...]] = field(default_factory=dict)
 
 
+@dataclass(frozen=True)
+class LiveConfig:
+    """How a live run reaches its vehicles (``[live]``); ``--sim`` overrides the addresses."""
+
+    rate_hz: float = 20.0  # control loop, in vehicle (simulated) time
+    telemetry_hz: float = 20.0  # LOCAL_POSITION_NED and ATTITUDE rate requested from each vehicle
+    sysid: int = 255
+    host: str = "127.0.0.1"
+    base_port: int = 14600  # vehicle k at udpout:host:(base_port + k)
+    urls: tuple[str, ...] = ()  # explicit addresses, one per agent (overrides host/base_port)
+    speedup: float = 1.0  # simulated seconds per real second (the pool's --speedup, with --sim)
+    ack_timeout_s: float = 1.0
+    ack_retries: int = 3
+    down_after_periods: float = 3.0
+    min_down_after_s: float = 0.3
+    connect_timeout_s: float = 15.0
+    signing_passphrase: str | None = None
+    forward: str | None = None  # udpout:HOST:PORT receiving a copy of all traffic
+
+
 @dataclass(frozen=True, eq=False)
 class ScenarioConfig:
     """One scenario: formation, gains, law, limits, start states, path and obstacles."""
@@ -194,6 +214,7 @@ class ScenarioConfig:
     dt_s: float
     max_time_s: float
     report: ReportConfig
+    live: LiveConfig = field(default_factory=LiveConfig)
     source: str = ""
 
 
@@ -352,6 +373,7 @@ def parse(data: Mapping[str, Any], source: str = "") -> ScenarioConfig:
         paper[int(key)] = paper_tab.vector(key, None)
     report = ReportConfig(agents, repsec.number("safety_distance_m", 1.0, lo=0.0), paper)
     repsec.check_unknown()
+    live = _live(root.table("live"), formation.n)
     root._get("description", "")
     root.check_unknown()
     return ScenarioConfig(
@@ -368,8 +390,57 @@ def parse(data: Mapping[str, Any], source: str = "") -> ScenarioConfig:
         dt,
         max_time,
         report,
+        live,
         source,
     )
+
+
+def _live(sec: _Section, n: int) -> LiveConfig:
+    from gcs.link.mavlink import parse_url
+
+    urls = sec._get("urls", [])
+    if not isinstance(urls, list) or not all(isinstance(u, str) for u in urls):
+        raise ConfigError(f"live.urls: expected a list of link URLs, got {describe(urls)}")
+    if urls and len(urls) != n:
+        raise ConfigError(f"live.urls: expected one URL per agent ({n}), got {len(urls)}")
+    for k, u in enumerate(urls):
+        try:
+            parse_url(u)
+        except GcsError as exc:
+            raise ConfigError(f"live.urls[{k}]: {exc}") from None
+    forward = sec._get("forward", None)
+    if forward is not None:
+        if not isinstance(forward, str) or not forward.startswith("udpout:"):
+            raise ConfigError(f"live.forward: expected udpout:HOST:PORT, got {describe(forward)}")
+        parse_url(forward)
+    pw = sec._get("signing_passphrase", None)
+    if pw is not None and (not isinstance(pw, str) or not pw):
+        raise ConfigError(f"live.signing_passphrase: expected a non-empty string, got {describe(pw)}")
+    base_port = sec.integer("base_port", 14600, lo=1024, hi=65535 - 250)
+    if base_port < 14550 <= base_port + n:
+        raise ConfigError(
+            "live.base_port: expected vehicle ports that avoid 14550 (QGroundControl's), "
+            f"got {base_port} + 1..{n}"
+        )
+    rate = sec.number("rate_hz", 20.0, lo=0.0, lo_open=True, hi=1000.0)
+    live = LiveConfig(
+        rate_hz=rate,
+        telemetry_hz=sec.number("telemetry_hz", rate, lo=0.0, lo_open=True, hi=400.0),
+        sysid=sec.integer("sysid", 255, lo=1, hi=255),
+        host=sec.string("host", "127.0.0.1"),
+        base_port=base_port,
+        urls=tuple(urls),
+        speedup=sec.number("speedup", 1.0, lo=0.0, lo_open=True, hi=100.0),
+        ack_timeout_s=sec.number("ack_timeout_s", 1.0, lo=0.0, lo_open=True),
+        ack_retries=sec.integer("ack_retries", 3, lo=0, hi=20),
+        down_after_periods=sec.number("down_after_periods", 3.0, lo=1.0),
+        min_down_after_s=sec.number("min_down_after_s", 0.3, lo=0.0),
+        connect_timeout_s=sec.number("connect_timeout_s", 15.0, lo=0.0, lo_open=True),
+        signing_passphrase=pw,
+        forward=forward,
+    )
+    sec.check_unknown()
+    return live
 
 
 def load(path: str | FsPath) -> ScenarioConfig:

@@ -56,6 +56,19 @@ def plan_for(cfg: ScenarioConfig, start: tuple[float, float, float]) -> Plan:
     )
 
 
+def fit_nominal(
+    nominal_m: NDArray[np.float64], q: NDArray[np.float64], active: NDArray[np.bool_]
+) -> NDArray[np.float64]:
+    """The nominal shape rotated and translated (no reflection, no scaling) onto the active agents
+    in the least-squares sense (Kabsch); positions for every agent, shape (n, 2)."""
+    a = nominal_m[active] - nominal_m[active].mean(axis=0)
+    b = q[active] - q[active].mean(axis=0)
+    u, _, vt = np.linalg.svd(a.T @ b)
+    d = np.sign(np.linalg.det(vt.T @ u.T)) or 1.0
+    rot = vt.T @ np.diag([1.0, d]) @ u.T
+    return (nominal_m - nominal_m[active].mean(axis=0)) @ rot.T + q[active].mean(axis=0)
+
+
 @dataclass(frozen=True)
 class Command:
     """One tick's output: per-agent commands, the phase and the reference."""
@@ -132,6 +145,8 @@ class Mission:
         self.anchor_offset_m = float(math.hypot(centre[0] - cfg.path.start[0], centre[1] - cfg.path.start[1]))
         self.reference = Reference(path, cfg.law.c_mps, t_s)
         self.offsets_m = q - centre
+        if active is not None and not active.all():  # absent agents: their place in the fitted shape
+            self.offsets_m[~active] = fit_nominal(cfg.formation.positions_m, q, active)[~active] - centre
         self.phase = PATH
 
     def step(

@@ -43,14 +43,22 @@ def point_to_polyline_m(points: NDArray[np.float64], line: NDArray[np.float64]) 
 
 
 def min_pair_distance_m(q: NDArray[np.float64]) -> float:
-    """Smallest distance between any two agents over a (T, n, 2) trajectory."""
+    """Smallest distance between any two agents over a (T, n, 2) trajectory (absent agents: NaN rows)."""
     from scipy.spatial import cKDTree
 
     best = math.inf
     for frame in q:
-        d, _ = cKDTree(frame).query(frame, k=2)
+        pts = frame[np.all(np.isfinite(frame), axis=1)]
+        if len(pts) < 2:
+            continue
+        d, _ = cKDTree(pts).query(pts, k=2)
         best = min(best, float(d[:, 1].min()))
     return best
+
+
+def _nanmax(a: NDArray[np.float64]) -> float | None:
+    a = np.asarray(a, dtype=float)
+    return float(np.nanmax(a)) if np.any(np.isfinite(a)) else None
 
 
 def waypoint_errors_m(result: RunResult, agents: list[int]) -> dict[int, list[float]] | None:
@@ -75,6 +83,7 @@ def metrics(result: RunResult, out_dir: str | None = None) -> dict[str, Any]:
     q, psi = data["q_m"], data["psi_rad"]
     f = cfg.formation
     e_final = np.abs(distance_errors_m(f.edges, f.distances_m, q[-1]))
+    e_final_max = _nanmax(e_final)
     ref_psi = data["ref"][:, 2]
     psi_des = np.where(np.isnan(ref_psi), math.atan2(*_p0(result)[::-1]), ref_psi)
     h_err = np.abs(wrap_rad(psi - psi_des[:, None]))
@@ -83,14 +92,15 @@ def metrics(result: RunResult, out_dir: str | None = None) -> dict[str, Any]:
     wp_all = waypoint_errors_m(result, list(range(1, f.n + 1)))
     on_path = data["phase"] == PHASES.index(PATH)
     e_path = (
-        np.abs(np.stack([distance_errors_m(f.edges, f.distances_m, x) for x in q[on_path]])).max()
+        _nanmax(np.abs(np.stack([distance_errors_m(f.edges, f.distances_m, x) for x in q[on_path]])))
         if np.any(on_path)
         else None
     )
     clearance = None
     if cfg.obstacles:
         clearance = min(
-            float((np.linalg.norm(q - [ob.x_m, ob.y_m], axis=2) - ob.radius_m).min()) for ob in cfg.obstacles
+            float(np.nanmin(np.linalg.norm(q - [ob.x_m, ob.y_m], axis=2) - ob.radius_m))
+            for ob in cfg.obstacles
         )
     min_pair = min_pair_distance_m(q)
     out: dict[str, Any] = {
@@ -99,14 +109,16 @@ def metrics(result: RunResult, out_dir: str | None = None) -> dict[str, Any]:
         "seed": result.seed,
         "converged": result.assembly_time_s is not None,
         "completed": result.completed,
-        "final_distance_error_max_m": float(e_final.max()),
-        "final_heading_error_max_deg": float(np.degrees(h_err[-1].max())),
+        "final_distance_error_max_m": e_final_max,
+        "final_heading_error_max_deg": (lambda h: None if h is None else math.degrees(h))(_nanmax(h_err[-1])),
         "assembly_time_s": result.assembly_time_s,
         "waypoint_error_max_m": max(max(v) for v in wp.values()) if wp else None,
         "waypoint_error_max_all_agents_m": max(max(v) for v in wp_all.values()) if wp_all else None,
         "waypoint_errors_m": {str(k): v for k, v in wp.items()} if wp else None,
         "distance_error_path_max_m": float(e_path) if e_path is not None else None,
-        "heading_error_path_max_deg": float(np.degrees(h_err[on_path].max())) if np.any(on_path) else None,
+        "heading_error_path_max_deg": (
+            math.degrees(_nanmax(h_err[on_path]) or 0.0) if np.any(on_path) else None
+        ),
         "min_interagent_distance_m": min_pair,
         "safety_distance_m": cfg.report.safety_distance_m,
         "safety_ok": min_pair >= cfg.report.safety_distance_m,
@@ -215,7 +227,8 @@ def figures(result: RunResult, out: FsPath) -> list[FsPath]:
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     ax.set_title(f"{cfg.name}: trajectories")
-    ax.legend(loc="best", fontsize=8)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(loc="best", fontsize=8)
     fig.tight_layout()
     written.append(out / "trajectories.png")
     fig.savefig(written[-1], dpi=110)
@@ -318,6 +331,155 @@ def save_run(result: RunResult, out: FsPath) -> None:
     np.savez_compressed(out / "run.npz", **arrays)
 
 
+def from_tlog(result: RunResult, tlog_path: str | FsPath) -> RunResult:
+    """The same run with positions and headings rebuilt from the vehicles' own telemetry in the
+    tlog (``LOCAL_POSITION_NED`` and ``ATTITUDE`` by ``time_boot_ms``), on the recorded tick times."""
+    from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+    from gcs.link.frames import ned_to_planar
+    from gcs.link.tlog import read
+
+    n = result.cfg.formation.n
+    mission = json.loads((FsPath(tlog_path).parent / "mission.json").read_text(encoding="utf-8"))
+    t0 = mission.get("vehicle_time_at_start_s")
+    if t0 is None:
+        from gcs.errors import ConfigError
+
+        raise ConfigError("mission.json: expected vehicle_time_at_start_s (a live run), got none")
+    pos: dict[int, list[tuple[float, float, float]]] = {k: [] for k in range(1, n + 1)}
+    att: dict[int, list[tuple[float, float]]] = {k: [] for k in range(1, n + 1)}
+    parser = mavlink.MAVLink(None)
+    parser.robust_parsing = True
+    for _, frame in read(tlog_path):
+        for m in parser.parse_buffer(frame) or []:
+            src = m.get_srcSystem() if hasattr(m, "get_srcSystem") else 0
+            if src not in pos or m.get_srcComponent() != 1:
+                continue
+            if m.get_msgId() == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+                pos[src].append((m.time_boot_ms / 1e3, m.x, m.y))
+            elif m.get_msgId() == mavlink.MAVLINK_MSG_ID_ATTITUDE:
+                att[src].append((m.time_boot_ms / 1e3, m.yaw))
+    grid = result.data["t_s"] + t0
+    q = np.full((len(grid), n, 2), np.nan)
+    psi = np.full((len(grid), n), np.nan)
+    for k in range(1, n + 1):
+        if len(pos[k]) < 2 or len(att[k]) < 2:
+            continue
+        p = np.array(sorted(pos[k]))
+        a = np.array(sorted(att[k]))
+        north = np.interp(grid, p[:, 0], p[:, 1], left=np.nan, right=np.nan)
+        east = np.interp(grid, p[:, 0], p[:, 2], left=np.nan, right=np.nan)
+        yaw = np.interp(grid, a[:, 0], np.unwrap(a[:, 1]), left=np.nan, right=np.nan)
+        x, y, ps = ned_to_planar(north, east, yaw)
+        q[:, k - 1, 0], q[:, k - 1, 1], psi[:, k - 1] = x, y, ps
+    data = dict(result.data)
+    data["q_m"], data["psi_rad"] = q, psi
+    import dataclasses
+
+    return dataclasses.replace(result, data=data)
+
+
+def save_mission(result: RunResult, out: FsPath, extra: dict[str, Any] | None = None) -> None:
+    """What ``gcs report`` needs besides the arrays: the flown path and the mission's events."""
+    path = result.path
+    doc = {
+        "scenario": result.cfg.name,
+        "seed": result.seed,
+        "assembly_time_s": result.assembly_time_s,
+        "plan_method": result.plan_method,
+        "plan_time_s": result.plan_time_s,
+        "anchor_offset_m": result.anchor_offset_m,
+        "completed": result.completed,
+        "gains": {
+            "method": result.design.method,
+            "formulation": result.design.formulation,
+            "gain_max_per_s": result.design.gain_max,
+        },
+        "path": None
+        if path is None
+        else {
+            "start": list(path.start),
+            "word": path.word,
+            "segments": [[s.kind, s.length_m, s.radius_m if s.kind != "S" else None] for s in path.segments],
+        },
+    }
+    (out / "mission.json").write_text(to_json(doc) + "\n", encoding="utf-8")
+
+
+def load_run(run_dir: str | FsPath) -> RunResult:
+    """Rebuild a :class:`RunResult` from a run folder (``scenario.toml``, ``mission.json``, ``run.npz``)."""
+    from gcs import config
+    from gcs.errors import ConfigError
+    from gcs.formation.cache import cached_design
+    from gcs.planning.dubins import Segment
+
+    d = FsPath(run_dir)
+    for name in ("scenario.toml", "mission.json", "run.npz"):
+        if not (d / name).exists():
+            raise ConfigError(f"run folder: expected {name} in {str(d)!r}, got no such file")
+    cfg = config.load(d / "scenario.toml")
+    doc = json.loads((d / "mission.json").read_text(encoding="utf-8"))
+    arrays = dict(np.load(d / "run.npz"))
+    offsets = arrays.pop("offsets_m", None)
+    g = doc["gains"]
+    design = cached_design(
+        cfg.formation, g["method"], g["gain_max_per_s"], g["formulation"] if g["method"] == "sdp" else "auto"
+    )
+    p = doc["path"]
+    path = None
+    if p is not None:
+        segs = tuple(Segment(k, float(ln), math.inf if r is None else float(r)) for k, ln, r in p["segments"])
+        path = Path(tuple(p["start"]), segs, p["word"])  # type: ignore[arg-type]
+    return RunResult(
+        cfg=cfg,
+        design=design,
+        data=arrays,
+        assembly_time_s=doc["assembly_time_s"],
+        path=path,
+        offsets_m=offsets,
+        plan_method=doc["plan_method"],
+        plan_time_s=doc["plan_time_s"],
+        anchor_offset_m=doc["anchor_offset_m"],
+        completed=doc["completed"],
+        seed=doc["seed"],
+    )
+
+
+def live_markdown(m: dict[str, Any]) -> str:
+    """The live run's section of report.md: loop, links, events and the difference to the model run."""
+    lines = ["", "## Live run", ""]
+    for key in (
+        "vehicles",
+        "control_rate_hz",
+        "time_scale",
+        "ticks",
+        "late_ticks",
+        "max_late_ms",
+        "link_loss_max",
+        "excluded_events",
+        "rejoin_events",
+        "final_state",
+        "tlog",
+    ):
+        v = m.get(key)
+        lines.append(f"- {key}: {v:.4g}" if isinstance(v, float) else f"- {key}: {v}")
+    cost = m.get("tick_cost_ms") or {}
+    if cost:
+        lines.append("- tick cost (ms): " + ", ".join(f"{k} {v:.3f}" for k, v in cost.items()))
+    if m.get("model"):
+        lines += ["", "| metric | live | model | live - model |", "|---|---|---|---|"]
+        for k, mv in m["model"].items():
+            lv, dv = m.get(k), m["live_minus_model"].get(k)
+
+            def f(x):
+                return "-" if x is None else (f"{x:.3f}" if isinstance(x, float) else str(x))
+
+            lines.append(f"| {k} | {f(lv)} | {f(mv)} | {f(dv)} |")
+    if m.get("events"):
+        lines += ["", "Events:", ""] + [f"- t = {e['t_s']:.1f} s: {e['event']}" for e in m["events"]]
+    return "\n".join(lines) + "\n"
+
+
 def write(result: RunResult, out_dir: str | FsPath) -> dict[str, Any]:
     """Write metrics.json, report.md, run.npz and the PNG figures; return the metrics."""
     out = FsPath(out_dir)
@@ -325,6 +487,11 @@ def write(result: RunResult, out_dir: str | FsPath) -> dict[str, Any]:
     m = metrics(result, str(out))
     figures(result, out)
     save_run(result, out)
+    save_mission(result, out)
+    if result.cfg.source and not (out / "scenario.toml").exists():
+        import shutil
+
+        shutil.copy(result.cfg.source, out / "scenario.toml")
     (out / "metrics.json").write_text(to_json(m) + "\n", encoding="utf-8")
     (out / "report.md").write_text(markdown(m, result), encoding="utf-8")
     return m

@@ -1,0 +1,397 @@
+"""The Python API for operator scripts, and what ``gcs run`` is built on.
+
+```python
+from gcs.fleet import Fleet
+
+with Fleet.connect("configs/paper-example1-16.toml", sim=True) as fleet:
+    fleet.arm()
+    fleet.assemble(timeout_s=300)
+    fleet.fly()
+    print(fleet.health())
+# leaving the block always sends every vehicle a LOITER, closes the links, stops the pool
+```
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from datetime import UTC, datetime
+from pathlib import Path as FsPath
+from typing import Any
+
+import numpy as np
+
+from gcs import config as config_mod
+from gcs import model, report
+from gcs.config import ScenarioConfig
+from gcs.errors import GcsError
+from gcs.formation.cache import cached_design
+from gcs.formation.gains import GainDesign
+from gcs.link import signing
+from gcs.link.frames import planar_to_ned
+from gcs.link.mavlink import LinkError, LinkHealth, LinkSet, VehicleLink
+from gcs.link.tlog import TlogWriter
+from gcs.mission import ASSEMBLE, DONE, PHASES
+from gcs.planning.dubins import Path
+from gcs.planning.reference import Reference
+from gcs.supervisor import Supervisor
+
+log = logging.getLogger("gcs.fleet")
+
+
+class SimProcess:
+    """``gcs-sim`` as a subprocess on free loopback ports, started with the scenario's limits and
+    initial states (the same ones a model run of the config starts from)."""
+
+    def __init__(
+        self,
+        cfg: ScenarioConfig,
+        workdir: FsPath,
+        speedup: float,
+        extra: tuple[str, ...] = (),
+        sim_table: dict[str, Any] | None = None,
+    ) -> None:
+        q, psi = model.initial_states(cfg)
+        north, east, yaw = planar_to_ned(q[:, 0], q[:, 1], psi)
+        init = workdir / "initial_states.json"
+        init.write_text(
+            json.dumps(
+                [
+                    {"north_m": float(n), "east_m": float(e), "yaw_deg": math.degrees(float(y))}
+                    for n, e, y in zip(north, east, yaw, strict=True)
+                ]
+            )
+        )
+        limits = workdir / "sim_limits.toml"
+        lim = cfg.law
+        text = (
+            f"[limits]\nv_min_mps = {lim.v_min_mps!r}\nv_max_mps = {lim.v_max_mps!r}\n"
+            f"omega_max_radps = {lim.omega_max_radps!r}\n"
+        )
+        if sim_table:
+            text += "[sim]\n" + "".join(f"{k} = {json.dumps(v)}\n" for k, v in sim_table.items())
+        limits.write_text(text)
+        args = [
+            sys.executable,
+            "-m",
+            "sim.cli",
+            "--count",
+            str(cfg.formation.n),
+            "--base-port",
+            "0",
+            "--control-port",
+            "0",
+            "--initial",
+            str(init),
+            "--config",
+            str(limits),
+            "--speedup",
+            repr(speedup),
+            *extra,
+        ]
+        if cfg.live.signing_passphrase:
+            args += ["--sign-passphrase", cfg.live.signing_passphrase]
+        self.proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        line = self.proc.stdout.readline() if self.proc.stdout else ""
+        if not line:
+            err = self.proc.stderr.read() if self.proc.stderr else ""
+            raise GcsError(f"--sim: the vehicle pool did not start: {err.strip()[-300:]}")
+        ready = json.loads(line)
+        self.ports: dict[int, int] = {int(k): int(v) for k, v in ready["vehicles"].items()}
+        self.control_port = int(ready["control"])
+        self.speedup = speedup
+
+    def urls(self) -> list[str]:
+        return [f"udpout:127.0.0.1:{self.ports[k]}" for k in sorted(self.ports)]
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(10)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+
+
+class Fleet:
+    """A connected formation: links, supervisor, optional simulated pool, recorded run."""
+
+    def __init__(
+        self,
+        cfg: ScenarioConfig,
+        design: GainDesign,
+        links: LinkSet,
+        supervisor: Supervisor,
+        out_dir: FsPath,
+        sim: SimProcess | None,
+    ) -> None:
+        self.cfg = cfg
+        self.design = design
+        self.links = links
+        self.supervisor = supervisor
+        self.out_dir = out_dir
+        self.sim = sim
+        self.started_wall = time.time()
+        self._closed = False
+
+    @classmethod
+    def connect(
+        cls,
+        config: str | FsPath | ScenarioConfig,
+        sim: bool = False,
+        out_dir: str | FsPath | None = None,
+        rate_hz: float | None = None,
+        speedup: float | None = None,
+        urls: list[str] | None = None,
+        forward: str | None = None,
+        sim_args: tuple[str, ...] = (),
+        sim_table: dict[str, Any] | None = None,
+        design: GainDesign | None = None,
+    ) -> Fleet:
+        """Design the gains, start the pool (``sim=True``), open one link per agent, wait for
+        every heartbeat. The run folder receives the tlog, the recorded data and the report."""
+        cfg = config if isinstance(config, ScenarioConfig) else config_mod.load(config)
+        live = cfg.live
+        if rate_hz is not None or speedup is not None or forward is not None:
+            import dataclasses
+
+            live = dataclasses.replace(
+                live,
+                rate_hz=rate_hz or live.rate_hz,
+                telemetry_hz=rate_hz or live.telemetry_hz,
+                speedup=speedup or live.speedup,
+                forward=forward or live.forward,
+            )
+            cfg = dataclasses.replace(cfg, live=live)
+        d = design or cached_design(
+            cfg.formation, cfg.gains.method, cfg.gains.gain_max_per_s, cfg.gains.formulation
+        )
+        out = (
+            FsPath(out_dir)
+            if out_dir
+            else FsPath("runs") / (f"{cfg.name}-live-{datetime.now(UTC).strftime('%Y%m%dT%H%M%SZ')}")
+        )
+        out.mkdir(parents=True, exist_ok=True)
+        proc = None
+        scale = live.speedup if sim else 1.0
+        if sim:
+            work = FsPath(tempfile.mkdtemp(prefix="gcs-sim-"))
+            try:
+                proc = SimProcess(cfg, work, scale, sim_args, sim_table)
+            finally:
+                shutil.rmtree(work, ignore_errors=True)
+            addrs = proc.urls()
+        else:
+            addrs = list(urls or live.urls) or [
+                f"udpout:{live.host}:{live.base_port + k}" for k in range(1, cfg.formation.n + 1)
+            ]
+        key = signing.passphrase_key(live.signing_passphrase) if live.signing_passphrase else None
+        tlog = TlogWriter(out / "flight.tlog")
+        links: LinkSet | None = None
+        try:
+            vl = [
+                VehicleLink(u, sysid=k + 1, source_system=live.sysid, signing_key=key)
+                for k, u in enumerate(addrs)
+            ]
+            links = LinkSet(vl, tlog=tlog, forward_url=live.forward)
+            sup = Supervisor(cfg, d, links, time_scale=scale)
+            fleet = cls(cfg, d, links, sup, out, proc)
+            sup.connect()
+        except BaseException:
+            if links is not None:
+                links.close()
+            else:
+                tlog.close()
+            if proc is not None:
+                proc.stop()
+            raise
+        return fleet
+
+    # ------------------------------------------------------------------ operator verbs
+
+    def arm(self) -> None:
+        """Telemetry rates, GUIDED and arm on every vehicle (a refusal names the vehicle and why)."""
+        self.supervisor.prepare()
+
+    def assemble(self, timeout_s: float | None = None, **kw: Any) -> float:
+        """Fly formation control until the formation is within tolerance; returns the mission time."""
+        sup = self.supervisor
+        limit = self.cfg.assembly.timeout_s if timeout_s is None else timeout_s
+        sup.run(until=lambda s: s.phase != ASSEMBLE, max_time_s=limit, **kw)
+        if sup.phase == ASSEMBLE:
+            raise GcsError(
+                f"assemble: expected the formation within tolerance in {limit:g} s, got errors "
+                f"{self._errors()} after {sup.mission_time():.1f} s"
+            )
+        return sup.mission_time()
+
+    def _errors(self) -> str:
+        q, psi, active = self.supervisor.observe()
+        d, h = self.supervisor.mission.errors(
+            np.nan_to_num(q), np.nan_to_num(psi), self.supervisor.mission.p0, active
+        )
+        return f"distance {d:.2f} m, heading {math.degrees(h):.2f} deg"
+
+    def fly(self, path: Path | None = None, **kw: Any) -> str:
+        """Fly the planned path to the end (or ``path``, a :class:`~gcs.planning.dubins.Path`, from now)."""
+        sup = self.supervisor
+        if path is not None:
+            m = sup.mission
+            if m.offsets_m is None:
+                raise GcsError("fly: expected an assembled formation before a path is given, got none yet")
+            m.reference = Reference(path, self.cfg.law.c_mps, sup.mission_time())
+            m.phase = "path"
+        return sup.run(**kw)
+
+    def pause(self) -> None:
+        self.supervisor.pause()
+
+    def resume(self) -> None:
+        self.supervisor.resume()
+
+    def abort(self) -> list[str]:
+        return self.supervisor.abort()
+
+    def hold(self) -> None:
+        self.supervisor.hold()
+
+    def states(self) -> dict[int, dict[str, Any]]:
+        q, psi, active = self.supervisor.observe()
+        out = {}
+        for k, lk in enumerate(self.supervisor.by_agent):
+            t = lk.tel
+            out[k + 1] = {
+                "x_m": float(q[k, 0]),
+                "y_m": float(q[k, 1]),
+                "psi_rad": float(psi[k]),
+                "speed_mps": float(math.hypot(t.vn_mps, t.ve_mps)),
+                "omega_radps": -t.yaw_rate_radps,
+                "mode": lk.health().mode,
+                "armed": t.armed,
+                "active": bool(active[k]),
+            }
+        return out
+
+    def health(self) -> dict[int, LinkHealth]:
+        return {k + 1: lk.health() for k, lk in enumerate(self.supervisor.by_agent)}
+
+    # ------------------------------------------------------------------ results
+
+    def result(self) -> model.RunResult:
+        sup = self.supervisor
+        m = sup.mission
+        if not sup.traj.t_s:
+            raise GcsError("report: expected at least one control tick, got none")
+        return model.RunResult(
+            cfg=self.cfg,
+            design=self.design,
+            data=sup.traj.arrays(),
+            assembly_time_s=m.assembly_time_s,
+            path=m.reference.path if m.reference else None,
+            offsets_m=m.offsets_m,
+            plan_method=m.plan.method if m.plan else None,
+            plan_time_s=m.plan_time_s,
+            anchor_offset_m=m.anchor_offset_m,
+            completed=m.phase == DONE,
+            seed=self.cfg.initial.seed,
+        )
+
+    def live_metrics(self) -> dict[str, Any]:
+        sup = self.supervisor
+        st = sup.stats
+        losses = [lk.seq.loss for lk in sup.by_agent]
+        return {
+            "mode": "live",
+            "vehicles": self.cfg.formation.n,
+            "control_rate_hz": self.cfg.live.rate_hz,
+            "time_scale": sup.time_scale,
+            "ticks": st.ticks,
+            "late_ticks": st.late_ticks,
+            "late_tick_fraction": st.late_ticks / max(st.ticks, 1),
+            "max_late_ms": 1e3 * st.max_late_s,
+            "tick_cost_ms": {
+                "receive": 1e3 * st.receive_s / max(st.ticks, 1),
+                "law": 1e3 * st.law_s / max(st.ticks, 1),
+                "send": 1e3 * st.send_s / max(st.ticks, 1),
+            },
+            "link_loss_max": max(losses) if losses else 0.0,
+            "link_loss_per_vehicle": {str(k + 1): v for k, v in enumerate(losses)},
+            "excluded_events": st.downs,
+            "rejoin_events": st.rejoins,
+            "final_state": sup.state,
+            "events": [{"t_s": t, "event": e} for t, e in st.events],
+            "tlog": str(self.out_dir / "flight.tlog"),
+        }
+
+    def write_report(self, compare_model: bool = True) -> dict[str, Any]:
+        """metrics.json (model keys + live keys + the model run's difference), report.md, figures,
+        run.npz, mission.json and a copy of the scenario, in the run folder."""
+        result = self.result()
+        m = report.write(result, self.out_dir)
+        m.update(self.live_metrics())
+        if compare_model:
+            mr = report.metrics(model.run(self.cfg, self.design))
+            keys = (
+                "assembly_time_s",
+                "final_distance_error_max_m",
+                "final_heading_error_max_deg",
+                "waypoint_error_max_m",
+                "min_interagent_distance_m",
+                "min_obstacle_clearance_m",
+                "path_length_m",
+            )
+            m["model"] = {k: mr.get(k) for k in keys}
+            m["live_minus_model"] = {
+                k: (m[k] - mr[k]) if isinstance(m.get(k), float) and isinstance(mr.get(k), float) else None
+                for k in keys
+            }
+        report.save_mission(
+            result,
+            self.out_dir,
+            {
+                "vehicle_time_at_start_s": self.supervisor.vehicle_t0_s,
+                "time_scale": self.supervisor.time_scale,
+            },
+        )
+        if self.cfg.source:
+            shutil.copy(self.cfg.source, self.out_dir / "scenario.toml")
+        (self.out_dir / "metrics.json").write_text(report.to_json(m) + "\n", encoding="utf-8")
+        with (self.out_dir / "report.md").open("a", encoding="utf-8") as f:
+            f.write(report.live_markdown(m))
+        return m
+
+    def close(self) -> None:
+        """Loiter every vehicle (a clean stop's last command), close links and the tlog, stop the pool."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            if self.supervisor.state in ("idle", "flying", "paused", "done"):
+                self.supervisor.hold()
+        except (OSError, GcsError) as exc:
+            log.warning("final LOITER not sent: %s", exc)
+        finally:
+            self.links.close()
+            if self.sim is not None:
+                self.sim.stop()
+
+    def __enter__(self) -> Fleet:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def phase_name(index: int) -> str:
+    return PHASES[index]
+
+
+__all__ = ["Fleet", "LinkError", "SimProcess"]

@@ -1,0 +1,573 @@
+"""MAVLink 2 links from the bridge (system id 255) to vehicles, over UDP or TCP.
+
+pymavlink's ``ardupilotmega`` v2.0 dialect is imported directly, so the protocol version never
+depends on the ``MAVLINK20`` environment variable and signing state cannot be dropped by
+mavutil picking the v1.0 dialect. Sockets are this module's own (non-blocking, one per
+vehicle); :class:`LinkSet` polls all of them with one selector.
+
+Link addresses are URLs built by :func:`make_transport`, which refuses an unknown scheme:
+``udpout:HOST:PORT`` (we send first, the vehicle answers), ``udpin:HOST:PORT`` (we listen,
+answer the last sender), ``tcp:HOST:PORT``.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import selectors
+import socket
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from gcs.errors import GcsError, InputError, expected
+from gcs.link import signing
+from gcs.link.frames import body_command
+from gcs.link.tlog import TlogWriter
+
+log = logging.getLogger("gcs.link")
+
+MAV_TYPE_GCS = 6
+MAV_AUTOPILOT_INVALID = 8
+MAV_FRAME_BODY_NED = 8
+TYPE_MASK_VELOCITY_YAW_RATE = 1511
+GUIDED, LOITER, RTL = 15, 12, 11
+FORCE_DISARM = 21196
+RESULT_NAMES = {
+    0: "ACCEPTED",
+    1: "TEMPORARILY_REJECTED",
+    2: "DENIED",
+    3: "UNSUPPORTED",
+    4: "FAILED",
+    5: "IN_PROGRESS",
+    6: "CANCELLED",
+}
+
+
+class LinkError(GcsError, ConnectionError):
+    """A vehicle refused or did not answer a command; names the vehicle and the reason."""
+
+
+# ----------------------------------------------------------------------------- transports
+
+
+class Transport:
+    """A non-blocking socket carrying MAVLink frames to one vehicle."""
+
+    stream = False
+
+    def __init__(self, sock: socket.socket, peer: tuple[str, int] | None) -> None:
+        self.sock = sock
+        self.peer = peer
+        sock.setblocking(False)
+
+    def fileno(self) -> int:
+        return self.sock.fileno()
+
+    def send(self, data: bytes) -> bool:
+        if self.peer is None:
+            return False
+        try:
+            if self.stream:
+                self.sock.sendall(data)
+            else:
+                self.sock.sendto(data, self.peer)
+            return True
+        except OSError:  # vehicle gone or buffer full: counted by the link
+            return False
+
+    def recv(self) -> list[bytes]:
+        out = []
+        for _ in range(256):
+            try:
+                data, addr = self.sock.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:
+                break
+            if self.stream and not data:
+                break
+            self._seen(addr)
+            out.append(data)
+        return out
+
+    def _seen(self, addr: tuple[str, int]) -> None:
+        pass
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+class UdpIn(Transport):
+    def _seen(self, addr: tuple[str, int]) -> None:
+        self.peer = addr
+
+
+class TcpClient(Transport):
+    stream = True
+
+
+def parse_url(url: str) -> tuple[str, str, int]:
+    parts = url.split(":")
+    if len(parts) != 3 or parts[0] not in ("udpout", "udpin", "tcp"):
+        raise InputError(expected("link url", "udpout:HOST:PORT, udpin:HOST:PORT or tcp:HOST:PORT", url))
+    try:
+        port = int(parts[2])
+    except ValueError:
+        port = -1
+    if not 0 <= port <= 65535:
+        raise InputError(expected("link url", "a port number 0..65535", url))
+    if parts[0] == "udpin" and port == 14550:
+        raise InputError(
+            f"link url: expected a port other than 14550 (QGroundControl's) to listen on, got {url!r}"
+        )
+    return parts[0], parts[1], port
+
+
+def make_transport(url: str) -> Transport:
+    """The one factory for link addresses; refuses an unknown scheme."""
+    scheme, host, port = parse_url(url)
+    if scheme == "udpout":
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+        s.bind(("127.0.0.1" if host.startswith("127.") or host == "localhost" else "0.0.0.0", 0))
+        return Transport(s, (host, port))
+    if scheme == "udpin":
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        s.bind((host, port))
+        return UdpIn(s, None)
+    s = socket.create_connection((host, port), timeout=5.0)
+    return TcpClient(s, (host, port))
+
+
+# ----------------------------------------------------------------------------- state
+
+
+class SeqWindow:
+    """Sequence-number loss for one sender in a 128-wide window (duplicates, reordering: not loss)."""
+
+    def __init__(self) -> None:
+        self.top: int | None = None
+        self.start = 0
+        self.window: deque[int] = deque()
+        self.members: set[int] = set()
+        self.received = 0
+        self.duplicates = 0
+
+    def add(self, seq: int) -> None:
+        if self.top is None:
+            self.top = self.start = seq
+            self._keep(seq)
+            self.received = 1
+            return
+        step = (seq - self.top) % 256
+        pos = self.top + step if step and step < 128 else self.top - ((256 - step) % 256)
+        if pos in self.members or pos <= self.top - 128:
+            self.duplicates += 1
+            return
+        self.top = max(self.top, pos)
+        self._keep(pos)
+        self.received += 1
+
+    def _keep(self, pos: int) -> None:
+        self.window.append(pos)
+        self.members.add(pos)
+        while self.window and self.window[0] <= (self.top or 0) - 128:
+            self.members.discard(self.window.popleft())
+
+    @property
+    def lost(self) -> int:
+        return 0 if self.top is None else max(0, self.top - self.start + 1 - self.received)
+
+    @property
+    def loss(self) -> float:
+        n = self.received + self.lost
+        return self.lost / n if n else 0.0
+
+
+@dataclass
+class Telemetry:
+    """The latest of each message that matters, with the local receive time (``clock`` seconds)."""
+
+    north_m: float = math.nan
+    east_m: float = math.nan
+    vn_mps: float = math.nan
+    ve_mps: float = math.nan
+    yaw_rad: float = math.nan
+    yaw_rate_radps: float = math.nan
+    t_pos_s: float = -math.inf
+    t_att_s: float = -math.inf
+    boot_ms: int = 0
+    mode: int | None = None
+    armed: bool = False
+    mav_type: int | None = None
+    autopilot: int | None = None
+    t_heartbeat_s: float = -math.inf
+    lat_deg: float = math.nan
+    lon_deg: float = math.nan
+
+    @property
+    def valid(self) -> bool:
+        return math.isfinite(self.north_m) and math.isfinite(self.yaw_rad)
+
+
+@dataclass(frozen=True)
+class LinkHealth:
+    sysid: int
+    up: bool
+    last_heard_age_s: float
+    telemetry_hz: float
+    loss: float
+    command_age_s: float
+    mode: str
+    armed: bool
+
+
+MODE_NAMES = {
+    0: "MANUAL",
+    1: "CIRCLE",
+    2: "STABILIZE",
+    5: "FBWA",
+    10: "AUTO",
+    11: "RTL",
+    12: "LOITER",
+    15: "GUIDED",
+}
+
+
+@dataclass
+class _Pending:
+    command: int
+    params: tuple[float, ...]
+    sent_s: float
+    attempts: int
+    result: int | None = None
+
+
+class VehicleLink:
+    """One vehicle: its transport, parser, encoder, telemetry, health and pending commands."""
+
+    def __init__(
+        self,
+        url: str,
+        sysid: int | None = None,
+        source_system: int = 255,
+        source_component: int = 190,
+        signing_key: bytes | None = None,
+        clock: Callable[[], float] = time.monotonic,
+        down_after_s: float = 0.3,
+    ) -> None:
+        self.url = url
+        self.transport = make_transport(url)
+        self.sysid = sysid  # expected system id (None: take the first heartbeat's)
+        self.clock = clock
+        self.down_after_s = down_after_s
+        self.enc = mavlink.MAVLink(None, srcSystem=source_system, srcComponent=source_component)
+        self.parser = self._new_parser()
+        self.verifier: signing.Verifier | None = None
+        if signing_key is not None:
+            self.verifier = signing.Verifier(signing_key)
+            self.enc.signing.secret_key = signing_key
+            self.enc.signing.link_id = 1
+            self.enc.signing.timestamp = signing.timestamp_now()
+            self.enc.signing.sign_outgoing = True
+        self.tel = Telemetry()
+        self.seq = SeqWindow()
+        self.pending: dict[int, _Pending] = {}
+        self.texts: deque[str] = deque(maxlen=20)
+        self.counters: dict[str, int] = {}
+        self.last_heard_s = -math.inf
+        self.last_command_s = -math.inf
+        self._pos_times: deque[float] = deque(maxlen=64)
+        self.tlog: TlogWriter | None = None
+        self.forward: Callable[[bytes], None] | None = None
+        self.was_up = False
+
+    @staticmethod
+    def _new_parser() -> mavlink.MAVLink:
+        p = mavlink.MAVLink(None)
+        p.robust_parsing = True
+        return p
+
+    def count(self, name: str) -> None:
+        self.counters[name] = self.counters.get(name, 0) + 1
+
+    # ------------------------------------------------------------------ sending
+
+    def send(self, msg: mavlink.MAVLink_message) -> None:
+        frame = msg.pack(self.enc)
+        self.enc.seq = (self.enc.seq + 1) % 256
+        if not self.transport.send(frame):
+            self.count("send_failed")
+        if self.tlog is not None:
+            self.tlog.write(frame)
+        if self.forward is not None:
+            self.forward(frame)
+
+    def heartbeat(self) -> None:
+        self.send(mavlink.MAVLink_heartbeat_message(MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID, 0, 0, 0, 3))
+
+    def command_long(self, command: int, *params: float) -> None:
+        """Send a ``COMMAND_LONG`` and track it until its ``COMMAND_ACK`` (see :meth:`LinkSet.command`)."""
+        p = tuple(float(x) for x in params) + (0.0,) * (7 - len(params))
+        prev = self.pending.get(command)
+        attempts = prev.attempts + 1 if prev is not None and prev.result is None else 1
+        self.pending[command] = _Pending(command, p, self.clock(), attempts)
+        self.send(mavlink.MAVLink_command_long_message(self.sysid or 0, 1, command, attempts - 1, *p))
+
+    def set_mode(self, mode: int) -> None:
+        self.command_long(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, mode)
+
+    def arm(self, arm: bool = True, force: bool = False) -> None:
+        self.command_long(
+            mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0 if arm else 0.0, FORCE_DISARM if force else 0.0
+        )
+
+    def set_message_interval(self, msg_id: int, hz: float) -> None:
+        self.command_long(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / hz if hz > 0 else -1)
+
+    def velocity(self, v_mps: float, omega_radps: float) -> None:
+        """Forward speed and counter-clockwise turn rate (paper frame) as a BODY_NED guided command."""
+        vx, vy, yaw_rate = body_command(v_mps, omega_radps)
+        self.send(
+            mavlink.MAVLink_set_position_target_local_ned_message(
+                0,
+                self.sysid or 0,
+                1,
+                MAV_FRAME_BODY_NED,
+                TYPE_MASK_VELOCITY_YAW_RATE,
+                0.0,
+                0.0,
+                0.0,
+                vx,
+                vy,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                yaw_rate,
+            )
+        )
+        self.last_command_s = self.clock()
+
+    # ------------------------------------------------------------------ receiving
+
+    def receive(self, datagram: bytes) -> None:
+        msgs = self.parser.parse_buffer(datagram) or []
+        if not self.transport.stream and self.parser.buf_len() > 0:
+            self.count("truncated")
+            self.parser = self._new_parser()
+        for m in msgs:
+            if isinstance(m, mavlink.MAVLink_bad_data | mavlink.MAVLink_unknown):
+                self.count("bad_data")
+                continue
+            frame = bytes(m.get_msgbuf())
+            if self.verifier is not None:
+                reason = self.verifier.check(frame)
+                if reason is not None:
+                    self.count(reason)
+                    continue
+            src = m.get_srcSystem()
+            if m.get_srcComponent() != 1:
+                continue  # only the autopilot component
+            if self.sysid is None and m.get_msgId() == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
+                self.sysid = src
+            if src != self.sysid:
+                self.count("other_system")
+                continue
+            if self.tlog is not None:
+                self.tlog.write(frame)
+            if self.forward is not None:
+                self.forward(frame)
+            self.seq.add(m.get_seq())
+            self.last_heard_s = self.clock()
+            self._handle(m)
+
+    def _handle(self, m: mavlink.MAVLink_message) -> None:
+        now = self.last_heard_s
+        t = self.tel
+        mid = m.get_msgId()
+        if mid == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+            if all(math.isfinite(x) for x in (m.x, m.y, m.vx, m.vy)):
+                t.north_m, t.east_m, t.vn_mps, t.ve_mps = m.x, m.y, m.vx, m.vy
+                t.t_pos_s, t.boot_ms = now, m.time_boot_ms
+                self._pos_times.append(now)
+            else:
+                self.count("non_finite_telemetry")
+        elif mid == mavlink.MAVLINK_MSG_ID_ATTITUDE:
+            if math.isfinite(m.yaw) and math.isfinite(m.yawspeed):
+                t.yaw_rad, t.yaw_rate_radps, t.t_att_s = m.yaw, m.yawspeed, now
+            else:
+                self.count("non_finite_telemetry")
+        elif mid == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
+            t.mode, t.mav_type, t.autopilot = m.custom_mode, m.type, m.autopilot
+            t.armed = bool(m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+            t.t_heartbeat_s = now
+        elif mid == mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
+            t.lat_deg, t.lon_deg = m.lat / 1e7, m.lon / 1e7
+        elif mid == mavlink.MAVLINK_MSG_ID_COMMAND_ACK:
+            p = self.pending.get(m.command)
+            if p is not None and p.result is None:
+                p.result = m.result
+        elif mid == mavlink.MAVLINK_MSG_ID_STATUSTEXT:
+            self.texts.append(m.text)
+
+    # ------------------------------------------------------------------ health
+
+    def telemetry_hz(self) -> float:
+        ts = self._pos_times
+        if len(ts) < 2 or self.clock() - ts[-1] > 1.0:
+            return 0.0
+        return (len(ts) - 1) / (ts[-1] - ts[0]) if ts[-1] > ts[0] else 0.0
+
+    def is_up(self, now: float | None = None) -> bool:
+        now = self.clock() if now is None else now
+        return now - self.last_heard_s <= self.down_after_s
+
+    def health(self, now: float | None = None) -> LinkHealth:
+        now = self.clock() if now is None else now
+        mode = MODE_NAMES.get(self.tel.mode, str(self.tel.mode)) if self.tel.mode is not None else "?"
+        return LinkHealth(
+            self.sysid or 0,
+            self.is_up(now),
+            now - self.last_heard_s,
+            self.telemetry_hz(),
+            self.seq.loss,
+            now - self.last_command_s,
+            mode,
+            self.tel.armed,
+        )
+
+    def close(self) -> None:
+        self.transport.close()
+
+
+# ----------------------------------------------------------------------------- many links
+
+
+@dataclass
+class LinkSet:
+    """All vehicle links with one selector; optional tlog and traffic forward."""
+
+    links: list[VehicleLink]
+    tlog: TlogWriter | None = None
+    forward_url: str | None = None
+    clock: Callable[[], float] = time.monotonic
+    sel: selectors.BaseSelector = field(default_factory=selectors.DefaultSelector)
+    heartbeat_s: float = 1.0  # ground-station heartbeat period (real seconds)
+
+    def __post_init__(self) -> None:
+        self._fwd: Transport | None = None
+        self._fwd_parser = VehicleLink._new_parser()
+        if self.forward_url is not None:
+            scheme, _host, _port = parse_url(self.forward_url)
+            if scheme != "udpout":
+                raise InputError(expected("forward", "udpout:HOST:PORT", self.forward_url))
+            self._fwd = make_transport(self.forward_url)
+            self.sel.register(self._fwd.sock, selectors.EVENT_READ, None)
+        for link in self.links:
+            link.tlog = self.tlog
+            if self._fwd is not None:
+                link.forward = self._fwd.send
+            self.sel.register(link.transport.sock, selectors.EVENT_READ, link)
+
+    def by_sysid(self) -> dict[int, VehicleLink]:
+        return {lk.sysid: lk for lk in self.links if lk.sysid is not None}
+
+    def poll(self, timeout_s: float) -> int:
+        """Read every ready socket; returns the number of datagrams handled."""
+        n = 0
+        for key, _ in self.sel.select(max(0.0, timeout_s)):
+            if key.data is None:
+                n += self._from_forward()
+                continue
+            link: VehicleLink = key.data
+            for d in link.transport.recv():
+                link.receive(d)
+                n += 1
+        return n
+
+    def _from_forward(self) -> int:
+        """Frames from the forward peer (a ground station watching) go to the vehicle they target."""
+        assert self._fwd is not None
+        targets = self.by_sysid()
+        n = 0
+        for d in self._fwd.recv():
+            for m in self._fwd_parser.parse_buffer(d) or []:
+                if isinstance(m, mavlink.MAVLink_bad_data | mavlink.MAVLink_unknown):
+                    continue
+                ts = getattr(m, "target_system", 0)
+                for sysid, link in targets.items():
+                    if ts in (0, sysid):
+                        link.transport.send(bytes(m.get_msgbuf()))
+                n += 1
+            self._fwd_parser = VehicleLink._new_parser()
+        return n
+
+    def wait(self, done: Callable[[], bool], timeout_s: float) -> bool:
+        """Pump the links until ``done()`` or the timeout; heartbeats keep flowing meanwhile."""
+        heartbeat_s = self.heartbeat_s
+        t_end = self.clock() + timeout_s
+        next_hb = self.clock()
+        while True:
+            if done():
+                return True
+            now = self.clock()
+            if now >= t_end:
+                return False
+            if now >= next_hb:
+                for lk in self.links:
+                    lk.heartbeat()
+                next_hb = now + heartbeat_s
+            self.poll(min(0.02, t_end - now))
+
+    def command(
+        self,
+        links: list[VehicleLink],
+        command: int,
+        params: tuple[float, ...],
+        timeout_s: float = 1.0,
+        retries: int = 3,
+        what: str = "",
+    ) -> None:
+        """Send one ``COMMAND_LONG`` to each link and wait for every ``COMMAND_ACK``, retrying a
+        silent vehicle up to ``retries`` times. Raises :class:`LinkError` naming each vehicle that
+        answered other than ACCEPTED (with its last STATUSTEXT) or never answered."""
+        label = what or f"command {command}"
+        for lk in links:
+            lk.command_long(command, *params)
+        for _attempt in range(retries + 1):
+            self.wait(lambda: all(lk.pending[command].result is not None for lk in links), timeout_s)
+            silent = [lk for lk in links if lk.pending[command].result is None]
+            if not silent:
+                break
+            for lk in silent:
+                lk.command_long(command, *params)
+        problems = []
+        for lk in links:
+            r = lk.pending[command].result
+            if r is None:
+                problems.append(f"vehicle {lk.sysid or lk.url}: no COMMAND_ACK after {retries + 1} tries")
+            elif r != mavlink.MAV_RESULT_ACCEPTED:
+                why = f" ({lk.texts[-1]})" if lk.texts else ""
+                problems.append(f"vehicle {lk.sysid}: {RESULT_NAMES.get(r, r)}{why}")
+        if problems:
+            raise LinkError(f"{label}: expected ACCEPTED from every vehicle, got " + "; ".join(problems))
+
+    def close(self) -> None:
+        for lk in self.links:
+            try:
+                self.sel.unregister(lk.transport.sock)
+            except (KeyError, ValueError):
+                log.debug("link %s was not registered", lk.url)
+            lk.close()
+        if self._fwd is not None:
+            self.sel.unregister(self._fwd.sock)
+            self._fwd.close()
+        self.sel.close()
+        if self.tlog is not None:
+            self.tlog.close()
