@@ -402,6 +402,7 @@ def save_mission(result: RunResult, out: FsPath, extra: dict[str, Any] | None = 
             "word": path.word,
             "segments": [[s.kind, s.length_m, s.radius_m if s.kind != "S" else None] for s in path.segments],
         },
+        **(extra or {}),
     }
     (out / "mission.json").write_text(to_json(doc) + "\n", encoding="utf-8")
 

@@ -1,0 +1,279 @@
+"""The live bridge over real UDP on loopback against the real gcs-sim subprocess."""
+
+from __future__ import annotations
+
+import json
+import math
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from pymavlink import mavutil
+from simtools import pool_process
+
+from gcs.errors import InputError
+from gcs.fleet import Fleet
+from gcs.link.mavlink import GUIDED, LinkError, LinkSet, VehicleLink, make_transport
+from gcs.mission import PATH
+from sim.control import PoolControl
+
+ROOT = Path(__file__).resolve().parents[1]
+CONFIGS = ROOT / "configs"
+
+
+def _gcs(*args: str, timeout: float = 600) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "gcs.cli", *args], capture_output=True, text=True, timeout=timeout, cwd=ROOT
+    )
+
+
+@pytest.fixture(scope="module")
+def live6(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict, Path]:
+    out = tmp_path_factory.mktemp("live6") / "run"
+    res = _gcs("run", "configs/paper-assembly-6.toml", "--sim", "--speedup", "5", "--out", str(out), "--json")
+    assert res.returncode == 0, res.stderr[-2000:]
+    return json.loads(res.stdout), out
+
+
+def test_live_assembly_6_matches_the_model_run(live6) -> None:
+    m, _out = live6
+    assert m["converged"] and m["completed"] and m["final_state"] == "done"
+    # the same end tolerances as the model's 100-start test
+    assert m["final_distance_error_max_m"] < 0.1 and m["final_heading_error_max_deg"] < 1.0
+    model = m["model"]
+    # stated tolerance: assembly within 25 % of the model run of the same config and start
+    assert abs(m["assembly_time_s"] - model["assembly_time_s"]) <= 0.25 * model["assembly_time_s"]
+    for key in ("vehicles", "control_rate_hz", "ticks", "late_ticks", "link_loss_max", "tlog"):
+        assert key in m
+    assert m["vehicles"] == 6 and m["late_ticks"] <= 0.01 * m["ticks"]
+    print(
+        f"live 6: assembly {m['assembly_time_s']:.1f} s (model {model['assembly_time_s']:.1f} s), final "
+        f"errors {m['final_distance_error_max_m']:.4f} m / {m['final_heading_error_max_deg']:.3f} deg, "
+        f"{m['ticks']} ticks, {m['late_ticks']} late, tick cost {m['tick_cost_ms']}"
+    )
+
+
+def test_tlog_parses_with_pymavlink_and_has_both_directions(live6) -> None:
+    _, out = live6
+    mlog = mavutil.mavlink_connection(str(out / "flight.tlog"))
+    sources: dict[int, set[str]] = {}
+    n = 0
+    while (msg := mlog.recv_match()) is not None:
+        n += 1
+        sources.setdefault(msg.get_srcSystem(), set()).add(msg.get_type())
+    assert n > 1000
+    assert {"HEARTBEAT", "SET_POSITION_TARGET_LOCAL_NED", "COMMAND_LONG"} <= sources[
+        255
+    ]  # bridge -> vehicles
+    for k in range(1, 7):  # vehicles -> bridge
+        assert {"HEARTBEAT", "LOCAL_POSITION_NED", "ATTITUDE", "COMMAND_ACK"} <= sources[k]
+
+
+def test_gcs_report_rebuilds_from_the_run_folder_and_the_tlog(live6, tmp_path: Path) -> None:
+    m, out = live6
+    res = _gcs("report", str(out), "--from-tlog", "--out", str(tmp_path), "--json", timeout=120)
+    assert res.returncode == 0, res.stderr
+    r = json.loads(res.stdout)
+    assert r["assembly_time_s"] == pytest.approx(m["assembly_time_s"])
+    # positions re-read from the vehicles' own telemetry agree with what the loop used
+    assert r["final_distance_error_max_m"] < 0.2
+    assert (tmp_path / "trajectories.png").stat().st_size > 10_000
+
+
+def test_live_example1_16_flies_the_path_like_the_model(tmp_path: Path) -> None:
+    res = _gcs(
+        "run",
+        "configs/paper-example1-16.toml",
+        "--sim",
+        "--speedup",
+        "8",
+        "--out",
+        str(tmp_path / "run"),
+        "--json",
+    )
+    assert res.returncode == 0, res.stderr[-2000:]
+    m = json.loads(res.stdout)
+    model = m["model"]
+    assert m["converged"] and m["completed"] and m["path_word"] == "RSR"
+    assert m["path_length_m"] == pytest.approx(945.4867, abs=1e-3)
+    # stated tolerances (measured: assembly +27 %, waypoint error +2.5 m with the law alone)
+    assert abs(m["assembly_time_s"] - model["assembly_time_s"]) <= 0.4 * model["assembly_time_s"]
+    assert m["waypoint_error_max_m"] <= model["waypoint_error_max_m"] + 4.0
+    assert m["min_interagent_distance_m"] >= m["safety_distance_m"]
+    assert m["late_ticks"] <= 0.01 * m["ticks"]
+    print(
+        f"live 16: assembly {m['assembly_time_s']:.1f} s (model {model['assembly_time_s']:.1f}), waypoint "
+        f"error {m['waypoint_error_max_m']:.2f} m (model {model['waypoint_error_max_m']:.2f}), closest "
+        f"{m['min_interagent_distance_m']:.1f} m, ticks {m['ticks']}, late {m['late_ticks']}"
+    )
+
+
+def test_frames_turn_direction_matches_the_paper_convention() -> None:
+    """A counter-clockwise (positive) omega must turn the vehicle left, as the supervisor sees it."""
+    from pymavlink.dialects.v20 import ardupilotmega as mav
+
+    from gcs.link.frames import ned_to_planar, yaw_rate_to_omega
+
+    with pool_process("--count", "1", "--lockstep") as (_, ready):
+        ctl = PoolControl("127.0.0.1", ready["control"])
+        links = LinkSet([VehicleLink(f"udpout:127.0.0.1:{ready['vehicles']['1']}", sysid=1)])
+        lk = links.links[0]
+        try:
+            lk.heartbeat()
+            ctl.step(60)
+            assert links.wait(lambda: lk.tel.mode is not None, 3.0)
+            for msg_id in (mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mav.MAVLINK_MSG_ID_ATTITUDE):
+                links.command([lk], mav.MAV_CMD_SET_MESSAGE_INTERVAL, (msg_id, 20_000), 1.0, 2)
+            links.command([lk], mav.MAV_CMD_DO_SET_MODE, (1, GUIDED), 1.0, 2)
+            links.command([lk], mav.MAV_CMD_COMPONENT_ARM_DISARM, (1, 0), 1.0, 2)
+            ctl.step(1)
+            links.wait(lambda: False, 0.2)
+            x0, y0, psi0 = (float(v) for v in ned_to_planar(lk.tel.north_m, lk.tel.east_m, lk.tel.yaw_rad))
+            truth = ctl.state(1)
+            for _ in range(10):  # 2 s, the command refreshed within its time-to-live
+                lk.velocity(10.0, 0.05)  # paper frame: counter-clockwise
+                links.wait(lambda: False, 0.05)
+                ctl.step(10)
+            links.wait(lambda: False, 0.3)
+            x1, y1, psi1 = (float(v) for v in ned_to_planar(lk.tel.north_m, lk.tel.east_m, lk.tel.yaw_rad))
+            omega = float(yaw_rate_to_omega(lk.tel.yaw_rate_radps))
+        finally:
+            links.close()
+            ctl.close()
+    # paper x = east, y = north, psi = 90 deg - yaw
+    assert (x0, y0) == (pytest.approx(truth["east_m"], abs=1e-3), pytest.approx(truth["north_m"], abs=1e-3))
+    assert math.remainder(psi0 - (math.pi / 2 - truth["yaw_rad"]), 2 * math.pi) == pytest.approx(
+        0.0, abs=1e-5
+    )
+    assert omega == pytest.approx(0.05, abs=1e-6)  # the vehicle reports a counter-clockwise turn
+    assert math.remainder(psi1 - psi0, 2 * math.pi) == pytest.approx(0.1, abs=0.003)
+    d = (x1 - x0, y1 - y0)
+    assert math.cos(psi0) * d[1] - math.sin(psi0) * d[0] > 0  # moved to the left of its heading
+
+
+def test_link_url_factory_refuses_unknown_schemes() -> None:
+    for bad in (
+        "serial:/dev/ttyUSB0:57600",
+        "udp:127.0.0.1:14600",
+        "udpout:127.0.0.1:notaport",
+        "udpin:127.0.0.1:14550",
+    ):
+        with pytest.raises(InputError, match="link url"):
+            make_transport(bad)
+
+
+def test_pause_resume_and_abort(tmp_path: Path) -> None:
+    with Fleet.connect(CONFIGS / "paper-assembly-6.toml", sim=True, out_dir=tmp_path, speedup=5.0) as fleet:
+        sup = fleet.supervisor
+        fleet.arm()
+        sup.run(until=lambda s: s.mission_time() > 8.0)
+        fleet.pause()
+        t_pause = sup.mission_time()
+        sup.run(until=lambda s: s.clock() > s._pause_started + 1.0)
+        assert all(h.mode == "LOITER" for h in fleet.health().values())
+        assert sup.mission_time() == pytest.approx(t_pause, abs=0.3)  # the mission clock stood still
+        fleet.resume()
+        sup.run(until=lambda s: s.mission_time() > t_pause + 3.0)
+        assert all(h.mode == "GUIDED" for h in fleet.health().values())
+        assert sup.state == "flying"
+        refused = fleet.abort()
+        sup.links.wait(lambda: all(h.mode == "RTL" for h in fleet.health().values()), 3.0)
+        assert all(h.mode == "RTL" for h in fleet.health().values())
+        # fixed wings in flight refuse a plain disarm: each refusal names the vehicle and why
+        assert len(refused) == 6 and all("disarm refused" in r and "flying" in r for r in refused)
+        assert sup.state == "aborted"
+
+
+def test_agent_killed_mid_flight_is_excluded_and_rejoins(tmp_path: Path) -> None:
+    with Fleet.connect(CONFIGS / "paper-assembly-6.toml", sim=True, out_dir=tmp_path, speedup=5.0) as fleet:
+        assert fleet.sim is not None
+        ctl = PoolControl("127.0.0.1", fleet.sim.control_port)
+        sup = fleet.supervisor
+        fleet.arm()
+        sup.run(until=lambda s: s.mission_time() > 5.0)
+        ctl.request("kill", id=3)
+        sup.run(until=lambda s: s.mission_time() > 10.0)
+        assert any("vehicle 3 excluded" in e for _, e in sup.stats.events)
+        _, _, active = sup.observe()
+        assert not active[2] and active[[0, 1, 3, 4, 5]].all()  # the others fly on
+        ctl.request("restart", id=3)  # reboots disarmed in MANUAL: the bridge re-arms it in GUIDED
+        sup.run(until=lambda s: bool(s.observe()[2].all()), max_time_s=60.0)
+        assert any("vehicle 3 rejoined" in e for _, e in sup.stats.events)
+        fleet.fly()
+        m = fleet.write_report(compare_model=False)
+        ctl.close()
+    assert m["converged"] and m["final_distance_error_max_m"] < 0.1
+    assert m["excluded_events"] >= 1 and m["rejoin_events"] >= 1
+
+
+def test_vehicle_that_denies_arming_is_a_clear_operator_error(tmp_path: Path) -> None:
+    with (
+        Fleet.connect(
+            CONFIGS / "paper-assembly-6.toml", sim=True, out_dir=tmp_path, sim_table={"arm_deny_ids": [2]}
+        ) as fleet,
+        pytest.raises(LinkError) as exc,
+    ):
+        fleet.arm()
+    msg = str(exc.value)
+    assert msg.startswith("arm: expected ACCEPTED from every vehicle, got vehicle 2: DENIED")
+    assert "PreArm: SIM_ARM_DENY is set" in msg and "vehicle 1" not in msg
+
+
+def test_lossy_duplicated_telemetry_still_converges(tmp_path: Path) -> None:
+    with Fleet.connect(CONFIGS / "paper-assembly-6.toml", sim=True, out_dir=tmp_path, speedup=4.0) as fleet:
+        assert fleet.sim is not None
+        with PoolControl("127.0.0.1", fleet.sim.control_port) as ctl:
+            for k in range(1, 7):
+                ctl.request("faults", id=k, down={"loss": 0.10, "duplicate": 0.05}, seed=k)
+        fleet.arm()
+        state = fleet.fly()
+        m = fleet.write_report(compare_model=False)
+    assert state == "done" and m["converged"]
+    assert m["final_distance_error_max_m"] < 0.1
+    assert 0.05 < m["link_loss_max"] < 0.2  # duplicates are not counted as loss
+    print(f"lossy: assembly {m['assembly_time_s']:.1f} s, link loss max {m['link_loss_max']:.3f}")
+
+
+def test_status_shows_vehicles_without_commanding_them() -> None:
+    with pool_process("--count", "2") as (_, ready):
+        urls = [f"udpout:127.0.0.1:{ready['vehicles'][k]}" for k in ("1", "2")]
+        res = _gcs("status", *urls, "--duration", "2", "--json", timeout=60)
+        with PoolControl("127.0.0.1", ready["control"]) as ctl:
+            st = ctl.state(1)
+    assert res.returncode == 0, res.stderr
+    rows = json.loads(res.stdout)
+    assert [r["id"] for r in rows] == [1, 2] and all(r["mode"] == "MANUAL" for r in rows)
+    assert not st["armed"] and st["counters"].get("commands", 0) == 0
+
+
+def test_forward_copies_all_traffic(tmp_path: Path) -> None:
+    watcher = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    watcher.bind(("127.0.0.1", 0))
+    watcher.settimeout(0.5)
+    port = watcher.getsockname()[1]
+    with Fleet.connect(
+        CONFIGS / "paper-assembly-6.toml",
+        sim=True,
+        out_dir=tmp_path,
+        speedup=5.0,
+        forward=f"udpout:127.0.0.1:{port}",
+    ) as fleet:
+        fleet.arm()
+        fleet.supervisor.run(until=lambda s: s.mission_time() > 2.0)
+    p = mavutil.mavlink.MAVLink(None)
+    p.robust_parsing = True
+    seen: set[int] = set()
+    try:
+        while True:
+            data, _ = watcher.recvfrom(65535)
+            seen |= {m.get_srcSystem() for m in p.parse_buffer(data) or [] if hasattr(m, "get_srcSystem")}
+    except TimeoutError:
+        pass
+    watcher.close()
+    assert 255 in seen and {1, 2, 3, 4, 5, 6} <= seen
+
+
+def test_phase_constant_is_what_the_report_uses() -> None:
+    assert PATH == "path"
