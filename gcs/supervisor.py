@@ -79,6 +79,7 @@ class Supervisor:
         self._last_hb = -math.inf
         self._rejoin_at: dict[int, float] = {}
         self._active = np.zeros(self.n, dtype=bool)
+        self._rx_seen = 0.0
         self.vehicle_t0_s: float | None = None  # vehicles' boot time when the mission clock started
         self.last_command: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
         self.heartbeat_s = 1.0 / time_scale  # 1 Hz of vehicle time
@@ -282,6 +283,8 @@ class Supervisor:
         """One control step; returns the mission phase."""
         t0 = time.perf_counter()
         self.links.poll(0.0)
+        rx_between = self.links.rx_busy_s - self._rx_seen  # parsing done while waiting for this tick
+        self._rx_seen = self.links.rx_busy_s
         now = self.clock()
         if now - self._last_hb >= self.heartbeat_s:
             for lk in self.by_agent:
@@ -292,7 +295,7 @@ class Supervisor:
         t1 = time.perf_counter()
         t_m = self.mission_time()
         if not active.any():
-            self.stats.receive_s += t1 - t0
+            self.stats.receive_s += t1 - t0 + rx_between
             return self.mission.phase
         qq = np.where(active[:, None], q, 0.0)
         pp = np.where(active, psi, 0.0)
@@ -307,7 +310,7 @@ class Supervisor:
         pa = np.where(active, psi, np.nan)
         self.traj.append(t_m, qa, pa, cmd.v_mps, cmd.omega_radps, cmd.phase, cmd.ref_pose)
         st = self.stats
-        st.receive_s += t1 - t0
+        st.receive_s += t1 - t0 + rx_between
         st.law_s += t2 - t1
         st.send_s += t3 - t2
         return cmd.phase

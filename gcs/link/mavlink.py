@@ -459,6 +459,7 @@ class LinkSet:
     clock: Callable[[], float] = time.monotonic
     sel: selectors.BaseSelector = field(default_factory=selectors.DefaultSelector)
     heartbeat_s: float = 1.0  # ground-station heartbeat period (real seconds)
+    rx_busy_s: float = 0.0  # time spent reading and parsing (not waiting)
 
     def __post_init__(self) -> None:
         self._fwd: Transport | None = None
@@ -481,7 +482,9 @@ class LinkSet:
     def poll(self, timeout_s: float) -> int:
         """Read every ready socket; returns the number of datagrams handled."""
         n = 0
-        for key, _ in self.sel.select(max(0.0, timeout_s)):
+        events = self.sel.select(max(0.0, timeout_s))
+        t0 = time.perf_counter()
+        for key, _ in events:
             if key.data is None:
                 n += self._from_forward()
                 continue
@@ -489,6 +492,7 @@ class LinkSet:
             for d in link.transport.recv():
                 link.receive(d)
                 n += 1
+        self.rx_busy_s += time.perf_counter() - t0
         return n
 
     def _from_forward(self) -> int:

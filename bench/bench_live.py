@@ -1,0 +1,76 @@
+"""Closed-loop capacity: the supervisor and the vehicle pool together, in real time.
+
+Run: ``.venv/bin/python bench/bench_live.py`` (part of ``make bench``). For each fleet size and
+control rate it flies formation control for 15 s of real time (speed-up 1) and reports the
+share of late ticks and the per-tick cost split (receive, law, send), with the law's cost
+against the cost of receiving the telemetry that feeds it.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from gcs import config
+from gcs.fleet import Fleet
+
+
+def scenario(rows: int, cols: int, rate_hz: float) -> config.ScenarioConfig:
+    return config.parse(
+        {
+            "name": f"bench-{rows * cols}",
+            "formation": {"shape": "lattice", "rows": rows, "cols": cols, "spacing_m": 30.0},
+            "gains": {"method": "closed-form", "gain_max_per_s": 1.0},
+            "limits": {"v_min_mps": 8.0, "v_max_mps": 15.0, "omega_max_radps": math.pi / 35},
+            "law": {"c_mps": 10.0, "m": 8.0},
+            "initial": {"mode": "near-nominal", "spread_m": 20.0, "heading_spread_deg": 30.0, "seed": 3},
+            "assembly": {"timeout_s": 3600.0},
+            "run": {"max_time_s": 3600.0},
+            "live": {"rate_hz": rate_hz, "speedup": 1.0, "connect_timeout_s": 60.0},
+        }
+    )
+
+
+def measure(rows: int, cols: int, rate_hz: float, seconds: float = 15.0) -> dict:
+    cfg = scenario(rows, cols, rate_hz)
+    with tempfile.TemporaryDirectory() as tmp, Fleet.connect(cfg, sim=True, out_dir=tmp) as fleet:
+        fleet.arm()
+        sup = fleet.supervisor
+        t0 = time.monotonic()
+        sup.run(until=lambda s: time.monotonic() - t0 > seconds)
+        st = sup.stats
+        n = max(st.ticks, 1)
+        return {
+            "n": cfg.formation.n,
+            "rate_hz": rate_hz,
+            "ticks": st.ticks,
+            "late": st.late_ticks,
+            "late_pct": 100.0 * st.late_ticks / n,
+            "max_late_ms": 1e3 * st.max_late_s,
+            "receive_ms": 1e3 * st.receive_s / n,
+            "law_ms": 1e3 * st.law_s / n,
+            "send_ms": 1e3 * st.send_s / n,
+        }
+
+
+if __name__ == "__main__":
+    for rows, cols, rate in (
+        (4, 4, 20.0),
+        (4, 4, 100.0),
+        (4, 4, 200.0),
+        (8, 8, 20.0),
+        (10, 25, 20.0),
+        (10, 25, 40.0),
+    ):
+        r = measure(rows, cols, rate)
+        verdict = "holds" if r["late_pct"] < 1.0 else "does not hold"
+        print(
+            f"closed loop {r['n']:3d} vehicles at {rate:4.0f} Hz: {r['ticks']} ticks, {r['late']} late "
+            f"({r['late_pct']:.2f} %, worst {r['max_late_ms']:.1f} ms) -> {verdict}; per tick: receive "
+            f"{r['receive_ms']:.3f} ms, law {r['law_ms']:.3f} ms, send {r['send_ms']:.3f} ms"
+        )
