@@ -277,3 +277,37 @@ def test_forward_copies_all_traffic(tmp_path: Path) -> None:
 
 def test_phase_constant_is_what_the_report_uses() -> None:
     assert PATH == "path"
+
+
+def test_signed_live_run_and_the_bridge_verifier(tmp_path: Path) -> None:
+    import dataclasses
+
+    from pymavlink.dialects.v20 import ardupilotmega as mav
+
+    from gcs import config
+    from gcs.link import signing
+
+    cfg = config.load(CONFIGS / "paper-assembly-6.toml")
+    cfg = dataclasses.replace(
+        cfg, live=dataclasses.replace(cfg.live, signing_passphrase="fleet-secret", speedup=5.0)
+    )
+    with Fleet.connect(cfg, sim=True, out_dir=tmp_path) as fleet:
+        fleet.arm()  # every command signed, every ACK verified
+        fleet.supervisor.run(until=lambda s: s.mission_time() > 3.0)
+        lk = fleet.supervisor.by_agent[0]
+        assert lk.counters.get("rejected_bad_signature", 0) == 0 and lk.seq.received > 10
+    # the bridge's own verifier: a forgery with a far-future timestamp must not lock out the vehicle
+    key = signing.passphrase_key("fleet-secret")
+    ver = signing.Verifier(key)
+
+    def frame(k: bytes, ts: int) -> bytes:
+        m = mav.MAVLink(None, srcSystem=1, srcComponent=1)
+        m.signing.secret_key, m.signing.sign_outgoing, m.signing.link_id, m.signing.timestamp = k, True, 0, ts
+        return mav.MAVLink_heartbeat_message(1, 3, 0, 0, 0, 3).pack(m)
+
+    now = signing.timestamp_now()
+    assert ver.check(frame(b"x" * 32, now + 10**12)) == "rejected_bad_signature"
+    assert ver.check(frame(key, now)) is None  # the genuine stream still gets through
+    assert ver.check(frame(key, now)) == "rejected_replay"
+    unsigned = mav.MAVLink_heartbeat_message(1, 3, 0, 0, 0, 3).pack(mav.MAVLink(None, 1, 1))
+    assert ver.check(unsigned) == "rejected_unsigned"
