@@ -280,6 +280,11 @@ def figures(result: RunResult, out: FsPath) -> list[FsPath]:
     return written
 
 
+def _bullet(m: dict[str, Any], key: str) -> str:
+    v = m.get(key)
+    return f"- {key}: {v:.4g}" if isinstance(v, float) else f"- {key}: {v}"
+
+
 def markdown(m: dict[str, Any], result: RunResult) -> str:
     """A short human-readable report with the waypoint table next to the paper's."""
     lines = [f"# {m['scenario']}", ""]
@@ -300,8 +305,7 @@ def markdown(m: dict[str, Any], result: RunResult) -> str:
         "gains_method",
         "gains_rate_per_s",
     ):
-        v = m.get(key)
-        lines.append(f"- {key}: {v:.4g}" if isinstance(v, float) else f"- {key}: {v}")
+        lines.append(_bullet(m, key))
     wp = m.get("waypoint_errors_m")
     paper = result.cfg.report.paper_waypoint_errors_m
     if wp:
@@ -462,8 +466,7 @@ def live_markdown(m: dict[str, Any]) -> str:
         "final_state",
         "tlog",
     ):
-        v = m.get(key)
-        lines.append(f"- {key}: {v:.4g}" if isinstance(v, float) else f"- {key}: {v}")
+        lines.append(_bullet(m, key))
     cost = m.get("tick_cost_ms") or {}
     if cost:
         lines.append("- tick cost (ms): " + ", ".join(f"{k} {v:.3f}" for k, v in cost.items()))

@@ -24,7 +24,7 @@ from sim import signing
 from sim.pool import Pool, PoolConfig, VehicleSpec
 from sim.vehicle import VehicleParams
 
-SIM_KEYS = {
+NONNEGATIVE_KEYS = (
     "cmd_ttl_s",
     "fs_hold_s",
     "gcs_timeout_s",
@@ -34,15 +34,10 @@ SIM_KEYS = {
     "lag_omega_s",
     "pos_noise_m",
     "yaw_noise_rad",
-    "wind_n_mps",
-    "wind_e_mps",
-    "home_lat_deg",
-    "home_lon_deg",
-    "home_alt_m",
-    "altitude_m",
-    "mav_type",
-    "arm_deny_ids",
-}
+)
+SIGNED_KEYS = ("wind_n_mps", "wind_e_mps")
+POOL_KEYS = ("home_lat_deg", "home_lon_deg", "home_alt_m", "altitude_m")
+SIM_KEYS = {*NONNEGATIVE_KEYS, *SIGNED_KEYS, *POOL_KEYS, "mav_type", "arm_deny_ids"}
 
 
 class UsageError(ValueError):
@@ -86,28 +81,18 @@ def load_config(path: str) -> tuple[VehicleParams, dict[str, Any], list[int]]:
     extra = set(sim) - SIM_KEYS
     if extra:
         raise UsageError(f"sim.{sorted(extra)[0]}: expected one of {', '.join(sorted(SIM_KEYS))}")
-    for key in (
-        "cmd_ttl_s",
-        "fs_hold_s",
-        "gcs_timeout_s",
-        "loiter_radius_m",
-        "cruise_mps",
-        "lag_v_s",
-        "lag_omega_s",
-        "pos_noise_m",
-        "yaw_noise_rad",
-    ):
+    for key in NONNEGATIVE_KEYS:
         v = _num(sim, key, "sim", lo=0.0)
         if v is not None:
             setattr(p, key, v)
-    for key in ("wind_n_mps", "wind_e_mps"):
+    for key in SIGNED_KEYS:
         v = _num(sim, key, "sim")
         if v is not None:
             setattr(p, key, v)
     if "cruise_mps" not in sim:
         p.cruise_mps = (p.v_min_mps + p.v_max_mps) / 2.0
     pool_kw: dict[str, Any] = {}
-    for key in ("home_lat_deg", "home_lon_deg", "home_alt_m", "altitude_m"):
+    for key in POOL_KEYS:
         v = _num(sim, key, "sim")
         if v is not None:
             pool_kw[key] = v
