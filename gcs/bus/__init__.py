@@ -1,0 +1,1 @@
+"""Zenoh bus: neighbour-state exchange between agents."""

@@ -1,0 +1,320 @@
+"""Zenoh bus for the neighbour-state exchange: sessions, keys, state encoding, liveliness, staleness.
+
+Keys (``shared/design.md``): ``formation/<fleet>/agent/<sysid>/state`` (one agent's own state),
+``formation/<fleet>/mission``, liveliness tokens ``formation/<fleet>/alive/<sysid>``.
+
+Sessions default to peer mode with multicast scouting off and explicit ``tcp/127.0.0.1``
+endpoints (no router process on one machine); ``mode = "client"`` with ``connect`` pointing
+at one or more routers spreads a fleet over several machines.
+
+A state sample is 51 bytes, little-endian, versioned (:data:`STATE_FORMAT`); decoding
+validates length, magic, version, ids, finiteness and the phase, and a bad sample is dropped
+and counted, never raised. A neighbour is *present* while its liveliness token lives and its
+newest sample is younger than ``stale_after_s``; sequence numbers drop stale and duplicated
+samples.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+import struct
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from typing import Any
+
+from gcs.errors import ConfigError, GcsError, describe
+
+STATE_MAGIC = b"FS"
+STATE_VERSION = 1
+STATE_FORMAT = struct.Struct(
+    "<2sBBIdddddBH"
+)  # magic, version, sysid, seq, t_send, x, y, psi, v, phase, mission
+ENDPOINT_RE = re.compile(r"^(tcp|tls|udp|quic)/[^:/\s]+:\d{1,5}$")
+
+
+def state_key(fleet: str, sysid: int) -> str:
+    return f"formation/{fleet}/agent/{sysid}/state"
+
+
+def alive_key(fleet: str, sysid: int | str) -> str:
+    return f"formation/{fleet}/alive/{sysid}"
+
+
+def mission_key(fleet: str) -> str:
+    return f"formation/{fleet}/mission"
+
+
+@dataclass(frozen=True)
+class AgentState:
+    """One agent's state as published: planar frame (paper), with its sequence number and send time."""
+
+    sysid: int
+    seq: int
+    t_send_s: float  # sender's wall clock
+    x_m: float
+    y_m: float
+    psi_rad: float
+    v_mps: float
+    phase: int
+    mission_version: int
+
+    def encode(self) -> bytes:
+        return STATE_FORMAT.pack(
+            STATE_MAGIC,
+            STATE_VERSION,
+            self.sysid,
+            self.seq,
+            self.t_send_s,
+            self.x_m,
+            self.y_m,
+            self.psi_rad,
+            self.v_mps,
+            self.phase,
+            self.mission_version,
+        )
+
+
+def decode_state(payload: bytes) -> AgentState | str:
+    """The state in ``payload``, or the reason it was refused (a counter name)."""
+    if len(payload) != STATE_FORMAT.size:
+        return "bad_length"
+    magic, version, sysid, seq, t, x, y, psi, v, phase, mv = STATE_FORMAT.unpack(payload)
+    if magic != STATE_MAGIC:
+        return "bad_magic"
+    if version != STATE_VERSION:
+        return "bad_version"
+    if not 1 <= sysid <= 250:
+        return "bad_sysid"
+    if not all(math.isfinite(a) for a in (t, x, y, psi, v)):
+        return "non_finite"
+    if phase > 2:
+        return "bad_phase"
+    return AgentState(sysid, seq, t, x, y, psi, v, phase, mv)
+
+
+@dataclass(frozen=True)
+class BusConfig:
+    """How sessions reach each other (the ``[bus]`` table)."""
+
+    fleet: str = "default"
+    mode: str = "peer"  # "peer" or "client"
+    listen: tuple[str, ...] = ()  # peer mode: endpoints to listen on (tcp/127.0.0.1:0 = any free port)
+    connect: tuple[str, ...] = ()  # peers or routers to connect to
+    multicast_scouting: bool = False
+    lease_ms: int = 10_000  # transport lease: a silent peer is dropped after it
+    publish_hz: float = 20.0
+    stale_periods: float = 5.0  # a neighbour sample older than this many publish periods is stale
+
+    @property
+    def stale_after_s(self) -> float:
+        return self.stale_periods / self.publish_hz
+
+
+def parse_bus(data: dict[str, Any], where: str = "bus") -> BusConfig:
+    """Validate a ``[bus]`` mapping; one clear error naming the key."""
+    known = {
+        "fleet",
+        "mode",
+        "listen",
+        "connect",
+        "multicast_scouting",
+        "lease_ms",
+        "publish_hz",
+        "stale_periods",
+    }
+    extra = sorted(set(data) - known)
+    if extra:
+        raise ConfigError(
+            f"{where}.{extra[0]}: expected one of {', '.join(sorted(known))}, got an unknown key"
+        )
+    fleet = data.get("fleet", "default")
+    if not isinstance(fleet, str) or not re.fullmatch(r"[A-Za-z0-9_-]{1,64}", fleet):
+        raise ConfigError(
+            f"{where}.fleet: expected a name of letters, digits, '_' or '-', got {describe(fleet)}"
+        )
+    mode = data.get("mode", "peer")
+    if mode not in ("peer", "client"):
+        raise ConfigError(f"{where}.mode: expected 'peer' or 'client', got {describe(mode)}")
+    eps: dict[str, tuple[str, ...]] = {}
+    for k in ("listen", "connect"):
+        v = data.get(k, [])
+        if not isinstance(v, list) or not all(isinstance(e, str) for e in v):
+            raise ConfigError(
+                f"{where}.{k}: expected a list of endpoints like 'tcp/127.0.0.1:7447', got {describe(v)}"
+            )
+        for i, e in enumerate(v):
+            if not ENDPOINT_RE.match(e) or not 0 <= int(e.rsplit(":", 1)[1]) <= 65535:
+                raise ConfigError(
+                    f"{where}.{k}[{i}]: expected an endpoint like 'tcp/127.0.0.1:7447', got {e!r}"
+                )
+        eps[k] = tuple(v)
+    if mode == "client" and not eps["connect"]:
+        raise ConfigError(f"{where}.connect: expected at least one router endpoint in client mode, got none")
+    scouting = data.get("multicast_scouting", False)
+    if not isinstance(scouting, bool):
+        raise ConfigError(f"{where}.multicast_scouting: expected true or false, got {describe(scouting)}")
+    nums = {}
+    for k, lo, hi, default in (
+        ("lease_ms", 100, 600_000, 10_000),
+        ("publish_hz", 0.1, 1000.0, 20.0),
+        ("stale_periods", 1.0, 1000.0, 5.0),
+    ):
+        v = data.get(k, default)
+        if isinstance(v, bool) or not isinstance(v, int | float) or not (lo <= v <= hi):
+            raise ConfigError(f"{where}.{k}: expected a number in [{lo:g}, {hi:g}], got {describe(v)}")
+        nums[k] = v
+    return BusConfig(
+        fleet,
+        mode,
+        eps["listen"],
+        eps["connect"],
+        scouting,
+        int(nums["lease_ms"]),
+        float(nums["publish_hz"]),
+        float(nums["stale_periods"]),
+    )
+
+
+def open_session(
+    bus: BusConfig, listen: Iterable[str] | None = None, connect: Iterable[str] | None = None
+) -> Any:
+    """A Zenoh session from the config (``listen`` / ``connect`` override its endpoints)."""
+    import zenoh
+
+    cfg = zenoh.Config()
+    ls = list(bus.listen if listen is None else listen)
+    cs = list(bus.connect if connect is None else connect)
+    try:
+        cfg.insert_json5("mode", json.dumps(bus.mode))
+        cfg.insert_json5("scouting/multicast/enabled", json.dumps(bus.multicast_scouting))
+        cfg.insert_json5("transport/link/tx/lease", json.dumps(bus.lease_ms))
+        if bus.mode == "peer":
+            cfg.insert_json5("listen/endpoints", json.dumps(ls))
+        cfg.insert_json5("connect/endpoints", json.dumps(cs))
+        return zenoh.open(cfg)
+    except zenoh.ZError as exc:
+        raise GcsError(
+            f"bus: could not open a Zenoh session ({bus.mode}, listen {ls}, connect {cs}): {exc}"
+        ) from None
+
+
+@dataclass
+class NeighbourStats:
+    received: int = 0
+    drops: dict[str, int] = field(default_factory=dict)
+    ages_s: deque[float] = field(default_factory=lambda: deque(maxlen=4096))
+
+    def drop(self, reason: str) -> None:
+        self.drops[reason] = self.drops.get(reason, 0) + 1
+
+    def age_quantile_ms(self, q: float) -> float | None:
+        if not self.ages_s:
+            return None
+        a = sorted(self.ages_s)
+        return 1e3 * a[min(len(a) - 1, int(q * len(a)))]
+
+
+class NeighbourTable:
+    """The newest valid state of each neighbour, their liveliness, and what was dropped.
+
+    Zenoh delivers samples on its own threads; everything here is guarded by one lock.
+    """
+
+    def __init__(
+        self,
+        session: Any,
+        bus: BusConfig,
+        own_id: int,
+        neighbours: Iterable[int],
+        clock: Callable[[], float] = time.time,
+    ) -> None:
+        self.bus = bus
+        self.own_id = own_id
+        self.ids = sorted(set(neighbours) - {own_id})
+        self.clock = clock
+        self.lock = threading.Lock()
+        self.latest: dict[int, tuple[AgentState, float]] = {}
+        self.alive: set[int] = set()
+        self.alive_changed_s: dict[int, float] = {}
+        self.stats = NeighbourStats()
+        self._subs = [session.declare_subscriber(state_key(bus.fleet, j), self._on_state) for j in self.ids]
+        self._live = session.liveliness().declare_subscriber(
+            alive_key(bus.fleet, "*"), self._on_alive, history=True
+        )
+
+    def _on_state(self, sample: Any) -> None:
+        now = self.clock()
+        st = decode_state(bytes(sample.payload.to_bytes()))
+        with self.lock:
+            if isinstance(st, str):
+                self.stats.drop(st)
+                return
+            key_id = str(sample.key_expr).split("/")[3]
+            if key_id != str(st.sysid) or st.sysid not in self.ids:
+                self.stats.drop("wrong_key")
+                return
+            prev = self.latest.get(st.sysid)
+            if prev is not None and st.seq <= prev[0].seq:
+                self.stats.drop("stale_seq" if st.seq < prev[0].seq else "duplicate")
+                return
+            self.latest[st.sysid] = (st, now)
+            self.stats.received += 1
+            self.stats.ages_s.append(max(0.0, now - st.t_send_s))
+
+    def _on_alive(self, sample: Any) -> None:
+        try:
+            sysid = int(str(sample.key_expr).rsplit("/", 1)[1])
+        except ValueError:
+            return
+        with self.lock:
+            if str(sample.kind).endswith("PUT"):
+                self.alive.add(sysid)
+            else:  # gone: forget its stream, so a restarted agent's new sequence numbers count
+                self.alive.discard(sysid)
+                self.latest.pop(sysid, None)
+            self.alive_changed_s[sysid] = self.clock()
+
+    def present(self, now: float | None = None) -> dict[int, AgentState]:
+        """Neighbours whose token lives and whose newest sample is fresh."""
+        now = self.clock() if now is None else now
+        out = {}
+        with self.lock:
+            for j, (st, t_recv) in self.latest.items():
+                if j in self.alive and now - t_recv <= self.bus.stale_after_s:
+                    out[j] = st
+        return out
+
+    def close(self) -> None:
+        for s in self._subs:
+            s.undeclare()
+        self._live.undeclare()
+
+
+class StatePublisher:
+    """Publishes one agent's state with an increasing sequence number; holds its liveliness token."""
+
+    def __init__(
+        self, session: Any, bus: BusConfig, sysid: int, clock: Callable[[], float] = time.time
+    ) -> None:
+        self.bus = bus
+        self.sysid = sysid
+        self.clock = clock
+        self.seq = 0
+        self.pub = session.declare_publisher(state_key(bus.fleet, sysid))
+        self.token = session.liveliness().declare_token(alive_key(bus.fleet, sysid))
+
+    def publish(
+        self, x_m: float, y_m: float, psi_rad: float, v_mps: float, phase: int = 0, mission_version: int = 0
+    ) -> None:
+        self.seq += 1
+        st = AgentState(self.sysid, self.seq, self.clock(), x_m, y_m, psi_rad, v_mps, phase, mission_version)
+        self.pub.put(st.encode())
+
+    def close(self) -> None:
+        self.pub.undeclare()
+        self.token.undeclare()

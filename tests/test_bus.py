@@ -1,0 +1,267 @@
+"""The Zenoh neighbour-state bus: encoding, config errors, delivery, liveliness and staleness."""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from gcs.bus.zenoh import (
+    STATE_FORMAT,
+    AgentState,
+    BusConfig,
+    NeighbourTable,
+    StatePublisher,
+    decode_state,
+    open_session,
+    parse_bus,
+    state_key,
+)
+from gcs.errors import ConfigError
+from gcs.formation import gains as G
+from gcs.formation.law import LawGraph, LawParams, agent_step, formation_step
+from gcs.formation.shapes import square_triangle
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def free_port() -> int:
+    s = socket.socket()
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+def wait_for(cond, timeout_s: float = 5.0, step_s: float = 0.005) -> bool:
+    t_end = time.monotonic() + timeout_s
+    while time.monotonic() < t_end:
+        if cond():
+            return True
+        time.sleep(step_s)
+    return cond()
+
+
+@pytest.fixture()
+def hub():
+    port = free_port()
+    bus = BusConfig(fleet=f"t{os.getpid()}", listen=(f"tcp/127.0.0.1:{port}",), lease_ms=1000)
+    s = open_session(bus)
+    try:
+        yield bus, port, s
+    finally:
+        s.close()
+
+
+def _peer(bus: BusConfig, port: int):
+    return open_session(bus, listen=[f"tcp/127.0.0.1:{free_port()}"], connect=[f"tcp/127.0.0.1:{port}"])
+
+
+def test_state_encoding_round_trip_and_refusals() -> None:
+    s = AgentState(7, 42, 1.7e9, 10.5, -3.25, 1.2, 8.0, 1, 3)
+    assert decode_state(s.encode()) == s
+    raw = s.encode()
+    assert decode_state(raw[:-1]) == "bad_length"
+    assert decode_state(b"XX" + raw[2:]) == "bad_magic"
+    assert decode_state(raw[:2] + bytes([9]) + raw[3:]) == "bad_version"
+    assert decode_state(AgentState(0, 1, 0.0, 0, 0, 0, 0, 0, 0).encode()) == "bad_sysid"
+    assert decode_state(AgentState(3, 1, 0.0, math.nan, 0, 0, 0, 0, 0).encode()) == "non_finite"
+    assert decode_state(AgentState(3, 1, 0.0, 0, 0, 0, 0, 7, 0).encode()) == "bad_phase"
+
+
+@settings(max_examples=500, deadline=None)
+@given(st.binary(min_size=0, max_size=2 * STATE_FORMAT.size))
+def test_decoding_garbage_never_raises(data: bytes) -> None:
+    out = decode_state(data)
+    assert isinstance(out, AgentState | str)
+
+
+@pytest.mark.parametrize(
+    ("data", "message"),
+    [
+        ({"mode": "router"}, "bus.mode: expected 'peer' or 'client', got 'router'"),
+        ({"connect": ["127.0.0.1:7447"]}, "bus.connect[0]: expected an endpoint like 'tcp/127.0.0.1:7447'"),
+        ({"mode": "client"}, "bus.connect: expected at least one router endpoint in client mode"),
+        ({"publish_hz": 0}, "bus.publish_hz: expected a number in [0.1, 1000]"),
+        ({"fleet": "a/b"}, "bus.fleet: expected a name"),
+        ({"lease": 5}, "bus.lease: expected one of"),
+    ],
+)
+def test_bus_config_errors_are_one_clear_line(data, message) -> None:
+    with pytest.raises(ConfigError) as exc:
+        parse_bus(data)
+    assert message in str(exc.value)
+
+
+def test_delivery_sequence_numbers_wrong_keys_and_garbage(hub) -> None:
+    bus, port, s1 = hub
+    s2 = _peer(bus, port)
+    try:
+        table = NeighbourTable(s2, bus, own_id=2, neighbours=[1, 3])
+        pub = StatePublisher(s1, bus, 1)
+        assert wait_for(lambda: 1 in table.alive)
+        pub.publish(1.0, 2.0, 0.5, 9.0)
+        assert wait_for(lambda: 1 in table.present())
+        raw = s1.declare_publisher(state_key(bus.fleet, 1))
+        raw.put(AgentState(1, 0, time.time(), 5, 5, 0, 9, 0, 0).encode())  # older sequence number
+        raw.put(AgentState(1, 1, time.time(), 5, 5, 0, 9, 0, 0).encode())  # the same one again
+        raw.put(AgentState(3, 9, time.time(), 5, 5, 0, 9, 0, 0).encode())  # agent 3 on agent 1's key
+        raw.put(b"\x00" * 10)
+        assert wait_for(lambda: sum(table.stats.drops.values()) >= 4)
+        assert table.stats.drops == {"stale_seq": 1, "duplicate": 1, "wrong_key": 1, "bad_length": 1}
+        assert table.present()[1].x_m == 1.0  # the valid newest sample stands
+        raw.undeclare()
+        pub.close()
+        table.close()
+    finally:
+        s2.close()
+
+
+def test_per_agent_commands_from_zenoh_equal_the_centralised_step(hub) -> None:
+    bus, port, hub_s = hub
+    f = square_triangle(4, 40.0)
+    graph = LawGraph.build(f, G.design_closed_form(f, 1.0))
+    params = LawParams(8.0, 10.0, 8.0, 15.0, math.pi / 35)
+    rng = np.random.default_rng(4)
+    q = f.positions_m + rng.normal(0, 6.0, f.positions_m.shape) + [250.0, -40.0]
+    psi = rng.uniform(-math.pi, math.pi, f.n)
+    p = np.array([-1.0, 0.0])
+    v_c, w_c = formation_step(q, psi, graph, params, p)
+    sessions, pubs, tables = [], [], []
+    try:
+        for i in range(f.n):
+            s = _peer(bus, port)
+            sessions.append(s)
+            nb, _, _, _ = graph.row(i)
+            tables.append(NeighbourTable(s, bus, i + 1, (nb + 1).tolist()))
+            pubs.append(StatePublisher(s, bus, i + 1))
+        for _ in range(200):
+            for i, pb in enumerate(pubs):
+                pb.publish(float(q[i, 0]), float(q[i, 1]), float(psi[i]), 8.0)
+            if all(len(t.present()) == len(t.ids) for t in tables):
+                break
+            time.sleep(0.02)
+        worst = 0.0
+        for i in range(f.n):
+            nb, a, b, d = graph.row(i)
+            got = tables[i].present()
+            assert sorted(got) == sorted((nb + 1).tolist())
+            rel = np.array([[got[j + 1].x_m - q[i, 0], got[j + 1].y_m - q[i, 1]] for j in nb])
+            v, w = agent_step(float(psi[i]), rel, a, b, d, params, p)
+            worst = max(worst, abs(v - v_c[i]), abs(w - w_c[i]))
+        assert worst <= 1e-9, worst
+    finally:
+        for x in tables + pubs:
+            x.close()
+        for s in sessions:
+            s.close()
+
+
+AGENT_SCRIPT = """
+import sys, time
+from gcs.bus.zenoh import BusConfig, StatePublisher, open_session
+bus = BusConfig(fleet=sys.argv[1], lease_ms=1000)
+s = open_session(bus, listen=[], connect=[f"tcp/127.0.0.1:{sys.argv[2]}"])
+pub = StatePublisher(s, bus, int(sys.argv[3]))
+print("up", flush=True)
+k = 0
+while True:
+    k += 1
+    if sys.argv[4] == "stall" and k > 20:
+        time.sleep(0.05)
+        continue
+    pub.publish(float(k), 0.0, 0.0, 9.0)
+    time.sleep(0.05)
+"""
+
+
+def _agent_process(bus: BusConfig, port: int, sysid: int, behaviour: str = "run") -> subprocess.Popen[str]:
+    proc = subprocess.Popen(
+        [sys.executable, "-c", AGENT_SCRIPT, bus.fleet, str(port), str(sysid), behaviour],
+        stdout=subprocess.PIPE,
+        text=True,
+        cwd=ROOT,
+    )
+    assert proc.stdout is not None and proc.stdout.readline().strip() == "up"
+    return proc
+
+
+def _kill(proc: subprocess.Popen[str]) -> None:
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGCONT)
+        proc.kill()
+    proc.wait(10)
+
+
+def test_sigkilled_agent_loses_liveliness_within_100_ms(hub) -> None:
+    bus, port, s = hub
+    table = NeighbourTable(s, bus, own_id=1, neighbours=[5])
+    proc = _agent_process(bus, port, 5)
+    try:
+        assert wait_for(lambda: 5 in table.present(), 10.0)
+        t0 = time.time()
+        proc.kill()
+        assert wait_for(lambda: 5 not in table.alive, 2.0, 0.001)
+        gone_ms = 1e3 * (table.alive_changed_s[5] - t0)
+        assert gone_ms < 100.0, gone_ms
+        assert 5 not in table.present()
+        print(f"SIGKILL -> liveliness gone after {gone_ms:.1f} ms")
+    finally:
+        _kill(proc)
+        table.close()
+
+
+def test_stalled_publisher_is_stale_and_stopped_one_is_excluded_after_the_lease(hub) -> None:
+    bus, port, s = hub
+    table = NeighbourTable(s, bus, own_id=1, neighbours=[6, 7])
+    stall = _agent_process(bus, port, 6, "stall")
+    stop = _agent_process(bus, port, 7)
+    try:
+        assert wait_for(lambda: {6, 7} <= set(table.present()), 10.0)
+        # agent 6 stops publishing after 1 s but keeps its token: its samples go stale
+        assert wait_for(lambda: 6 not in table.present(), 5.0)
+        assert 6 in table.alive
+        t0 = time.time()
+        stop.send_signal(signal.SIGSTOP)  # alive but frozen: the transport lease decides
+        assert wait_for(lambda: 7 not in table.present(), 5.0, 0.001)
+        excluded_s = time.time() - t0
+        assert excluded_s <= bus.lease_ms / 1e3 + 1.0 / bus.publish_hz + 0.2
+        assert wait_for(lambda: 7 not in table.alive, bus.lease_ms / 1e3 * 2 + 1.0)
+        print(
+            f"stalled publisher stale after {bus.stale_after_s:.2f} s; SIGSTOP excluded after {excluded_s:.2f} s"
+        )
+        stop.send_signal(signal.SIGCONT)
+    finally:
+        _kill(stall)
+        _kill(stop)
+        table.close()
+
+
+def test_restarted_agent_rejoins(hub) -> None:
+    bus, port, s = hub
+    table = NeighbourTable(s, bus, own_id=1, neighbours=[8])
+    proc = _agent_process(bus, port, 8)
+    try:
+        assert wait_for(lambda: 8 in table.present(), 10.0)
+        proc.kill()
+        proc.wait(10)
+        assert wait_for(lambda: 8 not in table.alive, 2.0)
+        proc = _agent_process(bus, port, 8)  # a new process starts its sequence numbers again
+        assert wait_for(lambda: 8 in table.alive, 10.0)
+        # its sequence numbers start again at 1: accepted, because the old stream was forgotten with
+        # its token
+        assert wait_for(lambda: 8 in table.present(), 10.0)
+        assert table.present()[8].seq < 50
+    finally:
+        _kill(proc)
+        table.close()
