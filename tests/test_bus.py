@@ -128,7 +128,7 @@ def test_delivery_sequence_numbers_wrong_keys_and_garbage(hub) -> None:
 
 
 def test_per_agent_commands_from_zenoh_equal_the_centralised_step(hub) -> None:
-    bus, port, hub_s = hub
+    bus, port, _hub_s = hub
     f = square_triangle(4, 40.0)
     graph = LawGraph.build(f, G.design_closed_form(f, 1.0))
     params = LawParams(8.0, 10.0, 8.0, 15.0, math.pi / 35)
@@ -238,7 +238,8 @@ def test_stalled_publisher_is_stale_and_stopped_one_is_excluded_after_the_lease(
         assert excluded_s <= bus.lease_ms / 1e3 + 1.0 / bus.publish_hz + 0.2
         assert wait_for(lambda: 7 not in table.alive, bus.lease_ms / 1e3 * 2 + 1.0)
         print(
-            f"stalled publisher stale after {bus.stale_after_s:.2f} s; SIGSTOP excluded after {excluded_s:.2f} s"
+            f"stalled publisher stale after {bus.stale_after_s:.2f} s; "
+            f"SIGSTOP excluded after {excluded_s:.2f} s"
         )
         stop.send_signal(signal.SIGCONT)
     finally:
