@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from gcs.bus.zenoh import BusConfig, parse_bus
 from gcs.errors import ConfigError, GcsError, describe
 from gcs.formation.law import LawParams
 from gcs.formation.shapes import (
@@ -216,6 +217,7 @@ class ScenarioConfig:
     report: ReportConfig
     live: LiveConfig = field(default_factory=LiveConfig)
     source: str = ""
+    bus: BusConfig = field(default_factory=BusConfig)
 
 
 def _formation(sec: _Section) -> Formation:
@@ -374,6 +376,7 @@ def parse(data: Mapping[str, Any], source: str = "") -> ScenarioConfig:
     report = ReportConfig(agents, repsec.number("safety_distance_m", 1.0, lo=0.0), paper)
     repsec.check_unknown()
     live = _live(root.table("live"), formation.n)
+    bus = parse_bus(root.table("bus").data)
     root._get("description", "")
     root.check_unknown()
     return ScenarioConfig(
@@ -392,6 +395,7 @@ def parse(data: Mapping[str, Any], source: str = "") -> ScenarioConfig:
         report,
         live,
         source,
+        bus,
     )
 
 

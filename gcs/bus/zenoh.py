@@ -305,7 +305,8 @@ class StatePublisher:
         self.sysid = sysid
         self.clock = clock
         self.seq = 0
-        self.pub = session.declare_publisher(state_key(bus.fleet, sysid))
+        # express: no batching; a state sample is small and latency matters more than throughput
+        self.pub = session.declare_publisher(state_key(bus.fleet, sysid), express=True)
         self.token = session.liveliness().declare_token(alive_key(bus.fleet, sysid))
 
     def publish(

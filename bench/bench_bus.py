@@ -1,0 +1,154 @@
+"""Neighbour exchange over Zenoh on loopback: publish -> neighbour's callback latency, throughput.
+
+Run: ``.venv/bin/python bench/bench_bus.py``. Agents run in worker processes (1, 16 or 25
+agents each, every agent with its own session), as a distributed fleet would; every agent
+publishes its state at 20 Hz and subscribes to its neighbours in a triangular lattice. The
+sessions are clients of one Zenoh router (eclipse-zenoh in router mode, in this process): a
+peer mesh of 250 sessions would need 62,000 TCP connections. Latency is the receiver's wall
+clock minus the send time carried in the sample; the baseline is a raw loopback UDP datagram
+of the same 51 bytes, timed here.
+"""
+
+from __future__ import annotations
+
+import json
+import socket
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from gcs.formation.shapes import parallelogram_lattice  # noqa: E402
+
+WORKER = r"""
+import json, sys, time
+from gcs.bus.zenoh import BusConfig, NeighbourTable, StatePublisher, open_session
+fleet, port, seconds, rate = sys.argv[1], int(sys.argv[2]), float(sys.argv[3]), float(sys.argv[4])
+agents = json.loads(sys.argv[5])  # {id: [neighbour ids]}
+bus = BusConfig(fleet=fleet, mode="client", connect=(f"tcp/127.0.0.1:{port}",), publish_hz=rate)
+sessions, pubs, tables = [], [], []
+for k, nb in agents.items():
+    s = open_session(bus)
+    sessions.append(s)
+    pubs.append(StatePublisher(s, bus, int(k)))
+    tables.append(NeighbourTable(s, bus, int(k), nb))
+print("ready", flush=True)
+start = float(sys.stdin.readline())
+while time.time() < start:
+    time.sleep(0.001)
+for t in tables:
+    t.stats.ages_s.clear()
+    t.stats.received = 0
+k = 0
+while time.time() - start < seconds:
+    for p in pubs:
+        p.publish(0.0, float(k), 0.0, 9.0)
+    k += 1
+    time.sleep(max(0.0, start + k / rate - time.time()))
+time.sleep(0.5)
+ages = [a for t in tables for a in t.stats.ages_s]
+print(json.dumps({"ages": ages, "received": sum(t.stats.received for t in tables), "sent": k,
+                  "subscriptions": sum(len(t.ids) for t in tables)}), flush=True)
+for x in tables + pubs:
+    x.close()
+for s in sessions:
+    s.close()
+"""
+
+
+def free_port() -> int:
+    s = socket.socket()
+    s.bind(("127.0.0.1", 0))
+    p = s.getsockname()[1]
+    s.close()
+    return p
+
+
+def run(rows: int, cols: int, per_process: int, seconds: float = 10.0, rate_hz: float = 20.0) -> dict:
+    f = parallelogram_lattice(rows, cols, 20.0)
+    port = free_port()
+    import zenoh
+
+    cfg = zenoh.Config()
+    cfg.insert_json5("mode", '"router"')
+    cfg.insert_json5("scouting/multicast/enabled", "false")
+    cfg.insert_json5("listen/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
+    router = zenoh.open(cfg)
+    fleet = f"bench{rows}x{cols}"
+    ids = list(range(1, f.n + 1))
+    chunks = [ids[i : i + per_process] for i in range(0, len(ids), per_process)]
+    procs = []
+    for ch in chunks:
+        agents = {str(k): (f.neighbours(k - 1) + 1).tolist() for k in ch}
+        procs.append(
+            subprocess.Popen(
+                [
+                    sys.executable,
+                    "-c",
+                    WORKER,
+                    fleet,
+                    str(port),
+                    str(seconds),
+                    str(rate_hz),
+                    json.dumps(agents),
+                ],
+                stdin=subprocess.PIPE,
+                stdout=subprocess.PIPE,
+                text=True,
+                cwd=ROOT,
+            )
+        )
+    for p in procs:
+        assert p.stdout is not None and p.stdout.readline().strip() == "ready"
+    start = time.time() + 2.0
+    for p in procs:
+        assert p.stdin is not None
+        p.stdin.write(f"{start}\n")
+        p.stdin.flush()
+    results = [json.loads(p.stdout.readline()) for p in procs if p.stdout is not None]
+    for p in procs:
+        p.wait(30)
+    router.close()
+    ages = sorted(a for r in results for a in r["ages"])
+    received = sum(r["received"] for r in results)
+    expected = sum(r["sent"] * r["subscriptions"] for r in results)
+    return {
+        "n": f.n,
+        "processes": len(procs),
+        "p50_ms": 1e3 * ages[len(ages) // 2],
+        "p99_ms": 1e3 * ages[int(0.99 * len(ages))],
+        "msgs_per_s": received / seconds,
+        "delivered": received / max(expected, 1),
+    }
+
+
+def udp_baseline() -> float:
+    a, b = socket.socket(socket.AF_INET, socket.SOCK_DGRAM), socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    b.bind(("127.0.0.1", 0))
+    dst = b.getsockname()
+    lat = []
+    for _ in range(2000):
+        t = time.perf_counter()
+        a.sendto(b"x" * 51, dst)
+        b.recvfrom(64)
+        lat.append(time.perf_counter() - t)
+    a.close()
+    b.close()
+    return statistics.median(lat)
+
+
+if __name__ == "__main__":
+    base = udp_baseline()
+    print(f"baseline: raw loopback UDP send -> receive of 51 bytes, median {1e6 * base:.1f} us")
+    for rows, cols, per_process in ((4, 4, 1), (4, 4, 16), (10, 25, 25)):
+        r = run(rows, cols, per_process)
+        print(
+            f"zenoh neighbour exchange, {r['n']} agents in {r['processes']} processes x 20 Hz: "
+            "latency median "
+            f"{r['p50_ms']:.2f} ms, p99 {r['p99_ms']:.2f} ms ({r['p50_ms'] / (1e3 * base):.0f}x the UDP "
+            f"baseline); {r['msgs_per_s']:,.0f} neighbour samples/s, {100 * r['delivered']:.1f} % delivered"
+        )
