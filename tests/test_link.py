@@ -1,0 +1,65 @@
+"""The bridge's link layer on bad input: garbage, NaN telemetry, foreign systems, silent vehicles."""
+
+from __future__ import annotations
+
+import dataclasses
+import socket
+from pathlib import Path
+
+import numpy as np
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from gcs import config
+from gcs.fleet import Fleet
+from gcs.link.mavlink import LinkError, SeqWindow, VehicleLink
+
+CONFIGS = Path(__file__).resolve().parents[1] / "configs"
+
+
+def _frame(msg, sysid: int = 1, comp: int = 1, seq: int = 0) -> bytes:
+    m = mav.MAVLink(None, srcSystem=sysid, srcComponent=comp)
+    m.seq = seq
+    return msg.pack(m)
+
+
+def test_garbage_nan_and_foreign_frames_never_reach_the_state() -> None:
+    lk = VehicleLink("udpout:127.0.0.1:9", sysid=1)
+    try:
+        good = mav.MAVLink_local_position_ned_message(1000, 10.0, 20.0, -100.0, 1.0, 2.0, 0.0)
+        lk.receive(_frame(good, seq=1))
+        assert (lk.tel.north_m, lk.tel.east_m) == (10.0, 20.0)
+        rng = np.random.default_rng(1)
+        for _ in range(2000):
+            lk.receive(rng.bytes(int(rng.integers(1, 200))))
+        lk.receive(_frame(good)[:-5])  # truncated
+        nan = mav.MAVLink_local_position_ned_message(1100, float("nan"), 0.0, 0.0, 0.0, 0.0, 0.0)
+        lk.receive(_frame(nan, seq=2))
+        other = mav.MAVLink_local_position_ned_message(1200, 99.0, 99.0, 0.0, 0.0, 0.0, 0.0)
+        lk.receive(_frame(other, sysid=7, seq=3))  # another vehicle on this link
+        lk.receive(_frame(other, comp=154, seq=4))  # a camera component of the same vehicle
+        assert (lk.tel.north_m, lk.tel.east_m) == (10.0, 20.0)
+        assert lk.counters["non_finite_telemetry"] == 1 and lk.counters["other_system"] == 1
+        assert lk.counters.get("bad_data", 0) + lk.counters.get("truncated", 0) > 100
+    finally:
+        lk.close()
+
+
+def test_bridge_loss_window_ignores_duplicates_and_reordering() -> None:
+    w = SeqWindow()
+    for s in [10, 11, 13, 12, 12, 14, 16, 17]:
+        w.add(s)
+    assert (w.received, w.duplicates, w.lost) == (7, 1, 1)  # 15 never came
+
+
+def test_silent_vehicles_are_one_clear_error(tmp_path: Path) -> None:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))  # a port that never answers
+    port = s.getsockname()[1]
+    cfg = config.load(CONFIGS / "paper-assembly-6.toml")
+    cfg = dataclasses.replace(cfg, live=dataclasses.replace(cfg.live, connect_timeout_s=1.0))
+    with pytest.raises(
+        LinkError, match=r"connect: expected a heartbeat from every vehicle within 1 s, got none"
+    ):
+        Fleet.connect(cfg, urls=[f"udpout:127.0.0.1:{port}"] * 6, out_dir=tmp_path)
+    s.close()
