@@ -29,6 +29,7 @@ import json, sys, time
 from gcs.bus.zenoh import BusConfig, NeighbourTable, StatePublisher, open_session
 fleet, port, seconds, rate = sys.argv[1], int(sys.argv[2]), float(sys.argv[3]), float(sys.argv[4])
 agents = json.loads(sys.argv[5])  # {id: [neighbour ids]}
+total = int(sys.argv[6])
 bus = BusConfig(fleet=fleet, mode="client", connect=(f"tcp/127.0.0.1:{port}",), publish_hz=rate)
 sessions, pubs, tables = [], [], []
 for k, nb in agents.items():
@@ -44,8 +45,10 @@ for t in tables:
     t.stats.ages_s.clear()
     t.stats.received = 0
 k = 0
+offsets = [int(a) / total for a in agents]  # each agent publishes at its own phase of the period
 while time.time() - start < seconds:
-    for p in pubs:
+    for p, off in zip(pubs, offsets):
+        time.sleep(max(0.0, start + (k + off) / rate - time.time()))
         p.publish(0.0, float(k), 0.0, 9.0)
     k += 1
     time.sleep(max(0.0, start + k / rate - time.time()))
@@ -95,6 +98,7 @@ def run(rows: int, cols: int, per_process: int, seconds: float = 10.0, rate_hz: 
                     str(seconds),
                     str(rate_hz),
                     json.dumps(agents),
+                    str(f.n),
                 ],
                 stdin=subprocess.PIPE,
                 stdout=subprocess.PIPE,
