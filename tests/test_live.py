@@ -21,6 +21,7 @@ from sim.control import PoolControl
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = ROOT / "configs"
+QGC_PORT = 14550  # QGroundControl's: the bridge must never listen on it
 
 
 def _gcs(*args: str, timeout: float = 600) -> subprocess.CompletedProcess[str]:
@@ -158,7 +159,7 @@ def test_link_url_factory_refuses_unknown_schemes() -> None:
         "serial:/dev/ttyUSB0:57600",
         "udp:127.0.0.1:14600",
         "udpout:127.0.0.1:notaport",
-        "udpin:127.0.0.1:14550",
+        f"udpin:127.0.0.1:{QGC_PORT}",  # refused by the factory before anything binds
     ):
         with pytest.raises(InputError, match="link url"):
             make_transport(bad)
