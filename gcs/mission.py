@@ -5,14 +5,16 @@ path's start heading) -> ``path`` (the formation, now one rigid body, flies the 
 planned once at the switch) -> ``done``. The switch happens when every distance error and
 heading error has been within tolerance for ``dwell_s``, not after a fixed time.
 
-No clocks and no I/O: the caller passes the time. Model runs and the live supervisor drive the
-same :class:`Mission`, so they give the same commands for the same states.
+No clocks and no I/O: the caller passes the time (an injected timer only measures planning).
+Model runs and the live supervisor drive the same :class:`Mission`, so they give the same
+commands for the same states.
 """
 
 from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -83,8 +85,12 @@ class Command:
 class Mission:
     """Phase logic around the formation law (centralised form: all agents in one step)."""
 
-    def __init__(self, cfg: ScenarioConfig, design: GainDesign) -> None:
+    def __init__(
+        self, cfg: ScenarioConfig, design: GainDesign, timer: Callable[[], float] = time.perf_counter
+    ) -> None:
+        """``timer`` only measures how long the planner takes (reported, never used to decide)."""
         self.cfg = cfg
+        self.timer = timer
         self.design = design
         self.graph = LawGraph.build(cfg.formation, design)
         self.phase = ASSEMBLE
@@ -132,7 +138,7 @@ class Mission:
         sel = slice(None) if active is None else active
         centre = q[sel].mean(axis=0)
         psi = math.atan2(self.p0[1], self.p0[0])
-        t0 = time.perf_counter()
+        t0 = self.timer()
         if cfg.path.anchor == "translate":
             assert self._nominal_plan is not None
             sx, sy, _ = cfg.path.start
@@ -141,7 +147,7 @@ class Mission:
         else:
             self.plan = plan_for(cfg, (float(centre[0]), float(centre[1]), psi))
             path = self.plan.path
-        self.plan_time_s = time.perf_counter() - t0
+        self.plan_time_s = self.timer() - t0
         self.anchor_offset_m = float(math.hypot(centre[0] - cfg.path.start[0], centre[1] - cfg.path.start[1]))
         self.reference = Reference(path, cfg.law.c_mps, t_s)
         self.offsets_m = q - centre

@@ -259,13 +259,15 @@ def _finish(formation: Formation, w: NDArray[np.complex128], **kw: object) -> Ga
     return GainDesign(edge_gains=w, verification=ver, **kw)  # type: ignore[arg-type]
 
 
-def design_closed_form(formation: Formation, gain_max: float = 1.0) -> GainDesign:
+def design_closed_form(
+    formation: Formation, gain_max: float = 1.0, timer: Callable[[], float] = time.perf_counter
+) -> GainDesign:
     """Closed-form design from the formation's triangles, scaled so ``max |g_ij| = gain_max``.
 
     Raises :class:`DesignError` when an agent belongs to no triangle or the triangles are not
     connected through shared edges (the kernel would then be larger than ``span{1, z*}``).
     """
-    t0 = time.perf_counter()
+    t0 = timer()
     gmax = _check_gain_max(gain_max)
     _precheck_degrees(formation)
     n, e = formation.n, formation.edges
@@ -297,7 +299,7 @@ def design_closed_form(formation: Formation, gain_max: float = 1.0) -> GainDesig
         method="closed-form",
         formulation="triangles",
         gain_max=gmax,
-        design_time_s=time.perf_counter() - t0,
+        design_time_s=timer() - t0,
         solver_status="closed form",
     )
 
@@ -371,6 +373,7 @@ def design_sdp(
     formulation: str = "auto",
     verbose: bool = False,
     on_status: Callable[[str], None] | None = None,
+    timer: Callable[[], float] = time.perf_counter,
 ) -> GainDesign:
     """Maximum-rate design by semidefinite programming (cvxpy + CLARABEL).
 
@@ -380,7 +383,7 @@ def design_sdp(
     """
     import cvxpy as cp
 
-    t0 = time.perf_counter()
+    t0 = timer()
     gmax = _check_gain_max(gain_max)
     if formulation not in ("auto", "dense", "anchored"):
         raise InputError(expected("formulation", "'auto', 'dense' or 'anchored'", formulation))
@@ -450,7 +453,7 @@ def design_sdp(
         method="sdp",
         formulation=form,
         gain_max=gmax,
-        design_time_s=time.perf_counter() - t0,
+        design_time_s=timer() - t0,
         certificate_eps=cert,
         solver_status=status,
     )
