@@ -38,7 +38,7 @@ from gcs.link import signing
 from gcs.link.frames import planar_to_ned
 from gcs.link.mavlink import LinkError, LinkHealth, LinkSet, VehicleLink
 from gcs.link.tlog import TlogWriter
-from gcs.mission import ASSEMBLE, DONE, PHASES
+from gcs.mission import ASSEMBLE, DONE
 from gcs.planning.dubins import Path
 from gcs.planning.reference import Reference
 from gcs.supervisor import Supervisor
@@ -388,10 +388,6 @@ class Fleet:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
-
-
-def phase_name(index: int) -> str:
-    return PHASES[index]
 
 
 __all__ = ["Fleet", "LinkError", "SimProcess"]

@@ -26,7 +26,7 @@ from gcs.config import ScenarioConfig
 from gcs.formation.gains import GainDesign
 from gcs.link.frames import ned_to_planar
 from gcs.link.mavlink import GUIDED, LOITER, RTL, LinkError, LinkSet, VehicleLink
-from gcs.mission import DONE, PATH, PHASES, Mission
+from gcs.mission import DONE, PATH, Mission
 from gcs.model import Trajectory
 
 log = logging.getLogger("gcs.supervisor")
@@ -380,6 +380,3 @@ class Supervisor:
         if ref is None or self.mission.phase not in (PATH, DONE):
             return 0.0
         return float(ref.arc_length_m(self.mission_time()) / max(ref.path.length_m, 1e-9))
-
-    def phase_index(self) -> int:
-        return PHASES.index(self.mission.phase)

@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from sim import signing
-from sim.vehicle import FRAME_BODY_NED, PARAMS, Mode, Vehicle, param_value, set_param
+from sim.vehicle import PARAMS, Mode, Vehicle, param_value, set_param
 
 log = logging.getLogger("gcs_sim")
 
@@ -519,15 +519,3 @@ class Endpoint:
         for k, n in self.stats.counters.items():
             out[k] = out.get(k, 0) + n
         return out
-
-
-def body_command_fields(v_mps: float, yaw_rate_radps: float) -> dict[str, float | int]:
-    """The fields of a BODY_NED velocity + yaw-rate command (for tests and tools)."""
-    return {
-        "coordinate_frame": FRAME_BODY_NED,
-        "type_mask": 1511,
-        "vx": v_mps,
-        "vy": 0.0,
-        "vz": 0.0,
-        "yaw_rate": yaw_rate_radps,
-    }

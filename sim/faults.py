@@ -28,12 +28,6 @@ class FaultSpec:
     jitter_s: float = 0.0
     outages: tuple[tuple[float, float], ...] = ()  # [start, end) windows: everything dropped
 
-    @property
-    def active(self) -> bool:
-        return bool(
-            self.loss or self.duplicate or self.reorder or self.latency_s or self.jitter_s or self.outages
-        )
-
     @classmethod
     def from_dict(cls, d: dict[str, Any], where: str = "faults") -> FaultSpec:
         """Validate a mapping (from JSON or TOML) into a spec; errors name the key."""
@@ -97,6 +91,3 @@ class FaultChannel:
             _, _, data, addr = heapq.heappop(self.queue)
             out.append((data, addr))
         return out
-
-    def next_release_s(self) -> float | None:
-        return self.queue[0][0] if self.queue else None

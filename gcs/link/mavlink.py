@@ -284,7 +284,6 @@ class VehicleLink:
         self._pos_times: deque[float] = deque(maxlen=64)
         self.tlog: TlogWriter | None = None
         self.forward: Callable[[bytes], None] | None = None
-        self.was_up = False
 
     @staticmethod
     def _new_parser() -> mavlink.MAVLink:
