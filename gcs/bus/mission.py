@@ -1,0 +1,194 @@
+"""The mission message the supervisor publishes to distributed agents (``formation/<fleet>/mission``).
+
+One versioned, self-checking JSON document: the law's parameters, each agent's own gain row
+(its neighbours, their blocks ``(a, b)`` and desired distances), the phase, the desired
+direction while assembling, and once on the path the planned path, its start time and each
+agent's offset in the rigid formation. A SHA-256 digest over the canonical body means an agent
+never flies a mission it has not fully received; it flies the newest valid version and
+acknowledges it in its state samples (``AgentState.mission_version``).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from gcs.formation.law import LawGraph, LawParams
+from gcs.planning.dubins import Path, Segment
+
+SCHEMA = 1
+
+
+@dataclass(frozen=True)
+class GainRow:
+    """What agent ``sysid`` needs of the design: its neighbours (system ids) and their terms."""
+
+    neighbours: tuple[int, ...]
+    a: tuple[float, ...]
+    b: tuple[float, ...]
+    d_star_m: tuple[float, ...]
+
+
+@dataclass(frozen=True)
+class MissionMessage:
+    version: int
+    fleet: str
+    phase: str  # "assemble", "path" or "done"
+    law: LawParams
+    p0: tuple[float, float]
+    rows: dict[int, GainRow]
+    path: Path | None = None
+    path_t0_s: float | None = None  # mission time at which the reference starts along the path
+    offsets_m: dict[int, tuple[float, float]] | None = None
+    tracking: bool = False
+    lookahead_m: float = 20.0
+
+    def body(self) -> dict[str, Any]:
+        path = None
+        if self.path is not None:
+            path = {
+                "start": list(self.path.start),
+                "word": self.path.word,
+                "segments": [
+                    [s.kind, s.length_m, s.radius_m if s.kind != "S" else None] for s in self.path.segments
+                ],
+            }
+        return {
+            "schema": SCHEMA,
+            "version": self.version,
+            "fleet": self.fleet,
+            "phase": self.phase,
+            "law": {
+                "c_mps": self.law.c_mps,
+                "m": self.law.m,
+                "v_min_mps": self.law.v_min_mps,
+                "v_max_mps": self.law.v_max_mps,
+                "omega_max_radps": self.law.omega_max_radps,
+            },
+            "p0": list(self.p0),
+            "rows": {
+                str(k): {
+                    "neighbours": list(r.neighbours),
+                    "a": list(r.a),
+                    "b": list(r.b),
+                    "d_star_m": list(r.d_star_m),
+                }
+                for k, r in sorted(self.rows.items())
+            },
+            "path": path,
+            "path_t0_s": self.path_t0_s,
+            "offsets_m": None
+            if self.offsets_m is None
+            else {str(k): list(v) for k, v in sorted(self.offsets_m.items())},
+            "tracking": self.tracking,
+            "lookahead_m": self.lookahead_m,
+        }
+
+    def encode(self) -> bytes:
+        body = json.dumps(self.body(), sort_keys=True, separators=(",", ":"), allow_nan=False)
+        digest = hashlib.sha256(body.encode()).hexdigest()
+        return json.dumps({"digest": digest, "body": body}, separators=(",", ":")).encode()
+
+
+def gain_rows(graph: LawGraph) -> dict[int, GainRow]:
+    """Every agent's row of the design, keyed by system id (agent index + 1)."""
+    rows = {}
+    for i in range(graph.n):
+        nb, a, b, d = graph.row(i)
+        rows[i + 1] = GainRow(
+            tuple(int(j) + 1 for j in nb), tuple(map(float, a)), tuple(map(float, b)), tuple(map(float, d))
+        )
+    return rows
+
+
+def _finite(x: Any) -> bool:
+    return isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x)
+
+
+def decode_mission(payload: bytes) -> MissionMessage | str:
+    """The mission in ``payload``, or why it was refused (truncated, tampered, malformed)."""
+    try:
+        outer = json.loads(payload)
+        body_text = outer["body"]
+        if hashlib.sha256(body_text.encode()).hexdigest() != outer["digest"]:
+            return "bad_digest"
+        d = json.loads(body_text)
+    except (ValueError, KeyError, TypeError, AttributeError):
+        return "malformed"
+    try:
+        if d["schema"] != SCHEMA:
+            return "bad_schema"
+        law = LawParams(**d["law"])
+        rows = {}
+        for k, r in d["rows"].items():
+            vals = (r["a"], r["b"], r["d_star_m"])
+            if not all(len(v) == len(r["neighbours"]) and all(_finite(x) for x in v) for v in vals):
+                return "bad_row"
+            rows[int(k)] = GainRow(
+                tuple(int(j) for j in r["neighbours"]), *(tuple(map(float, v)) for v in vals)
+            )
+        path = None
+        if d["path"] is not None:
+            p = d["path"]
+            segs = tuple(
+                Segment(kind, float(ln), math.inf if r is None else float(r)) for kind, ln, r in p["segments"]
+            )
+            path = Path(tuple(float(x) for x in p["start"]), segs, p["word"])  # type: ignore[arg-type]
+        offsets = (
+            None
+            if d["offsets_m"] is None
+            else {int(k): (float(v[0]), float(v[1])) for k, v in d["offsets_m"].items()}
+        )
+        if d["phase"] not in ("assemble", "path", "done") or not all(_finite(x) for x in d["p0"]):
+            return "bad_phase"
+        return MissionMessage(
+            int(d["version"]),
+            str(d["fleet"]),
+            d["phase"],
+            law,
+            (float(d["p0"][0]), float(d["p0"][1])),
+            rows,
+            path,
+            d["path_t0_s"],
+            offsets,
+            bool(d["tracking"]),
+            float(d["lookahead_m"]),
+        )
+    except (KeyError, TypeError, ValueError, IndexError):
+        return "malformed"
+
+
+class MissionFollower:
+    """An agent's view: the newest fully received, valid mission version, and what was refused."""
+
+    def __init__(self) -> None:
+        self.current: MissionMessage | None = None
+        self.refused: dict[str, int] = {}
+
+    def offer(self, payload: bytes) -> bool:
+        """True when ``payload`` became the mission to fly."""
+        m = decode_mission(payload)
+        if isinstance(m, str):
+            self.refused[m] = self.refused.get(m, 0) + 1
+            return False
+        if self.current is not None and m.version <= self.current.version:
+            self.refused["old_version"] = self.refused.get("old_version", 0) + 1
+            return False
+        self.current = m
+        return True
+
+    @property
+    def version(self) -> int:
+        return 0 if self.current is None else self.current.version
+
+
+def offsets_dict(offsets_m: np.ndarray | None) -> dict[int, tuple[float, float]] | None:
+    """Formation offsets (n, 2) keyed by system id."""
+    if offsets_m is None:
+        return None
+    return {i + 1: (float(x), float(y)) for i, (x, y) in enumerate(offsets_m)}
