@@ -89,7 +89,7 @@ def test_live_example1_16_flies_the_path_like_the_model(tmp_path: Path) -> None:
         "configs/paper-example1-16.toml",
         "--sim",
         "--speedup",
-        "8",
+        "4",
         "--out",
         str(tmp_path / "run"),
         "--json",
@@ -99,11 +99,21 @@ def test_live_example1_16_flies_the_path_like_the_model(tmp_path: Path) -> None:
     model = m["model"]
     assert m["converged"] and m["completed"] and m["path_word"] == "RSR"
     assert m["path_length_m"] == pytest.approx(945.4867, abs=1e-3)
-    # stated tolerances (measured: assembly +27 %, waypoint error +2.5 m with the law alone)
-    assert abs(m["assembly_time_s"] - model["assembly_time_s"]) <= 0.4 * model["assembly_time_s"]
-    assert m["waypoint_error_max_m"] <= model["waypoint_error_max_m"] + 4.0
-    assert m["min_interagent_distance_m"] >= m["safety_distance_m"]
-    assert m["late_ticks"] <= 0.01 * m["ticks"]
+    # stated tolerances; measured at speed-up 4: assembly +28 %, waypoint error +0.2 m (law alone)
+    summary = {
+        k: m[k]
+        for k in (
+            "assembly_time_s",
+            "waypoint_error_max_m",
+            "min_interagent_distance_m",
+            "ticks",
+            "late_ticks",
+        )
+    }
+    assert abs(m["assembly_time_s"] - model["assembly_time_s"]) <= 0.4 * model["assembly_time_s"], summary
+    assert m["waypoint_error_max_m"] <= model["waypoint_error_max_m"] + 3.0, summary
+    assert m["min_interagent_distance_m"] >= m["safety_distance_m"], summary
+    assert m["late_ticks"] <= 0.01 * m["ticks"], summary
     print(
         f"live 16: assembly {m['assembly_time_s']:.1f} s (model {model['assembly_time_s']:.1f}), waypoint "
         f"error {m['waypoint_error_max_m']:.2f} m (model {model['waypoint_error_max_m']:.2f}), closest "
