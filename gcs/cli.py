@@ -119,12 +119,11 @@ def cmd_plan(args: argparse.Namespace, out: Console) -> int:
 
 
 def _design(
-    cfg_or_formation: Any, method: str, gain_max: float, formulation: str, use_cache: bool, err: Console
+    formation: Any, method: str, gain_max: float, formulation: str, use_cache: bool, err: Console
 ) -> Any:
     from gcs.formation.cache import cached_design
     from gcs.formation.gains import design
 
-    formation = cfg_or_formation
     with _status(err, f"designing gains ({method}, {formation.n} agents)") as status:
 
         def say(msg: str) -> None:
@@ -132,8 +131,7 @@ def _design(
 
         if use_cache:
             return cached_design(formation, method, gain_max, formulation, on_status=say)
-        kw = {"formulation": formulation, "on_status": say} if method == "sdp" else {}
-        return design(formation, method, gain_max, **kw)
+        return design(formation, method, gain_max, formulation, say)
 
 
 def cmd_gains(args: argparse.Namespace, out: Console, err: Console) -> int:
@@ -331,7 +329,9 @@ def cmd_run(args: argparse.Namespace, out: Console, err: Console) -> int:
     for r in refused:
         err.print(f"gcs: {r}")
     if args.json:
-        print(__import__("gcs.report", fromlist=["to_json"]).to_json(m))
+        from gcs.report import to_json
+
+        print(to_json(m))
     else:
         print((fleet.out_dir / "report.md").read_text(encoding="utf-8"))
         out.print(f"run folder: [bold]{fleet.out_dir}[/bold] (state {final})")

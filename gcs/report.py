@@ -84,9 +84,7 @@ def metrics(result: RunResult, out_dir: str | None = None) -> dict[str, Any]:
     f = cfg.formation
     e_final = np.abs(distance_errors_m(f.edges, f.distances_m, q[-1]))
     e_final_max = _nanmax(e_final)
-    ref_psi = data["ref"][:, 2]
-    psi_des = np.where(np.isnan(ref_psi), math.atan2(*_p0(result)[::-1]), ref_psi)
-    h_err = np.abs(wrap_rad(psi - psi_des[:, None]))
+    h_err = np.abs(wrap_rad(psi - desired_heading_rad(result)[:, None]))
     agents = list(cfg.report.agents) or list(range(1, f.n + 1))
     wp = waypoint_errors_m(result, agents)
     wp_all = waypoint_errors_m(result, list(range(1, f.n + 1)))
@@ -137,10 +135,12 @@ def metrics(result: RunResult, out_dir: str | None = None) -> dict[str, Any]:
     return out
 
 
-def _p0(result: RunResult) -> NDArray[np.float64]:
+def desired_heading_rad(result: RunResult) -> NDArray[np.float64]:
+    """Per sample: the path reference's heading, or the assembly direction before the path."""
     cfg = result.cfg
     psi0 = cfg.path.start[2] if cfg.path is not None else cfg.heading_rad
-    return np.array([math.cos(psi0), math.sin(psi0)])
+    ref_psi = result.data["ref"][:, 2]
+    return np.where(np.isnan(ref_psi), psi0, ref_psi)
 
 
 def _jsonable(obj: Any) -> Any:
@@ -242,8 +242,7 @@ def figures(result: RunResult, out: FsPath) -> list[FsPath]:
         a1.plot(t, e[:, k], lw=1, label=f"e{i + 1},{j + 1}")
     a1.set_ylabel("distance error (m)")
     a1.legend(fontsize=7, ncol=3)
-    ref_psi = data["ref"][:, 2]
-    psi_des = np.where(np.isnan(ref_psi), math.atan2(*_p0(result)[::-1]), ref_psi)
+    psi_des = desired_heading_rad(result)
     for a in agents:
         a2.plot(t, np.degrees(wrap_rad(data["psi_rad"][:, a - 1] - psi_des)), lw=1, label=f"e{a}")
     a2.set_ylabel("heading error (deg)")

@@ -279,6 +279,13 @@ class Supervisor:
                 self._rejoin_at[k] = now + REJOIN_RETRY_S
         self._active = active
 
+    def _heartbeat(self, now: float) -> None:
+        """The ground-station heartbeat, 1 Hz of vehicle time, to every vehicle."""
+        if now - self._last_hb >= self.heartbeat_s:
+            for lk in self.by_agent:
+                lk.heartbeat()
+            self._last_hb = now
+
     def tick(self) -> str:
         """One control step; returns the mission phase."""
         t0 = time.perf_counter()
@@ -286,10 +293,7 @@ class Supervisor:
         rx_between = self.links.rx_busy_s - self._rx_seen  # parsing done while waiting for this tick
         self._rx_seen = self.links.rx_busy_s
         now = self.clock()
-        if now - self._last_hb >= self.heartbeat_s:
-            for lk in self.by_agent:
-                lk.heartbeat()
-            self._last_hb = now
+        self._heartbeat(now)
         q, psi, active = self.observe()
         self._rejoin(active)
         t1 = time.perf_counter()
@@ -345,10 +349,7 @@ class Supervisor:
                 next_tick = now + period  # far behind: resynchronise, the count above says so
             if self.state == "paused":
                 self.links.poll(0.0)
-                if now - self._last_hb >= self.heartbeat_s:
-                    for lk in self.by_agent:
-                        lk.heartbeat()
-                    self._last_hb = now
+                self._heartbeat(now)
                 if on_tick is not None:
                     on_tick(self)
                 if until is not None and until(self):

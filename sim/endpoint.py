@@ -381,7 +381,7 @@ class Endpoint:
                 self._command(m)
         elif mid == mavlink.MAVLINK_MSG_ID_SET_MODE:
             if self._for_me(m, comp=False):
-                ok, why = (
+                ok, _why = (
                     v.set_mode(m.custom_mode)
                     if m.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
                     else (False, "base_mode without custom mode")

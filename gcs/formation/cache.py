@@ -68,8 +68,7 @@ def cached_design(
             say(f"cached design {key} failed verification ({ver.reason}); designing again")
         except (OSError, ValueError, KeyError, json.JSONDecodeError) as exc:
             say(f"cached design {key} unreadable ({exc}); designing again")
-    kw = {"formulation": formulation, "on_status": on_status} if method == "sdp" else {}
-    d = design(formation, method, gain_max, **kw)
+    d = design(formation, method, gain_max, formulation, on_status)
     try:
         root.mkdir(parents=True, exist_ok=True)
         np.savez(npz, edge_gains=d.edge_gains)

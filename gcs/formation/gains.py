@@ -459,10 +459,17 @@ def design_sdp(
     )
 
 
-def design(formation: Formation, method: str = "sdp", gain_max: float = 1.0, **kw: object) -> GainDesign:
-    """Dispatch to :func:`design_sdp` or :func:`design_closed_form` by ``method``."""
+def design(
+    formation: Formation,
+    method: str = "sdp",
+    gain_max: float = 1.0,
+    formulation: str = "auto",
+    on_status: Callable[[str], None] | None = None,
+) -> GainDesign:
+    """Dispatch to :func:`design_sdp` or :func:`design_closed_form` by ``method``
+    (``formulation`` and ``on_status`` matter to the SDP only)."""
     if method == "sdp":
-        return design_sdp(formation, gain_max, **kw)  # type: ignore[arg-type]
+        return design_sdp(formation, gain_max, formulation=formulation, on_status=on_status)
     if method == "closed-form":
         return design_closed_form(formation, gain_max)
     raise InputError(expected("method", "'sdp' or 'closed-form'", method))
