@@ -240,28 +240,27 @@ def _fleet_rows(fleet: Any) -> list[dict[str, Any]]:
     from gcs.mission import distance_errors_m
 
     sup = fleet.supervisor
-    q, _psi, active = sup.observe()
+    q, _psi, _active = sup.observe()
     f = fleet.cfg.formation
     e = np.abs(distance_errors_m(f.edges, f.distances_m, q))
     rows = []
-    for k, lk in enumerate(sup.by_agent):
-        h = lk.health()
-        inc = (f.edges[:, 0] == k) | (f.edges[:, 1] == k)
+    for k, st in sup.states().items():
+        inc = (f.edges[:, 0] == k - 1) | (f.edges[:, 1] == k - 1)
         err = e[inc]
         err = err[np.isfinite(err)]
         rows.append(
             {
-                "id": k + 1,
-                "mode": h.mode,
-                "armed": h.armed,
-                "x": q[k, 0],
-                "y": q[k, 1],
-                "speed": math.hypot(lk.tel.vn_mps, lk.tel.ve_mps),
-                "omega": -lk.tel.yaw_rate_radps,
-                "loss": h.loss,
-                "age": h.last_heard_age_s,
+                "id": k,
+                "mode": st["mode"],
+                "armed": st["armed"],
+                "x": st["x_m"],
+                "y": st["y_m"],
+                "speed": st["speed_mps"],
+                "omega": st["omega_radps"],
+                "loss": st["loss"],
+                "age": st["heard_age_s"],
                 "err": float(err.max()) if err.size else None,
-                "active": bool(active[k]),
+                "active": st["active"],
             }
         )
     return rows
@@ -286,6 +285,8 @@ def cmd_run(args: argparse.Namespace, out: Console, err: Console) -> int:
             rate_hz=args.rate_hz,
             speedup=args.speedup,
             forward=args.forward,
+            distributed=args.distributed,
+            agents_per_process=args.agents_per_process,
         )
     refused: list[str] = []
     with fleet:
@@ -336,6 +337,58 @@ def cmd_run(args: argparse.Namespace, out: Console, err: Console) -> int:
         print((fleet.out_dir / "report.md").read_text(encoding="utf-8"))
         out.print(f"run folder: [bold]{fleet.out_dir}[/bold] (state {final})")
     return 0 if final == "done" else 1
+
+
+def cmd_agent(args: argparse.Namespace) -> int:
+    """One or more agents' controllers in this process, until SIGTERM / SIGINT."""
+    import dataclasses
+    import json
+    import os
+    import signal
+    import threading
+
+    from gcs import config as config_mod
+    from gcs.agent import run_agents
+    from gcs.link import signing
+
+    cfg = config_mod.load(args.config)
+    n = cfg.formation.n
+    ids: list[int] = args.id
+    bad = [k for k in ids if not 1 <= k <= n]
+    if bad or len(set(ids)) != len(ids):
+        raise GcsError(f"--id: expected distinct agent ids in 1..{n}, got {ids}")
+    live = cfg.live
+    if args.rate_hz is not None:
+        live = dataclasses.replace(live, rate_hz=args.rate_hz, telemetry_hz=args.rate_hz)
+    urls = args.vehicle or [
+        live.urls[k - 1] if live.urls else f"udpout:{live.host}:{live.base_port + k}" for k in ids
+    ]
+    bus = cfg.bus
+    if args.bus_connect:
+        bus = dataclasses.replace(bus, connect=tuple(args.bus_connect))
+    if bus.mode == "peer" and not bus.listen:
+        bus = dataclasses.replace(bus, listen=("tcp/127.0.0.1:0",))
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    key = signing.passphrase_key(live.signing_passphrase) if live.signing_passphrase else None
+
+    def ready(agents: list[Any]) -> None:
+        print(json.dumps({"agents": [a.sysid for a in agents], "pid": os.getpid()}), flush=True)
+
+    final = run_agents(
+        live,
+        bus,
+        ids,
+        urls,
+        time_scale=args.time_scale,
+        tlog_path=FsPath(args.tlog) if args.tlog else None,
+        stop=stop,
+        on_ready=ready,
+        signing_key=key,
+    )
+    print(json.dumps({"final": final}), flush=True)
+    return 0
 
 
 def cmd_status(args: argparse.Namespace, out: Console) -> int:
@@ -453,7 +506,41 @@ def parser() -> argparse.ArgumentParser:
     ru.add_argument("--speedup", type=float, help="with --sim: simulated seconds per real second")
     ru.add_argument("--forward", metavar="udpout:HOST:PORT", help="copy all traffic to a ground station")
     ru.add_argument("--no-compare", action="store_true", help="skip the model run the report compares with")
+    ru.add_argument(
+        "--distributed",
+        action="store_true",
+        help="one controller per agent (gcs agent processes, Zenoh); the supervisor publishes the mission",
+    )
+    ru.add_argument(
+        "--agents-per-process",
+        type=int,
+        default=1,
+        metavar="N",
+        help="with --distributed: agents per process, each still with its own Zenoh session (default 1)",
+    )
     ru.add_argument("--json", action="store_true")
+
+    ag = sub.add_parser(
+        "agent", help="run agent controllers (distributed mode): own vehicle + Zenoh neighbours"
+    )
+    ag.add_argument("config")
+    ag.add_argument(
+        "--id", type=int, action="append", required=True, metavar="K", help="agent id (repeatable)"
+    )
+    ag.add_argument(
+        "--vehicle",
+        action="append",
+        metavar="URL",
+        help="the agent's vehicle, one per --id (default: live.urls or udpout:host:base_port+K)",
+    )
+    ag.add_argument(
+        "--time-scale", type=float, default=1.0, help="vehicle seconds per real second (sim speed-up)"
+    )
+    ag.add_argument("--rate-hz", type=float, help="control loop rate (vehicle time)")
+    ag.add_argument(
+        "--bus-connect", action="append", metavar="ENDPOINT", help="Zenoh peer or router to connect to"
+    )
+    ag.add_argument("--tlog", metavar="FILE", help="write this process's MAVLink traffic here")
 
     st = sub.add_parser("status", help="show vehicles' mode and position without commanding them")
     st.add_argument("urls", nargs="+", metavar="URL")
@@ -483,6 +570,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return cmd_run(args, out, err)
         if args.command == "status":
             return cmd_status(args, out)
+        if args.command == "agent":
+            return cmd_agent(args)
         if args.command == "report":
             return cmd_report(args, out)
     except GcsError as exc:

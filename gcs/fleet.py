@@ -36,7 +36,7 @@ from gcs.formation.cache import cached_design
 from gcs.formation.gains import GainDesign
 from gcs.link import signing
 from gcs.link.frames import planar_to_ned
-from gcs.link.mavlink import LinkError, LinkHealth, LinkSet, VehicleLink
+from gcs.link.mavlink import LinkError, LinkSet, VehicleLink
 from gcs.link.tlog import TlogWriter
 from gcs.mission import ASSEMBLE, DONE
 from gcs.planning.dubins import Path
@@ -128,11 +128,12 @@ class Fleet:
         self,
         cfg: ScenarioConfig,
         design: GainDesign,
-        links: LinkSet,
+        links: LinkSet | None,
         supervisor: Supervisor,
         out_dir: FsPath,
         sim: SimProcess | None,
     ) -> None:
+        """``links`` is None in distributed mode (the agents hold the vehicle links)."""
         self.cfg = cfg
         self.design = design
         self.links = links
@@ -141,6 +142,8 @@ class Fleet:
         self.sim = sim
         self.started_wall = time.time()
         self._closed = False
+        self.agents: Any = None  # distributed mode: the agent processes
+        self.session: Any = None  # distributed mode: the supervisor's Zenoh session
 
     @classmethod
     def connect(
@@ -155,9 +158,16 @@ class Fleet:
         sim_args: tuple[str, ...] = (),
         sim_table: dict[str, Any] | None = None,
         design: GainDesign | None = None,
+        distributed: bool = False,
+        agents_per_process: int = 1,
+        agent_args: tuple[str, ...] = (),
     ) -> Fleet:
         """Design the gains, start the pool (``sim=True``), open one link per agent, wait for
-        every heartbeat. The run folder receives the tlog, the recorded data and the report."""
+        every heartbeat. The run folder receives the tlog, the recorded data and the report.
+
+        ``distributed``: instead of links, start one ``gcs agent`` per vehicle
+        (``agents_per_process`` per process) and a supervisor that publishes the mission on
+        the Zenoh bus and watches the agents' states."""
         cfg = config if isinstance(config, ScenarioConfig) else config_mod.load(config)
         live = cfg.live
         if rate_hz is not None or speedup is not None or forward is not None:
@@ -193,6 +203,8 @@ class Fleet:
             addrs = list(urls or live.urls) or [
                 f"udpout:{live.host}:{live.base_port + k}" for k in range(1, cfg.formation.n + 1)
             ]
+        if distributed:
+            return cls._distributed(cfg, d, out, proc, addrs, scale, agents_per_process, rate_hz, agent_args)
         key = signing.passphrase_key(live.signing_passphrase) if live.signing_passphrase else None
         tlog = TlogWriter(out / "flight.tlog")
         links: LinkSet | None = None
@@ -210,6 +222,53 @@ class Fleet:
                 links.close()
             else:
                 tlog.close()
+            if proc is not None:
+                proc.stop()
+            raise
+        return fleet
+
+    @classmethod
+    def _distributed(
+        cls,
+        cfg: ScenarioConfig,
+        d: GainDesign,
+        out: FsPath,
+        proc: SimProcess | None,
+        addrs: list[str],
+        scale: float,
+        per_process: int,
+        rate_hz: float | None,
+        agent_args: tuple[str, ...],
+    ) -> Fleet:
+        from gcs.distributed import AgentProcesses, DistributedSupervisor, supervisor_session
+
+        if not cfg.source:
+            if proc is not None:
+                proc.stop()
+            raise GcsError("--distributed: expected a scenario loaded from a file (agents read it), got none")
+        if not isinstance(per_process, int) or not 1 <= per_process <= cfg.formation.n:
+            if proc is not None:
+                proc.stop()
+            raise GcsError(
+                f"agents_per_process: expected an integer in [1, {cfg.formation.n}], got {per_process!r}"
+            )
+        session = agents = sup = None
+        try:
+            session, bus_args = supervisor_session(cfg.bus)
+            sup = DistributedSupervisor(cfg, d, session, cfg.bus, time_scale=scale)
+            sup.publish("standby")
+            extra = (*(("--rate-hz", repr(rate_hz)) if rate_hz else ()), *agent_args)
+            agents = AgentProcesses(cfg.source, addrs, bus_args, scale, out, per_process, extra)
+            fleet = cls(cfg, d, None, sup, out, proc)
+            fleet.agents, fleet.session = agents, session
+            sup.connect()
+        except BaseException:
+            if agents is not None:
+                agents.stop()
+            if sup is not None:
+                sup.close()
+            if session is not None:
+                session.close()
             if proc is not None:
                 proc.stop()
             raise
@@ -264,24 +323,12 @@ class Fleet:
         self.supervisor.hold()
 
     def states(self) -> dict[int, dict[str, Any]]:
-        q, psi, active = self.supervisor.observe()
-        out = {}
-        for k, lk in enumerate(self.supervisor.by_agent):
-            t = lk.tel
-            out[k + 1] = {
-                "x_m": float(q[k, 0]),
-                "y_m": float(q[k, 1]),
-                "psi_rad": float(psi[k]),
-                "speed_mps": float(math.hypot(t.vn_mps, t.ve_mps)),
-                "omega_radps": -t.yaw_rate_radps,
-                "mode": lk.health().mode,
-                "armed": t.armed,
-                "active": bool(active[k]),
-            }
-        return out
+        """Each vehicle's planar state, mode and whether it flies the formation."""
+        return self.supervisor.states()
 
-    def health(self) -> dict[int, LinkHealth]:
-        return {k + 1: lk.health() for k, lk in enumerate(self.supervisor.by_agent)}
+    def health(self) -> dict[int, Any]:
+        """Per vehicle: its link health (centralised) or its agent's last health report (distributed)."""
+        return self.supervisor.health()
 
     # ------------------------------------------------------------------ results
 
@@ -307,8 +354,8 @@ class Fleet:
     def live_metrics(self) -> dict[str, Any]:
         sup = self.supervisor
         st = sup.stats
-        losses = [lk.seq.loss for lk in sup.by_agent]
-        return {
+        losses = sup.link_losses()
+        m = {
             "mode": "live",
             "vehicles": self.cfg.formation.n,
             "control_rate_hz": self.cfg.live.rate_hz,
@@ -330,6 +377,12 @@ class Fleet:
             "events": [{"t_s": t, "event": e} for t, e in st.events],
             "tlog": str(self.out_dir / "flight.tlog"),
         }
+        if self.agents is not None:
+            m["mode"] = "live-distributed"
+            m["agents_per_process"] = self.agents.per_process
+            m["tlog"] = str(self.out_dir / "agents")
+            m.update(sup.neighbour_metrics())  # type: ignore[attr-defined]
+        return m
 
     def write_report(self, compare_model: bool = True) -> dict[str, Any]:
         """metrics.json (model keys + live keys + the model run's difference), report.md, figures,
@@ -379,7 +432,13 @@ class Fleet:
         except (OSError, GcsError) as exc:
             log.warning("final LOITER not sent: %s", exc)
         finally:
-            self.links.close()
+            if self.links is not None:
+                self.links.close()
+            if self.agents is not None:
+                time.sleep(0.2)  # the hold reaches every agent before they stop
+                self.agents.stop()
+                self.supervisor.close()  # type: ignore[attr-defined]
+                self.session.close()
             if self.sim is not None:
                 self.sim.stop()
 

@@ -17,6 +17,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -25,7 +26,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from gcs.config import ScenarioConfig
 from gcs.formation.gains import GainDesign
 from gcs.link.frames import ned_to_planar
-from gcs.link.mavlink import GUIDED, LOITER, RTL, LinkError, LinkSet, VehicleLink
+from gcs.link.mavlink import GUIDED, LOITER, RTL, LinkError, LinkHealth, LinkSet, VehicleLink
 from gcs.mission import DONE, PATH, Mission
 from gcs.model import Trajectory
 
@@ -286,6 +287,45 @@ class Supervisor:
                 lk.heartbeat()
             self._last_hb = now
 
+    def _start_clock(self) -> None:
+        self._t0_real = self.clock()
+        self.vehicle_t0_s = self.vehicle_time()
+
+    def _wait(self, timeout_s: float) -> None:
+        self.links.poll(timeout_s)
+
+    def _idle(self, now: float) -> None:
+        """A paused tick: keep reading, keep the heartbeat."""
+        self.links.poll(0.0)
+        self._heartbeat(now)
+
+    def states(self) -> dict[int, dict[str, Any]]:
+        """Each vehicle's planar state, mode and whether it flies the formation."""
+        q, psi, active = self.observe()
+        out = {}
+        for k, lk in enumerate(self.by_agent):
+            t = lk.tel
+            out[k + 1] = {
+                "x_m": float(q[k, 0]),
+                "y_m": float(q[k, 1]),
+                "psi_rad": float(psi[k]),
+                "speed_mps": float(math.hypot(t.vn_mps, t.ve_mps)),
+                "omega_radps": -t.yaw_rate_radps,
+                "mode": lk.health().mode,
+                "armed": t.armed,
+                "active": bool(active[k]),
+                "heard_age_s": lk.health().last_heard_age_s,
+                "loss": lk.seq.loss,
+            }
+        return out
+
+    def health(self) -> dict[int, LinkHealth]:
+        return {k + 1: lk.health() for k, lk in enumerate(self.by_agent)}
+
+    def link_losses(self) -> list[float]:
+        """MAVLink sequence loss per vehicle, as this process received it."""
+        return [lk.seq.loss for lk in self.by_agent]
+
     def tick(self) -> str:
         """One control step; returns the mission phase."""
         t0 = time.perf_counter()
@@ -329,8 +369,7 @@ class Supervisor:
         aborts, or ``max_time_s`` of mission time pass. Returns the final state."""
         period = 1.0 / (self.cfg.live.rate_hz * self.time_scale)
         if self._t0_real is None:
-            self._t0_real = self.clock()
-            self.vehicle_t0_s = self.vehicle_time()
+            self._start_clock()
         if self.state == "idle":
             self.state = "flying"
         limit = self.cfg.max_time_s if max_time_s is None else max_time_s
@@ -338,7 +377,7 @@ class Supervisor:
         while self.state in ("flying", "paused"):
             now = self.clock()
             if now < next_tick:
-                self.links.poll(next_tick - now)
+                self._wait(next_tick - now)
                 continue
             late = now - next_tick
             if late > period:
@@ -348,8 +387,7 @@ class Supervisor:
             if now - next_tick > 1.0:
                 next_tick = now + period  # far behind: resynchronise, the count above says so
             if self.state == "paused":
-                self.links.poll(0.0)
-                self._heartbeat(now)
+                self._idle(now)
                 if on_tick is not None:
                     on_tick(self)
                 if until is not None and until(self):

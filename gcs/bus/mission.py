@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from gcs.bus.zenoh import AGENT_PHASES
 from gcs.formation.law import LawGraph, LawParams
 from gcs.planning.dubins import Path, Segment
 
@@ -38,7 +39,7 @@ class GainRow:
 class MissionMessage:
     version: int
     fleet: str
-    phase: str  # "assemble", "path" or "done"
+    phase: str  # one of gcs.bus.zenoh.AGENT_PHASES
     law: LawParams
     p0: tuple[float, float]
     rows: dict[int, GainRow]
@@ -47,6 +48,14 @@ class MissionMessage:
     offsets_m: dict[int, tuple[float, float]] | None = None
     tracking: bool = False
     lookahead_m: float = 20.0
+    t_pub_s: float = 0.0  # the supervisor's mission time when it published this version
+    wall_pub_s: float = 0.0  # its wall clock (Unix s) then
+    time_scale: float = 1.0  # vehicle seconds per wall second (the sim pool's speed-up)
+
+    def mission_time(self, wall_s: float) -> float:
+        """Mission time (s of vehicle time) at wall clock ``wall_s``, from the publication
+        instant; agents use it to anchor their own clock, then count their vehicle's time."""
+        return self.t_pub_s + (wall_s - self.wall_pub_s) * self.time_scale
 
     def body(self) -> dict[str, Any]:
         path = None
@@ -87,6 +96,9 @@ class MissionMessage:
             else {str(k): list(v) for k, v in sorted(self.offsets_m.items())},
             "tracking": self.tracking,
             "lookahead_m": self.lookahead_m,
+            "t_pub_s": self.t_pub_s,
+            "wall_pub_s": self.wall_pub_s,
+            "time_scale": self.time_scale,
         }
 
     def encode(self) -> bytes:
@@ -144,8 +156,11 @@ def decode_mission(payload: bytes) -> MissionMessage | str:
             if d["offsets_m"] is None
             else {int(k): (float(v[0]), float(v[1])) for k, v in d["offsets_m"].items()}
         )
-        if d["phase"] not in ("assemble", "path", "done") or not all(_finite(x) for x in d["p0"]):
+        if d["phase"] not in AGENT_PHASES or not all(_finite(x) for x in d["p0"]):
             return "bad_phase"
+        clock = (d["t_pub_s"], d["wall_pub_s"], d["time_scale"])
+        if not (all(_finite(x) for x in clock) and d["time_scale"] > 0):
+            return "bad_clock"
         return MissionMessage(
             int(d["version"]),
             str(d["fleet"]),
@@ -158,6 +173,9 @@ def decode_mission(payload: bytes) -> MissionMessage | str:
             offsets,
             bool(d["tracking"]),
             float(d["lookahead_m"]),
+            float(d["t_pub_s"]),
+            float(d["wall_pub_s"]),
+            float(d["time_scale"]),
         )
     except (KeyError, TypeError, ValueError, IndexError):
         return "malformed"

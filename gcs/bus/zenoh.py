@@ -7,7 +7,7 @@ Sessions default to peer mode with multicast scouting off and explicit ``tcp/127
 endpoints (no router process on one machine); ``mode = "client"`` with ``connect`` pointing
 at one or more routers spreads a fleet over several machines.
 
-A state sample is 51 bytes, little-endian, versioned (:data:`STATE_FORMAT`); decoding
+A state sample is 68 bytes, little-endian, versioned (:data:`STATE_FORMAT`); decoding
 validates length, magic, version, ids, finiteness and the phase, and a bad sample is dropped
 and counted, never raised. A neighbour is *present* while its liveliness token lives and its
 newest sample is younger than ``stale_after_s``; sequence numbers drop stale and duplicated
@@ -30,10 +30,14 @@ from typing import Any
 from gcs.errors import ConfigError, GcsError, describe
 
 STATE_MAGIC = b"FS"
-STATE_VERSION = 1
-STATE_FORMAT = struct.Struct(
-    "<2sBBIdddddBH"
-)  # magic, version, sysid, seq, t_send, x, y, psi, v, phase, mission
+STATE_VERSION = 2
+# magic, version, sysid, seq, t_send, x, y, psi, v, omega, t_mission, phase, flags, mission version
+STATE_FORMAT = struct.Struct("<2sBBIdddddddBBH")
+#: phases an agent reports (index = the phase byte); the mission message uses the same names
+AGENT_PHASES = ("standby", "ready", "assemble", "path", "hold", "done", "abort")
+FLAG_ACTIVE = 1  # the vehicle is armed, in GUIDED, with valid telemetry: it flies the formation
+FLAG_LINK_UP = 2  # the agent hears its vehicle
+FLAG_READY = 4  # the vehicle is armed in GUIDED (whatever the phase)
 ENDPOINT_RE = re.compile(r"^(tcp|tls|udp|quic)/[^:/\s]+:\d{1,5}$")
 
 
@@ -49,6 +53,11 @@ def mission_key(fleet: str) -> str:
     return f"formation/{fleet}/mission"
 
 
+def health_key(fleet: str, sysid: int | str) -> str:
+    """An agent's health report (JSON, about 1 Hz): loop, vehicle and neighbour-data counters."""
+    return f"formation/{fleet}/agent/{sysid}/health"
+
+
 @dataclass(frozen=True)
 class AgentState:
     """One agent's state as published: planar frame (paper), with its sequence number and send time."""
@@ -62,6 +71,13 @@ class AgentState:
     v_mps: float
     phase: int
     mission_version: int
+    omega_radps: float = 0.0
+    flags: int = FLAG_ACTIVE | FLAG_LINK_UP
+    t_mission_s: float = 0.0  # the agent's mission clock when it sent this
+
+    @property
+    def active(self) -> bool:
+        return bool(self.flags & FLAG_ACTIVE)
 
     def encode(self) -> bytes:
         return STATE_FORMAT.pack(
@@ -74,7 +90,10 @@ class AgentState:
             self.y_m,
             self.psi_rad,
             self.v_mps,
+            self.omega_radps,
+            self.t_mission_s,
             self.phase,
+            self.flags,
             self.mission_version,
         )
 
@@ -83,18 +102,18 @@ def decode_state(payload: bytes) -> AgentState | str:
     """The state in ``payload``, or the reason it was refused (a counter name)."""
     if len(payload) != STATE_FORMAT.size:
         return "bad_length"
-    magic, version, sysid, seq, t, x, y, psi, v, phase, mv = STATE_FORMAT.unpack(payload)
+    magic, version, sysid, seq, t, x, y, psi, v, w, tm, phase, flags, mv = STATE_FORMAT.unpack(payload)
     if magic != STATE_MAGIC:
         return "bad_magic"
     if version != STATE_VERSION:
         return "bad_version"
     if not 1 <= sysid <= 250:
         return "bad_sysid"
-    if not all(math.isfinite(a) for a in (t, x, y, psi, v)):
+    if not all(math.isfinite(a) for a in (t, x, y, psi, v, w, tm)):
         return "non_finite"
-    if phase > 2:
+    if phase >= len(AGENT_PHASES):
         return "bad_phase"
-    return AgentState(sysid, seq, t, x, y, psi, v, phase, mv)
+    return AgentState(sysid, seq, t, x, y, psi, v, phase, mv, w, flags, tm)
 
 
 @dataclass(frozen=True)
@@ -109,10 +128,16 @@ class BusConfig:
     lease_ms: int = 10_000  # transport lease: a silent peer is dropped after it
     publish_hz: float = 20.0
     stale_periods: float = 5.0  # a neighbour sample older than this many publish periods is stale
+    min_stale_ms: float = 150.0  # but never sooner than this much real time (scheduling hiccups)
 
     @property
     def stale_after_s(self) -> float:
         return self.stale_periods / self.publish_hz
+
+    def stale_window_s(self, time_scale: float = 1.0) -> float:
+        """Real seconds after which a sample is stale: ``stale_periods`` publish periods of
+        vehicle time, at least ``min_stale_ms``."""
+        return max(self.stale_after_s / time_scale, self.min_stale_ms / 1e3)
 
 
 def parse_bus(data: dict[str, Any], where: str = "bus") -> BusConfig:
@@ -126,6 +151,7 @@ def parse_bus(data: dict[str, Any], where: str = "bus") -> BusConfig:
         "lease_ms",
         "publish_hz",
         "stale_periods",
+        "min_stale_ms",
     }
     extra = sorted(set(data) - known)
     if extra:
@@ -163,6 +189,7 @@ def parse_bus(data: dict[str, Any], where: str = "bus") -> BusConfig:
         ("lease_ms", 100, 600_000, 10_000),
         ("publish_hz", 0.1, 1000.0, 20.0),
         ("stale_periods", 1.0, 1000.0, 5.0),
+        ("min_stale_ms", 0.0, 60_000.0, 150.0),
     ):
         v = data.get(k, default)
         if isinstance(v, bool) or not isinstance(v, int | float) or not (lo <= v <= hi):
@@ -177,6 +204,7 @@ def parse_bus(data: dict[str, Any], where: str = "bus") -> BusConfig:
         int(nums["lease_ms"]),
         float(nums["publish_hz"]),
         float(nums["stale_periods"]),
+        float(nums["min_stale_ms"]),
     )
 
 
@@ -205,9 +233,21 @@ def open_session(
 
 @dataclass
 class NeighbourStats:
+    """What a table received: samples, drops by reason, sequence gaps (lost samples), ages."""
+
     received: int = 0
     drops: dict[str, int] = field(default_factory=dict)
+    gaps: int = 0  # samples missing between consecutive sequence numbers (lost on the way)
     ages_s: deque[float] = field(default_factory=lambda: deque(maxlen=4096))
+
+    @property
+    def dropped(self) -> int:
+        return sum(self.drops.values())
+
+    @property
+    def loss(self) -> float:
+        n = self.received + self.gaps
+        return self.gaps / n if n else 0.0
 
     def drop(self, reason: str) -> None:
         self.drops[reason] = self.drops.get(reason, 0) + 1
@@ -232,11 +272,15 @@ class NeighbourTable:
         own_id: int,
         neighbours: Iterable[int],
         clock: Callable[[], float] = time.time,
+        time_scale: float = 1.0,
     ) -> None:
+        """``time_scale``: simulated seconds per real second, so a sample is stale after
+        ``stale_periods`` publish periods of the vehicles' time."""
         self.bus = bus
         self.own_id = own_id
         self.ids = sorted(set(neighbours) - {own_id})
         self.clock = clock
+        self.stale_after_s = bus.stale_window_s(time_scale)
         self.lock = threading.Lock()
         self.latest: dict[int, tuple[AgentState, float]] = {}
         self.alive: set[int] = set()
@@ -262,6 +306,8 @@ class NeighbourTable:
             if prev is not None and st.seq <= prev[0].seq:
                 self.stats.drop("stale_seq" if st.seq < prev[0].seq else "duplicate")
                 return
+            if prev is not None:
+                self.stats.gaps += st.seq - prev[0].seq - 1
             self.latest[st.sysid] = (st, now)
             self.stats.received += 1
             self.stats.ages_s.append(max(0.0, now - st.t_send_s))
@@ -279,15 +325,31 @@ class NeighbourTable:
                 self.latest.pop(sysid, None)
             self.alive_changed_s[sysid] = self.clock()
 
-    def present(self, now: float | None = None) -> dict[int, AgentState]:
-        """Neighbours whose token lives and whose newest sample is fresh."""
+    def present(self, now: float | None = None, active_only: bool = True) -> dict[int, AgentState]:
+        """Neighbours whose token lives and whose newest sample is fresh (and, with
+        ``active_only``, who say their vehicle flies the formation)."""
         now = self.clock() if now is None else now
         out = {}
         with self.lock:
             for j, (st, t_recv) in self.latest.items():
-                if j in self.alive and now - t_recv <= self.bus.stale_after_s:
+                if j in self.alive and now - t_recv <= self.stale_after_s and (st.active or not active_only):
                     out[j] = st
         return out
+
+    def summary(self) -> dict[str, Any]:
+        """Counters for health reports: received, lost (sequence gaps), dropped, ages (ms)."""
+        with self.lock:
+            s = self.stats
+            return {
+                "received": s.received,
+                "lost": s.gaps,
+                "loss": s.loss,
+                "dropped": s.dropped,
+                "drops": dict(s.drops),
+                "age_p50_ms": s.age_quantile_ms(0.5),
+                "age_p99_ms": s.age_quantile_ms(0.99),
+                "alive": sorted(self.alive & set(self.ids)),
+            }
 
     def close(self) -> None:
         for s in self._subs:
@@ -310,10 +372,34 @@ class StatePublisher:
         self.token = session.liveliness().declare_token(alive_key(bus.fleet, sysid))
 
     def publish(
-        self, x_m: float, y_m: float, psi_rad: float, v_mps: float, phase: int = 0, mission_version: int = 0
+        self,
+        x_m: float,
+        y_m: float,
+        psi_rad: float,
+        v_mps: float,
+        phase: int = 0,
+        mission_version: int = 0,
+        omega_radps: float = 0.0,
+        flags: int = FLAG_ACTIVE | FLAG_LINK_UP,
+        t_mission_s: float = 0.0,
+        t_s: float | None = None,
     ) -> None:
+        """``t_s``: the (wall clock) time the state refers to; default now."""
         self.seq += 1
-        st = AgentState(self.sysid, self.seq, self.clock(), x_m, y_m, psi_rad, v_mps, phase, mission_version)
+        st = AgentState(
+            self.sysid,
+            self.seq,
+            self.clock() if t_s is None else t_s,
+            x_m,
+            y_m,
+            psi_rad,
+            v_mps,
+            phase,
+            mission_version,
+            omega_radps,
+            flags,
+            t_mission_s,
+        )
         self.pub.put(st.encode())
 
     def close(self) -> None:

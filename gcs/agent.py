@@ -1,0 +1,494 @@
+"""One agent's controller, as a companion computer runs it (distributed mode).
+
+The agent reads its own vehicle over MAVLink, publishes its state on Zenoh, keeps the newest
+fresh state of each neighbour in its gain row, and computes its own ``(v, omega)`` with the
+per-agent form of the law (:func:`gcs.formation.law.agent_step`). Everything it needs of the
+design arrives in the supervisor's mission message (:mod:`gcs.bus.mission`): its gain row,
+the law's parameters, the phase, the desired direction and, on the path, the path, its start
+time and its own offset in the rigid formation.
+
+:class:`AgentLaw` is pure (states in, command out); :class:`Agent` is the thin I/O around it
+(one vehicle link, one Zenoh session); :func:`run_agents` is the process loop of ``gcs agent``.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import threading
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from pathlib import Path as FsPath
+from typing import Any
+
+import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from gcs.bus.mission import MissionFollower, MissionMessage
+from gcs.bus.zenoh import (
+    AGENT_PHASES,
+    FLAG_ACTIVE,
+    FLAG_LINK_UP,
+    FLAG_READY,
+    AgentState,
+    BusConfig,
+    NeighbourTable,
+    StatePublisher,
+    health_key,
+    mission_key,
+    open_session,
+)
+from gcs.config import LiveConfig
+from gcs.errors import GcsError
+from gcs.formation.law import agent_step
+from gcs.link.frames import ned_to_planar
+from gcs.link.mavlink import GUIDED, LOITER, RTL, LinkError, LinkSet, VehicleLink
+from gcs.link.tlog import TlogWriter
+from gcs.planning.reference import Reference, SampledPath, guidance_directions
+
+log = logging.getLogger("gcs.agent")
+
+FLYING = ("assemble", "path")
+MAX_PREDICT_S = 0.5  # never extrapolate a state further than this (vehicle seconds)
+RETRY_S = 1.0  # mode / arm requests to the own vehicle, at most once per this (real seconds)
+HEALTH_PERIOD_S = 1.0
+
+
+@dataclass(frozen=True)
+class AgentCommand:
+    v_mps: float
+    omega_radps: float
+    p: tuple[float, float]  # the desired direction used (eq. 5)
+    used: tuple[int, ...]  # the neighbours whose terms entered the sum
+
+
+class AgentLaw:
+    """Agent ``sysid``'s law: its own pose, its present neighbours' positions -> ``(v, omega)``.
+
+    Pure apart from the path-following progress it carries from tick to tick (the same state
+    the centralised :class:`gcs.mission.Mission` keeps per agent).
+    """
+
+    def __init__(self, sysid: int) -> None:
+        self.sysid = sysid
+        self._path_key: tuple[int, float | None] | None = None
+        self._sampled: SampledPath | None = None
+        self._s_prev = np.zeros(1)
+
+    def direction(self, mission: MissionMessage, t_s: float, x_m: float, y_m: float) -> np.ndarray:
+        """The desired direction ``p_i``: the assembly direction, the path tangent at the
+        reference point, or (path tracking) this agent's own guidance direction."""
+        if mission.phase != "path" or mission.path is None or mission.path_t0_s is None:
+            return np.asarray(mission.p0, dtype=float)
+        ref = Reference(mission.path, mission.law.c_mps, mission.path_t0_s)
+        psi = float(ref.pose(t_s)[2])
+        if not mission.tracking or mission.offsets_m is None or self.sysid not in mission.offsets_m:
+            return np.array([math.cos(psi), math.sin(psi)])
+        key = (id(mission.path), mission.path_t0_s)
+        if key != self._path_key:
+            self._path_key, self._sampled, self._s_prev = key, SampledPath.of(mission.path), np.zeros(1)
+        assert self._sampled is not None
+        off = mission.offsets_m[self.sysid]
+        centre = np.array([[x_m - off[0], y_m - off[1]]])
+        self._s_prev = self._sampled.project(centre, self._s_prev)
+        return guidance_directions(
+            self._sampled, centre, self._s_prev, mission.law.c_mps, mission.lookahead_m
+        )[0]
+
+    def command(
+        self,
+        mission: MissionMessage,
+        t_s: float,
+        x_m: float,
+        y_m: float,
+        psi_rad: float,
+        neighbours_m: Mapping[int, tuple[float, float]],
+    ) -> AgentCommand | None:
+        """The command at mission time ``t_s``, or None when the mission does not fly (or has
+        no row for this agent). ``neighbours_m`` maps present neighbours to planar positions;
+        an absent neighbour's terms are dropped, as the centralised step drops them."""
+        row = mission.rows.get(self.sysid)
+        if mission.phase not in FLYING or row is None:
+            return None
+        sel = [k for k, j in enumerate(row.neighbours) if j in neighbours_m]
+        rel = np.array(
+            [
+                [neighbours_m[row.neighbours[k]][0] - x_m, neighbours_m[row.neighbours[k]][1] - y_m]
+                for k in sel
+            ]
+        ).reshape(-1, 2)
+        p = self.direction(mission, t_s, x_m, y_m)
+        v, w = agent_step(
+            psi_rad,
+            rel,
+            [row.a[k] for k in sel],
+            [row.b[k] for k in sel],
+            [row.d_star_m[k] for k in sel],
+            mission.law,
+            p,
+        )
+        return AgentCommand(v, w, (float(p[0]), float(p[1])), tuple(row.neighbours[k] for k in sel))
+
+
+class MissionClock:
+    """An agent's mission clock: anchored to the supervisor's at each new mission version, then
+    advanced by the agent's own vehicle clock (``time_boot_ms``), so the path reference runs in
+    the time the vehicle flies in, whatever the wall clock or a lagging simulator do. It stands
+    still while the mission holds; without vehicle time it falls back to the wall clock."""
+
+    def __init__(self) -> None:
+        self.version = -1
+        self.t_anchor_s = 0.0
+        self.vt_anchor_s: float | None = None
+        self.held = False
+
+    def anchor(self, mission: MissionMessage, wall_s: float, vehicle_s: float | None) -> None:
+        self.version = mission.version
+        self.held = mission.phase == "hold"
+        self.t_anchor_s = mission.t_pub_s if self.held else mission.mission_time(wall_s)
+        self.vt_anchor_s = vehicle_s
+
+    def now(self, mission: MissionMessage, wall_s: float, vehicle_s: float | None) -> float:
+        """Mission time now (anchoring first when ``mission`` is a new version)."""
+        if mission.version != self.version:
+            self.anchor(mission, wall_s, vehicle_s)
+        if self.held:
+            return self.t_anchor_s
+        if vehicle_s is None or self.vt_anchor_s is None or vehicle_s < self.vt_anchor_s:
+            # no vehicle clock, or it went back (a reboot): re-anchor on the wall clock
+            self.anchor(mission, wall_s, vehicle_s)
+            return self.t_anchor_s
+        return self.t_anchor_s + (vehicle_s - self.vt_anchor_s)
+
+
+def predicted_position(st: AgentState, t_mission_s: float) -> tuple[float, float]:
+    """A neighbour's position carried from the mission time of its measurement to
+    ``t_mission_s`` at its speed and heading (at most 0.5 s either way).
+
+    Both times come from the vehicles' clocks, so the moment a sample reached a process
+    (scheduling jitter, times the speed-up) does not enter the relative positions the law
+    differences; stamping by arrival instead made Example 1's formation chatter."""
+    dt = min(max(t_mission_s - st.t_mission_s, -MAX_PREDICT_S), MAX_PREDICT_S)
+    return st.x_m + st.v_mps * math.cos(st.psi_rad) * dt, st.y_m + st.v_mps * math.sin(st.psi_rad) * dt
+
+
+@dataclass
+class AgentStats:
+    ticks: int = 0
+    late_ticks: int = 0
+    commands: int = 0
+    published: int = 0
+    missions: int = 0
+    max_used_age_ms: float = 0.0  # the oldest neighbour sample that entered a command
+    absent_ticks: int = 0  # ticks that flew with at least one row neighbour absent
+
+
+class Agent:
+    """One agent: its vehicle link, its Zenoh session, its neighbour table and its law."""
+
+    def __init__(
+        self,
+        sysid: int,
+        link: VehicleLink,
+        session: Any,
+        bus: BusConfig,
+        live: LiveConfig,
+        time_scale: float = 1.0,
+        wall: Callable[[], float] = time.time,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.sysid = sysid
+        self.link = link
+        self.session = session
+        self.bus = bus
+        self.live = live
+        self.time_scale = time_scale
+        self.wall = wall
+        self.clock = clock
+        self.law = AgentLaw(sysid)
+        self.mclock = MissionClock()
+        self.follower = MissionFollower()
+        self.stats = AgentStats()
+        self.table: NeighbourTable | None = None
+        self.last_command: AgentCommand | None = None
+        self._lock = threading.Lock()
+        self._retry_at = -math.inf
+        self._last_hb = -math.inf
+        self._last_health = -math.inf
+        self._next_pub = -math.inf
+        self._health_version = -1
+        self.pub = StatePublisher(session, bus, sysid, clock=wall)
+        self._health = session.declare_publisher(health_key(bus.fleet, sysid))
+        self._mission_sub = session.declare_subscriber(mission_key(bus.fleet), self._on_mission)
+        dt_tel = 1.0 / (live.telemetry_hz * time_scale)
+        link.down_after_s = max(live.down_after_periods * dt_tel, live.min_down_after_s)
+        self.fetch_mission()
+
+    # ------------------------------------------------------------------ mission
+
+    def _offer(self, payload: bytes) -> None:
+        with self._lock:
+            if self.follower.offer(payload):
+                self.stats.missions += 1
+
+    def _on_mission(self, sample: Any) -> None:
+        self._offer(bytes(sample.payload.to_bytes()))
+
+    def fetch_mission(self, timeout_s: float = 0.5) -> None:
+        """Ask the supervisor's queryable for the current mission (a late or restarted agent)."""
+        for reply in self.session.get(mission_key(self.bus.fleet), timeout=timeout_s):
+            if reply.ok is not None:
+                self._offer(bytes(reply.ok.payload.to_bytes()))
+
+    @property
+    def mission(self) -> MissionMessage | None:
+        with self._lock:
+            return self.follower.current
+
+    def _table_for(self, mission: MissionMessage) -> NeighbourTable | None:
+        row = mission.rows.get(self.sysid)
+        if row is None:
+            return None
+        want = sorted(set(row.neighbours) - {self.sysid})
+        if (
+            self.table is None
+            or self.table.ids != want
+            or self.table.stale_after_s != self.bus.stale_window_s(mission.time_scale)
+        ):
+            if self.table is not None:
+                self.table.close()
+            self.table = NeighbourTable(
+                self.session, self.bus, self.sysid, want, clock=self.wall, time_scale=mission.time_scale
+            )
+        return self.table
+
+    # ------------------------------------------------------------------ own vehicle
+
+    def own_pose(self, now: float) -> tuple[float, float, float, float, float] | None:
+        """``(x_m, y_m, psi_rad, speed_mps, omega_radps)`` of the own vehicle at local time
+        ``now``, predicted over the telemetry's age (at most 0.5 s), or None without valid
+        telemetry."""
+        t = self.link.tel
+        if not t.valid:
+            return None
+        ap = min(max((now - t.t_pos_s) * self.time_scale, 0.0), MAX_PREDICT_S)
+        aa = min(max((now - t.t_att_s) * self.time_scale, 0.0), MAX_PREDICT_S)
+        wr = t.yaw_rate_radps if math.isfinite(t.yaw_rate_radps) else 0.0
+        vn = t.vn_mps if math.isfinite(t.vn_mps) else 0.0
+        ve = t.ve_mps if math.isfinite(t.ve_mps) else 0.0
+        x, y, psi = ned_to_planar(
+            np.array([t.north_m + vn * ap]), np.array([t.east_m + ve * ap]), np.array([t.yaw_rad + wr * aa])
+        )
+        return float(x[0]), float(y[0]), float(psi[0]), math.hypot(vn, ve), -wr
+
+    def vehicle_time(self, now: float) -> float | None:
+        """The own vehicle's clock now: its last ``time_boot_ms`` plus the telemetry's age."""
+        t = self.link.tel
+        if not t.valid or now - t.t_pos_s > 2.0:
+            return None
+        return t.boot_ms / 1e3 + (now - t.t_pos_s) * self.time_scale
+
+    def vehicle_active(self, now: float) -> bool:
+        t = self.link.tel
+        return self.link.is_up(now) and t.valid and t.armed and t.mode == GUIDED
+
+    def _request(self, now: float, phase: str) -> None:
+        """Bring the vehicle to what the phase wants (GUIDED and armed, LOITER, or RTL)."""
+        if now < self._retry_at or not self.link.is_up(now):
+            return
+        t, lk = self.link.tel, self.link
+        if phase in ("ready", *FLYING):
+            if t.mode == GUIDED and t.armed:
+                return
+            for msg_id in (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mavlink.MAVLINK_MSG_ID_ATTITUDE):
+                lk.set_message_interval(msg_id, self.live.telemetry_hz)
+            if t.mode != GUIDED:
+                lk.set_mode(GUIDED)
+            if not t.armed:
+                lk.arm(True)
+        elif phase in ("hold", "done"):
+            if t.mode in (LOITER, None) or not t.armed:
+                return
+            lk.set_mode(LOITER)
+        elif phase == "abort":
+            if t.mode != RTL:
+                lk.set_mode(RTL)
+            if t.armed:
+                lk.arm(False)
+            if t.mode == RTL and not t.armed:
+                return
+        else:
+            return
+        self._retry_at = now + RETRY_S
+
+    # ------------------------------------------------------------------ one tick
+
+    def tick(self) -> AgentCommand | None:
+        """Observe, publish, compute, send; returns the command sent (None when none was)."""
+        now, wall = self.clock(), self.wall()
+        st = self.stats
+        st.ticks += 1
+        if now - self._last_hb >= 1.0 / self.time_scale:  # the ground-station heartbeat, 1 Hz vehicle
+            self.link.heartbeat()
+            self._last_hb = now
+        mission = self.mission
+        phase = mission.phase if mission is not None else "standby"
+        if mission is not None and mission.time_scale != self.time_scale:
+            self.time_scale = mission.time_scale
+        self._request(now, phase)
+        own = self.own_pose(now)
+        active = own is not None and self.vehicle_active(now)
+        flags = (
+            (FLAG_ACTIVE if active and phase in FLYING else 0)
+            | (FLAG_LINK_UP if self.link.is_up(now) else 0)
+            | (FLAG_READY if active else 0)
+        )
+        version = self.follower.version
+        t_m = 0.0 if mission is None else self.mclock.now(mission, wall, self.vehicle_time(now))
+        pub_period = 1.0 / (self.bus.publish_hz * self.time_scale)
+        tick_period = 1.0 / (self.live.rate_hz * self.time_scale)
+        if own is not None and now >= self._next_pub - 0.5 * tick_period:  # on the tick grid, no skips
+            # the state as measured, stamped with the vehicle's time of the measurement (mission
+            # clock) and the wall time it arrived: a neighbour carries it forward once
+            t_meas = self.link.tel.t_pos_s
+            meas = self.own_pose(t_meas)
+            assert meas is not None
+            age_s = max(0.0, now - t_meas)
+            self.pub.publish(
+                *meas[:4],
+                AGENT_PHASES.index(phase),
+                version,
+                meas[4],
+                flags,
+                t_m - age_s * self.time_scale,
+                t_s=wall - age_s,
+            )
+            self._next_pub = max(self._next_pub + pub_period, now - pub_period)
+            st.published += 1
+        cmd = None
+        if mission is not None and phase in FLYING and own is not None and active:
+            table = self._table_for(mission)
+            if table is not None:
+                present = table.present(wall)
+                nb = {j: predicted_position(s, t_m) for j, s in present.items()}
+                cmd = self.law.command(mission, t_m, own[0], own[1], own[2], nb)
+                if cmd is not None:
+                    self.link.velocity(cmd.v_mps, cmd.omega_radps)
+                    st.commands += 1
+                    ages = [1e3 * (wall - present[j].t_send_s) for j in cmd.used]
+                    if ages:
+                        st.max_used_age_ms = max(st.max_used_age_ms, max(ages))
+                    if len(cmd.used) < len(table.ids):
+                        st.absent_ticks += 1
+        self.last_command = cmd
+        if now - self._last_health >= HEALTH_PERIOD_S or version != self._health_version:
+            self._health_version = version
+            self.publish_health(now)
+        return cmd
+
+    def health(self, now: float) -> dict[str, Any]:
+        t, st = self.link.tel, self.stats
+        h = self.link.health(now)
+        return {
+            "sysid": self.sysid,
+            "wall_s": self.wall(),
+            "mission_version": self.follower.version,
+            "missions_refused": dict(self.follower.refused),
+            "vehicle": {"up": h.up, "mode": h.mode, "armed": t.armed, "loss": h.loss},
+            "loop": {
+                "ticks": st.ticks,
+                "late_ticks": st.late_ticks,
+                "commands": st.commands,
+                "published": st.published,
+                "absent_ticks": st.absent_ticks,
+                "max_used_age_ms": st.max_used_age_ms,
+            },
+            "neighbours": None if self.table is None else self.table.summary(),
+            "absent_since": {}
+            if self.table is None
+            else {str(j): s for j, s in self.table.alive_changed_s.items() if j not in self.table.alive},
+        }
+
+    def publish_health(self, now: float) -> None:
+        self._health.put(json.dumps(self.health(now)).encode())
+        self._last_health = now
+
+    def stop(self) -> None:
+        """A clean stop: the vehicle loiters (when it was flying) and the bus declarations go."""
+        t = self.link.tel
+        if t.armed and t.mode == GUIDED:
+            self.link.set_mode(LOITER)
+        for x in (self.table, self.pub):
+            if x is not None:
+                x.close()
+        self._mission_sub.undeclare()
+        self._health.undeclare()
+
+
+def run_agents(
+    live: LiveConfig,
+    bus: BusConfig,
+    ids: list[int],
+    urls: list[str],
+    time_scale: float = 1.0,
+    tlog_path: FsPath | None = None,
+    stop: threading.Event | None = None,
+    on_ready: Callable[[list[Agent]], None] | None = None,
+    signing_key: bytes | None = None,
+) -> dict[int, dict[str, Any]]:
+    """The ``gcs agent`` process: one :class:`Agent` per id (each with its own Zenoh session),
+    one loop at ``live.rate_hz`` of vehicle time until ``stop`` is set. Returns each agent's
+    final health report."""
+    if len(ids) != len(urls):
+        raise GcsError(f"agent: expected one --vehicle URL per --id, got {len(urls)} for {len(ids)} ids")
+    stop = stop or threading.Event()
+    links = [
+        VehicleLink(u, sysid=k, source_system=live.sysid, signing_key=signing_key)
+        for k, u in zip(ids, urls, strict=True)
+    ]
+    linkset = LinkSet(links, tlog=TlogWriter(tlog_path) if tlog_path else None)
+    linkset.heartbeat_s = 1.0 / time_scale
+    agents: list[Agent] = []
+    sessions: list[Any] = []
+    try:
+        if not linkset.wait(lambda: all(lk.tel.mode is not None for lk in links), live.connect_timeout_s):
+            missing = [lk.sysid for lk in links if lk.tel.mode is None]
+            raise LinkError(
+                f"agent: expected a heartbeat from vehicles {ids} within {live.connect_timeout_s:g} s, "
+                f"got none from {missing}"
+            )
+        for k, lk in zip(ids, links, strict=True):
+            s = open_session(bus)
+            sessions.append(s)
+            agents.append(Agent(k, lk, s, bus, live, time_scale))
+        if on_ready is not None:
+            on_ready(agents)
+        next_tick = time.monotonic()
+        while not stop.is_set():
+            scale = agents[0].time_scale
+            period = 1.0 / (live.rate_hz * scale)
+            now = time.monotonic()
+            if now < next_tick:
+                linkset.poll(min(next_tick - now, 0.05))
+                continue
+            late = now - next_tick > period
+            next_tick += period
+            if now - next_tick > 1.0:
+                next_tick = now + period
+            linkset.poll(0.0)
+            for a in agents:
+                a.stats.late_ticks += late
+                a.tick()
+        return {a.sysid: a.health(time.monotonic()) for a in agents}
+    finally:
+        for a in agents:
+            try:
+                a.stop()
+            except (OSError, GcsError) as exc:
+                log.warning("agent %d: clean stop incomplete: %s", a.sysid, exc)
+        linkset.poll(0.0)
+        linkset.close()
+        for s in sessions:
+            s.close()

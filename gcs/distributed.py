@@ -1,0 +1,545 @@
+"""Distributed mode: the supervisor publishes the mission and watches; agents fly.
+
+:class:`DistributedSupervisor` computes no commands for the vehicles. It subscribes to every
+agent's state, runs the same :class:`gcs.mission.Mission` phase logic on them (so the switch
+from assembly to the path happens on the same test as in centralised runs), and publishes
+each phase as a new version of the mission message (gain rows, law, direction, path, offsets,
+mission clock). Agents acknowledge the version they fly in their state samples; the mission
+is also served on a queryable and republished once a second, so a late or restarted agent
+catches up.
+
+The mission clock runs on the vehicles' time. Each version carries the supervisor's mission
+time and wall clock at publication; an agent anchors its clock there and then counts its own
+vehicle's ``time_boot_ms`` (:class:`gcs.agent.MissionClock`), and publishes its mission time
+in every state sample; the supervisor's mission time is the median of those (carried forward
+over their age), so the path reference runs in the time the vehicles fly in even when a
+simulator lags the wall clock. A pause publishes ``hold``: every agent loiters its vehicle and
+its clock stands still until the next version. Hosts of one fleet need clocks synchronised
+to a few milliseconds (NTP) only for the anchoring and the sample ages.
+
+:class:`AgentProcesses` starts ``gcs agent`` processes (one per agent, or several agents per
+process, each agent still with its own Zenoh session) and stops them.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path as FsPath
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from gcs.agent import MAX_PREDICT_S
+from gcs.bus.mission import MissionMessage, gain_rows, offsets_dict
+from gcs.bus.zenoh import (
+    AGENT_PHASES,
+    FLAG_LINK_UP,
+    FLAG_READY,
+    BusConfig,
+    NeighbourTable,
+    health_key,
+    mission_key,
+    open_session,
+)
+from gcs.config import ScenarioConfig
+from gcs.errors import GcsError
+from gcs.formation.gains import GainDesign
+from gcs.mission import PATH, Mission
+from gcs.model import Trajectory
+from gcs.supervisor import LoopStats, Supervisor
+
+log = logging.getLogger("gcs.distributed")
+
+REPUBLISH_S = 1.0
+
+
+class DistributedSupervisor(Supervisor):
+    """Mission phases from the agents' published states; the mission out on the bus."""
+
+    def __init__(
+        self,
+        cfg: ScenarioConfig,
+        design: GainDesign,
+        session: Any,
+        bus: BusConfig,
+        time_scale: float = 1.0,
+        clock: Callable[[], float] = time.monotonic,
+        wall: Callable[[], float] = time.time,
+    ) -> None:
+        self.cfg = cfg
+        self.n = cfg.formation.n
+        self.session = session
+        self.bus = bus
+        self.time_scale = time_scale
+        self.clock = clock
+        self.wall = wall
+        self.mission = Mission(cfg, design)
+        self.rows = gain_rows(self.mission.graph)
+        self.traj = Trajectory()
+        self.stats = LoopStats()
+        self.state = "idle"
+        self.version = 0
+        self.published_phase = "standby"
+        self.message: MissionMessage | None = None
+        self._t_frozen: float | None = 0.0  # mission time while not running (before start, paused)
+        self._t_last = 0.0
+        self._t0_real: float | None = None
+        self._last_publish = -math.inf
+        self._active = np.zeros(self.n, dtype=bool)
+        self._excluded: set[int] = set()
+        self._resume_phase = "assemble"
+        self.vehicle_t0_s: float | None = None
+        self.last_command = None
+        self.table = NeighbourTable(session, bus, 0, range(1, self.n + 1), clock=wall, time_scale=time_scale)
+        self.reports: dict[int, dict[str, Any]] = {}
+        self._lock = threading.Lock()
+        self._pub = session.declare_publisher(mission_key(bus.fleet))
+        self._queryable = session.declare_queryable(mission_key(bus.fleet), self._on_query)
+        self._health_sub = session.declare_subscriber(health_key(bus.fleet, "*"), self._on_health)
+
+    # ------------------------------------------------------------------ bus
+
+    def _on_query(self, query: Any) -> None:
+        msg = self.message
+        if msg is not None:
+            query.reply(mission_key(self.bus.fleet), msg.encode())
+
+    def _on_health(self, sample: Any) -> None:
+        try:
+            h = json.loads(bytes(sample.payload.to_bytes()))
+            sysid = int(h["sysid"])
+        except (ValueError, KeyError, TypeError):
+            log.warning("health report on %s refused: not the expected JSON", sample.key_expr)
+            return
+        if str(sample.key_expr).split("/")[3] != str(sysid):
+            log.warning("health report on %s names agent %s: refused", sample.key_expr, sysid)
+            return
+        with self._lock:
+            self.reports[sysid] = h
+
+    def publish(self, phase: str | None = None) -> MissionMessage:
+        """A new mission version for ``phase`` (default: the current one) on the bus."""
+        phase = phase or self.published_phase
+        m = self.mission
+        ref = m.reference
+        self.version += 1
+        msg = MissionMessage(
+            self.version,
+            self.bus.fleet,
+            phase,
+            self.cfg.law,
+            (float(m.p0[0]), float(m.p0[1])),
+            self.rows,
+            ref.path if ref is not None else None,
+            ref.t0_s if ref is not None else None,
+            offsets_dict(m.offsets_m),
+            self.cfg.tracking.enabled,
+            self.cfg.tracking.lookahead_m,
+            self.mission_time(),
+            self.wall(),
+            self.time_scale,
+        )
+        self.message, self.published_phase = msg, phase
+        self._put()
+        self.event(f"mission version {self.version}: {phase}")
+        return msg
+
+    def _put(self) -> None:
+        assert self.message is not None
+        self._pub.put(self.message.encode())
+        self._last_publish = self.clock()
+
+    def acked(self, version: int | None = None) -> list[int]:
+        """Agents whose newest state says they fly ``version`` (default: the newest) or later."""
+        v = self.version if version is None else version
+        return [j for j, s in self.table.present(active_only=False).items() if s.mission_version >= v]
+
+    # ------------------------------------------------------------------ setup
+
+    def _wait_for(self, done: Callable[[], bool], timeout_s: float) -> bool:
+        t_end = self.clock() + timeout_s
+        while not done():
+            if self.clock() >= t_end:
+                return False
+            if self.message is not None and self.clock() - self._last_publish >= REPUBLISH_S:
+                self._put()
+            time.sleep(0.01)
+        return True
+
+    def connect(self, timeout_s: float | None = None) -> None:
+        """Wait until every agent publishes (liveliness and a fresh state whose link is up)."""
+        t = self.cfg.live.connect_timeout_s if timeout_s is None else timeout_s
+        if self.message is None:
+            self.publish("standby")
+
+        def up() -> list[int]:
+            p = self.table.present(active_only=False)
+            return [k for k in range(1, self.n + 1) if k not in p or not p[k].flags & FLAG_LINK_UP]
+
+        if not self._wait_for(lambda: not up(), t):
+            raise GcsError(
+                f"connect: expected every agent on the bus with its vehicle within {t:g} s, "
+                f"got none (or no vehicle link) from agents {up()}"
+            )
+
+    def prepare(self) -> None:
+        """Publish ``ready``: each agent sets its vehicle's telemetry rates, GUIDED, and arms it.
+        Raises naming each agent whose vehicle is not armed in GUIDED in time."""
+        self.publish("ready")
+        t = (self.cfg.live.ack_timeout_s * (self.cfg.live.ack_retries + 1)) + 2.0
+
+        def missing() -> list[int]:
+            p = self.table.present(active_only=False)
+            return [
+                k
+                for k in range(1, self.n + 1)
+                if k not in p or p[k].mission_version < self.version or not p[k].flags & FLAG_READY
+            ]
+
+        if not self._wait_for(lambda: not missing(), t + 1.0):
+            why = []
+            for k in missing():
+                v = self.reports.get(k, {}).get("vehicle", {})
+                why.append(f"agent {k}: mode {v.get('mode', '?')}, armed={v.get('armed', '?')}")
+            raise GcsError("arm: expected every vehicle armed in GUIDED, got " + "; ".join(why))
+
+    # ------------------------------------------------------------------ time
+
+    def _start_clock(self) -> None:
+        self._t0_real = self.clock()
+        self.publish("assemble")
+        self._t_frozen = None
+
+    def mission_time(self) -> float:
+        """The agents' mission clock: median over agents flying the newest version of the
+        mission time in their newest sample, carried forward over its age (never backwards)."""
+        if self._t_frozen is not None:
+            return self._t_frozen
+        wall = self.wall()
+        ts = [
+            s.t_mission_s + (wall - s.t_send_s) * self.time_scale
+            for s in self.table.present(wall, active_only=False).values()
+            if s.mission_version == self.version
+        ]
+        if ts:
+            t = float(np.median(ts))
+        else:
+            assert self.message is not None
+            t = self.message.mission_time(wall)
+        self._t_last = max(self._t_last, t)
+        return self._t_last
+
+    def vehicle_time(self) -> float | None:
+        return None
+
+    def _wait(self, timeout_s: float) -> None:
+        time.sleep(max(0.0, min(timeout_s, 0.05)))
+
+    def _idle(self, now: float) -> None:
+        if self.clock() - self._last_publish >= REPUBLISH_S:
+            self._put()
+
+    # ------------------------------------------------------------------ operator actions
+
+    def pause(self) -> None:
+        if self.state != "flying":
+            return
+        self._resume_phase = self.published_phase
+        self._t_frozen = self.mission_time()
+        self.publish("hold")
+        self.state = "paused"
+        self.event("paused: every agent loiters its vehicle")
+
+    def resume(self) -> None:
+        if self.state != "paused":
+            return
+        self.publish(self._resume_phase)
+        self._t_frozen = None
+        self.state = "flying"
+        self.event("resumed")
+
+    def abort(self) -> list[str]:
+        """Every agent sends its vehicle RTL and disarms it; returns those still armed after 2 s."""
+        self.publish("abort")
+
+        def armed() -> list[int]:
+            return [
+                k for k in range(1, self.n + 1) if self.reports.get(k, {}).get("vehicle", {}).get("armed")
+            ]
+
+        t_end = self.clock() + 2.0 + 2 * REPUBLISH_S
+        while self.clock() < t_end:
+            time.sleep(0.05)
+            fresh = [
+                k
+                for k in range(1, self.n + 1)
+                if self.reports.get(k, {}).get("mission_version", 0) >= self.version
+            ]
+            if len(fresh) == self.n and not armed():
+                break
+        refused = [f"vehicle {k}: still armed; RTL" for k in armed()]
+        self.state = "aborted"
+        self.event(
+            "aborted: RTL, " + (f"{len(refused)} vehicles still flying" if refused else "all disarmed")
+        )
+        return refused
+
+    def hold(self) -> None:
+        """The last word of a clean stop: every agent loiters its vehicle."""
+        if self.published_phase not in ("hold", "done", "abort"):
+            self.publish("hold")
+
+    # ------------------------------------------------------------------ loop
+
+    def observe(self) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]:
+        """Planar positions, headings and the active mask from the agents' newest fresh states,
+        each carried forward from its send time (at most 0.5 s)."""
+        wall = self.wall()
+        p = self.table.present(wall, active_only=False)
+        q = np.full((self.n, 2), np.nan)
+        psi = np.full(self.n, np.nan)
+        active = np.zeros(self.n, dtype=bool)
+        for k, s in p.items():
+            dt = min(max((wall - s.t_send_s) * self.time_scale, 0.0), MAX_PREDICT_S)
+            q[k - 1] = (
+                s.x_m + s.v_mps * math.cos(s.psi_rad) * dt,
+                s.y_m + s.v_mps * math.sin(s.psi_rad) * dt,
+            )
+            psi[k - 1] = s.psi_rad + s.omega_radps * dt
+            active[k - 1] = s.active
+        return q, psi, active
+
+    def _transitions(self, active: NDArray[np.bool_]) -> None:
+        for k in range(self.n):
+            if self._active[k] and not active[k]:
+                self.stats.downs += 1
+                self.event(f"agent {k + 1} excluded from the formation (no fresh active state)")
+                self._excluded.add(k)
+            elif active[k] and k in self._excluded:
+                self._excluded.discard(k)
+                self.stats.rejoins += 1
+                self.event(f"agent {k + 1} rejoined the formation")
+        self._active = active
+
+    def tick(self) -> str:
+        t0 = time.perf_counter()
+        if self.clock() - self._last_publish >= REPUBLISH_S:
+            self._put()
+        q, psi, active = self.observe()
+        self._transitions(active)
+        t1 = time.perf_counter()
+        t_m = self.mission_time()
+        self.stats.receive_s += t1 - t0
+        if not active.any():
+            return self.mission.phase
+        before = self.mission.phase
+        qq = np.where(active[:, None], q, 0.0)
+        pp = np.where(active, psi, 0.0)
+        cmd = self.mission.step(t_m, qq, pp, active)
+        t2 = time.perf_counter()
+        if cmd.phase != before:
+            self.publish("path" if cmd.phase == PATH else "done")
+        p = self.table.present(self.wall(), active_only=False)
+        v = np.array([p[k].v_mps if k in p and active[k - 1] else np.nan for k in range(1, self.n + 1)])
+        w = np.array([p[k].omega_radps if k in p and active[k - 1] else np.nan for k in range(1, self.n + 1)])
+        qa = np.where(active[:, None], q, np.nan)
+        pa = np.where(active, psi, np.nan)
+        self.traj.append(t_m, qa, pa, v, w, cmd.phase, cmd.ref_pose)
+        self.stats.law_s += t2 - t1
+        self.stats.send_s += time.perf_counter() - t2
+        return cmd.phase
+
+    # ------------------------------------------------------------------ health
+
+    def states(self) -> dict[int, dict[str, Any]]:
+        q, psi, active = self.observe()
+        p = self.table.present(active_only=False)
+        out = {}
+        for k in range(1, self.n + 1):
+            r = self.reports.get(k, {}).get("vehicle", {})
+            s = p.get(k)
+            out[k] = {
+                "x_m": float(q[k - 1, 0]),
+                "y_m": float(q[k - 1, 1]),
+                "psi_rad": float(psi[k - 1]),
+                "speed_mps": s.v_mps if s else math.nan,
+                "omega_radps": s.omega_radps if s else math.nan,
+                "mode": r.get("mode", "?"),
+                "armed": bool(r.get("armed", False)),
+                "active": bool(active[k - 1]),
+                "heard_age_s": self.wall() - s.t_send_s if s else math.inf,
+                "loss": float(r.get("loss", 0.0)),
+                "phase": AGENT_PHASES[s.phase] if s else None,
+                "mission_version": s.mission_version if s else None,
+            }
+        return out
+
+    def health(self) -> dict[int, dict[str, Any]]:
+        with self._lock:
+            return {k: dict(v) for k, v in sorted(self.reports.items())}
+
+    def link_losses(self) -> list[float]:
+        return [
+            float(self.reports.get(k, {}).get("vehicle", {}).get("loss", 0.0)) for k in range(1, self.n + 1)
+        ]
+
+    def neighbour_metrics(self) -> dict[str, Any]:
+        """Neighbour-data age and loss per agent (from the agents' health reports), and totals."""
+        per: dict[str, Any] = {}
+        p99s, drops, lost = [], 0, 0
+        for k, h in sorted(self.health().items()):
+            nb = h.get("neighbours") or {}
+            loop = h.get("loop") or {}
+            per[str(k)] = {
+                "received": nb.get("received", 0),
+                "lost": nb.get("lost", 0),
+                "loss": nb.get("loss", 0.0),
+                "dropped": nb.get("dropped", 0),
+                "age_p50_ms": nb.get("age_p50_ms"),
+                "age_p99_ms": nb.get("age_p99_ms"),
+                "max_used_age_ms": loop.get("max_used_age_ms"),
+                "absent_ticks": loop.get("absent_ticks", 0),
+                "commands": loop.get("commands", 0),
+            }
+            if nb.get("age_p99_ms") is not None:
+                p99s.append(nb["age_p99_ms"])
+            drops += nb.get("dropped", 0)
+            lost += nb.get("lost", 0)
+        return {
+            "neighbour_age_p99_ms": max(p99s) if p99s else None,
+            "neighbour_drops": drops,
+            "neighbour_lost": lost,
+            "neighbours_per_agent": per,
+        }
+
+    def close(self) -> None:
+        self.table.close()
+        self._health_sub.undeclare()
+        self._queryable.undeclare()
+        self._pub.undeclare()
+
+    @property
+    def by_agent(self) -> list[Any]:  # no vehicle links in this process
+        return []
+
+
+class AgentProcesses:
+    """``gcs agent`` processes for a fleet: ``per_process`` agents each, started and stopped together."""
+
+    def __init__(
+        self,
+        config_path: str,
+        urls: list[str],
+        bus_args: list[str],
+        time_scale: float,
+        out_dir: FsPath,
+        per_process: int = 1,
+        extra: tuple[str, ...] = (),
+        ready_timeout_s: float = 60.0,
+    ) -> None:
+        self.procs: dict[tuple[int, ...], subprocess.Popen[str]] = {}
+        self.per_process = per_process
+        self.args: dict[tuple[int, ...], list[str]] = {}
+        ids = list(range(1, len(urls) + 1))
+        groups = [tuple(ids[i : i + per_process]) for i in range(0, len(ids), per_process)]
+        (out_dir / "agents").mkdir(parents=True, exist_ok=True)
+        try:
+            for g in groups:
+                args = [sys.executable, "-m", "gcs.cli", "agent", config_path]
+                for k in g:
+                    args += ["--id", str(k), "--vehicle", urls[k - 1]]
+                name = f"agents-{g[0]}-{g[-1]}" if len(g) > 1 else f"agent-{g[0]}"
+                args += ["--time-scale", repr(time_scale), "--tlog", str(out_dir / "agents" / f"{name}.tlog")]
+                args += [*bus_args, *extra]
+                self.args[g] = args
+                self.procs[g] = self._spawn(args, out_dir / "agents" / f"{name}.log")
+            t_end = time.monotonic() + ready_timeout_s
+            for g, p in self.procs.items():
+                self._ready(g, p, t_end)
+        except BaseException:
+            self.stop()
+            raise
+
+    @staticmethod
+    def _spawn(args: list[str], log_path: FsPath) -> subprocess.Popen[str]:
+        err = log_path.open("a", encoding="utf-8")
+        try:
+            return subprocess.Popen(args, stdout=subprocess.PIPE, stderr=err, text=True)
+        finally:
+            err.close()
+
+    @staticmethod
+    def _ready(g: tuple[int, ...], p: subprocess.Popen[str], t_end: float) -> None:
+        import selectors
+
+        assert p.stdout is not None
+        with selectors.DefaultSelector() as sel:
+            sel.register(p.stdout, selectors.EVENT_READ)
+            if not sel.select(max(0.0, t_end - time.monotonic())):
+                raise GcsError(f"--distributed: agents {list(g)} did not report ready in time")
+        line = p.stdout.readline()
+        if not line.startswith("{"):
+            raise GcsError(f"--distributed: agents {list(g)} did not start (see their log in the run folder)")
+
+    def group_of(self, sysid: int) -> tuple[int, ...]:
+        return next(g for g in self.procs if sysid in g)
+
+    def signal(self, sysid: int, sig: int) -> None:
+        """Send ``sig`` to the process running agent ``sysid`` (fault tests)."""
+        os.kill(self.procs[self.group_of(sysid)].pid, sig)
+
+    def restart(self, sysid: int, out_dir: FsPath) -> None:
+        """Start the process of agent ``sysid`` again (after it was killed)."""
+        g = self.group_of(sysid)
+        old = self.procs[g]
+        if old.poll() is None:
+            old.kill()
+        old.wait()
+        self.procs[g] = self._spawn(self.args[g], out_dir / "agents" / f"agent-{g[0]}-restart.log")
+        self._ready(g, self.procs[g], time.monotonic() + 60.0)
+
+    def stop(self, timeout_s: float = 10.0) -> None:
+        for p in self.procs.values():
+            if p.poll() is None:
+                try:
+                    p.send_signal(signal.SIGCONT)
+                    p.terminate()
+                except ProcessLookupError:
+                    log.debug("agent process %d already gone", p.pid)
+        t_end = time.monotonic() + timeout_s
+        for p in self.procs.values():
+            try:
+                p.wait(max(0.1, t_end - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+            if p.stdout is not None:
+                p.stdout.close()
+
+
+def supervisor_session(bus: BusConfig) -> tuple[Any, list[str]]:
+    """The supervisor's session and the bus arguments its agents need to reach it.
+
+    Peer mode without configured listeners: listen on a free loopback port and have every
+    agent connect to it (the mesh then forms by gossip). Otherwise the configured endpoints."""
+    if bus.mode == "peer" and not bus.listen:
+        import socket
+
+        s = socket.socket()
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+        s.close()
+        ep = f"tcp/127.0.0.1:{port}"
+        session = open_session(bus, listen=[ep])
+        return session, ["--bus-connect", ep, *[a for c in bus.connect for a in ("--bus-connect", c)]]
+    return open_session(bus), []
