@@ -303,14 +303,16 @@ class DistributedSupervisor(Supervisor):
 
     def observe(self) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]:
         """Planar positions, headings and the active mask from the agents' newest fresh states,
-        each carried forward from its send time (at most 0.5 s)."""
+        each carried to the current mission time (at most 0.5 s)."""
         wall = self.wall()
         p = self.table.present(wall, active_only=False)
         q = np.full((self.n, 2), np.nan)
         psi = np.full(self.n, np.nan)
         active = np.zeros(self.n, dtype=bool)
+        t_m = self.mission_time()
         for k, s in p.items():
-            dt = min(max((wall - s.t_send_s) * self.time_scale, 0.0), MAX_PREDICT_S)
+            # from the mission time of the measurement (vehicle clock), as the agents do
+            dt = min(max(t_m - s.t_mission_s, -MAX_PREDICT_S), MAX_PREDICT_S)
             q[k - 1] = (
                 s.x_m + s.v_mps * math.cos(s.psi_rad) * dt,
                 s.y_m + s.v_mps * math.sin(s.psi_rad) * dt,

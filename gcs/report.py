@@ -478,6 +478,27 @@ def live_markdown(m: dict[str, Any]) -> str:
                 return "-" if x is None else (f"{x:.3f}" if isinstance(x, float) else str(x))
 
             lines.append(f"| {k} | {f(lv)} | {f(mv)} | {f(dv)} |")
+    per = m.get("neighbours_per_agent")
+    if per:
+        lines += [
+            "",
+            f"Neighbour data over Zenoh (worst agent's age p99 {m.get('neighbour_age_p99_ms') or 0:.2f} ms, "
+            f"{m.get('neighbour_drops', 0)} samples refused, {m.get('neighbour_lost', 0)} lost):",
+            "",
+            "| agent | received | lost | loss | refused | age p50 (ms) | age p99 (ms) | oldest used (ms) "
+            "| ticks with a neighbour absent |",
+            "|---|---|---|---|---|---|---|---|---|",
+        ]
+
+        def g(x: Any) -> str:
+            return "-" if x is None else f"{x:.2f}"
+
+        for k, r in per.items():
+            lines.append(
+                f"| {k} | {r['received']} | {r['lost']} | {100 * r['loss']:.2f} % | {r['dropped']} | "
+                f"{g(r['age_p50_ms'])} | {g(r['age_p99_ms'])} | {g(r['max_used_age_ms'])} | "
+                f"{r['absent_ticks']} |"
+            )
     if m.get("events"):
         lines += ["", "Events:", ""] + [f"- t = {e['t_s']:.1f} s: {e['event']}" for e in m["events"]]
     return "\n".join(lines) + "\n"

@@ -83,19 +83,18 @@ def test_gcs_report_rebuilds_from_the_run_folder_and_the_tlog(live6, tmp_path: P
     assert (tmp_path / "trajectories.png").stat().st_size > 10_000
 
 
-def test_live_example1_16_flies_the_path_like_the_model(tmp_path: Path) -> None:
+@pytest.fixture(scope="module")
+def example1_central(tmp_path_factory: pytest.TempPathFactory) -> dict:
+    out = tmp_path_factory.mktemp("example1") / "run"
     res = _gcs(
-        "run",
-        "configs/paper-example1-16.toml",
-        "--sim",
-        "--speedup",
-        "4",
-        "--out",
-        str(tmp_path / "run"),
-        "--json",
+        "run", "configs/paper-example1-16.toml", "--sim", "--speedup", "4", "--out", str(out), "--json"
     )
     assert res.returncode == 0, res.stderr[-2000:]
-    m = json.loads(res.stdout)
+    return json.loads(res.stdout)
+
+
+def test_live_example1_16_flies_the_path_like_the_model(example1_central: dict) -> None:
+    m = example1_central
     model = m["model"]
     assert m["converged"] and m["completed"] and m["path_word"] == "RSR"
     assert m["path_length_m"] == pytest.approx(945.4867, abs=1e-3)
@@ -322,3 +321,36 @@ def test_signed_live_run_and_the_bridge_verifier(tmp_path: Path) -> None:
     assert ver.check(frame(key, now)) == "rejected_replay"
     unsigned = mav.MAVLink_heartbeat_message(1, 3, 0, 0, 0, 3).pack(mav.MAVLink(None, 1, 1))
     assert ver.check(unsigned) == "rejected_unsigned"
+
+
+def test_distributed_example1_16_matches_the_centralised_run(example1_central: dict, tmp_path: Path) -> None:
+    """16 agent controllers in 4 processes (each agent its own Zenoh session), the same scenario."""
+    res = _gcs(
+        "run",
+        "configs/paper-example1-16.toml",
+        "--sim",
+        "--speedup",
+        "4",
+        "--distributed",
+        "--agents-per-process",
+        "4",
+        "--out",
+        str(tmp_path / "run"),
+        "--json",
+        "--no-compare",
+    )
+    assert res.returncode == 0, res.stderr[-2000:]
+    d, c = json.loads(res.stdout), example1_central
+    keys = ("assembly_time_s", "waypoint_error_max_m", "min_interagent_distance_m", "late_ticks")
+    summary = {k: (d[k], c[k]) for k in keys} | {
+        k: d[k] for k in ("neighbour_age_p99_ms", "neighbour_drops", "neighbour_lost", "excluded_events")
+    }
+    assert d["mode"] == "live-distributed" and d["converged"] and d["completed"], summary
+    # stated tolerances (docs/distributed.md); measured: assembly +3 %, waypoint error -0.03 m
+    assert abs(d["assembly_time_s"] - c["assembly_time_s"]) <= 0.15 * c["assembly_time_s"], summary
+    assert d["waypoint_error_max_m"] <= c["waypoint_error_max_m"] + 1.5, summary
+    assert d["min_interagent_distance_m"] >= d["safety_distance_m"], summary
+    assert d["excluded_events"] == 0 and d["neighbour_drops"] == 0, summary
+    assert d["neighbour_age_p99_ms"] < 50.0, summary
+    assert len(d["neighbours_per_agent"]) == 16
+    print(f"distributed vs centralised (live, speed-up 4): {summary}")

@@ -326,13 +326,16 @@ class NeighbourTable:
             self.alive_changed_s[sysid] = self.clock()
 
     def present(self, now: float | None = None, active_only: bool = True) -> dict[int, AgentState]:
-        """Neighbours whose token lives and whose newest sample is fresh (and, with
+        """Neighbours whose token lives and whose newest sample is fresh (younger than the
+        stale window, counted from the time the sample refers to) and, with
         ``active_only``, who say their vehicle flies the formation)."""
         now = self.clock() if now is None else now
         out = {}
         with self.lock:
             for j, (st, t_recv) in self.latest.items():
-                if j in self.alive and now - t_recv <= self.stale_after_s and (st.active or not active_only):
+                # age from the sample's own time (a sender clock ahead of ours counts from arrival)
+                age = now - min(st.t_send_s, t_recv)
+                if j in self.alive and age <= self.stale_after_s and (st.active or not active_only):
                     out[j] = st
         return out
 

@@ -1,0 +1,295 @@
+"""Distributed mode: agents' own law over Zenoh equals the centralised step; agent processes
+flying live survive kills, stops and restarts; the supervisor's mission versions drive them."""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import json
+import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from gcs import config, model
+from gcs.agent import AgentLaw, MissionClock, predicted_position
+from gcs.bus.mission import MissionMessage, decode_mission, gain_rows, offsets_dict
+from gcs.bus.zenoh import AgentState, BusConfig, NeighbourTable, StatePublisher, open_session
+from gcs.fleet import Fleet
+from gcs.formation.gains import design
+from gcs.mission import PATH, Mission
+from gcs.planning.reference import SampledPath
+
+ROOT = Path(__file__).resolve().parents[1]
+CONFIGS = ROOT / "configs"
+
+
+def free_port() -> int:
+    s = socket.socket()
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+def wait_for(cond, timeout_s: float = 5.0, step_s: float = 0.005) -> bool:
+    t_end = time.monotonic() + timeout_s
+    while time.monotonic() < t_end:
+        if cond():
+            return True
+        time.sleep(step_s)
+    return cond()
+
+
+@pytest.fixture(scope="module")
+def example1_on_path():
+    """Example 1 flown in the model until shortly after the switch to the path, and the mission
+    message the supervisor would publish then."""
+    cfg = config.load(CONFIGS / "paper-example1-16.toml")
+    cfg = dataclasses.replace(cfg, tracking=dataclasses.replace(cfg.tracking, enabled=True))
+    d = design(cfg.formation, "sdp", 1.0)
+    m = Mission(cfg, d)
+    q, psi = model.initial_states(cfg)
+    t = 0.0
+    while m.phase != PATH or t < m.assembly_time_s + 30.0:
+        cmd = m.step(t, q, psi)
+        q, psi = model.unicycle_step(q, psi, cmd.v_mps, cmd.omega_radps, cfg.dt_s)
+        t += cfg.dt_s
+    msg = MissionMessage(
+        4,
+        "f",
+        "path",
+        cfg.law,
+        tuple(m.p0),
+        gain_rows(m.graph),
+        m.reference.path,
+        m.reference.t0_s,
+        offsets_dict(m.offsets_m),
+        True,
+        cfg.tracking.lookahead_m,
+        t,
+        time.time(),
+        1.0,
+    )
+    return cfg, d, m, msg, q, psi, t
+
+
+def _commands_over_zenoh(msg, laws, q, psi, t, absent):
+    """Every present agent's command from its own session, table and law; one session per agent."""
+    port = free_port()
+    bus = BusConfig(fleet=f"eq{os.getpid()}{len(absent)}", listen=(f"tcp/127.0.0.1:{port}",), lease_ms=1000)
+    hub = open_session(bus)
+    sessions, pubs, tables = [], [], {}
+    try:
+        for k, row in msg.rows.items():
+            s = open_session(bus, listen=[f"tcp/127.0.0.1:{free_port()}"], connect=[f"tcp/127.0.0.1:{port}"])
+            sessions.append(s)
+            tables[k] = NeighbourTable(s, bus, k, row.neighbours)
+            if k not in absent:
+                pubs.append((k, StatePublisher(s, bus, k)))
+        want = {k: sorted(set(r.neighbours) - set(absent)) for k, r in msg.rows.items()}
+
+        def all_there() -> bool:
+            for k, pb in pubs:
+                pb.publish(float(q[k - 1, 0]), float(q[k - 1, 1]), float(psi[k - 1]), 8.0, t_mission_s=t)
+            return all(sorted(tables[k].present()) == want[k] for k in msg.rows)
+
+        assert wait_for(all_there, 10.0, 0.02)
+        out = {}
+        for k, _ in pubs:
+            nb = {j: predicted_position(s, t) for j, s in tables[k].present().items()}
+            c = laws[k].command(msg, t, float(q[k - 1, 0]), float(q[k - 1, 1]), float(psi[k - 1]), nb)
+            assert c is not None and sorted(c.used) == want[k]
+            out[k] = c
+        return out
+    finally:
+        for x in list(tables.values()) + [p for _, p in pubs]:
+            x.close()
+        for s in [*sessions, hub]:
+            s.close()
+
+
+def test_agents_commands_from_zenoh_states_equal_the_centralised_step(example1_on_path) -> None:
+    """Each agent runs the real per-agent code (its gain row from the decoded mission message, its
+    own guidance along the path, neighbours from its Zenoh table) on the same recorded states."""
+    cfg, _d, m, msg, q, psi, t = example1_on_path
+    msg = decode_mission(msg.encode())
+    assert isinstance(msg, MissionMessage)
+    for absent in ((), (6,)):
+        # the centralised step for the same states and time, from the same path progress
+        central = copy.deepcopy(m)
+        laws = {k: AgentLaw(k) for k in msg.rows}
+        for k, law in laws.items():
+            law._path_key = (id(msg.path), msg.path_t0_s)
+            law._sampled = SampledPath.of(msg.path)
+            law._s_prev = central._s_prev[k - 1 : k].copy()
+        active = np.ones(cfg.formation.n, dtype=bool)
+        for k in absent:
+            active[k - 1] = False
+        cmd = central.step(t, np.where(active[:, None], q, 0.0), np.where(active, psi, 0.0), active)
+        got = _commands_over_zenoh(msg, laws, q, psi, t, absent)
+        assert len(got) == cfg.formation.n - len(absent)
+        worst = max(
+            max(abs(c.v_mps - cmd.v_mps[k - 1]), abs(c.omega_radps - cmd.omega_radps[k - 1]))
+            for k, c in got.items()
+        )
+        assert worst <= 1e-9, worst
+
+
+def test_mission_clock_counts_vehicle_time_and_stands_still_on_hold(example1_on_path) -> None:
+    _, _, _, msg, _, _, _ = example1_on_path
+    c = MissionClock()
+    w0 = msg.wall_pub_s + 0.01
+    t0 = c.now(msg, w0, 100.0)
+    assert t0 == pytest.approx(msg.t_pub_s + 0.01)
+    assert c.now(msg, w0 + 50.0, 102.5) == pytest.approx(t0 + 2.5)  # the vehicle's clock, not the wall's
+    held = type(msg)(**{**msg.__dict__, "version": msg.version + 1, "phase": "hold", "t_pub_s": t0 + 3.0})
+    assert c.now(held, w0 + 60, 110.0) == c.now(held, w0 + 90, 140.0) == pytest.approx(t0 + 3.0)
+    assert c.now(msg, w0, 5.0) == pytest.approx(msg.mission_time(w0))  # a reboot: back on the wall clock
+    st = AgentState(3, 1, 0.0, 10.0, 0.0, math.pi / 2, 8.0, 2, 1, t_mission_s=50.0)
+    assert predicted_position(st, 50.25) == pytest.approx((10.0, 2.0))
+    assert predicted_position(st, 60.0) == pytest.approx((10.0, 4.0))  # never more than 0.5 s
+
+
+def _scenario(tmp_path: Path, base: str, extra: str) -> Path:
+    p = tmp_path / f"{base}-distributed.toml"
+    p.write_text((CONFIGS / f"{base}.toml").read_text(encoding="utf-8") + extra, encoding="utf-8")
+    return p
+
+
+def _reports_show_absent(fleet: Fleet, sysid: int, neighbours: list[int]) -> dict[int, float]:
+    out = {}
+    for k in neighbours:
+        a = fleet.health().get(k, {}).get("absent_since", {})
+        if str(sysid) in a:
+            out[k] = a[str(sysid)]
+    return out
+
+
+def test_agent_processes_survive_kill_stop_and_restart(tmp_path: Path) -> None:
+    # assembly tolerance out of reach: the formation keeps flying while the faults are injected
+    cfg_path = _scenario(
+        tmp_path,
+        "paper-assembly-6",
+        '\n[bus]\nlease_ms = 1000\nfleet = "faults"\n',
+    )
+    text = cfg_path.read_text().replace("distance_tol_m = 0.1", "distance_tol_m = 0.0001")
+    cfg_path.write_text(text)
+    with Fleet.connect(cfg_path, sim=True, out_dir=tmp_path / "run", speedup=2.0, distributed=True) as fleet:
+        sup = fleet.supervisor
+        rows = sup.rows
+        fleet.arm()
+        sup.run(until=lambda s: s.mission_time() > 6.0)
+        assert sup._active.all()
+        # --- SIGKILL agent 3: its neighbours see its token go within 100 ms and fly on
+        nb3 = [k for k, r in rows.items() if 3 in r.neighbours]
+        t_kill = time.time()
+        fleet.agents.signal(3, signal.SIGKILL)
+        seen: dict[int, float] = {}
+        sup.run(
+            until=lambda s: len(seen.update(_reports_show_absent(fleet, 3, nb3)) or seen) == len(nb3),
+            max_time_s=sup.mission_time() + 10.0,
+        )
+        assert len(seen) == len(nb3), seen
+        lag_ms = {k: 1e3 * (t - t_kill) for k, t in seen.items()}
+        assert all(0 <= v < 100.0 for v in lag_ms.values()), lag_ms
+        cmds = {k: fleet.health()[k]["loop"]["commands"] for k in nb3}
+        sup.run(max_time_s=sup.mission_time() + 3.0)
+        assert all(fleet.health()[k]["loop"]["commands"] > cmds[k] for k in nb3)  # they fly on
+        assert any("agent 3 excluded" in e for _, e in sup.stats.events)
+        _, _, active = sup.observe()
+        assert not active[2] and active[[0, 1, 3, 4, 5]].all()
+        # --- restart it: it fetches the mission, re-arms its vehicle and rejoins
+        fleet.agents.restart(3, fleet.out_dir)
+        sup.run(until=lambda s: bool(s.observe()[2].all()), max_time_s=sup.mission_time() + 30.0)
+        assert any("agent 3 rejoined" in e for _, e in sup.stats.events)
+        # --- SIGSTOP agent 5: stale (token still alive) then excluded, within lease + one period
+        t_stop = time.monotonic()
+        fleet.agents.signal(5, signal.SIGSTOP)
+        excluded_at: list[float] = []
+
+        def watch(s) -> None:
+            if not excluded_at and not s.observe()[2][4]:
+                excluded_at.append(time.monotonic())
+
+        sup.run(until=lambda s: bool(excluded_at), on_tick=watch, max_time_s=sup.mission_time() + 10.0)
+        lease_s, period_s = 1.0, 1.0 / (20.0 * 2.0)
+        assert excluded_at and excluded_at[0] - t_stop <= lease_s + period_s, excluded_at[0] - t_stop
+        nb5 = [k for k, r in rows.items() if 5 in r.neighbours]
+        gone: dict[int, float] = {}
+        sup.run(
+            until=lambda s: len(gone.update(_reports_show_absent(fleet, 5, nb5)) or gone) == len(nb5),
+            max_time_s=sup.mission_time() + 10.0,
+        )
+        assert len(gone) == len(nb5)  # the lease ran out: its token is gone for every neighbour
+        fleet.agents.signal(5, signal.SIGCONT)
+        sup.run(max_time_s=sup.mission_time() + 2.0)
+        # no agent ever computed with a stale neighbour (or a NaN: decoding refuses them)
+        window_ms = 1e3 * cfg_bus_window(fleet)
+        for k, h in fleet.health().items():
+            assert h["loop"]["max_used_age_ms"] <= window_ms, (k, h["loop"])
+        m = fleet.write_report(compare_model=False)
+    assert m["mode"] == "live-distributed" and m["excluded_events"] >= 2 and m["rejoin_events"] >= 1
+    assert m["neighbour_age_p99_ms"] is not None and "neighbours_per_agent" in m
+    assert "Neighbour data over Zenoh" in (tmp_path / "run" / "report.md").read_text()
+
+
+def cfg_bus_window(fleet: Fleet) -> float:
+    return fleet.cfg.bus.stale_window_s(fleet.supervisor.time_scale)
+
+
+def test_distributed_pause_resume_abort(tmp_path: Path) -> None:
+    with Fleet.connect(
+        CONFIGS / "paper-assembly-6.toml",
+        sim=True,
+        out_dir=tmp_path,
+        speedup=4.0,
+        distributed=True,
+        agents_per_process=3,
+    ) as fleet:
+        sup = fleet.supervisor
+        fleet.arm()
+        sup.run(until=lambda s: s.mission_time() > 6.0)
+        fleet.pause()
+        t_pause = sup.mission_time()
+        assert wait_for(lambda: all(s["mode"] == "LOITER" for s in _fresh_states(fleet).values()), 5.0, 0.05)
+        time.sleep(0.5)
+        assert sup.mission_time() == pytest.approx(t_pause, abs=0.05)  # the clock stood still
+        fleet.resume()
+        sup.run(until=lambda s: s.mission_time() > t_pause + 3.0)
+        assert all(s["active"] for s in sup.states().values())
+        refused = fleet.abort()
+        assert sup.state == "aborted"
+        assert wait_for(lambda: all(s["mode"] == "RTL" for s in _fresh_states(fleet).values()), 5.0, 0.05)
+        # fixed wings in flight refuse a plain disarm: still armed, on their way home
+        assert len(refused) == 6 and all("still armed" in r for r in refused)
+
+
+def _fresh_states(fleet: Fleet) -> dict[int, dict]:
+    return {k: h["vehicle"] for k, h in fleet.health().items()}
+
+
+def test_gcs_agent_cli_refuses_bad_arguments() -> None:
+    def run(*a: str) -> subprocess.CompletedProcess[str]:
+        return subprocess.run(
+            [sys.executable, "-m", "gcs.cli", "agent", "configs/paper-assembly-6.toml", *a],
+            capture_output=True,
+            text=True,
+            cwd=ROOT,
+            timeout=60,
+        )
+
+    r = run("--id", "9")
+    assert r.returncode == 2 and "--id: expected distinct agent ids in 1..6, got [9]" in r.stderr
+    r = run("--id", "1", "--id", "2", "--vehicle", "udpout:127.0.0.1:9")
+    assert r.returncode == 2 and "expected one --vehicle URL per --id, got 1 for 2 ids" in r.stderr
+    r = run("--id", "1", "--vehicle", "serial:/dev/ttyS0")
+    assert r.returncode == 2 and "serial" in r.stderr
+    _ = json  # (the ready line is JSON; exercised by every Fleet test above)
