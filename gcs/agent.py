@@ -460,7 +460,7 @@ def run_agents(
                 f"got none from {missing}"
             )
         for k, lk in zip(ids, links, strict=True):
-            s = open_session(bus)
+            s = open_session(bus, identity=f"agent-{k}")
             sessions.append(s)
             agents.append(Agent(k, lk, s, bus, live, time_scale))
         if on_ready is not None:

@@ -376,7 +376,7 @@ def parse(data: Mapping[str, Any], source: str = "") -> ScenarioConfig:
     report = ReportConfig(agents, repsec.number("safety_distance_m", 1.0, lo=0.0), paper)
     repsec.check_unknown()
     live = _live(root.table("live"), formation.n)
-    bus = parse_bus(root.table("bus").data)
+    bus = parse_bus(root.table("bus").data, base_dir=str(FsPath(source).parent) if source else ".")
     root._get("description", "")
     root.check_unknown()
     return ScenarioConfig(

@@ -542,6 +542,6 @@ def supervisor_session(bus: BusConfig) -> tuple[Any, list[str]]:
         port = s.getsockname()[1]
         s.close()
         ep = f"tcp/127.0.0.1:{port}"
-        session = open_session(bus, listen=[ep])
+        session = open_session(bus, listen=[ep], identity="supervisor")
         return session, ["--bus-connect", ep, *[a for c in bus.connect for a in ("--bus-connect", c)]]
-    return open_session(bus), []
+    return open_session(bus, identity="supervisor"), []

@@ -142,7 +142,8 @@ class Fleet:
         self.sim = sim
         self.started_wall = time.time()
         self._closed = False
-        self.agents: Any = None  # distributed mode: the agent processes
+        self.distributed = False
+        self.agents: Any = None  # distributed mode: the agent processes we started (None: external)
         self.session: Any = None  # distributed mode: the supervisor's Zenoh session
 
     @classmethod
@@ -161,13 +162,15 @@ class Fleet:
         distributed: bool = False,
         agents_per_process: int = 1,
         agent_args: tuple[str, ...] = (),
+        external_agents: bool = False,
     ) -> Fleet:
         """Design the gains, start the pool (``sim=True``), open one link per agent, wait for
         every heartbeat. The run folder receives the tlog, the recorded data and the report.
 
         ``distributed``: instead of links, start one ``gcs agent`` per vehicle
         (``agents_per_process`` per process) and a supervisor that publishes the mission on
-        the Zenoh bus and watches the agents' states."""
+        the Zenoh bus and watches the agents' states; ``external_agents``: start none, the
+        agents run elsewhere (other hosts, through Zenoh routers) and are waited for."""
         cfg = config if isinstance(config, ScenarioConfig) else config_mod.load(config)
         live = cfg.live
         if rate_hz is not None or speedup is not None or forward is not None:
@@ -204,7 +207,9 @@ class Fleet:
                 f"udpout:{live.host}:{live.base_port + k}" for k in range(1, cfg.formation.n + 1)
             ]
         if distributed:
-            return cls._distributed(cfg, d, out, proc, addrs, scale, agents_per_process, rate_hz, agent_args)
+            return cls._distributed(
+                cfg, d, out, proc, addrs, scale, agents_per_process, rate_hz, agent_args, external_agents
+            )
         key = signing.passphrase_key(live.signing_passphrase) if live.signing_passphrase else None
         tlog = TlogWriter(out / "flight.tlog")
         links: LinkSet | None = None
@@ -239,6 +244,7 @@ class Fleet:
         per_process: int,
         rate_hz: float | None,
         agent_args: tuple[str, ...],
+        external: bool = False,
     ) -> Fleet:
         from gcs.distributed import AgentProcesses, DistributedSupervisor, supervisor_session
 
@@ -258,9 +264,10 @@ class Fleet:
             sup = DistributedSupervisor(cfg, d, session, cfg.bus, time_scale=scale)
             sup.publish("standby")
             extra = (*(("--rate-hz", repr(rate_hz)) if rate_hz else ()), *agent_args)
-            agents = AgentProcesses(cfg.source, addrs, bus_args, scale, out, per_process, extra)
+            if not external:
+                agents = AgentProcesses(cfg.source, addrs, bus_args, scale, out, per_process, extra)
             fleet = cls(cfg, d, None, sup, out, proc)
-            fleet.agents, fleet.session = agents, session
+            fleet.agents, fleet.session, fleet.distributed = agents, session, True
             sup.connect()
         except BaseException:
             if agents is not None:
@@ -377,9 +384,9 @@ class Fleet:
             "events": [{"t_s": t, "event": e} for t, e in st.events],
             "tlog": str(self.out_dir / "flight.tlog"),
         }
-        if self.agents is not None:
+        if self.distributed:
             m["mode"] = "live-distributed"
-            m["agents_per_process"] = self.agents.per_process
+            m["agents_per_process"] = self.agents.per_process if self.agents is not None else None
             m["tlog"] = str(self.out_dir / "agents")
             m.update(sup.neighbour_metrics())  # type: ignore[attr-defined]
         return m
@@ -434,9 +441,10 @@ class Fleet:
         finally:
             if self.links is not None:
                 self.links.close()
-            if self.agents is not None:
+            if self.distributed:
                 time.sleep(0.2)  # the hold reaches every agent before they stop
-                self.agents.stop()
+                if self.agents is not None:
+                    self.agents.stop()
                 self.supervisor.close()  # type: ignore[attr-defined]
                 self.session.close()
             if self.sim is not None:

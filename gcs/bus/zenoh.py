@@ -27,6 +27,7 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from typing import Any
 
+from gcs.bus.security import RouterConfig, SecurityConfig, apply, parse_router, parse_security
 from gcs.errors import ConfigError, GcsError, describe
 
 STATE_MAGIC = b"FS"
@@ -129,6 +130,8 @@ class BusConfig:
     publish_hz: float = 20.0
     stale_periods: float = 5.0  # a neighbour sample older than this many publish periods is stale
     min_stale_ms: float = 150.0  # but never sooner than this much real time (scheduling hiccups)
+    security: SecurityConfig = field(default_factory=SecurityConfig)  # [bus.security]
+    router: RouterConfig = field(default_factory=RouterConfig)  # [bus.router]: what `gcs router` runs
 
     @property
     def stale_after_s(self) -> float:
@@ -140,8 +143,9 @@ class BusConfig:
         return max(self.stale_after_s / time_scale, self.min_stale_ms / 1e3)
 
 
-def parse_bus(data: dict[str, Any], where: str = "bus") -> BusConfig:
-    """Validate a ``[bus]`` mapping; one clear error naming the key."""
+def parse_bus(data: dict[str, Any], where: str = "bus", base_dir: str = ".") -> BusConfig:
+    """Validate a ``[bus]`` mapping; one clear error naming the key. ``base_dir``: where
+    relative security paths start (the config file's folder)."""
     known = {
         "fleet",
         "mode",
@@ -152,6 +156,8 @@ def parse_bus(data: dict[str, Any], where: str = "bus") -> BusConfig:
         "publish_hz",
         "stale_periods",
         "min_stale_ms",
+        "security",
+        "router",
     }
     extra = sorted(set(data) - known)
     if extra:
@@ -205,13 +211,19 @@ def parse_bus(data: dict[str, Any], where: str = "bus") -> BusConfig:
         float(nums["publish_hz"]),
         float(nums["stale_periods"]),
         float(nums["min_stale_ms"]),
+        parse_security(data.get("security", {}), base_dir, f"{where}.security"),
+        parse_router(data.get("router", {}), base_dir, ENDPOINT_RE, f"{where}.router"),
     )
 
 
 def open_session(
-    bus: BusConfig, listen: Iterable[str] | None = None, connect: Iterable[str] | None = None
+    bus: BusConfig,
+    listen: Iterable[str] | None = None,
+    connect: Iterable[str] | None = None,
+    identity: str | None = None,
 ) -> Any:
-    """A Zenoh session from the config (``listen`` / ``connect`` override its endpoints)."""
+    """A Zenoh session from the config (``listen`` / ``connect`` override its endpoints);
+    ``identity`` (``supervisor``, ``agent-K``) picks its credentials from ``[bus.security]``."""
     import zenoh
 
     cfg = zenoh.Config()
@@ -224,6 +236,7 @@ def open_session(
         if bus.mode == "peer":
             cfg.insert_json5("listen/endpoints", json.dumps(ls))
         cfg.insert_json5("connect/endpoints", json.dumps(cs))
+        apply(cfg, bus.security, identity, any(e.startswith("tls/") for e in ls + cs))
         return zenoh.open(cfg)
     except zenoh.ZError as exc:
         raise GcsError(
