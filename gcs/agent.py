@@ -18,6 +18,7 @@ import logging
 import math
 import threading
 import time
+from collections import deque
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path as FsPath
@@ -163,14 +164,51 @@ class MissionClock:
         return self.t_anchor_s + (vehicle_s - self.vt_anchor_s)
 
 
-def predicted_position(st: AgentState, t_mission_s: float) -> tuple[float, float]:
-    """A neighbour's position carried from the mission time of its measurement to
-    ``t_mission_s`` at its speed and heading (at most 0.5 s either way).
+class VehicleClock:
+    """The vehicle's clock mapped onto the local wall clock without arrival jitter.
 
-    Both times come from the vehicles' clocks, so the moment a sample reached a process
-    (scheduling jitter, times the speed-up) does not enter the relative positions the law
-    differences; stamping by arrival instead made Example 1's formation chatter."""
-    dt = min(max(t_mission_s - st.t_mission_s, -MAX_PREDICT_S), MAX_PREDICT_S)
+    The offset is the smallest ``arrival wall time - vehicle time / time_scale`` seen over the
+    last ``window_s`` (the sample that waited least), so a late poll or a busy process does not
+    move where the vehicle *was*; the window is short so that a simulator lagging its speed-up
+    (its clock drifting against the wall) is followed. Stamping states by their arrival instead put several
+    centimetres of independent noise (jitter x speed-up x speed) into the neighbours' relative
+    positions, which the law differences: Example 1's formation chattered (20 m waypoint error).
+    """
+
+    def __init__(self, window_s: float = 1.0) -> None:
+        self.window_s = window_s
+        self._q: deque[tuple[float, float]] = deque()
+        self._last_vehicle_s = -math.inf
+        self._scale = 1.0
+
+    @property
+    def offset_s(self) -> float | None:
+        return self._q[0][1] if self._q else None
+
+    def update(self, vehicle_s: float, arrival_wall_s: float, time_scale: float) -> None:
+        if vehicle_s < self._last_vehicle_s or time_scale != self._scale:  # a reboot, a new speed-up
+            self._q.clear()
+        self._last_vehicle_s, self._scale = vehicle_s, time_scale
+        off = arrival_wall_s - vehicle_s / time_scale
+        while self._q and self._q[-1][1] >= off:
+            self._q.pop()
+        self._q.append((arrival_wall_s, off))
+        while self._q[0][0] < arrival_wall_s - self.window_s:
+            self._q.popleft()
+
+    def wall_of(self, vehicle_s: float) -> float:
+        assert self._q
+        return self._q[0][1] + vehicle_s / self._scale
+
+    def vehicle_at(self, wall_s: float) -> float:
+        assert self._q
+        return (wall_s - self._q[0][1]) * self._scale
+
+
+def predicted_position(st: AgentState, wall_s: float, time_scale: float) -> tuple[float, float]:
+    """A neighbour's position carried from the time of its measurement to ``wall_s`` at its
+    speed and heading (at most 0.5 s of vehicle time either way)."""
+    dt = min(max((wall_s - st.t_send_s) * time_scale, -MAX_PREDICT_S), MAX_PREDICT_S)
     return st.x_m + st.v_mps * math.cos(st.psi_rad) * dt, st.y_m + st.v_mps * math.sin(st.psi_rad) * dt
 
 
@@ -209,6 +247,8 @@ class Agent:
         self.clock = clock
         self.law = AgentLaw(sysid)
         self.mclock = MissionClock()
+        self.vclock = VehicleClock()
+        self._boot_seen = -1
         self.follower = MissionFollower()
         self.stats = AgentStats()
         self.table: NeighbourTable | None = None
@@ -266,15 +306,15 @@ class Agent:
 
     # ------------------------------------------------------------------ own vehicle
 
-    def own_pose(self, now: float) -> tuple[float, float, float, float, float] | None:
-        """``(x_m, y_m, psi_rad, speed_mps, omega_radps)`` of the own vehicle at local time
-        ``now``, predicted over the telemetry's age (at most 0.5 s), or None without valid
+    def own_pose(self, ahead_s: float) -> tuple[float, float, float, float, float] | None:
+        """``(x_m, y_m, psi_rad, speed_mps, omega_radps)`` of the own vehicle ``ahead_s`` of
+        vehicle time after its last position sample (at most 0.5 s), or None without valid
         telemetry."""
         t = self.link.tel
         if not t.valid:
             return None
-        ap = min(max((now - t.t_pos_s) * self.time_scale, 0.0), MAX_PREDICT_S)
-        aa = min(max((now - t.t_att_s) * self.time_scale, 0.0), MAX_PREDICT_S)
+        ap = min(max(ahead_s, 0.0), MAX_PREDICT_S)
+        aa = min(max(ahead_s + (t.t_pos_s - t.t_att_s) * self.time_scale, 0.0), MAX_PREDICT_S)
         wr = t.yaw_rate_radps if math.isfinite(t.yaw_rate_radps) else 0.0
         vn = t.vn_mps if math.isfinite(t.vn_mps) else 0.0
         ve = t.ve_mps if math.isfinite(t.ve_mps) else 0.0
@@ -338,7 +378,13 @@ class Agent:
         if mission is not None and mission.time_scale != self.time_scale:
             self.time_scale = mission.time_scale
         self._request(now, phase)
-        own = self.own_pose(now)
+        tel = self.link.tel
+        vt_meas = tel.boot_ms / 1e3  # the vehicle's time of its last position sample
+        if tel.valid and tel.boot_ms != self._boot_seen:
+            self._boot_seen = tel.boot_ms
+            self.vclock.update(vt_meas, wall - (now - tel.t_pos_s), self.time_scale)
+        vt_now = self.vclock.vehicle_at(wall) if self.vclock.offset_s is not None else self.vehicle_time(now)
+        own = None if vt_now is None else self.own_pose(vt_now - vt_meas)
         active = own is not None and self.vehicle_active(now)
         flags = (
             (FLAG_ACTIVE if active and phase in FLYING else 0)
@@ -346,33 +392,31 @@ class Agent:
             | (FLAG_READY if active else 0)
         )
         version = self.follower.version
-        t_m = 0.0 if mission is None else self.mclock.now(mission, wall, self.vehicle_time(now))
+        t_m = 0.0 if mission is None else self.mclock.now(mission, wall, vt_now)
         pub_period = 1.0 / (self.bus.publish_hz * self.time_scale)
         tick_period = 1.0 / (self.live.rate_hz * self.time_scale)
-        if own is not None and now >= self._next_pub - 0.5 * tick_period:  # on the tick grid, no skips
-            # the state as measured, stamped with the vehicle's time of the measurement (mission
-            # clock) and the wall time it arrived: a neighbour carries it forward once
-            t_meas = self.link.tel.t_pos_s
-            meas = self.own_pose(t_meas)
+        if own is not None and vt_now is not None and now >= self._next_pub - 0.5 * tick_period:
+            # the state as measured, stamped with when the vehicle measured it (its clock on the
+            # local wall clock): a neighbour carries it forward once, over its true age
+            meas = self.own_pose(0.0)
             assert meas is not None
-            age_s = max(0.0, now - t_meas)
             self.pub.publish(
                 *meas[:4],
                 AGENT_PHASES.index(phase),
                 version,
                 meas[4],
                 flags,
-                t_m - age_s * self.time_scale,
-                t_s=wall - age_s,
+                t_m - (vt_now - vt_meas),
+                t_s=self.vclock.wall_of(vt_meas),
             )
-            self._next_pub = max(self._next_pub + pub_period, now - pub_period)
+            self._next_pub = max(self._next_pub + pub_period, now - pub_period)  # on the tick grid
             st.published += 1
         cmd = None
         if mission is not None and phase in FLYING and own is not None and active:
             table = self._table_for(mission)
             if table is not None:
                 present = table.present(wall)
-                nb = {j: predicted_position(s, t_m) for j, s in present.items()}
+                nb = {j: predicted_position(s, wall, self.time_scale) for j, s in present.items()}
                 cmd = self.law.command(mission, t_m, own[0], own[1], own[2], nb)
                 if cmd is not None:
                     self.link.velocity(cmd.v_mps, cmd.omega_radps)

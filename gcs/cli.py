@@ -285,8 +285,9 @@ def cmd_run(args: argparse.Namespace, out: Console, err: Console) -> int:
             rate_hz=args.rate_hz,
             speedup=args.speedup,
             forward=args.forward,
-            distributed=args.distributed,
+            distributed=args.distributed or args.external_agents,
             agents_per_process=args.agents_per_process,
+            external_agents=args.external_agents,
         )
     refused: list[str] = []
     with fleet:
@@ -388,6 +389,54 @@ def cmd_agent(args: argparse.Namespace) -> int:
         signing_key=key,
     )
     print(json.dumps({"final": final}), flush=True)
+    return 0
+
+
+def cmd_router(args: argparse.Namespace) -> int:
+    """A Zenoh router (eclipse-zenoh, router mode) for the fleet, with its auth, TLS and ACL."""
+    import json
+    import signal
+    import threading
+
+    from gcs import config as config_mod
+    from gcs.bus.security import open_router
+
+    cfg = config_mod.load(args.config)
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    r = cfg.bus.router
+    session = open_router(r, cfg.bus.fleet, cfg.formation.n, cfg.bus.lease_ms, args.listen)
+    try:
+        print(
+            json.dumps(
+                {
+                    "router": str(session.info.zid()),
+                    "listen": args.listen or list(r.listen),
+                    "fleet": cfg.bus.fleet,
+                    "auth": r.users_file is not None,
+                    "mtls": r.mtls,
+                    "acl": r.acl,
+                }
+            ),
+            flush=True,
+        )
+        stop.wait()
+    finally:
+        session.close()
+    return 0
+
+
+def cmd_certs(args: argparse.Namespace, out: Console) -> int:
+    from gcs import config as config_mod
+    from gcs.bus.pki import fleet_pki
+
+    cfg = config_mod.load(args.config)
+    paths = fleet_pki(FsPath(args.out_dir), cfg.formation.n, args.host or ["127.0.0.1", "localhost"])
+    out.print(
+        f"wrote {len(paths)} certificates (and keys) to [bold]{args.out_dir}[/bold]: CA, router, supervisor, "
+        f"agent-1..agent-{cfg.formation.n}"
+    )
     return 0
 
 
@@ -518,6 +567,11 @@ def parser() -> argparse.ArgumentParser:
         metavar="N",
         help="with --distributed: agents per process, each still with its own Zenoh session (default 1)",
     )
+    ru.add_argument(
+        "--external-agents",
+        action="store_true",
+        help="distributed, with the agents started elsewhere (gcs agent on other hosts): wait for them",
+    )
     ru.add_argument("--json", action="store_true")
 
     ag = sub.add_parser(
@@ -541,6 +595,17 @@ def parser() -> argparse.ArgumentParser:
         "--bus-connect", action="append", metavar="ENDPOINT", help="Zenoh peer or router to connect to"
     )
     ag.add_argument("--tlog", metavar="FILE", help="write this process's MAVLink traffic here")
+
+    rt = sub.add_parser("router", help="run a Zenoh router for the fleet ([bus.router]: auth, TLS, ACL)")
+    rt.add_argument("config")
+    rt.add_argument("--listen", action="append", metavar="ENDPOINT", help="override [bus.router] listen")
+
+    ce = sub.add_parser("certs", help="make a CA and certificates for the router, supervisor and agents")
+    ce.add_argument("config")
+    ce.add_argument("out_dir")
+    ce.add_argument(
+        "--host", action="append", metavar="NAME_OR_IP", help="router address for its certificate"
+    )
 
     st = sub.add_parser("status", help="show vehicles' mode and position without commanding them")
     st.add_argument("urls", nargs="+", metavar="URL")
@@ -572,6 +637,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             return cmd_status(args, out)
         if args.command == "agent":
             return cmd_agent(args)
+        if args.command == "router":
+            return cmd_router(args)
+        if args.command == "certs":
+            return cmd_certs(args, out)
         if args.command == "report":
             return cmd_report(args, out)
     except GcsError as exc:

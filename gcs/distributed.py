@@ -309,10 +309,9 @@ class DistributedSupervisor(Supervisor):
         q = np.full((self.n, 2), np.nan)
         psi = np.full(self.n, np.nan)
         active = np.zeros(self.n, dtype=bool)
-        t_m = self.mission_time()
         for k, s in p.items():
-            # from the mission time of the measurement (vehicle clock), as the agents do
-            dt = min(max(t_m - s.t_mission_s, -MAX_PREDICT_S), MAX_PREDICT_S)
+            # from when the vehicle measured it, as the agents do
+            dt = min(max((wall - s.t_send_s) * self.time_scale, -MAX_PREDICT_S), MAX_PREDICT_S)
             q[k - 1] = (
                 s.x_m + s.v_mps * math.cos(s.psi_rad) * dt,
                 s.y_m + s.v_mps * math.sin(s.psi_rad) * dt,

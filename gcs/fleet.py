@@ -194,7 +194,7 @@ class Fleet:
         )
         out.mkdir(parents=True, exist_ok=True)
         proc = None
-        scale = live.speedup if sim else 1.0
+        scale = live.speedup if sim else (speedup if speedup is not None else 1.0)
         if sim:
             work = FsPath(tempfile.mkdtemp(prefix="gcs-sim-"))
             try:

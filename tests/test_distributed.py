@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 from gcs import config, model
-from gcs.agent import AgentLaw, MissionClock, predicted_position
+from gcs.agent import AgentLaw, MissionClock, VehicleClock, predicted_position
 from gcs.bus.mission import MissionMessage, decode_mission, gain_rows, offsets_dict
 from gcs.bus.zenoh import AgentState, BusConfig, NeighbourTable, StatePublisher, open_session
 from gcs.fleet import Fleet
@@ -98,13 +98,20 @@ def _commands_over_zenoh(msg, laws, q, psi, t, absent):
 
         def all_there() -> bool:
             for k, pb in pubs:
-                pb.publish(float(q[k - 1, 0]), float(q[k - 1, 1]), float(psi[k - 1]), 8.0, t_mission_s=t)
+                pb.publish(
+                    float(q[k - 1, 0]),
+                    float(q[k - 1, 1]),
+                    float(psi[k - 1]),
+                    8.0,
+                    t_mission_s=t,
+                )
             return all(sorted(tables[k].present()) == want[k] for k in msg.rows)
 
         assert wait_for(all_there, 10.0, 0.02)
         out = {}
         for k, _ in pubs:
-            nb = {j: predicted_position(s, t) for j, s in tables[k].present().items()}
+            # every sample refers to the moment its publisher took it: carried 0 s forward
+            nb = {j: predicted_position(s, s.t_send_s, 1.0) for j, s in tables[k].present().items()}
             c = laws[k].command(msg, t, float(q[k - 1, 0]), float(q[k - 1, 1]), float(psi[k - 1]), nb)
             assert c is not None and sorted(c.used) == want[k]
             out[k] = c
@@ -153,9 +160,20 @@ def test_mission_clock_counts_vehicle_time_and_stands_still_on_hold(example1_on_
     held = type(msg)(**{**msg.__dict__, "version": msg.version + 1, "phase": "hold", "t_pub_s": t0 + 3.0})
     assert c.now(held, w0 + 60, 110.0) == c.now(held, w0 + 90, 140.0) == pytest.approx(t0 + 3.0)
     assert c.now(msg, w0, 5.0) == pytest.approx(msg.mission_time(w0))  # a reboot: back on the wall clock
-    st = AgentState(3, 1, 0.0, 10.0, 0.0, math.pi / 2, 8.0, 2, 1, t_mission_s=50.0)
-    assert predicted_position(st, 50.25) == pytest.approx((10.0, 2.0))
-    assert predicted_position(st, 60.0) == pytest.approx((10.0, 4.0))  # never more than 0.5 s
+    st = AgentState(3, 1, 100.0, 10.0, 0.0, math.pi / 2, 8.0, 2, 1)
+    assert predicted_position(st, 100.125, 2.0) == pytest.approx((10.0, 2.0))
+    assert predicted_position(st, 110.0, 2.0) == pytest.approx((10.0, 4.0))  # never more than 0.5 s
+
+
+def test_vehicle_clock_ignores_arrival_jitter() -> None:
+    vc = VehicleClock(window_s=5.0)
+    rng = np.random.default_rng(3)
+    for k in range(200):  # 20 Hz of vehicle time at speed-up 4; arrivals 0.2 ms + up to 10 ms late
+        vt = 0.05 * k
+        vc.update(vt, 1000.0 + vt / 4.0 + 0.0002 + rng.uniform(0.0, 0.010), 4.0)
+    assert vc.wall_of(5.0) == pytest.approx(1000.0 + 5.0 / 4.0, abs=0.0005)
+    vc.update(0.1, 1100.0, 4.0)  # the vehicle rebooted: start again
+    assert vc.vehicle_at(1100.0) == pytest.approx(0.1)
 
 
 def _scenario(tmp_path: Path, base: str, extra: str) -> Path:
@@ -209,7 +227,7 @@ def test_agent_processes_survive_kill_stop_and_restart(tmp_path: Path) -> None:
         # --- restart it: it fetches the mission, re-arms its vehicle and rejoins
         fleet.agents.restart(3, fleet.out_dir)
         sup.run(until=lambda s: bool(s.observe()[2].all()), max_time_s=sup.mission_time() + 30.0)
-        assert any("agent 3 rejoined" in e for _, e in sup.stats.events)
+        assert any("agent 3 rejoined" in e for _, e in sup.stats.events), sup.stats.events
         # --- SIGSTOP agent 5: stale (token still alive) then excluded, within lease + one period
         t_stop = time.monotonic()
         fleet.agents.signal(5, signal.SIGSTOP)
