@@ -221,6 +221,7 @@ class AgentStats:
     missions: int = 0
     max_used_age_ms: float = 0.0  # the oldest neighbour sample that entered a command
     absent_ticks: int = 0  # ticks that flew with at least one row neighbour absent
+    busy_s: float = 0.0  # time spent in ticks (observe, publish, law, send)
 
 
 class Agent:
@@ -367,6 +368,7 @@ class Agent:
 
     def tick(self) -> AgentCommand | None:
         """Observe, publish, compute, send; returns the command sent (None when none was)."""
+        t_busy = time.perf_counter()
         now, wall = self.clock(), self.wall()
         st = self.stats
         st.ticks += 1
@@ -430,6 +432,7 @@ class Agent:
         if now - self._last_health >= HEALTH_PERIOD_S or version != self._health_version:
             self._health_version = version
             self.publish_health(now)
+        st.busy_s += time.perf_counter() - t_busy
         return cmd
 
     def health(self, now: float) -> dict[str, Any]:
@@ -448,6 +451,7 @@ class Agent:
                 "published": st.published,
                 "absent_ticks": st.absent_ticks,
                 "max_used_age_ms": st.max_used_age_ms,
+                "tick_cost_ms": 1e3 * st.busy_s / max(st.ticks, 1),
             },
             "neighbours": None if self.table is None else self.table.summary(),
             "absent_since": {}
