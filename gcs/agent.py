@@ -250,6 +250,7 @@ class Agent:
         self.mclock = MissionClock()
         self.vclock = VehicleClock()
         self._boot_seen = -1
+        self._vehicle_minus_mission_s: float | None = None  # for rebuilding the run from tlogs
         self.follower = MissionFollower()
         self.stats = AgentStats()
         self.table: NeighbourTable | None = None
@@ -395,6 +396,8 @@ class Agent:
         )
         version = self.follower.version
         t_m = 0.0 if mission is None else self.mclock.now(mission, wall, vt_now)
+        if mission is not None and vt_now is not None:
+            self._vehicle_minus_mission_s = vt_now - t_m
         pub_period = 1.0 / (self.bus.publish_hz * self.time_scale)
         tick_period = 1.0 / (self.live.rate_hz * self.time_scale)
         if own is not None and vt_now is not None and now >= self._next_pub - 0.5 * tick_period:
@@ -442,6 +445,7 @@ class Agent:
             "sysid": self.sysid,
             "wall_s": self.wall(),
             "mission_version": self.follower.version,
+            "vehicle_minus_mission_s": self._vehicle_minus_mission_s,
             "missions_refused": dict(self.follower.refused),
             "vehicle": {"up": h.up, "mode": h.mode, "armed": t.armed, "loss": h.loss},
             "loop": {

@@ -494,7 +494,18 @@ def cmd_report(args: argparse.Namespace, out: Console) -> int:
 
     result = report.load_run(args.run_dir)
     if args.from_tlog:
-        result = report.from_tlog(result, FsPath(args.run_dir) / "flight.tlog")
+        run = FsPath(args.run_dir)
+        tlogs = (
+            [run / "flight.tlog"]
+            if (run / "flight.tlog").is_file()
+            else sorted((run / "agents").glob("*.tlog"))
+        )
+        if not tlogs:
+            raise GcsError(
+                f"--from-tlog: expected {run / 'flight.tlog'} (centralised) or {run / 'agents'}/*.tlog "
+                "(distributed), got neither"
+            )
+        result = report.from_tlog(result, tlogs)
     dest = FsPath(args.out or args.run_dir)
     m = report.write(result, dest)
     if args.json:

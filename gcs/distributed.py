@@ -98,7 +98,6 @@ class DistributedSupervisor(Supervisor):
         self._active = np.zeros(self.n, dtype=bool)
         self._excluded: set[int] = set()
         self._resume_phase = "assemble"
-        self.vehicle_t0_s: float | None = None
         self.last_command = None
         self.table = NeighbourTable(session, bus, 0, range(1, self.n + 1), clock=wall, time_scale=time_scale)
         self.reports: dict[int, dict[str, Any]] = {}
@@ -241,6 +240,21 @@ class DistributedSupervisor(Supervisor):
 
     def vehicle_time(self) -> float | None:
         return None
+
+    @property
+    def vehicle_t0_s(self) -> float | None:  # type: ignore[override]
+        """The vehicles' clock at mission time 0 (median of the agents' reports), so the run can
+        be rebuilt from the agents' tlogs."""
+        vals = [
+            h["vehicle_minus_mission_s"]
+            for h in self.health().values()
+            if h.get("vehicle_minus_mission_s") is not None
+        ]
+        return float(np.median(vals)) if vals else None
+
+    @vehicle_t0_s.setter
+    def vehicle_t0_s(self, value: float | None) -> None:
+        pass  # derived from the agents' reports
 
     def _wait(self, timeout_s: float) -> None:
         time.sleep(max(0.0, min(timeout_s, 0.05)))

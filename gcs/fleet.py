@@ -315,6 +315,8 @@ class Fleet:
                 raise GcsError("fly: expected an assembled formation before a path is given, got none yet")
             m.reference = Reference(path, self.cfg.law.c_mps, sup.mission_time())
             m.phase = "path"
+            if self.distributed:
+                sup.publish("path")  # type: ignore[attr-defined]
         return sup.run(**kw)
 
     def pause(self) -> None:

@@ -334,16 +334,19 @@ def save_run(result: RunResult, out: FsPath) -> None:
     np.savez_compressed(out / "run.npz", **arrays)
 
 
-def from_tlog(result: RunResult, tlog_path: str | FsPath) -> RunResult:
+def from_tlog(result: RunResult, tlog_path: str | FsPath | list[FsPath]) -> RunResult:
     """The same run with positions and headings rebuilt from the vehicles' own telemetry in the
-    tlog (``LOCAL_POSITION_NED`` and ``ATTITUDE`` by ``time_boot_ms``), on the recorded tick times."""
+    tlog (or the tlogs of a distributed run's agent processes: ``LOCAL_POSITION_NED`` and
+    ``ATTITUDE`` by ``time_boot_ms``), on the recorded tick times."""
     from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
     from gcs.link.frames import ned_to_planar
     from gcs.link.tlog import read
 
     n = result.cfg.formation.n
-    mission = json.loads((FsPath(tlog_path).parent / "mission.json").read_text(encoding="utf-8"))
+    paths = [FsPath(p) for p in tlog_path] if isinstance(tlog_path, list) else [FsPath(tlog_path)]
+    run_dir = paths[0].parent.parent if paths[0].parent.name == "agents" else paths[0].parent
+    mission = json.loads((run_dir / "mission.json").read_text(encoding="utf-8"))
     t0 = mission.get("vehicle_time_at_start_s")
     if t0 is None:
         from gcs.errors import ConfigError
@@ -353,7 +356,7 @@ def from_tlog(result: RunResult, tlog_path: str | FsPath) -> RunResult:
     att: dict[int, list[tuple[float, float]]] = {k: [] for k in range(1, n + 1)}
     parser = mavlink.MAVLink(None)
     parser.robust_parsing = True
-    for _, frame in read(tlog_path):
+    for _, frame in (rec for p in paths for rec in read(p)):
         for m in parser.parse_buffer(frame) or []:
             src = m.get_srcSystem() if hasattr(m, "get_srcSystem") else 0
             if src not in pos or m.get_srcComponent() != 1:

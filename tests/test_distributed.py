@@ -257,6 +257,28 @@ def test_agent_processes_survive_kill_stop_and_restart(tmp_path: Path) -> None:
     assert m["mode"] == "live-distributed" and m["excluded_events"] >= 2 and m["rejoin_events"] >= 1
     assert m["neighbour_age_p99_ms"] is not None and "neighbours_per_agent" in m
     assert "Neighbour data over Zenoh" in (tmp_path / "run" / "report.md").read_text()
+    # the run rebuilt from the agents' own tlogs matches what the supervisor recorded
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "gcs.cli",
+            "report",
+            str(tmp_path / "run"),
+            "--from-tlog",
+            "--out",
+            str(tmp_path / "re"),
+            "--json",
+        ],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=120,
+    )
+    assert r.returncode == 0, r.stderr
+    a, b = np.load(tmp_path / "run" / "run.npz")["q_m"], np.load(tmp_path / "re" / "run.npz")["q_m"]
+    both = np.isfinite(a) & np.isfinite(b)
+    assert both.mean() > 0.8 and np.median(np.abs(a[both] - b[both])) < 0.5
 
 
 def cfg_bus_window(fleet: Fleet) -> float:
