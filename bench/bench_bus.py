@@ -6,7 +6,7 @@ publishes its state at 20 Hz and subscribes to its neighbours in a triangular la
 sessions are clients of one Zenoh router (eclipse-zenoh in router mode, in this process): a
 peer mesh of 250 sessions would need 62,000 TCP connections. Latency is the receiver's wall
 clock minus the send time carried in the sample; the baseline is a raw loopback UDP datagram
-of the same 51 bytes, timed here.
+of the same size as a state sample (68 bytes), timed here.
 """
 
 from __future__ import annotations
@@ -22,6 +22,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from gcs.bus.zenoh import STATE_FORMAT  # noqa: E402
 from gcs.formation.shapes import parallelogram_lattice  # noqa: E402
 
 WORKER = r"""
@@ -137,7 +138,7 @@ def udp_baseline() -> float:
     lat = []
     for _ in range(2000):
         t = time.perf_counter()
-        a.sendto(b"x" * 51, dst)
+        a.sendto(b"x" * STATE_FORMAT.size, dst)
         b.recvfrom(64)
         lat.append(time.perf_counter() - t)
     a.close()
@@ -147,7 +148,8 @@ def udp_baseline() -> float:
 
 if __name__ == "__main__":
     base = udp_baseline()
-    print(f"baseline: raw loopback UDP send -> receive of 51 bytes, median {1e6 * base:.1f} us")
+    size = STATE_FORMAT.size
+    print(f"baseline: raw loopback UDP send -> receive of {size} bytes, median {1e6 * base:.1f} us")
     for rows, cols, per_process in ((4, 4, 1), (4, 4, 16), (10, 25, 25)):
         r = run(rows, cols, per_process)
         print(
