@@ -250,6 +250,7 @@ class Agent:
         self.mclock = MissionClock()
         self.vclock = VehicleClock()
         self._boot_seen = -1
+        self._pub_boot = -1
         self._vehicle_minus_mission_s: float | None = None  # for rebuilding the run from tlogs
         self.follower = MissionFollower()
         self.stats = AgentStats()
@@ -367,20 +368,12 @@ class Agent:
 
     # ------------------------------------------------------------------ one tick
 
-    def tick(self) -> AgentCommand | None:
-        """Observe, publish, compute, send; returns the command sent (None when none was)."""
-        t_busy = time.perf_counter()
-        now, wall = self.clock(), self.wall()
-        st = self.stats
-        st.ticks += 1
-        if now - self._last_hb >= 1.0 / self.time_scale:  # the ground-station heartbeat, 1 Hz vehicle
-            self.link.heartbeat()
-            self._last_hb = now
+    def _sense(self, now: float, wall: float) -> dict[str, Any]:
+        """The own vehicle's state now and at its last measurement, on the vehicle's clock."""
         mission = self.mission
         phase = mission.phase if mission is not None else "standby"
         if mission is not None and mission.time_scale != self.time_scale:
             self.time_scale = mission.time_scale
-        self._request(now, phase)
         tel = self.link.tel
         vt_meas = tel.boot_ms / 1e3  # the vehicle's time of its last position sample
         if tel.valid and tel.boot_ms != self._boot_seen:
@@ -394,35 +387,72 @@ class Agent:
             | (FLAG_LINK_UP if self.link.is_up(now) else 0)
             | (FLAG_READY if active else 0)
         )
-        version = self.follower.version
-        t_m = 0.0 if mission is None else self.mclock.now(mission, wall, vt_now)
+        t_m = 0.0 if mission is None or vt_now is None else self.mclock.now(mission, wall, vt_now)
         if mission is not None and vt_now is not None:
             self._vehicle_minus_mission_s = vt_now - t_m
+        return {
+            "mission": mission,
+            "phase": phase,
+            "vt_meas": vt_meas,
+            "vt_now": vt_now,
+            "own": own,
+            "active": active,
+            "flags": flags,
+            "t_m": t_m,
+        }
+
+    def publish_state(self) -> bool:
+        """Publish the newest measurement if a new position sample arrived (at most
+        ``publish_hz``). Called as soon as the link was read, so neighbours get it without
+        waiting for this agent's tick; stamped with when the vehicle measured it (its clock on
+        the local wall clock), so a neighbour carries it forward once, over its true age."""
+        tel = self.link.tel
+        if not tel.valid or tel.boot_ms == self._pub_boot:
+            return False
+        now, wall = self.clock(), self.wall()
         pub_period = 1.0 / (self.bus.publish_hz * self.time_scale)
-        tick_period = 1.0 / (self.live.rate_hz * self.time_scale)
-        if own is not None and vt_now is not None and now >= self._next_pub - 0.5 * tick_period:
-            # the state as measured, stamped with when the vehicle measured it (its clock on the
-            # local wall clock): a neighbour carries it forward once, over its true age
-            meas = self.own_pose(0.0)
-            assert meas is not None
-            self.pub.publish(
-                *meas[:4],
-                AGENT_PHASES.index(phase),
-                version,
-                meas[4],
-                flags,
-                t_m - (vt_now - vt_meas),
-                t_s=self.vclock.wall_of(vt_meas),
-            )
-            self._next_pub = max(self._next_pub + pub_period, now - pub_period)  # on the tick grid
-            st.published += 1
+        if now < self._next_pub - 0.5 * pub_period:
+            return False
+        s = self._sense(now, wall)
+        if s["own"] is None or s["vt_now"] is None:
+            return False
+        meas = self.own_pose(0.0)
+        assert meas is not None
+        self.pub.publish(
+            *meas[:4],
+            AGENT_PHASES.index(s["phase"]),
+            self.follower.version,
+            meas[4],
+            s["flags"],
+            s["t_m"] - (s["vt_now"] - s["vt_meas"]),
+            t_s=self.vclock.wall_of(s["vt_meas"]),
+        )
+        self._pub_boot = tel.boot_ms
+        self._next_pub = max(self._next_pub + pub_period, now - pub_period)
+        self.stats.published += 1
+        return True
+
+    def tick(self) -> AgentCommand | None:
+        """Observe, compute, send (and publish if not yet done); returns the command sent."""
+        t_busy = time.perf_counter()
+        now, wall = self.clock(), self.wall()
+        st = self.stats
+        st.ticks += 1
+        if now - self._last_hb >= 1.0 / self.time_scale:  # the ground-station heartbeat, 1 Hz vehicle
+            self.link.heartbeat()
+            self._last_hb = now
+        s = self._sense(now, wall)
+        mission, phase, own = s["mission"], s["phase"], s["own"]
+        self._request(now, phase)
+        self.publish_state()
+        version = self.follower.version
         cmd = None
-        if mission is not None and phase in FLYING and own is not None and active:
+        if mission is not None and phase in FLYING and own is not None and s["active"]:
             table = self._table_for(mission)
             if table is not None:
                 present = table.present(wall)
-                nb = {j: predicted_position(s, wall, self.time_scale) for j, s in present.items()}
-                cmd = self.law.command(mission, t_m, own[0], own[1], own[2], nb)
+                nb = {j: predicted_position(p, wall, self.time_scale) for j, p in present.items()}
+                cmd = self.law.command(mission, s["t_m"], own[0], own[1], own[2], nb)
                 if cmd is not None:
                     self.link.velocity(cmd.v_mps, cmd.omega_radps)
                     st.commands += 1
@@ -523,7 +553,9 @@ def run_agents(
             period = 1.0 / (live.rate_hz * scale)
             now = time.monotonic()
             if now < next_tick:
-                linkset.poll(min(next_tick - now, 0.05))
+                if linkset.poll(min(next_tick - now, 0.05)):
+                    for a in agents:
+                        a.publish_state()
                 continue
             late = now - next_tick > period
             next_tick += period

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import socket
 import subprocess
 import sys
 import threading
@@ -126,3 +127,22 @@ def arm_guided(gcs: Gcs, ctl: PoolControl) -> None:
     ctl.step(1)
     acks = [m for m in gcs.drain() if m.get_type() == "COMMAND_ACK"]
     assert [(a.command, a.result) for a in acks] == [(400, 0), (176, 0)], acks
+
+
+def free_port() -> int:
+    """A free loopback TCP port (for Zenoh endpoints)."""
+    s = socket.socket()
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+def wait_for(cond: Any, timeout_s: float = 5.0, step_s: float = 0.005) -> bool:
+    """Poll ``cond()`` until true or the timeout; returns its last value."""
+    t_end = time.monotonic() + timeout_s
+    while time.monotonic() < t_end:
+        if cond():
+            return True
+        time.sleep(step_s)
+    return bool(cond())

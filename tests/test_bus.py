@@ -5,7 +5,6 @@ from __future__ import annotations
 import math
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -15,6 +14,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from simtools import free_port, wait_for
 
 from gcs.bus.zenoh import (
     STATE_FORMAT,
@@ -33,23 +33,6 @@ from gcs.formation.law import LawGraph, LawParams, agent_step, formation_step
 from gcs.formation.shapes import square_triangle
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def free_port() -> int:
-    s = socket.socket()
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
-
-
-def wait_for(cond, timeout_s: float = 5.0, step_s: float = 0.005) -> bool:
-    t_end = time.monotonic() + timeout_s
-    while time.monotonic() < t_end:
-        if cond():
-            return True
-        time.sleep(step_s)
-    return cond()
 
 
 @pytest.fixture()

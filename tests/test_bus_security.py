@@ -5,13 +5,13 @@ from __future__ import annotations
 
 import json
 import os
-import socket
 import subprocess
 import sys
 import time
 from pathlib import Path
 
 import pytest
+from simtools import free_port, wait_for
 
 from gcs import config
 from gcs.bus.pki import fleet_pki, issue, make_ca
@@ -22,23 +22,6 @@ from gcs.fleet import Fleet, SimProcess
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = ROOT / "configs"
-
-
-def free_port() -> int:
-    s = socket.socket()
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
-
-
-def wait_for(cond, timeout_s: float = 5.0, step_s: float = 0.01) -> bool:
-    t_end = time.monotonic() + timeout_s
-    while time.monotonic() < t_end:
-        if cond():
-            return True
-        time.sleep(step_s)
-    return cond()
 
 
 def secure_bus_table(d: Path, port: int, fleet: str, n: int) -> dict:

@@ -9,7 +9,6 @@ import json
 import math
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -17,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from simtools import free_port, wait_for
 
 from gcs import config, model
 from gcs.agent import AgentLaw, MissionClock, VehicleClock, predicted_position
@@ -29,23 +29,6 @@ from gcs.planning.reference import SampledPath
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = ROOT / "configs"
-
-
-def free_port() -> int:
-    s = socket.socket()
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
-
-
-def wait_for(cond, timeout_s: float = 5.0, step_s: float = 0.005) -> bool:
-    t_end = time.monotonic() + timeout_s
-    while time.monotonic() < t_end:
-        if cond():
-            return True
-        time.sleep(step_s)
-    return cond()
 
 
 @pytest.fixture(scope="module")
