@@ -13,6 +13,7 @@ time and its own offset in the rigid formation.
 
 from __future__ import annotations
 
+import gc
 import json
 import logging
 import math
@@ -545,6 +546,7 @@ def run_agents(
             s = open_session(bus, identity=f"agent-{k}")
             sessions.append(s)
             agents.append(Agent(k, lk, s, bus, live, time_scale))
+        gc.freeze()  # what exists now lives as long as the process: keep it out of collections
         if on_ready is not None:
             on_ready(agents)
         next_tick = time.monotonic()

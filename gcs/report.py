@@ -27,18 +27,23 @@ from gcs.planning.reference import waypoints
 
 
 def point_to_polyline_m(points: NDArray[np.float64], line: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Distance from each point (m, 2) to the polyline ``line`` (T, 2), exact per segment."""
+    """Distance from each point (m, 2) to the polyline ``line`` (T, 2), exact per segment.
+
+    Vertices with NaN (an agent absent for a while) break the line: segments touching them
+    are left out, so a gap does not void the whole track; no finite vertex gives NaN."""
     a, b = line[:-1], line[1:]
+    ok = np.all(np.isfinite(a), axis=1) & np.all(np.isfinite(b), axis=1)
+    a, b = a[ok], b[ok]
     ab = b - a
     L2 = np.maximum(np.sum(ab * ab, axis=1), 1e-18)
-    out = np.empty(len(points))
+    finite = line[np.all(np.isfinite(line), axis=1)]
+    out = np.full(len(points), np.nan)
     for k, pt in enumerate(points):
-        t = np.clip(np.sum((pt - a) * ab, axis=1) / L2, 0.0, 1.0)
-        out[k] = (
-            float(np.min(np.linalg.norm(a + t[:, None] * ab - pt, axis=1)))
-            if len(a)
-            else float(np.linalg.norm(line[0] - pt))
-        )
+        if len(a):
+            t = np.clip(np.sum((pt - a) * ab, axis=1) / L2, 0.0, 1.0)
+            out[k] = float(np.min(np.linalg.norm(a + t[:, None] * ab - pt, axis=1)))
+        elif len(finite):
+            out[k] = float(np.min(np.linalg.norm(finite - pt, axis=1)))
     return out
 
 

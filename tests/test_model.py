@@ -95,3 +95,16 @@ def test_near_nominal_start_is_quick(designs) -> None:
     ini = InitialConfig("near-nominal", (420.0, 200.0), 0.5, 2.0, 3)
     r = model.run(cfg, d, initial=ini)
     assert r.assembly_time_s is not None and r.assembly_time_s < 30.0
+
+
+def test_waypoint_distance_survives_gaps_in_a_track() -> None:
+    """An agent absent for a while (NaN rows) keeps its waypoint errors from the rest of its track."""
+    from gcs.report import point_to_polyline_m
+
+    line = np.array([[0.0, 0.0], [1.0, 0.0], [np.nan, np.nan], [3.0, 0.0], [4.0, 0.0]])
+    got = point_to_polyline_m(np.array([[2.0, 1.0], [0.5, 0.5], [3.5, -2.0]]), line)
+    assert got == pytest.approx([2**0.5, 0.5, 2.0])  # the gap (1..3) is not a segment
+    assert point_to_polyline_m(
+        np.array([[2.0, 1.0]]), np.array([[np.nan, np.nan], [2.0, 0.0]])
+    ) == pytest.approx([1.0])
+    assert np.isnan(point_to_polyline_m(np.array([[0.0, 0.0]]), np.full((3, 2), np.nan)))[0]

@@ -129,7 +129,7 @@ class BusConfig:
     lease_ms: int = 10_000  # transport lease: a silent peer is dropped after it
     publish_hz: float = 20.0
     stale_periods: float = 5.0  # a neighbour sample older than this many publish periods is stale
-    min_stale_ms: float = 150.0  # but never sooner than this much real time (scheduling hiccups)
+    min_stale_ms: float = 250.0  # but never sooner than this much real time (scheduling hiccups)
     security: SecurityConfig = field(default_factory=SecurityConfig)  # [bus.security]
     router: RouterConfig = field(default_factory=RouterConfig)  # [bus.router]: what `gcs router` runs
 
@@ -195,7 +195,7 @@ def parse_bus(data: dict[str, Any], where: str = "bus", base_dir: str = ".") -> 
         ("lease_ms", 100, 600_000, 10_000),
         ("publish_hz", 0.1, 1000.0, 20.0),
         ("stale_periods", 1.0, 1000.0, 5.0),
-        ("min_stale_ms", 0.0, 60_000.0, 150.0),
+        ("min_stale_ms", 0.0, 60_000.0, 250.0),
     ):
         v = data.get(k, default)
         if isinstance(v, bool) or not isinstance(v, int | float) or not (lo <= v <= hi):
