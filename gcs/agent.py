@@ -478,7 +478,13 @@ class Agent:
             "mission_version": self.follower.version,
             "vehicle_minus_mission_s": self._vehicle_minus_mission_s,
             "missions_refused": dict(self.follower.refused),
-            "vehicle": {"up": h.up, "mode": h.mode, "armed": t.armed, "loss": h.loss},
+            "vehicle": {
+                "up": h.up,
+                "mode": h.mode,
+                "armed": t.armed,
+                "loss": h.loss,
+                "text": self.link.texts[-1] if self.link.texts else None,  # its last STATUSTEXT
+            },
             "loop": {
                 "ticks": st.ticks,
                 "late_ticks": st.late_ticks,

@@ -198,18 +198,17 @@ class DistributedSupervisor(Supervisor):
         t = (self.cfg.live.ack_timeout_s * (self.cfg.live.ack_retries + 1)) + 2.0
 
         def missing() -> list[int]:
-            p = self.table.present(active_only=False)
+            p, ok = self.table.present(active_only=False), set(self.acked())
             return [
-                k
-                for k in range(1, self.n + 1)
-                if k not in p or p[k].mission_version < self.version or not p[k].flags & FLAG_READY
+                k for k in range(1, self.n + 1) if k not in ok or k not in p or not p[k].flags & FLAG_READY
             ]
 
         if not self._wait_for(lambda: not missing(), t + 1.0):
             why = []
             for k in missing():
                 v = self.reports.get(k, {}).get("vehicle", {})
-                why.append(f"agent {k}: mode {v.get('mode', '?')}, armed={v.get('armed', '?')}")
+                text = f" ({v['text']})" if v.get("text") else ""
+                why.append(f"agent {k}: mode {v.get('mode', '?')}, armed={v.get('armed', '?')}{text}")
             raise GcsError("arm: expected every vehicle armed in GUIDED, got " + "; ".join(why))
 
     # ------------------------------------------------------------------ time
@@ -251,10 +250,6 @@ class DistributedSupervisor(Supervisor):
             if h.get("vehicle_minus_mission_s") is not None
         ]
         return float(np.median(vals)) if vals else None
-
-    @vehicle_t0_s.setter
-    def vehicle_t0_s(self, value: float | None) -> None:
-        pass  # derived from the agents' reports
 
     def _wait(self, timeout_s: float) -> None:
         time.sleep(max(0.0, min(timeout_s, 0.05)))
@@ -442,10 +437,6 @@ class DistributedSupervisor(Supervisor):
         self._health_sub.undeclare()
         self._queryable.undeclare()
         self._pub.undeclare()
-
-    @property
-    def by_agent(self) -> list[Any]:  # no vehicle links in this process
-        return []
 
 
 class AgentProcesses:

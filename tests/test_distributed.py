@@ -22,6 +22,7 @@ from gcs import config, model
 from gcs.agent import AgentLaw, MissionClock, VehicleClock, predicted_position
 from gcs.bus.mission import MissionMessage, decode_mission, gain_rows, offsets_dict
 from gcs.bus.zenoh import AgentState, BusConfig, NeighbourTable, StatePublisher, open_session
+from gcs.errors import GcsError
 from gcs.fleet import Fleet
 from gcs.formation.gains import design
 from gcs.mission import PATH, Mission
@@ -297,6 +298,24 @@ def test_distributed_pause_resume_abort(tmp_path: Path) -> None:
 
 def _fresh_states(fleet: Fleet) -> dict[int, dict]:
     return {k: h["vehicle"] for k, h in fleet.health().items()}
+
+
+def test_a_vehicle_that_denies_arming_is_named_with_its_reason(tmp_path: Path) -> None:
+    with (
+        Fleet.connect(
+            CONFIGS / "paper-assembly-6.toml",
+            sim=True,
+            out_dir=tmp_path,
+            sim_table={"arm_deny_ids": [2]},
+            distributed=True,
+            agents_per_process=6,
+        ) as fleet,
+        pytest.raises(GcsError) as exc,
+    ):
+        fleet.arm()
+    msg = str(exc.value)
+    assert msg.startswith("arm: expected every vehicle armed in GUIDED, got agent 2: ")
+    assert "armed=False (PreArm: SIM_ARM_DENY is set)" in msg and "agent 1" not in msg
 
 
 def test_gcs_agent_cli_refuses_bad_arguments() -> None:
