@@ -402,7 +402,7 @@ class Agent:
             "t_m": t_m,
         }
 
-    def publish_state(self) -> bool:
+    def publish_state(self, sensed: dict[str, Any] | None = None) -> bool:
         """Publish the newest measurement if a new position sample arrived (at most
         ``publish_hz``). Called as soon as the link was read, so neighbours get it without
         waiting for this agent's tick; stamped with when the vehicle measured it (its clock on
@@ -414,7 +414,7 @@ class Agent:
         pub_period = 1.0 / (self.bus.publish_hz * self.time_scale)
         if now < self._next_pub - 0.5 * pub_period:
             return False
-        s = self._sense(now, wall)
+        s = sensed if sensed is not None else self._sense(now, wall)
         if s["own"] is None or s["vt_now"] is None:
             return False
         meas = self.own_pose(0.0)
@@ -445,7 +445,7 @@ class Agent:
         s = self._sense(now, wall)
         mission, phase, own = s["mission"], s["phase"], s["own"]
         self._request(now, phase)
-        self.publish_state()
+        self.publish_state(s)
         version = self.follower.version
         cmd = None
         if mission is not None and phase in FLYING and own is not None and s["active"]:
