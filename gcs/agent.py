@@ -19,7 +19,6 @@ import logging
 import math
 import threading
 import time
-from collections import deque
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path as FsPath
@@ -165,47 +164,6 @@ class MissionClock:
         return self.t_anchor_s + (vehicle_s - self.vt_anchor_s)
 
 
-class VehicleClock:
-    """The vehicle's clock mapped onto the local wall clock without arrival jitter.
-
-    The offset is the smallest ``arrival wall time - vehicle time / time_scale`` seen over the
-    last ``window_s`` (the sample that waited least), so a late poll or a busy process does not
-    move where the vehicle *was*; the window is short so that a simulator lagging its speed-up
-    (its clock drifting against the wall) is followed. Stamping states by their arrival instead put several
-    centimetres of independent noise (jitter x speed-up x speed) into the neighbours' relative
-    positions, which the law differences: Example 1's formation chattered (20 m waypoint error).
-    """
-
-    def __init__(self, window_s: float = 1.0) -> None:
-        self.window_s = window_s
-        self._q: deque[tuple[float, float]] = deque()
-        self._last_vehicle_s = -math.inf
-        self._scale = 1.0
-
-    @property
-    def offset_s(self) -> float | None:
-        return self._q[0][1] if self._q else None
-
-    def update(self, vehicle_s: float, arrival_wall_s: float, time_scale: float) -> None:
-        if vehicle_s < self._last_vehicle_s or time_scale != self._scale:  # a reboot, a new speed-up
-            self._q.clear()
-        self._last_vehicle_s, self._scale = vehicle_s, time_scale
-        off = arrival_wall_s - vehicle_s / time_scale
-        while self._q and self._q[-1][1] >= off:
-            self._q.pop()
-        self._q.append((arrival_wall_s, off))
-        while self._q[0][0] < arrival_wall_s - self.window_s:
-            self._q.popleft()
-
-    def wall_of(self, vehicle_s: float) -> float:
-        assert self._q
-        return self._q[0][1] + vehicle_s / self._scale
-
-    def vehicle_at(self, wall_s: float) -> float:
-        assert self._q
-        return (wall_s - self._q[0][1]) * self._scale
-
-
 def predicted_position(st: AgentState, wall_s: float, time_scale: float) -> tuple[float, float]:
     """A neighbour's position carried from the time of its measurement to ``wall_s`` at its
     speed and heading (at most 0.5 s of vehicle time either way)."""
@@ -249,8 +207,6 @@ class Agent:
         self.clock = clock
         self.law = AgentLaw(sysid)
         self.mclock = MissionClock()
-        self.vclock = VehicleClock()
-        self._boot_seen = -1
         self._pub_boot = -1
         self._vehicle_minus_mission_s: float | None = None  # for rebuilding the run from tlogs
         self.follower = MissionFollower()
@@ -266,6 +222,7 @@ class Agent:
         self.pub = StatePublisher(session, bus, sysid, clock=wall)
         self._health = session.declare_publisher(health_key(bus.fleet, sysid))
         self._mission_sub = session.declare_subscriber(mission_key(bus.fleet), self._on_mission)
+        link.time_scale = time_scale
         dt_tel = 1.0 / (live.telemetry_hz * time_scale)
         link.down_after_s = max(live.down_after_periods * dt_tel, live.min_down_after_s)
         self.fetch_mission()
@@ -318,7 +275,7 @@ class Agent:
         if not t.valid:
             return None
         ap = min(max(ahead_s, 0.0), MAX_PREDICT_S)
-        aa = min(max(ahead_s + (t.t_pos_s - t.t_att_s) * self.time_scale, 0.0), MAX_PREDICT_S)
+        aa = min(max(ahead_s + (t.t_pos_meas_s - t.t_att_meas_s) * self.time_scale, 0.0), MAX_PREDICT_S)
         wr = t.yaw_rate_radps if math.isfinite(t.yaw_rate_radps) else 0.0
         vn = t.vn_mps if math.isfinite(t.vn_mps) else 0.0
         ve = t.ve_mps if math.isfinite(t.ve_mps) else 0.0
@@ -328,11 +285,12 @@ class Agent:
         return float(x[0]), float(y[0]), float(psi[0]), math.hypot(vn, ve), -wr
 
     def vehicle_time(self, now: float) -> float | None:
-        """The own vehicle's clock now: its last ``time_boot_ms`` plus the telemetry's age."""
+        """The own vehicle's clock now: its last ``time_boot_ms`` plus the time since the vehicle
+        measured it (the link's jitter-free stamp)."""
         t = self.link.tel
         if not t.valid or now - t.t_pos_s > 2.0:
             return None
-        return t.boot_ms / 1e3 + (now - t.t_pos_s) * self.time_scale
+        return t.boot_ms / 1e3 + (now - t.t_pos_meas_s) * self.time_scale
 
     def vehicle_active(self, now: float) -> bool:
         t = self.link.tel
@@ -374,13 +332,10 @@ class Agent:
         mission = self.mission
         phase = mission.phase if mission is not None else "standby"
         if mission is not None and mission.time_scale != self.time_scale:
-            self.time_scale = mission.time_scale
+            self.time_scale = self.link.time_scale = mission.time_scale
         tel = self.link.tel
         vt_meas = tel.boot_ms / 1e3  # the vehicle's time of its last position sample
-        if tel.valid and tel.boot_ms != self._boot_seen:
-            self._boot_seen = tel.boot_ms
-            self.vclock.update(vt_meas, wall - (now - tel.t_pos_s), self.time_scale)
-        vt_now = self.vclock.vehicle_at(wall) if self.vclock.offset_s is not None else self.vehicle_time(now)
+        vt_now = self.vehicle_time(now)
         own = None if vt_now is None else self.own_pose(vt_now - vt_meas)
         active = own is not None and self.vehicle_active(now)
         flags = (
@@ -426,7 +381,7 @@ class Agent:
             meas[4],
             s["flags"],
             s["t_m"] - (s["vt_now"] - s["vt_meas"]),
-            t_s=self.vclock.wall_of(s["vt_meas"]),
+            t_s=wall - (now - tel.t_pos_meas_s),
         )
         self._pub_boot = tel.boot_ms
         self._next_pub = max(self._next_pub + pub_period, now - pub_period)

@@ -19,12 +19,13 @@ import pytest
 from simtools import free_port, wait_for
 
 from gcs import config, model
-from gcs.agent import AgentLaw, MissionClock, VehicleClock, predicted_position
+from gcs.agent import AgentLaw, MissionClock, predicted_position
 from gcs.bus.mission import MissionMessage, decode_mission, gain_rows, offsets_dict
 from gcs.bus.zenoh import AgentState, BusConfig, NeighbourTable, StatePublisher, open_session
 from gcs.errors import GcsError
 from gcs.fleet import Fleet
 from gcs.formation.gains import design
+from gcs.link.mavlink import VehicleClock
 from gcs.mission import PATH, Mission
 from gcs.planning.reference import SampledPath
 
@@ -155,9 +156,9 @@ def test_vehicle_clock_ignores_arrival_jitter() -> None:
     for k in range(200):  # 20 Hz of vehicle time at speed-up 4; arrivals 0.2 ms + up to 10 ms late
         vt = 0.05 * k
         vc.update(vt, 1000.0 + vt / 4.0 + 0.0002 + rng.uniform(0.0, 0.010), 4.0)
-    assert vc.wall_of(5.0) == pytest.approx(1000.0 + 5.0 / 4.0, abs=0.0005)
+    assert vc.local_time(5.0) == pytest.approx(1000.0 + 5.0 / 4.0, abs=0.0005)
     vc.update(0.1, 1100.0, 4.0)  # the vehicle rebooted: start again
-    assert vc.vehicle_at(1100.0) == pytest.approx(0.1)
+    assert vc.vehicle_time(1100.0) == pytest.approx(0.1)
 
 
 def _scenario(tmp_path: Path, base: str, extra: str) -> Path:

@@ -188,6 +188,49 @@ class SeqWindow:
         return self.lost / n if n else 0.0
 
 
+class VehicleClock:
+    """A vehicle's clock mapped onto a local clock without arrival jitter.
+
+    The offset is the smallest ``arrival wall time - vehicle time / time_scale`` seen over the
+    last ``window_s`` (the sample that waited least), so a late poll or a busy process does not
+    move where the vehicle *was*; the window is short so that a simulator lagging its speed-up
+    (its clock drifting against the wall) is followed. Stamping states by their arrival instead put several
+    centimetres of independent noise (jitter x speed-up x speed) into the neighbours' relative
+    positions, which the law differences: Example 1's formation chattered (20 m waypoint error
+    distributed; 6-8 m now and then centralised, where the supervisor reads the vehicles' datagrams
+    one after another on a busy machine).
+    """
+
+    def __init__(self, window_s: float = 1.0) -> None:
+        self.window_s = window_s
+        self._q: deque[tuple[float, float]] = deque()
+        self._last_vehicle_s = -math.inf
+        self._scale = 1.0
+
+    @property
+    def offset_s(self) -> float | None:
+        return self._q[0][1] if self._q else None
+
+    def update(self, vehicle_s: float, arrival_wall_s: float, time_scale: float) -> None:
+        if vehicle_s < self._last_vehicle_s or time_scale != self._scale:  # a reboot, a new speed-up
+            self._q.clear()
+        self._last_vehicle_s, self._scale = vehicle_s, time_scale
+        off = arrival_wall_s - vehicle_s / time_scale
+        while self._q and self._q[-1][1] >= off:
+            self._q.pop()
+        self._q.append((arrival_wall_s, off))
+        while self._q[0][0] < arrival_wall_s - self.window_s:
+            self._q.popleft()
+
+    def local_time(self, vehicle_s: float) -> float:
+        assert self._q
+        return self._q[0][1] + vehicle_s / self._scale
+
+    def vehicle_time(self, local_s: float) -> float:
+        assert self._q
+        return (local_s - self._q[0][1]) * self._scale
+
+
 @dataclass
 class Telemetry:
     """The latest of each message that matters, with the local receive time (``clock`` seconds)."""
@@ -198,8 +241,10 @@ class Telemetry:
     ve_mps: float = math.nan
     yaw_rad: float = math.nan
     yaw_rate_radps: float = math.nan
-    t_pos_s: float = -math.inf
+    t_pos_s: float = -math.inf  # when the position arrived (local clock)
     t_att_s: float = -math.inf
+    t_pos_meas_s: float = -math.inf  # when the vehicle measured it, on the local clock (VehicleClock)
+    t_att_meas_s: float = -math.inf
     boot_ms: int = 0
     mode: int | None = None
     armed: bool = False
@@ -275,6 +320,8 @@ class VehicleLink:
             self.enc.signing.timestamp = signing.timestamp_now()
             self.enc.signing.sign_outgoing = True
         self.tel = Telemetry()
+        self.time_scale = 1.0  # vehicle seconds per local second (the sim pool's speed-up)
+        self.vclock = VehicleClock()
         self.seq = SeqWindow()
         self.pending: dict[int, _Pending] = {}
         self.texts: deque[str] = deque(maxlen=20)
@@ -394,12 +441,17 @@ class VehicleLink:
             if all(math.isfinite(x) for x in (m.x, m.y, m.vx, m.vy)):
                 t.north_m, t.east_m, t.vn_mps, t.ve_mps = m.x, m.y, m.vx, m.vy
                 t.t_pos_s, t.boot_ms = now, m.time_boot_ms
+                self.vclock.update(m.time_boot_ms / 1e3, now, self.time_scale)
+                t.t_pos_meas_s = self.vclock.local_time(m.time_boot_ms / 1e3)
                 self._pos_times.append(now)
             else:
                 self.count("non_finite_telemetry")
         elif mid == mavlink.MAVLINK_MSG_ID_ATTITUDE:
             if math.isfinite(m.yaw) and math.isfinite(m.yawspeed):
                 t.yaw_rad, t.yaw_rate_radps, t.t_att_s = m.yaw, m.yawspeed, now
+                t.t_att_meas_s = (
+                    self.vclock.local_time(m.time_boot_ms / 1e3) if self.vclock.offset_s is not None else now
+                )
             else:
                 self.count("non_finite_telemetry")
         elif mid == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
