@@ -232,10 +232,10 @@ class Supervisor:
         telemetry predicted forward over its age (constant velocity and turn rate, at most 0.5 s)."""
         now = self.clock()
         tel = [lk.tel for lk in self.by_agent]
-        # ages from when each vehicle measured its state (its own clock, jitter-free), not from when
-        # its datagram was read: a busy loop reads them one after another
-        age_p = np.clip([(now - t.t_pos_meas_s) * self.time_scale for t in tel], 0.0, MAX_PREDICT_S)
-        age_a = np.clip([(now - t.t_att_meas_s) * self.time_scale for t in tel], 0.0, MAX_PREDICT_S)
+        # ages from arrival: one process reads all vehicles, so most arrival delay is common to
+        # all and cancels in relative positions (the distributed agents need the vehicles' stamps)
+        age_p = np.clip([(now - t.t_pos_s) * self.time_scale for t in tel], 0.0, MAX_PREDICT_S)
+        age_a = np.clip([(now - t.t_att_s) * self.time_scale for t in tel], 0.0, MAX_PREDICT_S)
         north = np.array([t.north_m + t.vn_mps * a for t, a in zip(tel, age_p, strict=True)])
         east = np.array([t.east_m + t.ve_mps * a for t, a in zip(tel, age_p, strict=True)])
         yaw = np.array([t.yaw_rad + t.yaw_rate_radps * a for t, a in zip(tel, age_a, strict=True)])
@@ -253,7 +253,7 @@ class Supervisor:
         """The vehicles' clock now (median over links of their last ``time_boot_ms`` plus its age)."""
         now = self.clock()
         ts = [
-            lk.tel.boot_ms / 1e3 + (now - lk.tel.t_pos_meas_s) * self.time_scale
+            lk.tel.boot_ms / 1e3 + (now - lk.tel.t_pos_s) * self.time_scale
             for lk in self.by_agent
             if lk.tel.valid and now - lk.tel.t_pos_s < 2.0
         ]

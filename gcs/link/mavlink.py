@@ -196,9 +196,9 @@ class VehicleClock:
     move where the vehicle *was*; the window is short so that a simulator lagging its speed-up
     (its clock drifting against the wall) is followed. Stamping states by their arrival instead put several
     centimetres of independent noise (jitter x speed-up x speed) into the neighbours' relative
-    positions, which the law differences: Example 1's formation chattered (20 m waypoint error
-    distributed; 6-8 m now and then centralised, where the supervisor reads the vehicles' datagrams
-    one after another on a busy machine).
+    positions, which the law differences: Example 1's distributed formation chattered (20 m
+    waypoint error). The centralised supervisor keeps arrival times (one process reads every
+    vehicle, so most of the delay is common; the stamps did not help it in a loaded test run).
     """
 
     def __init__(self, window_s: float = 1.0) -> None:
