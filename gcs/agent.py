@@ -25,7 +25,6 @@ from pathlib import Path as FsPath
 from typing import Any
 
 import numpy as np
-from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs.bus.mission import MissionFollower, MissionMessage
 from gcs.bus.zenoh import (
@@ -171,6 +170,20 @@ def predicted_position(st: AgentState, wall_s: float, time_scale: float) -> tupl
     return st.x_m + st.v_mps * math.cos(st.psi_rad) * dt, st.y_m + st.v_mps * math.sin(st.psi_rad) * dt
 
 
+@dataclass(frozen=True)
+class Sensed:
+    """The own vehicle as one tick sees it, on the vehicle's clock."""
+
+    mission: MissionMessage | None
+    phase: str
+    vt_meas: float  # vehicle time of the last position sample
+    vt_now: float | None  # vehicle time now (None without telemetry)
+    own: tuple[float, float, float, float, float] | None  # own_pose at vt_now
+    active: bool
+    flags: int
+    t_m: float  # mission time now
+
+
 @dataclass
 class AgentStats:
     ticks: int = 0
@@ -304,12 +317,7 @@ class Agent:
         if phase in ("ready", *FLYING):
             if t.mode == GUIDED and t.armed:
                 return
-            for msg_id in (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mavlink.MAVLINK_MSG_ID_ATTITUDE):
-                lk.set_message_interval(msg_id, self.live.telemetry_hz)
-            if t.mode != GUIDED:
-                lk.set_mode(GUIDED)
-            if not t.armed:
-                lk.arm(True)
+            lk.rejoin(self.live.telemetry_hz)
         elif phase in ("hold", "done"):
             if t.mode in (LOITER, None) or not t.armed:
                 return
@@ -327,7 +335,7 @@ class Agent:
 
     # ------------------------------------------------------------------ one tick
 
-    def _sense(self, now: float, wall: float) -> dict[str, Any]:
+    def _sense(self, now: float, wall: float) -> Sensed:
         """The own vehicle's state now and at its last measurement, on the vehicle's clock."""
         mission = self.mission
         phase = mission.phase if mission is not None else "standby"
@@ -346,18 +354,9 @@ class Agent:
         t_m = 0.0 if mission is None or vt_now is None else self.mclock.now(mission, wall, vt_now)
         if mission is not None and vt_now is not None:
             self._vehicle_minus_mission_s = vt_now - t_m
-        return {
-            "mission": mission,
-            "phase": phase,
-            "vt_meas": vt_meas,
-            "vt_now": vt_now,
-            "own": own,
-            "active": active,
-            "flags": flags,
-            "t_m": t_m,
-        }
+        return Sensed(mission, phase, vt_meas, vt_now, own, active, flags, t_m)
 
-    def publish_state(self, sensed: dict[str, Any] | None = None) -> bool:
+    def publish_state(self, sensed: Sensed | None = None) -> bool:
         """Publish the newest measurement if a new position sample arrived (at most
         ``publish_hz``). Called as soon as the link was read, so neighbours get it without
         waiting for this agent's tick; stamped with when the vehicle measured it (its clock on
@@ -370,17 +369,17 @@ class Agent:
         if now < self._next_pub - 0.5 * pub_period:
             return False
         s = sensed if sensed is not None else self._sense(now, wall)
-        if s["own"] is None or s["vt_now"] is None:
+        if s.own is None or s.vt_now is None:
             return False
         meas = self.own_pose(0.0)
         assert meas is not None
         self.pub.publish(
             *meas[:4],
-            AGENT_PHASES.index(s["phase"]),
+            AGENT_PHASES.index(s.phase),
             self.follower.version,
             meas[4],
-            s["flags"],
-            s["t_m"] - (s["vt_now"] - s["vt_meas"]),
+            s.flags,
+            s.t_m - (s.vt_now - s.vt_meas),
             t_s=wall - (now - tel.t_pos_meas_s),
         )
         self._pub_boot = tel.boot_ms
@@ -398,17 +397,17 @@ class Agent:
             self.link.heartbeat()
             self._last_hb = now
         s = self._sense(now, wall)
-        mission, phase, own = s["mission"], s["phase"], s["own"]
+        mission, phase, own = s.mission, s.phase, s.own
         self._request(now, phase)
         self.publish_state(s)
         version = self.follower.version
         cmd = None
-        if mission is not None and phase in FLYING and own is not None and s["active"]:
+        if mission is not None and phase in FLYING and own is not None and s.active:
             table = self._table_for(mission)
             if table is not None:
                 present = table.present(wall)
                 nb = {j: predicted_position(p, wall, self.time_scale) for j, p in present.items()}
-                cmd = self.law.command(mission, s["t_m"], own[0], own[1], own[2], nb)
+                cmd = self.law.command(mission, s.t_m, own[0], own[1], own[2], nb)
                 if cmd is not None:
                     self.link.velocity(cmd.v_mps, cmd.omega_radps)
                     st.commands += 1

@@ -361,9 +361,7 @@ def cmd_agent(args: argparse.Namespace) -> int:
     live = cfg.live
     if args.rate_hz is not None:
         live = dataclasses.replace(live, rate_hz=args.rate_hz, telemetry_hz=args.rate_hz)
-    urls = args.vehicle or [
-        live.urls[k - 1] if live.urls else f"udpout:{live.host}:{live.base_port + k}" for k in ids
-    ]
+    urls = args.vehicle or [live.vehicle_url(k) for k in ids]
     bus = cfg.bus
     if args.bus_connect:
         bus = dataclasses.replace(bus, connect=tuple(args.bus_connect))

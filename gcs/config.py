@@ -197,6 +197,10 @@ class LiveConfig:
     signing_passphrase: str | None = None
     forward: str | None = None  # udpout:HOST:PORT receiving a copy of all traffic
 
+    def vehicle_url(self, k: int) -> str:
+        """Vehicle ``k``'s address: ``urls[k - 1]``, else ``udpout:host:(base_port + k)``."""
+        return self.urls[k - 1] if self.urls else f"udpout:{self.host}:{self.base_port + k}"
+
 
 @dataclass(frozen=True, eq=False)
 class ScenarioConfig:

@@ -39,12 +39,13 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from gcs.agent import MAX_PREDICT_S
+from gcs.agent import MAX_PREDICT_S, predicted_position
 from gcs.bus.mission import MissionMessage, gain_rows, offsets_dict
 from gcs.bus.zenoh import (
     AGENT_PHASES,
     FLAG_LINK_UP,
     FLAG_READY,
+    AgentState,
     BusConfig,
     NeighbourTable,
     health_key,
@@ -91,6 +92,7 @@ class DistributedSupervisor(Supervisor):
         self.version = 0
         self.published_phase = "standby"
         self.message: MissionMessage | None = None
+        self._payload: bytes | None = None
         self._t_frozen: float | None = 0.0  # mission time while not running (before start, paused)
         self._t_last = 0.0
         self._t0_real: float | None = None
@@ -98,7 +100,6 @@ class DistributedSupervisor(Supervisor):
         self._active = np.zeros(self.n, dtype=bool)
         self._excluded: set[int] = set()
         self._resume_phase = "assemble"
-        self.last_command = None
         self.table = NeighbourTable(session, bus, 0, range(1, self.n + 1), clock=wall, time_scale=time_scale)
         self.reports: dict[int, dict[str, Any]] = {}
         self._lock = threading.Lock()
@@ -109,9 +110,9 @@ class DistributedSupervisor(Supervisor):
     # ------------------------------------------------------------------ bus
 
     def _on_query(self, query: Any) -> None:
-        msg = self.message
-        if msg is not None:
-            query.reply(mission_key(self.bus.fleet), msg.encode())
+        payload = self._payload
+        if payload is not None:
+            query.reply(mission_key(self.bus.fleet), payload)
 
     def _on_health(self, sample: Any) -> None:
         try:
@@ -149,13 +150,14 @@ class DistributedSupervisor(Supervisor):
             self.time_scale,
         )
         self.message, self.published_phase = msg, phase
+        self._payload = msg.encode()  # once: served to queries and republished as is
         self._put()
         self.event(f"mission version {self.version}: {phase}")
         return msg
 
     def _put(self) -> None:
-        assert self.message is not None
-        self._pub.put(self.message.encode())
+        assert self._payload is not None
+        self._pub.put(self._payload)
         self._last_publish = self.clock()
 
     def acked(self, version: int | None = None) -> list[int]:
@@ -221,12 +223,15 @@ class DistributedSupervisor(Supervisor):
     def mission_time(self) -> float:
         """The agents' mission clock: median over agents flying the newest version of the
         mission time in their newest sample, carried forward over its age (never backwards)."""
+        wall = self.wall()
+        return self._mission_time(self.table.present(wall, active_only=False), wall)
+
+    def _mission_time(self, p: dict[int, AgentState], wall: float) -> float:
         if self._t_frozen is not None:
             return self._t_frozen
-        wall = self.wall()
         ts = [
             s.t_mission_s + (wall - s.t_send_s) * self.time_scale
-            for s in self.table.present(wall, active_only=False).values()
+            for s in p.values()
             if s.mission_version == self.version
         ]
         if ts:
@@ -312,19 +317,19 @@ class DistributedSupervisor(Supervisor):
 
     def observe(self) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]:
         """Planar positions, headings and the active mask from the agents' newest fresh states,
-        each carried to the current mission time (at most 0.5 s)."""
+        each carried from when its vehicle measured it to now (at most 0.5 s)."""
         wall = self.wall()
-        p = self.table.present(wall, active_only=False)
+        return self._arrays(self.table.present(wall, active_only=False), wall)
+
+    def _arrays(
+        self, p: dict[int, AgentState], wall: float
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]:
         q = np.full((self.n, 2), np.nan)
         psi = np.full(self.n, np.nan)
         active = np.zeros(self.n, dtype=bool)
         for k, s in p.items():
-            # from when the vehicle measured it, as the agents do
+            q[k - 1] = predicted_position(s, wall, self.time_scale)  # as the agents do
             dt = min(max((wall - s.t_send_s) * self.time_scale, -MAX_PREDICT_S), MAX_PREDICT_S)
-            q[k - 1] = (
-                s.x_m + s.v_mps * math.cos(s.psi_rad) * dt,
-                s.y_m + s.v_mps * math.sin(s.psi_rad) * dt,
-            )
             psi[k - 1] = s.psi_rad + s.omega_radps * dt
             active[k - 1] = s.active
         return q, psi, active
@@ -345,10 +350,12 @@ class DistributedSupervisor(Supervisor):
         t0 = time.perf_counter()
         if self.clock() - self._last_publish >= REPUBLISH_S:
             self._put()
-        q, psi, active = self.observe()
+        wall = self.wall()
+        p = self.table.present(wall, active_only=False)  # one snapshot for the whole tick
+        q, psi, active = self._arrays(p, wall)
         self._transitions(active)
+        t_m = self._mission_time(p, wall)
         t1 = time.perf_counter()
-        t_m = self.mission_time()
         self.stats.receive_s += t1 - t0
         if not active.any():
             return self.mission.phase
@@ -359,9 +366,9 @@ class DistributedSupervisor(Supervisor):
         t2 = time.perf_counter()
         if cmd.phase != before:
             self.publish("path" if cmd.phase == PATH else "done")
-        p = self.table.present(self.wall(), active_only=False)
-        v = np.array([p[k].v_mps if k in p and active[k - 1] else np.nan for k in range(1, self.n + 1)])
-        w = np.array([p[k].omega_radps if k in p and active[k - 1] else np.nan for k in range(1, self.n + 1)])
+        # the agents' measured speed and turn rate (this process commands nothing)
+        v = np.array([p[k].v_mps if active[k - 1] else np.nan for k in range(1, self.n + 1)])
+        w = np.array([p[k].omega_radps if active[k - 1] else np.nan for k in range(1, self.n + 1)])
         qa = np.where(active[:, None], q, np.nan)
         pa = np.where(active, psi, np.nan)
         self.traj.append(t_m, qa, pa, v, w, cmd.phase, cmd.ref_pose)

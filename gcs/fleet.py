@@ -203,9 +203,7 @@ class Fleet:
                 shutil.rmtree(work, ignore_errors=True)
             addrs = proc.urls()
         else:
-            addrs = list(urls or live.urls) or [
-                f"udpout:{live.host}:{live.base_port + k}" for k in range(1, cfg.formation.n + 1)
-            ]
+            addrs = list(urls) if urls else [live.vehicle_url(k) for k in range(1, cfg.formation.n + 1)]
         if distributed:
             return cls._distributed(
                 cfg, d, out, proc, addrs, scale, agents_per_process, rate_hz, agent_args, external_agents

@@ -273,13 +273,7 @@ class Supervisor:
                 self.stats.rejoins += 1
                 self.event(f"vehicle {k + 1} rejoined the formation")
             if not active[k] and lk.is_up(now) and now >= self._rejoin_at.get(k, -math.inf):
-                # a rebooted autopilot also forgot its stream rates: ask again
-                for msg_id in (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mavlink.MAVLINK_MSG_ID_ATTITUDE):
-                    lk.set_message_interval(msg_id, self.cfg.live.telemetry_hz)
-                if lk.tel.mode != GUIDED:
-                    lk.set_mode(GUIDED)
-                if not lk.tel.armed:
-                    lk.arm(True)
+                lk.rejoin(self.cfg.live.telemetry_hz)
                 self._rejoin_at[k] = now + REJOIN_RETRY_S
         self._active = active
 

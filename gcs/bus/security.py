@@ -42,13 +42,11 @@ class SecurityConfig:
 
     def path(self, key: str, identity: str | None) -> Path | None:
         v = getattr(self, key)
-        if v is None:
-            return None
-        p = Path(_expand(v, identity, f"bus.security.{key}"))
-        p = p if p.is_absolute() else Path(self.base_dir) / p
-        if not p.is_file():
-            raise GcsError(f"bus.security.{key}: expected a readable file, got {str(p)!r} (not found)")
-        return p
+        return (
+            None
+            if v is None
+            else _file(self.base_dir, _expand(v, identity, f"bus.security.{key}"), f"bus.security.{key}")
+        )
 
 
 @dataclass(frozen=True)
@@ -66,12 +64,15 @@ class RouterConfig:
 
     def path(self, key: str) -> Path | None:
         v = getattr(self, key)
-        if v is None:
-            return None
-        p = Path(v) if Path(v).is_absolute() else Path(self.base_dir) / v
-        if not p.is_file():
-            raise GcsError(f"bus.router.{key}: expected a readable file, got {str(p)!r} (not found)")
-        return p
+        return None if v is None else _file(self.base_dir, v, f"bus.router.{key}")
+
+
+def _file(base_dir: str, value: str, where: str) -> Path:
+    """``value`` as an existing file, relative to the config file's folder."""
+    p = Path(value) if Path(value).is_absolute() else Path(base_dir) / value
+    if not p.is_file():
+        raise GcsError(f"{where}: expected a readable file, got {str(p)!r} (not found)")
+    return p
 
 
 def _expand(text: str, identity: str | None, where: str) -> str:

@@ -375,6 +375,16 @@ class VehicleLink:
     def set_message_interval(self, msg_id: int, hz: float) -> None:
         self.command_long(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / hz if hz > 0 else -1)
 
+    def rejoin(self, telemetry_hz: float) -> None:
+        """Ask again for what flying the formation needs: the telemetry streams (a rebooted
+        autopilot forgot their rates), GUIDED, armed (each only if missing)."""
+        for msg_id in (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mavlink.MAVLINK_MSG_ID_ATTITUDE):
+            self.set_message_interval(msg_id, telemetry_hz)
+        if self.tel.mode != GUIDED:
+            self.set_mode(GUIDED)
+        if not self.tel.armed:
+            self.arm(True)
+
     def velocity(self, v_mps: float, omega_radps: float) -> None:
         """Forward speed and counter-clockwise turn rate (paper frame) as a BODY_NED guided command."""
         vx, vy, yaw_rate = body_command(v_mps, omega_radps)
