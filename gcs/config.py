@@ -196,6 +196,8 @@ class LiveConfig:
     connect_timeout_s: float = 15.0
     signing_passphrase: str | None = None
     forward: str | None = None  # udpout:HOST:PORT receiving a copy of all traffic
+    command_ttl_s: float = 0.5  # the vehicles' guided-command timeout (vehicle s): a longer gap is degraded
+    agents_per_process: int | None = None  # distributed: None = the fleet spread over the cores
 
     def vehicle_url(self, k: int) -> str:
         """Vehicle ``k``'s address: ``urls[k - 1]``, else ``udpout:host:(base_port + k)``."""
@@ -446,6 +448,10 @@ def _live(sec: _Section, n: int) -> LiveConfig:
         connect_timeout_s=sec.number("connect_timeout_s", 15.0, lo=0.0, lo_open=True),
         signing_passphrase=pw,
         forward=forward,
+        command_ttl_s=sec.number("command_ttl_s", 0.5, lo=0.0, lo_open=True, hi=3600.0),
+        agents_per_process=(
+            sec.integer("agents_per_process", 1, lo=1, hi=n) if "agents_per_process" in sec.data else None
+        ),
     )
     sec.check_unknown()
     return live

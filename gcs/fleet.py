@@ -18,6 +18,7 @@ import json
 import logging
 import math
 import shutil
+import socket
 import subprocess
 import sys
 import tempfile
@@ -41,9 +42,67 @@ from gcs.link.tlog import TlogWriter
 from gcs.mission import ASSEMBLE, DONE
 from gcs.planning.dubins import Path
 from gcs.planning.reference import Reference
-from gcs.supervisor import Supervisor
+from gcs.supervisor import Supervisor, VirtualClock
 
 log = logging.getLogger("gcs.fleet")
+
+LOCKSTEP_PHYSICS_HZ = 50.0  # at least this physics rate, a whole number of steps per control period
+
+
+def lockstep_physics_hz(rate_hz: float) -> float:
+    """The pool's physics rate for a lockstep run: a whole multiple of the control rate, at
+    least :data:`LOCKSTEP_PHYSICS_HZ` (20 Hz control -> 60 Hz physics, 3 steps a tick)."""
+    return rate_hz * max(1, math.ceil(LOCKSTEP_PHYSICS_HZ / rate_hz - 1e-9))
+
+
+class PoolStepper:
+    """Steps a lockstep ``gcs-sim`` through its control port (JSON over loopback UDP); the
+    run's clock is the pool's simulated time."""
+
+    def __init__(self, control_port: int, physics_hz: float, timeout_s: float = 10.0) -> None:
+        self.physics_hz = physics_hz
+        self.timeout_s = timeout_s
+        self.addr = ("127.0.0.1", control_port)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(timeout_s)
+        self._rid = 0
+        self.clock = VirtualClock(float(self.request({"cmd": "ping"})["t_s"]))
+
+    def request(self, req: dict[str, Any]) -> dict[str, Any]:
+        self._rid += 1
+        rid = self._rid
+        self.sock.sendto(json.dumps({**req, "rid": rid}).encode(), self.addr)
+        t_end = time.monotonic() + self.timeout_s
+        while True:
+            try:
+                data = self.sock.recv(65535)
+            except TimeoutError:
+                data = b""
+            if not data or time.monotonic() > t_end:
+                raise LinkError(
+                    f"lockstep: expected the pool's answer to {req.get('cmd')!r} within "
+                    f"{self.timeout_s:g} s, got none"
+                )
+            reply = json.loads(data)
+            if reply.get("rid") == rid:
+                if not reply.get("ok"):
+                    raise LinkError(f"lockstep: the pool refused {req.get('cmd')!r}: {reply.get('error')}")
+                return reply
+
+    def step(self, dt_s: float) -> dict[tuple[str, int], int]:
+        n = round(dt_s * self.physics_hz)
+        if n < 1 or abs(n - dt_s * self.physics_hz) > 1e-6:
+            raise GcsError(
+                f"lockstep: expected a step that is a whole number of physics ticks "
+                f"(1 / {self.physics_hz:g} s), got {dt_s!r} s"
+            )
+        reply = self.request({"cmd": "step", "n": n})
+        self.clock.t_s = float(reply["t_s"])
+        return {(h, int(p)): int(c) for h, p, c in reply.get("sent", [])}
+
+    def close(self) -> None:
+        self.sock.close()
 
 
 class SimProcess:
@@ -145,6 +204,7 @@ class Fleet:
         self.distributed = False
         self.agents: Any = None  # distributed mode: the agent processes we started (None: external)
         self.session: Any = None  # distributed mode: the supervisor's Zenoh session
+        self.stepper: PoolStepper | None = None  # lockstep runs: what advances the pool
 
     @classmethod
     def connect(
@@ -163,6 +223,7 @@ class Fleet:
         agents_per_process: int = 1,
         agent_args: tuple[str, ...] = (),
         external_agents: bool = False,
+        lockstep: bool = False,
     ) -> Fleet:
         """Design the gains, start the pool (``sim=True``), open one link per agent, wait for
         every heartbeat. The run folder receives the tlog, the recorded data and the report.
@@ -170,7 +231,16 @@ class Fleet:
         ``distributed``: instead of links, start one ``gcs agent`` per vehicle
         (``agents_per_process`` per process) and a supervisor that publishes the mission on
         the Zenoh bus and watches the agents' states; ``external_agents``: start none, the
-        agents run elsewhere (other hosts, through Zenoh routers) and are waited for."""
+        agents run elsewhere (other hosts, through Zenoh routers) and are waited for.
+
+        ``lockstep`` (with ``sim``): the pool advances only when the supervisor steps it, one
+        control period per tick, over the same sockets and code; the run is exact and the same
+        on every machine (the clock is the pool's simulated time)."""
+        if lockstep and (not sim or distributed or external_agents):
+            raise GcsError(
+                "lockstep: expected a centralised run on a simulated pool (sim=True, not distributed), "
+                f"got sim={sim}, distributed={distributed or external_agents}"
+            )
         cfg = config if isinstance(config, ScenarioConfig) else config_mod.load(config)
         live = cfg.live
         if rate_hz is not None or speedup is not None or forward is not None:
@@ -195,6 +265,10 @@ class Fleet:
         out.mkdir(parents=True, exist_ok=True)
         proc = None
         scale = live.speedup if sim else (speedup if speedup is not None else 1.0)
+        physics_hz = lockstep_physics_hz(live.rate_hz)
+        if lockstep:
+            scale = 1.0
+            sim_args = (*sim_args, "--lockstep", "--rate-hz", repr(physics_hz))
         if sim:
             work = FsPath(tempfile.mkdtemp(prefix="gcs-sim-"))
             try:
@@ -211,16 +285,23 @@ class Fleet:
         key = signing.passphrase_key(live.signing_passphrase) if live.signing_passphrase else None
         tlog = TlogWriter(out / "flight.tlog")
         links: LinkSet | None = None
+        stepper = None
         try:
             vl = [
                 VehicleLink(u, sysid=k + 1, source_system=live.sysid, signing_key=key)
                 for k, u in enumerate(addrs)
             ]
             links = LinkSet(vl, tlog=tlog, forward_url=live.forward)
-            sup = Supervisor(cfg, d, links, time_scale=scale)
+            if lockstep:
+                assert proc is not None
+                stepper = PoolStepper(proc.control_port, physics_hz)
+            sup = Supervisor(cfg, d, links, time_scale=scale, stepper=stepper)
             fleet = cls(cfg, d, links, sup, out, proc)
+            fleet.stepper = stepper
             sup.connect()
         except BaseException:
+            if stepper is not None:
+                stepper.close()
             if links is not None:
                 links.close()
             else:
@@ -381,6 +462,7 @@ class Fleet:
             "excluded_events": st.downs,
             "rejoin_events": st.rejoins,
             "final_state": sup.state,
+            **sup.loop_metrics(),
             "events": [{"t_s": t, "event": e} for t, e in st.events],
             "tlog": str(self.out_dir / "flight.tlog"),
         }
@@ -441,6 +523,8 @@ class Fleet:
         finally:
             if self.links is not None:
                 self.links.close()
+            if self.stepper is not None:
+                self.stepper.close()
             if self.distributed:
                 time.sleep(0.2)  # the hold reaches every agent before they stop
                 if self.agents is not None:

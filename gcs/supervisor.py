@@ -15,29 +15,36 @@ from __future__ import annotations
 import logging
 import math
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from fixedrate import FixedRateLoop
 from gcs.config import ScenarioConfig
 from gcs.formation.gains import GainDesign
 from gcs.link.frames import ned_to_planar
 from gcs.link.mavlink import GUIDED, LOITER, RTL, LinkError, LinkHealth, LinkSet, VehicleLink
 from gcs.mission import DONE, PATH, Mission
 from gcs.model import Trajectory
+from gcs.predict import MAX_PREDICT_S, carry
 
 log = logging.getLogger("gcs.supervisor")
 
 REJOIN_RETRY_S = 1.0
-MAX_PREDICT_S = 0.5
+OVERLOAD_FRACTION = 0.01  # late ticks (or stale states) above this share of the last window: degraded
+WINDOW_TICKS = 200
 
 
 @dataclass
 class LoopStats:
+    """The run's counters; ``ticks``, ``late_ticks`` and ``max_late_s`` come from the
+    :class:`fixedrate.FixedRateLoop` (real seconds), the costs are split by stage."""
+
     ticks: int = 0
     late_ticks: int = 0
     max_late_s: float = 0.0
@@ -46,7 +53,66 @@ class LoopStats:
     send_s: float = 0.0
     rejoins: int = 0
     downs: int = 0
+    stale_ticks: int = 0  # ticks that flew on a state older than two control periods
+    max_state_age_s: float = 0.0  # oldest state (vehicle seconds) that entered a tick
+    max_command_gap_s: float = 0.0  # longest time (vehicle s) a flying vehicle went without a command
     events: list[tuple[float, str]] = field(default_factory=list)
+
+
+class Degradation:
+    """Why a run is not as good as the machine and the link should allow, said while it happens.
+
+    Each reason has a key (``late_ticks``, ``telemetry_age``, ...); the first time a key is
+    raised it is logged as a warning (the console shows the open ones), and every key ever
+    raised lands in ``metrics.json`` as ``degraded: true`` with its text and counts."""
+
+    def __init__(self, say: Callable[[str], None]) -> None:
+        self.say = say
+        self.reasons: dict[str, dict[str, Any]] = {}
+        self.open: dict[str, str] = {}
+
+    def raise_(self, key: str, text: str, t_s: float) -> None:
+        r = self.reasons.get(key)
+        if r is None:
+            self.reasons[key] = {"reason": text, "first_t_s": t_s, "episodes": 1}
+            self.say(f"DEGRADED: {text}")
+        elif key not in self.open:
+            r["episodes"] += 1
+            r["reason"] = text
+        self.open[key] = text
+
+    def clear(self, key: str) -> None:
+        self.open.pop(key, None)
+
+    @property
+    def degraded(self) -> bool:
+        return bool(self.reasons)
+
+    def summary(self) -> dict[str, Any]:
+        reasons = [dict(v, key=k) for k, v in self.reasons.items()]
+        return {"degraded": self.degraded, "degraded_reasons": reasons}
+
+
+class VirtualClock:
+    """The clock of a lockstep run: seconds of pool time, advanced only by :meth:`advance`."""
+
+    def __init__(self, t_s: float = 0.0) -> None:
+        self.t_s = t_s
+
+    def __call__(self) -> float:
+        return self.t_s
+
+    def advance(self, dt_s: float) -> None:
+        self.t_s += dt_s
+
+
+class Stepper(Protocol):
+    """What drives a lockstep pool: one control period of physics per call; returns how many
+    datagrams the pool sent meanwhile to each ``(host, port)``, so they can all be read."""
+
+    clock: VirtualClock
+
+    def step(self, dt_s: float) -> dict[tuple[str, int], int]: ...
 
 
 class Supervisor:
@@ -59,7 +125,18 @@ class Supervisor:
         links: LinkSet,
         time_scale: float = 1.0,
         clock: Callable[[], float] = time.monotonic,
+        stepper: Stepper | None = None,
     ) -> None:
+        """``stepper``: a lockstep pool; the supervisor then runs on its virtual clock (time
+        scale 1) and steps it one control period per tick, so every number is exact."""
+        if stepper is not None:
+            clock, time_scale = stepper.clock, 1.0
+            for lk in links.links:
+                lk.clock = clock
+            links.clock = clock
+            links.pump = lambda: self._read_all(stepper.step(1.0 / cfg.live.rate_hz))
+            self._own_addrs = {lk.transport.sock.getsockname()[:2] for lk in links.links}
+        self.stepper = stepper
         self.cfg = cfg
         self.links = links
         self.n = cfg.formation.n
@@ -70,7 +147,10 @@ class Supervisor:
         self.clock = clock
         self.mission = Mission(cfg, design)
         self.traj = Trajectory()
-        self.stats = LoopStats()
+        self._init_loop()
+        self._last_cmd_t = np.full(self.n, np.nan)  # local time of each vehicle's last command
+        self._obs: tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]] | None = None
+        self._last_age_s = 0.0
         self.state = "idle"  # idle, flying, paused, aborted, done
         self._t0_real: float | None = None
         self._paused_real = 0.0
@@ -89,6 +169,69 @@ class Supervisor:
         for lk in self.by_agent:
             lk.down_after_s = max(cfg.live.down_after_periods * dt_tel, cfg.live.min_down_after_s)
             lk.time_scale = time_scale
+
+    def _init_loop(self) -> None:
+        """The fixed-rate loop, the counters and the degradation record (both modes)."""
+        self.stats = LoopStats()
+        self.loop = FixedRateLoop(
+            1.0 / (self.cfg.live.rate_hz * self.time_scale),
+            self.clock,
+            window=WINDOW_TICKS,
+            overload_fraction=OVERLOAD_FRACTION,
+            on_overload=self._on_overload,
+        )
+        self.degradation = Degradation(self._warn)
+        self._stale_recent: deque[bool] = deque(maxlen=WINDOW_TICKS)
+
+    def _warn(self, text: str) -> None:
+        self.stats.events.append((self.mission_time(), text))
+        log.warning(text)
+
+    def _on_overload(self, on: bool, st: Any) -> None:
+        period_ms = 1e3 * self.loop.period_s
+        if on:
+            self.degradation.raise_(
+                "late_ticks",
+                f"{100 * self.loop.recent_late_fraction():.1f} % of the last {WINDOW_TICKS} control ticks "
+                f"started more than one period ({period_ms:.1f} ms real) late: this machine does not hold "
+                f"{self.cfg.live.rate_hz:g} Hz at speed-up {self.time_scale:g}",
+                self.mission_time(),
+            )
+        else:
+            self.degradation.clear("late_ticks")
+
+    def note_state_age(self, age_s: float) -> None:
+        """The oldest state (vehicle seconds) that entered this tick: above two control periods
+        on more than 1 % of the recent ticks is degraded."""
+        st = self.stats
+        st.max_state_age_s = max(st.max_state_age_s, age_s)
+        limit = 2.0 / self.cfg.live.rate_hz
+        stale = age_s > limit
+        st.stale_ticks += stale
+        self._stale_recent.append(stale)
+        frac = sum(self._stale_recent) / len(self._stale_recent)
+        if len(self._stale_recent) >= 20 and frac > OVERLOAD_FRACTION:
+            self.degradation.raise_(
+                "state_age",
+                f"states up to {1e3 * age_s:.0f} ms old (vehicle time) entered the law on "
+                f"{100 * frac:.1f} % of the recent ticks, more than two control periods "
+                f"({1e3 * limit:.0f} ms): the telemetry or the bus is late",
+                self.mission_time(),
+            )
+        elif frac <= 0.5 * OVERLOAD_FRACTION:
+            self.degradation.clear("state_age")
+
+    def note_command_gap(self, gap_s: float, who: str) -> None:
+        """A flying vehicle went ``gap_s`` vehicle seconds without a command."""
+        st = self.stats
+        st.max_command_gap_s = max(st.max_command_gap_s, gap_s)
+        if gap_s > self.cfg.live.command_ttl_s:
+            self.degradation.raise_(
+                "command_gap",
+                f"{who} went {gap_s:.2f} s (vehicle time) without a command, longer than the vehicles' "
+                f"guided-command timeout ({self.cfg.live.command_ttl_s:g} s): they flew their failsafe",
+                self.mission_time(),
+            )
 
     # ------------------------------------------------------------------ setup
 
@@ -142,7 +285,7 @@ class Supervisor:
 
     # ------------------------------------------------------------------ time
 
-    def mission_time(self) -> float:
+    def mission_time(self, now: float | None = None) -> float:
         """Seconds of vehicle time since the mission started, pauses excluded.
 
         The vehicles' own clock (``time_boot_ms``) is the time base, so the law and the path
@@ -151,9 +294,9 @@ class Supervisor:
         """
         if self._t0_real is None:
             return 0.0
-        vt = self.vehicle_time()
+        now = self.clock() if now is None else now
+        vt = self.vehicle_time(now)
         if vt is None or self.vehicle_t0_s is None:
-            now = self.clock()
             paused = self._paused_real + (
                 now - self._pause_started if self._pause_started is not None else 0.0
             )
@@ -227,19 +370,31 @@ class Supervisor:
 
     # ------------------------------------------------------------------ loop
 
-    def observe(self) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]:
-        """Planar positions (n, 2), headings (n,) and the active mask, each vehicle's latest
-        telemetry predicted forward over its age (constant velocity and turn rate, at most 0.5 s)."""
-        now = self.clock()
+    def observe(
+        self, now: float | None = None
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]:
+        """Planar positions (n, 2), headings (n,) and the active mask, every vehicle's latest
+        telemetry carried from when the vehicle measured it (its ``time_boot_ms`` on the
+        link's :class:`~gcs.link.mavlink.VehicleClock`) to the one instant ``now``, so arrival
+        jitter and delay do not enter the relative positions."""
+        now = self.clock() if now is None else now
         tel = [lk.tel for lk in self.by_agent]
-        # ages from arrival: one process reads all vehicles, so most arrival delay is common to
-        # all and cancels in relative positions (the distributed agents need the vehicles' stamps)
-        age_p = np.clip([(now - t.t_pos_s) * self.time_scale for t in tel], 0.0, MAX_PREDICT_S)
-        age_a = np.clip([(now - t.t_att_s) * self.time_scale for t in tel], 0.0, MAX_PREDICT_S)
-        north = np.array([t.north_m + t.vn_mps * a for t, a in zip(tel, age_p, strict=True)])
-        east = np.array([t.east_m + t.ve_mps * a for t, a in zip(tel, age_p, strict=True)])
-        yaw = np.array([t.yaw_rad + t.yaw_rate_radps * a for t, a in zip(tel, age_a, strict=True)])
-        x, y, psi = ned_to_planar(north, east, yaw)
+        age_p = np.array([(now - t.t_pos_meas_s) * self.time_scale for t in tel])
+        age_a = np.array([(now - t.t_att_meas_s) * self.time_scale for t in tel])
+        vn = np.array([t.vn_mps for t in tel])
+        ve = np.array([t.ve_mps for t in tel])
+        north0 = np.array([t.north_m for t in tel])
+        east0 = np.array([t.east_m for t in tel])
+        yaw_rate = np.array([t.yaw_rate_radps for t in tel])
+        # the position moves along its velocity (course), turning at the measured rate
+        x0, y0, _ = ned_to_planar(north0, east0, np.zeros(self.n))
+        vx, vy, _ = ned_to_planar(vn, ve, np.zeros(self.n))
+        course = np.arctan2(vy, vx)
+        omega = -np.nan_to_num(yaw_rate)
+        x, y, _ = carry(x0, y0, course, np.hypot(vx, vy), omega, np.nan_to_num(age_p, posinf=0.0))
+        yaw = np.array([t.yaw_rad for t in tel])
+        _, _, psi0 = ned_to_planar(north0, east0, yaw)
+        psi = psi0 + omega * np.clip(np.nan_to_num(age_a, posinf=0.0), -MAX_PREDICT_S, MAX_PREDICT_S)
         q = np.stack([x, y], axis=1)
         active = np.array(
             [
@@ -247,15 +402,18 @@ class Supervisor:
                 for lk in self.by_agent
             ]
         )
+        if active.any():
+            self._last_age_s = float(np.max(np.maximum(age_p, age_a)[active]))
         return q, psi, active
 
-    def vehicle_time(self) -> float | None:
-        """The vehicles' clock now (median over links of their last ``time_boot_ms`` plus its age)."""
-        now = self.clock()
+    def vehicle_time(self, now: float | None = None) -> float | None:
+        """The vehicles' clock at local time ``now``: the median over fresh links of their
+        vehicle clocks (each a jitter-free mapping of its ``time_boot_ms``)."""
+        now = self.clock() if now is None else now
         ts = [
-            lk.tel.boot_ms / 1e3 + (now - lk.tel.t_pos_s) * self.time_scale
+            lk.vclock.vehicle_time(now)
             for lk in self.by_agent
-            if lk.tel.valid and now - lk.tel.t_pos_s < 2.0
+            if lk.tel.valid and lk.vclock.offset_s is not None and now - lk.tel.t_pos_s < 2.0
         ]
         return float(np.median(ts)) if ts else None
 
@@ -324,20 +482,29 @@ class Supervisor:
         return [lk.seq.loss for lk in self.by_agent]
 
     def tick(self) -> str:
-        """One control step; returns the mission phase."""
+        """One control step; returns the mission phase. Every state is carried to one instant
+        (this tick's start), and the mission time is the vehicles' clock at that instant."""
         t0 = time.perf_counter()
-        self.links.poll(0.0)
+        if self.stepper is None:
+            self.links.poll(0.0)
         rx_between = self.links.rx_busy_s - self._rx_seen  # parsing done while waiting for this tick
         self._rx_seen = self.links.rx_busy_s
         now = self.clock()
         self._heartbeat(now)
-        q, psi, active = self.observe()
+        q, psi, active = self.observe(now)
+        self._obs = (q, psi, active)
         self._rejoin(active)
         t1 = time.perf_counter()
-        t_m = self.mission_time()
+        t_m = self.mission_time(now)
         if not active.any():
             self.stats.receive_s += t1 - t0 + rx_between
             return self.mission.phase
+        self.note_state_age(self._last_age_s)
+        flying = active & np.isfinite(self._last_cmd_t)
+        if flying.any():
+            gaps = (now - self._last_cmd_t[flying]) * self.time_scale
+            worst = int(np.argmax(gaps))
+            self.note_command_gap(float(gaps[worst]), f"vehicle {int(np.flatnonzero(flying)[worst]) + 1}")
         qq = np.where(active[:, None], q, 0.0)
         pp = np.where(active, psi, 0.0)
         cmd = self.mission.step(t_m, qq, pp, active)
@@ -345,6 +512,7 @@ class Supervisor:
         for k, lk in enumerate(self.by_agent):
             if active[k]:
                 lk.velocity(float(cmd.v_mps[k]), float(cmd.omega_radps[k]))
+        self._last_cmd_t = np.where(active, now, np.nan)
         t3 = time.perf_counter()
         self.last_command = (cmd.v_mps, cmd.omega_radps)
         qa = np.where(active[:, None], q, np.nan)
@@ -356,6 +524,34 @@ class Supervisor:
         st.send_s += t3 - t2
         return cmd.phase
 
+    def _due(self) -> bool:
+        """Wait for the next tick: real time on the fixed-rate loop, or (lockstep) one control
+        period of pool physics, after which every datagram it sent is read."""
+        if self.stepper is None:
+            due = self.loop.due(wait=self._wait)
+        else:
+            sent = self.stepper.step(1.0 / self.cfg.live.rate_hz)
+            self._read_all(sent)
+            due = True
+            self.loop.stats.ticks += 1
+        st, ls = self.stats, self.loop.stats
+        st.ticks, st.late_ticks, st.max_late_s = ls.ticks, ls.late_ticks, ls.max_late_s
+        return due
+
+    def _read_all(self, sent: dict[tuple[str, int], int], limit_s: float = 2.0) -> None:
+        """Lockstep: read until every datagram the last step sent to our sockets is in (bounded)."""
+        expected = sum(n for addr, n in sent.items() if addr in self._own_addrs)
+        got = self.links.poll(0.0)
+        t_end = time.monotonic() + limit_s
+        while got < expected and time.monotonic() < t_end:
+            got += self.links.poll(0.005)
+        if got < expected:
+            self.degradation.raise_(
+                "lockstep_missing",
+                f"lockstep: expected {expected} datagrams from the pool after a step, got {got}",
+                self.mission_time(),
+            )
+
     def run(
         self,
         until: Callable[[Supervisor], bool] | None = None,
@@ -364,25 +560,17 @@ class Supervisor:
     ) -> str:
         """Fly at the fixed rate until the mission is done, ``until(self)`` is true, the operator
         aborts, or ``max_time_s`` of mission time pass. Returns the final state."""
-        period = 1.0 / (self.cfg.live.rate_hz * self.time_scale)
+        self.loop.set_period(1.0 / (self.cfg.live.rate_hz * self.time_scale))
+        self.loop.restart()
         if self._t0_real is None:
             self._start_clock()
         if self.state == "idle":
             self.state = "flying"
         limit = self.cfg.max_time_s if max_time_s is None else max_time_s
-        next_tick = self.clock()
         while self.state in ("flying", "paused"):
-            now = self.clock()
-            if now < next_tick:
-                self._wait(next_tick - now)
+            if not self._due():
                 continue
-            late = now - next_tick
-            if late > period:
-                self.stats.late_ticks += 1
-            self.stats.max_late_s = max(self.stats.max_late_s, late)
-            next_tick += period
-            if now - next_tick > 1.0:
-                next_tick = now + period  # far behind: resynchronise, the count above says so
+            now = self.clock()
             if self.state == "paused":
                 self._idle(now)
                 if on_tick is not None:
@@ -390,8 +578,8 @@ class Supervisor:
                 if until is not None and until(self):
                     break
                 continue
-            phase = self.tick()
-            self.stats.ticks += 1
+            with self.loop.tick():
+                phase = self.tick()
             if on_tick is not None:
                 on_tick(self)
             if phase == DONE:
@@ -405,6 +593,64 @@ class Supervisor:
                 self.event(f"mission time limit {limit:g} s reached")
                 break
         return self.state
+
+    def snapshot(self) -> dict[str, Any]:
+        """What the console shows, from the last tick's data (no reads, no prediction)."""
+        f = self.cfg.formation
+        rows = []
+        if self._obs is not None:
+            q, _psi, active = self._obs
+            from gcs.mission import distance_errors_m
+
+            e = np.abs(distance_errors_m(f.edges, f.distances_m, q))
+            now = self.clock()
+            for k, lk in enumerate(self.by_agent):
+                inc = (f.edges[:, 0] == k) | (f.edges[:, 1] == k)
+                err = e[inc]
+                err = err[np.isfinite(err) & active[f.edges[inc, 0]] & active[f.edges[inc, 1]]]
+                t = lk.tel
+                rows.append(
+                    {
+                        "id": k + 1,
+                        "mode": lk.mode_name(),
+                        "armed": t.armed,
+                        "x": float(q[k, 0]),
+                        "y": float(q[k, 1]),
+                        "speed": math.hypot(t.vn_mps, t.ve_mps),
+                        "omega": -t.yaw_rate_radps,
+                        "loss": lk.seq.loss,
+                        "age": now - lk.last_heard_s,
+                        "err": float(err.max()) if err.size else None,
+                        "active": bool(active[k]),
+                    }
+                )
+        return self._snapshot_head(rows)
+
+    def _snapshot_head(self, rows: list[dict[str, Any]]) -> dict[str, Any]:
+        return {
+            "name": self.cfg.name,
+            "state": self.state,
+            "phase": self.phase,
+            "t_s": self.mission_time(),
+            "ticks": self.stats.ticks,
+            "late_ticks": self.stats.late_ticks,
+            "progress": self.progress(),
+            "rows": rows,
+            "warnings": list(self.degradation.open.values()),
+        }
+
+    def loop_metrics(self) -> dict[str, Any]:
+        """The loop's measurements and the degradation verdict, for metrics.json."""
+        ls = self.loop.finish()
+        st = self.stats
+        return {
+            "loop": ls.as_dict(),
+            "stale_ticks": st.stale_ticks,
+            "max_state_age_ms": 1e3 * st.max_state_age_s,
+            "max_command_gap_s": st.max_command_gap_s,
+            "lockstep": self.stepper is not None,
+            **self.degradation.summary(),
+        }
 
     @property
     def phase(self) -> str:

@@ -19,10 +19,10 @@ import math
 import selectors
 import socket
 import threading
-import time
 from dataclasses import dataclass, field
 from typing import Any
 
+from fixedrate import FixedRateLoop
 from sim.endpoint import Endpoint
 from sim.faults import FaultChannel, FaultSpec
 from sim.vehicle import Mode, Vehicle, VehicleParams, set_param
@@ -31,7 +31,6 @@ log = logging.getLogger("gcs_sim")
 
 Address = tuple[str, int]
 MAX_DATAGRAMS_PER_READ = 256
-RESYNC_BEHIND_S = 1.0
 MAX_CONTROL_REPLY = 60_000
 
 
@@ -163,6 +162,8 @@ class Pool:
         self.ticks = self.late_ticks = 0
         self.max_behind_s = 0.0
         self.send_errors = 0
+        self.sent_to: dict[Address, int] | None = None  # during a lockstep step: datagrams per peer
+        self.loop = FixedRateLoop(self.dt_s / cfg.speedup, on_overload=self._overload)
         self._stop = threading.Event()
         self._by_fd: dict[int, Slot] = {}
 
@@ -224,6 +225,9 @@ class Pool:
                 slot.sock.sendto(data, addr)
             except OSError:  # peer gone, buffer full: counted, the vehicle carries on
                 self.send_errors += 1
+                continue
+            if self.sent_to is not None:
+                self.sent_to[addr] = self.sent_to.get(addr, 0) + 1
 
     def _guard(self, slot: Slot, what: str, fn: Any, *args: Any) -> Any:
         """Run one vehicle's code; a crash is logged and that vehicle alone is rebooted."""
@@ -320,10 +324,16 @@ class Pool:
             n = req.get("n", 1)
             if not isinstance(n, int) or not 0 <= n <= 1_000_000:
                 raise ValueError(f"n: expected a tick count in 0..1000000, got {n!r}")
-            self.drain_all()
-            for _ in range(n):
-                self.tick()
-            return {"ok": True, "t_s": self.t_s, "ticks": self.ticks}
+            self.sent_to = {}
+            try:
+                self.drain_all()
+                for _ in range(n):
+                    self.tick()
+                sent = [[a[0], a[1], c] for a, c in self.sent_to.items()]
+            finally:
+                self.sent_to = None
+            # "sent": what each peer will find in its socket, so a lockstep driver reads it all
+            return {"ok": True, "t_s": self.t_s, "ticks": self.ticks, "sent": sent}
         if cmd == "state":
             return {"ok": True, **self._slot(req).summary()}
         if cmd == "stats":
@@ -379,27 +389,32 @@ class Pool:
 
     # ------------------------------------------------------------------ loop
 
+    def _overload(self, on: bool, st: Any) -> None:
+        if on:
+            log.warning(
+                "pool overloaded: %.1f %% of the recent physics ticks late (period %.1f ms real)",
+                100 * self.loop.recent_late_fraction(),
+                1e3 * self.loop.period_s,
+            )
+        else:
+            log.info("pool keeps its rate again")
+
+    def _wait(self, timeout_s: float) -> None:
+        for key, _ in self.sel.select(timeout_s):
+            if key.data is None:
+                self._control()
+            else:
+                self._drain(key.data)
+
     def serve(self) -> None:
         """Run until :meth:`stop` (or a ``shutdown`` request). Sockets must be open."""
-        period = self.dt_s / self.cfg.speedup
-        next_tick = time.monotonic() + period
+        loop = self.loop
         while not self._stop.is_set():
-            now = time.monotonic()
-            timeout = 0.1 if self.cfg.lockstep else max(0.0, min(next_tick - now, 0.1))
-            for key, _ in self.sel.select(timeout):
-                if key.data is None:
-                    self._control()
-                else:
-                    self._drain(key.data)
             if self.cfg.lockstep:
+                self._wait(0.1)
                 continue
-            now = time.monotonic()
-            if now >= next_tick:
-                behind = now - next_tick
-                self.max_behind_s = max(self.max_behind_s, behind)
-                if behind > period:
-                    self.late_ticks += 1
-                self.tick()
-                next_tick += period
-                if now - next_tick > RESYNC_BEHIND_S:  # far behind: drop the backlog, keep real time
-                    next_tick = now + period
+            if loop.due(wait=self._wait, max_wait_s=0.1):
+                with loop.tick():
+                    self.tick()
+                st = loop.stats
+                self.late_ticks, self.max_behind_s = st.late_ticks, st.max_late_s

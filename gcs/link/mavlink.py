@@ -489,9 +489,12 @@ class VehicleLink:
         now = self.clock() if now is None else now
         return now - self.last_heard_s <= self.down_after_s
 
+    def mode_name(self) -> str:
+        return MODE_NAMES.get(self.tel.mode, str(self.tel.mode)) if self.tel.mode is not None else "?"
+
     def health(self, now: float | None = None) -> LinkHealth:
         now = self.clock() if now is None else now
-        mode = MODE_NAMES.get(self.tel.mode, str(self.tel.mode)) if self.tel.mode is not None else "?"
+        mode = self.mode_name()
         return LinkHealth(
             self.sysid or 0,
             self.is_up(now),
@@ -521,6 +524,7 @@ class LinkSet:
     sel: selectors.BaseSelector = field(default_factory=selectors.DefaultSelector)
     heartbeat_s: float = 1.0  # ground-station heartbeat period (real seconds)
     rx_busy_s: float = 0.0  # time spent reading and parsing (not waiting)
+    pump: Callable[[], object] | None = None  # lockstep: advance the pool one period (and read it)
 
     def __post_init__(self) -> None:
         self._fwd: Transport | None = None
@@ -588,7 +592,10 @@ class LinkSet:
                 for lk in self.links:
                     lk.heartbeat()
                 next_hb = now + heartbeat_s
-            self.poll(min(0.02, t_end - now))
+            if self.pump is not None:
+                self.pump()
+            else:
+                self.poll(min(0.02, t_end - now))
 
     def command(
         self,
