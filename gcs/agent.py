@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 
+from fixedrate import FixedRateLoop
 from gcs.bus.mission import MissionFollower, MissionMessage
 from gcs.bus.zenoh import (
     AGENT_PHASES,
@@ -194,6 +195,8 @@ class AgentStats:
     max_used_age_ms: float = 0.0  # the oldest neighbour sample that entered a command
     absent_ticks: int = 0  # ticks that flew with at least one row neighbour absent
     busy_s: float = 0.0  # time spent in ticks (observe, publish, law, send)
+    max_command_gap_s: float = 0.0  # longest time (vehicle s) the flying vehicle went without a command
+    recent_late_fraction: float = 0.0  # of the loop's last window of ticks
 
 
 class Agent:
@@ -228,6 +231,7 @@ class Agent:
         self.last_command: AgentCommand | None = None
         self._lock = threading.Lock()
         self._retry_at = -math.inf
+        self._last_cmd_s: float | None = None
         self._last_hb = -math.inf
         self._last_health = -math.inf
         self._next_pub = -math.inf
@@ -410,6 +414,10 @@ class Agent:
                 cmd = self.law.command(mission, s.t_m, own[0], own[1], own[2], nb)
                 if cmd is not None:
                     self.link.velocity(cmd.v_mps, cmd.omega_radps)
+                    if self._last_cmd_s is not None:
+                        gap = (now - self._last_cmd_s) * self.time_scale
+                        st.max_command_gap_s = max(st.max_command_gap_s, gap)
+                    self._last_cmd_s = now
                     st.commands += 1
                     ages = [1e3 * (wall - present[j].t_send_s) for j in cmd.used]
                     if ages:
@@ -417,6 +425,8 @@ class Agent:
                     if len(cmd.used) < len(table.ids):
                         st.absent_ticks += 1
         self.last_command = cmd
+        if cmd is None:
+            self._last_cmd_s = None  # not flying: the next command starts a new count
         if now - self._last_health >= HEALTH_PERIOD_S or version != self._health_version:
             self._health_version = version
             self.publish_health(now)
@@ -447,6 +457,8 @@ class Agent:
                 "absent_ticks": st.absent_ticks,
                 "max_used_age_ms": st.max_used_age_ms,
                 "tick_cost_ms": 1e3 * st.busy_s / max(st.ticks, 1),
+                "max_command_gap_s": st.max_command_gap_s,
+                "recent_late_fraction": st.recent_late_fraction,
             },
             "neighbours": None if self.table is None else self.table.summary(),
             "absent_since": {}
@@ -509,24 +521,25 @@ def run_agents(
         gc.freeze()  # what exists now lives as long as the process: keep it out of collections
         if on_ready is not None:
             on_ready(agents)
-        next_tick = time.monotonic()
+        loop = FixedRateLoop(1.0 / (live.rate_hz * agents[0].time_scale))
+
+        def wait(timeout_s: float) -> None:
+            if linkset.poll(timeout_s):
+                for a in agents:
+                    a.publish_state()
+
         while not stop.is_set():
-            scale = agents[0].time_scale
-            period = 1.0 / (live.rate_hz * scale)
-            now = time.monotonic()
-            if now < next_tick:
-                if linkset.poll(min(next_tick - now, 0.05)):
-                    for a in agents:
-                        a.publish_state()
+            loop.set_period(1.0 / (live.rate_hz * agents[0].time_scale))
+            if not loop.due(wait=wait):
                 continue
-            late = now - next_tick > period
-            next_tick += period
-            if now - next_tick > 1.0:
-                next_tick = now + period
-            linkset.poll(0.0)
-            for a in agents:
-                a.stats.late_ticks += late
-                a.tick()
+            late = loop.late_s > loop.period_s
+            recent = loop.recent_late_fraction()
+            with loop.tick():
+                linkset.poll(0.0)
+                for a in agents:
+                    a.stats.late_ticks += late
+                    a.stats.recent_late_fraction = recent
+                    a.tick()
         return {a.sysid: a.health(time.monotonic()) for a in agents}
     finally:
         for a in agents:

@@ -234,45 +234,10 @@ def _status_table(rows: list[dict[str, Any]], title: str) -> Table:
     return t
 
 
-def _fleet_rows(fleet: Any) -> list[dict[str, Any]]:
-    import numpy as np
-
-    from gcs.mission import distance_errors_m
-
-    sup = fleet.supervisor
-    q, _psi, _active = sup.observe()
-    f = fleet.cfg.formation
-    e = np.abs(distance_errors_m(f.edges, f.distances_m, q))
-    rows = []
-    for k, st in sup.states().items():
-        inc = (f.edges[:, 0] == k - 1) | (f.edges[:, 1] == k - 1)
-        err = e[inc]
-        err = err[np.isfinite(err)]
-        rows.append(
-            {
-                "id": k,
-                "mode": st["mode"],
-                "armed": st["armed"],
-                "x": st["x_m"],
-                "y": st["y_m"],
-                "speed": st["speed_mps"],
-                "omega": st["omega_radps"],
-                "loss": st["loss"],
-                "age": st["heard_age_s"],
-                "err": float(err.max()) if err.size else None,
-                "active": st["active"],
-            }
-        )
-    return rows
-
-
 def cmd_run(args: argparse.Namespace, out: Console, err: Console) -> int:
     import signal
 
-    from rich.console import Group
-    from rich.live import Live
-    from rich.progress_bar import ProgressBar
-
+    from gcs.console import ConsoleProcess
     from gcs.fleet import Fleet
     from gcs.link.mavlink import LinkError
 
@@ -288,39 +253,28 @@ def cmd_run(args: argparse.Namespace, out: Console, err: Console) -> int:
             distributed=args.distributed or args.external_agents,
             agents_per_process=args.agents_per_process,
             external_agents=args.external_agents,
+            lockstep=args.lockstep,
         )
     refused: list[str] = []
     with fleet:
         sup = fleet.supervisor
         signal.signal(signal.SIGUSR1, lambda *_: sup.pause())
         signal.signal(signal.SIGUSR2, lambda *_: sup.resume())
-        live = Live(console=out, refresh_per_second=4, transient=False) if interactive else None
-        last_draw = [0.0]
+        # the table is drawn by its own low-priority process from snapshots (gcs/console.py):
+        # the loop only hands over a few numbers, at most 4 times a second
+        console = ConsoleProcess() if interactive else None
 
         def draw(s: Any) -> None:
-            if live is None or time.monotonic() - last_draw[0] < 0.25:
-                return
-            last_draw[0] = time.monotonic()
-            title = (
-                f"{fleet.cfg.name}: {s.state}, phase {s.phase}, t = {s.mission_time():.1f} s, "
-                f"ticks {s.stats.ticks}, late {s.stats.late_ticks}"
-            )
-            live.update(
-                Group(
-                    _status_table(_fleet_rows(fleet), title),
-                    ProgressBar(total=1.0, completed=s.progress(), width=60),
-                )
-            )
+            if console is not None and console.due():
+                console.offer(s.snapshot)
 
         try:
             fleet.arm()
-            if live is not None:
-                live.start()
             try:
                 final = fleet.fly(on_tick=draw)
             finally:
-                if live is not None:
-                    live.stop()
+                if console is not None:
+                    console.close(sup.snapshot())
         except KeyboardInterrupt:
             refused = fleet.abort()
             final = "aborted"
@@ -337,6 +291,8 @@ def cmd_run(args: argparse.Namespace, out: Console, err: Console) -> int:
     else:
         print((fleet.out_dir / "report.md").read_text(encoding="utf-8"))
         out.print(f"run folder: [bold]{fleet.out_dir}[/bold] (state {final})")
+    for r in m.get("degraded_reasons", []):
+        err.print(f"gcs: degraded: {r['reason']}")
     return 0 if final == "done" else 1
 
 
@@ -572,9 +528,15 @@ def parser() -> argparse.ArgumentParser:
     ru.add_argument(
         "--agents-per-process",
         type=int,
-        default=1,
+        default=None,
         metavar="N",
-        help="with --distributed: agents per process, each still with its own Zenoh session (default 1)",
+        help="with --distributed: agents per process, each still with its own Zenoh session "
+        "(default: [live] agents_per_process, else the fleet spread over this machine's cores)",
+    )
+    ru.add_argument(
+        "--lockstep",
+        action="store_true",
+        help="with --sim: the pool advances only when the supervisor steps it (exact, machine-independent)",
     )
     ru.add_argument(
         "--external-agents",

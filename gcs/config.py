@@ -163,6 +163,7 @@ class PathConfig:
     waypoints: int = 6
     anchor: str = "replan"  # "replan" from the formation's pose, or "translate" the planned path
     margin_m: float = 5.0
+    retime_ahead_m: float = 2.0  # re-time the reference when the formation is this far ahead; 0: never
 
 
 @dataclass(frozen=True)
@@ -335,6 +336,7 @@ def parse(data: Mapping[str, Any], source: str = "") -> ScenarioConfig:
             psec.integer("waypoints", 6, lo=2, hi=1000),
             psec.string("anchor", "replan", choices=("replan", "translate")),
             psec.number("margin_m", 5.0, lo=0.0),
+            psec.number("retime_ahead_m", 2.0, lo=0.0),
         )
         psec.check_unknown()
         if path.radius_m * omega_max < c * (1 - 1e-9):

@@ -57,7 +57,7 @@ from gcs.errors import GcsError
 from gcs.formation.gains import GainDesign
 from gcs.mission import PATH, Mission
 from gcs.model import Trajectory
-from gcs.supervisor import LoopStats, Supervisor
+from gcs.supervisor import Supervisor
 
 log = logging.getLogger("gcs.distributed")
 
@@ -87,7 +87,9 @@ class DistributedSupervisor(Supervisor):
         self.mission = Mission(cfg, design)
         self.rows = gain_rows(self.mission.graph)
         self.traj = Trajectory()
-        self.stats = LoopStats()
+        self.stepper = None
+        self._init_loop()
+        self._checked_reports: dict[int, float] = {}
         self.state = "idle"
         self.version = 0
         self.published_phase = "standby"
@@ -359,6 +361,9 @@ class DistributedSupervisor(Supervisor):
         self.stats.receive_s += t1 - t0
         if not active.any():
             return self.mission.phase
+        ages = [(wall - s.t_send_s) * self.time_scale for k, s in p.items() if active[k - 1]]
+        self.note_state_age(max(ages))
+        self._check_agents()
         before = self.mission.phase
         qq = np.where(active[:, None], q, 0.0)
         pp = np.where(active, psi, 0.0)
@@ -375,6 +380,61 @@ class DistributedSupervisor(Supervisor):
         self.stats.law_s += t2 - t1
         self.stats.send_s += time.perf_counter() - t2
         return cmd.phase
+
+    def _check_agents(self) -> None:
+        """What the agents' health reports say about their own loops (once per new report)."""
+        with self._lock:
+            reports = [
+                (k, h) for k, h in self.reports.items() if h.get("wall_s") != self._checked_reports.get(k)
+            ]
+        for k, h in reports:
+            self._checked_reports[k] = h.get("wall_s")
+            loop = h.get("loop") or {}
+            if loop.get("recent_late_fraction", 0.0) > 0.01:
+                self.degradation.raise_(
+                    "agent_late_ticks",
+                    f"agent {k}: {100 * loop['recent_late_fraction']:.1f} % of its recent control ticks late "
+                    f"(its process does not get the CPU it needs)",
+                    self.mission_time(),
+                )
+            gap = loop.get("max_command_gap_s", 0.0) or 0.0
+            self.stats.max_command_gap_s = max(self.stats.max_command_gap_s, gap)
+            if gap > self.cfg.live.command_ttl_s:
+                self.degradation.raise_(
+                    "command_gap",
+                    f"agent {k}'s vehicle went {gap:.2f} s (vehicle time) without a command, longer than "
+                    f"its guided-command timeout ({self.cfg.live.command_ttl_s:g} s): it flew its failsafe",
+                    self.mission_time(),
+                )
+
+    def snapshot(self) -> dict[str, Any]:
+        """What the console shows (called at most a few times a second)."""
+        from gcs.mission import distance_errors_m
+
+        f = self.cfg.formation
+        q, _psi, _active = self.observe()
+        e = np.abs(distance_errors_m(f.edges, f.distances_m, q))
+        rows = []
+        for k, st in self.states().items():
+            inc = (f.edges[:, 0] == k - 1) | (f.edges[:, 1] == k - 1)
+            err = e[inc]
+            err = err[np.isfinite(err)]
+            rows.append(
+                {
+                    "id": k,
+                    "mode": st["mode"],
+                    "armed": st["armed"],
+                    "x": st["x_m"],
+                    "y": st["y_m"],
+                    "speed": st["speed_mps"],
+                    "omega": st["omega_radps"],
+                    "loss": st["loss"],
+                    "age": st["heard_age_s"],
+                    "err": float(err.max()) if err.size else None,
+                    "active": st["active"],
+                }
+            )
+        return self._snapshot_head(rows)
 
     # ------------------------------------------------------------------ health
 

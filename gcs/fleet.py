@@ -17,6 +17,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+import os
 import shutil
 import socket
 import subprocess
@@ -53,6 +54,15 @@ def lockstep_physics_hz(rate_hz: float) -> float:
     """The pool's physics rate for a lockstep run: a whole multiple of the control rate, at
     least :data:`LOCKSTEP_PHYSICS_HZ` (20 Hz control -> 60 Hz physics, 3 steps a tick)."""
     return rate_hz * max(1, math.ceil(LOCKSTEP_PHYSICS_HZ / rate_hz - 1e-9))
+
+
+def default_agents_per_process(n: int, cores: int | None = None) -> int:
+    """Agents per ``gcs agent`` process so the fleet runs in as many processes as there are
+    cores (fewer processes than that only waste context switches on a shared machine)."""
+    if cores is None:
+        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    c = cores or 1
+    return max(1, math.ceil(n / c))
 
 
 class PoolStepper:
@@ -220,7 +230,7 @@ class Fleet:
         sim_table: dict[str, Any] | None = None,
         design: GainDesign | None = None,
         distributed: bool = False,
-        agents_per_process: int = 1,
+        agents_per_process: int | None = None,
         agent_args: tuple[str, ...] = (),
         external_agents: bool = False,
         lockstep: bool = False,
@@ -229,7 +239,8 @@ class Fleet:
         every heartbeat. The run folder receives the tlog, the recorded data and the report.
 
         ``distributed``: instead of links, start one ``gcs agent`` per vehicle
-        (``agents_per_process`` per process) and a supervisor that publishes the mission on
+        (``agents_per_process`` per process; default ``[live] agents_per_process``, else the
+        fleet spread evenly over this machine's cores) and a supervisor that publishes the mission on
         the Zenoh bus and watches the agents' states; ``external_agents``: start none, the
         agents run elsewhere (other hosts, through Zenoh routers) and are waited for.
 
@@ -320,7 +331,7 @@ class Fleet:
         proc: SimProcess | None,
         addrs: list[str],
         scale: float,
-        per_process: int,
+        per_process: int | None,
         rate_hz: float | None,
         agent_args: tuple[str, ...],
         external: bool = False,
@@ -331,6 +342,8 @@ class Fleet:
             if proc is not None:
                 proc.stop()
             raise GcsError("--distributed: expected a scenario loaded from a file (agents read it), got none")
+        if per_process is None:
+            per_process = cfg.live.agents_per_process or default_agents_per_process(cfg.formation.n)
         if not isinstance(per_process, int) or not 1 <= per_process <= cfg.formation.n:
             if proc is not None:
                 proc.stop()

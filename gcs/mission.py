@@ -28,6 +28,7 @@ from gcs.planning.obstacles import Plan, plan
 from gcs.planning.reference import Reference, SampledPath, guidance_directions
 
 ASSEMBLE, PATH, DONE = "assemble", "path", "done"
+ARRIVAL_GRACE_S = 60.0
 PHASES = (ASSEMBLE, PATH, DONE)
 
 
@@ -107,6 +108,10 @@ class Mission:
         self._sampled: SampledPath | None = None
         self._s_prev: NDArray[np.float64] | None = None
         self._nominal_plan = plan_for(cfg, cfg.path.start) if cfg.path is not None else None
+        self.retimes = 0
+        self.tracking = cfg.tracking.enabled  # path-tracking guidance (config, or engaged on a fault)
+        self.guidance_engaged_s: float | None = None
+        self.retimed_s = 0.0  # total shift of the path reference's start (s)
 
     @property
     def nominal_plan(self) -> Plan | None:
@@ -155,6 +160,57 @@ class Mission:
             self.offsets_m[~active] = fit_nominal(cfg.formation.positions_m, q, active)[~active] - centre
         self.phase = PATH
 
+    def along_track_m(
+        self, t_s: float, q: NDArray[np.float64], active: NDArray[np.bool_] | None = None
+    ) -> float:
+        """How far the formation centre is ahead (+) of its path reference along the tangent."""
+        assert self.reference is not None and self.offsets_m is not None
+        sel = slice(None) if active is None else active
+        centre = (q[sel] - self.offsets_m[sel]).mean(axis=0)
+        x, y, psi = self.reference.pose(t_s)
+        return float((centre[0] - x) * math.cos(psi) + (centre[1] - y) * math.sin(psi))
+
+    def _retime(self, t_s: float, q: NDArray[np.float64], active: NDArray[np.bool_] | None) -> None:
+        """Beyond the paper: the law has no along-track feedback, and with ``v_min = c`` it
+        cannot slow a formation that a disturbance pushed ahead (a controller stall longer
+        than the vehicles' command timeout makes them fly their failsafe cruise). Left alone,
+        the formation then turns late on every arc and the error grows along the path. When
+        the centre is more than ``path.retime_ahead_m`` ahead, the reference's start time moves
+        so the reference is where the formation is. Undisturbed runs of the paper's scenarios
+        stay below 0.9 m ahead and are never re-timed; ``retime_ahead_m = 0`` turns it off."""
+        lim = self.cfg.path.retime_ahead_m if self.cfg.path is not None else 0.0
+        ref = self.reference
+        if lim <= 0 or ref is None or ref.finished(t_s):
+            return
+        ahead = self.along_track_m(t_s, q, active)
+        if ahead > lim:
+            shift = ahead / ref.speed_mps
+            self.reference = Reference(ref.path, ref.speed_mps, ref.t0_s - shift)
+            self.retimes += 1
+            self.retimed_s += shift
+
+    def _arrived(self, t_s: float) -> bool:
+        """With guidance the formation follows the path in space, not in time: the mission
+        ends when the centres' progress reaches the path's end (at most ``ARRIVAL_GRACE_S``
+        after the time reference did)."""
+        if not self.tracking or self._s_prev is None or self.reference is None:
+            return True
+        late = t_s - (self.reference.t0_s + self.reference.duration_s)
+        return bool(np.median(self._s_prev) >= self.reference.path.length_m - 1.0) or late > ARRIVAL_GRACE_S
+
+    def engage_guidance(self, t_s: float) -> bool:
+        """Switch to path-tracking guidance for the rest of the path (beyond the paper).
+
+        The paper's law follows only the reference's direction, so a formation pushed off its
+        path (vehicles flying their command-timeout failsafe straight on an arc) stays off it
+        in parallel. The live supervisors call this when a vehicle went longer than its
+        command timeout without a command; undisturbed runs never do. Returns True if it
+        changed anything."""
+        if self.tracking or self.phase != PATH:
+            return False
+        self.tracking, self.guidance_engaged_s = True, t_s
+        return True
+
     def step(
         self,
         t_s: float,
@@ -175,14 +231,15 @@ class Mission:
                 self._switch(t_s, q, active)
         if self.phase == PATH:
             assert self.reference is not None and self.offsets_m is not None
-            if self.reference.finished(t_s):
+            self._retime(t_s, q, active)
+            if self.reference.finished(t_s) and self._arrived(t_s):
                 self.phase, self.done_time_s = DONE, t_s
         ref_pose = None
         if self.phase == PATH or (self.phase == DONE and self.reference is not None):
             assert self.reference is not None and self.offsets_m is not None
             ref_pose = self.reference.pose(t_s)
             p = np.array([math.cos(ref_pose[2]), math.sin(ref_pose[2])])
-            if cfg.tracking.enabled and self.phase == PATH:
+            if self.tracking and self.phase == PATH:
                 centres = q - self.offsets_m
                 if self._sampled is None or self._s_prev is None:
                     self._sampled = SampledPath.of(self.reference.path)
