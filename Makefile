@@ -13,7 +13,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/gcs run configs/paper-example1-16.toml --sim --distributed --agents-per-process 4 --out runs/demo-example1
+	$(BIN)/gcs run configs/paper-example1-16.toml --sim --distributed --out runs/demo-example1
 
 test: $(STAMP)
 	$(BIN)/python -m pytest

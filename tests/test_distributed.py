@@ -185,7 +185,9 @@ def test_agent_processes_survive_kill_stop_and_restart(tmp_path: Path) -> None:
     )
     text = cfg_path.read_text().replace("distance_tol_m = 0.1", "distance_tol_m = 0.0001")
     cfg_path.write_text(text)
-    with Fleet.connect(cfg_path, sim=True, out_dir=tmp_path / "run", speedup=2.0, distributed=True) as fleet:
+    with Fleet.connect(
+        cfg_path, sim=True, out_dir=tmp_path / "run", speedup=2.0, distributed=True, agents_per_process=1
+    ) as fleet:
         sup = fleet.supervisor
         rows = sup.rows
         fleet.arm()
