@@ -63,6 +63,37 @@ class LoopStats:
         }
 
 
+class WindowedFlag:
+    """Share of the last ``window`` observations that were true, with hysteresis: it turns
+    *on* above ``on_fraction`` (once ``min_count`` observations are in) and *off* again at or
+    below half of it. :meth:`add` returns ``True`` / ``False`` on a change, else ``None``."""
+
+    def __init__(self, window: int = 200, on_fraction: float = 0.01, min_count: int = 20) -> None:
+        self._recent: deque[bool] = deque(maxlen=window)
+        self._count = 0
+        self.on_fraction = on_fraction
+        self.min_count = min_count
+        self.on = False
+
+    @property
+    def fraction(self) -> float:
+        return self._count / len(self._recent) if self._recent else 0.0
+
+    def add(self, flag: bool) -> bool | None:
+        if len(self._recent) == self._recent.maxlen:
+            self._count -= self._recent[0]
+        self._recent.append(flag)
+        self._count += flag
+        frac = self.fraction
+        if not self.on and len(self._recent) >= self.min_count and frac > self.on_fraction:
+            self.on = True
+            return True
+        if self.on and frac <= 0.5 * self.on_fraction:
+            self.on = False
+            return False
+        return None
+
+
 class FixedRateLoop:
     """Ticks at ``period_s`` of ``clock`` time.
 
@@ -89,10 +120,8 @@ class FixedRateLoop:
         self.period_s = period_s
         self.clock = clock
         self.stats = LoopStats()
-        self.overload_fraction = overload_fraction
         self.on_overload = on_overload
-        self._recent: deque[bool] = deque(maxlen=window)
-        self._recent_late = 0
+        self._late = WindowedFlag(window, overload_fraction)
         self._next: float | None = None
         self._tick_start: float | None = None
         self.late_s = 0.0  # lateness of the present tick
@@ -133,6 +162,10 @@ class FixedRateLoop:
             self.stats.resyncs += 1
         return True
 
+    def mark(self, late_s: float = 0.0) -> None:
+        """Count a tick that something else scheduled (a lockstep step) as this loop's own."""
+        self._account(late_s)
+
     def _account(self, late_s: float) -> None:
         st = self.stats
         self.late_s = late_s
@@ -140,25 +173,22 @@ class FixedRateLoop:
         st.ticks += 1
         st.late_ticks += late
         st.max_late_s = max(st.max_late_s, late_s)
-        if len(self._recent) == self._recent.maxlen:
-            self._recent_late -= self._recent[0]
-        self._recent.append(late)
-        self._recent_late += late
-        frac = self._recent_late / len(self._recent)
+        change = self._late.add(late)
+        if change is None:
+            return
         now = self.clock()
-        if st.overloaded_since_s is None and len(self._recent) >= 20 and frac > self.overload_fraction:
+        if change:
             st.overloaded_since_s = now
             st.overload_episodes += 1
-            if self.on_overload is not None:
-                self.on_overload(True, st)
-        elif st.overloaded_since_s is not None and frac <= 0.5 * self.overload_fraction:
+        else:
+            assert st.overloaded_since_s is not None
             st.overloaded_s += now - st.overloaded_since_s
             st.overloaded_since_s = None
-            if self.on_overload is not None:
-                self.on_overload(False, st)
+        if self.on_overload is not None:
+            self.on_overload(change, st)
 
     def recent_late_fraction(self) -> float:
-        return self._recent_late / len(self._recent) if self._recent else 0.0
+        return self._late.fraction
 
     def begin(self) -> None:
         self._tick_start = time.perf_counter()
@@ -182,8 +212,10 @@ class FixedRateLoop:
     def finish(self) -> LoopStats:
         """Close a running overload episode into the totals (at the end of a run)."""
         st = self.stats
-        if st.overloaded_since_s is not None:
-            st.overloaded_s += self.clock() - st.overloaded_since_s
+        if st.overloaded_since_s is not None:  # count the running episode up to now, once
+            now = self.clock()
+            st.overloaded_s += now - st.overloaded_since_s
+            st.overloaded_since_s = now
         return st
 
 
@@ -199,4 +231,4 @@ class _TickScope:
         self.loop.end()
 
 
-__all__ = ["RESYNC_BEHIND_S", "FixedRateLoop", "LoopStats"]
+__all__ = ["RESYNC_BEHIND_S", "FixedRateLoop", "LoopStats", "WindowedFlag"]

@@ -48,11 +48,11 @@ from gcs.link.frames import ned_to_planar
 from gcs.link.mavlink import GUIDED, LOITER, RTL, LinkError, LinkSet, VehicleLink
 from gcs.link.tlog import TlogWriter
 from gcs.planning.reference import Reference, SampledPath, guidance_directions
+from gcs.predict import MAX_PREDICT_S
 
 log = logging.getLogger("gcs.agent")
 
 FLYING = ("assemble", "path")
-MAX_PREDICT_S = 0.5  # never extrapolate a state further than this (vehicle seconds)
 RETRY_S = 1.0  # mode / arm requests to the own vehicle, at most once per this (real seconds)
 HEALTH_PERIOD_S = 1.0
 
@@ -164,11 +164,22 @@ class MissionClock:
         return self.t_anchor_s + (vehicle_s - self.vt_anchor_s)
 
 
-def predicted_position(st: AgentState, wall_s: float, time_scale: float) -> tuple[float, float]:
-    """A neighbour's position carried from the time of its measurement to ``wall_s`` at its
-    speed and heading (at most 0.5 s of vehicle time either way)."""
+def predicted_pose(st: AgentState, wall_s: float, time_scale: float) -> tuple[float, float, float]:
+    """A neighbour's ``(x_m, y_m, psi_rad)`` carried from the time of its measurement to
+    ``wall_s`` at its speed, heading and turn rate (at most ``MAX_PREDICT_S`` of vehicle time
+    either way; the position along the measured heading)."""
     dt = min(max((wall_s - st.t_send_s) * time_scale, -MAX_PREDICT_S), MAX_PREDICT_S)
-    return st.x_m + st.v_mps * math.cos(st.psi_rad) * dt, st.y_m + st.v_mps * math.sin(st.psi_rad) * dt
+    return (
+        st.x_m + st.v_mps * math.cos(st.psi_rad) * dt,
+        st.y_m + st.v_mps * math.sin(st.psi_rad) * dt,
+        st.psi_rad + st.omega_radps * dt,
+    )
+
+
+def predicted_position(st: AgentState, wall_s: float, time_scale: float) -> tuple[float, float]:
+    """The position of :func:`predicted_pose`."""
+    x, y, _ = predicted_pose(st, wall_s, time_scale)
+    return x, y
 
 
 @dataclass(frozen=True)

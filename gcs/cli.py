@@ -201,39 +201,6 @@ def cmd_model(args: argparse.Namespace, out: Console, err: Console) -> int:
     return 0 if m["converged"] else 1
 
 
-def _status_table(rows: list[dict[str, Any]], title: str) -> Table:
-    t = Table(title=title)
-    for col in (
-        "id",
-        "mode",
-        "armed",
-        "x (m)",
-        "y (m)",
-        "speed",
-        "omega",
-        "loss",
-        "heard",
-        "error",
-        "in law",
-    ):
-        t.add_column(col, justify="right")
-    for r in rows:
-        t.add_row(
-            str(r["id"]),
-            r["mode"],
-            "yes" if r["armed"] else "no",
-            f"{r['x']:.1f}",
-            f"{r['y']:.1f}",
-            f"{r['speed']:.1f}",
-            f"{r['omega']:+.3f}",
-            f"{100 * r['loss']:.1f}%",
-            f"{r['age']:.2f}s",
-            "-" if r["err"] is None else f"{r['err']:.2f}",
-            "yes" if r.get("active") else "no",
-        )
-    return t
-
-
 def cmd_run(args: argparse.Namespace, out: Console, err: Console) -> int:
     import signal
 
@@ -265,7 +232,7 @@ def cmd_run(args: argparse.Namespace, out: Console, err: Console) -> int:
         console = ConsoleProcess() if interactive else None
 
         def draw(s: Any) -> None:
-            if console is not None and console.due():
+            if console is not None:
                 console.offer(s.snapshot)
 
         try:
@@ -437,7 +404,9 @@ def cmd_status(args: argparse.Namespace, out: Console) -> int:
                 )
             )
         else:
-            out.print(_status_table(rows, "vehicles (x = east, y = north; not commanded)"))
+            from gcs.console import vehicle_table
+
+            out.print(vehicle_table(rows, "vehicles (x = east, y = north; not commanded)"))
         return 0 if all(r["mode"] != "?" for r in rows) else 1
     finally:
         links.close()

@@ -11,6 +11,7 @@ busy machine the vehicles' controllers get the CPU first.
 from __future__ import annotations
 
 import json
+import logging
 import math
 import os
 import subprocess
@@ -18,6 +19,8 @@ import sys
 import time
 from collections.abc import Callable
 from typing import Any
+
+log = logging.getLogger("gcs.console")
 
 SNAPSHOT_HZ = 4.0
 NICE = 10
@@ -42,14 +45,10 @@ class ConsoleProcess:
         os.set_blocking(self._fd, False)
         self._pending = b""
 
-    def due(self) -> bool:
-        """True when a new snapshot would be taken (callers build it only then)."""
-        return self.clock() >= self._next
-
-    def offer(self, snapshot: dict[str, Any] | Callable[[], dict[str, Any]], force: bool = False) -> None:
-        """Send ``snapshot`` (or what the callable builds) if a frame is due; never blocks."""
+    def offer(self, snapshot: Callable[[], dict[str, Any]]) -> None:
+        """Build and send a snapshot if a frame is due (else nothing is built); never blocks."""
         now = self.clock()
-        if not force and now < self._next:
+        if now < self._next:
             return
         self._next = now + self.period_s
         if self.proc.poll() is not None:
@@ -59,7 +58,7 @@ class ConsoleProcess:
             if self._pending:
                 self.dropped += 1
                 return
-        snap = snapshot() if callable(snapshot) else snapshot
+        snap = snapshot()
         self._write((json.dumps(snap, default=_plain) + "\n").encode())
 
     def _write(self, data: bytes) -> None:
@@ -83,13 +82,13 @@ class ConsoleProcess:
                     os.write(self._fd, self._pending)
                 if final is not None:
                     os.write(self._fd, (json.dumps(final, default=_plain) + "\n").encode())
-            except (BrokenPipeError, OSError):
-                pass  # the console went away first: nothing left to draw
+            except OSError as exc:  # the console went away first: nothing left to draw
+                log.debug("console gone before the final frame: %s", exc)
         try:
             assert self.proc.stdin is not None
             self.proc.stdin.close()
-        except OSError:
-            pass  # already closed by a broken pipe
+        except OSError as exc:  # already closed by a broken pipe
+            log.debug("console pipe already closed: %s", exc)
         try:
             self.proc.wait(timeout_s)
         except subprocess.TimeoutExpired:
@@ -120,23 +119,15 @@ def _fmt(x: Any, spec: str, none: str = "-") -> str:
     return format(x, spec)
 
 
-def render(snap: dict[str, Any]) -> Any:
-    """The rich renderable of one snapshot (a table of vehicles, progress, warnings)."""
-    from rich.console import Group
-    from rich.progress_bar import ProgressBar
+def vehicle_table(rows: list[dict[str, Any]], title: str) -> Any:
+    """One row per vehicle (``gcs run``'s console and ``gcs status``)."""
     from rich.table import Table
-    from rich.text import Text
 
-    title = (
-        f"{snap.get('name', '')}: {snap.get('state', '?')}, phase {snap.get('phase', '?')}, "
-        f"t = {_fmt(snap.get('t_s'), '.1f')} s, ticks {snap.get('ticks', 0)}, "
-        f"late {snap.get('late_ticks', 0)}"
-    )
     t = Table(title=title)
     cols = ("id", "mode", "armed", "x (m)", "y (m)", "speed", "omega", "loss", "heard", "error", "in law")
     for c in cols:
         t.add_column(c, justify="right")
-    for r in snap.get("rows", []):
+    for r in rows:
         t.add_row(
             str(r.get("id")),
             str(r.get("mode")),
@@ -150,7 +141,24 @@ def render(snap: dict[str, Any]) -> Any:
             _fmt(r.get("err"), ".2f"),
             "yes" if r.get("active") else "no",
         )
-    parts: list[Any] = [t, ProgressBar(total=1.0, completed=float(snap.get("progress", 0.0)), width=60)]
+    return t
+
+
+def render(snap: dict[str, Any]) -> Any:
+    """The rich renderable of one snapshot (a table of vehicles, progress, warnings)."""
+    from rich.console import Group
+    from rich.progress_bar import ProgressBar
+    from rich.text import Text
+
+    title = (
+        f"{snap.get('name', '')}: {snap.get('state', '?')}, phase {snap.get('phase', '?')}, "
+        f"t = {_fmt(snap.get('t_s'), '.1f')} s, ticks {snap.get('ticks', 0)}, "
+        f"late {snap.get('late_ticks', 0)}"
+    )
+    parts: list[Any] = [
+        vehicle_table(snap.get("rows", []), title),
+        ProgressBar(total=1.0, completed=float(snap.get("progress", 0.0)), width=60),
+    ]
     for w in snap.get("warnings", []):
         parts.append(Text(f"DEGRADED: {w}", style="bold red"))
     return Group(*parts)

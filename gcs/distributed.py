@@ -39,7 +39,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from gcs.agent import MAX_PREDICT_S, predicted_position
+from gcs.agent import predicted_pose
 from gcs.bus.mission import MissionMessage, gain_rows, offsets_dict
 from gcs.bus.zenoh import (
     AGENT_PHASES,
@@ -330,9 +330,8 @@ class DistributedSupervisor(Supervisor):
         psi = np.full(self.n, np.nan)
         active = np.zeros(self.n, dtype=bool)
         for k, s in p.items():
-            q[k - 1] = predicted_position(s, wall, self.time_scale)  # as the agents do
-            dt = min(max((wall - s.t_send_s) * self.time_scale, -MAX_PREDICT_S), MAX_PREDICT_S)
-            psi[k - 1] = s.psi_rad + s.omega_radps * dt
+            x, y, psi[k - 1] = predicted_pose(s, wall, self.time_scale)  # as the agents do
+            q[k - 1] = (x, y)
             active[k - 1] = s.active
         return q, psi, active
 
@@ -406,35 +405,6 @@ class DistributedSupervisor(Supervisor):
                     f"its guided-command timeout ({self.cfg.live.command_ttl_s:g} s): it flew its failsafe",
                     self.mission_time(),
                 )
-
-    def snapshot(self) -> dict[str, Any]:
-        """What the console shows (called at most a few times a second)."""
-        from gcs.mission import distance_errors_m
-
-        f = self.cfg.formation
-        q, _psi, _active = self.observe()
-        e = np.abs(distance_errors_m(f.edges, f.distances_m, q))
-        rows = []
-        for k, st in self.states().items():
-            inc = (f.edges[:, 0] == k - 1) | (f.edges[:, 1] == k - 1)
-            err = e[inc]
-            err = err[np.isfinite(err)]
-            rows.append(
-                {
-                    "id": k,
-                    "mode": st["mode"],
-                    "armed": st["armed"],
-                    "x": st["x_m"],
-                    "y": st["y_m"],
-                    "speed": st["speed_mps"],
-                    "omega": st["omega_radps"],
-                    "loss": st["loss"],
-                    "age": st["heard_age_s"],
-                    "err": float(err.max()) if err.size else None,
-                    "active": st["active"],
-                }
-            )
-        return self._snapshot_head(rows)
 
     # ------------------------------------------------------------------ health
 

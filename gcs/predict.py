@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-MAX_PREDICT_S = 1.0  # never carry a state further than this (vehicle seconds); older = stale
+MAX_PREDICT_S = 0.5  # never carry a state further than this (vehicle seconds)
 
 
 def carry(

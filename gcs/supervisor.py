@@ -15,7 +15,6 @@ from __future__ import annotations
 import logging
 import math
 import time
-from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Protocol
@@ -24,7 +23,8 @@ import numpy as np
 from numpy.typing import NDArray
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from fixedrate import FixedRateLoop
+import fixedrate
+from fixedrate import FixedRateLoop, WindowedFlag
 from gcs.config import ScenarioConfig
 from gcs.formation.gains import GainDesign
 from gcs.link.frames import ned_to_planar
@@ -42,12 +42,10 @@ WINDOW_TICKS = 200
 
 @dataclass
 class LoopStats:
-    """The run's counters; ``ticks``, ``late_ticks`` and ``max_late_s`` come from the
-    :class:`fixedrate.FixedRateLoop` (real seconds), the costs are split by stage."""
+    """The run's counters; ``ticks``, ``late_ticks`` and ``max_late_s`` (real seconds) are
+    the :class:`fixedrate.FixedRateLoop`'s own, the costs are split by stage."""
 
-    ticks: int = 0
-    late_ticks: int = 0
-    max_late_s: float = 0.0
+    loop: fixedrate.LoopStats = field(default_factory=fixedrate.LoopStats)
     receive_s: float = 0.0
     law_s: float = 0.0
     send_s: float = 0.0
@@ -57,6 +55,18 @@ class LoopStats:
     max_state_age_s: float = 0.0  # oldest state (vehicle seconds) that entered a tick
     max_command_gap_s: float = 0.0  # longest time (vehicle s) a flying vehicle went without a command
     events: list[tuple[float, str]] = field(default_factory=list)
+
+    @property
+    def ticks(self) -> int:
+        return self.loop.ticks
+
+    @property
+    def late_ticks(self) -> int:
+        return self.loop.late_ticks
+
+    @property
+    def max_late_s(self) -> float:
+        return self.loop.max_late_s
 
 
 class Degradation:
@@ -94,16 +104,13 @@ class Degradation:
 
 
 class VirtualClock:
-    """The clock of a lockstep run: seconds of pool time, advanced only by :meth:`advance`."""
+    """The clock of a lockstep run: seconds of pool time, set by the stepper after each step."""
 
     def __init__(self, t_s: float = 0.0) -> None:
         self.t_s = t_s
 
     def __call__(self) -> float:
         return self.t_s
-
-    def advance(self, dt_s: float) -> None:
-        self.t_s += dt_s
 
 
 class Stepper(Protocol):
@@ -134,7 +141,7 @@ class Supervisor:
             for lk in links.links:
                 lk.clock = clock
             links.clock = clock
-            links.pump = lambda: self._read_all(stepper.step(1.0 / cfg.live.rate_hz))
+            links.pump = self._step_pool
             self._own_addrs = {lk.transport.sock.getsockname()[:2] for lk in links.links}
         self.stepper = stepper
         self.cfg = cfg
@@ -149,8 +156,6 @@ class Supervisor:
         self.traj = Trajectory()
         self._init_loop()
         self._last_cmd_t = np.full(self.n, np.nan)  # local time of each vehicle's last command
-        self._obs: tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]] | None = None
-        self._last_age_s = 0.0
         self.state = "idle"  # idle, flying, paused, aborted, done
         self._t0_real: float | None = None
         self._paused_real = 0.0
@@ -172,7 +177,6 @@ class Supervisor:
 
     def _init_loop(self) -> None:
         """The fixed-rate loop, the counters and the degradation record (both modes)."""
-        self.stats = LoopStats()
         self.loop = FixedRateLoop(
             1.0 / (self.cfg.live.rate_hz * self.time_scale),
             self.clock,
@@ -180,8 +184,9 @@ class Supervisor:
             overload_fraction=OVERLOAD_FRACTION,
             on_overload=self._on_overload,
         )
+        self.stats = LoopStats(self.loop.stats)
         self.degradation = Degradation(self._warn)
-        self._stale_recent: deque[bool] = deque(maxlen=WINDOW_TICKS)
+        self._stale = WindowedFlag(WINDOW_TICKS, OVERLOAD_FRACTION)
 
     def _warn(self, text: str) -> None:
         self.stats.events.append((self.mission_time(), text))
@@ -208,17 +213,16 @@ class Supervisor:
         limit = 2.0 / self.cfg.live.rate_hz
         stale = age_s > limit
         st.stale_ticks += stale
-        self._stale_recent.append(stale)
-        frac = sum(self._stale_recent) / len(self._stale_recent)
-        if len(self._stale_recent) >= 20 and frac > OVERLOAD_FRACTION:
+        change = self._stale.add(stale)
+        if change:
             self.degradation.raise_(
                 "state_age",
                 f"states up to {1e3 * age_s:.0f} ms old (vehicle time) entered the law on "
-                f"{100 * frac:.1f} % of the recent ticks, more than two control periods "
+                f"{100 * self._stale.fraction:.1f} % of the recent ticks, more than two control periods "
                 f"({1e3 * limit:.0f} ms): the telemetry or the bus is late",
                 self.mission_time(),
             )
-        elif frac <= 0.5 * OVERLOAD_FRACTION:
+        elif change is False:
             self.degradation.clear("state_age")
 
     def note_command_gap(self, gap_s: float, who: str) -> None:
@@ -379,7 +383,13 @@ class Supervisor:
         telemetry carried from when the vehicle measured it (its ``time_boot_ms`` on the
         link's :class:`~gcs.link.mavlink.VehicleClock`) to the one instant ``now``, so arrival
         jitter and delay do not enter the relative positions."""
-        now = self.clock() if now is None else now
+        q, psi, active, _age = self._observe(self.clock() if now is None else now)
+        return q, psi, active
+
+    def _observe(
+        self, now: float
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_], float]:
+        """:meth:`observe` and the age (vehicle s) of the oldest active vehicle's telemetry."""
         tel = [lk.tel for lk in self.by_agent]
         age_p = np.array([(now - t.t_pos_meas_s) * self.time_scale for t in tel])
         age_a = np.array([(now - t.t_att_meas_s) * self.time_scale for t in tel])
@@ -404,9 +414,8 @@ class Supervisor:
                 for lk in self.by_agent
             ]
         )
-        if active.any():
-            self._last_age_s = float(np.max(np.maximum(age_p, age_a)[active]))
-        return q, psi, active
+        age = float(np.max(np.maximum(age_p, age_a)[active])) if active.any() else 0.0
+        return q, psi, active, age
 
     def vehicle_time(self, now: float | None = None) -> float | None:
         """The vehicles' clock at local time ``now``: the median over fresh links of their
@@ -429,7 +438,7 @@ class Supervisor:
                     "link DOWN" if not lk.is_up(now) else f"mode {lk.health(now).mode}, armed={lk.tel.armed}"
                 )
                 self.event(f"vehicle {k + 1} excluded from the formation ({why})")
-            elif active[k] and not was and self.stats.ticks > 0:
+            elif active[k] and not was and self.traj.t_s:  # not the first activation
                 self.stats.rejoins += 1
                 self.event(f"vehicle {k + 1} rejoined the formation")
             if not active[k] and lk.is_up(now) and now >= self._rejoin_at.get(k, -math.inf):
@@ -493,15 +502,14 @@ class Supervisor:
         self._rx_seen = self.links.rx_busy_s
         now = self.clock()
         self._heartbeat(now)
-        q, psi, active = self.observe(now)
-        self._obs = (q, psi, active)
+        q, psi, active, age = self._observe(now)
         self._rejoin(active)
         t1 = time.perf_counter()
         t_m = self.mission_time(now)
         if not active.any():
             self.stats.receive_s += t1 - t0 + rx_between
             return self.mission.phase
-        self.note_state_age(self._last_age_s)
+        self.note_state_age(age)
         flying = active & np.isfinite(self._last_cmd_t)
         if flying.any():
             gaps = (now - self._last_cmd_t[flying]) * self.time_scale
@@ -530,18 +538,16 @@ class Supervisor:
         """Wait for the next tick: real time on the fixed-rate loop, or (lockstep) one control
         period of pool physics, after which every datagram it sent is read."""
         if self.stepper is None:
-            due = self.loop.due(wait=self._wait)
-        else:
-            sent = self.stepper.step(1.0 / self.cfg.live.rate_hz)
-            self._read_all(sent)
-            due = True
-            self.loop.stats.ticks += 1
-        st, ls = self.stats, self.loop.stats
-        st.ticks, st.late_ticks, st.max_late_s = ls.ticks, ls.late_ticks, ls.max_late_s
-        return due
+            return self.loop.due(wait=self._wait)
+        self._step_pool()
+        self.loop.mark()  # a lockstep tick is never late
+        return True
 
-    def _read_all(self, sent: dict[tuple[str, int], int], limit_s: float = 2.0) -> None:
-        """Lockstep: read until every datagram the last step sent to our sockets is in (bounded)."""
+    def _step_pool(self, limit_s: float = 2.0) -> None:
+        """Lockstep: one control period of pool physics, then read every datagram it sent to
+        our sockets (bounded; a shortfall is said)."""
+        assert self.stepper is not None
+        sent = self.stepper.step(1.0 / self.cfg.live.rate_hz)
         expected = sum(n for addr, n in sent.items() if addr in self._own_addrs)
         got = self.links.poll(0.0)
         t_end = time.monotonic() + limit_s
@@ -597,38 +603,35 @@ class Supervisor:
         return self.state
 
     def snapshot(self) -> dict[str, Any]:
-        """What the console shows, from the last tick's data (no reads, no prediction)."""
+        """What the console shows (both modes; called at most a few times a second, outside
+        the tick): one row per vehicle of :meth:`states` with its largest edge error."""
+        from gcs.mission import distance_errors_m
+
         f = self.cfg.formation
+        st = self.states()
+        q = np.array([[s["x_m"], s["y_m"]] for s in st.values()])
+        on = np.array([s["active"] for s in st.values()])
+        e = np.abs(distance_errors_m(f.edges, f.distances_m, q))
+        e[~(on[f.edges[:, 0]] & on[f.edges[:, 1]])] = np.nan
         rows = []
-        if self._obs is not None:
-            q, _psi, active = self._obs
-            from gcs.mission import distance_errors_m
-
-            e = np.abs(distance_errors_m(f.edges, f.distances_m, q))
-            now = self.clock()
-            for k, lk in enumerate(self.by_agent):
-                inc = (f.edges[:, 0] == k) | (f.edges[:, 1] == k)
-                err = e[inc]
-                err = err[np.isfinite(err) & active[f.edges[inc, 0]] & active[f.edges[inc, 1]]]
-                t = lk.tel
-                rows.append(
-                    {
-                        "id": k + 1,
-                        "mode": lk.mode_name(),
-                        "armed": t.armed,
-                        "x": float(q[k, 0]),
-                        "y": float(q[k, 1]),
-                        "speed": math.hypot(t.vn_mps, t.ve_mps),
-                        "omega": -t.yaw_rate_radps,
-                        "loss": lk.seq.loss,
-                        "age": now - lk.last_heard_s,
-                        "err": float(err.max()) if err.size else None,
-                        "active": bool(active[k]),
-                    }
-                )
-        return self._snapshot_head(rows)
-
-    def _snapshot_head(self, rows: list[dict[str, Any]]) -> dict[str, Any]:
+        for k, s in st.items():
+            err = e[(f.edges[:, 0] == k - 1) | (f.edges[:, 1] == k - 1)]
+            err = err[np.isfinite(err)]
+            rows.append(
+                {
+                    "id": k,
+                    "mode": s["mode"],
+                    "armed": s["armed"],
+                    "x": s["x_m"],
+                    "y": s["y_m"],
+                    "speed": s["speed_mps"],
+                    "omega": s["omega_radps"],
+                    "loss": s["loss"],
+                    "age": s["heard_age_s"],
+                    "err": float(err.max()) if err.size else None,
+                    "active": s["active"],
+                }
+            )
         return {
             "name": self.cfg.name,
             "state": self.state,

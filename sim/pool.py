@@ -159,8 +159,7 @@ class Pool:
         self.control: socket.socket | None = None
         self.control_port = 0
         self.t_s = 0.0
-        self.ticks = self.late_ticks = 0
-        self.max_behind_s = 0.0
+        self.ticks = 0
         self.send_errors = 0
         self.sent_to: dict[Address, int] | None = None  # during a lockstep step: datagrams per peer
         self.loop = FixedRateLoop(self.dt_s / cfg.speedup, on_overload=self._overload)
@@ -210,6 +209,15 @@ class Pool:
 
     def stop(self) -> None:
         self._stop.set()
+
+    @property
+    def late_ticks(self) -> int:
+        """Physics ticks that started more than one period late (real-time mode)."""
+        return self.loop.stats.late_ticks
+
+    @property
+    def max_behind_s(self) -> float:
+        return self.loop.stats.max_late_s
 
     # ------------------------------------------------------------------ data path
 
@@ -416,5 +424,3 @@ class Pool:
             if loop.due(wait=self._wait, max_wait_s=0.1):
                 with loop.tick():
                     self.tick()
-                st = loop.stats
-                self.late_ticks, self.max_behind_s = st.late_ticks, st.max_late_s

@@ -489,12 +489,9 @@ class VehicleLink:
         now = self.clock() if now is None else now
         return now - self.last_heard_s <= self.down_after_s
 
-    def mode_name(self) -> str:
-        return MODE_NAMES.get(self.tel.mode, str(self.tel.mode)) if self.tel.mode is not None else "?"
-
     def health(self, now: float | None = None) -> LinkHealth:
         now = self.clock() if now is None else now
-        mode = self.mode_name()
+        mode = MODE_NAMES.get(self.tel.mode, str(self.tel.mode)) if self.tel.mode is not None else "?"
         return LinkHealth(
             self.sysid or 0,
             self.is_up(now),
