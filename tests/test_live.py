@@ -33,7 +33,8 @@ def _gcs(*args: str, timeout: float = 600) -> subprocess.CompletedProcess[str]:
 @pytest.fixture(scope="module")
 def live6(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict, Path]:
     out = tmp_path_factory.mktemp("live6") / "run"
-    res = _gcs("run", "configs/paper-assembly-6.toml", "--sim", "--speedup", "5", "--out", str(out), "--json")
+    # lockstep: the quality below is asserted exactly (same sockets and code, no wall clock)
+    res = _gcs("run", "configs/paper-assembly-6.toml", "--sim", "--lockstep", "--out", str(out), "--json")
     assert res.returncode == 0, res.stderr[-2000:]
     return json.loads(res.stdout), out
 
@@ -186,7 +187,7 @@ def test_pause_resume_and_abort(tmp_path: Path) -> None:
 
 
 def test_agent_killed_mid_flight_is_excluded_and_rejoins(tmp_path: Path) -> None:
-    with Fleet.connect(CONFIGS / "paper-assembly-6.toml", sim=True, out_dir=tmp_path, speedup=5.0) as fleet:
+    with Fleet.connect(CONFIGS / "paper-assembly-6.toml", sim=True, out_dir=tmp_path, lockstep=True) as fleet:
         assert fleet.sim is not None
         ctl = PoolControl("127.0.0.1", fleet.sim.control_port)
         sup = fleet.supervisor
@@ -221,7 +222,7 @@ def test_vehicle_that_denies_arming_is_a_clear_operator_error(tmp_path: Path) ->
 
 
 def test_lossy_duplicated_telemetry_still_converges(tmp_path: Path) -> None:
-    with Fleet.connect(CONFIGS / "paper-assembly-6.toml", sim=True, out_dir=tmp_path, speedup=4.0) as fleet:
+    with Fleet.connect(CONFIGS / "paper-assembly-6.toml", sim=True, out_dir=tmp_path, lockstep=True) as fleet:
         assert fleet.sim is not None
         with PoolControl("127.0.0.1", fleet.sim.control_port) as ctl:
             for k in range(1, 7):
