@@ -136,11 +136,6 @@ class FixedRateLoop:
         """The next tick is due now (after a pause in which the loop did not run)."""
         self._next = None
 
-    def time_to_next_s(self) -> float:
-        if self._next is None:
-            return 0.0
-        return max(0.0, self._next - self.clock())
-
     def due(self, wait: Callable[[float], object] | None = None, max_wait_s: float = 0.05) -> bool:
         """True when a tick is due (its lateness is then in :attr:`late_s`); otherwise waits at
         most ``max_wait_s`` (calling ``wait(timeout_s)``, or sleeping) and returns False, so the
