@@ -359,10 +359,11 @@ class Supervisor:
             2.0,
         )
         refused = []
+        reasons = self.links.refusal_reasons(self.by_agent, mavlink.MAV_CMD_COMPONENT_ARM_DISARM)
         for k, lk in enumerate(self.by_agent):
             r = lk.pending[mavlink.MAV_CMD_COMPONENT_ARM_DISARM].result
             if r != mavlink.MAV_RESULT_ACCEPTED:
-                refused.append(f"vehicle {k + 1}: disarm refused ({lk.texts[-1] if lk.texts else r}); RTL")
+                refused.append(f"vehicle {k + 1}: disarm refused ({reasons.get(lk.sysid) or r}); RTL")
         self.state = "aborted"
         self.event(
             "aborted: RTL, " + (f"{len(refused)} vehicles still flying" if refused else "all disarmed")

@@ -290,6 +290,7 @@ class _Pending:
     sent_s: float
     attempts: int
     result: int | None = None
+    texts_at_ack: int = 0  # STATUSTEXTs received before the ACK (a refusal's reason comes after)
 
 
 class VehicleLink:
@@ -325,6 +326,7 @@ class VehicleLink:
         self.seq = SeqWindow()
         self.pending: dict[int, _Pending] = {}
         self.texts: deque[str] = deque(maxlen=20)
+        self.texts_received = 0
         self.counters: dict[str, int] = {}
         self.last_heard_s = -math.inf
         self.last_command_s = -math.inf
@@ -473,9 +475,10 @@ class VehicleLink:
         elif mid == mavlink.MAVLINK_MSG_ID_COMMAND_ACK:
             p = self.pending.get(m.command)
             if p is not None and p.result is None:
-                p.result = m.result
+                p.result, p.texts_at_ack = m.result, self.texts_received
         elif mid == mavlink.MAVLINK_MSG_ID_STATUSTEXT:
             self.texts.append(m.text)
+            self.texts_received += 1
 
     # ------------------------------------------------------------------ health
 
@@ -617,15 +620,34 @@ class LinkSet:
             for lk in silent:
                 lk.command_long(command, *params)
         problems = []
+        reasons = self.refusal_reasons(links, command, timeout_s)
         for lk in links:
             r = lk.pending[command].result
             if r is None:
                 problems.append(f"vehicle {lk.sysid or lk.url}: no COMMAND_ACK after {retries + 1} tries")
             elif r != mavlink.MAV_RESULT_ACCEPTED:
-                why = f" ({lk.texts[-1]})" if lk.texts else ""
+                why = f" ({reasons[lk.sysid]})" if reasons.get(lk.sysid) else ""
                 problems.append(f"vehicle {lk.sysid}: {RESULT_NAMES.get(r, r)}{why}")
         if problems:
             raise LinkError(f"{label}: expected ACCEPTED from every vehicle, got " + "; ".join(problems))
+
+    def refusal_reasons(
+        self, links: list[VehicleLink], command: int, timeout_s: float = 0.5
+    ) -> dict[int | None, str | None]:
+        """For each link whose last ``command`` was refused: the STATUSTEXT the vehicle sent
+        with the refusal (it follows the ``COMMAND_ACK``; waited for at most ``timeout_s``),
+        else its last STATUSTEXT, else None."""
+        refused = [
+            lk
+            for lk in links
+            if (p := lk.pending.get(command)) is not None
+            and p.result is not None
+            and p.result != mavlink.MAV_RESULT_ACCEPTED
+        ]
+        self.wait(
+            lambda: all(lk.texts_received > lk.pending[command].texts_at_ack for lk in refused), timeout_s
+        )
+        return {lk.sysid: (lk.texts[-1] if lk.texts else None) for lk in refused}
 
     def close(self) -> None:
         for lk in self.links:
