@@ -63,3 +63,23 @@ def test_silent_vehicles_are_one_clear_error(tmp_path: Path) -> None:
     ):
         Fleet.connect(cfg, urls=[f"udpout:127.0.0.1:{port}"] * 6, out_dir=tmp_path)
     s.close()
+
+
+def test_telemetry_delivered_out_of_order_never_moves_the_state_back() -> None:
+    """A jittery link reorders datagrams: an older sample arriving after a newer one is
+    counted and dropped (before this, +-40 ms of jitter on 100 ms of delay kept Example 1
+    from ever assembling); a big step back is a reboot and is taken."""
+    lk = VehicleLink("udpout:127.0.0.1:9", sysid=1)
+    try:
+        pos = mav.MAVLink_local_position_ned_message
+        att = mav.MAVLink_attitude_message
+        lk.receive(_frame(pos(5050, 10.0, 0.0, -100.0, 8.0, 0.0, 0.0), seq=1))
+        lk.receive(_frame(att(5050, 0.0, 0.0, 0.5, 0.0, 0.0, 0.01), seq=2))
+        lk.receive(_frame(pos(5000, 9.6, 0.0, -100.0, 8.0, 0.0, 0.0), seq=3))  # measured earlier
+        lk.receive(_frame(att(5000, 0.0, 0.0, 0.4, 0.0, 0.0, 0.01), seq=4))
+        assert (lk.tel.north_m, lk.tel.boot_ms, lk.tel.yaw_rad) == (10.0, 5050, 0.5)
+        assert lk.counters["out_of_order_telemetry"] == 2
+        lk.receive(_frame(pos(100, 0.0, 1.0, -100.0, 0.0, 0.0, 0.0), seq=5))  # rebooted
+        assert (lk.tel.east_m, lk.tel.boot_ms) == (1.0, 100)
+    finally:
+        lk.close()

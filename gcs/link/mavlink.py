@@ -245,7 +245,8 @@ class Telemetry:
     t_att_s: float = -math.inf
     t_pos_meas_s: float = -math.inf  # when the vehicle measured it, on the local clock (VehicleClock)
     t_att_meas_s: float = -math.inf
-    boot_ms: int = 0
+    boot_ms: int = 0  # time_boot_ms of the position sample
+    att_boot_ms: int = 0  # time_boot_ms of the attitude sample
     mode: int | None = None
     armed: bool = False
     mav_type: int | None = None
@@ -257,6 +258,15 @@ class Telemetry:
     @property
     def valid(self) -> bool:
         return math.isfinite(self.north_m) and math.isfinite(self.yaw_rad)
+
+
+REBOOT_BACKSTEP_MS = 2000  # a sample older than the newest by more than this: the vehicle rebooted
+
+
+def _older(boot_ms: int, newest_ms: int) -> bool:
+    """A telemetry sample measured no later than the newest one already taken (reordered or
+    duplicated on the way), unless the step back is large enough to be a reboot."""
+    return newest_ms - REBOOT_BACKSTEP_MS < boot_ms <= newest_ms and newest_ms > 0
 
 
 @dataclass(frozen=True)
@@ -450,7 +460,9 @@ class VehicleLink:
         t = self.tel
         mid = m.get_msgId()
         if mid == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
-            if all(math.isfinite(x) for x in (m.x, m.y, m.vx, m.vy)):
+            if _older(m.time_boot_ms, t.boot_ms):
+                self.count("out_of_order_telemetry")  # a jittery link delivered it after a newer one
+            elif all(math.isfinite(x) for x in (m.x, m.y, m.vx, m.vy)):
                 t.north_m, t.east_m, t.vn_mps, t.ve_mps = m.x, m.y, m.vx, m.vy
                 t.t_pos_s, t.boot_ms = now, m.time_boot_ms
                 self.vclock.update(m.time_boot_ms / 1e3, now, self.time_scale)
@@ -459,8 +471,11 @@ class VehicleLink:
             else:
                 self.count("non_finite_telemetry")
         elif mid == mavlink.MAVLINK_MSG_ID_ATTITUDE:
-            if math.isfinite(m.yaw) and math.isfinite(m.yawspeed):
+            if _older(m.time_boot_ms, t.att_boot_ms):
+                self.count("out_of_order_telemetry")
+            elif math.isfinite(m.yaw) and math.isfinite(m.yawspeed):
                 t.yaw_rad, t.yaw_rate_radps, t.t_att_s = m.yaw, m.yawspeed, now
+                t.att_boot_ms = m.time_boot_ms
                 t.t_att_meas_s = (
                     self.vclock.local_time(m.time_boot_ms / 1e3) if self.vclock.offset_s is not None else now
                 )
