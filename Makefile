@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test lint bench clean
+.PHONY: demo test lint bench delays clean
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -23,6 +23,9 @@ lint: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python bench/run_all.py
+
+delays: $(STAMP)  # Example 1 in lockstep under telemetry delay and jitter (docs/results.md), ~3 min
+	$(BIN)/python bench/delay_tolerance.py
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache .ruff_cache
