@@ -90,6 +90,7 @@ class DistributedSupervisor(Supervisor):
         self.stepper = None
         self._init_loop()
         self._checked_reports: dict[int, float] = {}
+        self._gap_seen: dict[int, float] = {}  # each agent's largest reported command gap so far
         self.state = "idle"
         self.version = 0
         self.published_phase = "standby"
@@ -145,7 +146,7 @@ class DistributedSupervisor(Supervisor):
             ref.path if ref is not None else None,
             ref.t0_s if ref is not None else None,
             offsets_dict(m.offsets_m),
-            self.cfg.tracking.enabled,
+            self.mission.tracking,  # the config's, or engaged after a command gap
             self.cfg.tracking.lookahead_m,
             self.mission_time(),
             self.wall(),
@@ -397,8 +398,13 @@ class DistributedSupervisor(Supervisor):
                     self.mission_time(),
                 )
             gap = loop.get("max_command_gap_s", 0.0) or 0.0
+            new_gap = gap > self._gap_seen.get(k, 0.0)  # the report's maximum grew: a gap just now
+            self._gap_seen[k] = max(gap, self._gap_seen.get(k, 0.0))
             self.stats.max_command_gap_s = max(self.stats.max_command_gap_s, gap)
             if gap > self.cfg.live.command_ttl_s:
+                if new_gap and self.mission.engage_guidance(self.mission_time()):
+                    self.publish()  # the agents fly path-tracking guidance from this version on
+                    self.event("path-tracking guidance engaged for the rest of the path (command gap)")
                 self.degradation.raise_(
                     "command_gap",
                     f"agent {k}'s vehicle went {gap:.2f} s (vehicle time) without a command, longer than "

@@ -339,3 +339,25 @@ def test_gcs_agent_cli_refuses_bad_arguments() -> None:
     r = run("--id", "1", "--vehicle", "serial:/dev/ttyS0")
     assert r.returncode == 2 and "serial" in r.stderr
     _ = json  # (the ready line is JSON; exercised by every Fleet test above)
+
+
+def test_a_stalled_agent_on_the_path_engages_guidance_for_every_agent(tmp_path: Path) -> None:
+    """An agent process stopped on the path leaves its vehicles on their command-timeout
+    failsafe; its next health report shows the gap, and the supervisor publishes a mission
+    version with path-tracking guidance for the rest of the path (and says the run degraded)."""
+    with Fleet.connect(
+        CONFIGS / "paper-obstacles-10.toml", sim=True, out_dir=tmp_path / "run", speedup=4.0,
+        distributed=True, agents_per_process=5,
+    ) as fleet:
+        sup = fleet.supervisor
+        fleet.arm()
+        sup.run(until=lambda s: s.phase == PATH, max_time_s=120.0)
+        assert sup.phase == PATH and not sup.mission.tracking
+        sup.run(until=lambda s: s.mission_time() > s.mission.assembly_time_s + 5.0)
+        fleet.agents.signal(1, signal.SIGSTOP)
+        time.sleep(1.0)  # 4 s of vehicle time without commands for agents 1-5
+        fleet.agents.signal(1, signal.SIGCONT)
+        sup.run(until=lambda s: s.mission.tracking, max_time_s=sup.mission_time() + 40.0)
+        assert sup.mission.tracking and sup.message is not None and sup.message.tracking
+        assert any(r["key"] == "command_gap" for r in sup.degradation.summary()["degraded_reasons"])
+        assert any("guidance engaged" in e for _, e in sup.stats.events)
