@@ -88,8 +88,9 @@ class AgentLaw:
         if not mission.tracking or mission.offsets_m is None or self.sysid not in mission.offsets_m:
             return np.array([math.cos(psi), math.sin(psi)])
         key = (id(mission.path), mission.path_t0_s)
-        if key != self._path_key:
-            self._path_key, self._sampled, self._s_prev = key, SampledPath.of(mission.path), np.zeros(1)
+        if key != self._path_key:  # a new version: search progress from the reference's point
+            s0 = np.array([float(ref.arc_length_m(t_s))])
+            self._path_key, self._sampled, self._s_prev = key, SampledPath.of(mission.path), s0
         assert self._sampled is not None
         off = mission.offsets_m[self.sysid]
         centre = np.array([[x_m - off[0], y_m - off[1]]])

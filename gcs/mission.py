@@ -242,8 +242,10 @@ class Mission:
             if self.tracking and self.phase == PATH:
                 centres = q - self.offsets_m
                 if self._sampled is None or self._s_prev is None:
+                    # progress is searched locally from here: start at the reference's point
+                    # (guidance may be engaged anywhere along the path)
                     self._sampled = SampledPath.of(self.reference.path)
-                    self._s_prev = np.zeros(len(q))
+                    self._s_prev = np.full(len(q), float(self.reference.arc_length_m(t_s)))
                 self._s_prev = self._sampled.project(centres, self._s_prev)
                 p = guidance_directions(
                     self._sampled, centres, self._s_prev, cfg.law.c_mps, cfg.tracking.lookahead_m

@@ -361,3 +361,17 @@ def test_a_stalled_agent_on_the_path_engages_guidance_for_every_agent(tmp_path: 
         assert sup.mission.tracking and sup.message is not None and sup.message.tracking
         assert any(r["key"] == "command_gap" for r in sup.degradation.summary()["degraded_reasons"])
         assert any("guidance engaged" in e for _, e in sup.stats.events)
+
+
+def test_an_agent_that_gets_a_path_version_mid_path_guides_from_where_it_is(example1_on_path) -> None:
+    """A fresh law (a new mission version, a restarted agent) searches the path's progress from
+    the reference's point, so its guidance follows the path where the formation is, not where
+    the path starts (a distributed demo once flew back towards the start: 141.9 m)."""
+    _, _, m, msg, _, _, t = example1_on_path
+    later = t + 60.0  # the reference is ~720 m along the 945 m path
+    ref_psi = float(m.reference.pose(later)[2])
+    slot = m.reference.pose(later)[:2] + m.offsets_m
+    for k in (1, 7, 10, 16):
+        p = AgentLaw(k).direction(msg, later, float(slot[k - 1, 0]), float(slot[k - 1, 1]))
+        ang = math.degrees(abs(math.atan2(p[1], p[0]) - ref_psi) % (2 * math.pi))
+        assert min(ang, 360 - ang) < 10.0, (k, ang)

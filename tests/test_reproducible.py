@@ -152,3 +152,14 @@ def test_prediction_is_the_exact_arc_and_bounded() -> None:
 def test_defaults_follow_the_machine() -> None:
     assert default_agents_per_process(16, cores=2) == 8 and default_agents_per_process(16, cores=32) == 1
     assert lockstep_physics_hz(20.0) == 60.0 and lockstep_physics_hz(50.0) == 50.0
+
+
+def test_guidance_engaged_late_on_the_path_follows_it_from_where_the_formation_is(tmp_path) -> None:
+    """Guidance engaged 64 s into the path must search the path's progress from the reference's
+    point, not from the start (it once pulled the formation back towards the start: 141.9 m in
+    a distributed demo run). Measured: every waypoint within 1.45 m after one 1 s stall."""
+    hook, st = _stall_every(1000.0, 1.0, first_after_s=64.0)
+    m, fleet = _fly("configs/paper-example1-16.toml", tmp_path / "run", hook)
+    assert st["count"] == 1 and fleet.supervisor.mission.guidance_engaged_s is not None
+    wp = np.array(list(m["waypoint_errors_m"].values()))
+    assert wp.max() <= 2.98, wp
