@@ -18,9 +18,10 @@ CASES = [(0.0, 0.0), (0.1, 0.0), (0.1, 0.04), (0.3, 0.0), (0.3, 0.04), (0.5, 0.0
 
 
 def fly(config: str, latency_s: float, jitter_s: float) -> dict:
-    with tempfile.TemporaryDirectory() as tmp, Fleet.connect(
-        config, sim=True, lockstep=True, out_dir=Path(tmp) / "run"
-    ) as fleet:
+    with (
+        tempfile.TemporaryDirectory() as tmp,
+        Fleet.connect(config, sim=True, lockstep=True, out_dir=Path(tmp) / "run") as fleet,
+    ):
         assert fleet.sim is not None
         if latency_s or jitter_s:
             with PoolControl("127.0.0.1", fleet.sim.control_port) as ctl:

@@ -199,6 +199,7 @@ class LiveConfig:
     forward: str | None = None  # udpout:HOST:PORT receiving a copy of all traffic
     command_ttl_s: float = 0.5  # the vehicles' guided-command timeout (vehicle s): a longer gap is degraded
     agents_per_process: int | None = None  # distributed: None = the fleet spread over the cores
+    delay_compensation: bool = True  # predict states over the TIMESYNC-measured loop delay
 
     def vehicle_url(self, k: int) -> str:
         """Vehicle ``k``'s address: ``urls[k - 1]``, else ``udpout:host:(base_port + k)``."""
@@ -454,6 +455,7 @@ def _live(sec: _Section, n: int) -> LiveConfig:
         agents_per_process=(
             sec.integer("agents_per_process", 1, lo=1, hi=n) if "agents_per_process" in sec.data else None
         ),
+        delay_compensation=sec.boolean("delay_compensation", True),
     )
     sec.check_unknown()
     return live

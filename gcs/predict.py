@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-MAX_PREDICT_S = 0.5  # never carry a state further than this (vehicle seconds)
+MAX_PREDICT_S = 1.0  # never carry a state further than this (vehicle seconds)
 
 
 def carry(
@@ -37,3 +37,58 @@ def carry(
     x = np.asarray(x_m, dtype=float) + chord * np.cos(psi + half)
     y = np.asarray(y_m, dtype=float) + chord * np.sin(psi + half)
     return x, y, psi + dpsi
+
+
+def replay(
+    x_m: ArrayLike,
+    y_m: ArrayLike,
+    course_rad: ArrayLike,
+    psi_rad: ArrayLike,
+    v_mps: ArrayLike,
+    omega_radps: ArrayLike,
+    t_s: ArrayLike,
+    t_target_s: float,
+    cmd_t_s: ArrayLike,
+    cmd_v_mps: ArrayLike,
+    cmd_omega_radps: ArrayLike,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """States measured at ``t_s`` (one per vehicle) carried to ``t_target_s`` through the
+    commands known to act in between (a Smith predictor): command ``k`` acts from
+    ``cmd_t_s[k]`` (ascending) until the next one; before the first, and wherever a command
+    is NaN, the measured speed and turn rate. The position moves along ``course_rad``, and
+    ``course_rad`` and ``psi_rad`` turn alike. Times in vehicle seconds on one clock; at most
+    ``MAX_PREDICT_S`` of the oldest part is replayed (a state older than that is carried from
+    ``t_target_s - MAX_PREDICT_S``). Shapes: states ``(n,)``, ``cmd_t_s (K,)``, commands ``(K, n)``.
+    Returns ``(x_m, y_m, psi_rad)``."""
+    x = np.array(x_m, dtype=float)
+    y = np.array(y_m, dtype=float)
+    course = np.array(course_rad, dtype=float)
+    psi = np.array(psi_rad, dtype=float)
+    v0 = np.nan_to_num(np.asarray(v_mps, dtype=float), nan=0.0, posinf=0.0, neginf=0.0)
+    w0 = np.nan_to_num(np.asarray(omega_radps, dtype=float), nan=0.0, posinf=0.0, neginf=0.0)
+    t = np.nan_to_num(np.asarray(t_s, dtype=float), nan=t_target_s, posinf=t_target_s, neginf=-np.inf)
+    ct = np.asarray(cmd_t_s, dtype=float).reshape(-1)
+    cv = np.asarray(cmd_v_mps, dtype=float).reshape(len(ct), -1) if len(ct) else np.zeros((0, x.size))
+    cw = np.asarray(cmd_omega_radps, dtype=float).reshape(len(ct), -1) if len(ct) else np.zeros((0, x.size))
+    ahead = t > t_target_s  # stamped after the target: carry back at the measured rates
+    if ahead.any():
+        xa, ya, ca = carry(x, y, course, v0, w0, t_target_s - t)
+        x, y = np.where(ahead, xa, x), np.where(ahead, ya, y)
+        psi = np.where(ahead, psi + w0 * np.clip(t_target_s - t, -MAX_PREDICT_S, 0.0), psi)
+        course = np.where(ahead, ca, course)
+    t0 = np.maximum(np.minimum(t, t_target_s), t_target_s - MAX_PREDICT_S)
+    starts = np.concatenate([[-np.inf], ct])
+    ends = np.concatenate([ct, [np.inf]])
+    for k in range(len(ct) + 1):
+        if ends[k] <= t0.min() or starts[k] >= t_target_s:
+            continue
+        dt = np.clip(np.minimum(t_target_s, ends[k]) - np.maximum(t0, starts[k]), 0.0, None)
+        if k == 0:
+            v, w = v0, w0
+        else:
+            v = np.where(np.isfinite(cv[k - 1]), cv[k - 1], v0)
+            w = np.where(np.isfinite(cw[k - 1]), cw[k - 1], w0)
+        x, y, course_new = carry(x, y, course, v, w, dt)
+        psi = psi + (course_new - course)
+        course = course_new
+    return x, y, psi

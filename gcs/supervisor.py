@@ -15,6 +15,7 @@ from __future__ import annotations
 import logging
 import math
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Protocol
@@ -27,11 +28,11 @@ import fixedrate
 from fixedrate import FixedRateLoop, WindowedFlag
 from gcs.config import ScenarioConfig
 from gcs.formation.gains import GainDesign
-from gcs.link.frames import ned_to_planar
+from gcs.link.frames import ned_to_planar, yaw_rate_to_omega
 from gcs.link.mavlink import GUIDED, LOITER, RTL, LinkError, LinkHealth, LinkSet, VehicleLink
 from gcs.mission import DONE, PATH, Mission
 from gcs.model import Trajectory
-from gcs.predict import MAX_PREDICT_S, carry
+from gcs.predict import MAX_PREDICT_S, replay
 
 log = logging.getLogger("gcs.supervisor")
 
@@ -156,6 +157,8 @@ class Supervisor:
         self.traj = Trajectory()
         self._init_loop()
         self._last_cmd_t = np.full(self.n, np.nan)  # local time of each vehicle's last command
+        # commands sent (local time, v, omega; NaN where not sent), replayed by the prediction
+        self._cmd_hist: deque[tuple[float, NDArray[np.float64], NDArray[np.float64]]] = deque()
         self.state = "idle"  # idle, flying, paused, aborted, done
         self._t0_real: float | None = None
         self._paused_real = 0.0
@@ -388,26 +391,41 @@ class Supervisor:
         return q, psi, active
 
     def _observe(
-        self, now: float
+        self, now: float, lead_s: float = 0.0
     ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_], float]:
-        """:meth:`observe` and the age (vehicle s) of the oldest active vehicle's telemetry."""
+        """:meth:`observe` carried to ``now + lead_s``, and the age (vehicle s) of the oldest
+        active vehicle's telemetry at that instant."""
         tel = [lk.tel for lk in self.by_agent]
-        age_p = np.array([(now - t.t_pos_meas_s) * self.time_scale for t in tel])
-        age_a = np.array([(now - t.t_att_meas_s) * self.time_scale for t in tel])
-        vn = np.array([t.vn_mps for t in tel])
-        ve = np.array([t.ve_mps for t in tel])
+        t_at = now + lead_s
+        t_pos = np.array([t.t_pos_meas_s for t in tel])
+        t_att = np.array([t.t_att_meas_s for t in tel])
+        age_p = (t_at - t_pos) * self.time_scale
+        age_a = (t_at - t_att) * self.time_scale
         north0 = np.array([t.north_m for t in tel])
         east0 = np.array([t.east_m for t in tel])
-        yaw_rate = np.array([t.yaw_rate_radps for t in tel])
-        # the position moves along its velocity (course), turning at the measured rate
-        x0, y0, _ = ned_to_planar(north0, east0, np.zeros(self.n))
-        vx, vy, _ = ned_to_planar(vn, ve, np.zeros(self.n))
-        course = np.arctan2(vy, vx)
-        omega = -np.nan_to_num(yaw_rate)
-        x, y, _ = carry(x0, y0, course, np.hypot(vx, vy), omega, np.nan_to_num(age_p, posinf=0.0))
-        yaw = np.array([t.yaw_rad for t in tel])
-        _, _, psi0 = ned_to_planar(north0, east0, yaw)
-        psi = psi0 + omega * np.clip(np.nan_to_num(age_a, posinf=0.0), -MAX_PREDICT_S, MAX_PREDICT_S)
+        x0, y0, psi_att = ned_to_planar(north0, east0, np.array([t.yaw_rad for t in tel]))
+        vx, vy, _ = ned_to_planar(np.array([t.vn_mps for t in tel]), np.array([t.ve_mps for t in tel]), 0.0)
+        omega = np.nan_to_num(yaw_rate_to_omega([t.yaw_rate_radps for t in tel]))
+        # the heading at the position's stamp, then both carried through the commands in flight
+        skew = np.clip(np.nan_to_num((t_pos - t_att) * self.time_scale, posinf=0.0, neginf=0.0), -1.0, 1.0)
+        psi0 = psi_att + omega * skew
+        scale = self.time_scale
+        hist = [h for h in self._cmd_hist if h[0] >= now - MAX_PREDICT_S / scale - lead_s]
+        if hist and (now - hist[-1][0]) * scale > self.cfg.live.command_ttl_s:
+            hist = []  # not commanding (paused, stalled): the vehicles fly what they measured
+        x, y, psi = replay(
+            x0,
+            y0,
+            np.arctan2(vy, vx),
+            psi0,
+            np.hypot(vx, vy),
+            omega,
+            np.nan_to_num((t_pos - t_at) * scale, neginf=-np.inf),
+            0.0,
+            np.array([(h[0] + lead_s - t_at) * scale for h in hist]),
+            np.array([h[1] for h in hist]) if hist else np.zeros((0, self.n)),
+            np.array([h[2] for h in hist]) if hist else np.zeros((0, self.n)),
+        )
         q = np.stack([x, y], axis=1)
         active = np.array(
             [
@@ -448,11 +466,22 @@ class Supervisor:
         self._active = active
 
     def _heartbeat(self, now: float) -> None:
-        """The ground-station heartbeat, 1 Hz of vehicle time, to every vehicle."""
+        """The ground-station heartbeat and a ``TIMESYNC`` request, 1 Hz of vehicle time, to
+        every vehicle."""
         if now - self._last_hb >= self.heartbeat_s:
             for lk in self.by_agent:
                 lk.heartbeat()
+                lk.timesync()
             self._last_hb = now
+
+    def loop_delay_s(self) -> float:
+        """Local seconds from a state's stamp to when a command computed from it takes effect:
+        the median over links of their ``TIMESYNC``-measured delay (0 without answers, or with
+        ``[live] delay_compensation = false``), at most ``MAX_PREDICT_S`` of vehicle time."""
+        if not self.cfg.live.delay_compensation:
+            return 0.0
+        ds = [d for lk in self.by_agent if (d := lk.loop_delay.delay_s) is not None]
+        return min(float(np.median(ds)), MAX_PREDICT_S / self.time_scale) if ds else 0.0
 
     def _start_clock(self) -> None:
         self._t0_real = self.clock()
@@ -494,8 +523,9 @@ class Supervisor:
         return [lk.seq.loss for lk in self.by_agent]
 
     def tick(self) -> str:
-        """One control step; returns the mission phase. Every state is carried to one instant
-        (this tick's start), and the mission time is the vehicles' clock at that instant."""
+        """One control step; returns the mission phase. Every state is carried to one instant,
+        when this tick's commands take effect (its start plus the measured loop delay), and
+        the mission time is the vehicles' clock at that instant."""
         t0 = time.perf_counter()
         if self.stepper is None:
             self.links.poll(0.0)
@@ -503,10 +533,11 @@ class Supervisor:
         self._rx_seen = self.links.rx_busy_s
         now = self.clock()
         self._heartbeat(now)
-        q, psi, active, age = self._observe(now)
+        lead = self.loop_delay_s()
+        q, psi, active, age = self._observe(now, lead)
         self._rejoin(active)
         t1 = time.perf_counter()
-        t_m = self.mission_time(now)
+        t_m = self.mission_time(now + lead)
         if not active.any():
             self.stats.receive_s += t1 - t0 + rx_between
             return self.mission.phase
@@ -524,6 +555,10 @@ class Supervisor:
             if active[k]:
                 lk.velocity(float(cmd.v_mps[k]), float(cmd.omega_radps[k]))
         self._last_cmd_t = np.where(active, now, np.nan)
+        sent_v = np.where(active, cmd.v_mps, np.nan)
+        self._cmd_hist.append((now, sent_v, np.where(active, cmd.omega_radps, np.nan)))
+        while self._cmd_hist and self._cmd_hist[0][0] < now - 2.0 * MAX_PREDICT_S / self.time_scale - 1.0:
+            self._cmd_hist.popleft()
         t3 = time.perf_counter()
         self.last_command = (cmd.v_mps, cmd.omega_radps)
         qa = np.where(active[:, None], q, np.nan)

@@ -434,7 +434,9 @@ class Endpoint:
                     for msg_id in group:
                         self._set_rate(msg_id, float(m.req_message_rate) if m.start_stop else 0.0)
         elif mid == mavlink.MAVLINK_MSG_ID_TIMESYNC and m.tc1 == 0:
-            self.mav.timesync_send(int(self.wall_clock() * 1e9), m.ts1)
+            # tc1: the responder's time since boot in ns (ArduPilot answers micros64() * 1000),
+            # the clock of ``time_boot_ms``, so a ground station can map it like telemetry
+            self.mav.timesync_send(max(1, round(self.now_s * 1e9)), m.ts1)
 
     def _set_rate(self, msg_id: int, hz: float) -> None:
         if hz <= 0:

@@ -346,8 +346,12 @@ def test_a_stalled_agent_on_the_path_engages_guidance_for_every_agent(tmp_path: 
     failsafe; its next health report shows the gap, and the supervisor publishes a mission
     version with path-tracking guidance for the rest of the path (and says the run degraded)."""
     with Fleet.connect(
-        CONFIGS / "paper-obstacles-10.toml", sim=True, out_dir=tmp_path / "run", speedup=4.0,
-        distributed=True, agents_per_process=5,
+        CONFIGS / "paper-obstacles-10.toml",
+        sim=True,
+        out_dir=tmp_path / "run",
+        speedup=4.0,
+        distributed=True,
+        agents_per_process=5,
     ) as fleet:
         sup = fleet.supervisor
         fleet.arm()

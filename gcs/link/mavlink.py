@@ -231,6 +231,34 @@ class VehicleClock:
         return (local_s - self._q[0][1]) * self._scale
 
 
+class LoopDelay:
+    """How long after a command is sent the vehicle acts on it, seen from a state's stamp.
+
+    Each ``TIMESYNC`` answer carries the vehicle's clock when it read the request (``tc1``);
+    mapped onto the local clock by the link's :class:`VehicleClock` and compared with when the
+    request was sent, it gives ``uplink delay + the downlink delay the clock mapping already
+    absorbed``. A state stamped by that mapping and carried forward by ``now - stamp + delay``
+    therefore lands on the instant a command computed from it takes effect, whatever the split
+    between the two directions (which round trips cannot tell apart). The least of the last
+    ``window`` samples is kept, as the clock mapping keeps its least-delayed sample.
+    """
+
+    def __init__(self, window: int = 8) -> None:
+        self._samples: deque[float] = deque(maxlen=window)
+
+    def add(self, sample_s: float) -> None:
+        if math.isfinite(sample_s):
+            self._samples.append(max(0.0, sample_s))
+
+    @property
+    def delay_s(self) -> float | None:
+        """Local seconds, or None before the first answer."""
+        return min(self._samples) if self._samples else None
+
+    def clear(self) -> None:
+        self._samples.clear()
+
+
 @dataclass
 class Telemetry:
     """The latest of each message that matters, with the local receive time (``clock`` seconds)."""
@@ -341,6 +369,9 @@ class VehicleLink:
         self.last_heard_s = -math.inf
         self.last_command_s = -math.inf
         self._pos_times: deque[float] = deque(maxlen=64)
+        self.loop_delay = LoopDelay()
+        self.last_rtt_s: float | None = None  # the last TIMESYNC round trip (local seconds)
+        self._timesync_sent: dict[int, float] = {}  # ts1 (ns) -> local send time
         self.tlog: TlogWriter | None = None
         self.forward: Callable[[bytes], None] | None = None
 
@@ -383,6 +414,18 @@ class VehicleLink:
         self.command_long(
             mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0 if arm else 0.0, FORCE_DISARM if force else 0.0
         )
+
+    def timesync(self) -> None:
+        """Ask for the vehicle's clock (``TIMESYNC`` with ``tc1 = 0``); its answer feeds
+        :attr:`loop_delay`."""
+        now = self.clock()
+        ts1 = max(1, int(now * 1e9))
+        while ts1 in self._timesync_sent:
+            ts1 += 1
+        self._timesync_sent[ts1] = now
+        while len(self._timesync_sent) > 16:  # unanswered requests (a lossy link) are forgotten
+            del self._timesync_sent[next(iter(self._timesync_sent))]
+        self.send(mavlink.MAVLink_timesync_message(0, ts1))
 
     def set_message_interval(self, msg_id: int, hz: float) -> None:
         self.command_long(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / hz if hz > 0 else -1)
@@ -494,6 +537,14 @@ class VehicleLink:
         elif mid == mavlink.MAVLINK_MSG_ID_STATUSTEXT:
             self.texts.append(m.text)
             self.texts_received += 1
+        elif mid == mavlink.MAVLINK_MSG_ID_TIMESYNC and m.tc1 > 0:
+            sent = self._timesync_sent.pop(m.ts1, None)
+            if sent is None:
+                self.count("timesync_unmatched")  # not ours, or answered twice
+            else:
+                self.last_rtt_s = now - sent
+                if self.vclock.offset_s is not None:
+                    self.loop_delay.add(self.vclock.local_time(m.tc1 / 1e9) - sent)
 
     # ------------------------------------------------------------------ health
 
