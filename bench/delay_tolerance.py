@@ -1,38 +1,58 @@
-"""Example 1 in lockstep with one-way telemetry delay and jitter injected by the pool (exact,
-machine-independent): where the law holds and where it breaks.
+"""Example 1 in lockstep with delay and jitter injected by the pool on the vehicles' radios
+(exact, machine-independent): where the law holds, with and without the loop-delay
+compensation (``[live] delay_compensation``), and where it breaks.
 
-    .venv/bin/python bench/delay_tolerance.py [--config configs/paper-example1-16.toml]
+    .venv/bin/python bench/delay_tolerance.py [--config configs/paper-example1-16.toml] [--quick]
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import tempfile
 from pathlib import Path
 
+from gcs import config as config_mod
 from gcs.fleet import Fleet
-from sim.control import PoolControl
 
-CASES = [(0.0, 0.0), (0.1, 0.0), (0.1, 0.04), (0.3, 0.0), (0.3, 0.04), (0.5, 0.04), (1.0, 0.04)]
+# (telemetry delay s, its jitter s, command delay s)
+CASES = [
+    (0.0, 0.0, 0.0),
+    (0.1, 0.0, 0.0),
+    (0.1, 0.04, 0.0),
+    (0.3, 0.0, 0.0),
+    (0.3, 0.04, 0.0),
+    (0.1, 0.04, 0.1),
+    (0.3, 0.04, 0.3),
+    (0.5, 0.04, 0.0),
+    (0.5, 0.04, 0.5),
+    (1.0, 0.04, 0.0),
+]
+QUICK = [(0.0, 0.0, 0.0), (0.1, 0.04, 0.0), (0.3, 0.04, 0.0)]
 
 
-def fly(config: str, latency_s: float, jitter_s: float) -> dict:
-    with (
-        tempfile.TemporaryDirectory() as tmp,
-        Fleet.connect(config, sim=True, lockstep=True, out_dir=Path(tmp) / "run") as fleet,
-    ):
-        assert fleet.sim is not None
-        if latency_s or jitter_s:
-            with PoolControl("127.0.0.1", fleet.sim.control_port) as ctl:
-                for k in range(1, fleet.cfg.formation.n + 1):
-                    ctl.request("faults", id=k, down={"latency_s": latency_s, "jitter_s": jitter_s}, seed=k)
+def fly(config: str, down_s: float, jitter_s: float, up_s: float, compensate: bool = True) -> dict:
+    cfg = config_mod.load(config)
+    cfg = dataclasses.replace(cfg, live=dataclasses.replace(cfg.live, delay_compensation=compensate))
+    faults = {}
+    if down_s or jitter_s:
+        faults["down"] = {"latency_s": down_s, "jitter_s": jitter_s}
+    if up_s:
+        faults["up"] = {"latency_s": up_s}
+    with tempfile.TemporaryDirectory() as tmp, Fleet.connect(
+        cfg, sim=True, lockstep=True, out_dir=Path(tmp) / "run", link_faults=faults or None
+    ) as fleet:
         fleet.arm()
         final = fleet.fly()
         m = fleet.write_report(compare_model=False)
+        delay = fleet.supervisor.loop_delay_s()
     return {
-        "latency_ms": 1e3 * latency_s,
+        "telemetry_delay_ms": 1e3 * down_s,
         "jitter_ms": 1e3 * jitter_s,
+        "command_delay_ms": 1e3 * up_s,
+        "compensation": compensate,
+        "measured_loop_delay_ms": round(1e3 * delay, 1),
         "final_state": final,
         "assembly_time_s": m["assembly_time_s"],
         "waypoint_error_max_m": m["waypoint_error_max_m"],
@@ -45,9 +65,11 @@ def fly(config: str, latency_s: float, jitter_s: float) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--config", default="configs/paper-example1-16.toml")
+    ap.add_argument("--quick", action="store_true", help="three cases, compensation on and off")
     args = ap.parse_args()
-    for lat, jit in CASES:
-        print(json.dumps(fly(args.config, lat, jit)), flush=True)
+    for case in QUICK if args.quick else CASES:
+        for comp in (True, False):
+            print(json.dumps(fly(args.config, *case, compensate=comp)), flush=True)
 
 
 if __name__ == "__main__":

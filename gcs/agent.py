@@ -19,6 +19,7 @@ import logging
 import math
 import threading
 import time
+from collections import deque
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path as FsPath
@@ -44,11 +45,11 @@ from gcs.bus.zenoh import (
 from gcs.config import LiveConfig
 from gcs.errors import GcsError
 from gcs.formation.law import agent_step
-from gcs.link.frames import ned_to_planar
+from gcs.link.frames import ned_to_planar, yaw_rate_to_omega
 from gcs.link.mavlink import GUIDED, LOITER, RTL, LinkError, LinkSet, VehicleLink
 from gcs.link.tlog import TlogWriter
 from gcs.planning.reference import Reference, SampledPath, guidance_directions
-from gcs.predict import MAX_PREDICT_S
+from gcs.predict import MAX_PREDICT_S, carry, replay
 
 log = logging.getLogger("gcs.agent")
 
@@ -166,15 +167,13 @@ class MissionClock:
 
 
 def predicted_pose(st: AgentState, wall_s: float, time_scale: float) -> tuple[float, float, float]:
-    """A neighbour's ``(x_m, y_m, psi_rad)`` carried from the time of its measurement to
-    ``wall_s`` at its speed, heading and turn rate (at most ``MAX_PREDICT_S`` of vehicle time
-    either way; the position along the measured heading)."""
-    dt = min(max((wall_s - st.t_send_s) * time_scale, -MAX_PREDICT_S), MAX_PREDICT_S)
-    return (
-        st.x_m + st.v_mps * math.cos(st.psi_rad) * dt,
-        st.y_m + st.v_mps * math.sin(st.psi_rad) * dt,
-        st.psi_rad + st.omega_radps * dt,
+    """A neighbour's ``(x_m, y_m, psi_rad)`` carried from the time its state refers to to
+    ``wall_s`` along the exact arc of its speed and turn rate (:func:`gcs.predict.carry`, at
+    most ``MAX_PREDICT_S`` of vehicle time either way)."""
+    x, y, psi = carry(
+        st.x_m, st.y_m, st.psi_rad, st.v_mps, st.omega_radps, (wall_s - st.t_send_s) * time_scale
     )
+    return float(x), float(y), float(psi)
 
 
 def predicted_position(st: AgentState, wall_s: float, time_scale: float) -> tuple[float, float]:
@@ -244,6 +243,7 @@ class Agent:
         self._lock = threading.Lock()
         self._retry_at = -math.inf
         self._last_cmd_s: float | None = None
+        self._cmd_hist: deque[tuple[float, float, float]] = deque()  # (local time, v, omega) sent
         self._last_hb = -math.inf
         self._last_health = -math.inf
         self._next_pub = -math.inf
@@ -296,22 +296,53 @@ class Agent:
 
     # ------------------------------------------------------------------ own vehicle
 
-    def own_pose(self, ahead_s: float) -> tuple[float, float, float, float, float] | None:
-        """``(x_m, y_m, psi_rad, speed_mps, omega_radps)`` of the own vehicle ``ahead_s`` of
-        vehicle time after its last position sample (at most 0.5 s), or None without valid
-        telemetry."""
+    def lead_s(self) -> float:
+        """Local seconds from the own state's stamp to when a command sent now takes effect (the
+        link's ``TIMESYNC``-measured loop delay; 0 without answers or with ``[live]
+        delay_compensation = false``), at most ``MAX_PREDICT_S`` of vehicle time."""
+        d = self.link.loop_delay.delay_s if self.live.delay_compensation else None
+        return 0.0 if d is None else min(d, MAX_PREDICT_S / self.time_scale)
+
+    def own_pose(self, t_local_s: float) -> tuple[float, float, float, float, float] | None:
+        """``(x_m, y_m, psi_rad, speed_mps, omega_radps)`` of the own vehicle at local time
+        ``t_local_s`` (on the clock its states are stamped in): the last measurement carried
+        through the commands this agent sent that act by then (:func:`gcs.predict.replay`);
+        speed and turn rate are the command acting then (measured before any). None without
+        valid telemetry."""
         t = self.link.tel
         if not t.valid:
             return None
-        ap = min(max(ahead_s, 0.0), MAX_PREDICT_S)
-        aa = min(max(ahead_s + (t.t_pos_meas_s - t.t_att_meas_s) * self.time_scale, 0.0), MAX_PREDICT_S)
+        scale, lead = self.time_scale, self.lead_s()
         wr = t.yaw_rate_radps if math.isfinite(t.yaw_rate_radps) else 0.0
         vn = t.vn_mps if math.isfinite(t.vn_mps) else 0.0
         ve = t.ve_mps if math.isfinite(t.ve_mps) else 0.0
-        x, y, psi = ned_to_planar(
-            np.array([t.north_m + vn * ap]), np.array([t.east_m + ve * ap]), np.array([t.yaw_rad + wr * aa])
+        x0, y0, psi_att = ned_to_planar(np.array([t.north_m]), np.array([t.east_m]), np.array([t.yaw_rad]))
+        omega = float(yaw_rate_to_omega(wr))
+        skew = (
+            min(max((t.t_pos_meas_s - t.t_att_meas_s) * scale, -1.0), 1.0)
+            if math.isfinite(t.t_att_meas_s)
+            else 0.0
         )
-        return float(x[0]), float(y[0]), float(psi[0]), math.hypot(vn, ve), -wr
+        hist = [h for h in self._cmd_hist if h[0] + lead <= t_local_s]
+        if hist and (t_local_s - lead - hist[-1][0]) * scale > self.live.command_ttl_s:
+            hist = []  # not commanding: the vehicle flies what it measured
+        speed = math.hypot(vn, ve)
+        x, y, psi = replay(
+            x0,
+            y0,
+            np.array([math.atan2(vn, ve)]),
+            psi_att + omega * skew,
+            np.array([speed]),
+            np.array([omega]),
+            np.array([(t.t_pos_meas_s - t_local_s) * scale]),
+            0.0,
+            np.array([(h[0] + lead - t_local_s) * scale for h in hist]),
+            np.array([[h[1]] for h in hist]) if hist else np.zeros((0, 1)),
+            np.array([[h[2]] for h in hist]) if hist else np.zeros((0, 1)),
+        )
+        if hist and hist[-1][0] + lead >= t.t_pos_meas_s:
+            speed, omega = hist[-1][1], hist[-1][2]
+        return float(x[0]), float(y[0]), float(psi[0]), speed, omega
 
     def vehicle_time(self, now: float) -> float | None:
         """The own vehicle's clock now: its last ``time_boot_ms`` plus the time since the vehicle
@@ -360,7 +391,8 @@ class Agent:
         tel = self.link.tel
         vt_meas = tel.boot_ms / 1e3  # the vehicle's time of its last position sample
         vt_now = self.vehicle_time(now)
-        own = None if vt_now is None else self.own_pose(vt_now - vt_meas)
+        lead = self.lead_s()
+        own = None if vt_now is None else self.own_pose(now + lead)  # where the command will act
         active = own is not None and self.vehicle_active(now)
         flags = (
             (FLAG_ACTIVE if active and phase in FLYING else 0)
@@ -387,7 +419,7 @@ class Agent:
         s = sensed if sensed is not None else self._sense(now, wall)
         if s.own is None or s.vt_now is None:
             return False
-        meas = self.own_pose(0.0)
+        meas = self.own_pose(now)  # the measurement, through the commands already acting
         assert meas is not None
         self.pub.publish(
             *meas[:4],
@@ -395,8 +427,8 @@ class Agent:
             self.follower.version,
             meas[4],
             s.flags,
-            s.t_m - (s.vt_now - s.vt_meas),
-            t_s=wall - (now - tel.t_pos_meas_s),
+            s.t_m,  # the state is for now, not for when it was measured
+            t_s=wall,
         )
         self._pub_boot = tel.boot_ms
         self._next_pub = max(self._next_pub + pub_period, now - pub_period)
@@ -411,6 +443,7 @@ class Agent:
         st.ticks += 1
         if now - self._last_hb >= 1.0 / self.time_scale:  # the ground-station heartbeat, 1 Hz vehicle
             self.link.heartbeat()
+            self.link.timesync()
             self._last_hb = now
         s = self._sense(now, wall)
         mission, phase, own = s.mission, s.phase, s.own
@@ -422,10 +455,18 @@ class Agent:
             table = self._table_for(mission)
             if table is not None:
                 present = table.present(wall)
-                nb = {j: predicted_position(p, wall, self.time_scale) for j, p in present.items()}
-                cmd = self.law.command(mission, s.t_m, own[0], own[1], own[2], nb)
+                lead = self.lead_s()
+                nb = {j: predicted_position(p, wall + lead, self.time_scale) for j, p in present.items()}
+                # the reference, own state and neighbours where the command will act
+                cmd = self.law.command(mission, s.t_m + lead * self.time_scale, own[0], own[1], own[2], nb)
                 if cmd is not None:
                     self.link.velocity(cmd.v_mps, cmd.omega_radps)
+                    self._cmd_hist.append((now, cmd.v_mps, cmd.omega_radps))
+                    while (
+                        self._cmd_hist
+                        and self._cmd_hist[0][0] < now - 2.0 * MAX_PREDICT_S / self.time_scale - 1.0
+                    ):
+                        self._cmd_hist.popleft()
                     if self._last_cmd_s is not None:
                         gap = (now - self._last_cmd_s) * self.time_scale
                         st.max_command_gap_s = max(st.max_command_gap_s, gap)

@@ -11,7 +11,7 @@ import json
 import math
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from datetime import UTC, datetime
 from pathlib import Path as FsPath
 from typing import Any
@@ -201,17 +201,72 @@ def cmd_model(args: argparse.Namespace, out: Console, err: Console) -> int:
     return 0 if m["converged"] else 1
 
 
+def _nonnegative(flag: str) -> Callable[[str], float]:
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            v = math.nan
+        if not (math.isfinite(v) and v >= 0.0):
+            raise argparse.ArgumentTypeError(f"--{flag}: expected a number >= 0, got {text!r}")
+        return v
+
+    return parse
+
+
+def _fraction(flag: str) -> Callable[[str], float]:
+    def parse(text: str) -> float:
+        v = _nonnegative(flag)(text)
+        if v > 1.0:
+            raise argparse.ArgumentTypeError(f"--{flag}: expected a fraction in [0, 1], got {text!r}")
+        return v
+
+    return parse
+
+
+def rehearsal_faults(args: argparse.Namespace) -> dict[str, dict[str, float]] | None:
+    """``--telemetry-*`` / ``--command-*`` as the pool's ``down`` / ``up`` fault specs."""
+    faults: dict[str, dict[str, float]] = {}
+    for d, pre in (("down", "telemetry"), ("up", "command")):
+        spec = {
+            "latency_s": getattr(args, f"{pre}_delay_ms") / 1e3,
+            "jitter_s": getattr(args, f"{pre}_jitter_ms") / 1e3,
+            "loss": getattr(args, f"{pre}_loss", 0.0),
+        }
+        if any(spec.values()):
+            faults[d] = {k: v for k, v in spec.items() if v}
+    return faults or None
+
+
 def cmd_run(args: argparse.Namespace, out: Console, err: Console) -> int:
+    import dataclasses
     import signal
 
+    from gcs import config as config_mod
     from gcs.console import ConsoleProcess
     from gcs.fleet import Fleet
     from gcs.link.mavlink import LinkError
 
     interactive = out.is_terminal and not args.json
+    faults = rehearsal_faults(args)
+    if faults and not args.sim:
+        raise GcsError(
+            "--telemetry-*/--command-*: expected --sim (they are the simulated pool's radio faults)"
+        )
+    config: Any = args.config
+    if args.bus_delay_ms or args.bus_jitter_ms:
+        if not (args.distributed or args.external_agents):
+            raise GcsError(
+                "--bus-delay-ms/--bus-jitter-ms: expected --distributed (neighbour data rides the bus)"
+            )
+        config = config_mod.load(args.config)
+        bus = dataclasses.replace(
+            config.bus, inject_delay_ms=args.bus_delay_ms, inject_jitter_ms=args.bus_jitter_ms
+        )
+        config = dataclasses.replace(config, bus=bus)
     with _status(err, "starting: gains, vehicle pool, links"):
         fleet = Fleet.connect(
-            args.config,
+            config,
             sim=args.sim,
             out_dir=args.out,
             rate_hz=args.rate_hz,
@@ -221,6 +276,7 @@ def cmd_run(args: argparse.Namespace, out: Console, err: Console) -> int:
             agents_per_process=args.agents_per_process,
             external_agents=args.external_agents,
             lockstep=args.lockstep,
+            link_faults=faults,
         )
     refused: list[str] = []
     with fleet:
@@ -275,17 +331,20 @@ def cmd_agent(args: argparse.Namespace) -> int:
     from gcs.agent import run_agents
     from gcs.link import signing
 
-    cfg = config_mod.load(args.config)
-    n = cfg.formation.n
+    if args.resolved:  # started by a supervisor: its configuration, overrides and all
+        from gcs.distributed import read_resolved
+
+        n, live, bus = read_resolved(FsPath(args.resolved))
+    else:
+        cfg = config_mod.load(args.config)
+        n, live, bus = cfg.formation.n, cfg.live, cfg.bus
     ids: list[int] = args.id
     bad = [k for k in ids if not 1 <= k <= n]
     if bad or len(set(ids)) != len(ids):
         raise GcsError(f"--id: expected distinct agent ids in 1..{n}, got {ids}")
-    live = cfg.live
     if args.rate_hz is not None:
         live = dataclasses.replace(live, rate_hz=args.rate_hz, telemetry_hz=args.rate_hz)
     urls = args.vehicle or [live.vehicle_url(k) for k in ids]
-    bus = cfg.bus
     if args.bus_connect:
         bus = dataclasses.replace(bus, connect=tuple(args.bus_connect))
     if bus.mode == "peer" and not bus.listen:
@@ -512,6 +571,25 @@ def parser() -> argparse.ArgumentParser:
         action="store_true",
         help="distributed, with the agents started elsewhere (gcs agent on other hosts): wait for them",
     )
+    rehearse = ru.add_argument_group(
+        "radio rehearsal", "fault injection, in vehicle milliseconds (seeded per vehicle and agent)"
+    )
+    for name, what in (
+        ("telemetry-delay-ms", "with --sim: delay on every vehicle's telemetry (the pool's faults)"),
+        ("telemetry-jitter-ms", "with --sim: +- uniform jitter on that delay"),
+        ("command-delay-ms", "with --sim: delay on every command to the vehicles"),
+        ("command-jitter-ms", "with --sim: +- uniform jitter on that delay"),
+        ("bus-delay-ms", "with --distributed: delay on every neighbour state an agent receives"),
+        ("bus-jitter-ms", "with --distributed: +- uniform jitter on that delay"),
+    ):
+        rehearse.add_argument(f"--{name}", type=_nonnegative(name), default=0.0, metavar="MS", help=what)
+    rehearse.add_argument(
+        "--telemetry-loss",
+        type=_fraction("telemetry-loss"),
+        default=0.0,
+        metavar="P",
+        help="with --sim: drop ratio",
+    )
     ru.add_argument("--json", action="store_true")
 
     ag = sub.add_parser(
@@ -535,6 +613,7 @@ def parser() -> argparse.ArgumentParser:
         "--bus-connect", action="append", metavar="ENDPOINT", help="Zenoh peer or router to connect to"
     )
     ag.add_argument("--tlog", metavar="FILE", help="write this process's MAVLink traffic here")
+    ag.add_argument("--resolved", metavar="FILE", help=argparse.SUPPRESS)  # the launcher's resolved config
 
     rt = sub.add_parser("router", help="run a Zenoh router for the fleet ([bus.router]: auth, TLS, ACL)")
     rt.add_argument("config")

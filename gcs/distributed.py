@@ -27,6 +27,7 @@ import json
 import logging
 import math
 import os
+import pickle
 import signal
 import subprocess
 import sys
@@ -52,7 +53,7 @@ from gcs.bus.zenoh import (
     mission_key,
     open_session,
 )
-from gcs.config import ScenarioConfig
+from gcs.config import LiveConfig, ScenarioConfig
 from gcs.errors import GcsError
 from gcs.formation.gains import GainDesign
 from gcs.mission import PATH, Mission
@@ -480,6 +481,27 @@ class DistributedSupervisor(Supervisor):
         self._health_sub.undeclare()
         self._queryable.undeclare()
         self._pub.undeclare()
+
+
+def write_resolved(path: FsPath, cfg: ScenarioConfig) -> None:
+    """What local agents need of the resolved configuration (fleet size, ``[live]``, ``[bus]``),
+    overrides included, for ``gcs agent --resolved``: a pickle in the run folder."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_bytes(pickle.dumps({"n": cfg.formation.n, "live": cfg.live, "bus": cfg.bus}))
+
+
+def read_resolved(path: FsPath) -> tuple[int, LiveConfig, BusConfig]:
+    """The configuration :func:`write_resolved` wrote (a file of this run, from this user)."""
+    try:
+        d = pickle.loads(path.read_bytes())
+        n, live, bus = int(d["n"]), d["live"], d["bus"]
+    except (OSError, pickle.UnpicklingError, KeyError, TypeError, ValueError, EOFError) as exc:
+        raise GcsError(
+            f"--resolved: expected a configuration written by the supervisor, got {path} ({exc})"
+        ) from None
+    if not isinstance(live, LiveConfig) or not isinstance(bus, BusConfig):
+        raise GcsError(f"--resolved: expected [live] and [bus] configurations in {path}, got something else")
+    return n, live, bus
 
 
 class AgentProcesses:

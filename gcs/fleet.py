@@ -65,19 +65,17 @@ def default_agents_per_process(n: int, cores: int | None = None) -> int:
     return max(1, math.ceil(n / c))
 
 
-class PoolStepper:
-    """Steps a lockstep ``gcs-sim`` through its control port (JSON over loopback UDP); the
-    run's clock is the pool's simulated time."""
+class PoolClient:
+    """Requests to a ``gcs-sim`` control port (JSON over loopback UDP), each answered or a
+    :class:`LinkError` after ``timeout_s``."""
 
-    def __init__(self, control_port: int, physics_hz: float, timeout_s: float = 10.0) -> None:
-        self.physics_hz = physics_hz
+    def __init__(self, control_port: int, timeout_s: float = 10.0) -> None:
         self.timeout_s = timeout_s
         self.addr = ("127.0.0.1", control_port)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind(("127.0.0.1", 0))
         self.sock.settimeout(timeout_s)
         self._rid = 0
-        self.clock = VirtualClock(float(self.request({"cmd": "ping"})["t_s"]))
 
     def request(self, req: dict[str, Any]) -> dict[str, Any]:
         self._rid += 1
@@ -91,14 +89,28 @@ class PoolStepper:
                 data = b""
             if not data or time.monotonic() > t_end:
                 raise LinkError(
-                    f"lockstep: expected the pool's answer to {req.get('cmd')!r} within "
+                    f"pool control: expected the pool's answer to {req.get('cmd')!r} within "
                     f"{self.timeout_s:g} s, got none"
                 )
             reply = json.loads(data)
             if reply.get("rid") == rid:
                 if not reply.get("ok"):
-                    raise LinkError(f"lockstep: the pool refused {req.get('cmd')!r}: {reply.get('error')}")
+                    why = reply.get("error")
+                    raise LinkError(f"pool control: the pool refused {req.get('cmd')!r}: {why}")
                 return reply
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+class PoolStepper(PoolClient):
+    """Steps a lockstep ``gcs-sim`` through its control port; the run's clock is the pool's
+    simulated time."""
+
+    def __init__(self, control_port: int, physics_hz: float, timeout_s: float = 10.0) -> None:
+        super().__init__(control_port, timeout_s)
+        self.physics_hz = physics_hz
+        self.clock = VirtualClock(float(self.request({"cmd": "ping"})["t_s"]))
 
     def step(self, dt_s: float) -> dict[tuple[str, int], int]:
         n = round(dt_s * self.physics_hz)
@@ -110,9 +122,6 @@ class PoolStepper:
         reply = self.request({"cmd": "step", "n": n})
         self.clock.t_s = float(reply["t_s"])
         return {(h, int(p)): int(c) for h, p, c in reply.get("sent", [])}
-
-    def close(self) -> None:
-        self.sock.close()
 
 
 class SimProcess:
@@ -180,6 +189,25 @@ class SimProcess:
     def urls(self) -> list[str]:
         return [f"udpout:127.0.0.1:{self.ports[k]}" for k in sorted(self.ports)]
 
+    def set_faults(self, faults: dict[str, dict[str, Any]]) -> None:
+        """The same radio faults on every vehicle (see :meth:`Fleet.connect`); a refusal stops
+        the pool and names what it refused."""
+        bad = sorted(set(faults) - {"up", "down"})
+        if bad:
+            self.stop()
+            raise GcsError(f"link_faults.{bad[0]}: expected 'down' (telemetry) or 'up' (commands)")
+        ctl = PoolClient(self.control_port)
+        try:
+            for k in sorted(self.ports):
+                ctl.request(
+                    {"cmd": "faults", "id": k, "seed": k, "up": faults.get("up"), "down": faults.get("down")}
+                )
+        except LinkError:
+            self.stop()
+            raise
+        finally:
+            ctl.close()
+
     def stop(self) -> None:
         if self.proc.poll() is None:
             self.proc.terminate()
@@ -234,6 +262,7 @@ class Fleet:
         agent_args: tuple[str, ...] = (),
         external_agents: bool = False,
         lockstep: bool = False,
+        link_faults: dict[str, dict[str, Any]] | None = None,
     ) -> Fleet:
         """Design the gains, start the pool (``sim=True``), open one link per agent, wait for
         every heartbeat. The run folder receives the tlog, the recorded data and the report.
@@ -246,7 +275,12 @@ class Fleet:
 
         ``lockstep`` (with ``sim``): the pool advances only when the supervisor steps it, one
         control period per tick, over the same sockets and code; the run is exact and the same
-        on every machine (the clock is the pool's simulated time)."""
+        on every machine (the clock is the pool's simulated time).
+
+        ``link_faults`` (with ``sim``): the pool's fault injection on every vehicle's radio,
+        ``{"down": {...}, "up": {...}}`` with the keys of ``gcs-sim``'s ``faults`` request
+        (``latency_s``, ``jitter_s``, ``loss``, ... in vehicle seconds); ``down`` is telemetry,
+        ``up`` commands. Seeded per vehicle, so a lockstep run stays exact."""
         if lockstep and (not sim or distributed or external_agents):
             raise GcsError(
                 "lockstep: expected a centralised run on a simulated pool (sim=True, not distributed), "
@@ -284,6 +318,8 @@ class Fleet:
             work = FsPath(tempfile.mkdtemp(prefix="gcs-sim-"))
             try:
                 proc = SimProcess(cfg, work, scale, sim_args, sim_table)
+                if link_faults:
+                    proc.set_faults(link_faults)
             finally:
                 shutil.rmtree(work, ignore_errors=True)
             addrs = proc.urls()
@@ -336,12 +372,8 @@ class Fleet:
         agent_args: tuple[str, ...],
         external: bool = False,
     ) -> Fleet:
-        from gcs.distributed import AgentProcesses, DistributedSupervisor, supervisor_session
+        from gcs.distributed import AgentProcesses, DistributedSupervisor, supervisor_session, write_resolved
 
-        if not cfg.source:
-            if proc is not None:
-                proc.stop()
-            raise GcsError("--distributed: expected a scenario loaded from a file (agents read it), got none")
         if per_process is None:
             per_process = cfg.live.agents_per_process or default_agents_per_process(cfg.formation.n)
         if not isinstance(per_process, int) or not 1 <= per_process <= cfg.formation.n:
@@ -357,7 +389,10 @@ class Fleet:
             sup.publish("standby")
             extra = (*(("--rate-hz", repr(rate_hz)) if rate_hz else ()), *agent_args)
             if not external:
-                agents = AgentProcesses(cfg.source, addrs, bus_args, scale, out, per_process, extra)
+                resolved = out / "agents" / "resolved.pickle"  # overrides reach the agents
+                write_resolved(resolved, cfg)
+                extra = ("--resolved", str(resolved), *extra)
+                agents = AgentProcesses(cfg.source or "-", addrs, bus_args, scale, out, per_process, extra)
             fleet = cls(cfg, d, None, sup, out, proc)
             fleet.agents, fleet.session, fleet.distributed = agents, session, True
             sup.connect()

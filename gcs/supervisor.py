@@ -476,10 +476,8 @@ class Supervisor:
 
     def loop_delay_s(self) -> float:
         """Local seconds from a state's stamp to when a command computed from it takes effect:
-        the median over links of their ``TIMESYNC``-measured delay (0 without answers, or with
-        ``[live] delay_compensation = false``), at most ``MAX_PREDICT_S`` of vehicle time."""
-        if not self.cfg.live.delay_compensation:
-            return 0.0
+        the median over links of their ``TIMESYNC``-measured delay (0 without answers), at most
+        ``MAX_PREDICT_S`` of vehicle time."""
         ds = [d for lk in self.by_agent if (d := lk.loop_delay.delay_s) is not None]
         return min(float(np.median(ds)), MAX_PREDICT_S / self.time_scale) if ds else 0.0
 
@@ -533,8 +531,10 @@ class Supervisor:
         self._rx_seen = self.links.rx_busy_s
         now = self.clock()
         self._heartbeat(now)
-        lead = self.loop_delay_s()
+        delay = self.loop_delay_s()
+        lead = delay if self.cfg.live.delay_compensation else 0.0  # off: the paper's "states are now"
         q, psi, active, age = self._observe(now, lead)
+        age += (delay - lead) * self.time_scale  # what the states' age really is, said either way
         self._rejoin(active)
         t1 = time.perf_counter()
         t_m = self.mission_time(now + lead)

@@ -28,6 +28,7 @@ from gcs.formation.gains import design
 from gcs.link.mavlink import VehicleClock
 from gcs.mission import PATH, Mission
 from gcs.planning.reference import SampledPath
+from gcs.predict import MAX_PREDICT_S
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = ROOT / "configs"
@@ -147,7 +148,7 @@ def test_mission_clock_counts_vehicle_time_and_stands_still_on_hold(example1_on_
     assert c.now(msg, w0, 5.0) == pytest.approx(msg.mission_time(w0))  # a reboot: back on the wall clock
     st = AgentState(3, 1, 100.0, 10.0, 0.0, math.pi / 2, 8.0, 2, 1)
     assert predicted_position(st, 100.125, 2.0) == pytest.approx((10.0, 2.0))
-    assert predicted_position(st, 110.0, 2.0) == pytest.approx((10.0, 4.0))  # never more than 0.5 s
+    assert predicted_position(st, 110.0, 2.0) == pytest.approx((10.0, 8.0 * MAX_PREDICT_S))  # capped
 
 
 def test_vehicle_clock_ignores_arrival_jitter() -> None:

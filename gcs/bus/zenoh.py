@@ -16,8 +16,10 @@ samples.
 
 from __future__ import annotations
 
+import heapq
 import json
 import math
+import random
 import re
 import struct
 import threading
@@ -130,6 +132,10 @@ class BusConfig:
     publish_hz: float = 20.0
     stale_periods: float = 5.0  # a neighbour sample older than this many publish periods is stale
     min_stale_ms: float = 250.0  # but never sooner than this much real time (scheduling hiccups)
+    # fault injection for rehearsals: every neighbour sample is held this long (vehicle ms)
+    # plus a uniform jitter of up to +-inject_jitter_ms before the agent sees it
+    inject_delay_ms: float = 0.0
+    inject_jitter_ms: float = 0.0
     security: SecurityConfig = field(default_factory=SecurityConfig)  # [bus.security]
     router: RouterConfig = field(default_factory=RouterConfig)  # [bus.router]: what `gcs router` runs
 
@@ -156,6 +162,8 @@ def parse_bus(data: dict[str, Any], where: str = "bus", base_dir: str = ".") -> 
         "publish_hz",
         "stale_periods",
         "min_stale_ms",
+        "inject_delay_ms",
+        "inject_jitter_ms",
         "security",
         "router",
     }
@@ -196,6 +204,8 @@ def parse_bus(data: dict[str, Any], where: str = "bus", base_dir: str = ".") -> 
         ("publish_hz", 0.1, 1000.0, 20.0),
         ("stale_periods", 1.0, 1000.0, 5.0),
         ("min_stale_ms", 0.0, 60_000.0, 250.0),
+        ("inject_delay_ms", 0.0, 10_000.0, 0.0),
+        ("inject_jitter_ms", 0.0, 10_000.0, 0.0),
     ):
         v = data.get(k, default)
         if isinstance(v, bool) or not isinstance(v, int | float) or not (lo <= v <= hi):
@@ -211,6 +221,8 @@ def parse_bus(data: dict[str, Any], where: str = "bus", base_dir: str = ".") -> 
         float(nums["publish_hz"]),
         float(nums["stale_periods"]),
         float(nums["min_stale_ms"]),
+        float(nums["inject_delay_ms"]),
+        float(nums["inject_jitter_ms"]),
         parse_security(data.get("security", {}), base_dir, f"{where}.security"),
         parse_router(data.get("router", {}), base_dir, ENDPOINT_RE, f"{where}.router"),
     )
@@ -294,7 +306,11 @@ class NeighbourTable:
         self.ids = sorted(set(neighbours) - {own_id})
         self.clock = clock
         self.stale_after_s = bus.stale_window_s(time_scale)
+        self.time_scale = time_scale
         self.lock = threading.Lock()
+        self._held: list[tuple[float, int, AgentState]] = []  # injected delay: (release, order, state)
+        self._held_order = 0
+        self._rng = random.Random(own_id)
         self.latest: dict[int, tuple[AgentState, float]] = {}
         self.alive: set[int] = set()
         self.alive_changed_s: dict[int, float] = {}
@@ -315,15 +331,32 @@ class NeighbourTable:
             if key_id != str(st.sysid) or st.sysid not in self.ids:
                 self.stats.drop("wrong_key")
                 return
-            prev = self.latest.get(st.sysid)
-            if prev is not None and st.seq <= prev[0].seq:
-                self.stats.drop("stale_seq" if st.seq < prev[0].seq else "duplicate")
+            b = self.bus
+            if b.inject_delay_ms or b.inject_jitter_ms:
+                jit_ms = self._rng.uniform(-1.0, 1.0) * b.inject_jitter_ms
+                hold_s = max(0.0, b.inject_delay_ms + jit_ms) / 1e3 / self.time_scale
+                self._held_order += 1
+                heapq.heappush(self._held, (now + hold_s, self._held_order, st))
                 return
-            if prev is not None:
-                self.stats.gaps += st.seq - prev[0].seq - 1
-            self.latest[st.sysid] = (st, now)
-            self.stats.received += 1
-            self.stats.ages_s.append(max(0.0, now - st.t_send_s))
+            self._accept(st, now)
+
+    def _accept(self, st: AgentState, now: float) -> None:
+        """Take a decoded sample in (lock held): newest per neighbour, gaps and ages counted."""
+        prev = self.latest.get(st.sysid)
+        if prev is not None and st.seq <= prev[0].seq:
+            self.stats.drop("stale_seq" if st.seq < prev[0].seq else "duplicate")
+            return
+        if prev is not None:
+            self.stats.gaps += st.seq - prev[0].seq - 1
+        self.latest[st.sysid] = (st, now)
+        self.stats.received += 1
+        self.stats.ages_s.append(max(0.0, now - st.t_send_s))
+
+    def _release(self, now: float) -> None:
+        """Injected delay: hand over the held samples that are due (lock held)."""
+        while self._held and self._held[0][0] <= now:
+            t_rel, _, st = heapq.heappop(self._held)
+            self._accept(st, t_rel)
 
     def _on_alive(self, sample: Any) -> None:
         try:
@@ -345,6 +378,7 @@ class NeighbourTable:
         now = self.clock() if now is None else now
         out = {}
         with self.lock:
+            self._release(now)
             for j, (st, t_recv) in self.latest.items():
                 # age from the sample's own time (a sender clock ahead of ours counts from arrival)
                 age = now - min(st.t_send_s, t_recv)

@@ -1,0 +1,111 @@
+"""Loop delay: measured from TIMESYNC answers over the real pool, compensated by replaying the
+commands in flight (a Smith predictor); Example 1 in lockstep holds the paper's 2.98 m with
+300 ms +- 40 ms of telemetry delay and breaks without the compensation."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from gcs import config as config_mod
+from gcs.fleet import Fleet
+from gcs.predict import MAX_PREDICT_S, carry, replay
+
+
+def _integrate(x, y, psi, segments, dt=1e-4):
+    """Euler reference for the unicycle (eq. 1) through (duration, v, omega) segments."""
+    for dur, v, w in segments:
+        for _ in range(round(dur / dt)):
+            x += v * math.cos(psi) * dt
+            y += v * math.sin(psi) * dt
+            psi += w * dt
+    return x, y, psi
+
+
+def test_replay_flies_the_commands_in_flight_and_the_measured_rates_before_them() -> None:
+    # measured at t = -0.3 s turning at 0.05 rad/s; commands act from -0.2 s (hard left) and -0.1 s
+    x, y, psi = replay(
+        [0.0],
+        [0.0],
+        [0.3],
+        [0.3],
+        [10.0],
+        [0.05],
+        [-0.3],
+        0.0,
+        [-0.2, -0.1],
+        [[12.0], [9.0]],
+        [[0.4], [-0.2]],
+    )
+    ref = _integrate(0.0, 0.0, 0.3, [(0.1, 10.0, 0.05), (0.1, 12.0, 0.4), (0.1, 9.0, -0.2)])
+    assert (x[0], y[0], psi[0]) == pytest.approx(ref, abs=2e-3)
+    # a NaN command (not sent to this vehicle) is its measured rates; vectorised over vehicles
+    x2, y2, p2 = replay(
+        [0.0, 5.0],
+        [0.0, 0.0],
+        [0.0, 0.0],
+        [0.0, 0.0],
+        [10.0, 8.0],
+        [0.1, 0.0],
+        [-0.2, -0.2],
+        0.0,
+        [-0.1],
+        [[10.0, np.nan]],
+        [[-0.3, np.nan]],
+    )
+    assert (x2[1], y2[1], p2[1]) == pytest.approx((5.0 + 8.0 * 0.2, 0.0, 0.0))
+    ref0 = _integrate(0.0, 0.0, 0.0, [(0.1, 10.0, 0.1), (0.1, 10.0, -0.3)])
+    assert (x2[0], y2[0], p2[0]) == pytest.approx(ref0, abs=2e-3)
+    # no commands: the exact arc of the measured rates, and never further than MAX_PREDICT_S
+    c = carry(1.0, 2.0, 0.5, 9.0, 0.08, MAX_PREDICT_S)
+    r = replay(
+        [1.0], [2.0], [0.5], [0.5], [9.0], [0.08], [-50.0], 0.0, [], np.zeros((0, 1)), np.zeros((0, 1))
+    )
+    assert (r[0][0], r[1][0], r[2][0]) == pytest.approx((float(c[0]), float(c[1]), float(c[2])))
+
+
+def _lockstep(cfg, out, faults):
+    return Fleet.connect(cfg, sim=True, lockstep=True, out_dir=out, link_faults=faults)
+
+
+def test_timesync_measures_the_command_to_effect_delay_whatever_the_split(tmp_path) -> None:
+    """200 ms on telemetry and 100 ms on commands: the TIMESYNC answer's vehicle clock, mapped
+    like telemetry, gives 300 ms; the raw round trip reads the same here (lockstep)."""
+    cfg = config_mod.load("configs/paper-assembly-6.toml")
+    faults = {"down": {"latency_s": 0.2}, "up": {"latency_s": 0.1}}
+    with _lockstep(cfg, tmp_path / "run", faults) as fleet:
+        sup = fleet.supervisor
+        for _ in range(80):  # 4 s of pool time: a few TIMESYNC round trips per vehicle
+            sup._due()
+            sup._heartbeat(sup.clock())
+        delays = [lk.loop_delay.delay_s for lk in sup.by_agent]
+        assert all(d is not None for d in delays), delays
+        # the clock mapping is as good as the pool's physics tick (1/60 s): 283 ms measured
+        assert all(0.3 - 1 / 60 - 1e-6 <= d <= 0.3 + 1e-6 for d in delays), delays
+        assert sup.loop_delay_s() == pytest.approx(float(np.median(delays)))
+        assert all(lk.counters.get("timesync_unmatched", 0) == 0 for lk in sup.by_agent)
+
+
+@pytest.mark.parametrize("compensate", [True, False])
+def test_example1_holds_the_paper_under_300ms_telemetry_delay_with_jitter_only_when_compensated(
+    tmp_path, compensate: bool
+) -> None:
+    cfg = config_mod.load("configs/paper-example1-16.toml")
+    cfg = dataclasses.replace(cfg, live=dataclasses.replace(cfg.live, delay_compensation=compensate))
+    if not compensate:  # it never assembles (measured: distance error chatters around 0.7 m)
+        cfg = dataclasses.replace(cfg, assembly=dataclasses.replace(cfg.assembly, timeout_s=250.0))
+    with _lockstep(cfg, tmp_path / "run", {"down": {"latency_s": 0.3, "jitter_s": 0.04}}) as fleet:
+        fleet.arm()
+        final = fleet.fly()
+        m = fleet.write_report(compare_model=False)
+    reasons = [r["key"] for r in m["degraded_reasons"]]
+    assert m["degraded"] and "state_age" in reasons  # said: states older than two control periods
+    if compensate:
+        # measured 1.81 m, assembly 183 s (no delay: 1.66 m, 159 s)
+        assert final == "done" and m["waypoint_error_max_m"] <= 2.98, m["waypoint_error_max_m"]
+        assert m["min_interagent_distance_m"] >= m["safety_distance_m"]
+    else:
+        assert final != "done" and m["assembly_time_s"] is None
