@@ -165,19 +165,27 @@ def render(snap: dict[str, Any]) -> Any:
 
 
 def main() -> int:
-    """Draw every snapshot line read from stdin until it closes."""
+    """Draw every snapshot line read from stdin until it closes, then print the last frame.
+
+    On a terminal the live table is drawn on the alternate screen and redrawn whole each frame,
+    so lines other processes write to the same terminal meanwhile (a warning on stderr) cannot
+    shift it and leave stale rows behind; the last frame stays in the scrollback."""
     from rich.console import Console
     from rich.live import Live
 
     console = Console()
-    with Live(console=console, auto_refresh=False, transient=False) as live:
+    last: dict[str, Any] | None = None
+    with Live(console=console, auto_refresh=False, transient=False, screen=console.is_terminal) as live:
         for line in sys.stdin:
             try:
                 snap = json.loads(line)
             except ValueError:
                 continue  # a torn line from a killed writer: the next one will do
             if isinstance(snap, dict):
+                last = snap
                 live.update(render(snap), refresh=True)
+    if last is not None and console.is_terminal:
+        console.print(render(last))
     return 0
 
 

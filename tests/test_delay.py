@@ -109,3 +109,29 @@ def test_example1_holds_the_paper_under_300ms_telemetry_delay_with_jitter_only_w
         assert m["min_interagent_distance_m"] >= m["safety_distance_m"]
     else:
         assert final != "done" and m["assembly_time_s"] is None
+
+
+def test_an_overloaded_loop_is_said_while_it_happens_and_lands_in_the_report(tmp_path, caplog) -> None:
+    """The work of each tick is made 2.5 periods long (a deliberately too-big load on any
+    machine): the overload is raised within the loop's window, shown in the console snapshot,
+    logged once as DEGRADED and written to metrics.json."""
+    import logging
+    import time
+
+    caplog.set_level(logging.WARNING)
+    with Fleet.connect("configs/paper-assembly-6.toml", sim=True, out_dir=tmp_path, speedup=5.0) as fleet:
+        sup = fleet.supervisor
+        fleet.arm()
+        t0 = sup.mission_time()
+
+        def heavy(s) -> None:
+            time.sleep(2.5 * s.loop.period_s)
+
+        sup.run(until=lambda s: "late_ticks" in s.degradation.open, on_tick=heavy, max_time_s=t0 + 60.0)
+        assert "late_ticks" in sup.degradation.open
+        assert any("late" in w for w in sup.snapshot()["warnings"])
+        m = fleet.write_report(compare_model=False)
+    assert m["degraded"] and "late_ticks" in [r["key"] for r in m["degraded_reasons"]]
+    assert m["late_ticks"] > 0
+    said = [r.getMessage() for r in caplog.records if r.getMessage().startswith("DEGRADED")]
+    assert len([t for t in said if "control ticks" in t]) == 1, said  # said once, not every tick
