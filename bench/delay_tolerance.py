@@ -40,9 +40,12 @@ def fly(config: str, down_s: float, jitter_s: float, up_s: float, compensate: bo
         faults["down"] = {"latency_s": down_s, "jitter_s": jitter_s}
     if up_s:
         faults["up"] = {"latency_s": up_s}
-    with tempfile.TemporaryDirectory() as tmp, Fleet.connect(
-        cfg, sim=True, lockstep=True, out_dir=Path(tmp) / "run", link_faults=faults or None
-    ) as fleet:
+    with (
+        tempfile.TemporaryDirectory() as tmp,
+        Fleet.connect(
+            cfg, sim=True, lockstep=True, out_dir=Path(tmp) / "run", link_faults=faults or None
+        ) as fleet,
+    ):
         fleet.arm()
         final = fleet.fly()
         m = fleet.write_report(compare_model=False)

@@ -300,7 +300,7 @@ class Agent:
         """Local seconds from the own state's stamp to when a command sent now takes effect (the
         link's ``TIMESYNC``-measured loop delay; 0 without answers or with ``[live]
         delay_compensation = false``), at most ``MAX_PREDICT_S`` of vehicle time."""
-        d = self.link.loop_delay.delay_s if self.live.delay_compensation else None
+        d = self.link.loop_delay_s if self.live.delay_compensation else None
         return 0.0 if d is None else min(d, MAX_PREDICT_S / self.time_scale)
 
     def own_pose(self, t_local_s: float) -> tuple[float, float, float, float, float] | None:
@@ -313,16 +313,13 @@ class Agent:
         if not t.valid:
             return None
         scale, lead = self.time_scale, self.lead_s()
+        t_pos, t_att = self.link.stamps()
         wr = t.yaw_rate_radps if math.isfinite(t.yaw_rate_radps) else 0.0
         vn = t.vn_mps if math.isfinite(t.vn_mps) else 0.0
         ve = t.ve_mps if math.isfinite(t.ve_mps) else 0.0
         x0, y0, psi_att = ned_to_planar(np.array([t.north_m]), np.array([t.east_m]), np.array([t.yaw_rad]))
         omega = float(yaw_rate_to_omega(wr))
-        skew = (
-            min(max((t.t_pos_meas_s - t.t_att_meas_s) * scale, -1.0), 1.0)
-            if math.isfinite(t.t_att_meas_s)
-            else 0.0
-        )
+        skew = min(max((t_pos - t_att) * scale, -1.0), 1.0) if math.isfinite(t_att) else 0.0
         hist = [h for h in self._cmd_hist if h[0] + lead <= t_local_s]
         if hist and (t_local_s - lead - hist[-1][0]) * scale > self.live.command_ttl_s:
             hist = []  # not commanding: the vehicle flies what it measured
@@ -334,13 +331,13 @@ class Agent:
             psi_att + omega * skew,
             np.array([speed]),
             np.array([omega]),
-            np.array([(t.t_pos_meas_s - t_local_s) * scale]),
+            np.array([(t_pos - t_local_s) * scale]),
             0.0,
             np.array([(h[0] + lead - t_local_s) * scale for h in hist]),
             np.array([[h[1]] for h in hist]) if hist else np.zeros((0, 1)),
             np.array([[h[2]] for h in hist]) if hist else np.zeros((0, 1)),
         )
-        if hist and hist[-1][0] + lead >= t.t_pos_meas_s:
+        if hist and hist[-1][0] + lead >= t_pos:
             speed, omega = hist[-1][1], hist[-1][2]
         return float(x[0]), float(y[0]), float(psi[0]), speed, omega
 
@@ -350,7 +347,7 @@ class Agent:
         t = self.link.tel
         if not t.valid or now - t.t_pos_s > 2.0:
             return None
-        return t.boot_ms / 1e3 + (now - t.t_pos_meas_s) * self.time_scale
+        return t.boot_ms / 1e3 + (now - self.link.stamps()[0]) * self.time_scale
 
     def vehicle_active(self, now: float) -> bool:
         t = self.link.tel

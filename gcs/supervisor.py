@@ -391,14 +391,16 @@ class Supervisor:
         return q, psi, active
 
     def _observe(
-        self, now: float, lead_s: float = 0.0
+        self, now: float, lead_s: NDArray[np.float64] | float = 0.0
     ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_], float]:
-        """:meth:`observe` carried to ``now + lead_s``, and the age (vehicle s) of the oldest
-        active vehicle's telemetry at that instant."""
+        """:meth:`observe` with vehicle ``k`` carried to ``now + lead_s[k]`` (when a command
+        sent now acts on it), and the age (vehicle s) of the oldest active vehicle's telemetry
+        at that instant. Each link's lead and stamps share that link's clock mapping, so the
+        mapping's offset cancels; commands act ``now - sent`` before the instant on every link."""
         tel = [lk.tel for lk in self.by_agent]
-        t_at = now + lead_s
-        t_pos = np.array([t.t_pos_meas_s for t in tel])
-        t_att = np.array([t.t_att_meas_s for t in tel])
+        t_at = now + np.broadcast_to(np.asarray(lead_s, dtype=float), (self.n,))
+        stamps = np.array([lk.stamps() for lk in self.by_agent]).reshape(-1, 2)
+        t_pos, t_att = stamps[:, 0], stamps[:, 1]
         age_p = (t_at - t_pos) * self.time_scale
         age_a = (t_at - t_att) * self.time_scale
         north0 = np.array([t.north_m for t in tel])
@@ -410,7 +412,7 @@ class Supervisor:
         skew = np.clip(np.nan_to_num((t_pos - t_att) * self.time_scale, posinf=0.0, neginf=0.0), -1.0, 1.0)
         psi0 = psi_att + omega * skew
         scale = self.time_scale
-        hist = [h for h in self._cmd_hist if h[0] >= now - MAX_PREDICT_S / scale - lead_s]
+        hist = [h for h in self._cmd_hist if h[0] >= now - MAX_PREDICT_S / scale - float(np.max(t_at - now))]
         if hist and (now - hist[-1][0]) * scale > self.cfg.live.command_ttl_s:
             hist = []  # not commanding (paused, stalled): the vehicles fly what they measured
         x, y, psi = replay(
@@ -422,7 +424,7 @@ class Supervisor:
             omega,
             np.nan_to_num((t_pos - t_at) * scale, neginf=-np.inf),
             0.0,
-            np.array([(h[0] + lead_s - t_at) * scale for h in hist]),
+            np.array([(h[0] - now) * scale for h in hist]),
             np.array([h[1] for h in hist]) if hist else np.zeros((0, self.n)),
             np.array([h[2] for h in hist]) if hist else np.zeros((0, self.n)),
         )
@@ -474,11 +476,19 @@ class Supervisor:
                 lk.timesync()
             self._last_hb = now
 
+    def loop_delays_s(self) -> NDArray[np.float64]:
+        """Each link's ``TIMESYNC``-measured lead (local seconds from its states' stamps to when
+        a command sent now acts; the median of the others where a link has none yet)."""
+        cap = MAX_PREDICT_S / self.time_scale
+        d = np.array([np.nan if (x := lk.loop_delay_s) is None else min(x, cap) for lk in self.by_agent])
+        fill = float(np.nanmedian(d)) if np.isfinite(d).any() else 0.0
+        return np.where(np.isfinite(d), d, fill)
+
     def loop_delay_s(self) -> float:
         """Local seconds from a state's stamp to when a command computed from it takes effect:
         the median over links of their ``TIMESYNC``-measured delay (0 without answers), at most
         ``MAX_PREDICT_S`` of vehicle time."""
-        ds = [d for lk in self.by_agent if (d := lk.loop_delay.delay_s) is not None]
+        ds = [d for lk in self.by_agent if (d := lk.loop_delay_s) is not None]
         return min(float(np.median(ds)), MAX_PREDICT_S / self.time_scale) if ds else 0.0
 
     def _start_clock(self) -> None:
@@ -531,10 +541,11 @@ class Supervisor:
         self._rx_seen = self.links.rx_busy_s
         now = self.clock()
         self._heartbeat(now)
-        delay = self.loop_delay_s()
-        lead = delay if self.cfg.live.delay_compensation else 0.0  # off: the paper's "states are now"
-        q, psi, active, age = self._observe(now, lead)
-        age += (delay - lead) * self.time_scale  # what the states' age really is, said either way
+        delays = self.loop_delays_s()
+        leads = delays if self.cfg.live.delay_compensation else np.zeros(self.n)  # off: "states are now"
+        q, psi, active, age = self._observe(now, leads)
+        lead = float(np.median(leads))
+        age += float(np.max(delays - leads)) * self.time_scale  # the states' true age, said either way
         self._rejoin(active)
         t1 = time.perf_counter()
         t_m = self.mission_time(now + lead)

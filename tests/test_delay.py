@@ -81,7 +81,7 @@ def test_timesync_measures_the_command_to_effect_delay_whatever_the_split(tmp_pa
         for _ in range(80):  # 4 s of pool time: a few TIMESYNC round trips per vehicle
             sup._due()
             sup._heartbeat(sup.clock())
-        delays = [lk.loop_delay.delay_s for lk in sup.by_agent]
+        delays = [lk.loop_delay_s for lk in sup.by_agent]
         assert all(d is not None for d in delays), delays
         # the clock mapping is as good as the pool's physics tick (1/60 s): 283 ms measured
         assert all(0.3 - 1 / 60 - 1e-6 <= d <= 0.3 + 1e-6 for d in delays), delays

@@ -206,6 +206,7 @@ class VehicleClock:
         self._q: deque[tuple[float, float]] = deque()
         self._last_vehicle_s = -math.inf
         self._scale = 1.0
+        self.resets = 0
 
     @property
     def offset_s(self) -> float | None:
@@ -214,6 +215,7 @@ class VehicleClock:
     def update(self, vehicle_s: float, arrival_wall_s: float, time_scale: float) -> None:
         if vehicle_s < self._last_vehicle_s or time_scale != self._scale:  # a reboot, a new speed-up
             self._q.clear()
+            self.resets += 1
         self._last_vehicle_s, self._scale = vehicle_s, time_scale
         off = arrival_wall_s - vehicle_s / time_scale
         while self._q and self._q[-1][1] >= off:
@@ -232,31 +234,36 @@ class VehicleClock:
 
 
 class LoopDelay:
-    """How long after a command is sent the vehicle acts on it, seen from a state's stamp.
+    """How long after a command is sent the vehicle acts on it, on the clock states are stamped in.
 
-    Each ``TIMESYNC`` answer carries the vehicle's clock when it read the request (``tc1``);
-    mapped onto the local clock by the link's :class:`VehicleClock` and compared with when the
-    request was sent, it gives ``uplink delay + the downlink delay the clock mapping already
-    absorbed``. A state stamped by that mapping and carried forward by ``now - stamp + delay``
-    therefore lands on the instant a command computed from it takes effect, whatever the split
-    between the two directions (which round trips cannot tell apart). The least of the last
-    ``window`` samples is kept, as the clock mapping keeps its least-delayed sample.
+    Each ``TIMESYNC`` answer carries the vehicle's clock when it read the request (``tc1``, the
+    clock of ``time_boot_ms``). ``tc1 / time_scale - sent`` is the uplink delay minus the
+    clock offset; adding the link's current :class:`VehicleClock` offset (which holds the
+    least downlink delay seen) gives the lead that carries a state stamped by that same
+    mapping to the instant a command sent now takes effect. Offset and lead then move
+    together, so ``stamp + lead`` is the vehicle's own time of measurement and of action
+    whatever the split between the two directions (which round trips cannot tell apart). The
+    least of the last ``window`` answers is kept.
     """
 
-    def __init__(self, window: int = 8) -> None:
-        self._samples: deque[float] = deque(maxlen=window)
+    def __init__(self, window: int = 4) -> None:
+        self._raw: deque[float] = deque(maxlen=window)
 
-    def add(self, sample_s: float) -> None:
-        if math.isfinite(sample_s):
-            self._samples.append(max(0.0, sample_s))
+    def add(self, tc1_s: float, sent_local_s: float, time_scale: float) -> None:
+        """One answer: the vehicle's time in it (vehicle seconds) and when we asked (local)."""
+        r = tc1_s / time_scale - sent_local_s
+        if math.isfinite(r):
+            self._raw.append(r)
 
-    @property
-    def delay_s(self) -> float | None:
-        """Local seconds, or None before the first answer."""
-        return min(self._samples) if self._samples else None
+    def delay_s(self, offset_s: float | None) -> float | None:
+        """Local seconds from a state's stamp to when a command sent now acts, for the clock
+        mapping's current ``offset_s``; None before the first answer."""
+        if not self._raw or offset_s is None:
+            return None
+        return max(0.0, min(self._raw) + offset_s)
 
     def clear(self) -> None:
-        self._samples.clear()
+        self._raw.clear()
 
 
 @dataclass
@@ -370,6 +377,7 @@ class VehicleLink:
         self.last_command_s = -math.inf
         self._pos_times: deque[float] = deque(maxlen=64)
         self.loop_delay = LoopDelay()
+        self._vclock_resets = 0
         self.last_rtt_s: float | None = None  # the last TIMESYNC round trip (local seconds)
         self._timesync_sent: dict[int, float] = {}  # ts1 (ns) -> local send time
         self.tlog: TlogWriter | None = None
@@ -414,6 +422,25 @@ class VehicleLink:
         self.command_long(
             mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0 if arm else 0.0, FORCE_DISARM if force else 0.0
         )
+
+    def stamps(self) -> tuple[float, float]:
+        """When the vehicle measured its last position and attitude, on the local clock by the
+        clock mapping as it is now (so stamps and :attr:`loop_delay_s` always share one
+        offset; a stamp kept from arrival would be off by every later offset change)."""
+        t = self.tel
+        if self.vclock.offset_s is None or not math.isfinite(t.t_pos_meas_s):
+            return t.t_pos_meas_s, t.t_att_meas_s
+        att = self.vclock.local_time(t.att_boot_ms / 1e3) if math.isfinite(t.t_att_meas_s) else t.t_att_meas_s
+        return self.vclock.local_time(t.boot_ms / 1e3), att
+
+    @property
+    def loop_delay_s(self) -> float | None:
+        """Local seconds from a telemetry stamp to when a command sent now takes effect (see
+        :class:`LoopDelay`); None before the first ``TIMESYNC`` answer."""
+        if self.vclock.resets != self._vclock_resets:  # a reboot: the old answers mean nothing
+            self._vclock_resets = self.vclock.resets
+            self.loop_delay.clear()
+        return self.loop_delay.delay_s(self.vclock.offset_s)
 
     def timesync(self) -> None:
         """Ask for the vehicle's clock (``TIMESYNC`` with ``tc1 = 0``); its answer feeds
@@ -543,8 +570,7 @@ class VehicleLink:
                 self.count("timesync_unmatched")  # not ours, or answered twice
             else:
                 self.last_rtt_s = now - sent
-                if self.vclock.offset_s is not None:
-                    self.loop_delay.add(self.vclock.local_time(m.tc1 / 1e9) - sent)
+                self.loop_delay.add(m.tc1 / 1e9, sent, self.time_scale)
 
     # ------------------------------------------------------------------ health
 

@@ -1,0 +1,73 @@
+"""The headline live run repeated: Example 1 over real UDP (and Zenoh with --distributed), on
+a pseudo-terminal (the console drawn, as `make demo` in a terminal) or not, with optional
+telemetry delay. Prints one JSON line per run and a min / median / max summary.
+
+    .venv/bin/python bench/live_spread.py --runs 5 [--distributed] [--tty] [--delay-ms 100]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shlex
+import statistics
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+FIELDS = ("waypoint_error_max_m", "assembly_time_s", "late_ticks", "ticks", "min_interagent_distance_m")
+
+
+def one(config: str, distributed: bool, tty: bool, delay_ms: float, out: Path) -> dict:
+    cmd = [sys.executable, "-m", "gcs.cli", "run", config, "--sim", "--out", str(out), "--no-compare"]
+    if distributed:
+        cmd.append("--distributed")
+    if delay_ms:
+        cmd += ["--telemetry-delay-ms", repr(delay_ms)]
+    if tty:  # a pseudo-terminal, so the console is drawn exactly as in a terminal
+        cmd = ["script", "-qec", shlex.join(cmd), "/dev/null"]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=1800)
+    try:
+        m = json.loads((out / "metrics.json").read_text())
+    except OSError:
+        return {"error": proc.stderr[-400:]}
+    row = {k: m.get(k) for k in FIELDS}
+    row["late_pct"] = round(100 * m["late_ticks"] / max(1, m["ticks"]), 3)
+    row["degraded"] = [r["key"] for r in m.get("degraded_reasons", [])]
+    row["neighbour_age_p99_ms"] = m.get("neighbour_age_p99_ms")
+    return row
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--config", default="configs/paper-example1-16.toml")
+    ap.add_argument("--runs", type=int, default=5)
+    ap.add_argument("--distributed", action="store_true")
+    ap.add_argument("--tty", action="store_true")
+    ap.add_argument("--delay-ms", type=float, default=0.0)
+    args = ap.parse_args()
+    label = {
+        "mode": "distributed" if args.distributed else "centralised",
+        "tty": args.tty,
+        "telemetry_delay_ms": args.delay_ms,
+    }
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for i in range(args.runs):
+            r = one(args.config, args.distributed, args.tty, args.delay_ms, Path(tmp) / f"run{i}")
+            rows.append(r)
+            print(json.dumps({**label, "run": i, **r}), flush=True)
+    errs = [r["waypoint_error_max_m"] for r in rows if r.get("waypoint_error_max_m") is not None]
+    late = [r["late_pct"] for r in rows if "late_pct" in r]
+    summary = {**label, "runs": len(rows), "completed": len(errs)}
+    if errs:
+        summary |= {"wp_err_min_m": min(errs), "wp_err_median_m": statistics.median(errs)}
+        summary |= {"wp_err_max_m": max(errs)}
+    if late:
+        summary |= {"late_pct_max": max(late)}
+    print(json.dumps({"summary": summary}), flush=True)
+
+
+if __name__ == "__main__":
+    main()
