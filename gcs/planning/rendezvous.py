@@ -21,6 +21,7 @@ per time step) and conflicts are resolved by flipping a loiter direction or dela
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -30,7 +31,17 @@ from scipy.optimize import linear_sum_assignment
 from scipy.spatial import cKDTree
 
 from gcs.errors import InputError, expected
-from gcs.planning.dubins import TWO_PI, Path, Pose, Segment, _shortest_lengths, batch, shortest
+from gcs.planning.dubins import (
+    TWO_PI,
+    WORDS,
+    Path,
+    Pose,
+    Segment,
+    _shortest_lengths,
+    batch,
+    shortest,
+    word_path,
+)
 
 TURN_HEADROOM = 0.9  # plan arcs at 90 % of the turn-rate limit: the tracking law keeps the rest
 GRID = 64  # loiter angles sampled per turn before the bisection
@@ -48,6 +59,7 @@ class VehiclePlan:
     speed_mps: float
     loiter_rad: float  # the loiter on the start circle before the Dubins part (0: none)
     turn: int  # loiter direction: +1 left, -1 right
+    via: Pose | None = None  # a pose flown through instead of a loiter (None: none)
 
 
 @dataclass(frozen=True)
@@ -55,6 +67,7 @@ class RendezvousPlan:
     """Where and when the formation is complete, and how every vehicle gets there."""
 
     t_s: float  # T: all slots reached at once (seconds after the plan's start)
+    t_min_s: float  # the longest assigned shortest path at v_max: no plan with these slots is earlier
     leader: Pose  # the virtual leader's pose at T (the formation centre)
     c_mps: float  # the leader's speed after T
     radius_m: float  # turn radius of every planned arc
@@ -155,41 +168,74 @@ def assign(cost: NDArray[np.float64], objective: str = "max") -> NDArray[np.int6
 
 def _solve_theta(
     start: Pose, goal: Pose, turn: int, r_m: float, lo_m: float, hi_m: float
-) -> tuple[float, float] | None:
-    """Smallest loiter angle whose total length reaches ``lo_m``; with that length, or None if
-    the length jumps past ``hi_m`` there."""
-    f0 = _f1(start, goal, turn, r_m, 0.0)
-    if f0 >= lo_m:
-        return (0.0, f0) if f0 <= hi_m + 1e-9 else None
-    turns = math.floor((lo_m - f0) / (TWO_PI * r_m))
-    base = lo_m - turns * TWO_PI * r_m  # in (f0, f0 + 2 pi R]: the target within one turn
-    th = np.linspace(0.0, TWO_PI, GRID + 1)
+) -> tuple[float, str, float] | None:
+    """A loiter angle and a Dubins word after it whose total length lies in ``[lo_m, hi_m]``,
+    the shortest such (then the least loiter): ``(theta, word, length)``, or None.
+
+    Any of the six words may follow the loiter (each ends exactly on the goal pose), so the
+    lengths on offer are, for every loiter angle on a grid of one turn, six values, each
+    repeating ``2 pi R`` further on per extra full turn; the speed window is far wider than
+    the grid's step in length, and a word's length being continuous where it exists, a total
+    inside the window is found wherever the shortest path alone jumps over it."""
+    th = np.linspace(0.0, TWO_PI, GRID, endpoint=False)
     poses = loiter_poses(np.asarray(start, dtype=float), turn, r_m, th)
-    f = (
-        r_m * th
-        + batch(poses, np.broadcast_to(np.asarray(goal, dtype=float), poses.shape), r_m).best_length_m
+    res = batch(poses, np.broadcast_to(np.asarray(goal, dtype=float), poses.shape), r_m)
+    base = r_m * th[:, None] + res.lengths_m  # (GRID, 6), inf where a word does not exist
+    if base[0].min() >= lo_m:  # no loiter needed: the shortest path, if not too long
+        length = float(base[0].min())
+        return (0.0, WORDS[int(np.argmin(base[0]))], length) if length <= hi_m + 1e-9 else None
+    turn_m = TWO_PI * r_m
+    k = np.maximum(0.0, np.ceil((lo_m - base) / turn_m))  # full turns to reach lo_m
+    total = base + k * turn_m
+    ok = np.isfinite(total) & (total <= hi_m + 1e-9)
+    if not ok.any():
+        return None
+    score = np.where(ok, total, np.inf)
+    g, w = np.unravel_index(int(np.argmin(score)), score.shape)
+    return float(th[g] + k[g, w] * TWO_PI), WORDS[int(w)], float(total[g, w])
+
+
+VIA_FRACTIONS = (0.25, 0.5, 0.75)  # where along start -> goal a via pose may lie
+VIA_OFFSETS = 48  # lateral offsets tried per fraction, each side
+
+
+def _solve_via(start: Pose, goal: Pose, r_m: float, lo_m: float, hi_m: float) -> tuple[Pose, float] | None:
+    """A via pose beside the line from start to goal (heading along it) whose two shortest
+    Dubins legs total a length in ``[lo_m, hi_m]``, the shortest such: for the short,
+    nearly straight extensions a loiter cannot give (leaving the circle commits to a turn)."""
+    a = np.asarray(start[:2], dtype=float)
+    b = np.asarray(goal[:2], dtype=float)
+    d = b - a
+    dist = float(np.hypot(*d))
+    head = math.atan2(d[1], d[0]) if dist > 1e-9 else float(goal[2])
+    u = np.array([math.cos(head), math.sin(head)])
+    nrm = np.array([-u[1], u[0]])
+    reach = max(hi_m / 2.0, r_m)
+    ys = np.concatenate(
+        [
+            np.linspace(reach / VIA_OFFSETS, reach, VIA_OFFSETS),
+            -np.linspace(reach / VIA_OFFSETS, reach, VIA_OFFSETS),
+        ]
     )
-    f[-1] = f0 + TWO_PI * r_m  # exactly one turn on
-    g = int(np.argmax(f >= base - 1e-9))
-    a, b = (th[g - 1], th[g]) if g > 0 else (0.0, 0.0)
-    for _ in range(60):
-        if b - a < 1e-12:
-            break
-        m = 0.5 * (a + b)
-        if _f1(start, goal, turn, r_m, m) >= base:
-            b = m
-        else:
-            a = m
-    theta = b + turns * TWO_PI
-    length = _f1(start, goal, turn, r_m, b) + turns * TWO_PI * r_m
-    return (theta, length) if length <= hi_m + 1e-9 else None
+    vias = np.array([[*(a + fx * d + y * nrm), head] for fx in VIA_FRACTIONS for y in ys])
+    m = len(vias)
+    leg1 = batch(np.broadcast_to(np.asarray(start, dtype=float), (m, 3)), vias, r_m).best_length_m
+    leg2 = batch(vias, np.broadcast_to(np.asarray(goal, dtype=float), (m, 3)), r_m).best_length_m
+    total = leg1 + leg2
+    ok = np.isfinite(total) & (total >= lo_m - 1e-9) & (total <= hi_m + 1e-9)
+    if not ok.any():
+        return None
+    k = int(np.argmin(np.where(ok, total, np.inf)))
+    return (float(vias[k, 0]), float(vias[k, 1]), float(vias[k, 2])), float(total[k])
 
 
-def _vehicle_path(start: Pose, goal: Pose, turn: int, r_m: float, theta: float) -> Path:
-    if theta <= 0.0:
-        return shortest(start, goal, r_m)
+def _vehicle_path(start: Pose, goal: Pose, turn: int, r_m: float, theta: float, word: str) -> Path:
+    """Loiter ``theta`` on the start circle, then Dubins ``word`` to the goal."""
     p = loiter_poses(np.asarray(start, dtype=float), turn, r_m, theta)
-    tail = shortest((float(p[0]), float(p[1]), float(p[2])), goal, r_m)
+    tail = word_path((float(p[0]), float(p[1]), float(p[2])), goal, word, r_m)
+    assert tail is not None  # the word's length was finite at this angle
+    if theta <= 0.0:
+        return tail
     arc = Segment("L" if turn > 0 else "R", r_m * theta, r_m)
     return Path(start, (arc, *tail.segments), f"loiter-{arc.kind}|{tail.word}")
 
@@ -239,18 +285,28 @@ def plan_rendezvous(
     u = np.array([math.cos(heading_rad), math.sin(heading_rad)])
     centroid = s[:, :2].mean(axis=0)
     off = off - off.mean(axis=0)
+    starts_t = [(float(x), float(y), float(p)) for x, y, p in s]
     best = None
     for dist in np.linspace(0.0, 4.0 * r, 9):
-        centre = centroid + dist * u
-        slots = np.column_stack([centre + off, np.full(n, heading_rad)])
-        cost = batch(np.repeat(s, n, axis=0), np.tile(slots, (n, 1)), r).best_length_m.reshape(n, n)
-        cols = assign(cost, objective)
-        key = (float(cost[np.arange(n), cols].max()), float(cost[np.arange(n), cols].sum()))
+        centre_d = centroid + dist * u
+        slots_d = np.column_stack([centre_d + off, np.full(n, heading_rad)])
+        cost = batch(np.repeat(s, n, axis=0), np.tile(slots_d, (n, 1)), r).best_length_m.reshape(n, n)
+        cols_d = assign(cost, objective)
+        t_min_d = max(float(cost[np.arange(n), cols_d].max()) / v_max_mps, 1e-6)
+        # the earliest T every vehicle can fly: a short, nearly straight path cannot be made a
+        # little longer under the turn radius (no curvature-bounded path has such a length), so
+        # a vehicle close ahead of its slot may need T to grow until a whole loop fits its window
+        t_d = t_min_d
+        for _ in range(max_iterations):
+            goals_d = [tuple(float(x) for x in slots_d[cols_d[i]]) for i in range(n)]
+            if all(_one(starts_t[i], goals_d[i], 1, 0.0, r, t_d, v_min_mps, v_max_mps) for i in range(n)):
+                break
+            t_d *= 1.02
+        key = (t_d, float(cost[np.arange(n), cols_d].sum()))
         if best is None or key < best[0]:
-            best = (key, centre, slots, cols)
+            best = (key, centre_d, slots_d, cols_d, t_min_d)
     assert best is not None
-    (longest, _), centre, slots, cols = best
-    t_s = max(longest / v_max_mps, 1e-6)
+    (t_s, _), centre, slots, cols, t_min = best
     goals = [tuple(float(x) for x in slots[cols[i]]) for i in range(n)]
     starts_t = [tuple(float(x) for x in s[i]) for i in range(n)]
     turns = np.ones(n, dtype=np.int64)
@@ -264,9 +320,9 @@ def plan_rendezvous(
         if any(b is None for b in built):  # a length jumped past a speed window: a little later
             t_s *= 1.02
             continue
-        turns = np.array([b[3] for b in built], dtype=np.int64)
+        turns = np.array([b.turn for b in built], dtype=np.int64)
         times = _times(t_s)
-        pos = np.stack([b[0].pose_at(b[1] * times)[:, :2] for b in built], axis=1)
+        pos = np.stack([b.path.pose_at(b.speed_mps * times)[:, :2] for b in built], axis=1)
         sep, pair, when = _closest(pos, times)
         if best_plan is None or sep > best_plan[2]:
             best_plan = (t_s, built, sep, pair, when)
@@ -281,7 +337,7 @@ def plan_rendezvous(
                     b = _one(starts_t[k], goals[k], d, lam, r, t_s, v_min_mps, v_max_mps, strict=True)
                     if b is None:
                         continue
-                    pk = b[0].pose_at(b[1] * times)[:, :2]
+                    pk = b.path.pose_at(b.speed_mps * times)[:, :2]
                     m = float(np.min(np.linalg.norm(others - pk[:, None, :], axis=2)))
                     if m > best_m:
                         option, best_m = (k, d, lam), m
@@ -293,11 +349,10 @@ def plan_rendezvous(
     if best_plan is None:
         raise InputError(expected("rendezvous", "a feasible plan", "none within the iterations"))
     t_s, built, sep, pair, when = best_plan
-    vehicles = tuple(
-        VehiclePlan(int(cols[i]), b[0], float(b[1]), float(b[2]), int(b[3])) for i, b in enumerate(built)
-    )
+    vehicles = tuple(dataclasses.replace(b, slot=int(cols[i])) for i, b in enumerate(built))
     return RendezvousPlan(
         t_s=float(t_s),
+        t_min_s=float(t_min),
         leader=(float(centre[0]), float(centre[1]), float(heading_rad)),
         c_mps=float(c_mps),
         radius_m=float(r),
@@ -338,15 +393,22 @@ def _one(
     v_min: float,
     v_max: float,
     strict: bool = False,
-) -> tuple[Path, float, float, int] | None:
+) -> VehiclePlan | None:
     """One vehicle's path with a length in its window ``[v_min T, v_max T]``, at least
-    ``stretch`` of the way up it: (path, speed, loiter angle, direction), the preferred loiter
-    direction first (only it if ``strict``); None if neither has one at this ``T``."""
+    ``stretch`` of the way up it (slot not set): a loiter, the preferred direction first (only
+    it if ``strict``), else a via pose; None if there is none at this ``T``."""
     lo, hi = v_min * t_s, v_max * t_s
     target = lo + stretch * (hi - lo)
     for d in (turn,) if strict else (turn, -turn):
         sol = _solve_theta(start, goal, d, r, target, hi)
         if sol is not None:
-            theta, length = sol
-            return _vehicle_path(start, goal, d, r, theta), length / t_s, theta, d
+            theta, word, length = sol
+            return VehiclePlan(-1, _vehicle_path(start, goal, d, r, theta, word), length / t_s, theta, d)
+    via = _solve_via(start, goal, r, target, hi)
+    if via is not None:
+        pose, length = via
+        path = shortest(start, pose, r).then(shortest(pose, goal, r))
+        return VehiclePlan(
+            -1, Path(path.start, path.segments, f"via|{path.word}"), length / t_s, 0.0, turn, pose
+        )
     return None
