@@ -347,6 +347,7 @@ def from_tlog(result: RunResult, tlog_path: str | FsPath | list[FsPath]) -> RunR
 
     from gcs.link.frames import ned_to_planar
     from gcs.link.tlog import read
+    from gcs.predict import MAX_PREDICT_S
 
     n = result.cfg.formation.n
     paths = [FsPath(p) for p in tlog_path] if isinstance(tlog_path, list) else [FsPath(tlog_path)]
@@ -378,9 +379,13 @@ def from_tlog(result: RunResult, tlog_path: str | FsPath | list[FsPath]) -> RunR
             continue
         p = np.array(sorted(pos[k]))
         a = np.array(sorted(att[k]))
-        north = np.interp(grid, p[:, 0], p[:, 1], left=np.nan, right=np.nan)
-        east = np.interp(grid, p[:, 0], p[:, 2], left=np.nan, right=np.nan)
-        yaw = np.interp(grid, a[:, 0], np.unwrap(a[:, 1]), left=np.nan, right=np.nan)
+        # the ticks are stamped when their commands act (up to the loop delay after the last
+        # sample): hold the last sample that long, no longer
+        north = np.interp(grid, p[:, 0], p[:, 1], left=np.nan)
+        east = np.interp(grid, p[:, 0], p[:, 2], left=np.nan)
+        yaw = np.interp(grid, a[:, 0], np.unwrap(a[:, 1]), left=np.nan)
+        stale = (grid > p[-1, 0] + MAX_PREDICT_S) | (grid > a[-1, 0] + MAX_PREDICT_S)
+        north, east, yaw = (np.where(stale, np.nan, v) for v in (north, east, yaw))
         x, y, ps = ned_to_planar(north, east, yaw)
         q[:, k - 1, 0], q[:, k - 1, 1], psi[:, k - 1] = x, y, ps
     data = dict(result.data)

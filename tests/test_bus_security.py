@@ -109,20 +109,29 @@ def test_acl_lets_an_agent_publish_only_its_own_state(secured) -> None:
         a2.declare_subscriber(
             f"formation/{bus.fleet}/mission", lambda s: missions.append(bytes(s.payload.to_bytes()))
         )
-        time.sleep(0.3)
         own = StatePublisher(a1, bus, 1)  # agent-1's own key and token: allowed
+        # first the allowed routes work (however long discovery takes on a busy machine) ...
+        k = 0
+        while not (got and missions) and k < 3000:
+            own.publish(float(k), 0.0, 0.0, 8.0)
+            sup.put(f"formation/{bus.fleet}/mission", b"from-supervisor")  # allowed
+            k += 1
+            time.sleep(0.01)
+        assert got and missions, "the allowed routes never worked"
+        # ... then the denied ones, then allowed ones again: those arrive after anything forged would
         forged = AgentState(2, 1, time.time(), 0.0, 0.0, 0.0, 8.0, 0, 0).encode()
         a1.put(state_key(bus.fleet, 2), forged)  # another agent's key: denied
         token2 = a1.liveliness().declare_token(alive_key(bus.fleet, 2))  # another agent's token: denied
         a1.put(f"formation/{bus.fleet}/mission", b"{}")  # only the supervisor may: denied
-        sup.put(f"formation/{bus.fleet}/mission", b"from-supervisor")  # allowed
-        for k in range(5):
-            own.publish(float(k), 0.0, 0.0, 8.0)
-        assert wait_for(lambda: len(got) >= 5 and len(missions) >= 1)
+        n_got = len(got)
+        for j in range(5):
+            own.publish(float(k + j), 0.0, 0.0, 8.0)
+        sup.put(f"formation/{bus.fleet}/mission", b"after")
+        assert wait_for(lambda: len(got) >= n_got + 5 and b"after" in missions, timeout_s=30.0)
         time.sleep(0.3)
         assert {k for k, _ in got} == {state_key(bus.fleet, 1)}, got
         assert alive == [alive_key(bus.fleet, 1)], alive
-        assert missions == [b"from-supervisor"]
+        assert set(missions) == {b"from-supervisor", b"after"}, missions
         token2.undeclare()
         own.close()
     finally:
