@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test lint bench delays clean
+.PHONY: demo test lint bench delays spread clean
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -24,8 +24,12 @@ lint: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/python bench/run_all.py
 
-delays: $(STAMP)  # Example 1 in lockstep under telemetry delay and jitter (docs/results.md), ~3 min
+delays: $(STAMP)  # Example 1 in lockstep under telemetry and command delay, jitter (docs/results.md), ~15 min
 	$(BIN)/python bench/delay_tolerance.py
+
+spread: $(STAMP)  # the headline run 5 times per cell: terminal or not, centralised or distributed (~95 min)
+	for mode in "--distributed" ""; do for tty in "--tty" ""; do \
+		$(BIN)/python bench/live_spread.py --runs 5 $$mode $$tty; done; done
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache .ruff_cache
