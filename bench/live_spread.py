@@ -2,7 +2,7 @@
 a pseudo-terminal (the console drawn, as `make demo` in a terminal) or not, with optional
 telemetry delay. Prints one JSON line per run and a min / median / max summary.
 
-    .venv/bin/python bench/live_spread.py --runs 5 [--distributed] [--tty] [--delay-ms 100]
+    .venv/bin/python bench/live_spread.py --runs 5 [--distributed] [--tty] [--delay-ms D] [--bus-delay-ms B]
 """
 
 from __future__ import annotations
@@ -19,12 +19,16 @@ from pathlib import Path
 FIELDS = ("waypoint_error_max_m", "assembly_time_s", "late_ticks", "ticks", "min_interagent_distance_m")
 
 
-def one(config: str, distributed: bool, tty: bool, delay_ms: float, out: Path) -> dict:
+def one(
+    config: str, distributed: bool, tty: bool, delay_ms: float, out: Path, bus_delay_ms: float = 0.0
+) -> dict:
     cmd = [sys.executable, "-m", "gcs.cli", "run", config, "--sim", "--out", str(out), "--no-compare"]
     if distributed:
         cmd.append("--distributed")
     if delay_ms:
         cmd += ["--telemetry-delay-ms", repr(delay_ms)]
+    if bus_delay_ms:
+        cmd += ["--bus-delay-ms", repr(bus_delay_ms)]
     if tty:  # a pseudo-terminal, so the console is drawn exactly as in a terminal
         cmd = ["script", "-qec", shlex.join(cmd), "/dev/null"]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=1800)
@@ -45,17 +49,28 @@ def main() -> None:
     ap.add_argument("--runs", type=int, default=5)
     ap.add_argument("--distributed", action="store_true")
     ap.add_argument("--tty", action="store_true")
-    ap.add_argument("--delay-ms", type=float, default=0.0)
+    ap.add_argument("--delay-ms", type=float, default=0.0, help="telemetry delay (vehicle ms)")
+    ap.add_argument(
+        "--bus-delay-ms", type=float, default=0.0, help="with --distributed: neighbour data delay"
+    )
     args = ap.parse_args()
     label = {
         "mode": "distributed" if args.distributed else "centralised",
         "tty": args.tty,
         "telemetry_delay_ms": args.delay_ms,
+        "bus_delay_ms": args.bus_delay_ms,
     }
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for i in range(args.runs):
-            r = one(args.config, args.distributed, args.tty, args.delay_ms, Path(tmp) / f"run{i}")
+            r = one(
+                args.config,
+                args.distributed,
+                args.tty,
+                args.delay_ms,
+                Path(tmp) / f"run{i}",
+                args.bus_delay_ms,
+            )
             rows.append(r)
             print(json.dumps({**label, "run": i, **r}), flush=True)
     errs = [r["waypoint_error_max_m"] for r in rows if r.get("waypoint_error_max_m") is not None]

@@ -144,6 +144,9 @@ class InitialConfig:
     spread_m: float = 40.0
     heading_spread_deg: float = 180.0
     seed: int = 1
+    # chaotic starts at least this far apart (None: twice [report] safety_distance_m; 0: the
+    # plain uniform box, as the paper's chaotic scenario was drawn)
+    min_spacing_m: float | None = None
 
 
 @dataclass(frozen=True)
@@ -152,6 +155,11 @@ class AssemblyConfig:
     heading_tol_deg: float = 2.0
     dwell_s: float = 2.0
     timeout_s: float = 600.0
+    # "rendezvous": time-coordinated Dubins paths into assigned slots, then the law for the
+    # fine convergence (beyond the paper); "law": the paper's law from wherever they start
+    method: str = "rendezvous"
+    objective: str = "max"  # slot assignment: "max" (earliest T, then total) or "sum" (total)
+    repel: bool = True  # last-resort separation below [report] safety_distance_m (paper: false)
 
 
 @dataclass(frozen=True)
@@ -311,6 +319,7 @@ def parse(data: Mapping[str, Any], source: str = "") -> ScenarioConfig:
         isec.number("spread_m", 40.0, lo=0.0),
         isec.number("heading_spread_deg", 180.0, lo=0.0, hi=180.0),
         isec.integer("seed", 1, lo=0),
+        isec.number("min_spacing_m", 0.0, lo=0.0) if "min_spacing_m" in isec.data else None,
     )
     isec.check_unknown()
 
@@ -320,6 +329,9 @@ def parse(data: Mapping[str, Any], source: str = "") -> ScenarioConfig:
         asec.number("heading_tol_deg", 2.0, lo=0.0, lo_open=True),
         asec.number("dwell_s", 2.0, lo=0.0),
         asec.number("timeout_s", 600.0, lo=0.0, lo_open=True),
+        asec.string("method", "rendezvous", choices=("rendezvous", "law")),
+        asec.string("objective", "max", choices=("max", "sum")),
+        asec.boolean("repel", True),
     )
     asec.check_unknown()
 

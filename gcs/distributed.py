@@ -85,6 +85,11 @@ class DistributedSupervisor(Supervisor):
         self.time_scale = time_scale
         self.clock = clock
         self.wall = wall
+        if cfg.assembly.method == "rendezvous":
+            raise GcsError(
+                "assembly.method: expected 'law' for a distributed run (the agents do not fly "
+                "rendezvous paths yet; fly it centralised), got 'rendezvous'"
+            )
         self.mission = Mission(cfg, design)
         self.rows = gain_rows(self.mission.graph)
         self.traj = Trajectory()

@@ -476,7 +476,7 @@ class Fleet:
         return model.RunResult(
             cfg=self.cfg,
             design=self.design,
-            data=sup.traj.arrays(),
+            data=sup.traj.arrays() | model.mission_arrays(m),
             assembly_time_s=m.assembly_time_s,
             path=m.reference.path if m.reference else None,
             offsets_m=m.offsets_m,

@@ -23,13 +23,15 @@ from numpy.typing import NDArray
 from gcs.config import ScenarioConfig
 from gcs.formation.gains import GainDesign
 from gcs.formation.law import LawGraph, formation_step
+from gcs.formation.tracking import repel, track
 from gcs.planning.dubins import Path
 from gcs.planning.obstacles import Plan, plan
 from gcs.planning.reference import Reference, SampledPath, guidance_directions
+from gcs.planning.rendezvous import RendezvousPlan, plan_rendezvous
 
-ASSEMBLE, PATH, DONE = "assemble", "path", "done"
+ASSEMBLE, PATH, DONE, RENDEZVOUS = "assemble", "path", "done", "rendezvous"
 ARRIVAL_GRACE_S = 60.0
-PHASES = (ASSEMBLE, PATH, DONE)
+PHASES = (ASSEMBLE, PATH, DONE, RENDEZVOUS)  # recorded as indices: new phases go last
 
 
 def wrap_rad(a: NDArray[np.float64] | float) -> NDArray[np.float64]:
@@ -94,7 +96,15 @@ class Mission:
         self.timer = timer
         self.design = design
         self.graph = LawGraph.build(cfg.formation, design)
-        self.phase = ASSEMBLE
+        n = cfg.formation.n
+        self.phase = RENDEZVOUS if cfg.assembly.method == "rendezvous" else ASSEMBLE
+        self.rendezvous: RendezvousPlan | None = None
+        self.rendezvous_t0_s: float | None = None
+        self.rendezvous_done_s: float | None = None
+        self.role_of = np.arange(n)  # vehicle i flies nominal slot role_of[i] (the law's agent)
+        self.vehicle_of = np.arange(n)  # and slot j is flown by vehicle vehicle_of[j]
+        self.repel_ticks = 0  # ticks on which the separation term changed a command
+        self.rendezvous_plan_time_s: float | None = None
         psi0 = cfg.path.start[2] if cfg.path is not None else cfg.heading_rad
         self.p0 = np.array([math.cos(psi0), math.sin(psi0)])
         self._ok_since: float | None = None
@@ -127,10 +137,12 @@ class Mission:
     ) -> tuple[float, float]:
         """Max |distance error| over live edges (m) and max |heading error| (rad)."""
         e = self.cfg.formation.edges
-        err = np.abs(distance_errors_m(e, self.cfg.formation.distances_m, q))
+        qr = q[self.vehicle_of]  # the shape's edges join slots
+        err = np.abs(distance_errors_m(e, self.cfg.formation.distances_m, qr))
         herr = np.abs(wrap_rad(psi - math.atan2(p[1], p[0])))
         if active is not None:
-            err = err[active[e[:, 0]] & active[e[:, 1]]]
+            ar = active[self.vehicle_of]
+            err = err[ar[e[:, 0]] & ar[e[:, 1]]]
             herr = herr[active]
         return (float(err.max()) if err.size else 0.0, float(herr.max()) if herr.size else 0.0)
 
@@ -157,7 +169,8 @@ class Mission:
         self.reference = Reference(path, cfg.law.c_mps, t_s)
         self.offsets_m = q - centre
         if active is not None and not active.all():  # absent agents: their place in the fitted shape
-            self.offsets_m[~active] = fit_nominal(cfg.formation.positions_m, q, active)[~active] - centre
+            nominal = cfg.formation.positions_m[self.role_of]  # each vehicle's own slot
+            self.offsets_m[~active] = fit_nominal(nominal, q, active)[~active] - centre
         self.phase = PATH
 
     def along_track_m(
@@ -220,6 +233,10 @@ class Mission:
     ) -> Command:
         """Commands for time ``t_s`` from positions ``q`` (n, 2) and headings ``psi`` (n,)."""
         cfg = self.cfg
+        if self.phase == RENDEZVOUS:
+            cmd = self._rendezvous_step(t_s, q, psi, active)
+            if cmd is not None:
+                return cmd
         if self.phase == ASSEMBLE:
             d_err, h_err = self.errors(q, psi, self.p0, active)
             ok = d_err < cfg.assembly.distance_tol_m and h_err < math.radians(cfg.assembly.heading_tol_deg)
@@ -252,5 +269,72 @@ class Mission:
                 )
         else:
             p = self.p0
-        v, omega = formation_step(q, psi, self.graph, cfg.law, p, None, active)
+        order = self.vehicle_of  # the law's agents are the slots
+        ar = None if active is None else active[order]
+        v_r, w_r = formation_step(q[order], psi[order], self.graph, cfg.law, p, None, ar)
+        v, omega = np.empty_like(v_r), np.empty_like(w_r)
+        v[order], omega[order] = v_r, w_r
+        v, omega = self._separate(q, psi, v, omega, active)
         return Command(v, omega, self.phase, p, ref_pose)
+
+    def _separate(
+        self,
+        q: NDArray[np.float64],
+        psi: NDArray[np.float64],
+        v: NDArray[np.float64],
+        omega: NDArray[np.float64],
+        active: NDArray[np.bool_] | None,
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """The last-resort separation term (``[assembly] repel``) for pairs closer than the
+        safety distance; the commands unchanged when nobody is."""
+        if not self.cfg.assembly.repel:
+            return v, omega
+        v2, w2, changed = repel(q, psi, v, omega, self.cfg.report.safety_distance_m, self.cfg.law, active)
+        if changed.any():
+            self.repel_ticks += 1
+        return v2, w2
+
+    def plan_rendezvous(self, t_s: float, q: NDArray[np.float64], psi: NDArray[np.float64]) -> RendezvousPlan:
+        """Plan the rendezvous from these states (beyond the paper): slots assigned, every
+        vehicle's path to its slot's pose at one time; the law's agents become the slots."""
+        cfg = self.cfg
+        t0 = self.timer()
+        starts = np.column_stack([q, psi])
+        law = cfg.law
+        plan = plan_rendezvous(
+            starts,
+            cfg.formation.positions_m,
+            math.atan2(self.p0[1], self.p0[0]),
+            law.v_min_mps,
+            law.v_max_mps,
+            law.omega_max_radps,
+            law.c_mps,
+            safety_m=cfg.report.safety_distance_m,
+            objective=cfg.assembly.objective,
+        )
+        self.rendezvous_plan_time_s = self.timer() - t0
+        self.rendezvous, self.rendezvous_t0_s = plan, t_s
+        self.role_of = plan.assignment.copy()
+        self.vehicle_of = np.argsort(self.role_of)
+        return plan
+
+    def _rendezvous_step(
+        self,
+        t_s: float,
+        q: NDArray[np.float64],
+        psi: NDArray[np.float64],
+        active: NDArray[np.bool_] | None,
+    ) -> Command | None:
+        """Follow the planned rendezvous paths until ``T``; then the law takes over (None)."""
+        if self.rendezvous is None:
+            self.plan_rendezvous(t_s, q, psi)
+        plan, t0 = self.rendezvous, self.rendezvous_t0_s
+        assert plan is not None and t0 is not None
+        t_rel = t_s - t0
+        if t_rel >= plan.t_s:
+            self.phase, self.rendezvous_done_s = ASSEMBLE, t_s
+            return None
+        ref, v_ref, w_ref = plan.references(t_rel)
+        v, omega = track(q, psi, ref, v_ref, w_ref, self.cfg.law)
+        v, omega = self._separate(q, psi, v, omega, active)
+        return Command(v, omega, RENDEZVOUS, self.p0, None)

@@ -39,6 +39,27 @@ def unicycle_step(
     return positions_m + step, psi_rad + dpsi
 
 
+def _spaced(rng: np.random.Generator, n: int, half_width_m: float, spacing_m: float) -> NDArray[np.float64]:
+    """``n`` points uniform in the square ``+-half_width_m``, each at least ``spacing_m`` from
+    the others (sequential rejection); a clear error if the box cannot hold them."""
+    from gcs.errors import ConfigError
+
+    pts = np.empty((n, 2))
+    k = tries = 0
+    while k < n:
+        tries += 1
+        if tries > 2000 * n:
+            raise ConfigError(
+                f"initial.min_spacing_m: expected {n} starts {spacing_m:g} m apart to fit a "
+                f"+-{half_width_m:g} m box, got only {k} after {tries - 1} draws"
+            )
+        c = rng.uniform(-half_width_m, half_width_m, 2)
+        if k == 0 or np.min(np.hypot(*(pts[:k] - c).T)) >= spacing_m:
+            pts[k] = c
+            k += 1
+    return pts
+
+
 def initial_states(
     cfg: ScenarioConfig, initial: InitialConfig | None = None, seed: int | None = None
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -47,8 +68,11 @@ def initial_states(
     rng = np.random.default_rng(ini.seed if seed is None else seed)
     n = cfg.formation.n
     centre = np.asarray(ini.centre_m)
-    if ini.mode == "chaotic":
+    spacing = 2.0 * cfg.report.safety_distance_m if ini.min_spacing_m is None else ini.min_spacing_m
+    if ini.mode == "chaotic" and spacing <= 0.0:
         q = centre + rng.uniform(-ini.spread_m, ini.spread_m, (n, 2))
+    elif ini.mode == "chaotic":
+        q = centre + _spaced(rng, n, ini.spread_m, spacing)
     else:
         nominal = cfg.formation.positions_m - cfg.formation.positions_m.mean(axis=0)
         q = centre + nominal + rng.uniform(-ini.spread_m, ini.spread_m, (n, 2))
@@ -118,6 +142,32 @@ class RunResult:
     seed: int
 
 
+def mission_arrays(mission: Mission) -> dict[str, NDArray[np.float64]]:
+    """What a run's arrays need from the mission besides the trajectory: each vehicle's slot
+    (the nominal position it flies; the identity unless a rendezvous assigned them)."""
+    return {"slot_of": mission.role_of.astype(float)}
+
+
+def slot_ordered(result: RunResult) -> RunResult:
+    """The run with its per-vehicle arrays in slot order (slot ``j`` = nominal position ``j``),
+    as the shape's edges, the report's agents and the paper's tables count them."""
+    slot_of = result.data.get("slot_of")
+    if slot_of is None:
+        return result
+    order = np.argsort(np.asarray(slot_of).astype(int))
+    if np.array_equal(order, np.arange(len(order))):
+        return result
+    data = dict(result.data)
+    for k in ("q_m", "psi_rad", "v_mps", "omega_radps"):
+        if k in data:
+            data[k] = data[k][:, order]
+    data["slot_of"] = np.arange(len(order), dtype=float)
+    offsets = None if result.offsets_m is None else result.offsets_m[order]
+    import dataclasses
+
+    return dataclasses.replace(result, data=data, offsets_m=offsets)
+
+
 def run(
     cfg: ScenarioConfig,
     design: GainDesign,
@@ -148,7 +198,7 @@ def run(
     return RunResult(
         cfg=cfg,
         design=design,
-        data=traj.arrays(),
+        data=traj.arrays() | mission_arrays(mission),
         assembly_time_s=mission.assembly_time_s,
         path=ref.path if ref is not None else None,
         offsets_m=mission.offsets_m,

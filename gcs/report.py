@@ -21,7 +21,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from gcs.mission import PATH, PHASES, distance_errors_m, wrap_rad
-from gcs.model import RunResult
+from gcs.model import RunResult, slot_ordered
 from gcs.planning.dubins import Path
 from gcs.planning.reference import waypoints
 
@@ -83,7 +83,8 @@ def waypoint_errors_m(result: RunResult, agents: list[int]) -> dict[int, list[fl
 
 
 def metrics(result: RunResult, out_dir: str | None = None) -> dict[str, Any]:
-    """The headline metrics object (``gcs model --json``)."""
+    """The headline metrics object (``gcs model --json``); agents counted as slots."""
+    result = slot_ordered(result)
     cfg, data = result.cfg, result.data
     q, psi = data["q_m"], data["psi_rad"]
     f = cfg.formation
@@ -522,7 +523,7 @@ def write(result: RunResult, out_dir: str | FsPath) -> dict[str, Any]:
     out = FsPath(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     m = metrics(result, str(out))
-    figures(result, out)
+    figures(slot_ordered(result), out)
     save_run(result, out)
     save_mission(result, out)
     if result.cfg.source and not (out / "scenario.toml").exists():
