@@ -27,7 +27,7 @@ bench: $(STAMP)
 delays: $(STAMP)  # Example 1 in lockstep under telemetry and command delay, jitter (docs/results.md), ~15 min
 	$(BIN)/python bench/delay_tolerance.py
 
-spread: $(STAMP)  # the headline run 5 times per cell: terminal or not, centralised or distributed (~95 min)
+spread: $(STAMP)  # the headline run 5 times per cell: terminal or not, centralised or distributed (~25 min)
 	for mode in "--distributed" ""; do for tty in "--tty" ""; do \
 		$(BIN)/python bench/live_spread.py --runs 5 $$mode $$tty; done; done
 

@@ -134,6 +134,34 @@ def _design(
         return design(formation, method, gain_max, formulation, say)
 
 
+def cmd_check(args: argparse.Namespace, out: Console, err: Console) -> int:
+    """Exit 0 when the scenario can be flown as configured, 1 with one line per problem."""
+    from gcs import config
+    from gcs.preflight import preflight
+
+    cfg = config.load(args.config)
+    d = _design(cfg.formation, cfg.gains.method, cfg.gains.gain_max_per_s, cfg.gains.formulation, True, err)
+    findings = preflight(cfg, d)
+    problems = [f for f in findings if not f.ok]
+    if args.json:
+        from gcs.report import to_json
+
+        print(
+            to_json({"scenario": cfg.name, "ok": not problems, "findings": [f.as_dict() for f in findings]})
+        )
+    else:
+        table = Table(title=f"Pre-flight check of {cfg.name}")
+        for col in ("check", "value", "held to", "ok"):
+            table.add_column(col, justify="right" if col == "value" else "left")
+        for f in findings:
+            val = "-" if f.value is None else f"{f.value:.4g}"
+            table.add_row(f.key, val, f.limit, "yes" if f.ok else "[bold red]NO[/bold red]")
+        out.print(table)
+        for f in problems:
+            print(f"gcs: check: {f.problem}")
+    return 1 if problems else 0
+
+
 def cmd_gains(args: argparse.Namespace, out: Console, err: Console) -> int:
     from gcs import config
 
@@ -147,6 +175,8 @@ def cmd_gains(args: argparse.Namespace, out: Console, err: Console) -> int:
         "method": d.method,
         "formulation": d.formulation,
         "eps": d.rate_per_s,
+        "rate_per_s": d.rate_per_s,
+        "time_constant_s": 1.0 / d.rate_per_s if d.rate_per_s > 0 else None,
         "certificate_eps": d.certificate_eps if math.isfinite(d.certificate_eps) else None,
         "kernel_residual_max": v.kernel_residual_max,
         "symmetric": v.symmetric,
@@ -522,6 +552,10 @@ def parser() -> argparse.ArgumentParser:
     ga.add_argument("--no-cache", action="store_true", help="design again even if a cached design exists")
     ga.add_argument("--json", action="store_true")
 
+    ck = sub.add_parser("check", help="pre-flight check: can the scenario be flown as configured? (exit 0/1)")
+    ck.add_argument("config")
+    ck.add_argument("--json", action="store_true")
+
     mo = sub.add_parser("model", help="fly a scenario with ideal unicycle kinematics and write its report")
     mo.add_argument("config")
     mo.add_argument("--out", metavar="DIR", help="run folder (default runs/<name>-model-<time>)")
@@ -639,8 +673,27 @@ def parser() -> argparse.ArgumentParser:
     return p
 
 
+VALUE_OPTIONS = ("--start", "--goal", "--obstacle")  # take comma lists that may start with '-'
+
+
+def _join_negative_values(argv: list[str]) -> list[str]:
+    """``--start -100,50,90`` as ``--start=-100,50,90``: argparse takes a value starting with
+    '-' (other than a plain negative number) for an option and refuses it."""
+    out: list[str] = []
+    i = 0
+    while i < len(argv):
+        a = argv[i]
+        if a in VALUE_OPTIONS and i + 1 < len(argv) and argv[i + 1].startswith("-") and "," in argv[i + 1]:
+            out.append(f"{a}={argv[i + 1]}")
+            i += 2
+            continue
+        out.append(a)
+        i += 1
+    return out
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    args = parser().parse_args(argv)
+    args = parser().parse_args(_join_negative_values(list(sys.argv[1:] if argv is None else argv)))
     out = Console()
     err = Console(stderr=True)
     try:
@@ -650,6 +703,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return cmd_gains(args, out, err)
         if args.command == "model":
             return cmd_model(args, out, err)
+        if args.command == "check":
+            return cmd_check(args, out, err)
         if args.command == "run":
             return cmd_run(args, out, err)
         if args.command == "status":

@@ -21,6 +21,7 @@ from gcs.errors import ConfigError, GcsError, describe
 from gcs.formation.law import LawParams
 from gcs.formation.shapes import (
     Formation,
+    densified,
     make_formation,
     parallelogram_lattice,
     rotated,
@@ -259,10 +260,14 @@ def _formation(sec: _Section) -> Formation:
         spacing = sec.number("spacing_m", lo=0.0, lo_open=True)
         rows = sec.integer("rows", lo=2, hi=2000)
         if shape == "triangle":
-            return triangle_lattice(rows, spacing, name)
-        if shape == "square-triangle":
-            return square_triangle(rows, spacing, name)
-        return parallelogram_lattice(rows, sec.integer("cols", lo=2, hi=2000), spacing, name)
+            f = triangle_lattice(rows, spacing, name)
+        elif shape == "square-triangle":
+            f = square_triangle(rows, spacing, name)
+        else:
+            f = parallelogram_lattice(rows, sec.integer("cols", lo=2, hi=2000), spacing, name)
+        # every pair within k spacings joined too (a denser graph: a faster law, more traffic)
+        k = sec.number("neighbours_within_spacings", 0.0, lo=0.0, hi=100.0)
+        return densified(f, k * spacing) if k > 0 else f
     except ConfigError:
         raise
     except GcsError as exc:

@@ -40,7 +40,7 @@ from gcs.link import signing
 from gcs.link.frames import planar_to_ned
 from gcs.link.mavlink import LinkError, LinkSet, VehicleLink
 from gcs.link.tlog import TlogWriter
-from gcs.mission import ASSEMBLE, DONE
+from gcs.mission import ASSEMBLE, DONE, RENDEZVOUS
 from gcs.planning.dubins import Path
 from gcs.planning.reference import Reference
 from gcs.supervisor import Supervisor, VirtualClock
@@ -415,11 +415,12 @@ class Fleet:
         self.supervisor.prepare()
 
     def assemble(self, timeout_s: float | None = None, **kw: Any) -> float:
-        """Fly formation control until the formation is within tolerance; returns the mission time."""
+        """Fly the rendezvous (if configured) and formation control until the formation is
+        within tolerance; returns the mission time."""
         sup = self.supervisor
         limit = self.cfg.assembly.timeout_s if timeout_s is None else timeout_s
-        sup.run(until=lambda s: s.phase != ASSEMBLE, max_time_s=limit, **kw)
-        if sup.phase == ASSEMBLE:
+        sup.run(until=lambda s: s.phase not in (RENDEZVOUS, ASSEMBLE), max_time_s=limit, **kw)
+        if sup.phase in (RENDEZVOUS, ASSEMBLE):
             raise GcsError(
                 f"assemble: expected the formation within tolerance in {limit:g} s, got errors "
                 f"{self._errors()} after {sup.mission_time():.1f} s"

@@ -61,6 +61,24 @@ def plan_for(cfg: ScenarioConfig, start: tuple[float, float, float]) -> Plan:
     )
 
 
+def rendezvous_for(cfg: ScenarioConfig, heading_rad: float, starts: NDArray[np.float64]) -> RendezvousPlan:
+    """The rendezvous of ``cfg``'s formation from ``starts`` (n, 3) along ``heading_rad`` (a
+    module-level function of picklable arguments, so a live supervisor can run it in a worker
+    process)."""
+    law = cfg.law
+    return plan_rendezvous(
+        starts,
+        cfg.formation.positions_m,
+        heading_rad,
+        law.v_min_mps,
+        law.v_max_mps,
+        law.omega_max_radps,
+        law.c_mps,
+        safety_m=cfg.report.safety_distance_m,
+        objective=cfg.assembly.objective,
+    )
+
+
 def fit_nominal(
     nominal_m: NDArray[np.float64], q: NDArray[np.float64], active: NDArray[np.bool_]
 ) -> NDArray[np.float64]:
@@ -105,6 +123,8 @@ class Mission:
         self.vehicle_of = np.arange(n)  # and slot j is flown by vehicle vehicle_of[j]
         self.repel_ticks = 0  # ticks on which the separation term changed a command
         self.rendezvous_plan_time_s: float | None = None
+        self.plan_lead_s = 0.0  # live runs: plan this far ahead, off the control loop
+        self.pending_rendezvous: tuple[float, NDArray[np.float64]] | None = None
         psi0 = cfg.path.start[2] if cfg.path is not None else cfg.heading_rad
         self.p0 = np.array([math.cos(psi0), math.sin(psi0)])
         self._ok_since: float | None = None
@@ -294,28 +314,33 @@ class Mission:
             self.repel_ticks += 1
         return v2, w2
 
-    def plan_rendezvous(self, t_s: float, q: NDArray[np.float64], psi: NDArray[np.float64]) -> RendezvousPlan:
-        """Plan the rendezvous from these states (beyond the paper): slots assigned, every
-        vehicle's path to its slot's pose at one time; the law's agents become the slots."""
-        cfg = self.cfg
-        t0 = self.timer()
-        starts = np.column_stack([q, psi])
-        law = cfg.law
-        plan = plan_rendezvous(
-            starts,
-            cfg.formation.positions_m,
-            math.atan2(self.p0[1], self.p0[0]),
-            law.v_min_mps,
-            law.v_max_mps,
-            law.omega_max_radps,
-            law.c_mps,
-            safety_m=cfg.report.safety_distance_m,
-            objective=cfg.assembly.objective,
-        )
-        self.rendezvous_plan_time_s = self.timer() - t0
-        self.rendezvous, self.rendezvous_t0_s = plan, t_s
+    def rendezvous_request(
+        self, t_s: float, q: NDArray[np.float64], psi: NDArray[np.float64]
+    ) -> tuple[float, NDArray[np.float64]]:
+        """When the rendezvous starts and from which poses: ``plan_lead_s`` after ``t_s``, every
+        vehicle flown straight at ``c`` until then (what :meth:`step` commands meanwhile)."""
+        c, lead = self.cfg.law.c_mps, self.plan_lead_s
+        ahead = q + c * lead * np.column_stack([np.cos(psi), np.sin(psi)])
+        return t_s + lead, np.column_stack([ahead, psi])
+
+    def compute_rendezvous(self, starts: NDArray[np.float64]) -> RendezvousPlan:
+        """The rendezvous plan from ``starts`` (n, 3) (pure; may run off the control loop)."""
+        return rendezvous_for(self.cfg, math.atan2(self.p0[1], self.p0[0]), starts)
+
+    def set_rendezvous(self, plan: RendezvousPlan, t0_s: float, plan_time_s: float | None = None) -> None:
+        """Fly ``plan`` from mission time ``t0_s``: the law's agents become the slots."""
+        self.rendezvous, self.rendezvous_t0_s = plan, t0_s
+        self.rendezvous_plan_time_s = plan_time_s
         self.role_of = plan.assignment.copy()
         self.vehicle_of = np.argsort(self.role_of)
+        self.pending_rendezvous = None
+
+    def plan_rendezvous(self, t_s: float, q: NDArray[np.float64], psi: NDArray[np.float64]) -> RendezvousPlan:
+        """Plan the rendezvous from these states now (model runs: no lead) and fly it."""
+        t0, starts = self.rendezvous_request(t_s, q, psi)
+        tic = self.timer()
+        plan = self.compute_rendezvous(starts)
+        self.set_rendezvous(plan, t0, self.timer() - tic)
         return plan
 
     def _rendezvous_step(
@@ -325,12 +350,29 @@ class Mission:
         psi: NDArray[np.float64],
         active: NDArray[np.bool_] | None,
     ) -> Command | None:
-        """Follow the planned rendezvous paths until ``T``; then the law takes over (None)."""
+        """Follow the planned rendezvous paths until ``T``; then the law takes over (None).
+
+        With ``plan_lead_s > 0`` (live runs) the plan is requested, not made: the caller finds
+        it in ``pending_rendezvous`` ``(t0, starts)``, computes it off the loop and hands it
+        back with :meth:`set_rendezvous`; until ``t0`` every vehicle flies straight at ``c``,
+        which is where the plan starts them from."""
         if self.rendezvous is None:
-            self.plan_rendezvous(t_s, q, psi)
+            if self.plan_lead_s <= 0.0:
+                self.plan_rendezvous(t_s, q, psi)
+            else:
+                if self.pending_rendezvous is None:
+                    self.pending_rendezvous = self.rendezvous_request(t_s, q, psi)
+                n = len(q)
+                v = np.full(n, self.cfg.law.c_mps)
+                omega = np.zeros(n)
+                v, omega = self._separate(q, psi, v, omega, active)
+                return Command(v, omega, RENDEZVOUS, self.p0, None)
         plan, t0 = self.rendezvous, self.rendezvous_t0_s
         assert plan is not None and t0 is not None
         t_rel = t_s - t0
+        if t_rel < 0.0:  # planned ahead: straight at c until the plan's start
+            v, omega = self._separate(q, psi, np.full(len(q), self.cfg.law.c_mps), np.zeros(len(q)), active)
+            return Command(v, omega, RENDEZVOUS, self.p0, None)
         if t_rel >= plan.t_s:
             self.phase, self.rendezvous_done_s = ASSEMBLE, t_s
             return None

@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from gcs.mission import PATH, PHASES, distance_errors_m, wrap_rad
+from gcs.mission import ASSEMBLE, DONE, PATH, PHASES, RENDEZVOUS, distance_errors_m, wrap_rad
 from gcs.model import RunResult, slot_ordered
 from gcs.planning.dubins import Path
 from gcs.planning.reference import waypoints
@@ -71,7 +71,7 @@ def waypoint_errors_m(result: RunResult, agents: list[int]) -> dict[int, list[fl
     if result.path is None or result.offsets_m is None or result.cfg.path is None:
         return None
     data = result.data
-    on_path = data["phase"] >= PHASES.index(PATH)
+    on_path = np.isin(data["phase"], [PHASES.index(PATH), PHASES.index(DONE)])
     if not np.any(on_path):
         return None
     wps = waypoints(result.path, result.cfg.path.waypoints)[1:, :2]
@@ -107,6 +107,11 @@ def metrics(result: RunResult, out_dir: str | None = None) -> dict[str, Any]:
             for ob in cfg.obstacles
         )
     min_pair = min_pair_distance_m(q)
+    by_phase = {
+        ph: min_pair_distance_m(q[data["phase"] == PHASES.index(ph)])
+        for ph in (RENDEZVOUS, ASSEMBLE, PATH)
+        if np.any(data["phase"] == PHASES.index(ph))
+    }
     out: dict[str, Any] = {
         "scenario": cfg.name,
         "n_agents": f.n,
@@ -125,6 +130,7 @@ def metrics(result: RunResult, out_dir: str | None = None) -> dict[str, Any]:
         ),
         "min_interagent_distance_m": min_pair,
         "safety_distance_m": cfg.report.safety_distance_m,
+        "min_interagent_distance_by_phase_m": by_phase,
         "safety_ok": min_pair >= cfg.report.safety_distance_m,
         "min_obstacle_clearance_m": clearance,
         "path_word": result.path.word if result.path else None,
@@ -223,6 +229,13 @@ def figures(result: RunResult, out: FsPath) -> list[FsPath]:
                 )
             )
     snaps = np.unique(np.linspace(0, len(t) - 1, 6).astype(int))
+    rv = np.flatnonzero(data["phase"] == PHASES.index(RENDEZVOUS))
+    if rv.size:  # the rendezvous: each start labelled with its assigned slot, and the slots at T
+        for j in range(f.n):
+            ax.annotate(str(j + 1), q[0, j], fontsize=6, color="tab:purple")
+        snaps = np.unique(np.append(snaps, min(rv[-1] + 1, len(t) - 1)))
+        end = q[min(rv[-1] + 1, len(t) - 1)]
+        ax.plot(end[:, 0], end[:, 1], "D", ms=4, color="tab:purple", label="slots at T (rendezvous)")
     for s in snaps:
         pts = q[s]
         for i, j in f.edges:

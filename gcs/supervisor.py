@@ -30,13 +30,15 @@ from gcs.config import ScenarioConfig
 from gcs.formation.gains import GainDesign
 from gcs.link.frames import ned_to_planar, yaw_rate_to_omega
 from gcs.link.mavlink import GUIDED, LOITER, RTL, LinkError, LinkHealth, LinkSet, VehicleLink
-from gcs.mission import DONE, PATH, Mission
+from gcs.mission import DONE, PATH, Mission, rendezvous_for
 from gcs.model import Trajectory
 from gcs.predict import MAX_PREDICT_S, replay
 
 log = logging.getLogger("gcs.supervisor")
 
 REJOIN_RETRY_S = 1.0
+RENDEZVOUS_LEAD_S = 10.0  # real-time runs plan the rendezvous this far ahead (vehicle s) ...
+RENDEZVOUS_LEAD_REAL_S = 4.0  # ... and at least this much real time ahead
 OVERLOAD_FRACTION = 0.01  # late ticks (or stale states) above this share of the last window: degraded
 WINDOW_TICKS = 200
 
@@ -154,6 +156,9 @@ class Supervisor:
         self.time_scale = time_scale
         self.clock = clock
         self.mission = Mission(cfg, design)
+        if stepper is None:  # real time: the rendezvous is planned ahead, in a worker process
+            self.mission.plan_lead_s = max(RENDEZVOUS_LEAD_S, RENDEZVOUS_LEAD_REAL_S * time_scale)
+        self._planner: Any = None  # (executor, future, t0) while a rendezvous is being planned
         self.traj = Trajectory()
         self._init_loop()
         self._last_cmd_t = np.full(self.n, np.nan)  # local time of each vehicle's last command
@@ -561,6 +566,7 @@ class Supervisor:
         qq = np.where(active[:, None], q, 0.0)
         pp = np.where(active, psi, 0.0)
         cmd = self.mission.step(t_m, qq, pp, active)
+        self._plan_off_loop()
         t2 = time.perf_counter()
         for k, lk in enumerate(self.by_agent):
             if active[k]:
@@ -580,6 +586,31 @@ class Supervisor:
         st.law_s += t2 - t1
         st.send_s += t3 - t2
         return cmd.phase
+
+    def _plan_off_loop(self) -> None:
+        """A rendezvous the mission asked for is planned in a worker process (the loop keeps
+        flying every vehicle straight at c meanwhile) and handed back when it is ready."""
+        m = self.mission
+        if self._planner is None and m.pending_rendezvous is not None:
+            import concurrent.futures
+            import multiprocessing
+
+            t0, starts = m.pending_rendezvous
+            ex = concurrent.futures.ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"))
+            fut = ex.submit(rendezvous_for, self.cfg, math.atan2(m.p0[1], m.p0[0]), starts)
+            self._planner = (ex, fut, t0, time.perf_counter())
+            self.event(f"rendezvous: planning for mission time {t0:.1f} s in a worker process")
+        elif self._planner is not None and self._planner[1].done():
+            ex, fut, t0, tic = self._planner
+            self._planner = None
+            ex.shutdown(wait=False)
+            plan = fut.result()
+            m.set_rendezvous(plan, t0, time.perf_counter() - tic)
+            late = self.mission_time() - t0
+            self.event(
+                f"rendezvous: T = {plan.t_s:.1f} s after {t0:.1f} s, planned closest approach "
+                f"{plan.min_separation_m:.1f} m" + (f" (plan {late:.1f} s late)" if late > 0 else "")
+            )
 
     def _due(self) -> bool:
         """Wait for the next tick: real time on the fixed-rate loop, or (lockstep) one control

@@ -396,6 +396,23 @@ class Endpoint:
                 ok, why = v.command(m.coordinate_frame, m.type_mask, m.vx, m.vy, m.vz, m.yaw_rate)
                 if not ok:
                     self._statustext(mavlink.MAV_SEVERITY_WARNING, f"guided cmd {why}", why)
+        elif mid == mavlink.MAVLINK_MSG_ID_MISSION_REQUEST_LIST:
+            # no mission storage: answer as an empty mission (QGroundControl and MAVProxy's
+            # wp module ask at connect), per the mission protocol
+            if self._for_me(m):
+                mtype = getattr(m, "mission_type", 0)
+                self.mav.mission_count_send(m.get_srcSystem(), m.get_srcComponent(), 0, mtype)
+                self.stats.count("mission_list_requests")
+        elif mid in (mavlink.MAVLINK_MSG_ID_MISSION_REQUEST_INT, mavlink.MAVLINK_MSG_ID_MISSION_REQUEST):
+            if self._for_me(m):  # an empty mission has no item of any sequence number
+                mtype = getattr(m, "mission_type", 0)
+                self.mav.mission_ack_send(
+                    m.get_srcSystem(), m.get_srcComponent(), mavlink.MAV_MISSION_INVALID_SEQUENCE, mtype
+                )
+                self.stats.count("mission_item_requests")
+        elif mid == mavlink.MAVLINK_MSG_ID_MISSION_ACK:
+            if self._for_me(m):
+                self.stats.count("mission_acks")  # the end of the ground station's transaction
         elif mid == mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_LIST:
             if self._for_me(m):
                 for name in PARAMS:

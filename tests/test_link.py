@@ -83,3 +83,61 @@ def test_telemetry_delivered_out_of_order_never_moves_the_state_back() -> None:
         assert (lk.tel.east_m, lk.tel.boot_ms) == (1.0, 100)
     finally:
         lk.close()
+
+
+def test_udpout_hears_only_its_vehicle_and_counts_the_rest() -> None:
+    """Real sockets on loopback: the vehicle's port is heard, a stranger's datagram is counted
+    and dropped before parsing."""
+    vehicle = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    stranger = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    vehicle.bind(("127.0.0.1", 0))
+    stranger.bind(("127.0.0.1", 0))
+    lk = VehicleLink(f"udpout:localhost:{vehicle.getsockname()[1]}", sysid=1)
+    try:
+        lk.heartbeat()  # the vehicle learns where we are
+        _, addr = vehicle.recvfrom(65535)
+        fake = mav.MAVLink_local_position_ned_message(1000, 99.0, 99.0, 0.0, 0.0, 0.0, 0.0)
+        real = mav.MAVLink_local_position_ned_message(1000, 10.0, 20.0, 0.0, 0.0, 0.0, 0.0)
+        stranger.sendto(_frame(fake, seq=1), addr)
+        vehicle.sendto(_frame(real, seq=2), addr)
+        import time
+
+        t_end = time.monotonic() + 5.0
+        while lk.tel.t_pos_s == float("-inf") and time.monotonic() < t_end:
+            for d in lk.transport.recv():
+                lk.receive(d)
+            time.sleep(0.01)
+        for d in lk.transport.recv():
+            lk.receive(d)
+        assert (lk.tel.north_m, lk.tel.east_m) == (10.0, 20.0)
+        assert lk.counters.get("foreign_datagram") == 1
+    finally:
+        lk.close()
+        vehicle.close()
+        stranger.close()
+
+
+def test_plan_accepts_negative_values_after_a_space() -> None:
+    import subprocess
+    import sys
+
+    res = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "gcs.cli",
+            "plan",
+            "--start",
+            "-100,50,90",
+            "--goal",
+            "-300,-20,0",
+            "--radius",
+            "50",
+            "--json",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert res.returncode == 0, res.stderr
+    assert '"candidates"' in res.stdout

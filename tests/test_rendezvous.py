@@ -9,7 +9,7 @@ import math
 import numpy as np
 import pytest
 
-from gcs.errors import InputError
+from gcs.errors import ConfigError, InputError
 from gcs.formation.shapes import square_triangle, triangle_lattice
 from gcs.planning.dubins import batch, shortest
 from gcs.planning.rendezvous import (
@@ -130,3 +130,193 @@ def test_bad_input_names_the_field() -> None:
     bad[1, 0] = np.nan
     with pytest.raises(InputError, match="finite"):
         plan_rendezvous(bad, f.positions_m, 0.0, 8, 15, 0.1, 8)
+
+
+# ----------------------------------------------------------------------------- missions
+
+
+def _cfg_text(**over: str) -> str:
+    base = {
+        "formation": 'shape = "square-triangle"\nrows = 4\nspacing_m = 40.0\nheading_deg = 180.0',
+        "limits": "v_min_mps = 8.0\nv_max_mps = 15.0\nomega_max_radps = 0.08975979010256552",
+        "law": "c_mps = 8.0\nm = 10.0",
+        "initial": 'mode = "chaotic"\ncentre_m = [600.0, 0.0]\nspread_m = 200.0\nseed = 3',
+        "assembly": "timeout_s = 600.0",
+        "run": "dt_s = 0.05\nmax_time_s = 700.0",
+        "report": "safety_distance_m = 15.0",
+    }
+    base.update(over)
+    return 'name = "t"\n' + "".join(f"\n[{k}]\n{v}\n" for k, v in base.items())
+
+
+def _model(tmp_path, text: str):
+    from gcs import config as config_mod
+    from gcs import model, report
+    from gcs.formation.cache import cached_design
+
+    p = tmp_path / "s.toml"
+    p.write_text(text)
+    cfg = config_mod.load(p)
+    d = cached_design(cfg.formation, cfg.gains.method, cfg.gains.gain_max_per_s, cfg.gains.formulation)
+    res = model.run(cfg, d)
+    return cfg, res, report.metrics(res)
+
+
+def test_rendezvous_assembles_example1_from_a_chaotic_start_where_the_law_alone_does_not(tmp_path) -> None:
+    """Example 1's formation and limits from +-200 m with any headings (issue: the law alone
+    was not assembled after 600 s): the rendezvous brings every vehicle to its slot at T and
+    the law finishes; slots are a permutation, the shape is exact in slot order."""
+    cfg, res, m = _model(tmp_path, _cfg_text())
+    assert cfg.assembly.method == "rendezvous" and cfg.assembly.repel  # the defaults of a new config
+    assert m["converged"] and m["assembly_time_s"] < 200.0, m["assembly_time_s"]
+    assert m["final_distance_error_max_m"] < 0.5
+    slots = res.data["slot_of"].astype(int)
+    assert sorted(slots.tolist()) == list(range(16)) and not np.array_equal(slots, np.arange(16))
+    _, _, law = _model(tmp_path, _cfg_text(assembly='method = "law"\nrepel = false\ntimeout_s = 600.0'))
+    assert not law["converged"]
+
+
+def test_rendezvous_assembles_the_ten_agent_case_of_the_issue(tmp_path) -> None:
+    """10 agents, 30 m triangle, 12-22 m/s, 0.25 rad/s, c = 15 m/s, +-200 m: the law alone took
+    660 s and passed two agents 0.16 m apart."""
+    text = _cfg_text(
+        formation='shape = "triangle"\nrows = 4\nspacing_m = 30.0\nheading_deg = 0.0',
+        limits="v_min_mps = 12.0\nv_max_mps = 22.0\nomega_max_radps = 0.25",
+        law="c_mps = 15.0\nm = 8.0",
+        initial='mode = "chaotic"\ncentre_m = [0.0, 0.0]\nspread_m = 200.0\nseed = 1',
+        report="safety_distance_m = 10.0",
+    )
+    _, _, m = _model(tmp_path, text)
+    assert m["converged"] and m["assembly_time_s"] < 200.0, m["assembly_time_s"]
+    assert m["min_interagent_distance_m"] > 1.0  # reported either way; the separation term acts below 10 m
+
+
+def test_chaotic_starts_keep_twice_the_safety_distance(tmp_path) -> None:
+    from scipy.spatial.distance import pdist
+
+    from gcs import config as config_mod
+    from gcs import model
+
+    p = tmp_path / "s.toml"
+    p.write_text(_cfg_text())
+    q, _ = model.initial_states(config_mod.load(p))
+    assert pdist(q).min() >= 30.0
+    p.write_text(_cfg_text(initial='mode = "chaotic"\nspread_m = 20.0\nmin_spacing_m = 50.0'))
+    with pytest.raises(ConfigError, match=r"initial\.min_spacing_m"):
+        model.initial_states(config_mod.load(p))
+
+
+def test_denser_graphs_are_faster(tmp_path) -> None:
+    from gcs import config as config_mod
+    from gcs.formation.gains import design
+
+    p = tmp_path / "s.toml"
+    p.write_text(_cfg_text(formation='shape = "lattice"\nrows = 4\ncols = 4\nspacing_m = 30.0'))
+    sparse = config_mod.load(p).formation
+    p.write_text(
+        _cfg_text(
+            formation='shape = "lattice"\nrows = 4\ncols = 4\nspacing_m = 30.0\n'
+            "neighbours_within_spacings = 2.0"
+        )
+    )
+    dense = config_mod.load(p).formation
+    assert len(dense.edges) > len(sparse.edges)
+    d_s = np.linalg.norm(
+        sparse.positions_m[sparse.edges[:, 0]] - sparse.positions_m[sparse.edges[:, 1]], axis=1
+    )
+    d_d = np.linalg.norm(dense.positions_m[dense.edges[:, 0]] - dense.positions_m[dense.edges[:, 1]], axis=1)
+    assert d_s.max() <= 30.0 + 1e-6 and d_d.max() <= 60.0 + 1e-6
+    assert np.allclose(dense.distances_m, d_d)
+    r_s = design(sparse, "sdp", 1.0).rate_per_s
+    r_d = design(dense, "sdp", 1.0).rate_per_s
+    assert r_d > 1.5 * r_s, (r_s, r_d)
+
+
+def test_gcs_check_says_what_cannot_be_flown(tmp_path) -> None:
+    import json
+    import subprocess
+    import sys
+
+    def check(*args: str) -> subprocess.CompletedProcess:
+        return subprocess.run(
+            [sys.executable, "-m", "gcs.cli", "check", *args], capture_output=True, text=True, timeout=300
+        )
+
+    ok = check("configs/paper-example1-16.toml", "--json")
+    assert ok.returncode == 0, ok.stdout + ok.stderr
+    doc = json.loads(ok.stdout)
+    assert doc["ok"] and {f["key"] for f in doc["findings"]} >= {"gain_rate_per_s", "turn_rate_margin"}
+    # the issue's example: a 10 x 10 lattice whose rate is below 0.01 /s, and a rendezvous
+    # that cannot finish within the assembly timeout
+    p = tmp_path / "bad.toml"
+    p.write_text(
+        _cfg_text(
+            formation='shape = "lattice"\nrows = 10\ncols = 10\nspacing_m = 30.0',
+            assembly="timeout_s = 20.0",
+            initial='mode = "chaotic"\nspread_m = 400.0\nseed = 1',
+        )
+    )
+    bad = check(str(p), "--json")
+    assert bad.returncode == 1, bad.stderr
+    failed = {f["key"]: f for f in json.loads(bad.stdout)["findings"] if not f["ok"]}
+    assert {"gain_rate_per_s", "rendezvous_time_s"} <= set(failed), failed
+    assert failed["gain_rate_per_s"]["value"] < 0.01
+    text = check(str(p))
+    lines = [ln for ln in text.stdout.splitlines() if ln.startswith("gcs: check:")]
+    assert len(lines) == len(failed) and any("neighbours_within_spacings" in ln for ln in lines)
+    assert any("timeout_s = 20" in ln for ln in lines), lines
+    p.write_text("name = 3\n")
+    assert check(str(p)).returncode == 2
+
+
+# ----------------------------------------------------------------------------- live
+
+
+def test_live_lockstep_rendezvous_flies_like_the_model(tmp_path) -> None:
+    """Example 1's formation from a chaotic +-200 m start over the real pool and sockets,
+    stepped by the bridge: rendezvous, law, path; the same phases and numbers close to the
+    model run of the same config."""
+    from gcs import config as config_mod
+    from gcs import model, report
+    from gcs.fleet import Fleet
+    from gcs.formation.cache import cached_design
+
+    cfg = config_mod.load("configs/rendezvous-16-chaotic.toml")
+    d = cached_design(cfg.formation, cfg.gains.method, cfg.gains.gain_max_per_s, cfg.gains.formulation)
+    ref = report.metrics(model.run(cfg, d))
+    with Fleet.connect(cfg, sim=True, lockstep=True, out_dir=tmp_path / "run") as fleet:
+        fleet.arm()
+        final = fleet.fly()
+        m = fleet.write_report(compare_model=False)
+        plan = fleet.supervisor.mission.rendezvous
+    assert final == "done" and m["converged"], m.get("events")
+    assert plan is not None and sorted(plan.assignment.tolist()) == list(range(16))
+    # measured: live 115.4 s / 1.04 m against the model's 114.6 s / 1.04 m
+    assert abs(m["assembly_time_s"] - ref["assembly_time_s"]) < 0.2 * ref["assembly_time_s"]
+    assert m["waypoint_error_max_m"] <= 2.98
+    assert set(m["min_interagent_distance_by_phase_m"]) == {"rendezvous", "assemble", "path"}
+
+
+def test_live_real_time_rendezvous_is_planned_off_the_loop(tmp_path) -> None:
+    """Real time (coarse health only): the plan is made in a worker process while every vehicle
+    flies straight at c, handed back, flown, and the formation assembles."""
+    from gcs.fleet import Fleet
+
+    p = tmp_path / "s.toml"
+    from pathlib import Path
+
+    text = Path("configs/paper-assembly-6.toml").read_text()
+    text = text.replace('method = "law"', 'method = "rendezvous"').replace("repel = false", "repel = true")
+    text = text.replace("safety_distance_m = 0.0", "safety_distance_m = 2.0").replace(
+        "min_spacing_m = 0.0", ""
+    )
+    p.write_text(text)
+    with Fleet.connect(p, sim=True, out_dir=tmp_path / "run", speedup=4.0) as fleet:
+        sup = fleet.supervisor
+        fleet.arm()
+        t = fleet.assemble(timeout_s=300.0)
+        events = [e for _, e in sup.stats.events]
+    assert any(e.startswith("rendezvous: planning") for e in events), events
+    assert any(e.startswith("rendezvous: T =") for e in events), events
+    assert sup.mission.rendezvous is not None and sup.mission.rendezvous_t0_s is not None
+    assert t >= sup.mission.rendezvous_t0_s + sup.mission.rendezvous.t_s

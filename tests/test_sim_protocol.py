@@ -257,3 +257,20 @@ def test_sequence_tracking_is_windowed() -> None:
     assert (t.received, t.duplicates, t.reordered, t.lost) == (9, 1, 1, 1)
     t.add(2)  # late but inside the window: not lost after all
     assert (t.lost, t.reordered) == (0, 2)
+
+
+def test_mission_requests_are_answered_as_an_empty_mission(one) -> None:
+    """QGroundControl and MAVProxy's wp module ask for the mission at connect."""
+    _, ctl, gcs = one
+    gcs.mav.mission_request_list_send(1, 1, 0)
+    ctl.step(1)
+    counts = _types(gcs.drain(), "MISSION_COUNT")
+    assert len(counts) == 1 and counts[0].count == 0
+    assert counts[0].target_system == 255 and counts[0].mission_type == 0
+    gcs.mav.mission_request_int_send(1, 1, 0, 0)  # no item 0 in an empty mission
+    gcs.mav.mission_ack_send(1, 1, 0, 0)
+    ctl.step(1)
+    acks = _types(gcs.drain(), "MISSION_ACK")
+    assert [a.type for a in acks] == [13]  # MAV_MISSION_INVALID_SEQUENCE
+    c = ctl.state(1)["counters"]
+    assert c["mission_list_requests"] == 1 and c["mission_item_requests"] == 1 and c["mission_acks"] == 1

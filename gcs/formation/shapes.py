@@ -198,6 +198,24 @@ def parallelogram_lattice(rows: int, cols: int, spacing_m: float, name: str | No
     return make_formation(q, np.concatenate(e), name=name or f"lattice-{rows}x{cols}")
 
 
+def densified(formation: Formation, radius_m: float) -> Formation:
+    """The same positions with every pair closer than ``radius_m`` (to 1e-6 relative) joined
+    too: more edges make the law faster (a larger gain rate) at the cost of more neighbour
+    traffic, so a designer can trade one for the other."""
+    if not math.isfinite(radius_m) or radius_m <= 0:
+        raise InputError(expected("radius_m", "a positive distance", radius_m))
+    q = formation.positions_m
+    diff = np.linalg.norm(q[:, None, :] - q[None, :, :], axis=2)
+    i, j = np.nonzero(np.triu(diff <= radius_m * (1.0 + 1e-6), 1))
+    have = {(min(a, b), max(a, b)) for a, b in formation.edges.tolist()}
+    extra = [(a, b) for a, b in zip(i.tolist(), j.tolist(), strict=True) if (a, b) not in have]
+    if not extra:
+        return formation
+    e = np.concatenate([formation.edges, np.array(extra, dtype=np.int64)])
+    d = np.concatenate([formation.distances_m, diff[tuple(np.array(extra).T)]])
+    return make_formation(q, e, d, name=formation.name)
+
+
 def rotated(formation: Formation, heading_rad: float) -> Formation:
     """The same formation with its front (+x of its frame) turned to ``heading_rad``."""
     c, s = math.cos(heading_rad), math.sin(heading_rad)

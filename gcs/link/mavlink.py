@@ -62,6 +62,7 @@ class Transport:
     def __init__(self, sock: socket.socket, peer: tuple[str, int] | None) -> None:
         self.sock = sock
         self.peer = peer
+        self.count: Callable[[str], None] = lambda name: None  # the owning link's counters
         sock.setblocking(False)
 
     def fileno(self) -> int:
@@ -86,24 +87,29 @@ class Transport:
                 data, addr = self.sock.recvfrom(65535)
             except (BlockingIOError, InterruptedError):
                 break
-            except OSError:
+            except OSError:  # e.g. ICMP port unreachable from a vanished vehicle: counted
+                self.count("recv_error")
                 break
             if self.stream and not data:
                 break
-            self._seen(addr)
+            if not self._accept(addr):
+                self.count("foreign_datagram")
+                continue
             out.append(data)
         return out
 
-    def _seen(self, addr: tuple[str, int]) -> None:
-        pass
+    def _accept(self, addr: tuple[str, int]) -> bool:
+        """udpout: only the vehicle's own address is heard (anything else is counted)."""
+        return self.stream or self.peer is None or tuple(addr[:2]) == self.peer
 
     def close(self) -> None:
         self.sock.close()
 
 
 class UdpIn(Transport):
-    def _seen(self, addr: tuple[str, int]) -> None:
-        self.peer = addr
+    def _accept(self, addr: tuple[str, int]) -> bool:
+        self.peer = addr  # udpin: whoever speaks to us is the vehicle
+        return True
 
 
 class TcpClient(Transport):
@@ -134,7 +140,12 @@ def make_transport(url: str) -> Transport:
         s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
         s.bind(("127.0.0.1" if host.startswith("127.") or host == "localhost" else "0.0.0.0", 0))
-        return Transport(s, (host, port))
+        try:
+            ip = socket.gethostbyname(host)
+        except OSError:
+            s.close()
+            raise InputError(expected("link url", "a resolvable host", url)) from None
+        return Transport(s, (ip, port))
     if scheme == "udpin":
         s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         s.bind((host, port))
@@ -365,6 +376,7 @@ class VehicleLink:
             self.enc.signing.link_id = 1
             self.enc.signing.timestamp = signing.timestamp_now()
             self.enc.signing.sign_outgoing = True
+        self.transport.count = self.count
         self.tel = Telemetry()
         self.time_scale = 1.0  # vehicle seconds per local second (the sim pool's speed-up)
         self.vclock = VehicleClock()

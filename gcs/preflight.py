@@ -1,0 +1,133 @@
+"""Pre-flight check of a scenario (``gcs check``): can it be flown as configured? (pure)
+
+Each finding is a number, the limit it is held to, and whether it passes. The numbers come
+from the configuration, the gain design and the planners; nothing is flown.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from gcs.config import ScenarioConfig
+from gcs.formation.gains import GainDesign
+from gcs.planning.rendezvous import plan_rendezvous
+
+MIN_RATE_PER_S = 0.01  # slower than this (a time constant above 100 s) the formation barely converges
+
+
+@dataclass(frozen=True)
+class Finding:
+    """One checked quantity."""
+
+    key: str
+    value: float | None
+    limit: str  # what it is held to, in words
+    ok: bool
+    problem: str  # the one line said when it fails ("" when it passes)
+
+    def as_dict(self) -> dict[str, object]:
+        return {
+            "key": self.key,
+            "value": self.value,
+            "limit": self.limit,
+            "ok": self.ok,
+            "problem": self.problem,
+        }
+
+
+def preflight(cfg: ScenarioConfig, design: GainDesign) -> list[Finding]:
+    """Every finding for ``cfg`` flown with ``design``, in a fixed order."""
+    law = cfg.law
+    out: list[Finding] = []
+    rate = design.rate_per_s
+    out.append(
+        Finding(
+            "gain_rate_per_s",
+            rate,
+            f">= {MIN_RATE_PER_S:g} /s",
+            rate >= MIN_RATE_PER_S,
+            f"gain rate {rate:.4g} /s (time constant {1 / rate if rate > 0 else math.inf:.0f} s) is "
+            f"below {MIN_RATE_PER_S:g} /s: add edges ([formation] neighbours_within_spacings) or "
+            "raise gain_max_per_s",
+        )
+    )
+    out.append(Finding("time_constant_s", 1.0 / rate if rate > 0 else None, "1 / rate", True, ""))
+    # steady lateral authority of the saturated law (eqs. 21-22): the heading leaves p by at
+    # most asin(omega_max / c), so a lateral error closes at most at omega_max numerically
+    offset = math.degrees(math.asin(min(1.0, law.omega_max_radps / law.c_mps)))
+    out.append(Finding("max_heading_offset_deg", offset, "asin(omega_max / c), informative", True, ""))
+    lateral = law.c_mps * math.sin(math.radians(offset))
+    out.append(Finding("lateral_correction_mps", lateral, "informative", True, ""))
+    if cfg.path is not None:  # the formation translates along the path: every agent flies radius R
+        r = cfg.path.radius_m
+        margin = r * law.omega_max_radps / law.c_mps
+        out.append(
+            Finding(
+                "turn_rate_margin",
+                margin,
+                ">= 1 (R omega_max >= c)",
+                margin >= 1.0,
+                f"path radius {r:g} m at c = {law.c_mps:g} m/s needs {law.c_mps / r:.4g} rad/s, more than "
+                f"omega_max = {law.omega_max_radps:.4g} rad/s: raise [path] radius_m to >= "
+                f"{law.c_mps / law.omega_max_radps:.1f} m or lower c",
+            )
+        )
+        from gcs.mission import plan_for
+
+        plan = plan_for(cfg, cfg.path.start)
+        if cfg.obstacles:
+            ok = plan.clearance_m >= 0.0
+            out.append(
+                Finding(
+                    "obstacle_clearance_m",
+                    plan.clearance_m,
+                    ">= 0 m (formation radius and margin included)",
+                    ok,
+                    f"the planned path ({plan.method}) passes {-plan.clearance_m:.1f} m inside an obstacle "
+                    "grown by the formation's radius: move the goal or the obstacles",
+                )
+            )
+    if cfg.assembly.method == "rendezvous":
+        from gcs import model
+
+        q, psi = model.initial_states(cfg)
+        starts = np.column_stack([q, psi])
+        psi0 = cfg.path.start[2] if cfg.path is not None else cfg.heading_rad
+        rv = plan_rendezvous(
+            starts,
+            cfg.formation.positions_m,
+            psi0,
+            law.v_min_mps,
+            law.v_max_mps,
+            law.omega_max_radps,
+            law.c_mps,
+            safety_m=cfg.report.safety_distance_m,
+            objective=cfg.assembly.objective,
+        )
+        out.append(
+            Finding(
+                "rendezvous_time_s",
+                rv.t_s,
+                f"<= assembly timeout {cfg.assembly.timeout_s:g} s",
+                rv.t_s <= cfg.assembly.timeout_s,
+                f"the rendezvous takes {rv.t_s:.0f} s, longer than [assembly] timeout_s = "
+                f"{cfg.assembly.timeout_s:g} s",
+            )
+        )
+        safety = cfg.report.safety_distance_m
+        out.append(
+            Finding(
+                "planned_closest_approach_m",
+                rv.min_separation_m,
+                f">= safety distance {safety:g} m",
+                rv.min_separation_m >= safety,
+                f"the planned rendezvous brings vehicles {rv.closest_pair[0] + 1} and "
+                f"{rv.closest_pair[1] + 1} to {rv.min_separation_m:.1f} m at t = {rv.closest_t_s:.0f} s, "
+                f"inside the safety distance {safety:g} m (the separation term will act): spread the "
+                "starts or use altitude layers",
+            )
+        )
+    return out
