@@ -171,7 +171,7 @@ def predicted_pose(st: AgentState, wall_s: float, time_scale: float) -> tuple[fl
     ``wall_s`` along the exact arc of its speed and turn rate (:func:`gcs.predict.carry`, at
     most ``MAX_PREDICT_S`` of vehicle time either way)."""
     x, y, psi = carry(
-        st.x_m, st.y_m, st.psi_rad, st.v_mps, st.omega_radps, (wall_s - st.t_send_s) * time_scale
+        st.x_m, st.y_m, st.psi_rad, st.v_mps, st.omega_radps, (wall_s - st.t_state_s) * time_scale
     )
     return float(x), float(y), float(psi)
 
@@ -416,7 +416,10 @@ class Agent:
         s = sensed if sensed is not None else self._sense(now, wall)
         if s.own is None or s.vt_now is None:
             return False
-        meas = self.own_pose(now)  # the measurement, through the commands already acting
+        # the state where this agent's commands sent so far will have put the vehicle (its
+        # action instant, ahead of now by the loop delay), so neighbours need not guess them
+        lead = self.lead_s()
+        meas = self.own_pose(now + lead)
         assert meas is not None
         self.pub.publish(
             *meas[:4],
@@ -424,8 +427,9 @@ class Agent:
             self.follower.version,
             meas[4],
             s.flags,
-            s.t_m,  # the state is for now, not for when it was measured
+            s.t_m + lead * self.time_scale,
             t_s=wall,
+            ahead_s=lead,
         )
         self._pub_boot = tel.boot_ms
         self._next_pub = max(self._next_pub + pub_period, now - pub_period)

@@ -239,7 +239,7 @@ class DistributedSupervisor(Supervisor):
         if self._t_frozen is not None:
             return self._t_frozen
         ts = [
-            s.t_mission_s + (wall - s.t_send_s) * self.time_scale
+            s.t_mission_s + (wall - s.t_state_s) * self.time_scale
             for s in p.values()
             if s.mission_version == self.version
         ]

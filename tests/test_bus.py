@@ -250,3 +250,18 @@ def test_restarted_agent_rejoins(hub) -> None:
     finally:
         _kill(proc)
         table.close()
+
+
+def test_a_state_published_ahead_is_carried_from_the_instant_it_refers_to() -> None:
+    """Agents publish where their commands sent so far will have put the vehicle: ``ahead_s``
+    after the send time; receivers carry it from there."""
+    import dataclasses
+
+    from gcs.agent import predicted_position
+
+    s = AgentState(7, 42, 100.0, 10.0, 0.0, math.pi / 2, 8.0, 1, 3, ahead_s=0.25)
+    d = decode_state(s.encode())
+    assert isinstance(d, AgentState) and d.ahead_s == 0.25 and d.t_state_s == 100.25
+    assert predicted_position(d, 100.25, 2.0) == pytest.approx((10.0, 0.0))
+    assert predicted_position(d, 100.5, 2.0) == pytest.approx((10.0, 4.0))
+    assert decode_state(dataclasses.replace(s, ahead_s=-1.0).encode()) == "bad_ahead"

@@ -33,9 +33,10 @@ from gcs.bus.security import RouterConfig, SecurityConfig, apply, parse_router, 
 from gcs.errors import ConfigError, GcsError, describe
 
 STATE_MAGIC = b"FS"
-STATE_VERSION = 2
-# magic, version, sysid, seq, t_send, x, y, psi, v, omega, t_mission, phase, flags, mission version
-STATE_FORMAT = struct.Struct("<2sBBIdddddddBBH")
+STATE_VERSION = 3
+# magic, version, sysid, seq, t_send, x, y, psi, v, omega, t_mission, phase, flags, mission
+# version, ahead (the state and t_mission refer to t_send + ahead: the sender's action time)
+STATE_FORMAT = struct.Struct("<2sBBIdddddddBBHf")
 #: phases an agent reports (index = the phase byte); the mission message uses the same names
 AGENT_PHASES = ("standby", "ready", "assemble", "path", "hold", "done", "abort")
 FLAG_ACTIVE = 1  # the vehicle is armed, in GUIDED, with valid telemetry: it flies the formation
@@ -76,7 +77,13 @@ class AgentState:
     mission_version: int
     omega_radps: float = 0.0
     flags: int = FLAG_ACTIVE | FLAG_LINK_UP
-    t_mission_s: float = 0.0  # the agent's mission clock when it sent this
+    t_mission_s: float = 0.0  # the agent's mission clock at the instant the state refers to
+    ahead_s: float = 0.0  # the state refers to t_send_s + ahead_s (wall seconds)
+
+    @property
+    def t_state_s(self) -> float:
+        """The sender's wall-clock instant the state (and its mission time) refer to."""
+        return self.t_send_s + self.ahead_s
 
     @property
     def active(self) -> bool:
@@ -98,6 +105,7 @@ class AgentState:
             self.phase,
             self.flags,
             self.mission_version,
+            self.ahead_s,
         )
 
 
@@ -105,18 +113,20 @@ def decode_state(payload: bytes) -> AgentState | str:
     """The state in ``payload``, or the reason it was refused (a counter name)."""
     if len(payload) != STATE_FORMAT.size:
         return "bad_length"
-    magic, version, sysid, seq, t, x, y, psi, v, w, tm, phase, flags, mv = STATE_FORMAT.unpack(payload)
+    magic, version, sysid, seq, t, x, y, psi, v, w, tm, phase, flags, mv, ahead = STATE_FORMAT.unpack(payload)
     if magic != STATE_MAGIC:
         return "bad_magic"
     if version != STATE_VERSION:
         return "bad_version"
     if not 1 <= sysid <= 250:
         return "bad_sysid"
-    if not all(math.isfinite(a) for a in (t, x, y, psi, v, w, tm)):
+    if not all(math.isfinite(a) for a in (t, x, y, psi, v, w, tm, ahead)):
         return "non_finite"
+    if not 0.0 <= ahead <= 10.0:
+        return "bad_ahead"
     if phase >= len(AGENT_PHASES):
         return "bad_phase"
-    return AgentState(sysid, seq, t, x, y, psi, v, phase, mv, w, flags, tm)
+    return AgentState(sysid, seq, t, x, y, psi, v, phase, mv, w, flags, tm, float(ahead))
 
 
 @dataclass(frozen=True)
@@ -433,8 +443,10 @@ class StatePublisher:
         flags: int = FLAG_ACTIVE | FLAG_LINK_UP,
         t_mission_s: float = 0.0,
         t_s: float | None = None,
+        ahead_s: float = 0.0,
     ) -> None:
-        """``t_s``: the (wall clock) time the state refers to; default now."""
+        """``t_s``: the (wall clock) send time, default now; the state refers to
+        ``t_s + ahead_s``."""
         self.seq += 1
         st = AgentState(
             self.sysid,
@@ -449,6 +461,7 @@ class StatePublisher:
             omega_radps,
             flags,
             t_mission_s,
+            ahead_s,
         )
         self.pub.put(st.encode())
 
