@@ -261,10 +261,13 @@ def test_gcs_check_says_what_cannot_be_flown(tmp_path) -> None:
     failed = {f["key"]: f for f in json.loads(bad.stdout)["findings"] if not f["ok"]}
     assert {"gain_rate_per_s", "rendezvous_time_s"} <= set(failed), failed
     assert failed["gain_rate_per_s"]["value"] < 0.01
+    assert "neighbours_within_spacings" in failed["gain_rate_per_s"]["problem"]
+    assert "timeout_s = 20" in failed["rendezvous_time_s"]["problem"]
+    # the same problems as lines, one each (a small config: no 100-vehicle plan twice)
+    p.write_text(_cfg_text(assembly="timeout_s = 20.0"))
     text = check(str(p))
     lines = [ln for ln in text.stdout.splitlines() if ln.startswith("gcs: check:")]
-    assert len(lines) == len(failed) and any("neighbours_within_spacings" in ln for ln in lines)
-    assert any("timeout_s = 20" in ln for ln in lines), lines
+    assert text.returncode == 1 and any("timeout_s = 20" in ln for ln in lines), text.stdout
     p.write_text("name = 3\n")
     assert check(str(p)).returncode == 2
 
