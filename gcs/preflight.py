@@ -13,7 +13,6 @@ import numpy as np
 
 from gcs.config import ScenarioConfig
 from gcs.formation.gains import GainDesign
-from gcs.planning.rendezvous import plan_rendezvous
 
 MIN_RATE_PER_S = 0.01  # slower than this (a time constant above 100 s) the formation barely converges
 
@@ -92,21 +91,12 @@ def preflight(cfg: ScenarioConfig, design: GainDesign) -> list[Finding]:
             )
     if cfg.assembly.method == "rendezvous":
         from gcs import model
+        from gcs.mission import rendezvous_for
 
         q, psi = model.initial_states(cfg)
         starts = np.column_stack([q, psi])
         psi0 = cfg.path.start[2] if cfg.path is not None else cfg.heading_rad
-        rv = plan_rendezvous(
-            starts,
-            cfg.formation.positions_m,
-            psi0,
-            law.v_min_mps,
-            law.v_max_mps,
-            law.omega_max_radps,
-            law.c_mps,
-            safety_m=cfg.report.safety_distance_m,
-            objective=cfg.assembly.objective,
-        )
+        rv = rendezvous_for(cfg, psi0, starts)  # the plan the mission would fly
         out.append(
             Finding(
                 "rendezvous_time_s",
