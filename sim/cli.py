@@ -230,7 +230,11 @@ def _run_workers(args: argparse.Namespace, argv: list[str]) -> int:
     chunks = np.array_split(np.arange(1, args.count + 1), k)
     base = [a for a in argv if not a.startswith("--workers")]
     children = [
-        subprocess.Popen([sys.executable, "-m", "sim.cli", *base, "--ids", f"{c[0]}-{c[-1]}"]) for c in chunks
+        subprocess.Popen(
+            [sys.executable, "-m", "sim.cli", *base, "--ids", f"{c[0]}-{c[-1]}"],
+            stdout=subprocess.PIPE,
+        )
+        for c in chunks
     ]
 
     def forward(signum: int, _frame: object) -> None:
@@ -240,6 +244,15 @@ def _run_workers(args: argparse.Namespace, argv: list[str]) -> int:
 
     signal.signal(signal.SIGINT, forward)
     signal.signal(signal.SIGTERM, forward)
+    # Each child prints one ready line; relay them whole, in worker order, so two
+    # children's lines never interleave on the shared stdout.
+    for ch in children:
+        assert ch.stdout is not None
+        line = ch.stdout.readline()
+        if line:
+            sys.stdout.buffer.write(line if line.endswith(b"\n") else line + b"\n")
+            sys.stdout.buffer.flush()
+
     codes = [ch.wait() for ch in children]
     return max(codes)
 

@@ -4,7 +4,6 @@ commands in flight (a Smith predictor); Example 1 in lockstep holds the paper's 
 
 from __future__ import annotations
 
-import dataclasses
 import math
 
 import numpy as np
@@ -89,26 +88,20 @@ def test_timesync_measures_the_command_to_effect_delay_whatever_the_split(tmp_pa
         assert all(lk.counters.get("timesync_unmatched", 0) == 0 for lk in sup.by_agent)
 
 
-@pytest.mark.parametrize("compensate", [True, False])
-def test_example1_holds_the_paper_under_300ms_telemetry_delay_with_jitter_only_when_compensated(
-    tmp_path, compensate: bool
-) -> None:
+def test_example1_holds_the_paper_under_300ms_telemetry_delay_with_jitter(tmp_path) -> None:
+    """Compensated (the default). Without compensation the same run never assembles (distance
+    error chatters around 0.7 m): `make delays` measures that cell, too long for this suite."""
     cfg = config_mod.load("configs/paper-example1-16.toml")
-    cfg = dataclasses.replace(cfg, live=dataclasses.replace(cfg.live, delay_compensation=compensate))
-    if not compensate:  # it never assembles (measured: distance error chatters around 0.7 m)
-        cfg = dataclasses.replace(cfg, assembly=dataclasses.replace(cfg.assembly, timeout_s=250.0))
+    assert cfg.live.delay_compensation
     with _lockstep(cfg, tmp_path / "run", {"down": {"latency_s": 0.3, "jitter_s": 0.04}}) as fleet:
         fleet.arm()
         final = fleet.fly()
         m = fleet.write_report(compare_model=False)
     reasons = [r["key"] for r in m["degraded_reasons"]]
     assert m["degraded"] and "state_age" in reasons  # said: states older than two control periods
-    if compensate:
-        # measured 1.81 m, assembly 183 s (no delay: 1.66 m, 159 s)
-        assert final == "done" and m["waypoint_error_max_m"] <= 2.98, m["waypoint_error_max_m"]
-        assert m["min_interagent_distance_m"] >= m["safety_distance_m"]
-    else:
-        assert final != "done" and m["assembly_time_s"] is None
+    # measured 1.81 m, assembly 183 s (no delay: 1.66 m, 159 s)
+    assert final == "done" and m["waypoint_error_max_m"] <= 2.98, m["waypoint_error_max_m"]
+    assert m["min_interagent_distance_m"] >= m["safety_distance_m"]
 
 
 def test_an_overloaded_loop_is_said_while_it_happens_and_lands_in_the_report(tmp_path, caplog) -> None:

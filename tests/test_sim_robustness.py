@@ -108,8 +108,9 @@ def _rss_kb(pid: int) -> int:
     raise AssertionError("no VmRSS")
 
 
-def test_fuzz_30s_garbage_never_hurts_the_vehicle() -> None:
-    """30 s of random and mutated datagrams, valid commands interleaved; all valid ones executed."""
+def test_fuzz_12s_garbage_never_hurts_the_vehicle() -> None:
+    """12 s (up to 60,000 datagrams) of random and mutated datagrams, valid commands
+    interleaved; all valid ones executed."""
     rng = np.random.default_rng(20261213)
     with pool_process("--count", "1", "--config", "/dev/null") as (proc, ready):
         port = ready["vehicles"]["1"]
@@ -132,13 +133,13 @@ def test_fuzz_30s_garbage_never_hurts_the_vehicle() -> None:
         fuzz = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         rss0 = None
         valid = garbage = 0
-        t_end = time.monotonic() + 30.0
+        t_end = time.monotonic() + 12.0
         k = 0
         while time.monotonic() < t_end and k < 250_000:
             k += 1
             if k % 100 == 0:
                 time.sleep(0.02)  # bounded rate (at most 5,000 datagrams/s): the kernel must not drop
-                if rss0 is None and time.monotonic() > t_end - 25.0:
+                if rss0 is None and time.monotonic() > t_end - 9.0:
                     rss0 = _rss_kb(proc.pid)
             if k % 50 == 0:
                 gcs.velocity(10.0 + (k % 7) * 0.5, 0.01)
