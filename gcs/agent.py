@@ -26,6 +26,7 @@ from pathlib import Path as FsPath
 from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
 from fixedrate import FixedRateLoop
 from gcs.bus.mission import MissionFollower, MissionMessage
@@ -99,6 +100,29 @@ class AgentLaw:
         return guidance_directions(
             self._sampled, centre, self._s_prev, mission.law.c_mps, mission.lookahead_m
         )[0]
+
+    def formation_motion_m(
+        self, mission: MissionMessage, t_from_s: ArrayLike, t_to_s: float
+    ) -> NDArray[np.float64]:
+        """How far the formation's reference moves from each mission time in ``t_from_s`` to
+        ``t_to_s`` (at most ``MAX_PREDICT_S``), shape ``(k, 2)``: ``c p0`` times the interval
+        while assembling, the path's own displacement (extended straight past its ends) on it.
+
+        A rigidly translating formation moves every agent by exactly this much, so carrying a
+        neighbour's sample by it (``[live] neighbour_prediction = "reference"``) needs nothing
+        from the neighbour but its position: its commands since the sample, which nobody here
+        knows, do not enter. Carrying by the neighbour's own last speed and turn rate instead
+        feeds its command chatter back over the bus delay (measured: 100 ms of bus delay made
+        the Example 1 formation oscillate at full speed, waypoint error 51-67 m)."""
+        t_from = t_to_s - np.clip(
+            t_to_s - np.asarray(t_from_s, dtype=float).reshape(-1), -MAX_PREDICT_S, MAX_PREDICT_S
+        )
+        c = mission.law.c_mps
+        if mission.phase == "path" and mission.path is not None and mission.path_t0_s is not None:
+            ref = Reference(mission.path, c, mission.path_t0_s)
+            xy = ref.position_extended(np.append(t_from, t_to_s))
+            return xy[-1] - xy[:-1]
+        return np.outer(t_to_s - t_from, np.asarray(mission.p0, dtype=float) * c)
 
     def command(
         self,
@@ -457,9 +481,18 @@ class Agent:
             if table is not None:
                 present = table.present(wall)
                 lead = self.lead_s()
-                nb = {j: predicted_position(p, wall + lead, self.time_scale) for j, p in present.items()}
+                t_to = s.t_m + lead * self.time_scale
+                if self.live.neighbour_prediction == "reference" and present:
+                    ages = [(wall + lead - p.t_state_s) * self.time_scale for p in present.values()]
+                    moved = self.law.formation_motion_m(mission, t_to - np.array(ages), t_to)
+                    nb = {
+                        j: (p.x_m + float(d[0]), p.y_m + float(d[1]))
+                        for (j, p), d in zip(present.items(), moved, strict=True)
+                    }
+                else:
+                    nb = {j: predicted_position(p, wall + lead, self.time_scale) for j, p in present.items()}
                 # the reference, own state and neighbours where the command will act
-                cmd = self.law.command(mission, s.t_m + lead * self.time_scale, own[0], own[1], own[2], nb)
+                cmd = self.law.command(mission, t_to, own[0], own[1], own[2], nb)
                 if cmd is not None:
                     self.link.velocity(cmd.v_mps, cmd.omega_radps)
                     self._cmd_hist.append((now, cmd.v_mps, cmd.omega_radps))

@@ -311,6 +311,8 @@ def cmd_run(args: argparse.Namespace, out: Console, err: Console) -> int:
     refused: list[str] = []
     with fleet:
         sup = fleet.supervisor
+        # a SIGTERM (systemd, a CI timeout, kill) ends the flight as Ctrl-C does: RTL, report
+        signal.signal(signal.SIGTERM, signal.default_int_handler)
         signal.signal(signal.SIGUSR1, lambda *_: sup.pause())
         signal.signal(signal.SIGUSR2, lambda *_: sup.resume())
         # the table is drawn by its own low-priority process from snapshots (gcs/console.py):

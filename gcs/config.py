@@ -209,6 +209,9 @@ class LiveConfig:
     command_ttl_s: float = 0.5  # the vehicles' guided-command timeout (vehicle s): a longer gap is degraded
     agents_per_process: int | None = None  # distributed: None = the fleet spread over the cores
     delay_compensation: bool = True  # predict states over the TIMESYNC-measured loop delay
+    # distributed agents: carry a neighbour's sample over its age by the formation reference's
+    # motion ("reference", robust to bus delay) or by its own speed and turn rate ("state")
+    neighbour_prediction: str = "reference"
 
     def vehicle_url(self, k: int) -> str:
         """Vehicle ``k``'s address: ``urls[k - 1]``, else ``udpout:host:(base_port + k)``."""
@@ -473,6 +476,9 @@ def _live(sec: _Section, n: int) -> LiveConfig:
             sec.integer("agents_per_process", 1, lo=1, hi=n) if "agents_per_process" in sec.data else None
         ),
         delay_compensation=sec.boolean("delay_compensation", True),
+        neighbour_prediction=sec.string(
+            "neighbour_prediction", "reference", choices=("reference", "state")
+        ),
     )
     sec.check_unknown()
     return live

@@ -20,6 +20,8 @@ import time
 from collections.abc import Callable
 from typing import Any
 
+from gcs.procs import die_with_parent
+
 log = logging.getLogger("gcs.console")
 
 SNAPSHOT_HZ = 4.0
@@ -97,6 +99,7 @@ class ConsoleProcess:
 
 
 def _lower_priority() -> None:
+    die_with_parent()
     try:
         os.nice(NICE)
     except OSError:

@@ -58,6 +58,7 @@ from gcs.errors import GcsError
 from gcs.formation.gains import GainDesign
 from gcs.mission import PATH, Mission
 from gcs.model import Trajectory
+from gcs.procs import die_with_parent
 from gcs.supervisor import Supervisor
 
 log = logging.getLogger("gcs.distributed")
@@ -550,7 +551,9 @@ class AgentProcesses:
     def _spawn(args: list[str], log_path: FsPath) -> subprocess.Popen[str]:
         err = log_path.open("a", encoding="utf-8")
         try:
-            return subprocess.Popen(args, stdout=subprocess.PIPE, stderr=err, text=True)
+            return subprocess.Popen(
+                args, stdout=subprocess.PIPE, stderr=err, text=True, preexec_fn=die_with_parent
+            )
         finally:
             err.close()
 

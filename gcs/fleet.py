@@ -43,6 +43,7 @@ from gcs.link.tlog import TlogWriter
 from gcs.mission import ASSEMBLE, DONE, RENDEZVOUS
 from gcs.planning.dubins import Path
 from gcs.planning.reference import Reference
+from gcs.procs import die_with_parent
 from gcs.supervisor import Supervisor, VirtualClock
 
 log = logging.getLogger("gcs.fleet")
@@ -176,7 +177,9 @@ class SimProcess:
         ]
         if cfg.live.signing_passphrase:
             args += ["--sign-passphrase", cfg.live.signing_passphrase]
-        self.proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        self.proc = subprocess.Popen(
+            args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=die_with_parent
+        )
         line = self.proc.stdout.readline() if self.proc.stdout else ""
         if not line:
             err = self.proc.stderr.read() if self.proc.stderr else ""

@@ -27,7 +27,7 @@ from gcs.fleet import Fleet
 from gcs.formation.gains import design
 from gcs.link.mavlink import VehicleClock
 from gcs.mission import PATH, Mission
-from gcs.planning.reference import SampledPath
+from gcs.planning.reference import Reference, SampledPath
 from gcs.predict import MAX_PREDICT_S
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -149,6 +149,32 @@ def test_mission_clock_counts_vehicle_time_and_stands_still_on_hold(example1_on_
     st = AgentState(3, 1, 100.0, 10.0, 0.0, math.pi / 2, 8.0, 2, 1)
     assert predicted_position(st, 100.125, 2.0) == pytest.approx((10.0, 2.0))
     assert predicted_position(st, 110.0, 2.0) == pytest.approx((10.0, 8.0 * MAX_PREDICT_S))  # capped
+
+
+def test_a_neighbour_carried_by_the_reference_lands_where_a_rigid_formation_puts_it(
+    example1_on_path,
+) -> None:
+    """``[live] neighbour_prediction = "reference"``: a sample taken on the path's first arc,
+    across its start and past its end moves by the reference's own displacement; while
+    assembling by ``c p0`` per second; never further than ``MAX_PREDICT_S``."""
+    _, _, _, msg, _, _, _ = example1_on_path
+    law = AgentLaw(1)
+    ref = Reference(msg.path, msg.law.c_mps, msg.path_t0_s)
+    off = np.array([40.0, -40.0])
+    for t_to, age in ((msg.path_t0_s + 20.0, 0.4), (msg.path_t0_s + 0.1, 0.3), (msg.path_t0_s - 2.0, 0.5)):
+        t_from = t_to - age
+        q_from = ref.position_extended(t_from) + off
+        moved = law.formation_motion_m(msg, [t_from], t_to)
+        assert moved.shape == (1, 2)
+        assert q_from + moved[0] == pytest.approx(ref.position_extended(t_to) + off, abs=1e-9)
+    end = msg.path_t0_s + ref.duration_s
+    moved = law.formation_motion_m(msg, [end + 1.0], end + 1.5)
+    assert np.hypot(*moved[0]) == pytest.approx(0.5 * msg.law.c_mps)  # straight on past the end
+    arc = law.formation_motion_m(msg, [msg.path_t0_s + 20.0 - 0.4], msg.path_t0_s + 20.0)[0]
+    assert np.hypot(*arc) < 0.4 * msg.law.c_mps  # a chord of the arc, not a straight line
+    assembling = dataclasses.replace(msg, phase="assemble")
+    far = law.formation_motion_m(assembling, [0.0, 9.5], 10.0)
+    assert far == pytest.approx(np.outer([MAX_PREDICT_S, 0.5], np.array(msg.p0) * msg.law.c_mps))
 
 
 def test_vehicle_clock_ignores_arrival_jitter() -> None:

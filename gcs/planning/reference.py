@@ -49,6 +49,18 @@ class Reference:
         psi = self.pose(t_s)[2]
         return np.array([math.cos(psi), math.sin(psi)])
 
+    def position_extended(self, t_s: ArrayLike) -> NDArray[np.float64]:
+        """Centre position at ``t_s`` with the path extended straight (at ``speed_mps``) before
+        its start and past its end; shape ``(..., 2)``. Differences of it are how far a rigidly
+        translating formation moves between two instants."""
+        t = np.asarray(t_s, dtype=float)
+        s = (t - self.t0_s) * self.speed_mps
+        inside = np.clip(s, 0.0, self.path.length_m)
+        pose = self.path.pose_at(np.atleast_1d(inside))
+        beyond = np.atleast_1d(s - inside)
+        xy = pose[:, :2] + beyond[:, None] * np.stack([np.cos(pose[:, 2]), np.sin(pose[:, 2])], axis=-1)
+        return xy.reshape(t.shape + (2,))
+
     def finished(self, t_s: float) -> bool:
         return (t_s - self.t0_s) * self.speed_mps >= self.path.length_m
 
