@@ -2,7 +2,8 @@
 a pseudo-terminal (the console drawn, as `make demo` in a terminal) or not, with optional
 telemetry delay. Prints one JSON line per run and a min / median / max summary.
 
-    .venv/bin/python bench/live_spread.py --runs 5 [--distributed] [--tty] [--delay-ms D] [--bus-delay-ms B]
+    .venv/bin/python bench/live_spread.py --runs 5 [--distributed] [--tty]
+        [--delay-ms D] [--jitter-ms J] [--bus-delay-ms B]
 """
 
 from __future__ import annotations
@@ -20,13 +21,21 @@ FIELDS = ("waypoint_error_max_m", "assembly_time_s", "late_ticks", "ticks", "min
 
 
 def one(
-    config: str, distributed: bool, tty: bool, delay_ms: float, out: Path, bus_delay_ms: float = 0.0
+    config: str,
+    distributed: bool,
+    tty: bool,
+    delay_ms: float,
+    out: Path,
+    bus_delay_ms: float = 0.0,
+    jitter_ms: float = 0.0,
 ) -> dict:
     cmd = [sys.executable, "-m", "gcs.cli", "run", config, "--sim", "--out", str(out), "--no-compare"]
     if distributed:
         cmd.append("--distributed")
     if delay_ms:
         cmd += ["--telemetry-delay-ms", repr(delay_ms)]
+    if jitter_ms:
+        cmd += ["--telemetry-jitter-ms", repr(jitter_ms)]
     if bus_delay_ms:
         cmd += ["--bus-delay-ms", repr(bus_delay_ms)]
     if tty:  # a pseudo-terminal, so the console is drawn exactly as in a terminal
@@ -50,6 +59,7 @@ def main() -> None:
     ap.add_argument("--distributed", action="store_true")
     ap.add_argument("--tty", action="store_true")
     ap.add_argument("--delay-ms", type=float, default=0.0, help="telemetry delay (vehicle ms)")
+    ap.add_argument("--jitter-ms", type=float, default=0.0, help="telemetry jitter (vehicle ms)")
     ap.add_argument(
         "--bus-delay-ms", type=float, default=0.0, help="with --distributed: neighbour data delay"
     )
@@ -58,6 +68,7 @@ def main() -> None:
         "mode": "distributed" if args.distributed else "centralised",
         "tty": args.tty,
         "telemetry_delay_ms": args.delay_ms,
+        "telemetry_jitter_ms": args.jitter_ms,
         "bus_delay_ms": args.bus_delay_ms,
     }
     rows = []
@@ -70,6 +81,7 @@ def main() -> None:
                 args.delay_ms,
                 Path(tmp) / f"run{i}",
                 args.bus_delay_ms,
+                args.jitter_ms,
             )
             rows.append(r)
             print(json.dumps({**label, "run": i, **r}), flush=True)
