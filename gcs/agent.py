@@ -46,15 +46,17 @@ from gcs.bus.zenoh import (
 from gcs.config import LiveConfig
 from gcs.errors import GcsError
 from gcs.formation.law import agent_step
+from gcs.formation.tracking import track
 from gcs.link.frames import ned_to_planar, yaw_rate_to_omega
 from gcs.link.mavlink import GUIDED, LOITER, RTL, LinkError, LinkSet, VehicleLink
 from gcs.link.tlog import TlogWriter
 from gcs.planning.reference import Reference, SampledPath, guidance_directions
+from gcs.planning.rendezvous import leg_reference
 from gcs.predict import MAX_PREDICT_S, carry, replay
 
 log = logging.getLogger("gcs.agent")
 
-FLYING = ("assemble", "path")
+FLYING = ("assemble", "path", "rendezvous")
 RETRY_S = 1.0  # mode / arm requests to the own vehicle, at most once per this (real seconds)
 HEALTH_PERIOD_S = 1.0
 
@@ -65,6 +67,7 @@ class AgentCommand:
     omega_radps: float
     p: tuple[float, float]  # the desired direction used (eq. 5)
     used: tuple[int, ...]  # the neighbours whose terms entered the sum
+    law: bool = True  # False: a rendezvous leg (or straight at c), no neighbour terms
 
 
 class AgentLaw:
@@ -124,6 +127,30 @@ class AgentLaw:
             return xy[-1] - xy[:-1]
         return np.outer(t_to_s - t_from, np.asarray(mission.p0, dtype=float) * c)
 
+    def rendezvous_command(
+        self, mission: MissionMessage, t_s: float, x_m: float, y_m: float, psi_rad: float
+    ) -> AgentCommand | None:
+        """Phase ``rendezvous``: straight at ``c`` until this vehicle's leg starts (or while the
+        plan is being made), then its leg tracked as the centralised mission tracks it; None
+        from ``T`` on, when the law flies the slots."""
+        law = mission.law
+        legs, t0, dur = mission.legs, mission.rendezvous_t0_s, mission.rendezvous_t_s
+        leg = None if legs is None else legs.get(self.sysid)
+        if leg is None or t0 is None or dur is None or t_s < t0:
+            return AgentCommand(law.c_mps, 0.0, (float(mission.p0[0]), float(mission.p0[1])), (), False)
+        if t_s - t0 >= dur:
+            return None
+        pose, v_ref, w_ref = leg_reference(leg.path, leg.speed_mps, t_s - t0)
+        v, w = track(
+            np.array([[x_m, y_m]]),
+            np.array([psi_rad]),
+            pose[None, :],
+            np.array([v_ref]),
+            np.array([w_ref]),
+            law,
+        )
+        return AgentCommand(float(v[0]), float(w[0]), (math.cos(pose[2]), math.sin(pose[2])), (), False)
+
     def command(
         self,
         mission: MissionMessage,
@@ -139,6 +166,10 @@ class AgentLaw:
         row = mission.rows.get(self.sysid)
         if mission.phase not in FLYING or row is None:
             return None
+        if mission.phase == "rendezvous":
+            cmd = self.rendezvous_command(mission, t_s, x_m, y_m, psi_rad)
+            if cmd is not None:
+                return cmd
         sel = [k for k, j in enumerate(row.neighbours) if j in neighbours_m]
         rel = np.array(
             [
@@ -509,7 +540,7 @@ class Agent:
                     ages = [1e3 * (wall - present[j].t_send_s) for j in cmd.used]
                     if ages:
                         st.max_used_age_ms = max(st.max_used_age_ms, max(ages))
-                    if len(cmd.used) < len(table.ids):
+                    if cmd.law and len(cmd.used) < len(table.ids):
                         st.absent_ticks += 1
         self.last_command = cmd
         if cmd is None:
@@ -580,7 +611,8 @@ def run_agents(
     on_ready: Callable[[list[Agent]], None] | None = None,
     signing_key: bytes | None = None,
 ) -> dict[int, dict[str, Any]]:
-    """The ``gcs agent`` process: one :class:`Agent` per id (each with its own Zenoh session),
+    """The ``gcs agent`` process: one :class:`Agent` per id (all on one Zenoh session, or each on
+    its own when ``[bus.security]`` credentials name the agent),
     one loop at ``live.rate_hz`` of vehicle time until ``stop`` is set. Returns each agent's
     final health report."""
     if len(ids) != len(urls):
@@ -601,9 +633,15 @@ def run_agents(
                 f"agent: expected a heartbeat from vehicles {ids} within {live.connect_timeout_s:g} s, "
                 f"got none from {missing}"
             )
+        shared = None
+        if not bus.security.per_identity:  # one session for the process: fewer threads and hops
+            shared = open_session(bus, identity=f"agents-{ids[0]}-{ids[-1]}")
+            sessions.append(shared)
         for k, lk in zip(ids, links, strict=True):
-            s = open_session(bus, identity=f"agent-{k}")
-            sessions.append(s)
+            s = shared
+            if s is None:
+                s = open_session(bus, identity=f"agent-{k}")
+                sessions.append(s)
             agents.append(Agent(k, lk, s, bus, live, time_scale))
         gc.freeze()  # what exists now lives as long as the process: keep it out of collections
         if on_ready is not None:

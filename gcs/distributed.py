@@ -41,7 +41,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from gcs.agent import predicted_pose
-from gcs.bus.mission import MissionMessage, gain_rows, offsets_dict
+from gcs.bus.mission import Leg, MissionMessage, gain_rows, offsets_dict
 from gcs.bus.zenoh import (
     AGENT_PHASES,
     FLAG_LINK_UP,
@@ -56,10 +56,10 @@ from gcs.bus.zenoh import (
 from gcs.config import LiveConfig, ScenarioConfig
 from gcs.errors import GcsError
 from gcs.formation.gains import GainDesign
-from gcs.mission import PATH, Mission
+from gcs.mission import ASSEMBLE, DONE, PATH, RENDEZVOUS, Mission
 from gcs.model import Trajectory
 from gcs.procs import die_with_parent
-from gcs.supervisor import Supervisor
+from gcs.supervisor import RENDEZVOUS_LEAD_REAL_S, RENDEZVOUS_LEAD_S, Supervisor
 
 log = logging.getLogger("gcs.distributed")
 
@@ -86,12 +86,12 @@ class DistributedSupervisor(Supervisor):
         self.time_scale = time_scale
         self.clock = clock
         self.wall = wall
-        if cfg.assembly.method == "rendezvous":
-            raise GcsError(
-                "assembly.method: expected 'law' for a distributed run (the agents do not fly "
-                "rendezvous paths yet; fly it centralised), got 'rendezvous'"
-            )
         self.mission = Mission(cfg, design)
+        # the rendezvous is planned here, ahead and off the loop, and each agent gets its leg
+        self.mission.plan_lead_s = max(RENDEZVOUS_LEAD_S, RENDEZVOUS_LEAD_REAL_S * time_scale)
+        self._planner: Any = None
+        self._waited_for: list[int] = []
+        self._legs_sent: object | None = None  # the plan whose legs are on the bus
         self.rows = gain_rows(self.mission.graph)
         self.traj = Trajectory()
         self.stepper = None
@@ -142,6 +142,10 @@ class DistributedSupervisor(Supervisor):
         phase = phase or self.published_phase
         m = self.mission
         ref = m.reference
+        plan = m.rendezvous
+        legs = None
+        if plan is not None:
+            legs = {k + 1: Leg(vp.slot, vp.path, vp.speed_mps) for k, vp in enumerate(plan.vehicles)}
         self.version += 1
         msg = MissionMessage(
             self.version,
@@ -158,6 +162,9 @@ class DistributedSupervisor(Supervisor):
             self.mission_time(),
             self.wall(),
             self.time_scale,
+            legs,
+            m.rendezvous_t0_s if plan is not None else None,
+            plan.t_s if plan is not None else None,
         )
         self.message, self.published_phase = msg, phase
         self._payload = msg.encode()  # once: served to queries and republished as is
@@ -227,7 +234,7 @@ class DistributedSupervisor(Supervisor):
 
     def _start_clock(self) -> None:
         self._t0_real = self.clock()
-        self.publish("assemble")
+        self.publish("rendezvous" if self.mission.phase == RENDEZVOUS else "assemble")
         self._t_frozen = None
 
     def mission_time(self) -> float:
@@ -375,9 +382,16 @@ class DistributedSupervisor(Supervisor):
         qq = np.where(active[:, None], q, 0.0)
         pp = np.where(active, psi, 0.0)
         cmd = self.mission.step(t_m, qq, pp, active)
+        self._plan_off_loop()
         t2 = time.perf_counter()
+        if self.mission.rendezvous is not None and self._legs_sent is not self.mission.rendezvous:
+            # the plan is in: every vehicle gets its leg and its slot's gain row
+            self._legs_sent = self.mission.rendezvous
+            self.rows = gain_rows(self.mission.graph, self.mission.vehicle_of)
+            if cmd.phase == RENDEZVOUS:
+                self.publish("rendezvous")
         if cmd.phase != before:
-            self.publish("path" if cmd.phase == PATH else "done")
+            self.publish({ASSEMBLE: "assemble", PATH: "path", DONE: "done"}[cmd.phase])
         # the agents' measured speed and turn rate (this process commands nothing)
         v = np.array([p[k].v_mps if active[k - 1] else np.nan for k in range(1, self.n + 1)])
         w = np.array([p[k].omega_radps if active[k - 1] else np.nan for k in range(1, self.n + 1)])

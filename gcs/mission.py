@@ -125,6 +125,7 @@ class Mission:
         self.rendezvous_plan_time_s: float | None = None
         self.plan_lead_s = 0.0  # live runs: plan this far ahead, off the control loop
         self.pending_rendezvous: tuple[float, NDArray[np.float64]] | None = None
+        self.rendezvous_waiting_for: list[int] = []  # vehicles (1-based) not reporting yet
         psi0 = cfg.path.start[2] if cfg.path is not None else cfg.heading_rad
         self.p0 = np.array([math.cos(psi0), math.sin(psi0)])
         self._ok_since: float | None = None
@@ -357,6 +358,14 @@ class Mission:
         back with :meth:`set_rendezvous`; until ``t0`` every vehicle flies straight at ``c``,
         which is where the plan starts them from."""
         if self.rendezvous is None:
+            missing = [] if active is None else [int(k) + 1 for k in np.flatnonzero(~np.asarray(active))]
+            self.rendezvous_waiting_for = missing
+            if missing and self.pending_rendezvous is None:
+                # the plan starts every vehicle from where it is: wait (straight at c) until all
+                # report, rather than plan a vehicle from a position nobody measured
+                n = len(q)
+                v, omega = self._separate(q, psi, np.full(n, self.cfg.law.c_mps), np.zeros(n), active)
+                return Command(v, omega, RENDEZVOUS, self.p0, None)
             if self.plan_lead_s <= 0.0:
                 self.plan_rendezvous(t_s, q, psi)
             else:

@@ -144,8 +144,14 @@ class RunResult:
 
 def mission_arrays(mission: Mission) -> dict[str, NDArray[np.float64]]:
     """What a run's arrays need from the mission besides the trajectory: each vehicle's slot
-    (the nominal position it flies; the identity unless a rendezvous assigned them)."""
-    return {"slot_of": mission.role_of.astype(float)}
+    (the nominal position it flies; the identity unless a rendezvous assigned them) and, after
+    a rendezvous, each vehicle's planned leg sampled along its length (``legs_m``, (n, 64, 2))."""
+    out = {"slot_of": mission.role_of.astype(float)}
+    plan = mission.rendezvous
+    if plan is not None:
+        u = np.linspace(0.0, 1.0, 64)
+        out["legs_m"] = np.stack([vp.path.pose_at(u * vp.path.length_m)[:, :2] for vp in plan.vehicles])
+    return out
 
 
 def slot_ordered(result: RunResult) -> RunResult:
@@ -161,6 +167,8 @@ def slot_ordered(result: RunResult) -> RunResult:
     for k in ("q_m", "psi_rad", "v_mps", "omega_radps"):
         if k in data:
             data[k] = data[k][:, order]
+    if "legs_m" in data:
+        data["legs_m"] = data["legs_m"][order]
     data["slot_of"] = np.arange(len(order), dtype=float)
     offsets = None if result.offsets_m is None else result.offsets_m[order]
     import dataclasses

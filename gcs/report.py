@@ -233,6 +233,11 @@ def figures(result: RunResult, out: FsPath) -> list[FsPath]:
     if rv.size:  # the rendezvous: each start labelled with its assigned slot, and the slots at T
         for j in range(f.n):
             ax.annotate(str(j + 1), q[0, j], fontsize=6, color="tab:purple")
+        legs = data.get("legs_m")
+        if legs is not None:  # the planned legs: curvature-bounded, each flown in exactly T
+            for j in range(len(legs)):
+                label = "planned rendezvous legs" if j == 0 else None
+                ax.plot(legs[j, :, 0], legs[j, :, 1], ":", lw=0.8, color="tab:purple", label=label)
         snaps = np.unique(np.append(snaps, min(rv[-1] + 1, len(t) - 1)))
         end = q[min(rv[-1] + 1, len(t) - 1)]
         ax.plot(end[:, 0], end[:, 1], "D", ms=4, color="tab:purple", label="slots at T (rendezvous)")
@@ -425,13 +430,7 @@ def save_mission(result: RunResult, out: FsPath, extra: dict[str, Any] | None = 
             "formulation": result.design.formulation,
             "gain_max_per_s": result.design.gain_max,
         },
-        "path": None
-        if path is None
-        else {
-            "start": list(path.start),
-            "word": path.word,
-            "segments": [[s.kind, s.length_m, s.radius_m if s.kind != "S" else None] for s in path.segments],
-        },
+        "path": None if path is None else path.to_dict(),
         **(extra or {}),
     }
     (out / "mission.json").write_text(to_json(doc) + "\n", encoding="utf-8")
@@ -442,7 +441,6 @@ def load_run(run_dir: str | FsPath) -> RunResult:
     from gcs import config
     from gcs.errors import ConfigError
     from gcs.formation.cache import cached_design
-    from gcs.planning.dubins import Segment
 
     d = FsPath(run_dir)
     for name in ("scenario.toml", "mission.json", "run.npz"):
@@ -456,11 +454,7 @@ def load_run(run_dir: str | FsPath) -> RunResult:
     design = cached_design(
         cfg.formation, g["method"], g["gain_max_per_s"], g["formulation"] if g["method"] == "sdp" else "auto"
     )
-    p = doc["path"]
-    path = None
-    if p is not None:
-        segs = tuple(Segment(k, float(ln), math.inf if r is None else float(r)) for k, ln, r in p["segments"])
-        path = Path(tuple(p["start"]), segs, p["word"])  # type: ignore[arg-type]
+    path = None if doc["path"] is None else Path.from_dict(doc["path"])
     return RunResult(
         cfg=cfg,
         design=design,

@@ -30,9 +30,10 @@ from gcs.config import ScenarioConfig
 from gcs.formation.gains import GainDesign
 from gcs.link.frames import ned_to_planar, yaw_rate_to_omega
 from gcs.link.mavlink import GUIDED, LOITER, RTL, LinkError, LinkHealth, LinkSet, VehicleLink
-from gcs.mission import DONE, PATH, Mission, rendezvous_for
+from gcs.mission import DONE, PATH, Mission
 from gcs.model import Trajectory
 from gcs.predict import MAX_PREDICT_S, replay
+from gcs.procs import call_in_subprocess
 
 log = logging.getLogger("gcs.supervisor")
 
@@ -158,7 +159,8 @@ class Supervisor:
         self.mission = Mission(cfg, design)
         if stepper is None:  # real time: the rendezvous is planned ahead, in a worker process
             self.mission.plan_lead_s = max(RENDEZVOUS_LEAD_S, RENDEZVOUS_LEAD_REAL_S * time_scale)
-        self._planner: Any = None  # (executor, future, t0) while a rendezvous is being planned
+        self._planner: Any = None  # (future, t0, tic) while a rendezvous is being planned
+        self._waited_for: list[int] = []  # vehicles the rendezvous plan waits for (said once)
         self.traj = Trajectory()
         self._init_loop()
         self._last_cmd_t = np.full(self.n, np.nan)  # local time of each vehicle's last command
@@ -591,19 +593,19 @@ class Supervisor:
         """A rendezvous the mission asked for is planned in a worker process (the loop keeps
         flying every vehicle straight at c meanwhile) and handed back when it is ready."""
         m = self.mission
+        if m.rendezvous_waiting_for != self._waited_for:
+            self._waited_for = list(m.rendezvous_waiting_for)
+            if self._waited_for:
+                self.event(f"rendezvous: waiting for vehicles {self._waited_for} to report before planning")
         if self._planner is None and m.pending_rendezvous is not None:
-            import concurrent.futures
-            import multiprocessing
-
             t0, starts = m.pending_rendezvous
-            ex = concurrent.futures.ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"))
-            fut = ex.submit(rendezvous_for, self.cfg, math.atan2(m.p0[1], m.p0[0]), starts)
-            self._planner = (ex, fut, t0, time.perf_counter())
+            heading = math.atan2(m.p0[1], m.p0[0])
+            fut = call_in_subprocess("gcs.mission", "rendezvous_for", self.cfg, heading, starts)
+            self._planner = (fut, t0, time.perf_counter())
             self.event(f"rendezvous: planning for mission time {t0:.1f} s in a worker process")
-        elif self._planner is not None and self._planner[1].done():
-            ex, fut, t0, tic = self._planner
+        elif self._planner is not None and self._planner[0].done():
+            fut, t0, tic = self._planner
             self._planner = None
-            ex.shutdown(wait=False)
             plan = fut.result()
             m.set_rendezvous(plan, t0, time.perf_counter() - tic)
             late = self.mission_time() - t0

@@ -17,6 +17,7 @@ from hypothesis import strategies as st
 from simtools import free_port, wait_for
 
 from gcs.bus.zenoh import (
+    AGENT_PHASES,
     STATE_FORMAT,
     AgentState,
     BusConfig,
@@ -59,7 +60,7 @@ def test_state_encoding_round_trip_and_refusals() -> None:
     assert decode_state(raw[:2] + bytes([9]) + raw[3:]) == "bad_version"
     assert decode_state(AgentState(0, 1, 0.0, 0, 0, 0, 0, 0, 0).encode()) == "bad_sysid"
     assert decode_state(AgentState(3, 1, 0.0, math.nan, 0, 0, 0, 0, 0).encode()) == "non_finite"
-    assert decode_state(AgentState(3, 1, 0.0, 0, 0, 0, 0, 7, 0).encode()) == "bad_phase"
+    assert decode_state(AgentState(3, 1, 0.0, 0, 0, 0, 0, len(AGENT_PHASES), 0).encode()) == "bad_phase"
 
 
 @settings(max_examples=500, deadline=None)

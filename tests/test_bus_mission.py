@@ -108,3 +108,61 @@ def test_mission_delivered_over_zenoh(flown) -> None:
     finally:
         b.close()
         a.close()
+
+
+def test_rendezvous_legs_and_slot_rows_give_each_agent_the_centralised_command() -> None:
+    """A distributed agent flies its own rendezvous leg and then its slot's gain row: from the
+    decoded message alone it computes the centralised mission's command, during the legs (the
+    tracking law) and after ``T`` (the law on the slots, neighbours named by vehicle)."""
+    from gcs.agent import AgentLaw
+    from gcs.bus.mission import Leg
+    from gcs.mission import ASSEMBLE, RENDEZVOUS
+
+    text = (CONFIGS / "paper-assembly-6.toml").read_text(encoding="utf-8")
+    cfg = config.parse(
+        __import__("tomllib").loads(text.replace('method = "law"', 'method = "rendezvous"')), "rv6"
+    )
+    m = Mission(cfg, design(cfg.formation, "sdp", 1.0))
+    q, psi = model.initial_states(cfg)
+    assert m.phase == RENDEZVOUS
+    m.step(0.0, q, psi)  # plans synchronously (no lead): the plan starts now
+    plan, t0 = m.rendezvous, m.rendezvous_t0_s
+    assert plan is not None and t0 is not None
+    assert not np.array_equal(plan.assignment, np.arange(cfg.formation.n))  # a real permutation
+
+    def message(phase: str) -> MissionMessage:
+        legs = {k + 1: Leg(vp.slot, vp.path, vp.speed_mps) for k, vp in enumerate(plan.vehicles)}
+        msg = MissionMessage(
+            3, "f", phase, cfg.law, tuple(m.p0), gain_rows(m.graph, m.vehicle_of), legs=legs,
+            rendezvous_t0_s=t0, rendezvous_t_s=plan.t_s,
+        )  # fmt: skip
+        back = decode_mission(msg.encode())
+        assert isinstance(back, MissionMessage) and back == msg
+        return back
+
+    msg = message("rendezvous")
+    laws = {k: AgentLaw(k) for k in msg.rows}
+    rng = np.random.default_rng(4)
+    for t_rel in (0.3 * plan.t_s, 0.8 * plan.t_s):  # vehicles off their legs by a few metres
+        t = t0 + t_rel
+        qq = plan.poses_at(t_rel)[:, :2] + rng.normal(0.0, 3.0, (cfg.formation.n, 2))
+        pp = plan.poses_at(t_rel)[:, 2] + rng.normal(0.0, 0.1, cfg.formation.n)
+        cmd = m.step(t, qq, pp)
+        assert cmd.phase == RENDEZVOUS
+        for k, law in laws.items():
+            c = law.command(msg, t, qq[k - 1, 0], qq[k - 1, 1], float(pp[k - 1]), {})
+            assert c is not None and not c.law
+            assert (c.v_mps, c.omega_radps) == pytest.approx(
+                (cmd.v_mps[k - 1], cmd.omega_radps[k - 1]), abs=1e-9
+            )
+    t = t0 + plan.t_s + 0.5  # past T: the law on the slots
+    qq = plan.poses_at(plan.t_s + 0.5)[:, :2] + rng.normal(0.0, 2.0, (cfg.formation.n, 2))
+    pp = plan.poses_at(plan.t_s + 0.5)[:, 2]
+    cmd = m.step(t, qq, pp)
+    assert m.phase == ASSEMBLE
+    for k, law in laws.items():
+        row = msg.rows[k]
+        nb = {j: (qq[j - 1, 0], qq[j - 1, 1]) for j in row.neighbours}
+        c = law.command(msg, t, qq[k - 1, 0], qq[k - 1, 1], float(pp[k - 1]), nb)
+        assert c is not None and c.law and set(c.used) == set(row.neighbours)
+        assert (c.v_mps, c.omega_radps) == pytest.approx((cmd.v_mps[k - 1], cmd.omega_radps[k - 1]), abs=1e-9)

@@ -243,18 +243,18 @@ def test_agent_processes_survive_kill_stop_and_restart(tmp_path: Path) -> None:
         fleet.agents.restart(3, fleet.out_dir)
         sup.run(until=lambda s: bool(s.observe()[2].all()), max_time_s=sup.mission_time() + 30.0)
         assert any("agent 3 rejoined" in e for _, e in sup.stats.events), sup.stats.events
-        # --- SIGSTOP agent 5: stale (token still alive) then excluded, within lease + one period
-        t_stop = time.monotonic()
+        # --- SIGSTOP agent 5: excluded for its stale samples while its token still lives (the
+        # stale window is a fraction of the lease), then the lease runs out for its neighbours
         fleet.agents.signal(5, signal.SIGSTOP)
-        excluded_at: list[float] = []
+        excluded: list[bool] = []  # at exclusion: was its liveliness token still alive?
 
         def watch(s) -> None:
-            if not excluded_at and not s.observe()[2][4]:
-                excluded_at.append(time.monotonic())
+            if not excluded and not s.observe()[2][4]:
+                with s.table.lock:
+                    excluded.append(5 in s.table.alive)
 
-        sup.run(until=lambda s: bool(excluded_at), on_tick=watch, max_time_s=sup.mission_time() + 10.0)
-        lease_s, period_s = 1.0, 1.0 / (20.0 * 2.0)
-        assert excluded_at and excluded_at[0] - t_stop <= lease_s + period_s, excluded_at[0] - t_stop
+        sup.run(until=lambda s: bool(excluded), on_tick=watch, max_time_s=sup.mission_time() + 10.0)
+        assert excluded == [True], "agent 5 was excluded by its lease, not by its stale samples"
         nb5 = [k for k, r in rows.items() if 5 in r.neighbours]
         gone: dict[int, float] = {}
         sup.run(

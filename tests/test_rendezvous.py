@@ -323,3 +323,65 @@ def test_live_real_time_rendezvous_is_planned_off_the_loop(tmp_path) -> None:
     assert any(e.startswith("rendezvous: T =") for e in events), events
     assert sup.mission.rendezvous is not None and sup.mission.rendezvous_t0_s is not None
     assert t >= sup.mission.rendezvous_t0_s + sup.mission.rendezvous.t_s
+
+
+def test_distributed_rendezvous_each_agent_flies_its_leg_to_its_slot(tmp_path) -> None:
+    """Distributed, real time over Zenoh: the supervisor plans off the loop, each agent gets its
+    leg and its slot's gain row in the mission message, flies the leg, and at ``T`` every
+    vehicle is near its slot (the law then assembles the formation)."""
+    from pathlib import Path
+
+    from gcs.fleet import Fleet
+
+    text = Path("configs/paper-assembly-6.toml").read_text()
+    text = text.replace('method = "law"', 'method = "rendezvous"')
+    text = text.replace("safety_distance_m = 0.0", "safety_distance_m = 2.0").replace(
+        "min_spacing_m = 0.0", ""
+    )
+    p = tmp_path / "s.toml"
+    p.write_text(text)
+    with Fleet.connect(p, sim=True, distributed=True, out_dir=tmp_path / "run", speedup=4.0) as fleet:
+        sup = fleet.supervisor
+        fleet.arm()
+        t = fleet.assemble(timeout_s=300.0)
+        plan, t0 = sup.mission.rendezvous, sup.mission.rendezvous_t0_s
+        msg = sup.message
+        m = fleet.write_report(compare_model=False)
+    events = [e for _, e in sup.stats.events]
+    assert any(e.startswith("rendezvous: T =") for e in events), events
+    assert any(e.endswith(": assemble") for e in events), events  # published at T
+    assert plan is not None and t0 is not None and t >= t0 + plan.t_s
+    assert msg is not None and msg.legs is not None and set(msg.legs) == set(range(1, 7))
+    assert {k: g.slot for k, g in msg.legs.items()} == {k + 1: int(s) for k, s in enumerate(plan.assignment)}
+    # where the vehicles were at T (the supervisor's record of the agents' states)
+    tr = np.asarray(sup.traj.t_s)
+    k_t = int(np.searchsorted(tr, t0 + plan.t_s))
+    q_t = np.asarray(sup.traj.q_m)[k_t]
+    miss = np.hypot(*(q_t - plan.poses_at(plan.t_s)[:, :2]).T)
+    print(f"distributed rendezvous: miss at T {np.round(miss, 2)} m, assembled at {t:.1f} s")
+    # measured over 5 runs: at most 0.32 m (before the plan waited for every vehicle to report,
+    # 2 runs in 7 planned vehicles 5 and 6 from (0, 0) and missed by 65-143 m)
+    assert np.nanmax(miss) < 2.0, miss
+    assert m["assembly_time_s"] is not None and "rendezvous" in m["min_interagent_distance_by_phase_m"]
+
+
+def test_the_rendezvous_is_planned_only_once_every_vehicle_reports() -> None:
+    """A vehicle not reporting yet has no measured pose: the plan waits (everyone straight at
+    c) and names it, and is made as soon as all report."""
+    from gcs import config
+    from gcs.formation.gains import design
+    from gcs.mission import RENDEZVOUS, Mission
+    from gcs.model import initial_states
+
+    cfg = config.load("configs/rendezvous-16-chaotic.toml")
+    m = Mission(cfg, design(cfg.formation, cfg.gains.method, cfg.gains.gain_max_per_s))
+    q, psi = initial_states(cfg)
+    active = np.ones(cfg.formation.n, dtype=bool)
+    active[[4, 5]] = False
+    cmd = m.step(0.0, np.where(active[:, None], q, 0.0), psi, active)
+    assert m.rendezvous is None and m.pending_rendezvous is None and m.rendezvous_waiting_for == [5, 6]
+    assert (
+        cmd.phase == RENDEZVOUS and np.allclose(cmd.v_mps, cfg.law.c_mps) and np.allclose(cmd.omega_radps, 0)
+    )
+    m.step(0.05, q, psi, np.ones(cfg.formation.n, dtype=bool))
+    assert m.rendezvous is not None and m.rendezvous_waiting_for == []

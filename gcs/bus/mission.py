@@ -20,7 +20,7 @@ import numpy as np
 
 from gcs.bus.zenoh import AGENT_PHASES
 from gcs.formation.law import LawGraph, LawParams
-from gcs.planning.dubins import Path, Segment
+from gcs.planning.dubins import Path
 
 SCHEMA = 1
 
@@ -33,6 +33,16 @@ class GainRow:
     a: tuple[float, ...]
     b: tuple[float, ...]
     d_star_m: tuple[float, ...]
+
+
+@dataclass(frozen=True)
+class Leg:
+    """One vehicle's rendezvous: its slot, and the curvature-bounded path it flies at a
+    constant speed from the rendezvous start so it is at its slot's pose at ``T``."""
+
+    slot: int  # formation slot (0-based) this vehicle takes
+    path: Path
+    speed_mps: float
 
 
 @dataclass(frozen=True)
@@ -51,6 +61,11 @@ class MissionMessage:
     t_pub_s: float = 0.0  # the supervisor's mission time when it published this version
     wall_pub_s: float = 0.0  # its wall clock (Unix s) then
     time_scale: float = 1.0  # vehicle seconds per wall second (the sim pool's speed-up)
+    # the rendezvous (phase "rendezvous"): each vehicle's leg, when the legs start (mission
+    # time) and how long they last (T); None while it is being planned (fly straight at c)
+    legs: dict[int, Leg] | None = None
+    rendezvous_t0_s: float | None = None
+    rendezvous_t_s: float | None = None
 
     def mission_time(self, wall_s: float) -> float:
         """Mission time (s of vehicle time) at wall clock ``wall_s``, from the publication
@@ -58,15 +73,6 @@ class MissionMessage:
         return self.t_pub_s + (wall_s - self.wall_pub_s) * self.time_scale
 
     def body(self) -> dict[str, Any]:
-        path = None
-        if self.path is not None:
-            path = {
-                "start": list(self.path.start),
-                "word": self.path.word,
-                "segments": [
-                    [s.kind, s.length_m, s.radius_m if s.kind != "S" else None] for s in self.path.segments
-                ],
-            }
         return {
             "schema": SCHEMA,
             "version": self.version,
@@ -89,7 +95,7 @@ class MissionMessage:
                 }
                 for k, r in sorted(self.rows.items())
             },
-            "path": path,
+            "path": None if self.path is None else self.path.to_dict(),
             "path_t0_s": self.path_t0_s,
             "offsets_m": None
             if self.offsets_m is None
@@ -99,6 +105,14 @@ class MissionMessage:
             "t_pub_s": self.t_pub_s,
             "wall_pub_s": self.wall_pub_s,
             "time_scale": self.time_scale,
+            "legs": None
+            if self.legs is None
+            else {
+                str(k): {"slot": g.slot, "path": g.path.to_dict(), "speed_mps": g.speed_mps}
+                for k, g in sorted(self.legs.items())
+            },
+            "rendezvous_t0_s": self.rendezvous_t0_s,
+            "rendezvous_t_s": self.rendezvous_t_s,
         }
 
     def encode(self) -> bytes:
@@ -107,13 +121,20 @@ class MissionMessage:
         return json.dumps({"digest": digest, "body": body}, separators=(",", ":")).encode()
 
 
-def gain_rows(graph: LawGraph) -> dict[int, GainRow]:
-    """Every agent's row of the design, keyed by system id (agent index + 1)."""
+def gain_rows(graph: LawGraph, vehicle_of: np.ndarray | None = None) -> dict[int, GainRow]:
+    """Every vehicle's row of the design, keyed by system id. The design's agents are the
+    formation's slots; ``vehicle_of[slot]`` (0-based, default: the identity) is the vehicle
+    flying each slot after a rendezvous assignment, so each vehicle gets its slot's row with
+    its neighbours named by the vehicles in theirs."""
+    veh = np.arange(graph.n) if vehicle_of is None else np.asarray(vehicle_of)
     rows = {}
     for i in range(graph.n):
         nb, a, b, d = graph.row(i)
-        rows[i + 1] = GainRow(
-            tuple(int(j) + 1 for j in nb), tuple(map(float, a)), tuple(map(float, b)), tuple(map(float, d))
+        rows[int(veh[i]) + 1] = GainRow(
+            tuple(int(veh[j]) + 1 for j in nb),
+            tuple(map(float, a)),
+            tuple(map(float, b)),
+            tuple(map(float, d)),
         )
     return rows
 
@@ -144,13 +165,16 @@ def decode_mission(payload: bytes) -> MissionMessage | str:
             rows[int(k)] = GainRow(
                 tuple(int(j) for j in r["neighbours"]), *(tuple(map(float, v)) for v in vals)
             )
-        path = None
-        if d["path"] is not None:
-            p = d["path"]
-            segs = tuple(
-                Segment(kind, float(ln), math.inf if r is None else float(r)) for kind, ln, r in p["segments"]
-            )
-            path = Path(tuple(float(x) for x in p["start"]), segs, p["word"])  # type: ignore[arg-type]
+        path = None if d["path"] is None else Path.from_dict(d["path"])
+        legs = None
+        if d.get("legs") is not None:
+            legs = {}
+            for k, g in d["legs"].items():
+                if not (_finite(g["speed_mps"]) and g["speed_mps"] > 0 and isinstance(g["slot"], int)):
+                    return "bad_leg"
+                legs[int(k)] = Leg(int(g["slot"]), Path.from_dict(g["path"]), float(g["speed_mps"]))
+            if not (_finite(d["rendezvous_t0_s"]) and _finite(d["rendezvous_t_s"])):
+                return "bad_leg"
         offsets = (
             None
             if d["offsets_m"] is None
@@ -176,6 +200,9 @@ def decode_mission(payload: bytes) -> MissionMessage | str:
             float(d["t_pub_s"]),
             float(d["wall_pub_s"]),
             float(d["time_scale"]),
+            legs,
+            None if legs is None else float(d["rendezvous_t0_s"]),
+            None if legs is None else float(d["rendezvous_t_s"]),
         )
     except (KeyError, TypeError, ValueError, IndexError):
         return "malformed"

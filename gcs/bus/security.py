@@ -40,6 +40,13 @@ class SecurityConfig:
     def enabled(self) -> bool:
         return any((self.user, self.tls_ca, self.tls_cert))
 
+    @property
+    def per_identity(self) -> bool:
+        """Whether any credential names its session (``{name}``): then every agent needs a
+        session of its own; otherwise the agents of one process share one."""
+        vals = (self.user, self.password_file, self.tls_cert, self.tls_key)
+        return any(v is not None and "{name}" in v for v in vals)
+
     def path(self, key: str, identity: str | None) -> Path | None:
         v = getattr(self, key)
         return (

@@ -38,7 +38,7 @@ STATE_VERSION = 3
 # version, ahead (the state and t_mission refer to t_send + ahead: the sender's action time)
 STATE_FORMAT = struct.Struct("<2sBBIdddddddBBHf")
 #: phases an agent reports (index = the phase byte); the mission message uses the same names
-AGENT_PHASES = ("standby", "ready", "assemble", "path", "hold", "done", "abort")
+AGENT_PHASES = ("standby", "ready", "assemble", "path", "hold", "done", "abort", "rendezvous")  # new go last
 FLAG_ACTIVE = 1  # the vehicle is armed, in GUIDED, with valid telemetry: it flies the formation
 FLAG_LINK_UP = 2  # the agent hears its vehicle
 FLAG_READY = 4  # the vehicle is armed in GUIDED (whatever the phase)

@@ -20,6 +20,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -129,6 +130,25 @@ class Path:
     start: Pose
     segments: tuple[Segment, ...]
     word: str = ""
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON values: start pose, word, ``[kind, length_m, radius_m or None]`` segments."""
+        return {
+            "start": [float(x) for x in self.start],
+            "word": self.word,
+            "segments": [[g.kind, g.length_m, g.radius_m if g.kind != "S" else None] for g in self.segments],
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> Path:
+        """The inverse of :meth:`to_dict`; KeyError, TypeError or ValueError on bad input."""
+        start = tuple(float(x) for x in d["start"])
+        if len(start) != 3 or not all(math.isfinite(x) for x in start):
+            raise ValueError(f"path start: expected three finite numbers, got {d['start']!r}")
+        segs = tuple(
+            Segment(kind, float(ln), math.inf if r is None else float(r)) for kind, ln, r in d["segments"]
+        )
+        return cls(start, segs, str(d["word"]))  # type: ignore[arg-type]
 
     @property
     def length_m(self) -> float:

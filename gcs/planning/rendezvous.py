@@ -110,9 +110,15 @@ class RendezvousPlan:
             if t_s > self.t_s:
                 v[i], w[i] = self.c_mps, 0.0
                 continue
-            v[i] = vp.speed_mps
-            w[i] = vp.speed_mps * _curvature_at(vp.path, vp.speed_mps * max(t_s, 0.0))
+            _, v[i], w[i] = leg_reference(vp.path, vp.speed_mps, t_s)
         return poses, v, w
+
+
+def leg_reference(path: Path, speed_mps: float, t_s: float) -> tuple[NDArray[np.float64], float, float]:
+    """One vehicle's planned pose ``(x, y, psi)``, speed and turn rate ``t_s`` after the
+    rendezvous start, flying ``path`` at ``speed_mps`` (its end pose after the end)."""
+    s_m = speed_mps * max(t_s, 0.0)
+    return path.pose_at(min(s_m, path.length_m))[0], speed_mps, speed_mps * _curvature_at(path, s_m)
 
 
 def _curvature_at(path: Path, s_m: float) -> float:
