@@ -249,6 +249,8 @@ class Sensed:
     active: bool
     flags: int
     t_m: float  # mission time now
+    now_s: float  # the local clock and the wall clock this was sensed at
+    wall_s: float
 
 
 @dataclass
@@ -454,7 +456,7 @@ class Agent:
         t_m = 0.0 if mission is None or vt_now is None else self.mclock.now(mission, wall, vt_now)
         if mission is not None and vt_now is not None:
             self._vehicle_minus_mission_s = vt_now - t_m
-        return Sensed(mission, phase, vt_meas, vt_now, own, active, flags, t_m)
+        return Sensed(mission, phase, vt_meas, vt_now, own, active, flags, t_m, now, wall)
 
     def publish_state(self, sensed: Sensed | None = None) -> bool:
         """Publish the newest measurement if a new position sample arrived (at most
@@ -464,7 +466,7 @@ class Agent:
         tel = self.link.tel
         if not tel.valid or tel.boot_ms == self._pub_boot:
             return False
-        now, wall = self.clock(), self.wall()
+        now, wall = (self.clock(), self.wall()) if sensed is None else (sensed.now_s, sensed.wall_s)
         pub_period = 1.0 / (self.bus.publish_hz * self.time_scale)
         if now < self._next_pub - 0.5 * pub_period:
             return False
@@ -472,10 +474,10 @@ class Agent:
         if s.own is None or s.vt_now is None:
             return False
         # the state where this agent's commands sent so far will have put the vehicle (its
-        # action instant, ahead of now by the loop delay), so neighbours need not guess them
+        # action instant, ahead of now by the loop delay), so neighbours need not guess them:
+        # the own pose the tick just sensed (own_pose at now + lead)
         lead = self.lead_s()
-        meas = self.own_pose(now + lead)
-        assert meas is not None
+        meas = s.own
         self.pub.publish(
             *meas[:4],
             AGENT_PHASES.index(s.phase),

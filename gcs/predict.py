@@ -79,9 +79,11 @@ def replay(
     t0 = np.maximum(np.minimum(t, t_target_s), t_target_s - MAX_PREDICT_S)
     starts = np.concatenate([[-np.inf], ct])
     ends = np.concatenate([ct, [np.inf]])
-    for k in range(len(ct) + 1):
-        if ends[k] <= t0.min() or starts[k] >= t_target_s:
-            continue
+    # only the commands acting inside [min t0, t_target) matter: interval k ends at ct[k]
+    # (skip those ending by the oldest start) and starts at ct[k - 1] (stop at the target)
+    k_first = int(np.searchsorted(ct, float(t0.min()), side="right"))
+    k_last = int(np.searchsorted(ct, t_target_s, side="left"))
+    for k in range(k_first, k_last + 1):
         dt = np.clip(np.minimum(t_target_s, ends[k]) - np.maximum(t0, starts[k]), 0.0, None)
         if k == 0:
             v, w = v0, w0
