@@ -292,7 +292,7 @@ def plan_rendezvous(
     centroid = s[:, :2].mean(axis=0)
     off = off - off.mean(axis=0)
     starts_t = [(float(x), float(y), float(p)) for x, y, p in s]
-    best = None
+    candidates = []
     for dist in np.linspace(0.0, 4.0 * r, 9):
         centre_d = centroid + dist * u
         slots_d = np.column_stack([centre_d + off, np.full(n, heading_rad)])
@@ -309,12 +309,56 @@ def plan_rendezvous(
                 break
             t_d *= 1.02
         key = (t_d, float(cost[np.arange(n), cols_d].sum()))
-        if best is None or key < best[0]:
-            best = (key, centre_d, slots_d, cols_d, t_min_d)
-    assert best is not None
-    (t_s, _), centre, slots, cols, t_min = best
-    goals = [tuple(float(x) for x in slots[cols[i]]) for i in range(n)]
-    starts_t = [tuple(float(x) for x in s[i]) for i in range(n)]
+        candidates.append((key, centre_d, slots_d, cols_d, t_min_d))
+    candidates.sort(key=lambda c: c[0])
+    # the earliest rendezvous point whose legs can be made to keep the safety distance (local
+    # changes first: loiter directions, longer legs, a later T); if none can, the plan with the
+    # largest closest approach, said by ``min_separation_m``
+    chosen = None
+    for (t_d, _), centre_d, slots_d, cols_d, t_min_d in candidates:
+        goals = [tuple(float(x) for x in slots_d[cols_d[i]]) for i in range(n)]
+        got = _deconflict(starts_t, goals, r, t_d, v_min_mps, v_max_mps, safety_m, max_iterations)
+        if got is None:
+            continue
+        if chosen is None or got[2] > chosen[0][2]:
+            chosen = (got, centre_d, slots_d, cols_d, t_min_d)
+        if got[2] >= safety_m:
+            chosen = (got, centre_d, slots_d, cols_d, t_min_d)
+            break
+    if chosen is None:
+        raise InputError(expected("rendezvous", "a feasible plan", "none within the iterations"))
+    (t_s, built, sep, pair, when), centre, slots, cols, t_min = chosen
+    vehicles = tuple(dataclasses.replace(b, slot=int(cols[i])) for i, b in enumerate(built))
+    return RendezvousPlan(
+        t_s=float(t_s),
+        t_min_s=float(t_min),
+        leader=(float(centre[0]), float(centre[1]), float(heading_rad)),
+        c_mps=float(c_mps),
+        radius_m=float(r),
+        slot_poses=slots[cols],
+        vehicles=vehicles,
+        min_separation_m=float(sep),
+        closest_pair=(int(pair[0]), int(pair[1])),
+        closest_t_s=float(when),
+        safety_m=float(safety_m),
+    )
+
+
+def _deconflict(
+    starts_t: list[Pose],
+    goals: list[Pose],
+    r: float,
+    t_s: float,
+    v_min_mps: float,
+    v_max_mps: float,
+    safety_m: float,
+    max_iterations: int,
+) -> tuple[float, list[VehiclePlan], float, tuple[int, int], float] | None:
+    """Legs from ``starts_t`` to ``goals`` in ``T = t_s`` (or a little later) whose closest
+    approach keeps ``safety_m`` if local changes find one: for the closest pair, the other
+    loiter direction or a longer, faster leg for either vehicle; when nothing local helps,
+    everyone a little later. Returns the best ``(T, legs, closest, pair, when)`` seen."""
+    n = len(starts_t)
     turns = np.ones(n, dtype=np.int64)
     stretch = np.zeros(n)
     best_plan: tuple | None = None
@@ -334,7 +378,6 @@ def plan_rendezvous(
             best_plan = (t_s, built, sep, pair, when)
         if sep >= safety_m:
             break
-        # the closest pair: another loiter direction or a longer, faster path for either vehicle
         option, best_m = None, sep + 1e-6
         for k in pair:
             others = np.delete(pos, k, axis=1)
@@ -352,23 +395,7 @@ def plan_rendezvous(
         else:
             k, d, lam = option
             turns[k], stretch[k] = d, lam
-    if best_plan is None:
-        raise InputError(expected("rendezvous", "a feasible plan", "none within the iterations"))
-    t_s, built, sep, pair, when = best_plan
-    vehicles = tuple(dataclasses.replace(b, slot=int(cols[i])) for i, b in enumerate(built))
-    return RendezvousPlan(
-        t_s=float(t_s),
-        t_min_s=float(t_min),
-        leader=(float(centre[0]), float(centre[1]), float(heading_rad)),
-        c_mps=float(c_mps),
-        radius_m=float(r),
-        slot_poses=slots[cols],
-        vehicles=vehicles,
-        min_separation_m=float(sep),
-        closest_pair=(int(pair[0]), int(pair[1])),
-        closest_t_s=float(when),
-        safety_m=float(safety_m),
-    )
+    return best_plan
 
 
 def _times(t_end_s: float, dt_s: float = SEPARATION_DT_S) -> NDArray[np.float64]:
