@@ -423,7 +423,8 @@ class DistributedSupervisor(Supervisor):
             self._gap_seen[k] = max(gap, self._gap_seen.get(k, 0.0))
             self.stats.max_command_gap_s = max(self.stats.max_command_gap_s, gap)
             if gap > self.cfg.live.command_ttl_s:
-                if new_gap and self.mission.engage_guidance(self.mission_time()):
+                long_failsafe = gap > self.cfg.live.command_ttl_s + self.cfg.live.guidance_after_failsafe_s
+                if new_gap and long_failsafe and self.mission.engage_guidance(self.mission_time()):
                     self.publish()  # the agents fly path-tracking guidance from this version on
                     self.event("path-tracking guidance engaged for the rest of the path (command gap)")
                 self.degradation.raise_(

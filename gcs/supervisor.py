@@ -240,7 +240,8 @@ class Supervisor:
         st = self.stats
         st.max_command_gap_s = max(st.max_command_gap_s, gap_s)
         if gap_s > self.cfg.live.command_ttl_s:
-            if self.mission.engage_guidance(self.mission_time()):
+            long_failsafe = gap_s > self.cfg.live.command_ttl_s + self.cfg.live.guidance_after_failsafe_s
+            if long_failsafe and self.mission.engage_guidance(self.mission_time()):
                 self.event("path-tracking guidance engaged for the rest of the path (after a command gap)")
             self.degradation.raise_(
                 "command_gap",

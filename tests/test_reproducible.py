@@ -82,6 +82,19 @@ def _stall_every(period_s: float, stall_s: float, first_after_s: float = 5.0):
     return hook, st
 
 
+def test_a_short_failsafe_blip_is_said_but_does_not_switch_to_guidance(tmp_path) -> None:
+    """A 0.75 s stall: the vehicles fly their command-timeout failsafe for about 0.25 s, which
+    moves nobody far. It is degraded (`command_gap`), but path-tracking guidance stays off
+    (`[live] guidance_after_failsafe_s` = 0.4 s): real-time demo runs on a busy 2-core machine
+    have such blips, and engaging guidance for a whole path on one cost a run 6.5 m."""
+    hook, st = _stall_every(1000.0, 0.75, first_after_s=3.0)
+    m, fleet = _fly("configs/paper-obstacles-10.toml", tmp_path / "run", hook)
+    assert st["count"] == 1
+    assert any(r["key"] == "command_gap" for r in m["degraded_reasons"]), m["degraded_reasons"]
+    assert 0.5 < m["max_command_gap_s"] < 1.0, m["max_command_gap_s"]
+    assert fleet.supervisor.mission.guidance_engaged_s is None
+
+
 def test_a_controller_stall_pushes_the_formation_off_its_path_and_is_said_and_recovered(tmp_path) -> None:
     """The drifting demo runs, pinned: during a stall longer than the vehicles' 0.5 s command
     timeout they fly straight at cruise (11.5 m/s > c = 8 m/s); on an arc that throws the whole
