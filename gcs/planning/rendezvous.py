@@ -49,6 +49,9 @@ STRETCHES = (0.0, 0.15, 0.3, 0.5, 0.7, 0.9)  # where in its speed window a vehic
 SEPARATION_DT_S = 0.25  # planned trajectories are checked for separation at this step
 
 
+EXTRA_CANDIDATES = 3  # later rendezvous points tried when the earliest cannot keep the safety distance
+
+
 @dataclass(frozen=True)
 class VehiclePlan:
     """One vehicle's rendezvous: its slot, the path to the slot's pose at ``T`` and the constant
@@ -315,9 +318,10 @@ def plan_rendezvous(
     # changes first: loiter directions, longer legs, a later T); if none can, the plan with the
     # largest closest approach, said by ``min_separation_m``
     chosen = None
-    for (t_d, _), centre_d, slots_d, cols_d, t_min_d in candidates:
+    for k_c, ((t_d, _), centre_d, slots_d, cols_d, t_min_d) in enumerate(candidates[: 1 + EXTRA_CANDIDATES]):
         goals = [tuple(float(x) for x in slots_d[cols_d[i]]) for i in range(n)]
-        got = _deconflict(starts_t, goals, r, t_d, v_min_mps, v_max_mps, safety_m, max_iterations)
+        budget = max_iterations if k_c == 0 else max(4, max_iterations // 4)  # bounded planning time
+        got = _deconflict(starts_t, goals, r, t_d, v_min_mps, v_max_mps, safety_m, budget)
         if got is None:
             continue
         if chosen is None or got[2] > chosen[0][2]:
