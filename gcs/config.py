@@ -208,8 +208,9 @@ class LiveConfig:
     forward: str | None = None  # udpout:HOST:PORT receiving a copy of all traffic
     command_ttl_s: float = 0.5  # the vehicles' guided-command timeout (vehicle s): a longer gap is degraded
     # path-tracking guidance engages only when a vehicle flew its failsafe longer than this
-    # (vehicle s): a blip of a tenth of a second moves nobody far enough to warrant it
-    guidance_after_failsafe_s: float = 0.4
+    # (vehicle s); 0 (default): on any gap past command_ttl_s (the evidence is mixed: one run
+    # lost 6.5 m to guidance on a blip, one lost 10.3 m to a 0.35 s failsafe without it)
+    guidance_after_failsafe_s: float = 0.0
     agents_per_process: int | None = None  # distributed: None = the fleet spread over the cores
     delay_compensation: bool = True  # predict states over the TIMESYNC-measured loop delay
     # distributed agents: carry a neighbour's sample over its age by the formation reference's
@@ -475,7 +476,7 @@ def _live(sec: _Section, n: int) -> LiveConfig:
         signing_passphrase=pw,
         forward=forward,
         command_ttl_s=sec.number("command_ttl_s", 0.5, lo=0.0, lo_open=True, hi=3600.0),
-        guidance_after_failsafe_s=sec.number("guidance_after_failsafe_s", 0.4, lo=0.0, hi=3600.0),
+        guidance_after_failsafe_s=sec.number("guidance_after_failsafe_s", 0.0, lo=0.0, hi=3600.0),
         agents_per_process=(
             sec.integer("agents_per_process", 1, lo=1, hi=n) if "agents_per_process" in sec.data else None
         ),

@@ -16,7 +16,7 @@ from gcs.predict import MAX_PREDICT_S, carry
 KEYS = ("assembly_time_s", "waypoint_error_max_m", "final_distance_error_max_m", "min_interagent_distance_m")
 
 
-def _fly(cfg: str, out, on_tick=None) -> tuple[dict, Fleet]:
+def _fly(cfg, out, on_tick=None) -> tuple[dict, Fleet]:
     with Fleet.connect(cfg, sim=True, lockstep=True, out_dir=out) as fleet:
         fleet.arm()
         final = fleet.fly(on_tick=on_tick)
@@ -85,10 +85,15 @@ def _stall_every(period_s: float, stall_s: float, first_after_s: float = 5.0):
 def test_a_short_failsafe_blip_is_said_but_does_not_switch_to_guidance(tmp_path) -> None:
     """A 0.75 s stall: the vehicles fly their command-timeout failsafe for about 0.25 s, which
     moves nobody far. It is degraded (`command_gap`), but path-tracking guidance stays off
-    (`[live] guidance_after_failsafe_s` = 0.4 s): real-time demo runs on a busy 2-core machine
-    have such blips, and engaging guidance for a whole path on one cost a run 6.5 m."""
+    with `[live] guidance_after_failsafe_s` = 0.4 s (the default 0 engages on any gap)."""
+    import dataclasses
+
+    from gcs import config
+
+    cfg = config.load("configs/paper-obstacles-10.toml")
+    cfg = dataclasses.replace(cfg, live=dataclasses.replace(cfg.live, guidance_after_failsafe_s=0.4))
     hook, st = _stall_every(1000.0, 0.75, first_after_s=3.0)
-    m, fleet = _fly("configs/paper-obstacles-10.toml", tmp_path / "run", hook)
+    m, fleet = _fly(cfg, tmp_path / "run", hook)
     assert st["count"] == 1
     assert any(r["key"] == "command_gap" for r in m["degraded_reasons"]), m["degraded_reasons"]
     assert 0.5 < m["max_command_gap_s"] < 1.0, m["max_command_gap_s"]
