@@ -82,13 +82,24 @@ class AgentLaw:
         self._path_key: tuple[int, float | None] | None = None
         self._sampled: SampledPath | None = None
         self._s_prev = np.zeros(1)
+        self._ref_key: tuple[int, float, float] | None = None
+        self._ref: Reference | None = None
+
+    def _reference(self, mission: MissionMessage) -> Reference | None:
+        """The mission's path reference (None off the path), built once per mission version."""
+        if mission.phase != "path" or mission.path is None or mission.path_t0_s is None:
+            return None
+        key = (id(mission.path), mission.path_t0_s, mission.law.c_mps)
+        if key != self._ref_key:
+            self._ref_key, self._ref = key, Reference(mission.path, mission.law.c_mps, mission.path_t0_s)
+        return self._ref
 
     def direction(self, mission: MissionMessage, t_s: float, x_m: float, y_m: float) -> np.ndarray:
         """The desired direction ``p_i``: the assembly direction, the path tangent at the
         reference point, or (path tracking) this agent's own guidance direction."""
-        if mission.phase != "path" or mission.path is None or mission.path_t0_s is None:
+        ref = self._reference(mission)
+        if ref is None:
             return np.asarray(mission.p0, dtype=float)
-        ref = Reference(mission.path, mission.law.c_mps, mission.path_t0_s)
         psi = float(ref.pose(t_s)[2])
         if not mission.tracking or mission.offsets_m is None or self.sysid not in mission.offsets_m:
             return np.array([math.cos(psi), math.sin(psi)])
@@ -121,8 +132,8 @@ class AgentLaw:
             t_to_s - np.asarray(t_from_s, dtype=float).reshape(-1), -MAX_PREDICT_S, MAX_PREDICT_S
         )
         c = mission.law.c_mps
-        if mission.phase == "path" and mission.path is not None and mission.path_t0_s is not None:
-            ref = Reference(mission.path, c, mission.path_t0_s)
+        ref = self._reference(mission)
+        if ref is not None:
             xy = ref.position_extended(np.append(t_from, t_to_s))
             return xy[-1] - xy[:-1]
         return np.outer(t_to_s - t_from, np.asarray(mission.p0, dtype=float) * c)
