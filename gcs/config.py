@@ -481,9 +481,7 @@ def _live(sec: _Section, n: int) -> LiveConfig:
             sec.integer("agents_per_process", 1, lo=1, hi=n) if "agents_per_process" in sec.data else None
         ),
         delay_compensation=sec.boolean("delay_compensation", True),
-        neighbour_prediction=sec.string(
-            "neighbour_prediction", "reference", choices=("reference", "state")
-        ),
+        neighbour_prediction=sec.string("neighbour_prediction", "reference", choices=("reference", "state")),
     )
     sec.check_unknown()
     return live

@@ -64,6 +64,7 @@ from gcs.supervisor import RENDEZVOUS_LEAD_REAL_S, RENDEZVOUS_LEAD_S, Supervisor
 log = logging.getLogger("gcs.distributed")
 
 REPUBLISH_S = 1.0
+SWITCH_MARGIN_REAL_S = 0.1  # the mission's way to every agent and its next tick (real seconds)
 
 
 class DistributedSupervisor(Supervisor):
@@ -381,6 +382,7 @@ class DistributedSupervisor(Supervisor):
         before = self.mission.phase
         qq = np.where(active[:, None], q, 0.0)
         pp = np.where(active, psi, 0.0)
+        self.mission.switch_lead_s = self.switch_lead_s(p)
         cmd = self.mission.step(t_m, qq, pp, active)
         self._plan_off_loop()
         t2 = time.perf_counter()
@@ -401,6 +403,15 @@ class DistributedSupervisor(Supervisor):
         self.stats.law_s += t2 - t1
         self.stats.send_s += time.perf_counter() - t2
         return cmd.phase
+
+    def switch_lead_s(self, p: dict[int, AgentState]) -> float:
+        """How long after this tick (vehicle s) a phase switch can act on every vehicle: the
+        agents hear it over the bus, and the commands they send then act their loop delay later
+        (each state says it: ``ahead_s``). Judged at the tick's mission time but started without
+        this lead, the path began that much late for every vehicle (a loop delay of 300 ms made
+        the formation turn onto the first arc 2-3 m late, the whole path shifted)."""
+        ahead = max((s.ahead_s for s in p.values()), default=0.0)
+        return self.time_scale * (ahead + SWITCH_MARGIN_REAL_S) + 2.0 / self.cfg.live.rate_hz
 
     def _check_agents(self) -> None:
         """What the agents' health reports say about their own loops (once per new report)."""

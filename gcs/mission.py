@@ -124,6 +124,10 @@ class Mission:
         self.repel_ticks = 0  # ticks on which the separation term changed a command
         self.rendezvous_plan_time_s: float | None = None
         self.plan_lead_s = 0.0  # live runs: plan this far ahead, off the control loop
+        # live runs whose decisions act later than they are made (distributed agents hear the
+        # switch over the bus and act a loop delay after that): the path starts this far after
+        # the assembly is judged, where the formation will be then
+        self.switch_lead_s = 0.0
         self.pending_rendezvous: tuple[float, NDArray[np.float64]] | None = None
         self.rendezvous_waiting_for: list[int] = []  # vehicles (1-based) not reporting yet
         psi0 = cfg.path.start[2] if cfg.path is not None else cfg.heading_rad
@@ -176,18 +180,23 @@ class Mission:
         sel = slice(None) if active is None else active
         centre = q[sel].mean(axis=0)
         psi = math.atan2(self.p0[1], self.p0[0])
+        # an assembled formation moves at c along p0: where its centre is when the path starts
+        lead = max(0.0, self.switch_lead_s)
+        start = centre + cfg.law.c_mps * lead * self.p0
         t0 = self.timer()
         if cfg.path.anchor == "translate":
             assert self._nominal_plan is not None
             sx, sy, _ = cfg.path.start
-            path: Path = self._nominal_plan.path.translated(centre[0] - sx, centre[1] - sy)
+            path: Path = self._nominal_plan.path.translated(start[0] - sx, start[1] - sy)
             self.plan = self._nominal_plan
         else:
-            self.plan = plan_for(cfg, (float(centre[0]), float(centre[1]), psi))
+            self.plan = plan_for(cfg, (float(start[0]), float(start[1]), psi))
             path = self.plan.path
         self.plan_time_s = self.timer() - t0
-        self.anchor_offset_m = float(math.hypot(centre[0] - cfg.path.start[0], centre[1] - cfg.path.start[1]))
-        self.reference = Reference(path, cfg.law.c_mps, t_s)
+        self.anchor_offset_m = float(math.hypot(start[0] - cfg.path.start[0], start[1] - cfg.path.start[1]))
+        # before its start the reference points along p0 (the assembly's direction), so agents
+        # that hear of the switch late still all begin the path at the same instant t_s + lead
+        self.reference = Reference(path, cfg.law.c_mps, t_s + lead)
         self.offsets_m = q - centre
         if active is not None and not active.all():  # absent agents: their place in the fitted shape
             nominal = cfg.formation.positions_m[self.role_of]  # each vehicle's own slot

@@ -406,3 +406,46 @@ def test_an_agent_that_gets_a_path_version_mid_path_guides_from_where_it_is(exam
         p = AgentLaw(k).direction(msg, later, float(slot[k - 1, 0]), float(slot[k - 1, 1]))
         ang = math.degrees(abs(math.atan2(p[1], p[0]) - ref_psi) % (2 * math.pi))
         assert min(ang, 360 - ang) < 10.0, (k, ang)
+
+
+def _fly_hearing_the_switch_late(cfg, d, switch_lead_s: float, heard_after_s: float) -> float:
+    """Example 1 in the model, every vehicle acting on the switch to the path ``heard_after_s``
+    late (as distributed agents do: the bus, then their loop delay); the waypoint error max."""
+    from gcs.formation.law import formation_step
+    from gcs.mission import DONE
+    from gcs.planning.reference import waypoints
+    from gcs.report import point_to_polyline_m
+
+    m = Mission(cfg, d)
+    m.switch_lead_s = switch_lead_s
+    q, psi = model.initial_states(cfg)
+    t, on_path = 0.0, []
+    while m.phase != DONE and t < cfg.max_time_s:
+        cmd = m.step(t, q, psi)
+        v, w = cmd.v_mps, cmd.omega_radps
+        if m.phase == PATH and t < m.assembly_time_s + heard_after_s:
+            v, w = formation_step(q, psi, m.graph, cfg.law, m.p0, None, None)  # still assembling
+        if m.phase == PATH:
+            on_path.append(q.copy())
+        q, psi = model.unicycle_step(q, psi, v, w, cfg.dt_s)
+        t += cfg.dt_s
+    track = np.array(on_path)
+    wps = waypoints(m.reference.path, cfg.path.waypoints)[1:, :2]
+    return max(
+        float(point_to_polyline_m(wps + m.offsets_m[a - 1], track[:, a - 1]).max()) for a in cfg.report.agents
+    )
+
+
+def test_a_path_started_after_the_agents_can_act_is_flown_as_if_heard_at_once() -> None:
+    """The distributed supervisor judges assembly at its own tick; its agents act on the switch
+    a bus hop and a loop delay later. A path starting at the judgement made every vehicle turn
+    onto the first arc that much late (the whole path shifted: 300 ms of telemetry delay cost
+    1-2 m of waypoint error); started ``switch_lead_s`` later, where the formation is then, the
+    late hearing changes nothing."""
+    cfg = config.load(CONFIGS / "paper-example1-16.toml")
+    d = design(cfg.formation, "sdp", 1.0)
+    at_once = _fly_hearing_the_switch_late(cfg, d, 0.0, 0.0)
+    late = _fly_hearing_the_switch_late(cfg, d, 0.0, 0.4)
+    led = _fly_hearing_the_switch_late(cfg, d, 0.6, 0.4)
+    assert late > at_once + 0.5, (at_once, late)  # the defect, reproduced
+    assert abs(led - at_once) < 0.1, (at_once, led)
