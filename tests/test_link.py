@@ -104,17 +104,44 @@ def test_udpout_hears_only_its_vehicle_and_counts_the_rest() -> None:
 
         t_end = time.monotonic() + 5.0
         while lk.tel.t_pos_s == float("-inf") and time.monotonic() < t_end:
-            for d in lk.transport.recv():
-                lk.receive(d)
+            for d, age in lk.transport.recv():
+                lk.receive(d, age)
             time.sleep(0.01)
-        for d in lk.transport.recv():
-            lk.receive(d)
+        for d, age in lk.transport.recv():
+            lk.receive(d, age)
         assert (lk.tel.north_m, lk.tel.east_m) == (10.0, 20.0)
         assert lk.counters.get("foreign_datagram") == 1
     finally:
         lk.close()
         vehicle.close()
         stranger.close()
+
+
+def test_a_datagram_read_late_is_stamped_when_it_arrived() -> None:
+    """A process descheduled on a busy machine reads its socket late; the kernel's receive stamp
+    keeps that lateness out of the vehicle clock mapping (distributed agents read their links at
+    independent moments, so read-time stamps put noise into every relative position)."""
+    import time
+
+    vehicle = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    vehicle.bind(("127.0.0.1", 0))
+    lk = VehicleLink(f"udpout:127.0.0.1:{vehicle.getsockname()[1]}", sysid=1)
+    try:
+        assert lk.transport.kernel_stamps
+        lk.heartbeat()
+        _, addr = vehicle.recvfrom(65535)
+        vehicle.sendto(
+            _frame(mav.MAVLink_local_position_ned_message(1000, 1.0, 2.0, 0.0, 0.0, 0.0, 0.0), seq=1), addr
+        )
+        sent = time.monotonic()  # loopback delivery happens inside sendto
+        time.sleep(0.3)
+        for d, age in lk.transport.recv():
+            lk.receive(d, age)
+        read = time.monotonic()
+        assert lk.tel.t_pos_s <= sent + 0.005 < read - 0.25, (sent, lk.tel.t_pos_s, read)
+    finally:
+        lk.close()
+        vehicle.close()
 
 
 def test_plan_accepts_negative_values_after_a_space() -> None:

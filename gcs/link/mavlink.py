@@ -16,6 +16,8 @@ import logging
 import math
 import selectors
 import socket
+import struct
+import sys
 import time
 from collections import deque
 from collections.abc import Callable
@@ -54,6 +56,14 @@ class LinkError(GcsError, ConnectionError):
 # ----------------------------------------------------------------------------- transports
 
 
+# Linux's SO_TIMESTAMPNS (asm-generic; Python's socket module does not name it)
+_SO_TIMESTAMPNS: int | None = getattr(
+    socket, "SO_TIMESTAMPNS", 35 if sys.platform.startswith("linux") else None
+)
+_TIMESPEC = struct.Struct("@qq")  # struct timespec on 64-bit Linux
+_ANC_SIZE = socket.CMSG_SPACE(_TIMESPEC.size) if hasattr(socket, "CMSG_SPACE") else 0
+
+
 class Transport:
     """A non-blocking socket carrying MAVLink frames to one vehicle."""
 
@@ -64,6 +74,15 @@ class Transport:
         self.peer = peer
         self.count: Callable[[str], None] = lambda name: None  # the owning link's counters
         sock.setblocking(False)
+        # the kernel's receive time of each datagram (wall clock), so a process that reads late
+        # (descheduled on a busy machine) does not stamp a late arrival: see VehicleClock
+        self.kernel_stamps = False
+        if not self.stream and _SO_TIMESTAMPNS is not None and _ANC_SIZE:
+            try:
+                sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
+                self.kernel_stamps = True
+            except OSError:
+                pass
 
     def fileno(self) -> int:
         return self.sock.fileno()
@@ -80,11 +99,18 @@ class Transport:
         except OSError:  # vehicle gone or buffer full: counted by the link
             return False
 
-    def recv(self) -> list[bytes]:
+    def recv(self) -> list[tuple[bytes, float]]:
+        """Every datagram waiting, each with how long ago it arrived (real seconds, from the
+        kernel's receive stamp; 0 where there is none)."""
         out = []
+        stamps = self.kernel_stamps
         for _ in range(256):
             try:
-                data, addr = self.sock.recvfrom(65535)
+                if stamps:
+                    data, anc, _flags, addr = self.sock.recvmsg(65535, _ANC_SIZE)
+                else:
+                    data, addr = self.sock.recvfrom(65535)
+                    anc = []
             except (BlockingIOError, InterruptedError):
                 break
             except OSError:  # e.g. ICMP port unreachable from a vanished vehicle: counted
@@ -95,7 +121,12 @@ class Transport:
             if not self._accept(addr):
                 self.count("foreign_datagram")
                 continue
-            out.append(data)
+            age = 0.0
+            for level, kind, raw in anc:
+                if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS and len(raw) >= _TIMESPEC.size:
+                    sec, nsec = _TIMESPEC.unpack_from(raw)
+                    age = min(max(time.time() - (sec + 1e-9 * nsec), 0.0), 1.0)
+            out.append((data, age))
         return out
 
     def _accept(self, addr: tuple[str, int]) -> bool:
@@ -506,7 +537,12 @@ class VehicleLink:
 
     # ------------------------------------------------------------------ receiving
 
-    def receive(self, datagram: bytes) -> None:
+    def receive(self, datagram: bytes, age_s: float = 0.0) -> None:
+        """Handle one datagram that arrived ``age_s`` real seconds ago (its kernel stamp; taken
+        only while the link's clock is the real monotonic clock)."""
+        arrival = self.clock()
+        if age_s and self.clock is time.monotonic:
+            arrival -= age_s
         msgs = self.parser.parse_buffer(datagram) or []
         if not self.transport.stream and self.parser.buf_len() > 0:
             self.count("truncated")
@@ -534,7 +570,7 @@ class VehicleLink:
             if self.forward is not None:
                 self.forward(frame)
             self.seq.add(m.get_seq())
-            self.last_heard_s = self.clock()
+            self.last_heard_s = arrival
             self._handle(m)
 
     def _handle(self, m: mavlink.MAVLink_message) -> None:
@@ -658,8 +694,8 @@ class LinkSet:
                 n += self._from_forward()
                 continue
             link: VehicleLink = key.data
-            for d in link.transport.recv():
-                link.receive(d)
+            for d, age in link.transport.recv():
+                link.receive(d, age)
                 n += 1
         self.rx_busy_s += time.perf_counter() - t0
         return n
@@ -669,7 +705,7 @@ class LinkSet:
         assert self._fwd is not None
         targets = self.by_sysid()
         n = 0
-        for d in self._fwd.recv():
+        for d, _ in self._fwd.recv():
             for m in self._fwd_parser.parse_buffer(d) or []:
                 if isinstance(m, mavlink.MAVLink_bad_data | mavlink.MAVLink_unknown):
                     continue
