@@ -88,7 +88,7 @@ def test_gcs_report_rebuilds_from_the_run_folder_and_the_tlog(live6, tmp_path: P
 def example1_central(tmp_path_factory: pytest.TempPathFactory) -> dict:
     out = tmp_path_factory.mktemp("example1") / "run"
     res = _gcs(
-        "run", "configs/paper-example1-16.toml", "--sim", "--speedup", "4", "--out", str(out), "--json"
+        "run", "configs/paper-example1-16.toml", "--sim", "--speedup", "6", "--out", str(out), "--json"
     )
     assert res.returncode == 0, res.stderr[-2000:]
     return json.loads(res.stdout)
