@@ -22,9 +22,12 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=60.0, help="vehicle seconds after arming")
     args = ap.parse_args()
     kw = {} if args.agents_per_process is None else {"agents_per_process": args.agents_per_process}
-    with tempfile.TemporaryDirectory() as tmp, Fleet.connect(
-        "configs/paper-example1-16.toml", sim=True, distributed=True, out_dir=Path(tmp), speedup=4.0, **kw
-    ) as fleet:
+    with (
+        tempfile.TemporaryDirectory() as tmp,
+        Fleet.connect(
+            "configs/paper-example1-16.toml", sim=True, distributed=True, out_dir=Path(tmp), speedup=4.0, **kw
+        ) as fleet,
+    ):
         sup = fleet.supervisor
         fleet.arm()
         sup.run(max_time_s=sup.mission_time() + args.seconds)

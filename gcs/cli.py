@@ -273,9 +273,9 @@ def cmd_run(args: argparse.Namespace, out: Console, err: Console) -> int:
     import signal
 
     from gcs import config as config_mod
-    from gcs.console import ConsoleProcess
     from gcs.fleet import Fleet
     from gcs.link.mavlink import LinkError
+    from gcs.live.console import ConsoleProcess
 
     interactive = out.is_terminal and not args.json
     faults = rehearsal_faults(args)
@@ -315,7 +315,7 @@ def cmd_run(args: argparse.Namespace, out: Console, err: Console) -> int:
         signal.signal(signal.SIGTERM, signal.default_int_handler)
         signal.signal(signal.SIGUSR1, lambda *_: sup.pause())
         signal.signal(signal.SIGUSR2, lambda *_: sup.resume())
-        # the table is drawn by its own low-priority process from snapshots (gcs/console.py):
+        # the table is drawn by its own low-priority process from snapshots (gcs/live/console.py):
         # the loop only hands over a few numbers, at most 4 times a second
         console = ConsoleProcess() if interactive else None
 
@@ -360,11 +360,11 @@ def cmd_agent(args: argparse.Namespace) -> int:
     import threading
 
     from gcs import config as config_mod
-    from gcs.agent import run_agents
+    from gcs.distributed.agent import run_agents
     from gcs.link import signing
 
     if args.resolved:  # started by a supervisor: its configuration, overrides and all
-        from gcs.distributed import read_resolved
+        from gcs.distributed.supervisor import read_resolved
 
         n, live, bus = read_resolved(FsPath(args.resolved))
     else:
@@ -453,6 +453,7 @@ def cmd_certs(args: argparse.Namespace, out: Console) -> int:
 
 
 def cmd_status(args: argparse.Namespace, out: Console) -> int:
+    from gcs.link.frames import yaw_rate_to_omega
     from gcs.link.mavlink import LinkSet, VehicleLink
 
     links = LinkSet([VehicleLink(u) for u in args.urls])
@@ -473,7 +474,7 @@ def cmd_status(args: argparse.Namespace, out: Console) -> int:
                         "x": lk.tel.east_m,
                         "y": lk.tel.north_m,
                         "speed": math.hypot(lk.tel.vn_mps, lk.tel.ve_mps),
-                        "omega": -lk.tel.yaw_rate_radps,
+                        "omega": float(yaw_rate_to_omega(lk.tel.yaw_rate_radps)),
                         "loss": h.loss,
                         "age": h.last_heard_age_s,
                         "err": None,
@@ -495,7 +496,7 @@ def cmd_status(args: argparse.Namespace, out: Console) -> int:
                 )
             )
         else:
-            from gcs.console import vehicle_table
+            from gcs.live.console import vehicle_table
 
             out.print(vehicle_table(rows, "vehicles (x = east, y = north; not commanded)"))
         return 0 if all(r["mode"] != "?" for r in rows) else 1

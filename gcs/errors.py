@@ -26,6 +26,18 @@ class PlanningError(GcsError, ValueError):
     """No feasible (or no safe) path exists for the query."""
 
 
+class LinkError(GcsError, ConnectionError):
+    """A vehicle refused or did not answer a command; names the vehicle and the reason."""
+
+
+class WaitTimeoutError(GcsError, TimeoutError):
+    """Something the bridge waits for (a vehicle, an agent, a reply) did not come in time."""
+
+
+class ProcessError(GcsError, ChildProcessError):
+    """A child process the bridge starts (the vehicle pool, agents, a worker) did not start or died."""
+
+
 class Shown(str):
     """A description of the received value that is printed as is (not quoted)."""
 

@@ -33,18 +33,19 @@ import numpy as np
 from gcs import config as config_mod
 from gcs import model, report
 from gcs.config import ScenarioConfig
-from gcs.errors import GcsError
+from gcs.errors import GcsError, InputError, ProcessError, WaitTimeoutError
 from gcs.formation.cache import cached_design
 from gcs.formation.gains import GainDesign
 from gcs.link import signing
 from gcs.link.frames import planar_to_ned
 from gcs.link.mavlink import LinkError, LinkSet, VehicleLink
 from gcs.link.tlog import TlogWriter
+from gcs.live.loop import SupervisorLoop, VirtualClock
+from gcs.live.procs import die_with_parent
+from gcs.live.supervisor import Supervisor
 from gcs.mission import ASSEMBLE, DONE, RENDEZVOUS
 from gcs.planning.dubins import Path
 from gcs.planning.reference import Reference
-from gcs.procs import die_with_parent
-from gcs.supervisor import Supervisor, VirtualClock
 
 log = logging.getLogger("gcs.fleet")
 
@@ -116,7 +117,7 @@ class PoolStepper(PoolClient):
     def step(self, dt_s: float) -> dict[tuple[str, int], int]:
         n = round(dt_s * self.physics_hz)
         if n < 1 or abs(n - dt_s * self.physics_hz) > 1e-6:
-            raise GcsError(
+            raise InputError(
                 f"lockstep: expected a step that is a whole number of physics ticks "
                 f"(1 / {self.physics_hz:g} s), got {dt_s!r} s"
             )
@@ -136,7 +137,9 @@ class SimProcess:
         speedup: float,
         extra: tuple[str, ...] = (),
         sim_table: dict[str, Any] | None = None,
+        log_path: FsPath | None = None,
     ) -> None:
+        """``log_path``: where the pool's log goes (default ``workdir/pool.log``)."""
         q, psi = model.initial_states(cfg)
         north, east, yaw = planar_to_ned(q[:, 0], q[:, 1], psi)
         init = workdir / "initial_states.json"
@@ -177,13 +180,17 @@ class SimProcess:
         ]
         if cfg.live.signing_passphrase:
             args += ["--sign-passphrase", cfg.live.signing_passphrase]
-        self.proc = subprocess.Popen(
-            args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=die_with_parent
-        )
+        # the pool's log goes to a file: a pipe nobody reads fills up and stops the pool
+        self.log_path = log_path if log_path is not None else workdir / "pool.log"
+        with self.log_path.open("a", encoding="utf-8") as err:
+            self.proc = subprocess.Popen(
+                args, stdout=subprocess.PIPE, stderr=err, text=True, preexec_fn=die_with_parent
+            )
         line = self.proc.stdout.readline() if self.proc.stdout else ""
         if not line:
-            err = self.proc.stderr.read() if self.proc.stderr else ""
-            raise GcsError(f"--sim: the vehicle pool did not start: {err.strip()[-300:]}")
+            self.stop()
+            err_text = self.log_path.read_text(encoding="utf-8", errors="replace")
+            raise ProcessError(f"--sim: the vehicle pool did not start: {err_text.strip()[-300:]}")
         ready = json.loads(line)
         self.ports: dict[int, int] = {int(k): int(v) for k, v in ready["vehicles"].items()}
         self.control_port = int(ready["control"])
@@ -198,7 +205,7 @@ class SimProcess:
         bad = sorted(set(faults) - {"up", "down"})
         if bad:
             self.stop()
-            raise GcsError(f"link_faults.{bad[0]}: expected 'down' (telemetry) or 'up' (commands)")
+            raise InputError(f"link_faults.{bad[0]}: expected 'down' (telemetry) or 'up' (commands)")
         ctl = PoolClient(self.control_port)
         try:
             for k in sorted(self.ports):
@@ -219,6 +226,8 @@ class SimProcess:
             except subprocess.TimeoutExpired:
                 self.proc.kill()
                 self.proc.wait()
+        if self.proc.stdout is not None:
+            self.proc.stdout.close()
 
 
 class Fleet:
@@ -229,7 +238,7 @@ class Fleet:
         cfg: ScenarioConfig,
         design: GainDesign,
         links: LinkSet | None,
-        supervisor: Supervisor,
+        supervisor: SupervisorLoop,
         out_dir: FsPath,
         sim: SimProcess | None,
     ) -> None:
@@ -285,7 +294,7 @@ class Fleet:
         (``latency_s``, ``jitter_s``, ``loss``, ... in vehicle seconds); ``down`` is telemetry,
         ``up`` commands. Seeded per vehicle, so a lockstep run stays exact."""
         if lockstep and (not sim or distributed or external_agents):
-            raise GcsError(
+            raise InputError(
                 "lockstep: expected a centralised run on a simulated pool (sim=True, not distributed), "
                 f"got sim={sim}, distributed={distributed or external_agents}"
             )
@@ -318,9 +327,19 @@ class Fleet:
             scale = 1.0
             sim_args = (*sim_args, "--lockstep", "--rate-hz", repr(physics_hz))
         if sim:
+            # the pool's guided-command timeout: the config's, but never shorter in real time than
+            # a desktop OS may deschedule a process; the bridge and the agents reason with it too
+            ttl = max(live.command_ttl_s, live.min_command_ttl_real_s * scale)
+            sim_table = {"cmd_ttl_s": ttl, **(sim_table or {})}
+            ttl = float(sim_table["cmd_ttl_s"])
+            if ttl != live.command_ttl_s:
+                import dataclasses
+
+                live = dataclasses.replace(live, command_ttl_s=ttl)
+                cfg = dataclasses.replace(cfg, live=live)
             work = FsPath(tempfile.mkdtemp(prefix="gcs-sim-"))
             try:
-                proc = SimProcess(cfg, work, scale, sim_args, sim_table)
+                proc = SimProcess(cfg, work, scale, sim_args, sim_table, log_path=out / "pool.log")
                 if link_faults:
                     proc.set_faults(link_faults)
             finally:
@@ -375,14 +394,19 @@ class Fleet:
         agent_args: tuple[str, ...],
         external: bool = False,
     ) -> Fleet:
-        from gcs.distributed import AgentProcesses, DistributedSupervisor, supervisor_session, write_resolved
+        from gcs.distributed.supervisor import (
+            AgentProcesses,
+            DistributedSupervisor,
+            supervisor_session,
+            write_resolved,
+        )
 
         if per_process is None:
             per_process = cfg.live.agents_per_process or default_agents_per_process(cfg.formation.n)
         if not isinstance(per_process, int) or not 1 <= per_process <= cfg.formation.n:
             if proc is not None:
                 proc.stop()
-            raise GcsError(
+            raise InputError(
                 f"agents_per_process: expected an integer in [1, {cfg.formation.n}], got {per_process!r}"
             )
         session = agents = sup = None
@@ -424,7 +448,7 @@ class Fleet:
         limit = self.cfg.assembly.timeout_s if timeout_s is None else timeout_s
         sup.run(until=lambda s: s.phase not in (RENDEZVOUS, ASSEMBLE), max_time_s=limit, **kw)
         if sup.phase in (RENDEZVOUS, ASSEMBLE):
-            raise GcsError(
+            raise WaitTimeoutError(
                 f"assemble: expected the formation within tolerance in {limit:g} s, got errors "
                 f"{self._errors()} after {sup.mission_time():.1f} s"
             )
@@ -446,8 +470,7 @@ class Fleet:
                 raise GcsError("fly: expected an assembled formation before a path is given, got none yet")
             m.reference = Reference(path, self.cfg.law.c_mps, sup.mission_time())
             m.phase = "path"
-            if self.distributed:
-                sup.publish("path")  # type: ignore[attr-defined]
+            sup.publish_path()
         return sup.run(**kw)
 
     def pause(self) -> None:
@@ -522,45 +545,44 @@ class Fleet:
             m["mode"] = "live-distributed"
             m["agents_per_process"] = self.agents.per_process if self.agents is not None else None
             m["tlog"] = str(self.out_dir / "agents")
-            m.update(sup.neighbour_metrics())  # type: ignore[attr-defined]
+            m.update(sup.neighbour_metrics())
         return m
 
     def write_report(self, compare_model: bool = True) -> dict[str, Any]:
         """metrics.json (model keys + live keys + the model run's difference), report.md, figures,
-        run.npz, mission.json and a copy of the scenario, in the run folder."""
-        result = self.result()
-        m = report.write(result, self.out_dir)
-        m.update(self.live_metrics())
-        if compare_model:
-            mr = report.metrics(model.run(self.cfg, self.design))
-            keys = (
-                "assembly_time_s",
-                "final_distance_error_max_m",
-                "final_heading_error_max_deg",
-                "waypoint_error_max_m",
-                "min_interagent_distance_m",
-                "min_obstacle_clearance_m",
-                "path_length_m",
-            )
-            m["model"] = {k: mr.get(k) for k in keys}
-            m["live_minus_model"] = {
-                k: (m[k] - mr[k]) if isinstance(m.get(k), float) and isinstance(mr.get(k), float) else None
-                for k in keys
-            }
-        report.save_mission(
-            result,
+        run.npz, mission.json and a copy of the scenario, in the run folder (each written once)."""
+
+        def live(m: dict[str, Any]) -> str:
+            m.update(self.live_metrics())
+            if compare_model:
+                mr = report.metrics(model.run(self.cfg, self.design))
+                keys = (
+                    "assembly_time_s",
+                    "final_distance_error_max_m",
+                    "final_heading_error_max_deg",
+                    "waypoint_error_max_m",
+                    "min_interagent_distance_m",
+                    "min_obstacle_clearance_m",
+                    "path_length_m",
+                )
+                m["model"] = {k: mr.get(k) for k in keys}
+                m["live_minus_model"] = {
+                    k: (m[k] - mr[k])
+                    if isinstance(m.get(k), float) and isinstance(mr.get(k), float)
+                    else None
+                    for k in keys
+                }
+            return report.live_markdown(m)
+
+        return report.write(
+            self.result(),
             self.out_dir,
-            {
+            extend=live,
+            mission_extra={
                 "vehicle_time_at_start_s": self.supervisor.vehicle_t0_s,
                 "time_scale": self.supervisor.time_scale,
             },
         )
-        if self.cfg.source:
-            shutil.copy(self.cfg.source, self.out_dir / "scenario.toml")
-        (self.out_dir / "metrics.json").write_text(report.to_json(m) + "\n", encoding="utf-8")
-        with (self.out_dir / "report.md").open("a", encoding="utf-8") as f:
-            f.write(report.live_markdown(m))
-        return m
 
     def close(self) -> None:
         """Loiter every vehicle (a clean stop's last command), close links and the tlog, stop the pool."""
@@ -581,7 +603,7 @@ class Fleet:
                 time.sleep(0.2)  # the hold reaches every agent before they stop
                 if self.agents is not None:
                     self.agents.stop()
-                self.supervisor.close()  # type: ignore[attr-defined]
+                self.supervisor.close()
                 self.session.close()
             if self.sim is not None:
                 self.sim.stop()

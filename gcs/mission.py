@@ -26,7 +26,7 @@ from gcs.formation.law import LawGraph, formation_step
 from gcs.formation.tracking import repel, track
 from gcs.planning.dubins import Path
 from gcs.planning.obstacles import Plan, plan
-from gcs.planning.reference import Reference, SampledPath, guidance_directions
+from gcs.planning.reference import PathFollower, Reference
 from gcs.planning.rendezvous import RendezvousPlan, plan_rendezvous
 
 ASSEMBLE, PATH, DONE, RENDEZVOUS = "assemble", "path", "done", "rendezvous"
@@ -140,8 +140,7 @@ class Mission:
         self.offsets_m: NDArray[np.float64] | None = None
         self.anchor_offset_m: float | None = None
         self.done_time_s: float | None = None
-        self._sampled: SampledPath | None = None
-        self._s_prev: NDArray[np.float64] | None = None
+        self._follower = PathFollower()  # path-tracking guidance (beyond the paper)
         self._nominal_plan = plan_for(cfg, cfg.path.start) if cfg.path is not None else None
         self.retimes = 0
         self.tracking = cfg.tracking.enabled  # path-tracking guidance (config, or engaged on a fault)
@@ -236,10 +235,11 @@ class Mission:
         """With guidance the formation follows the path in space, not in time: the mission
         ends when the centres' progress reaches the path's end (at most ``ARRIVAL_GRACE_S``
         after the time reference did)."""
-        if not self.tracking or self._s_prev is None or self.reference is None:
+        s_m = self._follower.s_m
+        if not self.tracking or s_m is None or self.reference is None:
             return True
         late = t_s - (self.reference.t0_s + self.reference.duration_s)
-        return bool(np.median(self._s_prev) >= self.reference.path.length_m - 1.0) or late > ARRIVAL_GRACE_S
+        return bool(np.median(s_m) >= self.reference.path.length_m - 1.0) or late > ARRIVAL_GRACE_S
 
     def engage_guidance(self, t_s: float) -> bool:
         """Switch to path-tracking guidance for the rest of the path (beyond the paper).
@@ -287,15 +287,8 @@ class Mission:
             ref_pose = self.reference.pose(t_s)
             p = np.array([math.cos(ref_pose[2]), math.sin(ref_pose[2])])
             if self.tracking and self.phase == PATH:
-                centres = q - self.offsets_m
-                if self._sampled is None or self._s_prev is None:
-                    # progress is searched locally from here: start at the reference's point
-                    # (guidance may be engaged anywhere along the path)
-                    self._sampled = SampledPath.of(self.reference.path)
-                    self._s_prev = np.full(len(q), float(self.reference.arc_length_m(t_s)))
-                self._s_prev = self._sampled.project(centres, self._s_prev)
-                p = guidance_directions(
-                    self._sampled, centres, self._s_prev, cfg.law.c_mps, cfg.tracking.lookahead_m
+                p = self._follower.directions(
+                    self.reference, t_s, q - self.offsets_m, cfg.law.c_mps, cfg.tracking.lookahead_m
                 )
         else:
             p = self.p0

@@ -28,9 +28,9 @@ from typing import Any
 
 import pytest
 
-from gcs.errors import GcsError
+from gcs.errors import GcsError, ProcessError
 from gcs.fleet import Fleet, PoolClient
-from gcs.procs import die_with_parent
+from gcs.live.procs import die_with_parent
 
 
 @contextmanager
@@ -50,7 +50,7 @@ def pool_process(
         line = proc.stdout.readline() if proc.stdout else ""
         if not line:
             err = proc.stderr.read() if proc.stderr else ""
-            raise GcsError(f"gcs-sim: expected its ready line, got none: {err.strip()[-300:]}")
+            raise ProcessError(f"gcs-sim: expected its ready line, got none: {err.strip()[-300:]}")
         yield proc, json.loads(line)
     finally:
         if proc.poll() is None:

@@ -8,6 +8,10 @@ import socket
 from typing import Any
 
 
+class PoolControlError(Exception):
+    """The pool refused a control request; names the request and the pool's reason."""
+
+
 class PoolControl:
     """Request/response over UDP on loopback; each request carries an id matched in the reply."""
 
@@ -25,7 +29,7 @@ class PoolControl:
             reply = json.loads(data)
             if reply.get("rid") == rid:
                 if not reply.get("ok"):
-                    raise RuntimeError(f"pool control {cmd}: {reply.get('error')}")
+                    raise PoolControlError(f"pool control {cmd}: {reply.get('error')}")
                 return reply
 
     def step(self, n: int = 1) -> float:

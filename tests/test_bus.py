@@ -25,9 +25,9 @@ from gcs.bus.zenoh import (
     StatePublisher,
     decode_state,
     open_session,
-    parse_bus,
     state_key,
 )
+from gcs.config.bus import parse_bus
 from gcs.errors import ConfigError
 from gcs.formation import gains as G
 from gcs.formation.law import LawGraph, LawParams, agent_step, formation_step
@@ -185,6 +185,8 @@ def _kill(proc: subprocess.Popen[str]) -> None:
         proc.send_signal(signal.SIGCONT)
         proc.kill()
     proc.wait(10)
+    if proc.stdout is not None:
+        proc.stdout.close()
 
 
 def test_sigkilled_agent_loses_liveliness(hub) -> None:
@@ -239,8 +241,7 @@ def test_restarted_agent_rejoins(hub) -> None:
     proc = _agent_process(bus, port, 8)
     try:
         assert wait_for(lambda: 8 in table.present(), 10.0)
-        proc.kill()
-        proc.wait(10)
+        _kill(proc)
         assert wait_for(lambda: 8 not in table.alive, 2.0)
         proc = _agent_process(bus, port, 8)  # a new process starts its sequence numbers again
         assert wait_for(lambda: 8 in table.alive, 10.0)
@@ -258,7 +259,7 @@ def test_a_state_published_ahead_is_carried_from_the_instant_it_refers_to() -> N
     after the send time; receivers carry it from there."""
     import dataclasses
 
-    from gcs.agent import predicted_position
+    from gcs.distributed.agent import predicted_position
 
     s = AgentState(7, 42, 100.0, 10.0, 0.0, math.pi / 2, 8.0, 1, 3, ahead_s=0.25)
     d = decode_state(s.encode())

@@ -114,8 +114,8 @@ def test_rendezvous_legs_and_slot_rows_give_each_agent_the_centralised_command()
     """A distributed agent flies its own rendezvous leg and then its slot's gain row: from the
     decoded message alone it computes the centralised mission's command, during the legs (the
     tracking law) and after ``T`` (the law on the slots, neighbours named by vehicle)."""
-    from gcs.agent import AgentLaw
     from gcs.bus.mission import Leg
+    from gcs.distributed.agent import AgentLaw
     from gcs.mission import ASSEMBLE, RENDEZVOUS
 
     text = (CONFIGS / "paper-assembly-6.toml").read_text(encoding="utf-8")

@@ -16,7 +16,8 @@ from simtools import free_port, wait_for
 from gcs import config
 from gcs.bus.pki import fleet_pki, issue, make_ca
 from gcs.bus.security import open_router
-from gcs.bus.zenoh import AgentState, StatePublisher, alive_key, open_session, parse_bus, state_key
+from gcs.bus.zenoh import AgentState, StatePublisher, alive_key, open_session, state_key
+from gcs.config.bus import parse_bus
 from gcs.errors import ConfigError, GcsError
 from gcs.fleet import Fleet, SimProcess
 
@@ -193,16 +194,18 @@ def test_multi_host_recipe_through_a_secured_router(tmp_path: Path) -> None:
     procs: list[subprocess.Popen[str]] = []
 
     def start(*args: str) -> subprocess.Popen[str]:
-        p = subprocess.Popen(
-            [sys.executable, "-m", "gcs.cli", *args],
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-            text=True,
-            cwd=ROOT,
-        )
+        log = tmp_path / f"proc-{len(procs)}.log"  # a file, not a pipe nobody reads
+        with log.open("w", encoding="utf-8") as err:
+            p = subprocess.Popen(
+                [sys.executable, "-m", "gcs.cli", *args],
+                stdout=subprocess.PIPE,
+                stderr=err,
+                text=True,
+                cwd=ROOT,
+            )
         procs.append(p)
         line = p.stdout.readline() if p.stdout else ""
-        assert line.startswith("{"), p.stderr.read() if p.stderr else ""
+        assert line.startswith("{"), log.read_text(encoding="utf-8")
         return p
 
     pool = None
@@ -236,5 +239,8 @@ def test_multi_host_recipe_through_a_secured_router(tmp_path: Path) -> None:
                 p.wait(10)
             except subprocess.TimeoutExpired:
                 p.kill()
+                p.wait()
+            if p.stdout is not None:
+                p.stdout.close()
         if pool is not None:
             pool.stop()

@@ -8,7 +8,7 @@ import threading
 
 from rich.console import Console
 
-from gcs.console import ConsoleProcess, render
+from gcs.live.console import ConsoleProcess, render
 
 
 def _snap(n: int, k: int) -> dict:

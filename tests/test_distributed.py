@@ -19,15 +19,15 @@ import pytest
 from simtools import free_port, wait_for
 
 from gcs import config, model
-from gcs.agent import AgentLaw, MissionClock, predicted_position
 from gcs.bus.mission import MissionMessage, decode_mission, gain_rows, offsets_dict
 from gcs.bus.zenoh import AgentState, BusConfig, NeighbourTable, StatePublisher, open_session
+from gcs.distributed.agent import AgentLaw, MissionClock, predicted_position
 from gcs.errors import GcsError
 from gcs.fleet import Fleet
 from gcs.formation.gains import design
 from gcs.link.mavlink import VehicleClock
 from gcs.mission import PATH, Mission
-from gcs.planning.reference import Reference, SampledPath
+from gcs.planning.reference import Reference
 from gcs.predict import MAX_PREDICT_S
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -120,9 +120,7 @@ def test_agents_commands_from_zenoh_states_equal_the_centralised_step(example1_o
         central = copy.deepcopy(m)
         laws = {k: AgentLaw(k) for k in msg.rows}
         for k, law in laws.items():
-            law._path_key = (id(msg.path), msg.path_t0_s)
-            law._sampled = SampledPath.of(msg.path)
-            law._s_prev = central._s_prev[k - 1 : k].copy()
+            law._follower.resume(msg.path, central._follower.s_m[k - 1 : k])
         active = np.ones(cfg.formation.n, dtype=bool)
         for k in absent:
             active[k - 1] = False
@@ -449,3 +447,25 @@ def test_a_path_started_after_the_agents_can_act_is_flown_as_if_heard_at_once() 
     led = _fly_hearing_the_switch_late(cfg, d, 0.6, 0.4)
     assert late > at_once + 0.5, (at_once, late)  # the defect, reproduced
     assert abs(led - at_once) < 0.1, (at_once, led)
+
+
+def test_an_in_memory_override_reaches_the_distributed_agents(tmp_path: Path) -> None:
+    """A script's override of the loaded file (here the signing passphrase, set in memory only)
+    must reach the agent processes: the pool then takes only commands signed with it, so the
+    agents arm their vehicles only if they have it (they do not re-read the TOML)."""
+    from sim.control import PoolControl
+
+    cfg = config.load(CONFIGS / "paper-assembly-6.toml")
+    assert cfg.live.signing_passphrase is None  # the file has none
+    cfg = dataclasses.replace(
+        cfg, live=dataclasses.replace(cfg.live, signing_passphrase="only-in-memory", speedup=4.0)
+    )
+    with Fleet.connect(cfg, sim=True, distributed=True, out_dir=tmp_path, agents_per_process=3) as fleet:
+        fleet.arm()  # raises naming the vehicles unless every one is armed in GUIDED
+        fleet.supervisor.run(until=lambda s: s.mission_time() > 2.0)
+        with PoolControl("127.0.0.1", fleet.sim.control_port) as ctl:
+            counters = [ctl.state(k)["counters"] for k in range(1, 7)]
+    assert all(
+        c.get("rejected_unsigned", 0) == 0 and c.get("rejected_bad_signature", 0) == 0 for c in counters
+    ), counters
+    assert all(c.get("commands", 0) > 0 for c in counters), counters

@@ -168,3 +168,22 @@ def test_plan_accepts_negative_values_after_a_space() -> None:
     )
     assert res.returncode == 0, res.stderr
     assert '"candidates"' in res.stdout
+
+
+def test_the_links_sequence_window_wraps_without_counting_loss() -> None:
+    """The bridge's own loss count across the 255 -> 0 wrap: reordering and duplicates are not
+    loss, a gap is, and a late arrival inside the window takes its loss back; 3 wraps in a row."""
+    from gcs.link.mavlink import SeqWindow
+
+    w = SeqWindow()
+    for s in [250, 251, 253, 252, 252, 254, 255, 0, 1, 3]:  # reorder, duplicate, wrap, one gap (2)
+        w.add(s)
+    assert (w.received, w.duplicates, w.lost) == (9, 1, 1)
+    w.add(2)  # late but inside the window
+    assert (w.received, w.lost) == (10, 0)
+    for k in range(4, 4 + 3 * 256):  # three more wraps, every 10th frame missing
+        if k % 10:
+            w.add(k % 256)
+    missing = len([k for k in range(4, 4 + 3 * 256) if k % 10 == 0])
+    assert w.lost == missing and w.duplicates == 1
+    assert w.loss == pytest.approx(missing / (w.received + missing))

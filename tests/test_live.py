@@ -16,7 +16,6 @@ from simtools import pool_process
 from gcs.errors import InputError
 from gcs.fleet import Fleet
 from gcs.link.mavlink import GUIDED, LinkError, LinkSet, VehicleLink, make_transport
-from gcs.mission import PATH
 from sim.control import PoolControl
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -275,10 +274,6 @@ def test_forward_copies_all_traffic(tmp_path: Path) -> None:
     assert 255 in seen and {1, 2, 3, 4, 5, 6} <= seen
 
 
-def test_phase_constant_is_what_the_report_uses() -> None:
-    assert PATH == "path"
-
-
 def test_signed_live_run_and_the_bridge_verifier(tmp_path: Path) -> None:
     import dataclasses
 
@@ -351,3 +346,25 @@ def test_distributed_example1_16_matches_the_centralised_run(example1_central: d
     assert d["excluded_events"] == d["rejoin_events"] and d["neighbour_drops"] == 0, summary
     assert len(d["neighbours_per_agent"]) == 16
     print(f"distributed vs centralised (live, speed-up 4): {summary}")
+
+
+def test_a_sped_up_pool_gets_a_command_timeout_no_shorter_than_a_desktop_hiccup(tmp_path: Path) -> None:
+    """At speed-up 4 the vehicles' 0.5 s guided-command timeout is 125 ms of real time, less than
+    a busy desktop may deschedule a process: the pool is started with at least
+    ``min_command_ttl_real_s`` (0.4 s) of real time, the bridge reasons with the same value, and a
+    lockstep (or real-speed) pool keeps the configured 0.5 s."""
+    from gcs.testing import GroundStation
+
+    with Fleet.connect(CONFIGS / "paper-assembly-6.toml", sim=True, speedup=4.0, out_dir=tmp_path / "a") as f:
+        assert f.cfg.live.command_ttl_s == pytest.approx(1.6)
+        gs = GroundStation(f.sim.ports[1])
+        try:
+            gs.heartbeat()
+            gs.mav.param_request_read_send(1, 1, b"CMD_TTL", -1)
+            assert gs.wait("PARAM_VALUE", param_id="CMD_TTL").param_value == pytest.approx(1.6)
+        finally:
+            gs.close()
+    with Fleet.connect(
+        CONFIGS / "paper-assembly-6.toml", sim=True, lockstep=True, out_dir=tmp_path / "b"
+    ) as f:
+        assert f.cfg.live.command_ttl_s == 0.5

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import itertools
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -19,6 +20,8 @@ from gcs.planning.rendezvous import (
     closest_approach,
     plan_rendezvous,
 )
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def spaced_starts(n: int, box_m: float, spacing_m: float, seed: int) -> np.ndarray:
@@ -136,17 +139,15 @@ def test_bad_input_names_the_field() -> None:
 
 
 def _cfg_text(**over: str) -> str:
-    base = {
-        "formation": 'shape = "square-triangle"\nrows = 4\nspacing_m = 40.0\nheading_deg = 180.0',
-        "limits": "v_min_mps = 8.0\nv_max_mps = 15.0\nomega_max_radps = 0.08975979010256552",
-        "law": "c_mps = 8.0\nm = 10.0",
-        "initial": 'mode = "chaotic"\ncentre_m = [600.0, 0.0]\nspread_m = 200.0\nseed = 3',
-        "assembly": "timeout_s = 600.0",
-        "run": "dt_s = 0.05\nmax_time_s = 700.0",
-        "report": "safety_distance_m = 15.0",
-    }
-    base.update(over)
-    return 'name = "t"\n' + "".join(f"\n[{k}]\n{v}\n" for k, v in base.items())
+    """``configs/cases/example1-16-chaotic.toml`` (the untuned case the bench flies too), with
+    the given tables' bodies replaced."""
+    import re
+
+    text = (ROOT / "configs" / "cases" / "example1-16-chaotic.toml").read_text(encoding="utf-8")
+    parts = re.split(r"(?m)^\[(\w+)\]\n", text)
+    tables = {parts[k]: parts[k + 1].strip() for k in range(1, len(parts), 2)}
+    tables.update(over)
+    return 'name = "t"\n' + "".join(f"\n[{k}]\n{v}\n" for k, v in tables.items())
 
 
 def _model(tmp_path, text: str):

@@ -330,11 +330,15 @@ def test_workers_split_the_fleet_over_processes() -> None:
             g.close()
     finally:
         proc.send_signal(signal.SIGTERM)
-        assert proc.wait(15) == 0
+        code = proc.wait(15)
+        assert proc.stdout is not None
+        proc.stdout.close()
+        assert code == 0
 
 
 def test_mavproxy_reports_mode_position_and_parameters(tmp_path: Path) -> None:
-    """Drives the real mavproxy.py: --master, commands typed on its console, output read back."""
+    """Drives the real mavproxy.py: --master, commands typed on its console (`status`, `param
+    show`, `wp list`), output read back."""
     mavproxy = Path(sys.executable).with_name("mavproxy.py")
     if not mavproxy.exists():
         pytest.fail("mavproxy.py is not installed (it is a dev dependency)")
@@ -346,7 +350,7 @@ def test_mavproxy_reports_mode_position_and_parameters(tmp_path: Path) -> None:
                 str(mavproxy),
                 f"--master=udpout:127.0.0.1:{port}",
                 f"--state-basedir={tmp_path}",
-                "--default-modules=param,mode,arm,cmdlong",
+                "--default-modules=param,mode,arm,cmdlong,wp",
             ],
             stdin=subprocess.PIPE,
             stdout=subprocess.PIPE,
@@ -357,7 +361,7 @@ def test_mavproxy_reports_mode_position_and_parameters(tmp_path: Path) -> None:
         assert proc.stdin is not None
         try:
             time.sleep(5.0)  # connect, download parameters
-            proc.stdin.write("status GLOBAL_POSITION_INT\nparam show SIM_V_MIN\n")
+            proc.stdin.write("status GLOBAL_POSITION_INT\nparam show SIM_V_MIN\nwp list\n")
             proc.stdin.flush()
             time.sleep(2.0)
             proc.stdin.write("exit\n")
@@ -371,3 +375,4 @@ def test_mavproxy_reports_mode_position_and_parameters(tmp_path: Path) -> None:
     assert "Mode MANUAL" in out
     assert "GLOBAL_POSITION_INT {" in out and "lat : -3536" in out
     assert "SIM_V_MIN        8.0" in out
+    assert "Requesting 0 waypoints" in out  # `wp list`: MISSION_COUNT 0, an empty mission

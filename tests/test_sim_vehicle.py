@@ -15,17 +15,24 @@ def _fly(v: Vehicle, seconds: float, dt: float = 0.02) -> None:
 
 
 def test_step_is_deterministic_for_a_seed() -> None:
-    def run(seed: int) -> tuple[float, float]:
+    """Same seed: the same flight and the same telemetry, bit for bit; another seed: other
+    sensor noise, the same true flight (the vehicle really moves, and the seed only drives noise)."""
+
+    def run(seed: int) -> tuple[tuple[float, float], tuple[float, float]]:
         p = VehicleParams(pos_noise_m=0.5, yaw_noise_rad=0.01, lag_v_s=0.5, lag_omega_s=0.3)
         v = Vehicle(1, p, seed=seed)
         v.arm(True)
         v.set_mode(Mode.GUIDED)
         v.command(8, 1511, 12.0, 0.0, 0.0, 0.05)
-        _fly(v, 0.4)
+        _fly(v, 2.0)
         t = v.telemetry()
-        return t.north_m, t.east_m
+        return (v.state.north_m, v.state.east_m), (t.north_m, t.east_m)
 
-    assert run(3) == run(3) != run(4)
+    true3, seen3 = run(3)
+    true4, seen4 = run(4)
+    assert run(3) == (true3, seen3)
+    assert math.hypot(*true3) > 5.0, true3  # it flew
+    assert true3 == true4 and seen3 != seen4
 
 
 def test_noise_is_on_the_telemetry_not_the_state() -> None:

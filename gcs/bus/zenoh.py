@@ -20,7 +20,6 @@ import heapq
 import json
 import math
 import random
-import re
 import struct
 import threading
 import time
@@ -29,8 +28,9 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from typing import Any
 
-from gcs.bus.security import RouterConfig, SecurityConfig, apply, parse_router, parse_security
-from gcs.errors import ConfigError, GcsError, describe
+from gcs.bus.security import apply
+from gcs.config.bus import BusConfig
+from gcs.errors import GcsError
 
 STATE_MAGIC = b"FS"
 STATE_VERSION = 3
@@ -42,7 +42,6 @@ AGENT_PHASES = ("standby", "ready", "assemble", "path", "hold", "done", "abort",
 FLAG_ACTIVE = 1  # the vehicle is armed, in GUIDED, with valid telemetry: it flies the formation
 FLAG_LINK_UP = 2  # the agent hears its vehicle
 FLAG_READY = 4  # the vehicle is armed in GUIDED (whatever the phase)
-ENDPOINT_RE = re.compile(r"^(tcp|tls|udp|quic)/[^:/\s]+:\d{1,5}$")
 
 
 def state_key(fleet: str, sysid: int) -> str:
@@ -127,115 +126,6 @@ def decode_state(payload: bytes) -> AgentState | str:
     if phase >= len(AGENT_PHASES):
         return "bad_phase"
     return AgentState(sysid, seq, t, x, y, psi, v, phase, mv, w, flags, tm, float(ahead))
-
-
-@dataclass(frozen=True)
-class BusConfig:
-    """How sessions reach each other (the ``[bus]`` table)."""
-
-    fleet: str = "default"
-    mode: str = "peer"  # "peer" or "client"
-    listen: tuple[str, ...] = ()  # peer mode: endpoints to listen on (tcp/127.0.0.1:0 = any free port)
-    connect: tuple[str, ...] = ()  # peers or routers to connect to
-    multicast_scouting: bool = False
-    lease_ms: int = 10_000  # transport lease: a silent peer is dropped after it
-    publish_hz: float = 20.0
-    stale_periods: float = 5.0  # a neighbour sample older than this many publish periods is stale
-    min_stale_ms: float = 250.0  # but never sooner than this much real time (scheduling hiccups)
-    # fault injection for rehearsals: every neighbour sample is held this long (vehicle ms)
-    # plus a uniform jitter of up to +-inject_jitter_ms before the agent sees it
-    inject_delay_ms: float = 0.0
-    inject_jitter_ms: float = 0.0
-    security: SecurityConfig = field(default_factory=SecurityConfig)  # [bus.security]
-    router: RouterConfig = field(default_factory=RouterConfig)  # [bus.router]: what `gcs router` runs
-
-    @property
-    def stale_after_s(self) -> float:
-        return self.stale_periods / self.publish_hz
-
-    def stale_window_s(self, time_scale: float = 1.0) -> float:
-        """Real seconds after which a sample is stale: ``stale_periods`` publish periods of
-        vehicle time, at least ``min_stale_ms``."""
-        return max(self.stale_after_s / time_scale, self.min_stale_ms / 1e3)
-
-
-def parse_bus(data: dict[str, Any], where: str = "bus", base_dir: str = ".") -> BusConfig:
-    """Validate a ``[bus]`` mapping; one clear error naming the key. ``base_dir``: where
-    relative security paths start (the config file's folder)."""
-    known = {
-        "fleet",
-        "mode",
-        "listen",
-        "connect",
-        "multicast_scouting",
-        "lease_ms",
-        "publish_hz",
-        "stale_periods",
-        "min_stale_ms",
-        "inject_delay_ms",
-        "inject_jitter_ms",
-        "security",
-        "router",
-    }
-    extra = sorted(set(data) - known)
-    if extra:
-        raise ConfigError(
-            f"{where}.{extra[0]}: expected one of {', '.join(sorted(known))}, got an unknown key"
-        )
-    fleet = data.get("fleet", "default")
-    if not isinstance(fleet, str) or not re.fullmatch(r"[A-Za-z0-9_-]{1,64}", fleet):
-        raise ConfigError(
-            f"{where}.fleet: expected a name of letters, digits, '_' or '-', got {describe(fleet)}"
-        )
-    mode = data.get("mode", "peer")
-    if mode not in ("peer", "client"):
-        raise ConfigError(f"{where}.mode: expected 'peer' or 'client', got {describe(mode)}")
-    eps: dict[str, tuple[str, ...]] = {}
-    for k in ("listen", "connect"):
-        v = data.get(k, [])
-        if not isinstance(v, list) or not all(isinstance(e, str) for e in v):
-            raise ConfigError(
-                f"{where}.{k}: expected a list of endpoints like 'tcp/127.0.0.1:7447', got {describe(v)}"
-            )
-        for i, e in enumerate(v):
-            if not ENDPOINT_RE.match(e) or not 0 <= int(e.rsplit(":", 1)[1]) <= 65535:
-                raise ConfigError(
-                    f"{where}.{k}[{i}]: expected an endpoint like 'tcp/127.0.0.1:7447', got {e!r}"
-                )
-        eps[k] = tuple(v)
-    if mode == "client" and not eps["connect"]:
-        raise ConfigError(f"{where}.connect: expected at least one router endpoint in client mode, got none")
-    scouting = data.get("multicast_scouting", False)
-    if not isinstance(scouting, bool):
-        raise ConfigError(f"{where}.multicast_scouting: expected true or false, got {describe(scouting)}")
-    nums = {}
-    for k, lo, hi, default in (
-        ("lease_ms", 100, 600_000, 10_000),
-        ("publish_hz", 0.1, 1000.0, 20.0),
-        ("stale_periods", 1.0, 1000.0, 5.0),
-        ("min_stale_ms", 0.0, 60_000.0, 250.0),
-        ("inject_delay_ms", 0.0, 10_000.0, 0.0),
-        ("inject_jitter_ms", 0.0, 10_000.0, 0.0),
-    ):
-        v = data.get(k, default)
-        if isinstance(v, bool) or not isinstance(v, int | float) or not (lo <= v <= hi):
-            raise ConfigError(f"{where}.{k}: expected a number in [{lo:g}, {hi:g}], got {describe(v)}")
-        nums[k] = v
-    return BusConfig(
-        fleet,
-        mode,
-        eps["listen"],
-        eps["connect"],
-        scouting,
-        int(nums["lease_ms"]),
-        float(nums["publish_hz"]),
-        float(nums["stale_periods"]),
-        float(nums["min_stale_ms"]),
-        float(nums["inject_delay_ms"]),
-        float(nums["inject_jitter_ms"]),
-        parse_security(data.get("security", {}), base_dir, f"{where}.security"),
-        parse_router(data.get("router", {}), base_dir, ENDPOINT_RE, f"{where}.router"),
-    )
 
 
 def open_session(

@@ -25,7 +25,8 @@ from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from gcs.errors import GcsError, InputError, expected
+from gcs.config.links import parse_url
+from gcs.errors import InputError, LinkError, expected
 from gcs.link import signing
 from gcs.link.frames import body_command
 from gcs.link.tlog import TlogWriter
@@ -47,10 +48,6 @@ RESULT_NAMES = {
     5: "IN_PROGRESS",
     6: "CANCELLED",
 }
-
-
-class LinkError(GcsError, ConnectionError):
-    """A vehicle refused or did not answer a command; names the vehicle and the reason."""
 
 
 # ----------------------------------------------------------------------------- transports
@@ -145,23 +142,6 @@ class UdpIn(Transport):
 
 class TcpClient(Transport):
     stream = True
-
-
-def parse_url(url: str) -> tuple[str, str, int]:
-    parts = url.split(":")
-    if len(parts) != 3 or parts[0] not in ("udpout", "udpin", "tcp"):
-        raise InputError(expected("link url", "udpout:HOST:PORT, udpin:HOST:PORT or tcp:HOST:PORT", url))
-    try:
-        port = int(parts[2])
-    except ValueError:
-        port = -1
-    if not 0 <= port <= 65535:
-        raise InputError(expected("link url", "a port number 0..65535", url))
-    if parts[0] == "udpin" and port == 14550:
-        raise InputError(
-            f"link url: expected a port other than 14550 (QGroundControl's) to listen on, got {url!r}"
-        )
-    return parts[0], parts[1], port
 
 
 def make_transport(url: str) -> Transport:

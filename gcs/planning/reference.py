@@ -118,6 +118,39 @@ class SampledPath:
         return np.clip(np.rint(np.asarray(s_m) / ds).astype(np.int64), 0, len(self.s_m) - 1)
 
 
+class PathFollower:
+    """Agents' progress along a path and their guidance directions (:func:`guidance_directions`),
+    the one implementation the centralised mission and every distributed agent use. Progress
+    is searched locally from where it was; on a new path it starts at the reference's point
+    (guidance may be engaged anywhere along the path)."""
+
+    def __init__(self) -> None:
+        self._path: Path | None = None
+        self._sampled: SampledPath | None = None
+        self.s_m: NDArray[np.float64] | None = None  # each agent's arc length along the path
+
+    def resume(self, path: Path, s_m: NDArray[np.float64]) -> None:
+        """Go on along ``path`` from arc lengths ``s_m`` (one per agent) instead of starting at
+        the reference's point."""
+        self._path, self._sampled, self.s_m = path, SampledPath.of(path), np.array(s_m, dtype=float)
+
+    def directions(
+        self, ref: Reference, t_s: float, centres_m: NDArray[np.float64], c_mps: float, lookahead_m: float
+    ) -> NDArray[np.float64]:
+        """Desired directions ``(k, 2)`` for agents whose virtual centres are ``centres_m``."""
+        centres = np.asarray(centres_m, dtype=float).reshape(-1, 2)
+        if (
+            self._path is not ref.path
+            or self._sampled is None
+            or self.s_m is None
+            or len(self.s_m) != len(centres)
+        ):
+            self._path, self._sampled = ref.path, SampledPath.of(ref.path)
+            self.s_m = np.full(len(centres), float(ref.arc_length_m(t_s)))
+        self.s_m = self._sampled.project(centres, self.s_m)
+        return guidance_directions(self._sampled, centres, self.s_m, c_mps, lookahead_m)
+
+
 def guidance_directions(
     sampled: SampledPath,
     centres_m: NDArray[np.float64],

@@ -3,7 +3,7 @@
 The control loop never renders: at most ``hz`` times a second it hands a small snapshot
 (plain numbers, built from what its last tick already computed) to :class:`ConsoleProcess`,
 which writes it as one JSON line to a pipe without blocking (a frame the console cannot take
-yet is dropped and counted, never waited for). ``python -m gcs.console`` reads the newest
+yet is dropped and counted, never waited for). ``python -m gcs.live.console`` reads the newest
 line and draws the table with rich on the terminal it inherited, at ``nice`` +10, so on a
 busy machine the vehicles' controllers get the CPU first.
 """
@@ -20,9 +20,9 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-from gcs.procs import die_with_parent
+from gcs.live.procs import die_with_parent
 
-log = logging.getLogger("gcs.console")
+log = logging.getLogger("gcs.live.console")
 
 SNAPSHOT_HZ = 4.0
 NICE = 10
@@ -38,7 +38,7 @@ class ConsoleProcess:
         self.dropped = 0
         self._next = -math.inf
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "gcs.console"],
+            [sys.executable, "-m", "gcs.live.console"],
             stdin=subprocess.PIPE,
             preexec_fn=_lower_priority,
         )

@@ -17,116 +17,33 @@ import math
 import time
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-import fixedrate
-from fixedrate import FixedRateLoop, WindowedFlag
 from gcs.config import ScenarioConfig
 from gcs.formation.gains import GainDesign
 from gcs.link.frames import ned_to_planar, yaw_rate_to_omega
 from gcs.link.mavlink import GUIDED, LOITER, RTL, LinkError, LinkHealth, LinkSet, VehicleLink
-from gcs.mission import DONE, PATH, Mission
+from gcs.live.loop import (
+    RENDEZVOUS_LEAD_REAL_S,
+    RENDEZVOUS_LEAD_S,
+    Stepper,
+    SupervisorLoop,
+    VehicleRow,
+)
+from gcs.mission import Mission
 from gcs.model import Trajectory
 from gcs.predict import MAX_PREDICT_S, replay
-from gcs.procs import call_in_subprocess
 
-log = logging.getLogger("gcs.supervisor")
+log = logging.getLogger("gcs.live.supervisor")
 
 REJOIN_RETRY_S = 1.0
-RENDEZVOUS_LEAD_S = 10.0  # real-time runs plan the rendezvous this far ahead (vehicle s) ...
-RENDEZVOUS_LEAD_REAL_S = 4.0  # ... and at least this much real time ahead
-OVERLOAD_FRACTION = 0.01  # late ticks (or stale states) above this share of the last window: degraded
-WINDOW_TICKS = 200
 
 
-@dataclass
-class LoopStats:
-    """The run's counters; ``ticks``, ``late_ticks`` and ``max_late_s`` (real seconds) are
-    the :class:`fixedrate.FixedRateLoop`'s own, the costs are split by stage."""
-
-    loop: fixedrate.LoopStats = field(default_factory=fixedrate.LoopStats)
-    receive_s: float = 0.0
-    law_s: float = 0.0
-    send_s: float = 0.0
-    rejoins: int = 0
-    downs: int = 0
-    stale_ticks: int = 0  # ticks that flew on a state older than two control periods
-    max_state_age_s: float = 0.0  # oldest state (vehicle seconds) that entered a tick
-    max_command_gap_s: float = 0.0  # longest time (vehicle s) a flying vehicle went without a command
-    events: list[tuple[float, str]] = field(default_factory=list)
-
-    @property
-    def ticks(self) -> int:
-        return self.loop.ticks
-
-    @property
-    def late_ticks(self) -> int:
-        return self.loop.late_ticks
-
-    @property
-    def max_late_s(self) -> float:
-        return self.loop.max_late_s
-
-
-class Degradation:
-    """Why a run is not as good as the machine and the link should allow, said while it happens.
-
-    Each reason has a key (``late_ticks``, ``telemetry_age``, ...); the first time a key is
-    raised it is logged as a warning (the console shows the open ones), and every key ever
-    raised lands in ``metrics.json`` as ``degraded: true`` with its text and counts."""
-
-    def __init__(self, say: Callable[[str], None]) -> None:
-        self.say = say
-        self.reasons: dict[str, dict[str, Any]] = {}
-        self.open: dict[str, str] = {}
-
-    def raise_(self, key: str, text: str, t_s: float) -> None:
-        r = self.reasons.get(key)
-        if r is None:
-            self.reasons[key] = {"reason": text, "first_t_s": t_s, "episodes": 1}
-            self.say(f"DEGRADED: {text}")
-        elif key not in self.open:
-            r["episodes"] += 1
-            r["reason"] = text
-        self.open[key] = text
-
-    def clear(self, key: str) -> None:
-        self.open.pop(key, None)
-
-    @property
-    def degraded(self) -> bool:
-        return bool(self.reasons)
-
-    def summary(self) -> dict[str, Any]:
-        reasons = [dict(v, key=k) for k, v in self.reasons.items()]
-        return {"degraded": self.degraded, "degraded_reasons": reasons}
-
-
-class VirtualClock:
-    """The clock of a lockstep run: seconds of pool time, set by the stepper after each step."""
-
-    def __init__(self, t_s: float = 0.0) -> None:
-        self.t_s = t_s
-
-    def __call__(self) -> float:
-        return self.t_s
-
-
-class Stepper(Protocol):
-    """What drives a lockstep pool: one control period of physics per call; returns how many
-    datagrams the pool sent meanwhile to each ``(host, port)``, so they can all be read."""
-
-    clock: VirtualClock
-
-    def step(self, dt_s: float) -> dict[tuple[str, int], int]: ...
-
-
-class Supervisor:
+class Supervisor(SupervisorLoop):
     """Centralised mode: every agent's command in one step of the formation law."""
 
     def __init__(
@@ -185,77 +102,6 @@ class Supervisor:
             lk.down_after_s = max(cfg.live.down_after_periods * dt_tel, cfg.live.min_down_after_s)
             lk.time_scale = time_scale
 
-    def _init_loop(self) -> None:
-        """The fixed-rate loop, the counters and the degradation record (both modes)."""
-        self.loop = FixedRateLoop(
-            1.0 / (self.cfg.live.rate_hz * self.time_scale),
-            self.clock,
-            window=WINDOW_TICKS,
-            overload_fraction=OVERLOAD_FRACTION,
-            on_overload=self._on_overload,
-        )
-        self.stats = LoopStats(self.loop.stats)
-        self.degradation = Degradation(self._warn)
-        self._stale = WindowedFlag(WINDOW_TICKS, OVERLOAD_FRACTION)
-
-    def _warn(self, text: str) -> None:
-        self.stats.events.append((self.mission_time(), text))
-        log.warning(text)
-
-    def _on_overload(self, on: bool, st: Any) -> None:
-        period_ms = 1e3 * self.loop.period_s
-        if on:
-            self.degradation.raise_(
-                "late_ticks",
-                f"{100 * self.loop.recent_late_fraction():.1f} % of the last {WINDOW_TICKS} control ticks "
-                f"started more than one period ({period_ms:.1f} ms real) late: this machine does not hold "
-                f"{self.cfg.live.rate_hz:g} Hz at speed-up {self.time_scale:g}",
-                self.mission_time(),
-            )
-        else:
-            self.degradation.clear("late_ticks")
-
-    def note_state_age(self, age_s: float) -> None:
-        """The oldest state (vehicle seconds) that entered this tick: above two control periods
-        on more than 1 % of the recent ticks is degraded."""
-        st = self.stats
-        st.max_state_age_s = max(st.max_state_age_s, age_s)
-        limit = 2.0 / self.cfg.live.rate_hz
-        stale = age_s > limit
-        st.stale_ticks += stale
-        change = self._stale.add(stale)
-        if change:
-            self.degradation.raise_(
-                "state_age",
-                f"states up to {1e3 * age_s:.0f} ms old (vehicle time) entered the law on "
-                f"{100 * self._stale.fraction:.1f} % of the recent ticks, more than two control periods "
-                f"({1e3 * limit:.0f} ms): the telemetry or the bus is late",
-                self.mission_time(),
-            )
-        elif change is False:
-            self.degradation.clear("state_age")
-
-    def note_command_gap(self, gap_s: float, who: str) -> None:
-        """A flying vehicle went ``gap_s`` vehicle seconds without a command."""
-        st = self.stats
-        st.max_command_gap_s = max(st.max_command_gap_s, gap_s)
-        if gap_s > self.cfg.live.command_ttl_s:
-            long_failsafe = gap_s > self.cfg.live.command_ttl_s + self.cfg.live.guidance_after_failsafe_s
-            if long_failsafe and self.mission.engage_guidance(self.mission_time()):
-                self.event("path-tracking guidance engaged for the rest of the path (after a command gap)")
-            self.degradation.raise_(
-                "command_gap",
-                f"{who} went {gap_s:.2f} s (vehicle time) without a command, longer than the vehicles' "
-                f"guided-command timeout ({self.cfg.live.command_ttl_s:g} s): they flew their failsafe",
-                self.mission_time(),
-            )
-
-    # ------------------------------------------------------------------ setup
-
-    def event(self, text: str) -> None:
-        self.stats.events.append((self.mission_time(), text))
-        log.info(text)
-
     def connect(self, timeout_s: float | None = None) -> None:
         """Wait for a heartbeat from every vehicle (expected system id k for agent k - 1)."""
         t = self.cfg.live.connect_timeout_s if timeout_s is None else timeout_s
@@ -275,9 +121,7 @@ class Supervisor:
         lks = self.by_agent
         hz = live.telemetry_hz
         for msg_id in (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mavlink.MAVLINK_MSG_ID_ATTITUDE):
-            for lk in lks:
-                lk.set_message_interval(msg_id, hz)
-            self.links.command(
+            self.links.command(  # sends it once to each vehicle and retries only the silent
                 lks,
                 mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
                 (msg_id, 1e6 / hz),
@@ -511,10 +355,10 @@ class Supervisor:
         self.links.poll(0.0)
         self._heartbeat(now)
 
-    def states(self) -> dict[int, dict[str, Any]]:
+    def states(self) -> dict[int, VehicleRow]:
         """Each vehicle's planar state, mode and whether it flies the formation."""
         q, psi, active = self.observe()
-        out = {}
+        out: dict[int, VehicleRow] = {}
         for k, lk in enumerate(self.by_agent):
             t = lk.tel
             out[k + 1] = {
@@ -522,7 +366,7 @@ class Supervisor:
                 "y_m": float(q[k, 1]),
                 "psi_rad": float(psi[k]),
                 "speed_mps": float(math.hypot(t.vn_mps, t.ve_mps)),
-                "omega_radps": -t.yaw_rate_radps,
+                "omega_radps": float(yaw_rate_to_omega(t.yaw_rate_radps)),
                 "mode": lk.health().mode,
                 "armed": t.armed,
                 "active": bool(active[k]),
@@ -590,40 +434,6 @@ class Supervisor:
         st.send_s += t3 - t2
         return cmd.phase
 
-    def _plan_off_loop(self) -> None:
-        """A rendezvous the mission asked for is planned in a worker process (the loop keeps
-        flying every vehicle straight at c meanwhile) and handed back when it is ready."""
-        m = self.mission
-        if m.rendezvous_waiting_for != self._waited_for:
-            self._waited_for = list(m.rendezvous_waiting_for)
-            if self._waited_for:
-                self.event(f"rendezvous: waiting for vehicles {self._waited_for} to report before planning")
-        if self._planner is None and m.pending_rendezvous is not None:
-            t0, starts = m.pending_rendezvous
-            heading = math.atan2(m.p0[1], m.p0[0])
-            fut = call_in_subprocess("gcs.mission", "rendezvous_for", self.cfg, heading, starts)
-            self._planner = (fut, t0, time.perf_counter())
-            self.event(f"rendezvous: planning for mission time {t0:.1f} s in a worker process")
-        elif self._planner is not None and self._planner[0].done():
-            fut, t0, tic = self._planner
-            self._planner = None
-            plan = fut.result()
-            m.set_rendezvous(plan, t0, time.perf_counter() - tic)
-            late = self.mission_time() - t0
-            self.event(
-                f"rendezvous: T = {plan.t_s:.1f} s after {t0:.1f} s, planned closest approach "
-                f"{plan.min_separation_m:.1f} m" + (f" (plan {late:.1f} s late)" if late > 0 else "")
-            )
-
-    def _due(self) -> bool:
-        """Wait for the next tick: real time on the fixed-rate loop, or (lockstep) one control
-        period of pool physics, after which every datagram it sent is read."""
-        if self.stepper is None:
-            return self.loop.due(wait=self._wait)
-        self._step_pool()
-        self.loop.mark()  # a lockstep tick is never late
-        return True
-
     def _step_pool(self, limit_s: float = 2.0) -> None:
         """Lockstep: one control period of pool physics, then read every datagram it sent to
         our sockets (bounded; a shortfall is said)."""
@@ -640,111 +450,3 @@ class Supervisor:
                 f"lockstep: expected {expected} datagrams from the pool after a step, got {got}",
                 self.mission_time(),
             )
-
-    def run(
-        self,
-        until: Callable[[Supervisor], bool] | None = None,
-        on_tick: Callable[[Supervisor], None] | None = None,
-        max_time_s: float | None = None,
-    ) -> str:
-        """Fly at the fixed rate until the mission is done, ``until(self)`` is true, the operator
-        aborts, or ``max_time_s`` of mission time pass. Returns the final state."""
-        self.loop.set_period(1.0 / (self.cfg.live.rate_hz * self.time_scale))
-        self.loop.restart()
-        if self._t0_real is None:
-            self._start_clock()
-        if self.state == "idle":
-            self.state = "flying"
-        limit = self.cfg.max_time_s if max_time_s is None else max_time_s
-        while self.state in ("flying", "paused"):
-            if not self._due():
-                continue
-            now = self.clock()
-            if self.state == "paused":
-                self._idle(now)
-                if on_tick is not None:
-                    on_tick(self)
-                if until is not None and until(self):
-                    break
-                continue
-            with self.loop.tick():
-                phase = self.tick()
-            if on_tick is not None:
-                on_tick(self)
-            if phase == DONE:
-                self.state = "done"
-                self.hold()
-                self.event("mission done: all vehicles LOITER")
-                break
-            if until is not None and until(self):
-                break
-            if self.mission_time() > limit:
-                self.event(f"mission time limit {limit:g} s reached")
-                break
-        return self.state
-
-    def snapshot(self) -> dict[str, Any]:
-        """What the console shows (both modes; called at most a few times a second, outside
-        the tick): one row per vehicle of :meth:`states` with its largest edge error."""
-        from gcs.mission import distance_errors_m
-
-        f = self.cfg.formation
-        st = self.states()
-        q = np.array([[s["x_m"], s["y_m"]] for s in st.values()])
-        on = np.array([s["active"] for s in st.values()])
-        e = np.abs(distance_errors_m(f.edges, f.distances_m, q))
-        e[~(on[f.edges[:, 0]] & on[f.edges[:, 1]])] = np.nan
-        rows = []
-        for k, s in st.items():
-            err = e[(f.edges[:, 0] == k - 1) | (f.edges[:, 1] == k - 1)]
-            err = err[np.isfinite(err)]
-            rows.append(
-                {
-                    "id": k,
-                    "mode": s["mode"],
-                    "armed": s["armed"],
-                    "x": s["x_m"],
-                    "y": s["y_m"],
-                    "speed": s["speed_mps"],
-                    "omega": s["omega_radps"],
-                    "loss": s["loss"],
-                    "age": s["heard_age_s"],
-                    "err": float(err.max()) if err.size else None,
-                    "active": s["active"],
-                }
-            )
-        return {
-            "name": self.cfg.name,
-            "state": self.state,
-            "phase": self.phase,
-            "t_s": self.mission_time(),
-            "ticks": self.stats.ticks,
-            "late_ticks": self.stats.late_ticks,
-            "progress": self.progress(),
-            "rows": rows,
-            "warnings": list(self.degradation.open.values()),
-        }
-
-    def loop_metrics(self) -> dict[str, Any]:
-        """The loop's measurements and the degradation verdict, for metrics.json."""
-        ls = self.loop.finish()
-        st = self.stats
-        return {
-            "loop": ls.as_dict(),
-            "stale_ticks": st.stale_ticks,
-            "max_state_age_ms": 1e3 * st.max_state_age_s,
-            "max_command_gap_s": st.max_command_gap_s,
-            "lockstep": self.stepper is not None,
-            **self.degradation.summary(),
-        }
-
-    @property
-    def phase(self) -> str:
-        return self.mission.phase
-
-    def progress(self) -> float:
-        """Fraction of the path flown by the reference (0 before the path, 1 at the end)."""
-        ref = self.mission.reference
-        if ref is None or self.mission.phase not in (PATH, DONE):
-            return 0.0
-        return float(ref.arc_length_m(self.mission_time()) / max(ref.path.length_m, 1e-9))

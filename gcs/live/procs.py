@@ -32,7 +32,7 @@ def die_with_parent() -> None:
 
 
 def call_in_subprocess(module: str, function: str, *args: Any) -> concurrent.futures.Future[Any]:
-    """``module.function(*args)`` in a fresh interpreter (``python -m gcs.procs``), arguments
+    """``module.function(*args)`` in a fresh interpreter (``python -m gcs.live.procs``), arguments
     and result pickled through its pipes; a thread waits for it so the caller's loop does not.
 
     Unlike a ``multiprocessing`` spawn pool this never re-imports the caller's ``__main__``, so
@@ -43,7 +43,7 @@ def call_in_subprocess(module: str, function: str, *args: Any) -> concurrent.fut
 
     def run() -> Any:
         proc = subprocess.run(
-            [sys.executable, "-m", "gcs.procs"],
+            [sys.executable, "-m", "gcs.live.procs"],
             input=payload,
             capture_output=True,
             preexec_fn=die_with_parent,

@@ -1,5 +1,6 @@
-"""The worked example of docs/testing.md, run as written: a user's SITL-style tests with the
-``gcs.testing`` plugin's fixtures (no import needed for them)."""
+"""A user's SITL-style tests of their own mission, outside the project's tests: only the
+``gcs.testing`` plugin's fixtures (no import needed for them) and its helpers. The worked
+example of docs/testing.md, run as written by `make test`."""
 
 import math
 

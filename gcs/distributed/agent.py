@@ -50,11 +50,11 @@ from gcs.formation.tracking import track
 from gcs.link.frames import ned_to_planar, yaw_rate_to_omega
 from gcs.link.mavlink import GUIDED, LOITER, RTL, LinkError, LinkSet, VehicleLink
 from gcs.link.tlog import TlogWriter
-from gcs.planning.reference import Reference, SampledPath, guidance_directions
+from gcs.planning.reference import PathFollower, Reference
 from gcs.planning.rendezvous import leg_reference
 from gcs.predict import MAX_PREDICT_S, carry, replay
 
-log = logging.getLogger("gcs.agent")
+log = logging.getLogger("gcs.distributed.agent")
 
 FLYING = ("assemble", "path", "rendezvous")
 RETRY_S = 1.0  # mode / arm requests to the own vehicle, at most once per this (real seconds)
@@ -79,9 +79,7 @@ class AgentLaw:
 
     def __init__(self, sysid: int) -> None:
         self.sysid = sysid
-        self._path_key: tuple[int, float | None] | None = None
-        self._sampled: SampledPath | None = None
-        self._s_prev = np.zeros(1)
+        self._follower = PathFollower()  # path-tracking guidance, as the centralised mission
         self._ref_key: tuple[int, float, float] | None = None
         self._ref: Reference | None = None
 
@@ -103,17 +101,9 @@ class AgentLaw:
         psi = float(ref.pose(t_s)[2])
         if not mission.tracking or mission.offsets_m is None or self.sysid not in mission.offsets_m:
             return np.array([math.cos(psi), math.sin(psi)])
-        key = (id(mission.path), mission.path_t0_s)
-        if key != self._path_key:  # a new version: search progress from the reference's point
-            s0 = np.array([float(ref.arc_length_m(t_s))])
-            self._path_key, self._sampled, self._s_prev = key, SampledPath.of(mission.path), s0
-        assert self._sampled is not None
         off = mission.offsets_m[self.sysid]
         centre = np.array([[x_m - off[0], y_m - off[1]]])
-        self._s_prev = self._sampled.project(centre, self._s_prev)
-        return guidance_directions(
-            self._sampled, centre, self._s_prev, mission.law.c_mps, mission.lookahead_m
-        )[0]
+        return self._follower.directions(ref, t_s, centre, mission.law.c_mps, mission.lookahead_m)[0]
 
     def formation_motion_m(
         self, mission: MissionMessage, t_from_s: ArrayLike, t_to_s: float

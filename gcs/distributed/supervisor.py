@@ -10,7 +10,7 @@ catches up.
 
 The mission clock runs on the vehicles' time. Each version carries the supervisor's mission
 time and wall clock at publication; an agent anchors its clock there and then counts its own
-vehicle's ``time_boot_ms`` (:class:`gcs.agent.MissionClock`), and publishes its mission time
+vehicle's ``time_boot_ms`` (:class:`gcs.distributed.agent.MissionClock`), and publishes its mission time
 in every state sample; the supervisor's mission time is the median of those (carried forward
 over their age), so the path reference runs in the time the vehicles fly in even when a
 simulator lags the wall clock. A pause publishes ``hold``: every agent loiters its vehicle and
@@ -40,7 +40,6 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from gcs.agent import predicted_pose
 from gcs.bus.mission import Leg, MissionMessage, gain_rows, offsets_dict
 from gcs.bus.zenoh import (
     AGENT_PHASES,
@@ -54,20 +53,21 @@ from gcs.bus.zenoh import (
     open_session,
 )
 from gcs.config import LiveConfig, ScenarioConfig
-from gcs.errors import GcsError
+from gcs.distributed.agent import predicted_pose
+from gcs.errors import GcsError, ProcessError, WaitTimeoutError
 from gcs.formation.gains import GainDesign
+from gcs.live.loop import RENDEZVOUS_LEAD_REAL_S, RENDEZVOUS_LEAD_S, SupervisorLoop, VehicleRow
+from gcs.live.procs import die_with_parent
 from gcs.mission import ASSEMBLE, DONE, PATH, RENDEZVOUS, Mission
 from gcs.model import Trajectory
-from gcs.procs import die_with_parent
-from gcs.supervisor import RENDEZVOUS_LEAD_REAL_S, RENDEZVOUS_LEAD_S, Supervisor
 
-log = logging.getLogger("gcs.distributed")
+log = logging.getLogger("gcs.distributed.supervisor")
 
 REPUBLISH_S = 1.0
 SWITCH_MARGIN_REAL_S = 0.1  # the mission's way to every agent and its next tick (real seconds)
 
 
-class DistributedSupervisor(Supervisor):
+class DistributedSupervisor(SupervisorLoop):
     """Mission phases from the agents' published states; the mission out on the bus."""
 
     def __init__(
@@ -172,6 +172,10 @@ class DistributedSupervisor(Supervisor):
         self._put()
         self.event(f"mission version {self.version}: {phase}")
         return msg
+
+    def publish_path(self) -> None:
+        """A path set from outside (``Fleet.fly(path)``): a new version with it."""
+        self.publish("path")
 
     def _put(self) -> None:
         assert self._payload is not None
@@ -447,10 +451,10 @@ class DistributedSupervisor(Supervisor):
 
     # ------------------------------------------------------------------ health
 
-    def states(self) -> dict[int, dict[str, Any]]:
+    def states(self) -> dict[int, VehicleRow]:
         q, psi, active = self.observe()
         p = self.table.present(active_only=False)
-        out = {}
+        out: dict[int, VehicleRow] = {}
         for k in range(1, self.n + 1):
             r = self.reports.get(k, {}).get("vehicle", {})
             s = p.get(k)
@@ -591,10 +595,12 @@ class AgentProcesses:
         with selectors.DefaultSelector() as sel:
             sel.register(p.stdout, selectors.EVENT_READ)
             if not sel.select(max(0.0, t_end - time.monotonic())):
-                raise GcsError(f"--distributed: agents {list(g)} did not report ready in time")
+                raise WaitTimeoutError(f"--distributed: agents {list(g)} did not report ready in time")
         line = p.stdout.readline()
         if not line.startswith("{"):
-            raise GcsError(f"--distributed: agents {list(g)} did not start (see their log in the run folder)")
+            raise ProcessError(
+                f"--distributed: agents {list(g)} did not start (see their log in the run folder)"
+            )
 
     def group_of(self, sysid: int) -> tuple[int, ...]:
         return next(g for g in self.procs if sysid in g)
@@ -610,6 +616,8 @@ class AgentProcesses:
         if old.poll() is None:
             old.kill()
         old.wait()
+        if old.stdout is not None:
+            old.stdout.close()
         self.procs[g] = self._spawn(self.args[g], out_dir / "agents" / f"agent-{g[0]}-restart.log")
         self._ready(g, self.procs[g], time.monotonic() + 60.0)
 
@@ -640,11 +648,17 @@ def supervisor_session(bus: BusConfig) -> tuple[Any, list[str]]:
     if bus.mode == "peer" and not bus.listen:
         import socket
 
-        s = socket.socket()
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
-        s.close()
-        ep = f"tcp/127.0.0.1:{port}"
-        session = open_session(bus, listen=[ep], identity="supervisor")
-        return session, ["--bus-connect", ep, *[a for c in bus.connect for a in ("--bus-connect", c)]]
+        for attempt in range(5):  # a port found free can be taken before Zenoh binds it: try another
+            s = socket.socket()
+            s.bind(("127.0.0.1", 0))
+            port = s.getsockname()[1]
+            s.close()
+            ep = f"tcp/127.0.0.1:{port}"
+            try:
+                session = open_session(bus, listen=[ep], identity="supervisor")
+            except GcsError:
+                if attempt == 4:
+                    raise
+                continue
+            return session, ["--bus-connect", ep, *[a for c in bus.connect for a in ("--bus-connect", c)]]
     return open_session(bus, identity="supervisor"), []

@@ -16,7 +16,8 @@ from typing import Any
 
 import numpy as np
 
-from gcs.bus.zenoh import BusConfig, parse_bus
+from gcs.config.bus import BusConfig, parse_bus
+from gcs.config.links import parse_url
 from gcs.errors import ConfigError, GcsError, describe
 from gcs.formation.law import LawParams
 from gcs.formation.shapes import (
@@ -207,6 +208,10 @@ class LiveConfig:
     signing_passphrase: str | None = None
     forward: str | None = None  # udpout:HOST:PORT receiving a copy of all traffic
     command_ttl_s: float = 0.5  # the vehicles' guided-command timeout (vehicle s): a longer gap is degraded
+    # with --sim, the pool's timeout is at least this much real time (times the speed-up): a
+    # desktop OS can deschedule a process for 100-200 ms, which at speed-up 4 exceeded 0.5 s
+    # of vehicle time and sent vehicles into their failsafe on an arc
+    min_command_ttl_real_s: float = 0.4
     # path-tracking guidance engages only when a vehicle flew its failsafe longer than this
     # (vehicle s); 0 (default): on any gap past command_ttl_s (the evidence is mixed: one run
     # lost 6.5 m to guidance on a blip, one lost 10.3 m to a 0.35 s failsafe without it)
@@ -433,8 +438,6 @@ def parse(data: Mapping[str, Any], source: str = "") -> ScenarioConfig:
 
 
 def _live(sec: _Section, n: int) -> LiveConfig:
-    from gcs.link.mavlink import parse_url
-
     urls = sec._get("urls", [])
     if not isinstance(urls, list) or not all(isinstance(u, str) for u in urls):
         raise ConfigError(f"live.urls: expected a list of link URLs, got {describe(urls)}")
@@ -476,6 +479,7 @@ def _live(sec: _Section, n: int) -> LiveConfig:
         signing_passphrase=pw,
         forward=forward,
         command_ttl_s=sec.number("command_ttl_s", 0.5, lo=0.0, lo_open=True, hi=3600.0),
+        min_command_ttl_real_s=sec.number("min_command_ttl_real_s", 0.4, lo=0.0, hi=60.0),
         guidance_after_failsafe_s=sec.number("guidance_after_failsafe_s", 0.0, lo=0.0, hi=3600.0),
         agents_per_process=(
             sec.integer("agents_per_process", 1, lo=1, hi=n) if "agents_per_process" in sec.data else None

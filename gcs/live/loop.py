@@ -1,0 +1,433 @@
+"""What both supervisors share (centralised: :class:`gcs.live.supervisor.Supervisor`;
+distributed: :class:`gcs.distributed.supervisor.DistributedSupervisor`): the fixed-rate run
+loop, the counters, the degradation record, the rendezvous planned off the loop, the console's
+snapshot and the loop's metrics. A subclass supplies how the fleet is observed and commanded
+(the members declared below); :class:`gcs.fleet.Fleet` and operator scripts use only this
+interface, so they do not care which mode flies."""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, NotRequired, Protocol, TypedDict
+
+import numpy as np
+from numpy.typing import NDArray
+
+import fixedrate
+from fixedrate import FixedRateLoop, WindowedFlag
+from gcs.config import ScenarioConfig
+from gcs.live.procs import call_in_subprocess
+from gcs.mission import DONE, PATH, Mission
+from gcs.model import Trajectory
+
+log = logging.getLogger("gcs.live")
+
+RENDEZVOUS_LEAD_S = 10.0  # real-time runs plan the rendezvous this far ahead (vehicle s) ...
+RENDEZVOUS_LEAD_REAL_S = 4.0  # ... and at least this much real time ahead
+OVERLOAD_FRACTION = 0.01  # late ticks (or stale states) above this share of the last window: degraded
+WINDOW_TICKS = 200
+
+
+@dataclass
+class LoopStats:
+    """The run's counters; ``ticks``, ``late_ticks`` and ``max_late_s`` (real seconds) are
+    the :class:`fixedrate.FixedRateLoop`'s own, the costs are split by stage."""
+
+    loop: fixedrate.LoopStats = field(default_factory=fixedrate.LoopStats)
+    receive_s: float = 0.0
+    law_s: float = 0.0
+    send_s: float = 0.0
+    rejoins: int = 0
+    downs: int = 0
+    stale_ticks: int = 0  # ticks that flew on a state older than two control periods
+    max_state_age_s: float = 0.0  # oldest state (vehicle seconds) that entered a tick
+    max_command_gap_s: float = 0.0  # longest time (vehicle s) a flying vehicle went without a command
+    events: list[tuple[float, str]] = field(default_factory=list)
+
+    @property
+    def ticks(self) -> int:
+        return self.loop.ticks
+
+    @property
+    def late_ticks(self) -> int:
+        return self.loop.late_ticks
+
+    @property
+    def max_late_s(self) -> float:
+        return self.loop.max_late_s
+
+
+class Degradation:
+    """Why a run is not as good as the machine and the link should allow, said while it happens.
+
+    Each reason has a key (``late_ticks``, ``telemetry_age``, ...); the first time a key is
+    raised it is logged as a warning (the console shows the open ones), and every key ever
+    raised lands in ``metrics.json`` as ``degraded: true`` with its text and counts."""
+
+    def __init__(self, say: Callable[[str], None]) -> None:
+        self.say = say
+        self.reasons: dict[str, dict[str, Any]] = {}
+        self.open: dict[str, str] = {}
+
+    def raise_(self, key: str, text: str, t_s: float) -> None:
+        r = self.reasons.get(key)
+        if r is None:
+            self.reasons[key] = {"reason": text, "first_t_s": t_s, "episodes": 1}
+            self.say(f"DEGRADED: {text}")
+        elif key not in self.open:
+            r["episodes"] += 1
+            r["reason"] = text
+        self.open[key] = text
+
+    def clear(self, key: str) -> None:
+        self.open.pop(key, None)
+
+    @property
+    def degraded(self) -> bool:
+        return bool(self.reasons)
+
+    def summary(self) -> dict[str, Any]:
+        reasons = [dict(v, key=k) for k, v in self.reasons.items()]
+        return {"degraded": self.degraded, "degraded_reasons": reasons}
+
+
+class VirtualClock:
+    """The clock of a lockstep run: seconds of pool time, set by the stepper after each step."""
+
+    def __init__(self, t_s: float = 0.0) -> None:
+        self.t_s = t_s
+
+    def __call__(self) -> float:
+        return self.t_s
+
+
+class Stepper(Protocol):
+    """What drives a lockstep pool: one control period of physics per call; returns how many
+    datagrams the pool sent meanwhile to each ``(host, port)``, so they can all be read."""
+
+    clock: VirtualClock
+
+    def step(self, dt_s: float) -> dict[tuple[str, int], int]: ...
+
+
+class VehicleRow(TypedDict):
+    """One vehicle as either supervisor reports it (:meth:`SupervisorLoop.states`)."""
+
+    x_m: float
+    y_m: float
+    psi_rad: float
+    speed_mps: float
+    omega_radps: float
+    mode: str
+    armed: bool
+    active: bool  # flies the formation now
+    heard_age_s: float  # since its last telemetry (centralised) or its agent's last state
+    loss: float  # link loss, 0..1
+    phase: NotRequired[str | None]  # distributed: the phase its agent flies
+    mission_version: NotRequired[int | None]  # distributed: the mission version it acknowledged
+
+
+class SupervisorLoop:
+    """The run loop and bookkeeping of a formation supervisor (either mode)."""
+
+    cfg: ScenarioConfig
+    mission: Mission
+    traj: Trajectory
+    n: int
+    time_scale: float
+    clock: Callable[[], float]
+    stepper: Stepper | None
+    state: str  # idle, flying, paused, aborted, done
+    vehicle_t0_s: float | None = None  # the vehicles' clock at mission time 0 (tlog replay)
+    _t0_real: float | None
+    _planner: Any
+    _waited_for: list[int]
+
+    def _init_loop(self) -> None:
+        """The fixed-rate loop, the counters and the degradation record (both modes)."""
+        self.loop = FixedRateLoop(
+            1.0 / (self.cfg.live.rate_hz * self.time_scale),
+            self.clock,
+            window=WINDOW_TICKS,
+            overload_fraction=OVERLOAD_FRACTION,
+            on_overload=self._on_overload,
+        )
+        self.stats = LoopStats(self.loop.stats)
+        self.degradation = Degradation(self._warn)
+        self._stale = WindowedFlag(WINDOW_TICKS, OVERLOAD_FRACTION)
+
+    def _warn(self, text: str) -> None:
+        self.stats.events.append((self.mission_time(), text))
+        log.warning(text)
+
+    def _on_overload(self, on: bool, st: Any) -> None:
+        period_ms = 1e3 * self.loop.period_s
+        if on:
+            self.degradation.raise_(
+                "late_ticks",
+                f"{100 * self.loop.recent_late_fraction():.1f} % of the last {WINDOW_TICKS} control ticks "
+                f"started more than one period ({period_ms:.1f} ms real) late: this machine does not hold "
+                f"{self.cfg.live.rate_hz:g} Hz at speed-up {self.time_scale:g}",
+                self.mission_time(),
+            )
+        else:
+            self.degradation.clear("late_ticks")
+
+    def note_state_age(self, age_s: float) -> None:
+        """The oldest state (vehicle seconds) that entered this tick: above two control periods
+        on more than 1 % of the recent ticks is degraded."""
+        st = self.stats
+        st.max_state_age_s = max(st.max_state_age_s, age_s)
+        limit = 2.0 / self.cfg.live.rate_hz
+        stale = age_s > limit
+        st.stale_ticks += stale
+        change = self._stale.add(stale)
+        if change:
+            self.degradation.raise_(
+                "state_age",
+                f"states up to {1e3 * age_s:.0f} ms old (vehicle time) entered the law on "
+                f"{100 * self._stale.fraction:.1f} % of the recent ticks, more than two control periods "
+                f"({1e3 * limit:.0f} ms): the telemetry or the bus is late",
+                self.mission_time(),
+            )
+        elif change is False:
+            self.degradation.clear("state_age")
+
+    def note_command_gap(self, gap_s: float, who: str) -> None:
+        """A flying vehicle went ``gap_s`` vehicle seconds without a command."""
+        st = self.stats
+        st.max_command_gap_s = max(st.max_command_gap_s, gap_s)
+        if gap_s > self.cfg.live.command_ttl_s:
+            long_failsafe = gap_s > self.cfg.live.command_ttl_s + self.cfg.live.guidance_after_failsafe_s
+            if long_failsafe and self.mission.engage_guidance(self.mission_time()):
+                self.event("path-tracking guidance engaged for the rest of the path (after a command gap)")
+            self.degradation.raise_(
+                "command_gap",
+                f"{who} went {gap_s:.2f} s (vehicle time) without a command, longer than the vehicles' "
+                f"guided-command timeout ({self.cfg.live.command_ttl_s:g} s): they flew their failsafe",
+                self.mission_time(),
+            )
+
+    # ------------------------------------------------------------------ setup
+
+    def event(self, text: str) -> None:
+        self.stats.events.append((self.mission_time(), text))
+        log.info(text)
+
+    def _plan_off_loop(self) -> None:
+        """A rendezvous the mission asked for is planned in a worker process (the loop keeps
+        flying every vehicle straight at c meanwhile) and handed back when it is ready."""
+        m = self.mission
+        if m.rendezvous_waiting_for != self._waited_for:
+            self._waited_for = list(m.rendezvous_waiting_for)
+            if self._waited_for:
+                self.event(f"rendezvous: waiting for vehicles {self._waited_for} to report before planning")
+        if self._planner is None and m.pending_rendezvous is not None:
+            t0, starts = m.pending_rendezvous
+            heading = math.atan2(m.p0[1], m.p0[0])
+            fut = call_in_subprocess("gcs.mission", "rendezvous_for", self.cfg, heading, starts)
+            self._planner = (fut, t0, time.perf_counter())
+            self.event(f"rendezvous: planning for mission time {t0:.1f} s in a worker process")
+        elif self._planner is not None and self._planner[0].done():
+            fut, t0, tic = self._planner
+            self._planner = None
+            plan = fut.result()
+            m.set_rendezvous(plan, t0, time.perf_counter() - tic)
+            late = self.mission_time() - t0
+            self.event(
+                f"rendezvous: T = {plan.t_s:.1f} s after {t0:.1f} s, planned closest approach "
+                f"{plan.min_separation_m:.1f} m" + (f" (plan {late:.1f} s late)" if late > 0 else "")
+            )
+
+    def _due(self) -> bool:
+        """Wait for the next tick: real time on the fixed-rate loop, or (lockstep) one control
+        period of pool physics, after which every datagram it sent is read."""
+        if self.stepper is None:
+            return self.loop.due(wait=self._wait)
+        self._step_pool()
+        self.loop.mark()  # a lockstep tick is never late
+        return True
+
+    def run(
+        self,
+        until: Callable[[SupervisorLoop], bool] | None = None,
+        on_tick: Callable[[SupervisorLoop], None] | None = None,
+        max_time_s: float | None = None,
+    ) -> str:
+        """Fly at the fixed rate until the mission is done, ``until(self)`` is true, the operator
+        aborts, or ``max_time_s`` of mission time pass. Returns the final state."""
+        self.loop.set_period(1.0 / (self.cfg.live.rate_hz * self.time_scale))
+        self.loop.restart()
+        if self._t0_real is None:
+            self._start_clock()
+        if self.state == "idle":
+            self.state = "flying"
+        limit = self.cfg.max_time_s if max_time_s is None else max_time_s
+        while self.state in ("flying", "paused"):
+            if not self._due():
+                continue
+            now = self.clock()
+            if self.state == "paused":
+                self._idle(now)
+                if on_tick is not None:
+                    on_tick(self)
+                if until is not None and until(self):
+                    break
+                continue
+            with self.loop.tick():
+                phase = self.tick()
+            if on_tick is not None:
+                on_tick(self)
+            if phase == DONE:
+                self.state = "done"
+                self.hold()
+                self.event("mission done: all vehicles LOITER")
+                break
+            if until is not None and until(self):
+                break
+            if self.mission_time() > limit:
+                self.event(f"mission time limit {limit:g} s reached")
+                break
+        return self.state
+
+    def snapshot(self) -> dict[str, Any]:
+        """What the console shows (both modes; called at most a few times a second, outside
+        the tick): one row per vehicle of :meth:`states` with its largest edge error."""
+        from gcs.mission import distance_errors_m
+
+        f = self.cfg.formation
+        st = self.states()
+        q = np.array([[s["x_m"], s["y_m"]] for s in st.values()])
+        on = np.array([s["active"] for s in st.values()])
+        e = np.abs(distance_errors_m(f.edges, f.distances_m, q))
+        e[~(on[f.edges[:, 0]] & on[f.edges[:, 1]])] = np.nan
+        rows = []
+        for k, s in st.items():
+            err = e[(f.edges[:, 0] == k - 1) | (f.edges[:, 1] == k - 1)]
+            err = err[np.isfinite(err)]
+            rows.append(
+                {
+                    "id": k,
+                    "mode": s["mode"],
+                    "armed": s["armed"],
+                    "x": s["x_m"],
+                    "y": s["y_m"],
+                    "speed": s["speed_mps"],
+                    "omega": s["omega_radps"],
+                    "loss": s["loss"],
+                    "age": s["heard_age_s"],
+                    "err": float(err.max()) if err.size else None,
+                    "active": s["active"],
+                }
+            )
+        return {
+            "name": self.cfg.name,
+            "state": self.state,
+            "phase": self.phase,
+            "t_s": self.mission_time(),
+            "ticks": self.stats.ticks,
+            "late_ticks": self.stats.late_ticks,
+            "progress": self.progress(),
+            "rows": rows,
+            "warnings": list(self.degradation.open.values()),
+        }
+
+    def loop_metrics(self) -> dict[str, Any]:
+        """The loop's measurements and the degradation verdict, for metrics.json."""
+        ls = self.loop.finish()
+        st = self.stats
+        return {
+            "loop": ls.as_dict(),
+            "stale_ticks": st.stale_ticks,
+            "max_state_age_ms": 1e3 * st.max_state_age_s,
+            "max_command_gap_s": st.max_command_gap_s,
+            "lockstep": self.stepper is not None,
+            **self.degradation.summary(),
+        }
+
+    @property
+    def phase(self) -> str:
+        return self.mission.phase
+
+    def progress(self) -> float:
+        """Fraction of the path flown by the reference (0 before the path, 1 at the end)."""
+        ref = self.mission.reference
+        if ref is None or self.mission.phase not in (PATH, DONE):
+            return 0.0
+        return float(ref.arc_length_m(self.mission_time()) / max(ref.path.length_m, 1e-9))
+
+    # ------------------------------------------------------------------ what a mode supplies
+
+    def connect(self, timeout_s: float | None = None) -> None:
+        """Wait until every vehicle (or agent) is heard."""
+        raise NotImplementedError
+
+    def prepare(self) -> None:
+        """Telemetry rates, GUIDED, armed: every vehicle ready to fly (else a named error)."""
+        raise NotImplementedError
+
+    def mission_time(self) -> float:
+        """Mission time now (vehicle seconds)."""
+        raise NotImplementedError
+
+    def vehicle_time(self) -> float | None:
+        raise NotImplementedError
+
+    def pause(self) -> None:
+        raise NotImplementedError
+
+    def resume(self) -> None:
+        raise NotImplementedError
+
+    def abort(self) -> list[str]:
+        """RTL and disarm every vehicle; returns the refusals."""
+        raise NotImplementedError
+
+    def hold(self) -> None:
+        """The last word of a clean stop: every vehicle loiters."""
+        raise NotImplementedError
+
+    def observe(self) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]:
+        """Positions (n, 2), headings (n,) and the active mask now."""
+        raise NotImplementedError
+
+    def tick(self) -> str:
+        """One control period; returns the mission phase."""
+        raise NotImplementedError
+
+    def states(self) -> dict[int, VehicleRow]:
+        """One row per vehicle (1-based): pose, speed, mode, armed, active, loss, heard age."""
+        raise NotImplementedError
+
+    def health(self) -> dict[int, Any]:
+        """Per vehicle: its link's health (centralised) or its agent's last report (distributed)."""
+        raise NotImplementedError
+
+    def link_losses(self) -> list[float]:
+        raise NotImplementedError
+
+    def publish_path(self) -> None:
+        """Tell the fleet the mission's path changed (distributed: a new mission version)."""
+
+    def neighbour_metrics(self) -> dict[str, Any]:
+        """The bus's figures for metrics.json (distributed only)."""
+        return {}
+
+    def close(self) -> None:
+        """Release what the supervisor opened itself (distributed: its bus subscriptions)."""
+
+    def _start_clock(self) -> None:
+        raise NotImplementedError
+
+    def _wait(self, timeout_s: float) -> None:
+        raise NotImplementedError
+
+    def _idle(self, now: float) -> None:
+        raise NotImplementedError
+
+    def _step_pool(self, limit_s: float = 2.0) -> None:
+        raise NotImplementedError
