@@ -87,7 +87,7 @@ def test_gcs_report_rebuilds_from_the_run_folder_and_the_tlog(live6, tmp_path: P
 def example1_central(tmp_path_factory: pytest.TempPathFactory) -> dict:
     out = tmp_path_factory.mktemp("example1") / "run"
     res = _gcs(
-        "run", "configs/paper-example1-16.toml", "--sim", "--speedup", "6", "--out", str(out), "--json"
+        "run", "configs/paper-example1-16.toml", "--sim", "--speedup", "8", "--out", str(out), "--json"
     )
     assert res.returncode == 0, res.stderr[-2000:]
     return json.loads(res.stdout)
@@ -308,11 +308,21 @@ def test_signed_live_run_and_the_bridge_verifier(tmp_path: Path) -> None:
     assert ver.check(unsigned) == "rejected_unsigned"
 
 
-def test_distributed_example1_16_matches_the_centralised_run(example1_central: dict, tmp_path: Path) -> None:
-    """16 agent controllers in 4 processes (each agent its own Zenoh session), the same scenario."""
+def test_distributed_example1_16_flies_its_path(tmp_path: Path) -> None:
+    """16 agent controllers in 4 processes fly Example 1's formation and its whole path over
+    Zenoh, through `gcs run --distributed`. They start within 1 m and 3 deg of the shape (the
+    paper's 10 m start takes 160 s of the law's slow assembly, which `make demo` flies every
+    time), so the suite spends its time on the path."""
+    text = (CONFIGS / "paper-example1-16.toml").read_text(encoding="utf-8")
+    text = text.replace("spread_m = 10.0", "spread_m = 1.0").replace(
+        "heading_spread_deg = 30.0", "heading_spread_deg = 3.0"
+    )
+    assert "spread_m = 1.0" in text and "heading_spread_deg = 3.0" in text
+    cfg_path = tmp_path / "example1-near.toml"
+    cfg_path.write_text(text, encoding="utf-8")
     res = _gcs(
         "run",
-        "configs/paper-example1-16.toml",
+        str(cfg_path),
         "--sim",
         "--speedup",
         "4",
@@ -325,9 +335,9 @@ def test_distributed_example1_16_matches_the_centralised_run(example1_central: d
         "--no-compare",
     )
     assert res.returncode == 0, res.stderr[-2000:]
-    d, c = json.loads(res.stdout), example1_central
+    d = json.loads(res.stdout)
     keys = ("assembly_time_s", "waypoint_error_max_m", "min_interagent_distance_m", "late_ticks")
-    summary = {k: (d[k], c[k]) for k in keys} | {
+    summary = {k: d[k] for k in keys} | {
         k: d[k]
         for k in (
             "neighbour_age_p99_ms",
@@ -345,7 +355,8 @@ def test_distributed_example1_16_matches_the_centralised_run(example1_central: d
     # allowed, each must end in a rejoin
     assert d["excluded_events"] == d["rejoin_events"] and d["neighbour_drops"] == 0, summary
     assert len(d["neighbours_per_agent"]) == 16
-    print(f"distributed vs centralised (live, speed-up 4): {summary}")
+    assert d["path_word"] == "RSR" and d["assembly_time_s"] < 60.0, summary
+    print(f"distributed (live, speed-up 4): {summary}")
 
 
 def test_a_sped_up_pool_gets_a_command_timeout_no_shorter_than_a_desktop_hiccup(tmp_path: Path) -> None:
