@@ -262,7 +262,9 @@ def test_agent_processes_survive_kill_stop_and_restart(tmp_path: Path) -> None:
         assert len(gone) == len(nb5)  # the lease ran out: its token is gone for every neighbour
         fleet.agents.signal(5, signal.SIGCONT)
         sup.run(max_time_s=sup.mission_time() + 2.0)
-        # no agent ever computed with a stale neighbour (or a NaN: decoding refuses them)
+        # no agent ever computed with a stale neighbour (or a NaN: decoding refuses them). Not a
+        # speed figure: the table's filter and the agent's age use the same clock reading, and
+        # the filter's age is never the smaller, so this holds on any machine however loaded
         window_ms = 1e3 * cfg_bus_window(fleet)
         for k, h in fleet.health().items():
             assert h["loop"]["max_used_age_ms"] <= window_ms, (k, h["loop"])

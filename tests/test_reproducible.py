@@ -149,8 +149,9 @@ def test_fixed_rate_loop_counts_late_ticks_and_says_overload() -> None:
             pass
         t[0] += 0.025 if 100 <= k < 110 else 0.001  # ten slow ticks in the middle
     st = loop.finish()
-    # the ten slow ticks fall 150 ms behind; the ticks that catch up are late too
-    assert st.ticks == 200 and 10 <= st.late_ticks <= 30, st
+    # a virtual clock, so the count is exact: the ten slow ticks fall 150 ms behind and the
+    # ticks that catch up are late too
+    assert st.ticks == 200 and st.late_ticks == 25, st
     assert said[:1] == [True] and False in said and st.overload_episodes == 1
     assert st.max_late_s == pytest.approx(0.15, abs=0.011)
     with pytest.raises(ValueError, match="period_s"):

@@ -386,7 +386,8 @@ class DistributedSupervisor(SupervisorLoop):
         before = self.mission.phase
         qq = np.where(active[:, None], q, 0.0)
         pp = np.where(active, psi, 0.0)
-        self.mission.switch_lead_s = self.switch_lead_s(p)
+        if self.mission.phase == ASSEMBLE:  # only the switch to the path needs it
+            self.mission.switch_lead_s = self.switch_lead_s(p)
         cmd = self.mission.step(t_m, qq, pp, active)
         self._plan_off_loop()
         t2 = time.perf_counter()

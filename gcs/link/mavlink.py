@@ -101,6 +101,7 @@ class Transport:
         kernel's receive stamp; 0 where there is none)."""
         out = []
         stamps = self.kernel_stamps
+        wall = time.time() if stamps else 0.0  # one read for the batch: ages differ by microseconds
         for _ in range(256):
             try:
                 if stamps:
@@ -122,7 +123,7 @@ class Transport:
             for level, kind, raw in anc:
                 if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS and len(raw) >= _TIMESPEC.size:
                     sec, nsec = _TIMESPEC.unpack_from(raw)
-                    age = min(max(time.time() - (sec + 1e-9 * nsec), 0.0), 1.0)
+                    age = min(max(wall - (sec + 1e-9 * nsec), 0.0), 1.0)
             out.append((data, age))
         return out
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 import logging
 import math
 import time
+from abc import ABC, abstractmethod
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, NotRequired, Protocol, TypedDict
@@ -131,7 +132,7 @@ class VehicleRow(TypedDict):
     mission_version: NotRequired[int | None]  # distributed: the mission version it acknowledged
 
 
-class SupervisorLoop:
+class SupervisorLoop(ABC):
     """The run loop and bookkeeping of a formation supervisor (either mode)."""
 
     cfg: ScenarioConfig
@@ -244,13 +245,8 @@ class SupervisorLoop:
             )
 
     def _due(self) -> bool:
-        """Wait for the next tick: real time on the fixed-rate loop, or (lockstep) one control
-        period of pool physics, after which every datagram it sent is read."""
-        if self.stepper is None:
-            return self.loop.due(wait=self._wait)
-        self._step_pool()
-        self.loop.mark()  # a lockstep tick is never late
-        return True
+        """Wait for the next tick on the fixed-rate loop (real time)."""
+        return self.loop.due(wait=self._wait)
 
     def run(
         self,
@@ -362,56 +358,61 @@ class SupervisorLoop:
 
     # ------------------------------------------------------------------ what a mode supplies
 
+    @abstractmethod
     def connect(self, timeout_s: float | None = None) -> None:
         """Wait until every vehicle (or agent) is heard."""
-        raise NotImplementedError
 
+    @abstractmethod
     def prepare(self) -> None:
         """Telemetry rates, GUIDED, armed: every vehicle ready to fly (else a named error)."""
-        raise NotImplementedError
 
+    @abstractmethod
     def mission_time(self) -> float:
         """Mission time now (vehicle seconds)."""
-        raise NotImplementedError
 
+    @abstractmethod
     def vehicle_time(self) -> float | None:
-        raise NotImplementedError
+        """The vehicles' clock now (None where the supervisor has no vehicle clock)."""
 
+    @abstractmethod
     def pause(self) -> None:
-        raise NotImplementedError
+        """Every vehicle loiters; the mission clock stops."""
 
+    @abstractmethod
     def resume(self) -> None:
-        raise NotImplementedError
+        """Back to the phase that was paused; the mission clock runs again."""
 
+    @abstractmethod
     def abort(self) -> list[str]:
         """RTL and disarm every vehicle; returns the refusals."""
-        raise NotImplementedError
 
+    @abstractmethod
     def hold(self) -> None:
         """The last word of a clean stop: every vehicle loiters."""
-        raise NotImplementedError
 
+    @abstractmethod
     def observe(self) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]:
         """Positions (n, 2), headings (n,) and the active mask now."""
-        raise NotImplementedError
 
+    @abstractmethod
     def tick(self) -> str:
         """One control period; returns the mission phase."""
-        raise NotImplementedError
 
+    @abstractmethod
     def states(self) -> dict[int, VehicleRow]:
         """One row per vehicle (1-based): pose, speed, mode, armed, active, loss, heard age."""
-        raise NotImplementedError
 
+    @abstractmethod
     def health(self) -> dict[int, Any]:
         """Per vehicle: its link's health (centralised) or its agent's last report (distributed)."""
-        raise NotImplementedError
 
+    @abstractmethod
     def link_losses(self) -> list[float]:
-        raise NotImplementedError
+        """Each vehicle's link loss, 0..1, in vehicle order."""
 
     def publish_path(self) -> None:
         """Tell the fleet the mission's path changed (distributed: a new mission version)."""
+        return None  # centralised: the mission itself is the only copy
 
     def neighbour_metrics(self) -> dict[str, Any]:
         """The bus's figures for metrics.json (distributed only)."""
@@ -419,15 +420,16 @@ class SupervisorLoop:
 
     def close(self) -> None:
         """Release what the supervisor opened itself (distributed: its bus subscriptions)."""
+        return None  # centralised: the fleet closes the links
 
+    @abstractmethod
     def _start_clock(self) -> None:
-        raise NotImplementedError
+        """Start the mission clock (the first :meth:`run`)."""
 
+    @abstractmethod
     def _wait(self, timeout_s: float) -> None:
-        raise NotImplementedError
+        """Wait up to ``timeout_s`` for input between ticks."""
 
+    @abstractmethod
     def _idle(self, now: float) -> None:
-        raise NotImplementedError
-
-    def _step_pool(self, limit_s: float = 2.0) -> None:
-        raise NotImplementedError
+        """What a paused tick does (keep links and the bus alive)."""

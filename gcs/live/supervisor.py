@@ -434,6 +434,15 @@ class Supervisor(SupervisorLoop):
         st.send_s += t3 - t2
         return cmd.phase
 
+    def _due(self) -> bool:
+        """Lockstep: one control period of pool physics, after which every datagram it sent is
+        read (a lockstep tick is never late); else the fixed-rate loop's wait."""
+        if self.stepper is None:
+            return super()._due()
+        self._step_pool()
+        self.loop.mark()
+        return True
+
     def _step_pool(self, limit_s: float = 2.0) -> None:
         """Lockstep: one control period of pool physics, then read every datagram it sent to
         our sockets (bounded; a shortfall is said)."""
