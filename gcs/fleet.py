@@ -14,6 +14,7 @@ with Fleet.connect("configs/paper-example1-16.toml", sim=True) as fleet:
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import math
@@ -301,8 +302,6 @@ class Fleet:
         cfg = config if isinstance(config, ScenarioConfig) else config_mod.load(config)
         live = cfg.live
         if rate_hz is not None or speedup is not None or forward is not None:
-            import dataclasses
-
             live = dataclasses.replace(
                 live,
                 rate_hz=rate_hz or live.rate_hz,
@@ -333,8 +332,6 @@ class Fleet:
             sim_table = {"cmd_ttl_s": ttl, **(sim_table or {})}
             ttl = float(sim_table["cmd_ttl_s"])
             if ttl != live.command_ttl_s:
-                import dataclasses
-
                 live = dataclasses.replace(live, command_ttl_s=ttl)
                 cfg = dataclasses.replace(cfg, live=live)
             work = FsPath(tempfile.mkdtemp(prefix="gcs-sim-"))
