@@ -16,6 +16,8 @@ from gcs.config import InitialConfig, ScenarioConfig
 from gcs.formation.gains import GainDesign
 from gcs.mission import DONE, PHASES, Mission
 from gcs.planning.dubins import Path
+from gcs.planning.rendezvous import SEPARATION_MARGIN, TURN_HEADROOM
+from gcs.planning.separation import escape_clearance
 
 
 def unicycle_step(
@@ -60,6 +62,43 @@ def _spaced(rng: np.random.Generator, n: int, half_width_m: float, spacing_m: fl
     return pts
 
 
+def _spaced_poses(
+    rng: np.random.Generator,
+    n: int,
+    half_width_m: float,
+    spacing_m: float,
+    heading_range_rad: tuple[float, float],
+    r_m: float,
+    need_m: float,
+) -> NDArray[np.float64]:
+    """``n`` poses uniform in the square ``+-half_width_m`` with headings uniform in
+    ``heading_range_rad``, each at least ``spacing_m`` from the others and none on a course the
+    others cannot turn away from (:func:`~gcs.planning.separation.escape_clearance` of at least
+    ``need_m``); sequential rejection, a clear error if the box cannot hold them."""
+    from gcs.errors import ConfigError
+
+    out = np.empty((n, 3))
+    k = tries = 0
+    while k < n:
+        tries += 1
+        if tries > 2000 * n:
+            raise ConfigError(
+                f"initial.min_spacing_m: expected {n} starts {spacing_m:g} m apart (and clear to turn away) "
+                f"to fit a +-{half_width_m:g} m box, got only {k} after {tries - 1} draws"
+            )
+        c = np.array([*rng.uniform(-half_width_m, half_width_m, 2), rng.uniform(*heading_range_rad)])
+        if k > 0:
+            d = np.hypot(*(out[:k, :2] - c[:2]).T)
+            if d.min() < spacing_m:
+                continue
+            near = d < 4.0 * r_m + need_m  # farther apart, both loitering never meet
+            if near.any() and escape_clearance(out[:k][near], c, r_m).min() < need_m:
+                continue
+        out[k] = c
+        k += 1
+    return out
+
+
 def initial_states(
     cfg: ScenarioConfig, initial: InitialConfig | None = None, seed: int | None = None
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -69,15 +108,19 @@ def initial_states(
     n = cfg.formation.n
     centre = np.asarray(ini.centre_m)
     spacing = 2.0 * cfg.report.safety_distance_m if ini.min_spacing_m is None else ini.min_spacing_m
-    if ini.mode == "chaotic" and spacing <= 0.0:
+    psi0 = cfg.path.start[2] if cfg.path is not None else cfg.heading_rad
+    spread = math.radians(ini.heading_spread_deg)
+    if ini.mode == "chaotic" and spacing > 0.0:
+        law = cfg.law
+        r_m = law.v_max_mps / (TURN_HEADROOM * law.omega_max_radps)
+        need_m = cfg.report.safety_distance_m * (1.0 + SEPARATION_MARGIN)
+        poses = _spaced_poses(rng, n, ini.spread_m, spacing, (psi0 - spread, psi0 + spread), r_m, need_m)
+        return centre + poses[:, :2], poses[:, 2]
+    if ini.mode == "chaotic":
         q = centre + rng.uniform(-ini.spread_m, ini.spread_m, (n, 2))
-    elif ini.mode == "chaotic":
-        q = centre + _spaced(rng, n, ini.spread_m, spacing)
     else:
         nominal = cfg.formation.positions_m - cfg.formation.positions_m.mean(axis=0)
         q = centre + nominal + rng.uniform(-ini.spread_m, ini.spread_m, (n, 2))
-    psi0 = cfg.path.start[2] if cfg.path is not None else cfg.heading_rad
-    spread = math.radians(ini.heading_spread_deg)
     psi = psi0 + rng.uniform(-spread, spread, n)
     return q, psi
 

@@ -131,7 +131,7 @@ def test_rendezvous_legs_and_slot_rows_give_each_agent_the_centralised_command()
     assert not np.array_equal(plan.assignment, np.arange(cfg.formation.n))  # a real permutation
 
     def message(phase: str) -> MissionMessage:
-        legs = {k + 1: Leg(vp.slot, vp.path, vp.speed_mps) for k, vp in enumerate(plan.vehicles)}
+        legs = {k + 1: Leg(vp.slot, vp.path, vp.speed_mps, vp.knots) for k, vp in enumerate(plan.vehicles)}
         msg = MissionMessage(
             3, "f", phase, cfg.law, tuple(m.p0), gain_rows(m.graph, m.vehicle_of), legs=legs,
             rendezvous_t0_s=t0, rendezvous_t_s=plan.t_s,

@@ -40,30 +40,23 @@ CASES = [  # formation, v_min, v_max, omega_max, c, box: none of them tuned for
 ]
 
 
-@pytest.mark.parametrize("case", range(len(CASES)))
-@pytest.mark.parametrize("seed", [0, 1])
-def test_every_vehicle_reaches_its_slot_pose_at_t_at_a_feasible_constant_speed(case: int, seed: int) -> None:
-    f, vmin, vmax, wmax, c, box = CASES[case]
-    n = len(f.positions_m)
-    starts = spaced_starts(n, box, 30.0, seed)
-    p = plan_rendezvous(starts, f.positions_m, 0.4, vmin, vmax, wmax, c, safety_m=10.0)
+def _check_legs(p, starts, f, vmin: float, vmax: float, wmax: float, c: float, heading: float) -> None:
+    n = len(starts)
     assert sorted(p.assignment.tolist()) == list(range(n))
-    # lower bound: the longest assigned shortest path at v_max; the plan is at most a little later
-    cost = batch(np.repeat(starts, n, 0), np.tile(p.slot_poses[np.argsort(p.assignment)], (n, 1)), p.radius_m)
-    lb = cost.best_length_m.reshape(n, n)[np.arange(n), p.assignment].max() / vmax
-    assert p.t_min_s == pytest.approx(lb) and lb - 1e-6 <= p.t_s
-    free = plan_rendezvous(starts, f.positions_m, 0.4, vmin, vmax, wmax, c)  # no separation asked
-    assert free.t_min_s - 1e-6 <= free.t_s <= p.t_s + 1e-6
-    assert p.radius_m == pytest.approx(vmax / (TURN_HEADROOM * wmax))
     for i, vp in enumerate(p.vehicles):
         end = np.array(vp.path.end)
         goal = p.slot_poses[i]
         assert np.allclose(end[:2], goal[:2], atol=1e-6), (i, end, goal)
         assert math.cos(end[2] - goal[2]) == pytest.approx(1.0, abs=1e-9)
         assert vp.speed_mps * p.t_s == pytest.approx(vp.path.length_m, rel=1e-9)
-        assert vmin - 1e-9 <= vp.speed_mps <= vmax + 1e-9
+        # every piece of the speed profile within the limits, ending at the path's end at T
+        ts = [0.0, *(k[0] for k in vp.knots), p.t_s]
+        ss = [0.0, *(k[1] for k in vp.knots), vp.path.length_m]
+        speeds = np.diff(ss) / np.diff(ts)
+        assert np.all(speeds >= vmin - 1e-9) and np.all(speeds <= vmax + 1e-9), speeds
+        assert vp.progress(p.t_s)[0][0] == pytest.approx(vp.path.length_m)
         assert all(seg.radius_m >= p.radius_m - 1e-9 for seg in vp.path.segments if seg.kind != "S")
-        assert vp.speed_mps / p.radius_m <= wmax * TURN_HEADROOM + 1e-12  # turn rate within the limit
+        assert speeds.max() / p.radius_m <= wmax * TURN_HEADROOM + 1e-12  # turn rate within the limit
     # the slots at T are the formation: leader pose plus the nominal offsets, same heading
     off = f.positions_m - f.positions_m.mean(axis=0)
     assert np.allclose(p.slot_poses[np.argsort(p.assignment), :2], np.array(p.leader[:2]) + off, atol=1e-9)
@@ -71,9 +64,56 @@ def test_every_vehicle_reaches_its_slot_pose_at_t_at_a_feasible_constant_speed(c
     assert np.allclose(p.poses_at(0.0), starts, atol=1e-9)
     assert np.allclose(p.poses_at(p.t_s)[:, :2], p.slot_poses[:, :2], atol=1e-6)
     later = p.poses_at(p.t_s + 10.0)
-    assert np.allclose(
-        later[:, :2] - p.slot_poses[:, :2], 10.0 * c * np.array([math.cos(0.4), math.sin(0.4)])
+    u = np.array([math.cos(heading), math.sin(heading)])
+    assert np.allclose(later[:, :2] - p.slot_poses[:, :2], 10.0 * c * u)
+
+
+@pytest.mark.parametrize("case", range(len(CASES)))
+@pytest.mark.parametrize("seed", [0, 1])
+def test_every_vehicle_reaches_its_slot_pose_at_t_within_the_limits(case: int, seed: int) -> None:
+    f, vmin, vmax, wmax, c, box = CASES[case]
+    n = len(f.positions_m)
+    starts = spaced_starts(n, box, 30.0, seed)
+    p = plan_rendezvous(starts, f.positions_m, 0.4, vmin, vmax, wmax, c, safety_m=10.0)
+    _check_legs(p, starts, f, vmin, vmax, wmax, c, 0.4)
+    assert p.radius_m == pytest.approx(vmax / (TURN_HEADROOM * wmax))
+    # direct legs (no stage): the plan is never earlier than the longest assigned shortest path at v_max
+    d = plan_rendezvous(starts, f.positions_m, 0.4, vmin, vmax, wmax, c, safety_m=10.0, stretches=(1.0,))
+    _check_legs(d, starts, f, vmin, vmax, wmax, c, 0.4)
+    cost = batch(np.repeat(starts, n, 0), np.tile(d.slot_poses[np.argsort(d.assignment)], (n, 1)), d.radius_m)
+    lb = cost.best_length_m.reshape(n, n)[np.arange(n), d.assignment].max() / vmax
+    assert d.t_min_s == pytest.approx(lb) and lb - 1e-6 <= d.t_s and d.stage_t_s == pytest.approx(d.t_s)
+    free = plan_rendezvous(starts, f.positions_m, 0.4, vmin, vmax, wmax, c, stretches=(1.0,))  # no separation
+    assert free.t_min_s - 1e-6 <= free.t_s <= d.t_s + 1e-6
+
+
+@pytest.mark.parametrize("sigma", [2.0, 3.0])
+def test_a_stretched_stage_compresses_into_the_formation_without_closing_in(sigma: float) -> None:
+    f, vmin, vmax, wmax, c, box = CASES[0]
+    n = len(f.positions_m)
+    starts = spaced_starts(n, box, 30.0, 4)
+    heading = 0.4
+    p = plan_rendezvous(
+        starts, f.positions_m, heading, vmin, vmax, wmax, c, safety_m=10.0, stretches=(sigma,)
     )
+    _check_legs(p, starts, f, vmin, vmax, wmax, c, heading)
+    assert p.stage_stretch == sigma and 0.0 < p.stage_t_s < p.t_s
+    u = np.array([math.cos(heading), math.sin(heading)])
+    nrm = np.array([-u[1], u[0]])
+    off = (f.positions_m - f.positions_m.mean(axis=0))[p.assignment]  # each vehicle's slot offset
+    stage = p.poses_at(p.stage_t_s)
+    rel = stage[:, :2] - stage[:, :2].mean(axis=0)
+    # the stage is the formation stretched sigma times along the heading, at the heading
+    assert np.allclose(rel @ nrm, off @ nrm, atol=1e-6)
+    assert np.allclose(rel @ u, sigma * (off @ u) - sigma * (off @ u).mean(), atol=1e-6)
+    assert np.allclose(np.cos(stage[:, 2] - heading), 1.0)
+    # from the stage on, nobody comes closer to anyone than in the formation itself
+    d_form = np.linalg.norm(off[:, None] - off[None], axis=2)
+    for t in np.linspace(p.stage_t_s, p.t_s, 40):
+        q = p.poses_at(float(t))[:, :2]
+        d = np.linalg.norm(q[:, None] - q[None], axis=2)
+        assert np.all(d >= d_form - 1e-6)
+        assert np.allclose(np.cos(p.poses_at(float(t))[:, 2] - heading), 1.0)
 
 
 def test_loiter_length_never_decreases_with_the_loiter_angle() -> None:
@@ -117,10 +157,14 @@ def test_closest_approach_is_what_the_trajectories_do() -> None:
     d = np.linalg.norm(pos[:, :, None, :] - pos[:, None, :, :], axis=3)
     d[:, np.arange(16), np.arange(16)] = np.inf
     brute = d.min()
-    # sampled at 0.25 s, vehicles at <= 15 m/s: within 2 * 15 * 0.125 m of the dense check
-    assert brute - 1e-9 <= p.min_separation_m <= brute + 3.75
-    sep, pair, _ = closest_approach([v.path for v in p.vehicles], [v.speed_mps for v in p.vehicles], p.t_s)
-    assert sep == pytest.approx(p.min_separation_m) and pair == p.closest_pair
+    # exact between samples: only the chords of arcs (a few cm) apart from a dense check
+    assert abs(p.min_separation_m - brute) <= 0.2
+    free = plan_rendezvous(starts, f.positions_m, 0.0, vmin, vmax, wmax, c, stretches=(1.0,))
+    sep, pair, _ = closest_approach(
+        [v.path for v in free.vehicles], [v.speed_mps for v in free.vehicles], free.t_s
+    )
+    if all(not v.knots for v in free.vehicles):  # constant speeds: the same trajectories
+        assert sep == pytest.approx(free.min_separation_m, abs=1e-6) and pair == free.closest_pair
 
 
 def test_bad_input_names_the_field() -> None:

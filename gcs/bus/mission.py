@@ -11,6 +11,7 @@ acknowledges it in its state samples (``AgentState.mission_version``).
 from __future__ import annotations
 
 import hashlib
+import itertools
 import json
 import math
 from dataclasses import dataclass
@@ -42,7 +43,8 @@ class Leg:
 
     slot: int  # formation slot (0-based) this vehicle takes
     path: Path
-    speed_mps: float
+    speed_mps: float  # mean speed: the path's length over T
+    knots: tuple[tuple[float, float], ...] = ()  # (t_s, s_m) of a piecewise-linear profile (none: constant)
 
 
 @dataclass(frozen=True)
@@ -108,7 +110,12 @@ class MissionMessage:
             "legs": None
             if self.legs is None
             else {
-                str(k): {"slot": g.slot, "path": g.path.to_dict(), "speed_mps": g.speed_mps}
+                str(k): {
+                    "slot": g.slot,
+                    "path": g.path.to_dict(),
+                    "speed_mps": g.speed_mps,
+                    "knots": [list(kn) for kn in g.knots],
+                }
                 for k, g in sorted(self.legs.items())
             },
             "rendezvous_t0_s": self.rendezvous_t0_s,
@@ -172,7 +179,11 @@ def decode_mission(payload: bytes) -> MissionMessage | str:
             for k, g in d["legs"].items():
                 if not (_finite(g["speed_mps"]) and g["speed_mps"] > 0 and isinstance(g["slot"], int)):
                     return "bad_leg"
-                legs[int(k)] = Leg(int(g["slot"]), Path.from_dict(g["path"]), float(g["speed_mps"]))
+                leg_path = Path.from_dict(g["path"])
+                knots = tuple((float(a), float(b)) for a, b in g.get("knots", []))
+                if not _profile_ok(knots, leg_path.length_m, float(g["speed_mps"])):
+                    return "bad_leg"
+                legs[int(k)] = Leg(int(g["slot"]), leg_path, float(g["speed_mps"]), knots)
             if not (_finite(d["rendezvous_t0_s"]) and _finite(d["rendezvous_t_s"])):
                 return "bad_leg"
         offsets = (
@@ -237,3 +248,13 @@ def offsets_dict(offsets_m: np.ndarray | None) -> dict[int, tuple[float, float]]
     if offsets_m is None:
         return None
     return {i + 1: (float(x), float(y)) for i, (x, y) in enumerate(offsets_m)}
+
+
+def _profile_ok(knots: tuple[tuple[float, float], ...], length_m: float, speed_mps: float) -> bool:
+    """Knots inside the leg, both coordinates strictly increasing (every piece moves forward)."""
+    dur = length_m / speed_mps
+    ts = [0.0, *(k[0] for k in knots), dur]
+    ss = [0.0, *(k[1] for k in knots), length_m]
+    if not all(_finite(x) for x in ts + ss):
+        return False
+    return all(b > a for a, b in itertools.pairwise(ts)) and all(b > a for a, b in itertools.pairwise(ss))

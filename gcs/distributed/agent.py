@@ -141,7 +141,7 @@ class AgentLaw:
             return AgentCommand(law.c_mps, 0.0, (float(mission.p0[0]), float(mission.p0[1])), (), False)
         if t_s - t0 >= dur:
             return None
-        pose, v_ref, w_ref = leg_reference(leg.path, leg.speed_mps, t_s - t0)
+        pose, v_ref, w_ref = leg_reference(leg.path, leg.speed_mps, t_s - t0, leg.knots)
         v, w = track(
             np.array([[x_m, y_m]]),
             np.array([psi_rad]),

@@ -146,7 +146,9 @@ class DistributedSupervisor(SupervisorLoop):
         plan = m.rendezvous
         legs = None
         if plan is not None:
-            legs = {k + 1: Leg(vp.slot, vp.path, vp.speed_mps) for k, vp in enumerate(plan.vehicles)}
+            legs = {
+                k + 1: Leg(vp.slot, vp.path, vp.speed_mps, vp.knots) for k, vp in enumerate(plan.vehicles)
+            }
         self.version += 1
         msg = MissionMessage(
             self.version,

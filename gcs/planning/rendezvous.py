@@ -6,17 +6,21 @@ the formation's heading; slot ``j``'s pose at ``T`` is the leader's pose plus th
 offset ``j``. Which vehicle takes which slot minimises the longest (then the total) Dubins
 length, with :func:`scipy.optimize.linear_sum_assignment` on the n x n cost matrix of the batch
 solver. ``T`` follows from the longest assigned path flown at the highest planning speed; each
-vehicle then gets a curvature-bounded path of a length it flies in exactly ``T`` at a constant
-speed within ``[v_min, v_max]``: a loiter of ``theta`` on its start circle, then the shortest
-Dubins path from there to its slot.
+vehicle then gets a curvature-bounded path whose length it flies in exactly ``T`` within
+``[v_min, v_max]``: a loiter of ``theta`` on its start circle, then a Dubins word to its slot
+(:mod:`gcs.planning.legs`).
 
-Why that always exists: the length ``f(theta) = R theta + L(pose(theta))`` never decreases
+Why such a path exists: the length ``f(theta) = R theta + L(pose(theta))`` never decreases
 with ``theta`` (going on around the circle is one way to reach the slot from an earlier point
-of it), and ``f(theta + 2 pi) = f(theta) + 2 pi R``; so the smallest ``theta`` with
-``f >= v_min T`` is found by bisection, and the end pose is exact (a Dubins path). Where ``f``
-jumps over the whole speed window, the other loiter direction or a slightly later ``T`` is
-taken. Pairwise separation over the planned trajectories is checked for every pair (a k-d tree
-per time step) and conflicts are resolved by flipping a loiter direction or delaying ``T``.
+of it), and ``f(theta + 2 pi) = f(theta) + 2 pi R``; where ``f`` jumps over the whole speed
+window the other direction, another word, a via pose or a slightly later ``T`` is taken.
+
+Separation is planned for every pair (:mod:`gcs.planning.separation`): the vehicles in a
+conflict are re-planned one by one, the least free first (the one whose shortest path leaves
+the least of its speed window), each choosing among its candidate legs (either loiter
+direction, longer paths, two-piece speed profiles that pass the same points earlier or later)
+the first, in order of preference, that keeps ``safety (1 + margin)`` from every vehicle already
+fixed. If none does, ``T`` grows, then the next rendezvous points are tried.
 """
 
 from __future__ import annotations
@@ -28,41 +32,45 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import linear_sum_assignment
-from scipy.spatial import cKDTree
 
 from gcs.errors import InputError, expected
-from gcs.planning.dubins import (
-    TWO_PI,
-    WORDS,
-    Path,
-    Pose,
-    Segment,
-    _shortest_lengths,
-    batch,
-    shortest,
-    word_path,
-)
+from gcs.planning import legs as lg
+from gcs.planning.dubins import Path, Pose, Segment, _shortest_lengths, batch, shortest
+from gcs.planning.legs import loiter_poses
+from gcs.planning.separation import boxes, clearance, clearance_rows, closest, pair_minima
 
 TURN_HEADROOM = 0.9  # plan arcs at 90 % of the turn-rate limit: the tracking law keeps the rest
-GRID = 64  # loiter angles sampled per turn before the bisection
-STRETCHES = (0.0, 0.15, 0.3, 0.5, 0.7, 0.9)  # where in its speed window a vehicle's length may lie
-SEPARATION_DT_S = 0.25  # planned trajectories are checked for separation at this step
-
-
+STRETCHES = (0.0, 0.2, 0.4, 0.6, 0.8, 0.95)  # where in its speed window a vehicle's length may lie
+SEPARATION_DT_S = 0.5  # planned trajectories are sampled at this step (exact between samples)
+SEPARATION_MARGIN = 0.1  # plan 10 % above the safety distance: what tracking may lose
+REPAIR_PASSES = 3  # re-planning rounds over the vehicles still in conflict, per T
+T_ATTEMPTS = 8  # later T tried (5 % each) when the rounds cannot clear every conflict
+PAIR_REPAIRS = 20  # conflicts re-planned pair by pair, at most, per T
+PAIR_OPTIONS = 60  # candidates per vehicle of a pair that keep clear of everyone else
+CHUNK = 18  # candidate legs judged at once while re-planning one vehicle (two geometries' profiles)
 EXTRA_CANDIDATES = 3  # later rendezvous points tried when the earliest cannot keep the safety distance
+STAGE_STRETCHES = (1.0, 2.0, 3.0)  # tried in turn until the legs keep the safety distance (1: direct)
+COMPRESSION_WINDOW = 0.8  # compression speeds use this share of the speed window
+RENDEZVOUS_POINTS = 9  # rendezvous points on the heading line, 0 to 4 R ahead of the starts' centroid
 
 
 @dataclass(frozen=True)
 class VehiclePlan:
-    """One vehicle's rendezvous: its slot, the path to the slot's pose at ``T`` and the constant
-    speed that flies it in exactly ``T``."""
+    """One vehicle's rendezvous: its slot, the path to the slot's pose at ``T``, its mean speed
+    (path length / ``T``) and how it is flown: at that speed, or along a piecewise-linear arc
+    length through ``knots`` ``(t_s, s_m)`` (speeds within the limits, ending at the path's
+    length at ``T``)."""
 
     slot: int
     path: Path
     speed_mps: float
     loiter_rad: float  # the loiter on the start circle before the Dubins part (0: none)
-    turn: int  # loiter direction: +1 left, -1 right
-    via: Pose | None = None  # a pose flown through instead of a loiter (None: none)
+    turn: int  # loiter direction: +1 left, -1 right (0: a via leg)
+    knots: tuple[tuple[float, float], ...] = ()
+
+    def progress(self, t_s: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Arc length and speed at ``t_s`` after the rendezvous start."""
+        return leg_progress(self.path.length_m, self.speed_mps, self.knots, t_s)
 
 
 @dataclass(frozen=True)
@@ -80,6 +88,8 @@ class RendezvousPlan:
     closest_pair: tuple[int, int]
     closest_t_s: float
     safety_m: float
+    stage_t_s: float = math.nan  # when the stretched stage is reached (= t_s without one)
+    stage_stretch: float = 1.0  # the stage's stretch along the heading (1: legs end in the slots)
 
     @property
     def assignment(self) -> NDArray[np.int64]:
@@ -96,7 +106,7 @@ class RendezvousPlan:
         out = np.empty((len(self.vehicles), 3))
         for i, vp in enumerate(self.vehicles):
             if t_s <= self.t_s:
-                out[i] = vp.path.pose_at(vp.speed_mps * max(t_s, 0.0))[0]
+                out[i] = vp.path.pose_at(vp.progress(t_s)[0])[0]
             else:
                 x, y, psi = self.slot_poses[i]
                 d = self.c_mps * (t_s - self.t_s)
@@ -113,15 +123,40 @@ class RendezvousPlan:
             if t_s > self.t_s:
                 v[i], w[i] = self.c_mps, 0.0
                 continue
-            _, v[i], w[i] = leg_reference(vp.path, vp.speed_mps, t_s)
+            _, v[i], w[i] = leg_reference(vp.path, vp.speed_mps, t_s, vp.knots)
         return poses, v, w
 
+    def trajectories(self, dt_s: float = SEPARATION_DT_S) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Sample times (K,) over ``[0, T]`` and planned positions (n, K, 2)."""
+        t = _times(self.t_s, dt_s)
+        pos = np.stack([vp.path.pose_at(vp.progress(t)[0])[:, :2] for vp in self.vehicles])
+        return t, pos
 
-def leg_reference(path: Path, speed_mps: float, t_s: float) -> tuple[NDArray[np.float64], float, float]:
+
+def leg_progress(
+    length_m: float, speed_mps: float, knots: tuple[tuple[float, float], ...], t_s: ArrayLike
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Arc length and speed at ``t_s`` along a leg of ``length_m`` flown in ``length / speed``
+    through ``knots`` (none: at a constant speed); held at the end after it."""
+    t = np.atleast_1d(np.asarray(t_s, dtype=float))
+    dur = length_m / speed_mps
+    kt = np.array([0.0, *(k[0] for k in knots), dur])
+    ks = np.array([0.0, *(k[1] for k in knots), length_m])
+    s = np.interp(np.clip(t, 0.0, dur), kt, ks)
+    piece = np.clip(np.searchsorted(kt, t, side="right") - 1, 0, len(kt) - 2)
+    v = np.diff(ks)[piece] / np.maximum(np.diff(kt)[piece], 1e-12)
+    return s, v
+
+
+def leg_reference(
+    path: Path, speed_mps: float, t_s: float, knots: tuple[tuple[float, float], ...] = ()
+) -> tuple[NDArray[np.float64], float, float]:
     """One vehicle's planned pose ``(x, y, psi)``, speed and turn rate ``t_s`` after the
-    rendezvous start, flying ``path`` at ``speed_mps`` (its end pose after the end)."""
-    s_m = speed_mps * max(t_s, 0.0)
-    return path.pose_at(min(s_m, path.length_m))[0], speed_mps, speed_mps * _curvature_at(path, s_m)
+    rendezvous start, flying ``path`` in ``length / speed_mps`` through ``knots`` (its end pose
+    after the end)."""
+    s, v = leg_progress(path.length_m, speed_mps, knots, t_s)
+    s_m, v_mps = float(s[0]), float(v[0])
+    return path.pose_at(s_m)[0], v_mps, v_mps * _curvature_at(path, s_m)
 
 
 def _curvature_at(path: Path, s_m: float) -> float:
@@ -131,19 +166,6 @@ def _curvature_at(path: Path, s_m: float) -> float:
             return seg.curvature_per_m
         offset += seg.length_m
     return 0.0
-
-
-def loiter_poses(
-    start: NDArray[np.float64], turn: ArrayLike, r_m: float, theta: ArrayLike
-) -> NDArray[np.float64]:
-    """Poses after turning ``theta`` (rad) on the start circle of radius ``r_m`` in direction
-    ``turn`` (+1 left, -1 right); ``start`` (..., 3), broadcast with ``turn`` and ``theta``."""
-    x0, y0, p0 = start[..., 0], start[..., 1], start[..., 2]
-    d = np.asarray(turn, dtype=float)
-    psi = p0 + d * np.asarray(theta, dtype=float)
-    return np.stack(
-        [x0 + d * r_m * (np.sin(psi) - np.sin(p0)), y0 - d * r_m * (np.cos(psi) - np.cos(p0)), psi], axis=-1
-    )
 
 
 def _f1(start: Pose, goal: Pose, turn: int, r_m: float, theta: float) -> float:
@@ -156,10 +178,10 @@ def _f1(start: Pose, goal: Pose, turn: int, r_m: float, theta: float) -> float:
 def assign(cost: NDArray[np.float64], objective: str = "max") -> NDArray[np.int64]:
     """Slot of each vehicle minimising the total cost (``"sum"``) or the largest cost first and
     then the total among those (``"max"``, a bottleneck assignment)."""
-    if objective not in ("max", "sum"):
-        raise InputError(expected("objective", "'max' or 'sum'", objective))
-    if objective == "sum":
-        _, cols = linear_sum_assignment(cost)
+    if objective not in ("max", "sum", "sumsq"):
+        raise InputError(expected("objective", "'max', 'sum' or 'sumsq'", objective))
+    if objective in ("sum", "sumsq"):
+        _, cols = linear_sum_assignment(cost if objective == "sum" else cost * cost)
         return cols.astype(np.int64)
     vals = np.unique(cost)
     lo, hi = 0, len(vals) - 1
@@ -173,35 +195,6 @@ def assign(cost: NDArray[np.float64], objective: str = "max") -> NDArray[np.int6
     big = float(vals[-1]) * 10.0 + 1.0
     _, cols = linear_sum_assignment(np.where(cost <= vals[lo], cost, big))
     return cols.astype(np.int64)
-
-
-def _solve_theta(
-    start: Pose, goal: Pose, turn: int, r_m: float, lo_m: float, hi_m: float
-) -> tuple[float, str, float] | None:
-    """A loiter angle and a Dubins word after it whose total length lies in ``[lo_m, hi_m]``,
-    the shortest such (then the least loiter): ``(theta, word, length)``, or None.
-
-    Any of the six words may follow the loiter (each ends exactly on the goal pose), so the
-    lengths on offer are, for every loiter angle on a grid of one turn, six values, each
-    repeating ``2 pi R`` further on per extra full turn; the speed window is far wider than
-    the grid's step in length, and a word's length being continuous where it exists, a total
-    inside the window is found wherever the shortest path alone jumps over it."""
-    th = np.linspace(0.0, TWO_PI, GRID, endpoint=False)
-    poses = loiter_poses(np.asarray(start, dtype=float), turn, r_m, th)
-    res = batch(poses, np.broadcast_to(np.asarray(goal, dtype=float), poses.shape), r_m)
-    base = r_m * th[:, None] + res.lengths_m  # (GRID, 6), inf where a word does not exist
-    if base[0].min() >= lo_m:  # no loiter needed: the shortest path, if not too long
-        length = float(base[0].min())
-        return (0.0, WORDS[int(np.argmin(base[0]))], length) if length <= hi_m + 1e-9 else None
-    turn_m = TWO_PI * r_m
-    k = np.maximum(0.0, np.ceil((lo_m - base) / turn_m))  # full turns to reach lo_m
-    total = base + k * turn_m
-    ok = np.isfinite(total) & (total <= hi_m + 1e-9)
-    if not ok.any():
-        return None
-    score = np.where(ok, total, np.inf)
-    g, w = np.unravel_index(int(np.argmin(score)), score.shape)
-    return float(th[g] + k[g, w] * TWO_PI), WORDS[int(w)], float(total[g, w])
 
 
 VIA_FRACTIONS = (0.25, 0.5, 0.75)  # where along start -> goal a via pose may lie
@@ -226,7 +219,9 @@ def _solve_via(start: Pose, goal: Pose, r_m: float, lo_m: float, hi_m: float) ->
             -np.linspace(reach / VIA_OFFSETS, reach, VIA_OFFSETS),
         ]
     )
-    vias = np.array([[*(a + fx * d + y * nrm), head] for fx in VIA_FRACTIONS for y in ys])
+    fx = np.asarray(VIA_FRACTIONS)
+    xy = (a + fx[:, None, None] * d + ys[None, :, None] * nrm).reshape(-1, 2)
+    vias = np.column_stack([xy, np.full(len(xy), head)])
     m = len(vias)
     leg1 = batch(np.broadcast_to(np.asarray(start, dtype=float), (m, 3)), vias, r_m).best_length_m
     leg2 = batch(vias, np.broadcast_to(np.asarray(goal, dtype=float), (m, 3)), r_m).best_length_m
@@ -238,26 +233,216 @@ def _solve_via(start: Pose, goal: Pose, r_m: float, lo_m: float, hi_m: float) ->
     return (float(vias[k, 0]), float(vias[k, 1]), float(vias[k, 2])), float(total[k])
 
 
-def _vehicle_path(start: Pose, goal: Pose, turn: int, r_m: float, theta: float, word: str) -> Path:
-    """Loiter ``theta`` on the start circle, then Dubins ``word`` to the goal."""
-    p = loiter_poses(np.asarray(start, dtype=float), turn, r_m, theta)
-    tail = word_path((float(p[0]), float(p[1]), float(p[2])), goal, word, r_m)
-    assert tail is not None  # the word's length was finite at this angle
-    if theta <= 0.0:
-        return tail
-    arc = Segment("L" if turn > 0 else "R", r_m * theta, r_m)
-    return Path(start, (arc, *tail.segments), f"loiter-{arc.kind}|{tail.word}")
+def _geometries(
+    table: lg.LoiterTable,
+    starts: NDArray[np.float64],
+    goals: NDArray[np.float64],
+    t_s: float,
+    v_min_mps: float,
+    v_max_mps: float,
+    stretches: tuple[float, ...] = STRETCHES,
+) -> lg.Geometry | None:
+    """Every vehicle's candidate leg geometries at ``T = t_s``: loiters at each stretch, and via
+    legs for a vehicle no loiter serves; None if some vehicle has none at this ``T``."""
+    n = len(starts)
+    lo = np.full(n, v_min_mps * t_s)
+    hi = np.full(n, v_max_mps * t_s)
+    geo = lg.pick_loiters(table, lo, hi, stretches)
+    missing = np.setdiff1d(np.arange(n), geo.owner)
+    if len(missing) == 0:
+        return geo
+    owners, paths = [], []
+    for i in missing:
+        for lam in sorted({0.0, 0.5} & set(stretches)):
+            st = tuple(float(x) for x in starts[i])
+            gl = tuple(float(x) for x in goals[i])
+            via = _solve_via(st, gl, table.radius_m, lo[i] + lam * (hi[i] - lo[i]), hi[i])  # type: ignore[arg-type]
+            if via is not None:
+                owners.append(int(i))
+                paths.append(shortest(st, via[0], table.radius_m).then(shortest(via[0], gl, table.radius_m)))
+        if not owners or owners[-1] != i:
+            return None  # this vehicle has no leg at this T
+    return lg.concat([geo, lg.from_paths(owners, paths, 0.0)])
+
+
+@dataclass
+class _Legs:
+    """The legs chosen at one ``T``: per vehicle a geometry of ``geo`` and its speed knot."""
+
+    t_s: float
+    geo: lg.Geometry
+    pick: NDArray[np.int64]  # (n,) geometry index
+    knot_t: NDArray[np.float64]  # (n,)
+    knot_s: NDArray[np.float64]
+    constant: NDArray[np.bool_]  # (n,) flown at a constant speed (no knot)
+    sep_m: float
+    pair: tuple[int, int]
+    when_s: float
+
+
+def _deconflict(
+    starts: NDArray[np.float64],
+    goals: NDArray[np.float64],
+    table: lg.LoiterTable,
+    t_s: float,
+    v_min_mps: float,
+    v_max_mps: float,
+    need_m: float,
+    attempts: int = T_ATTEMPTS,
+    thorough: bool = True,
+) -> _Legs | None:
+    """Legs in ``T = t_s`` (or a little later) whose closest approach keeps ``need_m`` if the
+    re-planning rounds find them; else the best seen."""
+    n = len(starts)
+    r = table.radius_m
+    shortest_m = table.shortest_m
+    best: _Legs | None = None
+    for _ in range(attempts):
+        geo = _geometries(table, starts, goals, t_s, v_min_mps, v_max_mps)
+        if geo is None:  # a length jumped past a speed window: a little later
+            t_s *= 1.02
+            continue
+        times = _times(t_s)
+        total = geo.total_m
+        kt, ks = lg.profile_knots(total, t_s, v_min_mps, v_max_mps, lg.PROFILES)  # (M, P)
+        npro = len(lg.PROFILES)
+        # each vehicle's candidates in order of preference: geometry rank, then profile
+        order = np.lexsort((geo.rank, geo.owner))
+        first = np.searchsorted(geo.owner[order], np.arange(n))
+        cands = np.split(order, first[1:])
+        pick = np.array([c[0] for c in cands])
+        prof = np.zeros(n, dtype=np.int64)
+        pos = _positions(starts, geo, r, pick, prof, kt, ks, t_s, times)
+        need = need_m
+        reach = v_max_mps * SEPARATION_DT_S  # half the most a relative position moves per sample
+        pm = pair_minima(pos, need, reach) if need > 0.0 else None
+        # least free first: the share of the speed window its shortest path leaves unused
+        freedom = (v_max_mps * t_s - shortest_m) / max((v_max_mps - v_min_mps) * t_s, 1e-9)
+        for _round in range(REPAIR_PASSES):
+            if pm is None or pm.min() >= need:
+                break
+            bad = np.flatnonzero((pm < need).any(axis=1))
+            fixed = np.ones(n, dtype=bool)
+            fixed[bad] = False
+            box = boxes(pos)
+            for i in bad[np.argsort(freedom[bad], kind="stable")]:
+                ci = np.repeat(cands[i], npro)
+                pi = np.tile(np.arange(npro), len(cands[i]))
+                best_i = (-1.0, 0, pos[i])
+                for a in range(0, len(ci), CHUNK):  # in order of preference: the first that clears
+                    cpos = _positions(
+                        starts, geo, r, ci[a : a + CHUNK], pi[a : a + CHUNK], kt, ks, t_s, times
+                    )
+                    clr = clearance(cpos, pos[fixed], need, reach, box[fixed])
+                    k = int(np.argmax(clr >= need)) if (clr >= need).any() else int(np.argmax(clr))
+                    if clr[k] > best_i[0]:
+                        best_i = (float(clr[k]), a + k, cpos[k])
+                    if clr[k] >= need:
+                        break
+                _, k, pos[i] = best_i
+                pick[i], prof[i] = ci[k], pi[k]
+                fixed[i] = True
+                box[i] = boxes(pos[i : i + 1])[0]
+            pm = pair_minima(pos, need, reach)
+        if thorough and pm is not None and pm.min() < need:
+            pm = _repair_pairs(
+                pm, pos, pick, prof, cands, npro, need, reach, ctx=(starts, geo, r, kt, ks, t_s, times)
+            )
+        sep, pair, when = closest(pos, times)
+        got = _Legs(
+            t_s,
+            geo,
+            pick.copy(),
+            kt[pick, prof],
+            ks[pick, prof],
+            np.array([lg.PROFILES[p][1] == 0.0 for p in prof]),
+            sep,
+            pair,
+            when,
+        )
+        if best is None or got.sep_m > best.sep_m:
+            best = got
+        if sep >= need:
+            return got
+        t_s *= 1.05
+    return best
+
+
+def _repair_pairs(
+    pm: NDArray[np.float64],
+    pos: NDArray[np.float64],
+    pick: NDArray[np.int64],
+    prof: NDArray[np.int64],
+    cands: list[NDArray[np.int64]],
+    npro: int,
+    need: float,
+    reach: float,
+    ctx: tuple,
+) -> NDArray[np.float64]:
+    """Re-plan the two vehicles of each remaining conflict together: of the candidates of each
+    that keep ``need`` from everyone else, the most preferred pair that keeps it from each other.
+    Updates ``pos``, ``pick`` and ``prof`` in place; returns the new pair minima."""
+    n = len(pos)
+    tried: set[tuple[int, int]] = set()
+    for _ in range(PAIR_REPAIRS):
+        iu, ju = np.nonzero(np.triu(pm < need, 1))
+        todo = [(int(i), int(j)) for i, j in zip(iu, ju, strict=True) if (int(i), int(j)) not in tried]
+        if not todo:
+            break
+        i, j = min(todo, key=lambda ij: pm[ij])
+        tried.add((i, j))
+        rest = np.ones(n, dtype=bool)
+        rest[[i, j]] = False
+        opts = []
+        for k in (i, j):
+            ck = np.repeat(cands[k], npro)
+            pk = np.tile(np.arange(npro), len(cands[k]))
+            cpos = _positions(ctx[0], ctx[1], ctx[2], ck, pk, *ctx[3:])
+            ok = np.flatnonzero(clearance(cpos, pos[rest], need, reach) >= need)[:PAIR_OPTIONS]
+            opts.append((ck[ok], pk[ok], cpos[ok]))
+        (ci, pi, ai), (cj, pj, aj) = opts
+        if len(ci) == 0 or len(cj) == 0:
+            continue
+        cross = np.stack([clearance(aj, ai[a : a + 1], need, reach) for a in range(len(ai))])  # (ai, aj)
+        ok_a, ok_b = np.nonzero(cross >= need)
+        if len(ok_a) == 0:
+            continue
+        best = int(np.argmin(ok_a + ok_b))  # the most preferred of both together
+        a, b = int(ok_a[best]), int(ok_b[best])
+        pick[i], prof[i], pos[i] = ci[a], pi[a], ai[a]
+        pick[j], prof[j], pos[j] = cj[b], pj[b], aj[b]
+        pm[i] = pm[:, i] = clearance_rows(pos, pos[i], need, reach)
+        pm[j] = pm[:, j] = clearance_rows(pos, pos[j], need, reach)
+        pm[i, i] = pm[j, j] = math.inf
+    return pm
+
+
+def _positions(
+    starts: NDArray[np.float64],
+    geo: lg.Geometry,
+    r_m: float,
+    gidx: NDArray[np.int64],
+    pidx: NDArray[np.int64],
+    kt: NDArray[np.float64],
+    ks: NDArray[np.float64],
+    t_s: float,
+    times: NDArray[np.float64],
+) -> NDArray[np.float64]:
+    """Positions (len(gidx), K, 2) of geometries ``gidx`` flown with profiles ``pidx``."""
+    sub = lg.take(geo, gidx)
+    s = lg.progress(sub.total_m, t_s, kt[gidx, pidx], ks[gidx, pidx], times)
+    return lg.sample(starts, sub, r_m, s)
 
 
 def closest_approach(
     paths: list[Path], speeds_mps: ArrayLike, t_end_s: float, dt_s: float = SEPARATION_DT_S
 ) -> tuple[float, tuple[int, int], float]:
-    """Smallest distance between any two vehicles flying ``paths`` at ``speeds_mps`` over
-    ``[0, t_end_s]`` (sampled every ``dt_s``), the pair and when."""
+    """Smallest distance between any two vehicles flying ``paths`` at constant ``speeds_mps``
+    over ``[0, t_end_s]`` (sampled every ``dt_s``, exact between samples), the pair and when."""
     t = _times(t_end_s, dt_s)
     v = np.asarray(speeds_mps, dtype=float)
-    pos = np.stack([p.pose_at(v[i] * t)[:, :2] for i, p in enumerate(paths)], axis=1)
-    return _closest(pos, t)
+    pos = np.stack([p.pose_at(v[i] * t)[:, :2] for i, p in enumerate(paths)])
+    return closest(pos, t)
 
 
 def plan_rendezvous(
@@ -271,10 +456,13 @@ def plan_rendezvous(
     safety_m: float = 0.0,
     objective: str = "max",
     max_iterations: int = 40,
+    stretches: tuple[float, ...] | None = None,
 ) -> RendezvousPlan:
     """Plan the rendezvous of ``starts`` (n, 3) into the shape ``offsets_m`` (n, 2, relative to
     the formation centre, already at ``heading_rad``). The rendezvous point lies ahead of the
-    starts' centroid along ``heading_rad``, at the distance that gives the earliest ``T``."""
+    starts' centroid along ``heading_rad``, at the distance that gives the earliest ``T``; the
+    legs keep ``safety_m (1 + SEPARATION_MARGIN)`` between every pair where they can
+    (``min_separation_m`` says what they keep)."""
     s = np.asarray(starts, dtype=float)
     off = np.asarray(offsets_m, dtype=float)
     n = len(s)
@@ -290,162 +478,149 @@ def plan_rendezvous(
                 "limits", "0 < v_min <= v_max and omega_max > 0", (v_min_mps, v_max_mps, omega_max_radps)
             )
         )
+    stretches = STAGE_STRETCHES if stretches is None else stretches
+    if not stretches or any(not (math.isfinite(x) and x >= 1.0) for x in stretches):
+        raise InputError(expected("stretches", "stage stretches >= 1", stretches))
     r = v_max_mps / (TURN_HEADROOM * omega_max_radps)
     u = np.array([math.cos(heading_rad), math.sin(heading_rad)])
-    centroid = s[:, :2].mean(axis=0)
+    nrm = np.array([-u[1], u[0]])
     off = off - off.mean(axis=0)
-    starts_t = [(float(x), float(y), float(p)) for x, y, p in s]
+    along, across = off @ u, off @ nrm
+    need = safety_m * (1.0 + SEPARATION_MARGIN)
+    best = None
+    for k_s, sigma in enumerate(stretches):
+        tau, d_back, v_c = compression(along, sigma, c_mps, v_min_mps, v_max_mps)
+        stage_off = np.outer(sigma * along - d_back, u) + np.outer(across, nrm)
+        last = k_s == len(stretches) - 1  # earlier stages get a short search: the next may not need one
+        got = _plan_to_stage(
+            s, stage_off, heading_rad, r, v_min_mps, v_max_mps, need, objective, max_iterations, last
+        )
+        if best is None or got[0].sep_m > best[0][0].sep_m:
+            best = (got, sigma, tau, d_back, v_c)
+        if got[0].sep_m >= need:
+            break
+    assert best is not None
+    (legs, centre, cols, t_min), sigma, tau, d_back, v_c = best
+    t_stage = legs.t_s
+    leader = centre + c_mps * tau * u  # the stage (d_back behind the leader) was placed about it
+    slots = np.column_stack([leader + off, np.full(n, heading_rad)])
+    vehicles = []
+    for i in range(n):
+        k, j = int(legs.pick[i]), int(cols[i])
+        path = lg.to_path(tuple(float(x) for x in s[i]), legs.geo, k, r)  # type: ignore[arg-type]
+        knots: tuple[tuple[float, float], ...] = (
+            () if legs.constant[i] else ((float(legs.knot_t[i]), float(legs.knot_s[i])),)
+        )
+        if tau > 0.0:  # then straight along the heading into the slot, at this slot's speed
+            lead_m = path.length_m
+            path = Path(path.start, (*path.segments, Segment("S", float(v_c[j] * tau))), f"{path.word}|S")
+            knots = (*knots, (float(t_stage), float(lead_m)))
+        vehicles.append(
+            VehiclePlan(
+                j,
+                path,
+                path.length_m / (t_stage + tau),
+                float(legs.geo.loiter_rad[k]),
+                int(legs.geo.turn[k]),
+                knots,
+            )
+        )
+    plan = RendezvousPlan(
+        t_s=float(t_stage + tau),
+        t_min_s=float(t_min + tau),
+        leader=(float(leader[0]), float(leader[1]), float(heading_rad)),
+        c_mps=float(c_mps),
+        radius_m=float(r),
+        slot_poses=slots[cols],
+        vehicles=tuple(vehicles),
+        min_separation_m=math.inf,
+        closest_pair=(0, 0),
+        closest_t_s=0.0,
+        safety_m=float(safety_m),
+        stage_t_s=float(t_stage),
+        stage_stretch=float(sigma),
+    )
+    t, pos = plan.trajectories()  # the whole of [0, T], compression included: what is reported
+    sep, pair, when = closest(pos, t)
+    return dataclasses.replace(plan, min_separation_m=sep, closest_pair=pair, closest_t_s=when)
+
+
+def compression(
+    along_m: NDArray[np.float64], sigma: float, c_mps: float, v_min_mps: float, v_max_mps: float
+) -> tuple[float, float, NDArray[np.float64]]:
+    """The stage's compression into the formation: slots at along-track offsets ``along_m`` are
+    reached from a stage stretched ``sigma`` times along the heading and ``d_back`` behind, every
+    vehicle straight along the heading at its own constant speed for ``tau``. Returns ``(tau,
+    d_back, speeds)``: the shortest ``tau`` whose speeds stay within ``COMPRESSION_WINDOW`` of the
+    speed window around its middle (``sigma = 1``: no compression, ``tau = 0``). In the frame
+    moving with the formation each vehicle goes straight from ``sigma x`` to ``x`` in the same
+    time, so no two come closer than they are in the formation."""
+    gain = (1.0 - sigma) * along_m  # relative move of each slot's vehicle, ahead positive
+    lo, hi = float(gain.min()), float(gain.max())
+    if sigma <= 1.0 or hi - lo <= 1e-9:
+        return 0.0, 0.0, np.full(len(along_m), c_mps)
+    tau = (hi - lo) / (COMPRESSION_WINDOW * (v_max_mps - v_min_mps))
+    v_mid = 0.5 * (v_min_mps + v_max_mps)
+    d_back = tau * (v_mid - c_mps) - 0.5 * (lo + hi)
+    return tau, d_back, c_mps + (gain + d_back) / tau
+
+
+def _plan_to_stage(
+    s: NDArray[np.float64],
+    off: NDArray[np.float64],
+    heading_rad: float,
+    r: float,
+    v_min_mps: float,
+    v_max_mps: float,
+    need: float,
+    objective: str,
+    max_iterations: int,
+    thorough: bool = True,
+) -> tuple[_Legs, NDArray[np.float64], NDArray[np.int64], float]:
+    """Legs from ``s`` into the shape ``off`` (centred) at the heading, at the earliest feasible
+    time: ``(legs, centre, slot of each vehicle, earliest time)``."""
+    n = len(s)
+    u = np.array([math.cos(heading_rad), math.sin(heading_rad)])
+    centroid = s[:, :2].mean(axis=0)
     candidates = []
-    for dist in np.linspace(0.0, 4.0 * r, 9):
+    for dist in np.linspace(0.0, 4.0 * r, RENDEZVOUS_POINTS):
         centre_d = centroid + dist * u
         slots_d = np.column_stack([centre_d + off, np.full(n, heading_rad)])
         cost = batch(np.repeat(s, n, axis=0), np.tile(slots_d, (n, 1)), r).best_length_m.reshape(n, n)
         cols_d = assign(cost, objective)
         t_min_d = max(float(cost[np.arange(n), cols_d].max()) / v_max_mps, 1e-6)
+        goals_d = slots_d[cols_d]
+        table = lg.loiter_table(s, goals_d, r)
         # the earliest T every vehicle can fly: a short, nearly straight path cannot be made a
         # little longer under the turn radius (no curvature-bounded path has such a length), so
         # a vehicle close ahead of its slot may need T to grow until a whole loop fits its window
         t_d = t_min_d
         for _ in range(max_iterations):
-            goals_d = [tuple(float(x) for x in slots_d[cols_d[i]]) for i in range(n)]
-            if all(_one(starts_t[i], goals_d[i], 1, 0.0, r, t_d, v_min_mps, v_max_mps) for i in range(n)):
+            if _geometries(table, s, goals_d, t_d, v_min_mps, v_max_mps, (0.0,)) is not None:
                 break
             t_d *= 1.02
         key = (t_d, float(cost[np.arange(n), cols_d].sum()))
-        candidates.append((key, centre_d, slots_d, cols_d, t_min_d))
+        candidates.append((key, centre_d, slots_d, cols_d, t_min_d, table))
     candidates.sort(key=lambda c: c[0])
-    # the earliest rendezvous point whose legs can be made to keep the safety distance (local
-    # changes first: loiter directions, longer legs, a later T); if none can, the plan with the
-    # largest closest approach, said by ``min_separation_m``
+    # the earliest rendezvous point whose legs keep the safety distance; if none does, the plan
+    # with the largest closest approach
     chosen = None
-    for k_c, ((t_d, _), centre_d, slots_d, cols_d, t_min_d) in enumerate(candidates[: 1 + EXTRA_CANDIDATES]):
-        goals = [tuple(float(x) for x in slots_d[cols_d[i]]) for i in range(n)]
-        budget = max_iterations if k_c == 0 else max(4, max_iterations // 4)  # bounded planning time
-        got = _deconflict(starts_t, goals, r, t_d, v_min_mps, v_max_mps, safety_m, budget)
+    for k_c, ((t_d, _), centre_d, slots_d, cols_d, t_min_d, table) in enumerate(
+        candidates[: 1 + (EXTRA_CANDIDATES if thorough else 0)]
+    ):
+        attempts = T_ATTEMPTS if k_c == 0 else max(2, T_ATTEMPTS // 4)  # bounded planning time
+        attempts = attempts if thorough else 1
+        got = _deconflict(s, slots_d[cols_d], table, t_d, v_min_mps, v_max_mps, need, attempts, thorough)
         if got is None:
             continue
-        if chosen is None or got[2] > chosen[0][2]:
-            chosen = (got, centre_d, slots_d, cols_d, t_min_d)
-        if got[2] >= safety_m:
-            chosen = (got, centre_d, slots_d, cols_d, t_min_d)
+        if chosen is None or got.sep_m > chosen[0].sep_m:
+            chosen = (got, centre_d, cols_d, t_min_d)
+        if got.sep_m >= need:
             break
     if chosen is None:
         raise InputError(expected("rendezvous", "a feasible plan", "none within the iterations"))
-    (t_s, built, sep, pair, when), centre, slots, cols, t_min = chosen
-    vehicles = tuple(dataclasses.replace(b, slot=int(cols[i])) for i, b in enumerate(built))
-    return RendezvousPlan(
-        t_s=float(t_s),
-        t_min_s=float(t_min),
-        leader=(float(centre[0]), float(centre[1]), float(heading_rad)),
-        c_mps=float(c_mps),
-        radius_m=float(r),
-        slot_poses=slots[cols],
-        vehicles=vehicles,
-        min_separation_m=float(sep),
-        closest_pair=(int(pair[0]), int(pair[1])),
-        closest_t_s=float(when),
-        safety_m=float(safety_m),
-    )
-
-
-def _deconflict(
-    starts_t: list[Pose],
-    goals: list[Pose],
-    r: float,
-    t_s: float,
-    v_min_mps: float,
-    v_max_mps: float,
-    safety_m: float,
-    max_iterations: int,
-) -> tuple[float, list[VehiclePlan], float, tuple[int, int], float] | None:
-    """Legs from ``starts_t`` to ``goals`` in ``T = t_s`` (or a little later) whose closest
-    approach keeps ``safety_m`` if local changes find one: for the closest pair, the other
-    loiter direction or a longer, faster leg for either vehicle; when nothing local helps,
-    everyone a little later. Returns the best ``(T, legs, closest, pair, when)`` seen."""
-    n = len(starts_t)
-    turns = np.ones(n, dtype=np.int64)
-    stretch = np.zeros(n)
-    best_plan: tuple | None = None
-    for _ in range(max_iterations):
-        built = [
-            _one(starts_t[i], goals[i], int(turns[i]), stretch[i], r, t_s, v_min_mps, v_max_mps)
-            for i in range(n)
-        ]
-        if any(b is None for b in built):  # a length jumped past a speed window: a little later
-            t_s *= 1.02
-            continue
-        turns = np.array([b.turn for b in built], dtype=np.int64)
-        times = _times(t_s)
-        pos = np.stack([b.path.pose_at(b.speed_mps * times)[:, :2] for b in built], axis=1)
-        sep, pair, when = _closest(pos, times)
-        if best_plan is None or sep > best_plan[2]:
-            best_plan = (t_s, built, sep, pair, when)
-        if sep >= safety_m:
-            break
-        option, best_m = None, sep + 1e-6
-        for k in pair:
-            others = np.delete(pos, k, axis=1)
-            for d in (int(turns[k]), -int(turns[k])):
-                for lam in STRETCHES:
-                    b = _one(starts_t[k], goals[k], d, lam, r, t_s, v_min_mps, v_max_mps, strict=True)
-                    if b is None:
-                        continue
-                    pk = b.path.pose_at(b.speed_mps * times)[:, :2]
-                    m = float(np.min(np.linalg.norm(others - pk[:, None, :], axis=2)))
-                    if m > best_m:
-                        option, best_m = (k, d, lam), m
-        if option is None:
-            t_s *= 1.03  # nothing local helps: everyone a little later (every loiter changes)
-        else:
-            k, d, lam = option
-            turns[k], stretch[k] = d, lam
-    return best_plan
+    return chosen
 
 
 def _times(t_end_s: float, dt_s: float = SEPARATION_DT_S) -> NDArray[np.float64]:
     return np.append(np.arange(0.0, t_end_s, dt_s), t_end_s)
-
-
-def _closest(pos: NDArray[np.float64], times: NDArray[np.float64]) -> tuple[float, tuple[int, int], float]:
-    """Closest approach over samples ``pos`` (K, n, 2): distance, pair, time (a k-d tree per sample)."""
-    if pos.shape[1] < 2:
-        return math.inf, (0, 0), 0.0
-    best, pair, when = math.inf, (0, 1), 0.0
-    for k in range(len(times)):
-        d, idx = cKDTree(pos[k]).query(pos[k], k=2)
-        i = int(np.argmin(d[:, 1]))
-        if d[i, 1] < best:
-            j = int(idx[i, 1])
-            best, pair, when = float(d[i, 1]), (min(i, j), max(i, j)), float(times[k])
-    return best, pair, when
-
-
-def _one(
-    start: Pose,
-    goal: Pose,
-    turn: int,
-    stretch: float,
-    r: float,
-    t_s: float,
-    v_min: float,
-    v_max: float,
-    strict: bool = False,
-) -> VehiclePlan | None:
-    """One vehicle's path with a length in its window ``[v_min T, v_max T]``, at least
-    ``stretch`` of the way up it (slot not set): a loiter, the preferred direction first (only
-    it if ``strict``), else a via pose; None if there is none at this ``T``."""
-    lo, hi = v_min * t_s, v_max * t_s
-    target = lo + stretch * (hi - lo)
-    for d in (turn,) if strict else (turn, -turn):
-        sol = _solve_theta(start, goal, d, r, target, hi)
-        if sol is not None:
-            theta, word, length = sol
-            return VehiclePlan(-1, _vehicle_path(start, goal, d, r, theta, word), length / t_s, theta, d)
-    via = _solve_via(start, goal, r, target, hi)
-    if via is not None:
-        pose, length = via
-        path = shortest(start, pose, r).then(shortest(pose, goal, r))
-        return VehiclePlan(
-            -1, Path(path.start, path.segments, f"via|{path.word}"), length / t_s, 0.0, turn, pose
-        )
-    return None

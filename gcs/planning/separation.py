@@ -1,0 +1,158 @@
+"""Closest approach of planned trajectories (pure): every pair, not only neighbours.
+
+Trajectories are positions sampled at common times; between two samples each relative position
+is taken as moving on a straight line, and the exact minimum of that line is used, so a close
+pass between samples is not missed (the chord of an arc of radius ``R`` flown for ``dt`` at
+``v`` is off the arc by at most ``(v dt)^2 / (8 R)``).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import NDArray
+
+
+def interval_min(rel: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
+    """Smallest distance over ``rel`` (..., K, 2) relative positions, each interval between two
+    samples taken as a straight line: the distance (...) and the interval index (...)."""
+    if rel.shape[-2] < 2:
+        d = np.linalg.norm(rel, axis=-1)
+        return d.min(axis=-1), np.zeros(d.shape[:-1], dtype=np.int64)
+    a = rel[..., :-1, :]
+    e = rel[..., 1:, :] - a
+    ee = np.einsum("...i,...i->...", e, e)
+    lam = np.clip(-np.einsum("...i,...i->...", a, e) / np.maximum(ee, 1e-18), 0.0, 1.0)
+    d = np.hypot(a[..., 0] + lam * e[..., 0], a[..., 1] + lam * e[..., 1])
+    k = np.argmin(d, axis=-1)
+    return np.take_along_axis(d, k[..., None], axis=-1)[..., 0], k
+
+
+BLOCK = 16  # samples per time block of the bounding-box prefilter
+
+
+def boxes(pos: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Per trajectory (n, K, 2) and block of samples: the bounding box, (n, blocks, 2, 2) as
+    ``[lo, hi]`` (blocks overlap by one sample, as :func:`clearance` reads them)."""
+    k_all = pos.shape[1]
+    out = []
+    for a in range(0, k_all, BLOCK):
+        blk = pos[:, a : min(k_all, a + BLOCK + 1)]
+        out.append(np.stack([blk.min(axis=1), blk.max(axis=1)], axis=1))
+    return np.stack(out, axis=1)
+
+
+def clearance(
+    cands: NDArray[np.float64],
+    others: NDArray[np.float64],
+    need_m: float = math.inf,
+    reach_m: float = 0.0,
+    others_boxes: NDArray[np.float64] | None = None,
+) -> NDArray[np.float64]:
+    """Closest approach of each candidate trajectory (M, K, 2) to any of ``others`` (m, K, 2),
+    shape (M,) (inf when there are no others). Exact (between samples too) wherever it is below
+    ``need_m``; above, a sampled value or a lower bound may be returned: a pair farther apart
+    than ``need_m + reach_m`` at every sample (``reach_m``: half the most the relative position
+    moves between two samples) is never closer than ``need_m`` in between, and per block of
+    samples, others whose bounding box stays that far from the candidates' are skipped."""
+    out = np.full(len(cands), math.inf)
+    if len(others) == 0:
+        return out
+    k_all = cands.shape[1]
+    gap = need_m + reach_m
+    if math.isfinite(gap) and others_boxes is None:
+        others_boxes = boxes(others)
+    for b, a in enumerate(range(0, k_all, BLOCK)):
+        sl = slice(a, min(k_all, a + BLOCK + 1))  # blocks overlap by one sample: no interval lost
+        c, o = cands[:, sl], others[:, sl]
+        if others_boxes is not None:
+            lo, hi = c.min(axis=(0, 1)), c.max(axis=(0, 1))
+            olo, ohi = others_boxes[:, b, 0], others_boxes[:, b, 1]  # (m, 2)
+            keep = np.all((olo <= hi + gap) & (ohi >= lo - gap), axis=1)
+            if not keep.any():
+                continue
+            o = o[keep]
+        dx = c[:, None, :, 0] - o[None, :, :, 0]
+        dy = c[:, None, :, 1] - o[None, :, :, 1]
+        d2 = (dx * dx + dy * dy).min(axis=2)  # (M, m') sampled
+        np.minimum(out, np.sqrt(d2.min(axis=1)), out=out)
+        ci, oi = np.nonzero(d2 < gap * gap)
+        if len(ci):
+            exact = interval_min(c[ci] - o[oi])[0]
+            np.minimum.at(out, ci, exact)
+    return out
+
+
+def pair_minima(
+    pos: NDArray[np.float64], need_m: float = math.inf, reach_m: float = 0.0
+) -> NDArray[np.float64]:
+    """Closest approach of every pair of trajectories ``pos`` (n, K, 2): symmetric (n, n) with
+    inf on the diagonal; exact below ``need_m`` (see :func:`clearance`)."""
+    n = len(pos)
+    out = np.full((n, n), math.inf)
+    for i in range(n - 1):
+        d = clearance_rows(pos[i + 1 :], pos[i], need_m, reach_m)
+        out[i, i + 1 :] = d
+        out[i + 1 :, i] = d
+    return out
+
+
+def clearance_rows(
+    rows: NDArray[np.float64], one: NDArray[np.float64], need_m: float = math.inf, reach_m: float = 0.0
+) -> NDArray[np.float64]:
+    """Closest approach of each of ``rows`` (m, K, 2) to the one trajectory ``one`` (K, 2)."""
+    rel = rows - one[None]
+    d = np.sqrt((rel * rel).sum(axis=2).min(axis=1))
+    near = d < need_m + reach_m
+    if near.any():
+        d[near] = np.minimum(d[near], interval_min(rel[near])[0])
+    return d
+
+
+def closest(pos: NDArray[np.float64], times: NDArray[np.float64]) -> tuple[float, tuple[int, int], float]:
+    """Closest approach over trajectories ``pos`` (n, K, 2) sampled at ``times`` (K,): the
+    distance, the pair ``(i < j)`` and when."""
+    n = len(pos)
+    if n < 2:
+        return math.inf, (0, 0), 0.0
+    m = pair_minima(pos)
+    flat = int(np.argmin(m))
+    i, j = divmod(flat, n)
+    i, j = min(i, j), max(i, j)
+    rel = pos[j] - pos[i]
+    d, k = interval_min(rel)
+    a, e = rel[k], rel[k + 1] - rel[k] if len(times) > 1 else rel[k] * 0.0
+    ee = float(e @ e)
+    lam = 0.0 if ee <= 0.0 else min(1.0, max(0.0, -float(a @ e) / ee))
+    t_k = float(times[k]) + lam * (float(times[min(k + 1, len(times) - 1)]) - float(times[k]))
+    return float(d), (i, j), t_k
+
+
+def escape_clearance(
+    others: NDArray[np.float64], pose: NDArray[np.float64], r_m: float, samples: int = 64
+) -> NDArray[np.float64]:
+    """How far apart ``pose`` (3,) and each of ``others`` (m, 3) can stay by flying away at one
+    common speed: the best, over both vehicles turning left, right on circles of ``r_m`` or
+    going straight, of the closest approach over one loop (``2 pi r_m`` of arc); shape (m,).
+    A pair whose value is below the safety distance cannot be kept apart by any leg the
+    rendezvous planner builds (arcs of ``r_m``), so chaotic starts never contain one."""
+    s = np.linspace(0.0, 2.0 * math.pi * r_m, samples)
+    modes = (1.0, -1.0, 0.0)
+
+    def moves(p: NDArray[np.float64], d: float) -> NDArray[np.float64]:  # (..., samples, 2)
+        x, y, psi = p[..., 0, None], p[..., 1, None], p[..., 2, None]
+        if d == 0.0:
+            return np.stack([x + s * np.cos(psi), y + s * np.sin(psi)], axis=-1)
+        ang = psi + d * s / r_m
+        return np.stack(
+            [x + d * r_m * (np.sin(ang) - np.sin(psi)), y - d * r_m * (np.cos(ang) - np.cos(psi))], -1
+        )
+
+    best = np.zeros(len(others))
+    for di in modes:
+        a = moves(pose[None, :], di)  # (1, S, 2)
+        for dj in modes:
+            b = moves(others, dj)  # (m, S, 2)
+            best = np.maximum(best, interval_min(b - a)[0])
+    return best
