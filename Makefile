@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test lint bench delays spread clean
+.PHONY: demo test lint bench delays spread sweep-rendezvous clean
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -30,6 +30,9 @@ delays: $(STAMP)  # Example 1 in lockstep under telemetry and command delay, jit
 spread: $(STAMP)  # the headline run 5 times per cell: terminal or not, centralised or distributed (~25 min)
 	for mode in "--distributed" ""; do for tty in "--tty" ""; do \
 		$(BIN)/python bench/live_spread.py --runs 5 $$mode $$tty; done; done
+
+sweep-rendezvous: $(STAMP)  # 6-100 vehicles from chaotic starts in the model, 100 seeds each (20 at 100), ~2 h
+	$(BIN)/python bench/rendezvous_sweep.py --jobs 2
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache .ruff_cache

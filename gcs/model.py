@@ -185,6 +185,9 @@ class RunResult:
     seed: int
 
 
+RENDEZVOUS_FIELDS = ("start_s", "planned_t_s", "planned_closest_m", "stage_stretch", "plan_time_s")
+
+
 def mission_arrays(mission: Mission) -> dict[str, NDArray[np.float64]]:
     """What a run's arrays need from the mission besides the trajectory: each vehicle's slot
     (the nominal position it flies; the identity unless a rendezvous assigned them) and, after
@@ -194,6 +197,16 @@ def mission_arrays(mission: Mission) -> dict[str, NDArray[np.float64]]:
     if plan is not None:
         u = np.linspace(0.0, 1.0, 64)
         out["legs_m"] = np.stack([vp.path.pose_at(u * vp.path.length_m)[:, :2] for vp in plan.vehicles])
+        t_plan = mission.rendezvous_plan_time_s
+        out["rendezvous"] = np.array(  # RENDEZVOUS_FIELDS
+            [
+                mission.rendezvous_t0_s or 0.0,
+                plan.t_s,
+                plan.min_separation_m,
+                plan.stage_stretch,
+                math.nan if t_plan is None else t_plan,
+            ]
+        )
     return out
 
 

@@ -116,6 +116,41 @@ def test_a_stretched_stage_compresses_into_the_formation_without_closing_in(sigm
         assert np.allclose(np.cos(p.poses_at(float(t))[:, 2] - heading), 1.0)
 
 
+def test_candidate_legs_sampled_as_arrays_are_the_paths_flown() -> None:
+    from gcs.planning import legs as lg
+
+    rng = np.random.default_rng(8)
+    starts = np.column_stack([rng.uniform(-300, 300, (12, 2)), rng.uniform(-math.pi, math.pi, 12)])
+    goals = np.column_stack([rng.uniform(200, 500, (12, 2)), np.full(12, 0.3)])
+    r = 120.0
+    table = lg.loiter_table(starts, goals, r)
+    geo = lg.pick_loiters(table, np.full(12, 600.0), np.full(12, 1100.0), (0.0, 0.5, 0.9))
+    assert set(geo.owner.tolist()) == set(range(12))  # every vehicle has a leg in this window
+    s_m = np.linspace(0.0, 1.0, 50)[None, :] * geo.total_m[:, None]
+    xy = lg.sample(starts, geo, r, s_m)
+    for k in range(len(geo.owner)):
+        path = lg.to_path(tuple(starts[geo.owner[k]]), geo, k, r)
+        assert 600.0 - 1e-6 <= path.length_m <= 1100.0 + 1e-6
+        assert np.allclose(path.end[:2], goals[geo.owner[k], :2], atol=1e-6)
+        assert np.allclose(path.pose_at(s_m[k])[:, :2], xy[k], atol=1e-6)
+
+
+def test_chaotic_starts_never_hold_a_pair_that_cannot_turn_away() -> None:
+    from gcs.model import _spaced_poses
+    from gcs.planning.separation import escape_clearance
+
+    r, need = 133.0, 11.0
+    head_on = np.array([[0.0, 0.0, 0.0]]), np.array([25.0, 0.0, math.pi])
+    parallel = np.array([[0.0, 0.0, 0.0]]), np.array([0.0, 25.0, 0.0])
+    assert escape_clearance(*head_on, r)[0] < need  # 25 m nose to nose: nothing keeps 11 m
+    assert escape_clearance(*parallel, r)[0] == pytest.approx(25.0)  # side by side: straight on
+    poses = _spaced_poses(np.random.default_rng(1), 40, 250.0, 20.0, (-math.pi, math.pi), r, need)
+    for i in range(1, 40):
+        d = np.hypot(*(poses[:i, :2] - poses[i, :2]).T)
+        assert d.min() >= 20.0
+        assert escape_clearance(poses[:i], poses[i], r).min() >= need
+
+
 def test_loiter_length_never_decreases_with_the_loiter_angle() -> None:
     rng = np.random.default_rng(5)
     for _ in range(20):
@@ -291,23 +326,38 @@ def test_gcs_check_says_what_cannot_be_flown(tmp_path) -> None:
     assert ok.returncode == 0, ok.stdout + ok.stderr
     doc = json.loads(ok.stdout)
     assert doc["ok"] and {f["key"] for f in doc["findings"]} >= {"gain_rate_per_s", "turn_rate_margin"}
-    # the example: a 10 x 10 lattice whose rate is below 0.01 /s, and a rendezvous
-    # that cannot finish within the assembly timeout
+    # the example: a 10 x 10 lattice whose rate is below 0.01 /s (assembled by the law:
+    # no 100-vehicle rendezvous planned here), and a rendezvous that cannot finish in time
     p = tmp_path / "bad.toml"
     p.write_text(
         _cfg_text(
             formation='shape = "lattice"\nrows = 10\ncols = 10\nspacing_m = 30.0',
-            assembly="timeout_s = 20.0",
-            initial='mode = "chaotic"\nspread_m = 400.0\nseed = 1',
+            assembly='method = "law"\ntimeout_s = 20.0',
         )
     )
     bad = check(str(p), "--json")
     assert bad.returncode == 1, bad.stderr
     failed = {f["key"]: f for f in json.loads(bad.stdout)["findings"] if not f["ok"]}
-    assert {"gain_rate_per_s", "rendezvous_time_s"} <= set(failed), failed
+    assert set(failed) == {"gain_rate_per_s"}, failed
     assert failed["gain_rate_per_s"]["value"] < 0.01
     assert "neighbours_within_spacings" in failed["gain_rate_per_s"]["problem"]
+    p.write_text(_cfg_text(assembly="timeout_s = 20.0"))
+    bad = check(str(p), "--json")
+    failed = {f["key"]: f for f in json.loads(bad.stdout)["findings"] if not f["ok"]}
+    assert bad.returncode == 1 and set(failed) == {"rendezvous_time_s"}, failed
     assert "timeout_s = 20" in failed["rendezvous_time_s"]["problem"]
+    # starts too dense to keep apart: the planned closest approach is flagged, with the pair
+    p.write_text(
+        _cfg_text(
+            initial='mode = "chaotic"\ncentre_m = [600.0, 0.0]\nspread_m = 200.0\nseed = 3\n'
+            "min_spacing_m = 0.0",
+            report="safety_distance_m = 60.0",
+        )
+    )
+    bad = check(str(p), "--json")
+    failed = {f["key"]: f for f in json.loads(bad.stdout)["findings"] if not f["ok"]}
+    assert bad.returncode == 1 and "planned_closest_approach_m" in failed, bad.stdout
+    assert failed["planned_closest_approach_m"]["value"] < 60.0
     # the same problems as lines, one each (a small config: no 100-vehicle plan twice)
     p.write_text(_cfg_text(assembly="timeout_s = 20.0"))
     text = check(str(p))

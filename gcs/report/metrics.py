@@ -17,7 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from gcs.mission import ASSEMBLE, DONE, PATH, PHASES, RENDEZVOUS, distance_errors_m, wrap_rad
-from gcs.model import RunResult, slot_ordered
+from gcs.model import RENDEZVOUS_FIELDS, RunResult, slot_ordered
 from gcs.planning.reference import waypoints
 
 
@@ -130,6 +130,7 @@ def metrics(result: RunResult, out_dir: str | None = None) -> dict[str, Any]:
         "min_obstacle_clearance_m": clearance,
         "path_word": result.path.word if result.path else None,
         "path_length_m": result.path.length_m if result.path else None,
+        "rendezvous": _rendezvous(data),
         "plan_method": result.plan_method,
         "plan_time_s": result.plan_time_s,
         "path_anchor_offset_m": result.anchor_offset_m,
@@ -168,3 +169,12 @@ def _jsonable(obj: Any) -> Any:
 def to_json(m: dict[str, Any]) -> str:
     """Strict JSON (non-finite numbers become null)."""
     return json.dumps(_jsonable(m), indent=2, allow_nan=False)
+
+
+def _rendezvous(data: dict[str, NDArray[np.float64]]) -> dict[str, float | None] | None:
+    """The rendezvous plan's figures (``gcs.model.RENDEZVOUS_FIELDS``), None without one."""
+    row = data.get("rendezvous")
+    if row is None:
+        return None
+    vals = np.asarray(row, dtype=float).ravel()
+    return {k: float(v) if math.isfinite(v) else None for k, v in zip(RENDEZVOUS_FIELDS, vals, strict=True)}
