@@ -27,7 +27,8 @@ from gcs.formation.tracking import repel, track
 from gcs.planning.dubins import Path
 from gcs.planning.obstacles import Plan, plan
 from gcs.planning.reference import PathFollower, Reference
-from gcs.planning.rendezvous import RendezvousPlan, plan_rendezvous
+from gcs.planning.rendezvous import SEPARATION_MARGIN, TURN_HEADROOM, RendezvousPlan, plan_rendezvous
+from gcs.planning.separation import lead_poses, lead_turns
 
 ASSEMBLE, PATH, DONE, RENDEZVOUS = "assemble", "path", "done", "rendezvous"
 ARRIVAL_GRACE_S = 60.0
@@ -129,6 +130,10 @@ class Mission:
         # the assembly is judged, where the formation will be then
         self.switch_lead_s = 0.0
         self.pending_rendezvous: tuple[float, NDArray[np.float64]] | None = None
+        # live runs plan ahead; meanwhile each vehicle turns away from whoever is close
+        # (centralised) or flies straight on at c (distributed agents: they do not get the turns)
+        self.lead_manoeuvres = False
+        self.lead_turns = np.zeros(n, dtype=np.int64)
         self.rendezvous_waiting_for: list[int] = []  # vehicles (1-based) not reporting yet
         psi0 = cfg.path.start[2] if cfg.path is not None else cfg.heading_rad
         self.p0 = np.array([math.cos(psi0), math.sin(psi0)])
@@ -323,8 +328,29 @@ class Mission:
         """When the rendezvous starts and from which poses: ``plan_lead_s`` after ``t_s``, every
         vehicle flown straight at ``c`` until then (what :meth:`step` commands meanwhile)."""
         c, lead = self.cfg.law.c_mps, self.plan_lead_s
+        now = np.column_stack([q, psi])
+        if self.lead_manoeuvres:  # turn away from whoever is close rather than straight on
+            r = self.lead_radius_m
+            enough = 2.0 * self.cfg.report.safety_distance_m * (1.0 + SEPARATION_MARGIN)
+            self.lead_turns = lead_turns(now, c, r, lead, enough)
+            return t_s + lead, lead_poses(now, self.lead_turns, r, c * lead)
+        self.lead_turns = np.zeros(len(q), dtype=np.int64)
         ahead = q + c * lead * np.column_stack([np.cos(psi), np.sin(psi)])
         return t_s + lead, np.column_stack([ahead, psi])
+
+    @property
+    def lead_radius_m(self) -> float:
+        """Radius of the lead turns: the tightest at ``c`` within 90 % of the turn-rate limit."""
+        return self.cfg.law.c_mps / (TURN_HEADROOM * self.cfg.law.omega_max_radps)
+
+    def _lead_command(
+        self, q: NDArray[np.float64], psi: NDArray[np.float64], active: NDArray[np.bool_] | None
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """While the plan is being made: ``c`` and each vehicle's lead turn (none: straight)."""
+        n = len(q)
+        c = self.cfg.law.c_mps
+        turns = self.lead_turns if len(self.lead_turns) == n else np.zeros(n)
+        return self._separate(q, psi, np.full(n, c), turns * c / self.lead_radius_m, active)
 
     def compute_rendezvous(self, starts: NDArray[np.float64]) -> RendezvousPlan:
         """The rendezvous plan from ``starts`` (n, 3) (pure; may run off the control loop)."""
@@ -373,16 +399,13 @@ class Mission:
             else:
                 if self.pending_rendezvous is None:
                     self.pending_rendezvous = self.rendezvous_request(t_s, q, psi)
-                n = len(q)
-                v = np.full(n, self.cfg.law.c_mps)
-                omega = np.zeros(n)
-                v, omega = self._separate(q, psi, v, omega, active)
+                v, omega = self._lead_command(q, psi, active)
                 return Command(v, omega, RENDEZVOUS, self.p0, None)
         plan, t0 = self.rendezvous, self.rendezvous_t0_s
         assert plan is not None and t0 is not None
         t_rel = t_s - t0
-        if t_rel < 0.0:  # planned ahead: straight at c until the plan's start
-            v, omega = self._separate(q, psi, np.full(len(q), self.cfg.law.c_mps), np.zeros(len(q)), active)
+        if t_rel < 0.0:  # planned ahead: the lead turns until the plan's start
+            v, omega = self._lead_command(q, psi, active)
             return Command(v, omega, RENDEZVOUS, self.p0, None)
         if t_rel >= plan.t_s:
             self.phase, self.rendezvous_done_s = ASSEMBLE, t_s

@@ -151,6 +151,23 @@ def test_chaotic_starts_never_hold_a_pair_that_cannot_turn_away() -> None:
         assert escape_clearance(poses[:i], poses[i], r).min() >= need
 
 
+def test_while_the_plan_is_made_vehicles_on_a_collision_course_turn_away() -> None:
+    from gcs.planning.separation import interval_min, lead_poses, lead_turns
+
+    starts = np.array([[0.0, 0.0, 0.0], [120.0, 0.0, math.pi], [0.0, 300.0, 0.0]])  # two nose to nose
+    r, c, lead = 60.0, 8.0, 10.0
+    turns = lead_turns(starts, c, r, lead, enough_m=40.0)
+    s = np.linspace(0.0, c * lead, 81)
+    straight = lead_poses(starts, np.zeros(3, dtype=np.int64), r, s)[..., :2]
+    flown = lead_poses(starts, turns, r, s)[..., :2]
+    assert interval_min(straight[1] - straight[0])[0] < 1.0  # straight on they would meet
+    assert interval_min(flown[1] - flown[0])[0] > 30.0
+    assert turns[2] == 0  # nobody near: straight on
+    # the poses at the end of the lead are where the turns take them (the plan starts there)
+    end = lead_poses(starts, turns, r, c * lead)
+    assert np.allclose(end[:, :2], flown[:, -1]) and end.shape == (3, 3)
+
+
 def test_loiter_length_never_decreases_with_the_loiter_angle() -> None:
     rng = np.random.default_rng(5)
     for _ in range(20):

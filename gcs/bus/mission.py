@@ -68,6 +68,9 @@ class MissionMessage:
     legs: dict[int, Leg] | None = None
     rendezvous_t0_s: float | None = None
     rendezvous_t_s: float | None = None
+    # while the legs are being planned: each vehicle's lead turn (+1 left, -1 right, 0 straight)
+    # at c, radius c / (0.9 omega_max), flown from when it is heard (None: straight on)
+    lead_turns: dict[int, int] | None = None
 
     def mission_time(self, wall_s: float) -> float:
         """Mission time (s of vehicle time) at wall clock ``wall_s``, from the publication
@@ -120,6 +123,9 @@ class MissionMessage:
             },
             "rendezvous_t0_s": self.rendezvous_t0_s,
             "rendezvous_t_s": self.rendezvous_t_s,
+            "lead_turns": None
+            if self.lead_turns is None
+            else {str(k): int(v) for k, v in sorted(self.lead_turns.items())},
         }
 
     def encode(self) -> bytes:
@@ -186,6 +192,13 @@ def decode_mission(payload: bytes) -> MissionMessage | str:
                 legs[int(k)] = Leg(int(g["slot"]), leg_path, float(g["speed_mps"]), knots)
             if not (_finite(d["rendezvous_t0_s"]) and _finite(d["rendezvous_t_s"])):
                 return "bad_leg"
+        lead = None
+        if d.get("lead_turns") is not None:
+            lead = {int(k): v for k, v in d["lead_turns"].items()}
+            if not all(
+                isinstance(v, int) and not isinstance(v, bool) and v in (-1, 0, 1) for v in lead.values()
+            ):
+                return "bad_leg"
         offsets = (
             None
             if d["offsets_m"] is None
@@ -214,6 +227,7 @@ def decode_mission(payload: bytes) -> MissionMessage | str:
             legs,
             None if legs is None else float(d["rendezvous_t0_s"]),
             None if legs is None else float(d["rendezvous_t_s"]),
+            lead,
         )
     except (KeyError, TypeError, ValueError, IndexError):
         return "malformed"

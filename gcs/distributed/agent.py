@@ -51,7 +51,7 @@ from gcs.link.frames import ned_to_planar, yaw_rate_to_omega
 from gcs.link.mavlink import GUIDED, LOITER, RTL, LinkError, LinkSet, VehicleLink
 from gcs.link.tlog import TlogWriter
 from gcs.planning.reference import PathFollower, Reference
-from gcs.planning.rendezvous import leg_reference
+from gcs.planning.rendezvous import TURN_HEADROOM, leg_reference
 from gcs.predict import MAX_PREDICT_S, carry, replay
 
 log = logging.getLogger("gcs.distributed.agent")
@@ -138,7 +138,10 @@ class AgentLaw:
         legs, t0, dur = mission.legs, mission.rendezvous_t0_s, mission.rendezvous_t_s
         leg = None if legs is None else legs.get(self.sysid)
         if leg is None or t0 is None or dur is None or t_s < t0:
-            return AgentCommand(law.c_mps, 0.0, (float(mission.p0[0]), float(mission.p0[1])), (), False)
+            # while it is planned: the lead turn the supervisor chose for this vehicle (else straight)
+            turn = 0 if mission.lead_turns is None else mission.lead_turns.get(self.sysid, 0)
+            omega = turn * TURN_HEADROOM * law.omega_max_radps  # radius c / (0.9 omega_max) at c
+            return AgentCommand(law.c_mps, omega, (float(mission.p0[0]), float(mission.p0[1])), (), False)
         if t_s - t0 >= dur:
             return None
         pose, v_ref, w_ref = leg_reference(leg.path, leg.speed_mps, t_s - t0, leg.knots)

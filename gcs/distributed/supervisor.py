@@ -90,6 +90,8 @@ class DistributedSupervisor(SupervisorLoop):
         self.mission = Mission(cfg, design)
         # the rendezvous is planned here, ahead and off the loop, and each agent gets its leg
         self.mission.plan_lead_s = max(RENDEZVOUS_LEAD_S, RENDEZVOUS_LEAD_REAL_S * time_scale)
+        self.mission.lead_manoeuvres = True
+        self._lead_sent = False  # the lead turns went out with a mission version
         self._planner: Any = None
         self._waited_for: list[int] = []
         self._legs_sent: object | None = None  # the plan whose legs are on the bus
@@ -145,6 +147,9 @@ class DistributedSupervisor(SupervisorLoop):
         ref = m.reference
         plan = m.rendezvous
         legs = None
+        lead = None
+        if plan is None and m.pending_rendezvous is not None:
+            lead = {k + 1: int(t) for k, t in enumerate(m.lead_turns)}
         if plan is not None:
             legs = {
                 k + 1: Leg(vp.slot, vp.path, vp.speed_mps, vp.knots) for k, vp in enumerate(plan.vehicles)
@@ -168,6 +173,7 @@ class DistributedSupervisor(SupervisorLoop):
             legs,
             m.rendezvous_t0_s if plan is not None else None,
             plan.t_s if plan is not None else None,
+            lead,
         )
         self.message, self.published_phase = msg, phase
         self._payload = msg.encode()  # once: served to queries and republished as is
@@ -392,6 +398,9 @@ class DistributedSupervisor(SupervisorLoop):
             self.mission.switch_lead_s = self.switch_lead_s(p)
         cmd = self.mission.step(t_m, qq, pp, active)
         self._plan_off_loop()
+        if self.mission.pending_rendezvous is not None and not self._lead_sent:
+            self._lead_sent = True  # the agents turn away from each other while it is planned
+            self.publish("rendezvous")
         t2 = time.perf_counter()
         if self.mission.rendezvous is not None and self._legs_sent is not self.mission.rendezvous:
             # the plan is in: every vehicle gets its leg and its slot's gain row

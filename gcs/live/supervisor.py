@@ -76,6 +76,7 @@ class Supervisor(SupervisorLoop):
         self.mission = Mission(cfg, design)
         if stepper is None:  # real time: the rendezvous is planned ahead, in a worker process
             self.mission.plan_lead_s = max(RENDEZVOUS_LEAD_S, RENDEZVOUS_LEAD_REAL_S * time_scale)
+            self.mission.lead_manoeuvres = True
         self._planner: Any = None  # (future, t0, tic) while a rendezvous is being planned
         self._waited_for: list[int] = []  # vehicles the rendezvous plan waits for (said once)
         self.traj = Trajectory()

@@ -156,3 +156,57 @@ def escape_clearance(
             b = moves(others, dj)  # (m, S, 2)
             best = np.maximum(best, interval_min(b - a)[0])
     return best
+
+
+def lead_turns(
+    starts: NDArray[np.float64],
+    c_mps: float,
+    r_m: float,
+    lead_s: float,
+    enough_m: float,
+    dt_s: float = 0.25,
+    rounds: int = 3,
+) -> NDArray[np.int64]:
+    """How each vehicle flies while a rendezvous is being planned: a turn of radius ``r_m`` left
+    (+1), right (-1) or straight on (0), at ``c_mps`` for ``lead_s``, chosen so the closest
+    approach of any two over the lead is as large as the three choices make it, up to
+    ``enough_m`` (each vehicle in turn takes its best choice against the others', a few rounds;
+    straight on where that is enough)."""
+    n = len(starts)
+    if n < 2 or lead_s <= 0.0:
+        return np.zeros(n, dtype=np.int64)
+    s = c_mps * np.append(np.arange(0.0, lead_s, dt_s), lead_s)
+    modes = np.array([0, 1, -1])
+    traj = np.stack(
+        [lead_poses(starts, np.full(n, m), r_m, s)[..., :2] for m in modes], axis=1
+    )  # (n, 3, K, 2)
+    pick = np.zeros(n, dtype=np.int64)  # index into modes: straight on
+    for _ in range(rounds):
+        changed = False
+        for i in range(n):
+            others = traj[np.arange(n) != i, pick[np.arange(n) != i]]  # (n-1, K, 2)
+            clr = np.array([interval_min(others - traj[i, m][None])[0].min() for m in range(3)])
+            clr = np.minimum(clr, enough_m)
+            best = int(np.argmax(clr))
+            if clr[best] > clr[pick[i]] + 1e-9:
+                pick[i], changed = best, True
+        if not changed:
+            break
+    return modes[pick]
+
+
+def lead_poses(
+    starts: NDArray[np.float64], turns: NDArray[np.int64], r_m: float, s_m: NDArray[np.float64] | float
+) -> NDArray[np.float64]:
+    """Poses (n, K, 3) (or (n, 3) for a scalar ``s_m``) after ``s_m`` of arc along each vehicle's
+    lead turn (:func:`lead_turns`) from ``starts`` (n, 3)."""
+    s = np.atleast_1d(np.asarray(s_m, dtype=float))[None, :]
+    x, y, p = (starts[:, k, None] for k in range(3))
+    d = np.asarray(turns, dtype=float)[:, None]
+    turn = d != 0
+    dd = np.where(turn, d, 1.0)
+    p1 = np.where(turn, p + dd * s / r_m, p)
+    x1 = np.where(turn, x + dd * r_m * (np.sin(p1) - np.sin(p)), x + s * np.cos(p))
+    y1 = np.where(turn, y - dd * r_m * (np.cos(p1) - np.cos(p)), y + s * np.sin(p))
+    out = np.stack([x1, y1, p1], axis=-1)
+    return out[:, 0] if np.ndim(s_m) == 0 else out
