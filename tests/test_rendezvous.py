@@ -422,7 +422,7 @@ def test_live_real_time_rendezvous_is_planned_off_the_loop(tmp_path) -> None:
 
     text = Path("configs/paper-assembly-6.toml").read_text()
     text = text.replace('method = "law"', 'method = "rendezvous"').replace("repel = false", "repel = true")
-    text = text.replace("safety_distance_m = 0.0", "safety_distance_m = 2.0").replace(
+    text = text.replace("safety_distance_m = 0.0", "safety_distance_m = 5.0").replace(
         "min_spacing_m = 0.0", ""
     )
     p.write_text(text)
@@ -447,7 +447,7 @@ def test_distributed_rendezvous_each_agent_flies_its_leg_to_its_slot(tmp_path) -
 
     text = Path("configs/paper-assembly-6.toml").read_text()
     text = text.replace('method = "law"', 'method = "rendezvous"')
-    text = text.replace("safety_distance_m = 0.0", "safety_distance_m = 2.0").replace(
+    text = text.replace("safety_distance_m = 0.0", "safety_distance_m = 5.0").replace(
         "min_spacing_m = 0.0", ""
     )
     p = tmp_path / "s.toml"
@@ -470,6 +470,12 @@ def test_distributed_rendezvous_each_agent_flies_its_leg_to_its_slot(tmp_path) -
     k_t = int(np.searchsorted(tr, t0 + plan.t_s))
     q_t = np.asarray(sup.traj.q_m)[k_t]
     miss = np.hypot(*(q_t - plan.poses_at(plan.t_s)[:, :2]).T)
+    # at the legs' start every vehicle is where the plan starts it: the lead turns were flown
+    k_0 = int(np.searchsorted(tr, t0))
+    start_miss = np.hypot(*(np.asarray(sup.traj.q_m)[k_0] - plan.poses_at(0.0)[:, :2]).T)
+    turns = sup.mission.lead_turns
+    print(f"distributed rendezvous: lead turns {turns}, start miss {np.round(start_miss, 2)} m")
+    assert turns.any() and np.nanmax(start_miss) < 3.0, (turns, start_miss)
     print(f"distributed rendezvous: miss at T {np.round(miss, 2)} m, assembled at {t:.1f} s")
     # measured over 5 runs: at most 0.32 m (before the plan waited for every vehicle to report,
     # 2 runs in 7 planned vehicles 5 and 6 from (0, 0) and missed by 65-143 m)

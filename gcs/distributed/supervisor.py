@@ -147,8 +147,8 @@ class DistributedSupervisor(SupervisorLoop):
         ref = m.reference
         plan = m.rendezvous
         legs = None
-        lead = None
-        if plan is None and m.pending_rendezvous is not None:
+        lead = None  # flown until the legs start, so also sent with them
+        if phase == "rendezvous" and m.lead_turns.any():
             lead = {k + 1: int(t) for k, t in enumerate(m.lead_turns)}
         if plan is not None:
             legs = {
