@@ -92,10 +92,13 @@ def main() -> None:
     ap.add_argument("--sizes", default="6,16,25,50,100")
     ap.add_argument("--seeds", type=int, default=100)
     ap.add_argument("--seeds-100", type=int, default=20, help="seeds at 100 vehicles")
+    ap.add_argument("--first-seed", type=int, default=0, help="seeds from this one on (to extend a sweep)")
     ap.add_argument("--jobs", type=int, default=2)
     args = ap.parse_args()
     sizes = [int(x) for x in args.sizes.split(",")]
-    jobs = [(n, s) for n in sizes for s in range(args.seeds_100 if n >= 100 else args.seeds)]
+    jobs = [
+        (n, args.first_seed + s) for n in sizes for s in range(args.seeds_100 if n >= 100 else args.seeds)
+    ]
     rows: dict[int, list[dict]] = {n: [] for n in sizes}
     with ProcessPoolExecutor(args.jobs) as pool:
         for row in pool.map(fly, jobs):

@@ -49,7 +49,8 @@ PAIR_REPAIRS = 20  # conflicts re-planned pair by pair, at most, per T
 PAIR_OPTIONS = 60  # candidates per vehicle of a pair that keep clear of everyone else
 CHUNK = 18  # candidate legs judged at once while re-planning one vehicle (two geometries' profiles)
 EXTRA_CANDIDATES = 3  # later rendezvous points tried when the earliest cannot keep the safety distance
-STAGE_STRETCHES = (1.0, 2.0, 3.0)  # tried in turn until the legs keep the safety distance (1: direct)
+STAGE_STRETCHES = (1.0, 2.0, 3.0, 4.0)  # tried in turn until the legs keep the safety distance (1: direct)
+THOROUGH_FROM = 3.0  # stretches below this get a short search (the next may not need one)
 COMPRESSION_WINDOW = 0.8  # compression speeds use this share of the speed window
 RENDEZVOUS_POINTS = 9  # rendezvous points on the heading line, 0 to 4 R ahead of the starts' centroid
 
@@ -491,7 +492,7 @@ def plan_rendezvous(
     for k_s, sigma in enumerate(stretches):
         tau, d_back, v_c = compression(along, sigma, c_mps, v_min_mps, v_max_mps)
         stage_off = np.outer(sigma * along - d_back, u) + np.outer(across, nrm)
-        last = k_s == len(stretches) - 1  # earlier stages get a short search: the next may not need one
+        last = k_s == len(stretches) - 1 or sigma >= THOROUGH_FROM
         got = _plan_to_stage(
             s, stage_off, heading_rad, r, v_min_mps, v_max_mps, need, objective, max_iterations, last
         )
