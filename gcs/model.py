@@ -41,27 +41,6 @@ def unicycle_step(
     return positions_m + step, psi_rad + dpsi
 
 
-def _spaced(rng: np.random.Generator, n: int, half_width_m: float, spacing_m: float) -> NDArray[np.float64]:
-    """``n`` points uniform in the square ``+-half_width_m``, each at least ``spacing_m`` from
-    the others (sequential rejection); a clear error if the box cannot hold them."""
-    from gcs.errors import ConfigError
-
-    pts = np.empty((n, 2))
-    k = tries = 0
-    while k < n:
-        tries += 1
-        if tries > 2000 * n:
-            raise ConfigError(
-                f"initial.min_spacing_m: expected {n} starts {spacing_m:g} m apart to fit a "
-                f"+-{half_width_m:g} m box, got only {k} after {tries - 1} draws"
-            )
-        c = rng.uniform(-half_width_m, half_width_m, 2)
-        if k == 0 or np.min(np.hypot(*(pts[:k] - c).T)) >= spacing_m:
-            pts[k] = c
-            k += 1
-    return pts
-
-
 def _spaced_poses(
     rng: np.random.Generator,
     n: int,

@@ -549,8 +549,11 @@ class Agent:
                     if cmd.law and len(cmd.used) < len(table.ids):
                         st.absent_ticks += 1
         self.last_command = cmd
-        if cmd is None:
-            self._last_cmd_s = None  # not flying: the next command starts a new count
+        flying = mission is not None and phase in FLYING and s.active
+        if cmd is None and not flying:
+            # not flying: the next command starts a new count (a flying vehicle whose own state
+            # is too old for a command keeps counting: after a stall that is the gap itself)
+            self._last_cmd_s = None
         if now - self._last_health >= HEALTH_PERIOD_S or version != self._health_version:
             self._health_version = version
             self.publish_health(now)
