@@ -178,15 +178,15 @@ def sample(
     p = starts[g.owner].astype(float)
     for j in range(SEGMENTS):
         poses[:, j] = p
-        p = _advance(p, g.signs[:, j], g.lengths_m[:, j], r_m)
+        p = advance(p, g.signs[:, j], g.lengths_m[:, j], r_m)
     idx = np.minimum((s[:, :, None] > cum[:, None, :]).sum(axis=2), SEGMENTS - 1)  # (M, Q)
     rows = np.arange(m)[:, None]
     offset = (cum - g.lengths_m)[rows, idx]
-    at = _advance(poses[rows, idx], g.signs[rows, idx], s - offset, r_m)
+    at = advance(poses[rows, idx], g.signs[rows, idx], s - offset, r_m)
     return at[..., :2]
 
 
-def _advance(p: NDArray, sign: NDArray, ds: NDArray, r_m: float) -> NDArray:
+def advance(p: NDArray, sign: NDArray, ds: NDArray, r_m: float) -> NDArray:
     """Poses after ``ds`` along an arc of radius ``r_m`` turning ``sign`` (0: a straight line)."""
     x, y, psi = p[..., 0], p[..., 1], p[..., 2]
     turn = sign != 0

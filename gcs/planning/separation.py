@@ -13,6 +13,8 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
+from gcs.planning.legs import advance
+
 
 def interval_min(rel: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
     """Smallest distance over ``rel`` (..., K, 2) relative positions, each interval between two
@@ -141,13 +143,7 @@ def escape_clearance(
     modes = (1.0, -1.0, 0.0)
 
     def moves(p: NDArray[np.float64], d: float) -> NDArray[np.float64]:  # (..., samples, 2)
-        x, y, psi = p[..., 0, None], p[..., 1, None], p[..., 2, None]
-        if d == 0.0:
-            return np.stack([x + s * np.cos(psi), y + s * np.sin(psi)], axis=-1)
-        ang = psi + d * s / r_m
-        return np.stack(
-            [x + d * r_m * (np.sin(ang) - np.sin(psi)), y - d * r_m * (np.cos(ang) - np.cos(psi))], -1
-        )
+        return advance(p[:, None, :], np.full((len(p), 1), d), s[None, :], r_m)[..., :2]
 
     best = np.zeros(len(others))
     for di in modes:
@@ -201,12 +197,5 @@ def lead_poses(
     """Poses (n, K, 3) (or (n, 3) for a scalar ``s_m``) after ``s_m`` of arc along each vehicle's
     lead turn (:func:`lead_turns`) from ``starts`` (n, 3)."""
     s = np.atleast_1d(np.asarray(s_m, dtype=float))[None, :]
-    x, y, p = (starts[:, k, None] for k in range(3))
-    d = np.asarray(turns, dtype=float)[:, None]
-    turn = d != 0
-    dd = np.where(turn, d, 1.0)
-    p1 = np.where(turn, p + dd * s / r_m, p)
-    x1 = np.where(turn, x + dd * r_m * (np.sin(p1) - np.sin(p)), x + s * np.cos(p))
-    y1 = np.where(turn, y - dd * r_m * (np.cos(p1) - np.cos(p)), y + s * np.sin(p))
-    out = np.stack([x1, y1, p1], axis=-1)
+    out = advance(starts[:, None, :], np.asarray(turns, dtype=float)[:, None], s, r_m)
     return out[:, 0] if np.ndim(s_m) == 0 else out
