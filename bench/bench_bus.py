@@ -22,16 +22,17 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from gcs.bus.endpoints import bound_endpoints, enable_readback  # noqa: E402
 from gcs.bus.zenoh import STATE_FORMAT  # noqa: E402
 from gcs.formation.shapes import parallelogram_lattice  # noqa: E402
 
 WORKER = r"""
 import json, sys, time
 from gcs.bus.zenoh import BusConfig, NeighbourTable, StatePublisher, open_session
-fleet, port, seconds, rate = sys.argv[1], int(sys.argv[2]), float(sys.argv[3]), float(sys.argv[4])
+fleet, router_ep, seconds, rate = sys.argv[1], sys.argv[2], float(sys.argv[3]), float(sys.argv[4])
 agents = json.loads(sys.argv[5])  # {id: [neighbour ids]}
 total = int(sys.argv[6])
-bus = BusConfig(fleet=fleet, mode="client", connect=(f"tcp/127.0.0.1:{port}",), publish_hz=rate)
+bus = BusConfig(fleet=fleet, mode="client", connect=(router_ep,), publish_hz=rate)
 sessions, pubs, tables = [], [], []
 for k, nb in agents.items():
     s = open_session(bus)
@@ -64,24 +65,17 @@ for s in sessions:
 """
 
 
-def free_port() -> int:
-    s = socket.socket()
-    s.bind(("127.0.0.1", 0))
-    p = s.getsockname()[1]
-    s.close()
-    return p
-
-
 def run(rows: int, cols: int, per_process: int, seconds: float = 10.0, rate_hz: float = 20.0) -> dict:
     f = parallelogram_lattice(rows, cols, 20.0)
-    port = free_port()
     import zenoh
 
     cfg = zenoh.Config()
     cfg.insert_json5("mode", '"router"')
     cfg.insert_json5("scouting/multicast/enabled", "false")
-    cfg.insert_json5("listen/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
+    cfg.insert_json5("listen/endpoints", json.dumps(["tcp/127.0.0.1:0"]))
+    enable_readback(cfg, ["tcp/127.0.0.1:0"])
     router = zenoh.open(cfg)
+    router_ep = bound_endpoints(router)[0]
     fleet = f"bench{rows}x{cols}"
     ids = list(range(1, f.n + 1))
     chunks = [ids[i : i + per_process] for i in range(0, len(ids), per_process)]
@@ -95,7 +89,7 @@ def run(rows: int, cols: int, per_process: int, seconds: float = 10.0, rate_hz: 
                     "-c",
                     WORKER,
                     fleet,
-                    str(port),
+                    router_ep,
                     str(seconds),
                     str(rate_hz),
                     json.dumps(agents),

@@ -394,7 +394,7 @@ def cmd_agent(args: argparse.Namespace) -> int:
         bus,
         ids,
         urls,
-        time_scale=args.time_scale,
+        speedup=args.speedup,
         tlog_path=FsPath(args.tlog) if args.tlog else None,
         stop=stop,
         on_ready=ready,
@@ -411,6 +411,7 @@ def cmd_router(args: argparse.Namespace) -> int:
     import threading
 
     from gcs import config as config_mod
+    from gcs.bus.endpoints import bound_endpoints, ephemeral
     from gcs.bus.security import open_router
 
     cfg = config_mod.load(args.config)
@@ -420,11 +421,14 @@ def cmd_router(args: argparse.Namespace) -> int:
     r = cfg.bus.router
     session = open_router(r, cfg.bus.fleet, cfg.formation.n, cfg.bus.lease_ms, args.listen)
     try:
+        listen = args.listen or list(r.listen)
+        if ephemeral(listen):
+            listen = bound_endpoints(session)  # the ports the OS picked, for the clients to use
         print(
             json.dumps(
                 {
                     "router": str(session.info.zid()),
-                    "listen": args.listen or list(r.listen),
+                    "listen": listen,
                     "fleet": cfg.bus.fleet,
                     "auth": r.users_file is not None,
                     "mtls": r.mtls,
@@ -643,7 +647,7 @@ def parser() -> argparse.ArgumentParser:
         help="the agent's vehicle, one per --id (default: live.urls or udpout:host:base_port+K)",
     )
     ag.add_argument(
-        "--time-scale", type=float, default=1.0, help="vehicle seconds per real second (sim speed-up)"
+        "--speedup", type=float, default=1.0, help="vehicle seconds per real second (sim speed-up)"
     )
     ag.add_argument("--rate-hz", type=float, help="control loop rate (vehicle time)")
     ag.add_argument(

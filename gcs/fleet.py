@@ -320,15 +320,15 @@ class Fleet:
         )
         out.mkdir(parents=True, exist_ok=True)
         proc = None
-        scale = live.speedup if sim else (speedup if speedup is not None else 1.0)
+        run_speedup = live.speedup if sim else (speedup if speedup is not None else 1.0)
         physics_hz = lockstep_physics_hz(live.rate_hz)
         if lockstep:
-            scale = 1.0
+            run_speedup = 1.0
             sim_args = (*sim_args, "--lockstep", "--rate-hz", repr(physics_hz))
         if sim:
             # the pool's guided-command timeout: the config's, but never shorter in real time than
             # a desktop OS may deschedule a process; the bridge and the agents reason with it too
-            ttl = max(live.command_ttl_s, live.min_command_ttl_real_s * scale)
+            ttl = max(live.command_ttl_s, live.min_command_ttl_real_s * run_speedup)
             sim_table = {"cmd_ttl_s": ttl, **(sim_table or {})}
             ttl = float(sim_table["cmd_ttl_s"])
             if ttl != live.command_ttl_s:
@@ -336,7 +336,7 @@ class Fleet:
                 cfg = dataclasses.replace(cfg, live=live)
             work = FsPath(tempfile.mkdtemp(prefix="gcs-sim-"))
             try:
-                proc = SimProcess(cfg, work, scale, sim_args, sim_table, log_path=out / "pool.log")
+                proc = SimProcess(cfg, work, run_speedup, sim_args, sim_table, log_path=out / "pool.log")
                 if link_faults:
                     proc.set_faults(link_faults)
             finally:
@@ -346,7 +346,16 @@ class Fleet:
             addrs = list(urls) if urls else [live.vehicle_url(k) for k in range(1, cfg.formation.n + 1)]
         if distributed:
             return cls._distributed(
-                cfg, d, out, proc, addrs, scale, agents_per_process, rate_hz, agent_args, external_agents
+                cfg,
+                d,
+                out,
+                proc,
+                addrs,
+                run_speedup,
+                agents_per_process,
+                rate_hz,
+                agent_args,
+                external_agents,
             )
         key = signing.passphrase_key(live.signing_passphrase) if live.signing_passphrase else None
         tlog = TlogWriter(out / "flight.tlog")
@@ -361,7 +370,7 @@ class Fleet:
             if lockstep:
                 assert proc is not None
                 stepper = PoolStepper(proc.control_port, physics_hz)
-            sup = Supervisor(cfg, d, links, time_scale=scale, stepper=stepper)
+            sup = Supervisor(cfg, d, links, speedup=run_speedup, stepper=stepper)
             fleet = cls(cfg, d, links, sup, out, proc)
             fleet.stepper = stepper
             sup.connect()
@@ -385,7 +394,7 @@ class Fleet:
         out: FsPath,
         proc: SimProcess | None,
         addrs: list[str],
-        scale: float,
+        run_speedup: float,
         per_process: int | None,
         rate_hz: float | None,
         agent_args: tuple[str, ...],
@@ -409,14 +418,16 @@ class Fleet:
         session = agents = sup = None
         try:
             session, bus_args = supervisor_session(cfg.bus)
-            sup = DistributedSupervisor(cfg, d, session, cfg.bus, time_scale=scale)
+            sup = DistributedSupervisor(cfg, d, session, cfg.bus, speedup=run_speedup)
             sup.publish("standby")
             extra = (*(("--rate-hz", repr(rate_hz)) if rate_hz else ()), *agent_args)
             if not external:
                 resolved = out / "agents" / "resolved.pickle"  # overrides reach the agents
                 write_resolved(resolved, cfg)
                 extra = ("--resolved", str(resolved), *extra)
-                agents = AgentProcesses(cfg.source or "-", addrs, bus_args, scale, out, per_process, extra)
+                agents = AgentProcesses(
+                    cfg.source or "-", addrs, bus_args, run_speedup, out, per_process, extra
+                )
             fleet = cls(cfg, d, None, sup, out, proc)
             fleet.agents, fleet.session, fleet.distributed = agents, session, True
             sup.connect()
@@ -519,7 +530,7 @@ class Fleet:
             "mode": "live",
             "vehicles": self.cfg.formation.n,
             "control_rate_hz": self.cfg.live.rate_hz,
-            "time_scale": sup.time_scale,
+            "speedup": sup.speedup,
             "ticks": st.ticks,
             "late_ticks": st.late_ticks,
             "late_tick_fraction": st.late_ticks / max(st.ticks, 1),
@@ -577,7 +588,7 @@ class Fleet:
             extend=live,
             mission_extra={
                 "vehicle_time_at_start_s": self.supervisor.vehicle_t0_s,
-                "time_scale": self.supervisor.time_scale,
+                "speedup": self.supervisor.speedup,
             },
         )
 

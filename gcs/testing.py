@@ -9,7 +9,7 @@ Installed with the package, so any project's tests get, with no import:
 * ``fleet`` - a factory: ``fleet(config, lockstep=True, **connect_kw)`` returns a connected
   :class:`gcs.fleet.Fleet` on its own pool, in the test's temporary folder, torn down after.
 * helpers: :class:`GroundStation` (a pymavlink ground station on one vehicle port),
-  :func:`arm_guided`, :func:`pool_process`, :func:`free_port`, :func:`wait_for`.
+  :func:`arm_guided`, :func:`pool_process`, :func:`wait_for`.
 
 ``docs/testing.md`` has a worked example. Everything talks over real UDP on 127.0.0.1.
 """
@@ -17,7 +17,6 @@ Installed with the package, so any project's tests get, with no import:
 from __future__ import annotations
 
 import json
-import socket
 import subprocess
 import sys
 import time
@@ -176,15 +175,6 @@ def arm_guided(gs: GroundStation, step: Callable[[int], Any]) -> None:
     step(1)
     acks = [m for m in gs.drain() if m.get_type() == "COMMAND_ACK"]
     assert [(a.command, a.result) for a in acks] == [(400, 0), (176, 0)], acks
-
-
-def free_port() -> int:
-    """A free loopback TCP port (for Zenoh endpoints)."""
-    s = socket.socket()
-    s.bind(("127.0.0.1", 0))
-    port = int(s.getsockname()[1])
-    s.close()
-    return port
 
 
 def wait_for(cond: Callable[[], Any], timeout_s: float = 5.0, step_s: float = 0.005) -> bool:

@@ -223,10 +223,8 @@ def _run_workers(args: argparse.Namespace, argv: list[str]) -> int:
     k = args.workers
     if not 1 <= k <= 64 or k > args.count:
         raise UsageError(f"--workers: expected 1..min(64, count), got {k}")
-    if args.base_port == 0 or args.control_port not in (None,):
-        raise UsageError(
-            "--workers: expected a fixed --base-port and no --control-port (each worker gets its own)"
-        )
+    if args.control_port is not None:
+        raise UsageError("--workers: expected no --control-port (each worker gets its own)")
     chunks = np.array_split(np.arange(1, args.count + 1), k)
     base = [a for a in argv if not a.startswith("--workers")]
     children = [

@@ -10,11 +10,11 @@ from typing import Any
 
 from gcs.testing import GroundStation as Gcs
 from gcs.testing import arm_guided as _arm_guided
-from gcs.testing import free_port, pool_process, wait_for
+from gcs.testing import pool_process, wait_for
 from sim.control import PoolControl
 from sim.pool import Pool, PoolConfig, VehicleSpec
 
-__all__ = ["Gcs", "arm_guided", "free_port", "pool_process", "running_pool", "wait_for"]
+__all__ = ["Gcs", "arm_guided", "pool_process", "running_pool", "wait_for"]
 
 
 @contextmanager

@@ -14,8 +14,9 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from simtools import free_port, wait_for
+from simtools import wait_for
 
+from gcs.bus.endpoints import bound_endpoints
 from gcs.bus.zenoh import (
     AGENT_PHASES,
     STATE_FORMAT,
@@ -38,17 +39,16 @@ ROOT = Path(__file__).resolve().parents[1]
 
 @pytest.fixture()
 def hub():
-    port = free_port()
-    bus = BusConfig(fleet=f"t{os.getpid()}", listen=(f"tcp/127.0.0.1:{port}",), lease_ms=1000)
+    bus = BusConfig(fleet=f"t{os.getpid()}", listen=("tcp/127.0.0.1:0",), lease_ms=1000)
     s = open_session(bus)
     try:
-        yield bus, port, s
+        yield bus, bound_endpoints(s)[0], s
     finally:
         s.close()
 
 
-def _peer(bus: BusConfig, port: int):
-    return open_session(bus, listen=[f"tcp/127.0.0.1:{free_port()}"], connect=[f"tcp/127.0.0.1:{port}"])
+def _peer(bus: BusConfig, hub_ep: str):
+    return open_session(bus, listen=["tcp/127.0.0.1:0"], connect=[hub_ep])
 
 
 def test_state_encoding_round_trip_and_refusals() -> None:
@@ -88,8 +88,8 @@ def test_bus_config_errors_are_one_clear_line(data, message) -> None:
 
 
 def test_delivery_sequence_numbers_wrong_keys_and_garbage(hub) -> None:
-    bus, port, s1 = hub
-    s2 = _peer(bus, port)
+    bus, hub_ep, s1 = hub
+    s2 = _peer(bus, hub_ep)
     try:
         table = NeighbourTable(s2, bus, own_id=2, neighbours=[1, 3])
         pub = StatePublisher(s1, bus, 1)
@@ -112,7 +112,7 @@ def test_delivery_sequence_numbers_wrong_keys_and_garbage(hub) -> None:
 
 
 def test_per_agent_commands_from_zenoh_equal_the_centralised_step(hub) -> None:
-    bus, port, _hub_s = hub
+    bus, hub_ep, _hub_s = hub
     f = square_triangle(4, 40.0)
     graph = LawGraph.build(f, G.design_closed_form(f, 1.0))
     params = LawParams(8.0, 10.0, 8.0, 15.0, math.pi / 35)
@@ -124,7 +124,7 @@ def test_per_agent_commands_from_zenoh_equal_the_centralised_step(hub) -> None:
     sessions, pubs, tables = [], [], []
     try:
         for i in range(f.n):
-            s = _peer(bus, port)
+            s = _peer(bus, hub_ep)
             sessions.append(s)
             nb, _, _, _ = graph.row(i)
             tables.append(NeighbourTable(s, bus, i + 1, (nb + 1).tolist()))
@@ -155,7 +155,7 @@ AGENT_SCRIPT = """
 import sys, time
 from gcs.bus.zenoh import BusConfig, StatePublisher, open_session
 bus = BusConfig(fleet=sys.argv[1], lease_ms=1000)
-s = open_session(bus, listen=[], connect=[f"tcp/127.0.0.1:{sys.argv[2]}"])
+s = open_session(bus, listen=[], connect=[sys.argv[2]])
 pub = StatePublisher(s, bus, int(sys.argv[3]))
 print("up", flush=True)
 k = 0
@@ -169,9 +169,9 @@ while True:
 """
 
 
-def _agent_process(bus: BusConfig, port: int, sysid: int, behaviour: str = "run") -> subprocess.Popen[str]:
+def _agent_process(bus: BusConfig, hub_ep: str, sysid: int, behaviour: str = "run") -> subprocess.Popen[str]:
     proc = subprocess.Popen(
-        [sys.executable, "-c", AGENT_SCRIPT, bus.fleet, str(port), str(sysid), behaviour],
+        [sys.executable, "-c", AGENT_SCRIPT, bus.fleet, hub_ep, str(sysid), behaviour],
         stdout=subprocess.PIPE,
         text=True,
         cwd=ROOT,
@@ -192,9 +192,9 @@ def _kill(proc: subprocess.Popen[str]) -> None:
 def test_sigkilled_agent_loses_liveliness(hub) -> None:
     """The token goes when the process dies (not after the lease). How fast is measured (about
     a millisecond here) and printed, not asserted: a busy machine may take longer."""
-    bus, port, s = hub
+    bus, hub_ep, s = hub
     table = NeighbourTable(s, bus, own_id=1, neighbours=[5])
-    proc = _agent_process(bus, port, 5)
+    proc = _agent_process(bus, hub_ep, 5)
     try:
         assert wait_for(lambda: 5 in table.present(), 10.0)
         t0 = time.time()
@@ -209,10 +209,10 @@ def test_sigkilled_agent_loses_liveliness(hub) -> None:
 
 
 def test_stalled_publisher_is_stale_and_stopped_one_is_excluded_after_the_lease(hub) -> None:
-    bus, port, s = hub
+    bus, hub_ep, s = hub
     table = NeighbourTable(s, bus, own_id=1, neighbours=[6, 7])
-    stall = _agent_process(bus, port, 6, "stall")
-    stop = _agent_process(bus, port, 7)
+    stall = _agent_process(bus, hub_ep, 6, "stall")
+    stop = _agent_process(bus, hub_ep, 7)
     try:
         assert wait_for(lambda: {6, 7} <= set(table.present()), 10.0)
         # agent 6 stops publishing after 1 s but keeps its token: its samples go stale
@@ -236,14 +236,14 @@ def test_stalled_publisher_is_stale_and_stopped_one_is_excluded_after_the_lease(
 
 
 def test_restarted_agent_rejoins(hub) -> None:
-    bus, port, s = hub
+    bus, hub_ep, s = hub
     table = NeighbourTable(s, bus, own_id=1, neighbours=[8])
-    proc = _agent_process(bus, port, 8)
+    proc = _agent_process(bus, hub_ep, 8)
     try:
         assert wait_for(lambda: 8 in table.present(), 10.0)
         _kill(proc)
         assert wait_for(lambda: 8 not in table.alive, 2.0)
-        proc = _agent_process(bus, port, 8)  # a new process starts its sequence numbers again
+        proc = _agent_process(bus, hub_ep, 8)  # a new process starts its sequence numbers again
         assert wait_for(lambda: 8 in table.alive, 10.0)
         # its sequence numbers start again at 1: accepted, because the old stream was forgotten with
         # its token

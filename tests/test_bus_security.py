@@ -11,9 +11,10 @@ import time
 from pathlib import Path
 
 import pytest
-from simtools import free_port, wait_for
+from simtools import wait_for
 
 from gcs import config
+from gcs.bus.endpoints import bound_endpoints
 from gcs.bus.pki import fleet_pki, issue, make_ca
 from gcs.bus.security import open_router
 from gcs.bus.zenoh import AgentState, StatePublisher, alive_key, open_session, state_key
@@ -25,19 +26,19 @@ ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = ROOT / "configs"
 
 
-def secure_bus_table(d: Path, port: int, fleet: str, n: int) -> dict:
-    """PKI, passwords and the [bus] table of a secured fleet (as a user writes it)."""
+def secure_bus_table(d: Path, fleet: str, n: int) -> dict:
+    """PKI, passwords and the [bus] table of a secured fleet (as a user writes it); the router
+    listens on a port the OS picks, and ``connect`` is filled in once it is known."""
     fleet_pki(d / "pki", n, ["127.0.0.1", "localhost"])
     names = ["supervisor", *(f"agent-{k}" for k in range(1, n + 1))]
     (d / "secrets").mkdir()
     (d / "secrets" / "users.txt").write_text("".join(f"{x}:pw-{x}-{os.getpid()}\n" for x in names))
     for x in names:
         (d / "secrets" / f"{x}.pw").write_text(f"pw-{x}-{os.getpid()}\n")
-    ep = f"tls/127.0.0.1:{port}"
     return {
         "fleet": fleet,
         "mode": "client",
-        "connect": [ep],
+        "connect": [],
         "lease_ms": 1000,
         "security": {
             "user": "{name}",
@@ -47,7 +48,7 @@ def secure_bus_table(d: Path, port: int, fleet: str, n: int) -> dict:
             "tls_key": "pki/{name}.key",
         },
         "router": {
-            "listen": [ep],
+            "listen": ["tls/127.0.0.1:0"],
             "users_file": "secrets/users.txt",
             "tls_cert": "pki/router.pem",
             "tls_key": "pki/router.key",
@@ -60,10 +61,11 @@ def secure_bus_table(d: Path, port: int, fleet: str, n: int) -> dict:
 
 @pytest.fixture()
 def secured(tmp_path: Path):
-    port = free_port()
-    table = secure_bus_table(tmp_path, port, f"sec{os.getpid()}", 3)
+    table = secure_bus_table(tmp_path, f"sec{os.getpid()}", 3)
+    rt = parse_bus({**table, "mode": "peer"}, base_dir=str(tmp_path)).router  # the router's host
+    router = open_router(rt, table["fleet"], 3, table["lease_ms"])
+    table["connect"] = bound_endpoints(router)
     bus = parse_bus(table, base_dir=str(tmp_path))
-    router = open_router(bus.router, bus.fleet, 3, bus.lease_ms)
     try:
         yield tmp_path, table, bus
     finally:
@@ -178,22 +180,24 @@ def test_multi_host_recipe_through_a_secured_router(tmp_path: Path) -> None:
     """The docs' recipe on one machine: `gcs router`, a `gcs-sim` pool, six `gcs agent` processes
     (clients of the router, each with its own password and certificate) and the supervisor
     (`gcs run --external-agents`), each a separate process as on separate hosts."""
-    port = free_port()
-    table = secure_bus_table(tmp_path, port, "multihost", 6)
+    table = secure_bus_table(tmp_path, "multihost", 6)
     toml = (CONFIGS / "paper-assembly-6.toml").read_text()
     sec, rt = table.pop("security"), table.pop("router")
 
     def t(d: dict) -> str:
         return "".join(f"{k} = {json.dumps(v)}\n" for k, v in d.items())
 
-    cfg_path = tmp_path / "fleet.toml"
-    cfg_path.write_text(
-        toml + "\n[bus]\n" + t(table) + "\n[bus.security]\n" + t(sec) + "\n[bus.router]\n" + t(rt)
-    )
-    cfg = config.load(cfg_path)
+    def write(path: Path, bus: dict) -> Path:
+        path.write_text(
+            toml + "\n[bus]\n" + t(bus) + "\n[bus.security]\n" + t(sec) + "\n[bus.router]\n" + t(rt)
+        )
+        return path
+
+    # the router's host needs only [bus.router]; the others learn its port from its ready line
+    router_cfg = write(tmp_path / "router.toml", {**table, "mode": "peer", "connect": []})
     procs: list[subprocess.Popen[str]] = []
 
-    def start(*args: str) -> subprocess.Popen[str]:
+    def start(*args: str) -> dict:
         log = tmp_path / f"proc-{len(procs)}.log"  # a file, not a pipe nobody reads
         with log.open("w", encoding="utf-8") as err:
             p = subprocess.Popen(
@@ -206,16 +210,19 @@ def test_multi_host_recipe_through_a_secured_router(tmp_path: Path) -> None:
         procs.append(p)
         line = p.stdout.readline() if p.stdout else ""
         assert line.startswith("{"), log.read_text(encoding="utf-8")
-        return p
+        return json.loads(line)
 
     pool = None
     try:
-        start("router", str(cfg_path))
+        ready = start("router", str(router_cfg))
+        assert ready["listen"][0].startswith("tls/127.0.0.1:") and not ready["listen"][0].endswith(":0")
+        cfg_path = write(tmp_path / "fleet.toml", {**table, "connect": ready["listen"]})
+        cfg = config.load(cfg_path)
         work = tmp_path / "pool"
         work.mkdir()
         pool = SimProcess(cfg, work, 4.0)
         for k, url in enumerate(pool.urls(), start=1):
-            start("agent", str(cfg_path), "--id", str(k), "--vehicle", url, "--time-scale", "4")
+            start("agent", str(cfg_path), "--id", str(k), "--vehicle", url, "--speedup", "4")
         with Fleet.connect(
             cfg_path, out_dir=tmp_path / "run", speedup=4.0, distributed=True, external_agents=True
         ) as fleet:

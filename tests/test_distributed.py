@@ -16,9 +16,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from simtools import free_port, wait_for
+from simtools import wait_for
 
 from gcs import config, model
+from gcs.bus.endpoints import bound_endpoints
 from gcs.bus.mission import MissionMessage, decode_mission, gain_rows, offsets_dict
 from gcs.bus.zenoh import AgentState, BusConfig, NeighbourTable, StatePublisher, open_session
 from gcs.distributed.agent import AgentLaw, MissionClock, predicted_position
@@ -69,13 +70,13 @@ def example1_on_path():
 
 def _commands_over_zenoh(msg, laws, q, psi, t, absent):
     """Every present agent's command from its own session, table and law; one session per agent."""
-    port = free_port()
-    bus = BusConfig(fleet=f"eq{os.getpid()}{len(absent)}", listen=(f"tcp/127.0.0.1:{port}",), lease_ms=1000)
+    bus = BusConfig(fleet=f"eq{os.getpid()}{len(absent)}", listen=("tcp/127.0.0.1:0",), lease_ms=1000)
     hub = open_session(bus)
+    hub_ep = bound_endpoints(hub)
     sessions, pubs, tables = [], [], {}
     try:
         for k, row in msg.rows.items():
-            s = open_session(bus, listen=[f"tcp/127.0.0.1:{free_port()}"], connect=[f"tcp/127.0.0.1:{port}"])
+            s = open_session(bus, listen=["tcp/127.0.0.1:0"], connect=hub_ep)
             sessions.append(s)
             tables[k] = NeighbourTable(s, bus, k, row.neighbours)
             if k not in absent:
@@ -239,8 +240,10 @@ def test_agent_processes_survive_kill_stop_and_restart(tmp_path: Path) -> None:
         assert not active[2] and active[[0, 1, 3, 4, 5]].all()
         # --- restart it: it fetches the mission, re-arms its vehicle and rejoins
         fleet.agents.restart(3, fleet.out_dir)
-        sup.run(until=lambda s: bool(s.observe()[2].all()), max_time_s=sup.mission_time() + 30.0)
-        assert any("agent 3 rejoined" in e for _, e in sup.stats.events), sup.stats.events
+        # until a tick saw it rejoin (a fresh snapshot between ticks may show it active first)
+        rejoined = lambda s: any("agent 3 rejoined" in e for _, e in s.stats.events)  # noqa: E731
+        sup.run(until=rejoined, max_time_s=sup.mission_time() + 30.0)
+        assert rejoined(sup) and sup._active.all(), sup.stats.events
         # --- SIGSTOP agent 5: excluded for its stale samples while its token still lives (the
         # stale window is a fraction of the lease), then the lease runs out for its neighbours
         fleet.agents.signal(5, signal.SIGSTOP)
@@ -297,7 +300,7 @@ def test_agent_processes_survive_kill_stop_and_restart(tmp_path: Path) -> None:
 
 
 def cfg_bus_window(fleet: Fleet) -> float:
-    return fleet.cfg.bus.stale_window_s(fleet.supervisor.time_scale)
+    return fleet.cfg.bus.stale_window_s(fleet.supervisor.speedup)
 
 
 def test_distributed_pause_resume_abort(tmp_path: Path) -> None:

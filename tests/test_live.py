@@ -198,8 +198,10 @@ def test_agent_killed_mid_flight_is_excluded_and_rejoins(tmp_path: Path) -> None
         _, _, active = sup.observe()
         assert not active[2] and active[[0, 1, 3, 4, 5]].all()  # the others fly on
         ctl.request("restart", id=3)  # reboots disarmed in MANUAL: the bridge re-arms it in GUIDED
-        sup.run(until=lambda s: bool(s.observe()[2].all()), max_time_s=60.0)
-        assert any("vehicle 3 rejoined" in e for _, e in sup.stats.events)
+        # until a tick saw it rejoin (a fresh snapshot between ticks may show it active first)
+        rejoined = lambda s: any("vehicle 3 rejoined" in e for _, e in s.stats.events)  # noqa: E731
+        sup.run(until=rejoined, max_time_s=60.0)
+        assert rejoined(sup), sup.stats.events
         fleet.fly()
         m = fleet.write_report(compare_model=False)
         ctl.close()

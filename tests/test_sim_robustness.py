@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
 import signal
 import socket
 import subprocess
@@ -312,19 +311,19 @@ def test_initial_states_and_config(tmp_path: Path) -> None:
 
 
 def test_workers_split_the_fleet_over_processes() -> None:
-    base = 23000 + (os.getpid() % 500) * 10
+    """Two worker processes on ports the OS picks; each worker's ready line says its vehicles'."""
     proc = subprocess.Popen(
-        [sys.executable, "-m", "sim.cli", "--count", "4", "--workers", "2", "--base-port", str(base)],
+        [sys.executable, "-m", "sim.cli", "--count", "4", "--workers", "2", "--base-port", "0"],
         stdout=subprocess.PIPE,
         text=True,
     )
     try:
         lines = [json.loads(proc.stdout.readline()) for _ in range(2)]
-        ports = sorted(int(p) for ln in lines for p in ln["vehicles"].values())
-        assert ports == [base + k for k in range(1, 5)]
+        ports = {int(k): int(p) for ln in lines for k, p in ln["vehicles"].items()}
+        assert sorted(ports) == [1, 2, 3, 4] and len(set(ports.values())) == 4
         assert len({ln["pid"] for ln in lines}) == 2
         for k in (1, 4):
-            g = Gcs(base + k)
+            g = Gcs(ports[k])
             g.heartbeat()
             assert g.wait("HEARTBEAT").get_srcSystem() == k
             g.close()

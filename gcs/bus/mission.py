@@ -62,7 +62,7 @@ class MissionMessage:
     lookahead_m: float = 20.0
     t_pub_s: float = 0.0  # the supervisor's mission time when it published this version
     wall_pub_s: float = 0.0  # its wall clock (Unix s) then
-    time_scale: float = 1.0  # vehicle seconds per wall second (the sim pool's speed-up)
+    speedup: float = 1.0  # vehicle seconds per wall second (the sim pool's speed-up)
     # the rendezvous (phase "rendezvous"): each vehicle's leg, when the legs start (mission
     # time) and how long they last (T); None while it is being planned (fly straight at c)
     legs: dict[int, Leg] | None = None
@@ -75,7 +75,7 @@ class MissionMessage:
     def mission_time(self, wall_s: float) -> float:
         """Mission time (s of vehicle time) at wall clock ``wall_s``, from the publication
         instant; agents use it to anchor their own clock, then count their vehicle's time."""
-        return self.t_pub_s + (wall_s - self.wall_pub_s) * self.time_scale
+        return self.t_pub_s + (wall_s - self.wall_pub_s) * self.speedup
 
     def body(self) -> dict[str, Any]:
         return {
@@ -109,7 +109,7 @@ class MissionMessage:
             "lookahead_m": self.lookahead_m,
             "t_pub_s": self.t_pub_s,
             "wall_pub_s": self.wall_pub_s,
-            "time_scale": self.time_scale,
+            "speedup": self.speedup,
             "legs": None
             if self.legs is None
             else {
@@ -206,8 +206,8 @@ def decode_mission(payload: bytes) -> MissionMessage | str:
         )
         if d["phase"] not in AGENT_PHASES or not all(_finite(x) for x in d["p0"]):
             return "bad_phase"
-        clock = (d["t_pub_s"], d["wall_pub_s"], d["time_scale"])
-        if not (all(_finite(x) for x in clock) and d["time_scale"] > 0):
+        clock = (d["t_pub_s"], d["wall_pub_s"], d["speedup"])
+        if not (all(_finite(x) for x in clock) and d["speedup"] > 0):
             return "bad_clock"
         return MissionMessage(
             int(d["version"]),
@@ -223,7 +223,7 @@ def decode_mission(payload: bytes) -> MissionMessage | str:
             float(d["lookahead_m"]),
             float(d["t_pub_s"]),
             float(d["wall_pub_s"]),
-            float(d["time_scale"]),
+            float(d["speedup"]),
             legs,
             None if legs is None else float(d["rendezvous_t0_s"]),
             None if legs is None else float(d["rendezvous_t_s"]),

@@ -17,6 +17,7 @@ from __future__ import annotations
 import json
 from typing import Any
 
+from gcs.bus.endpoints import enable_readback
 from gcs.config.bus import RouterConfig, SecurityConfig, expand_identity
 from gcs.errors import GcsError
 
@@ -135,6 +136,7 @@ def open_router(
         cfg.insert_json5("mode", '"router"')
         cfg.insert_json5("scouting/multicast/enabled", "false")
         cfg.insert_json5("listen/endpoints", json.dumps(eps))
+        enable_readback(cfg, eps)
         cfg.insert_json5("transport/link/tx/lease", json.dumps(lease_ms))
         if router.users_file is not None:
             cfg.insert_json5(

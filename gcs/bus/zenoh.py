@@ -28,6 +28,7 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from typing import Any
 
+from gcs.bus.endpoints import enable_readback
 from gcs.bus.security import apply
 from gcs.config.bus import BusConfig
 from gcs.errors import GcsError
@@ -147,6 +148,7 @@ def open_session(
         cfg.insert_json5("transport/link/tx/lease", json.dumps(bus.lease_ms))
         if bus.mode == "peer":
             cfg.insert_json5("listen/endpoints", json.dumps(ls))
+            enable_readback(cfg, ls)
         cfg.insert_json5("connect/endpoints", json.dumps(cs))
         apply(cfg, bus.security, identity, any(e.startswith("tls/") for e in ls + cs))
         return zenoh.open(cfg)
@@ -197,16 +199,16 @@ class NeighbourTable:
         own_id: int,
         neighbours: Iterable[int],
         clock: Callable[[], float] = time.time,
-        time_scale: float = 1.0,
+        speedup: float = 1.0,
     ) -> None:
-        """``time_scale``: simulated seconds per real second, so a sample is stale after
+        """``speedup``: simulated seconds per real second, so a sample is stale after
         ``stale_periods`` publish periods of the vehicles' time."""
         self.bus = bus
         self.own_id = own_id
         self.ids = sorted(set(neighbours) - {own_id})
         self.clock = clock
-        self.stale_after_s = bus.stale_window_s(time_scale)
-        self.time_scale = time_scale
+        self.stale_after_s = bus.stale_window_s(speedup)
+        self.speedup = speedup
         self.lock = threading.Lock()
         self._held: list[tuple[float, int, AgentState]] = []  # injected delay: (release, order, state)
         self._held_order = 0
@@ -234,7 +236,7 @@ class NeighbourTable:
             b = self.bus
             if b.inject_delay_ms or b.inject_jitter_ms:
                 jit_ms = self._rng.uniform(-1.0, 1.0) * b.inject_jitter_ms
-                hold_s = max(0.0, b.inject_delay_ms + jit_ms) / 1e3 / self.time_scale
+                hold_s = max(0.0, b.inject_delay_ms + jit_ms) / 1e3 / self.speedup
                 self._held_order += 1
                 heapq.heappush(self._held, (now + hold_s, self._held_order, st))
                 return

@@ -173,10 +173,10 @@ class BusConfig:
     def stale_after_s(self) -> float:
         return self.stale_periods / self.publish_hz
 
-    def stale_window_s(self, time_scale: float = 1.0) -> float:
+    def stale_window_s(self, speedup: float = 1.0) -> float:
         """Real seconds after which a sample is stale: ``stale_periods`` publish periods of
         vehicle time, at least ``min_stale_ms``."""
-        return max(self.stale_after_s / time_scale, self.min_stale_ms / 1e3)
+        return max(self.stale_after_s / speedup, self.min_stale_ms / 1e3)
 
 
 def parse_bus(data: dict[str, Any], where: str = "bus", base_dir: str = ".") -> BusConfig:

@@ -225,19 +225,17 @@ class MissionClock:
         return self.t_anchor_s + (vehicle_s - self.vt_anchor_s)
 
 
-def predicted_pose(st: AgentState, wall_s: float, time_scale: float) -> tuple[float, float, float]:
+def predicted_pose(st: AgentState, wall_s: float, speedup: float) -> tuple[float, float, float]:
     """A neighbour's ``(x_m, y_m, psi_rad)`` carried from the time its state refers to to
     ``wall_s`` along the exact arc of its speed and turn rate (:func:`gcs.predict.carry`, at
     most ``MAX_PREDICT_S`` of vehicle time either way)."""
-    x, y, psi = carry(
-        st.x_m, st.y_m, st.psi_rad, st.v_mps, st.omega_radps, (wall_s - st.t_state_s) * time_scale
-    )
+    x, y, psi = carry(st.x_m, st.y_m, st.psi_rad, st.v_mps, st.omega_radps, (wall_s - st.t_state_s) * speedup)
     return float(x), float(y), float(psi)
 
 
-def predicted_position(st: AgentState, wall_s: float, time_scale: float) -> tuple[float, float]:
+def predicted_position(st: AgentState, wall_s: float, speedup: float) -> tuple[float, float]:
     """The position of :func:`predicted_pose`."""
-    x, y, _ = predicted_pose(st, wall_s, time_scale)
+    x, y, _ = predicted_pose(st, wall_s, speedup)
     return x, y
 
 
@@ -281,7 +279,7 @@ class Agent:
         session: Any,
         bus: BusConfig,
         live: LiveConfig,
-        time_scale: float = 1.0,
+        speedup: float = 1.0,
         wall: Callable[[], float] = time.time,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
@@ -290,7 +288,7 @@ class Agent:
         self.session = session
         self.bus = bus
         self.live = live
-        self.time_scale = time_scale
+        self.speedup = speedup
         self.wall = wall
         self.clock = clock
         self.law = AgentLaw(sysid)
@@ -312,8 +310,8 @@ class Agent:
         self.pub = StatePublisher(session, bus, sysid, clock=wall)
         self._health = session.declare_publisher(health_key(bus.fleet, sysid))
         self._mission_sub = session.declare_subscriber(mission_key(bus.fleet), self._on_mission)
-        link.time_scale = time_scale
-        dt_tel = 1.0 / (live.telemetry_hz * time_scale)
+        link.speedup = speedup
+        dt_tel = 1.0 / (live.telemetry_hz * speedup)
         link.down_after_s = max(live.down_after_periods * dt_tel, live.min_down_after_s)
         self.fetch_mission()
 
@@ -346,12 +344,12 @@ class Agent:
         if (
             self.table is None
             or self.table.ids != want
-            or self.table.stale_after_s != self.bus.stale_window_s(mission.time_scale)
+            or self.table.stale_after_s != self.bus.stale_window_s(mission.speedup)
         ):
             if self.table is not None:
                 self.table.close()
             self.table = NeighbourTable(
-                self.session, self.bus, self.sysid, want, clock=self.wall, time_scale=mission.time_scale
+                self.session, self.bus, self.sysid, want, clock=self.wall, speedup=mission.speedup
             )
         return self.table
 
@@ -362,7 +360,7 @@ class Agent:
         link's ``TIMESYNC``-measured loop delay; 0 without answers or with ``[live]
         delay_compensation = false``), at most ``MAX_PREDICT_S`` of vehicle time."""
         d = self.link.loop_delay_s if self.live.delay_compensation else None
-        return 0.0 if d is None else min(d, MAX_PREDICT_S / self.time_scale)
+        return 0.0 if d is None else min(d, MAX_PREDICT_S / self.speedup)
 
     def own_pose(self, t_local_s: float) -> tuple[float, float, float, float, float] | None:
         """``(x_m, y_m, psi_rad, speed_mps, omega_radps)`` of the own vehicle at local time
@@ -373,16 +371,16 @@ class Agent:
         t = self.link.tel
         if not t.valid:
             return None
-        scale, lead = self.time_scale, self.lead_s()
+        speedup, lead = self.speedup, self.lead_s()
         t_pos, t_att = self.link.stamps()
         wr = t.yaw_rate_radps if math.isfinite(t.yaw_rate_radps) else 0.0
         vn = t.vn_mps if math.isfinite(t.vn_mps) else 0.0
         ve = t.ve_mps if math.isfinite(t.ve_mps) else 0.0
         x0, y0, psi_att = ned_to_planar(np.array([t.north_m]), np.array([t.east_m]), np.array([t.yaw_rad]))
         omega = float(yaw_rate_to_omega(wr))
-        skew = min(max((t_pos - t_att) * scale, -1.0), 1.0) if math.isfinite(t_att) else 0.0
+        skew = min(max((t_pos - t_att) * speedup, -1.0), 1.0) if math.isfinite(t_att) else 0.0
         hist = [h for h in self._cmd_hist if h[0] + lead <= t_local_s]
-        if hist and (t_local_s - lead - hist[-1][0]) * scale > self.live.command_ttl_s:
+        if hist and (t_local_s - lead - hist[-1][0]) * speedup > self.live.command_ttl_s:
             hist = []  # not commanding: the vehicle flies what it measured
         speed = math.hypot(vn, ve)
         x, y, psi = replay(
@@ -392,9 +390,9 @@ class Agent:
             psi_att + omega * skew,
             np.array([speed]),
             np.array([omega]),
-            np.array([(t_pos - t_local_s) * scale]),
+            np.array([(t_pos - t_local_s) * speedup]),
             0.0,
-            np.array([(h[0] + lead - t_local_s) * scale for h in hist]),
+            np.array([(h[0] + lead - t_local_s) * speedup for h in hist]),
             np.array([[h[1]] for h in hist]) if hist else np.zeros((0, 1)),
             np.array([[h[2]] for h in hist]) if hist else np.zeros((0, 1)),
         )
@@ -408,7 +406,7 @@ class Agent:
         t = self.link.tel
         if not t.valid or now - t.t_pos_s > 2.0:
             return None
-        return t.boot_ms / 1e3 + (now - self.link.stamps()[0]) * self.time_scale
+        return t.boot_ms / 1e3 + (now - self.link.stamps()[0]) * self.speedup
 
     def vehicle_active(self, now: float) -> bool:
         t = self.link.tel
@@ -444,8 +442,8 @@ class Agent:
         """The own vehicle's state now and at its last measurement, on the vehicle's clock."""
         mission = self.mission
         phase = mission.phase if mission is not None else "standby"
-        if mission is not None and mission.time_scale != self.time_scale:
-            self.time_scale = self.link.time_scale = mission.time_scale
+        if mission is not None and mission.speedup != self.speedup:
+            self.speedup = self.link.speedup = mission.speedup
         tel = self.link.tel
         vt_meas = tel.boot_ms / 1e3  # the vehicle's time of its last position sample
         vt_now = self.vehicle_time(now)
@@ -471,7 +469,7 @@ class Agent:
         if not tel.valid or tel.boot_ms == self._pub_boot:
             return False
         now, wall = (self.clock(), self.wall()) if sensed is None else (sensed.now_s, sensed.wall_s)
-        pub_period = 1.0 / (self.bus.publish_hz * self.time_scale)
+        pub_period = 1.0 / (self.bus.publish_hz * self.speedup)
         if now < self._next_pub - 0.5 * pub_period:
             return False
         s = sensed if sensed is not None else self._sense(now, wall)
@@ -488,7 +486,7 @@ class Agent:
             self.follower.version,
             meas[4],
             s.flags,
-            s.t_m + lead * self.time_scale,
+            s.t_m + lead * self.speedup,
             t_s=wall,
             ahead_s=lead,
         )
@@ -503,7 +501,7 @@ class Agent:
         now, wall = self.clock(), self.wall()
         st = self.stats
         st.ticks += 1
-        if now - self._last_hb >= 1.0 / self.time_scale:  # the ground-station heartbeat, 1 Hz vehicle
+        if now - self._last_hb >= 1.0 / self.speedup:  # the ground-station heartbeat, 1 Hz vehicle
             self.link.heartbeat()
             self.link.timesync()
             self._last_hb = now
@@ -518,16 +516,16 @@ class Agent:
             if table is not None:
                 present = table.present(wall)
                 lead = self.lead_s()
-                t_to = s.t_m + lead * self.time_scale
+                t_to = s.t_m + lead * self.speedup
                 if self.live.neighbour_prediction == "reference" and present:
-                    ages = [(wall + lead - p.t_state_s) * self.time_scale for p in present.values()]
+                    ages = [(wall + lead - p.t_state_s) * self.speedup for p in present.values()]
                     moved = self.law.formation_motion_m(mission, t_to - np.array(ages), t_to)
                     nb = {
                         j: (p.x_m + float(d[0]), p.y_m + float(d[1]))
                         for (j, p), d in zip(present.items(), moved, strict=True)
                     }
                 else:
-                    nb = {j: predicted_position(p, wall + lead, self.time_scale) for j, p in present.items()}
+                    nb = {j: predicted_position(p, wall + lead, self.speedup) for j, p in present.items()}
                 # the reference, own state and neighbours where the command will act
                 cmd = self.law.command(mission, t_to, own[0], own[1], own[2], nb)
                 if cmd is not None:
@@ -535,11 +533,11 @@ class Agent:
                     self._cmd_hist.append((now, cmd.v_mps, cmd.omega_radps))
                     while (
                         self._cmd_hist
-                        and self._cmd_hist[0][0] < now - 2.0 * MAX_PREDICT_S / self.time_scale - 1.0
+                        and self._cmd_hist[0][0] < now - 2.0 * MAX_PREDICT_S / self.speedup - 1.0
                     ):
                         self._cmd_hist.popleft()
                     if self._last_cmd_s is not None:
-                        gap = (now - self._last_cmd_s) * self.time_scale
+                        gap = (now - self._last_cmd_s) * self.speedup
                         st.max_command_gap_s = max(st.max_command_gap_s, gap)
                     self._last_cmd_s = now
                     st.commands += 1
@@ -614,7 +612,7 @@ def run_agents(
     bus: BusConfig,
     ids: list[int],
     urls: list[str],
-    time_scale: float = 1.0,
+    speedup: float = 1.0,
     tlog_path: FsPath | None = None,
     stop: threading.Event | None = None,
     on_ready: Callable[[list[Agent]], None] | None = None,
@@ -632,7 +630,7 @@ def run_agents(
         for k, u in zip(ids, urls, strict=True)
     ]
     linkset = LinkSet(links, tlog=TlogWriter(tlog_path) if tlog_path else None)
-    linkset.heartbeat_s = 1.0 / time_scale
+    linkset.heartbeat_s = 1.0 / speedup
     agents: list[Agent] = []
     sessions: list[Any] = []
     try:
@@ -651,11 +649,11 @@ def run_agents(
             if s is None:
                 s = open_session(bus, identity=f"agent-{k}")
                 sessions.append(s)
-            agents.append(Agent(k, lk, s, bus, live, time_scale))
+            agents.append(Agent(k, lk, s, bus, live, speedup))
         gc.freeze()  # what exists now lives as long as the process: keep it out of collections
         if on_ready is not None:
             on_ready(agents)
-        loop = FixedRateLoop(1.0 / (live.rate_hz * agents[0].time_scale))
+        loop = FixedRateLoop(1.0 / (live.rate_hz * agents[0].speedup))
 
         def wait(timeout_s: float) -> None:
             if linkset.poll(timeout_s):
@@ -663,7 +661,7 @@ def run_agents(
                     a.publish_state()
 
         while not stop.is_set():
-            loop.set_period(1.0 / (live.rate_hz * agents[0].time_scale))
+            loop.set_period(1.0 / (live.rate_hz * agents[0].speedup))
             if not loop.due(wait=wait):
                 continue
             late = loop.late_s > loop.period_s

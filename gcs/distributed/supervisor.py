@@ -40,6 +40,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from gcs.bus.endpoints import bound_endpoints
 from gcs.bus.mission import Leg, MissionMessage, gain_rows, offsets_dict
 from gcs.bus.zenoh import (
     AGENT_PHASES,
@@ -76,7 +77,7 @@ class DistributedSupervisor(SupervisorLoop):
         design: GainDesign,
         session: Any,
         bus: BusConfig,
-        time_scale: float = 1.0,
+        speedup: float = 1.0,
         clock: Callable[[], float] = time.monotonic,
         wall: Callable[[], float] = time.time,
     ) -> None:
@@ -84,12 +85,12 @@ class DistributedSupervisor(SupervisorLoop):
         self.n = cfg.formation.n
         self.session = session
         self.bus = bus
-        self.time_scale = time_scale
+        self.speedup = speedup
         self.clock = clock
         self.wall = wall
         self.mission = Mission(cfg, design)
         # the rendezvous is planned here, ahead and off the loop, and each agent gets its leg
-        self.mission.plan_lead_s = max(RENDEZVOUS_LEAD_S, RENDEZVOUS_LEAD_REAL_S * time_scale)
+        self.mission.plan_lead_s = max(RENDEZVOUS_LEAD_S, RENDEZVOUS_LEAD_REAL_S * speedup)
         self.mission.lead_manoeuvres = True
         self._lead_sent = False  # the lead turns went out with a mission version
         self._planner: Any = None
@@ -113,7 +114,7 @@ class DistributedSupervisor(SupervisorLoop):
         self._active = np.zeros(self.n, dtype=bool)
         self._excluded: set[int] = set()
         self._resume_phase = "assemble"
-        self.table = NeighbourTable(session, bus, 0, range(1, self.n + 1), clock=wall, time_scale=time_scale)
+        self.table = NeighbourTable(session, bus, 0, range(1, self.n + 1), clock=wall, speedup=speedup)
         self.reports: dict[int, dict[str, Any]] = {}
         self._lock = threading.Lock()
         self._pub = session.declare_publisher(mission_key(bus.fleet))
@@ -169,7 +170,7 @@ class DistributedSupervisor(SupervisorLoop):
             self.cfg.tracking.lookahead_m,
             self.mission_time(),
             self.wall(),
-            self.time_scale,
+            self.speedup,
             legs,
             m.rendezvous_t0_s if plan is not None else None,
             plan.t_s if plan is not None else None,
@@ -260,7 +261,7 @@ class DistributedSupervisor(SupervisorLoop):
         if self._t_frozen is not None:
             return self._t_frozen
         ts = [
-            s.t_mission_s + (wall - s.t_state_s) * self.time_scale
+            s.t_mission_s + (wall - s.t_state_s) * self.speedup
             for s in p.values()
             if s.mission_version == self.version
         ]
@@ -358,7 +359,7 @@ class DistributedSupervisor(SupervisorLoop):
         psi = np.full(self.n, np.nan)
         active = np.zeros(self.n, dtype=bool)
         for k, s in p.items():
-            x, y, psi[k - 1] = predicted_pose(s, wall, self.time_scale)  # as the agents do
+            x, y, psi[k - 1] = predicted_pose(s, wall, self.speedup)  # as the agents do
             q[k - 1] = (x, y)
             active[k - 1] = s.active
         return q, psi, active
@@ -388,7 +389,7 @@ class DistributedSupervisor(SupervisorLoop):
         self.stats.receive_s += t1 - t0
         if not active.any():
             return self.mission.phase
-        ages = [(wall - s.t_send_s) * self.time_scale for k, s in p.items() if active[k - 1]]
+        ages = [(wall - s.t_send_s) * self.speedup for k, s in p.items() if active[k - 1]]
         self.note_state_age(max(ages))
         self._check_agents()
         before = self.mission.phase
@@ -427,7 +428,7 @@ class DistributedSupervisor(SupervisorLoop):
         this lead, the path began that much late for every vehicle (a loop delay of 300 ms made
         the formation turn onto the first arc 2-3 m late, the whole path shifted)."""
         ahead = max((s.ahead_s for s in p.values()), default=0.0)
-        return self.time_scale * (ahead + SWITCH_MARGIN_REAL_S) + 2.0 / self.cfg.live.rate_hz
+        return self.speedup * (ahead + SWITCH_MARGIN_REAL_S) + 2.0 / self.cfg.live.rate_hz
 
     def _check_agents(self) -> None:
         """What the agents' health reports say about their own loops (once per new report)."""
@@ -560,7 +561,7 @@ class AgentProcesses:
         config_path: str,
         urls: list[str],
         bus_args: list[str],
-        time_scale: float,
+        speedup: float,
         out_dir: FsPath,
         per_process: int = 1,
         extra: tuple[str, ...] = (),
@@ -578,7 +579,7 @@ class AgentProcesses:
                 for k in g:
                     args += ["--id", str(k), "--vehicle", urls[k - 1]]
                 name = f"agents-{g[0]}-{g[-1]}" if len(g) > 1 else f"agent-{g[0]}"
-                args += ["--time-scale", repr(time_scale), "--tlog", str(out_dir / "agents" / f"{name}.tlog")]
+                args += ["--speedup", repr(speedup), "--tlog", str(out_dir / "agents" / f"{name}.tlog")]
                 args += [*bus_args, *extra]
                 self.args[g] = args
                 self.procs[g] = self._spawn(args, out_dir / "agents" / f"{name}.log")
@@ -655,22 +656,10 @@ class AgentProcesses:
 def supervisor_session(bus: BusConfig) -> tuple[Any, list[str]]:
     """The supervisor's session and the bus arguments its agents need to reach it.
 
-    Peer mode without configured listeners: listen on a free loopback port and have every
+    Peer mode without configured listeners: listen on a loopback port the OS picks and have every
     agent connect to it (the mesh then forms by gossip). Otherwise the configured endpoints."""
     if bus.mode == "peer" and not bus.listen:
-        import socket
-
-        for attempt in range(5):  # a port found free can be taken before Zenoh binds it: try another
-            s = socket.socket()
-            s.bind(("127.0.0.1", 0))
-            port = s.getsockname()[1]
-            s.close()
-            ep = f"tcp/127.0.0.1:{port}"
-            try:
-                session = open_session(bus, listen=[ep], identity="supervisor")
-            except GcsError:
-                if attempt == 4:
-                    raise
-                continue
-            return session, ["--bus-connect", ep, *[a for c in bus.connect for a in ("--bus-connect", c)]]
+        session = open_session(bus, listen=["tcp/127.0.0.1:0"], identity="supervisor")
+        eps = bound_endpoints(session)  # the port the OS picked: nothing can take it in between
+        return session, [a for c in (*eps, *bus.connect) for a in ("--bus-connect", c)]
     return open_session(bus, identity="supervisor"), []

@@ -214,7 +214,7 @@ class SeqWindow:
 class VehicleClock:
     """A vehicle's clock mapped onto a local clock without arrival jitter.
 
-    The offset is the smallest ``arrival wall time - vehicle time / time_scale`` seen over the
+    The offset is the smallest ``arrival wall time - vehicle time / speedup`` seen over the
     last ``window_s`` (the sample that waited least), so a late poll or a busy process does not
     move where the vehicle *was*; the window is short so that a simulator lagging its speed-up
     (its clock drifting against the wall) is followed. Stamping states by their arrival instead put several
@@ -228,19 +228,19 @@ class VehicleClock:
         self.window_s = window_s
         self._q: deque[tuple[float, float]] = deque()
         self._last_vehicle_s = -math.inf
-        self._scale = 1.0
+        self._speedup = 1.0
         self.resets = 0
 
     @property
     def offset_s(self) -> float | None:
         return self._q[0][1] if self._q else None
 
-    def update(self, vehicle_s: float, arrival_wall_s: float, time_scale: float) -> None:
-        if vehicle_s < self._last_vehicle_s or time_scale != self._scale:  # a reboot, a new speed-up
+    def update(self, vehicle_s: float, arrival_wall_s: float, speedup: float) -> None:
+        if vehicle_s < self._last_vehicle_s or speedup != self._speedup:  # a reboot, a new speed-up
             self._q.clear()
             self.resets += 1
-        self._last_vehicle_s, self._scale = vehicle_s, time_scale
-        off = arrival_wall_s - vehicle_s / time_scale
+        self._last_vehicle_s, self._speedup = vehicle_s, speedup
+        off = arrival_wall_s - vehicle_s / speedup
         while self._q and self._q[-1][1] >= off:
             self._q.pop()
         self._q.append((arrival_wall_s, off))
@@ -249,18 +249,18 @@ class VehicleClock:
 
     def local_time(self, vehicle_s: float) -> float:
         assert self._q
-        return self._q[0][1] + vehicle_s / self._scale
+        return self._q[0][1] + vehicle_s / self._speedup
 
     def vehicle_time(self, local_s: float) -> float:
         assert self._q
-        return (local_s - self._q[0][1]) * self._scale
+        return (local_s - self._q[0][1]) * self._speedup
 
 
 class LoopDelay:
     """How long after a command is sent the vehicle acts on it, on the clock states are stamped in.
 
     Each ``TIMESYNC`` answer carries the vehicle's clock when it read the request (``tc1``, the
-    clock of ``time_boot_ms``). ``tc1 / time_scale - sent`` is the uplink delay minus the
+    clock of ``time_boot_ms``). ``tc1 / speedup - sent`` is the uplink delay minus the
     clock offset; adding the link's current :class:`VehicleClock` offset (which holds the
     least downlink delay seen) gives the lead that carries a state stamped by that same
     mapping to the instant a command sent now takes effect. Offset and lead then move
@@ -272,9 +272,9 @@ class LoopDelay:
     def __init__(self, window: int = 4) -> None:
         self._raw: deque[float] = deque(maxlen=window)
 
-    def add(self, tc1_s: float, sent_local_s: float, time_scale: float) -> None:
+    def add(self, tc1_s: float, sent_local_s: float, speedup: float) -> None:
         """One answer: the vehicle's time in it (vehicle seconds) and when we asked (local)."""
-        r = tc1_s / time_scale - sent_local_s
+        r = tc1_s / speedup - sent_local_s
         if math.isfinite(r):
             self._raw.append(r)
 
@@ -390,7 +390,7 @@ class VehicleLink:
             self.enc.signing.sign_outgoing = True
         self.transport.count = self.count
         self.tel = Telemetry()
-        self.time_scale = 1.0  # vehicle seconds per local second (the sim pool's speed-up)
+        self.speedup = 1.0  # vehicle seconds per local second (the sim pool's speed-up)
         self.vclock = VehicleClock()
         self.seq = SeqWindow()
         self.pending: dict[int, _Pending] = {}
@@ -564,7 +564,7 @@ class VehicleLink:
             elif all(math.isfinite(x) for x in (m.x, m.y, m.vx, m.vy)):
                 t.north_m, t.east_m, t.vn_mps, t.ve_mps = m.x, m.y, m.vx, m.vy
                 t.t_pos_s, t.boot_ms = now, m.time_boot_ms
-                self.vclock.update(m.time_boot_ms / 1e3, now, self.time_scale)
+                self.vclock.update(m.time_boot_ms / 1e3, now, self.speedup)
                 t.t_pos_meas_s = self.vclock.local_time(m.time_boot_ms / 1e3)
                 self._pos_times.append(now)
             else:
@@ -599,7 +599,7 @@ class VehicleLink:
                 self.count("timesync_unmatched")  # not ours, or answered twice
             else:
                 self.last_rtt_s = now - sent
-                self.loop_delay.add(m.tc1 / 1e9, sent, self.time_scale)
+                self.loop_delay.add(m.tc1 / 1e9, sent, self.speedup)
 
     # ------------------------------------------------------------------ health
 

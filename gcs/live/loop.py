@@ -139,7 +139,7 @@ class SupervisorLoop(ABC):
     mission: Mission
     traj: Trajectory
     n: int
-    time_scale: float
+    speedup: float
     clock: Callable[[], float]
     stepper: Stepper | None
     state: str  # idle, flying, paused, aborted, done
@@ -151,7 +151,7 @@ class SupervisorLoop(ABC):
     def _init_loop(self) -> None:
         """The fixed-rate loop, the counters and the degradation record (both modes)."""
         self.loop = FixedRateLoop(
-            1.0 / (self.cfg.live.rate_hz * self.time_scale),
+            1.0 / (self.cfg.live.rate_hz * self.speedup),
             self.clock,
             window=WINDOW_TICKS,
             overload_fraction=OVERLOAD_FRACTION,
@@ -172,7 +172,7 @@ class SupervisorLoop(ABC):
                 "late_ticks",
                 f"{100 * self.loop.recent_late_fraction():.1f} % of the last {WINDOW_TICKS} control ticks "
                 f"started more than one period ({period_ms:.1f} ms real) late: this machine does not hold "
-                f"{self.cfg.live.rate_hz:g} Hz at speed-up {self.time_scale:g}",
+                f"{self.cfg.live.rate_hz:g} Hz at speed-up {self.speedup:g}",
                 self.mission_time(),
             )
         else:
@@ -256,7 +256,7 @@ class SupervisorLoop(ABC):
     ) -> str:
         """Fly at the fixed rate until the mission is done, ``until(self)`` is true, the operator
         aborts, or ``max_time_s`` of mission time pass. Returns the final state."""
-        self.loop.set_period(1.0 / (self.cfg.live.rate_hz * self.time_scale))
+        self.loop.set_period(1.0 / (self.cfg.live.rate_hz * self.speedup))
         self.loop.restart()
         if self._t0_real is None:
             self._start_clock()

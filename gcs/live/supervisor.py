@@ -51,14 +51,14 @@ class Supervisor(SupervisorLoop):
         cfg: ScenarioConfig,
         design: GainDesign,
         links: LinkSet,
-        time_scale: float = 1.0,
+        speedup: float = 1.0,
         clock: Callable[[], float] = time.monotonic,
         stepper: Stepper | None = None,
     ) -> None:
-        """``stepper``: a lockstep pool; the supervisor then runs on its virtual clock (time
-        scale 1) and steps it one control period per tick, so every number is exact."""
+        """``stepper``: a lockstep pool; the supervisor then runs on its virtual clock (speed-up
+        1) and steps it one control period per tick, so every number is exact."""
         if stepper is not None:
-            clock, time_scale = stepper.clock, 1.0
+            clock, speedup = stepper.clock, 1.0
             for lk in links.links:
                 lk.clock = clock
             links.clock = clock
@@ -71,11 +71,11 @@ class Supervisor(SupervisorLoop):
         if len(links.links) != self.n:
             raise LinkError(f"vehicles: expected {self.n} links (one per agent), got {len(links.links)}")
         self.by_agent: list[VehicleLink] = links.links
-        self.time_scale = time_scale
+        self.speedup = speedup
         self.clock = clock
         self.mission = Mission(cfg, design)
         if stepper is None:  # real time: the rendezvous is planned ahead, in a worker process
-            self.mission.plan_lead_s = max(RENDEZVOUS_LEAD_S, RENDEZVOUS_LEAD_REAL_S * time_scale)
+            self.mission.plan_lead_s = max(RENDEZVOUS_LEAD_S, RENDEZVOUS_LEAD_REAL_S * speedup)
             self.mission.lead_manoeuvres = True
         self._planner: Any = None  # (future, t0, tic) while a rendezvous is being planned
         self._waited_for: list[int] = []  # vehicles the rendezvous plan waits for (said once)
@@ -96,12 +96,12 @@ class Supervisor(SupervisorLoop):
         self._rx_seen = 0.0
         self.vehicle_t0_s: float | None = None  # vehicles' boot time when the mission clock started
         self.last_command: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
-        self.heartbeat_s = 1.0 / time_scale  # 1 Hz of vehicle time
+        self.heartbeat_s = 1.0 / speedup  # 1 Hz of vehicle time
         links.heartbeat_s = self.heartbeat_s
-        dt_tel = 1.0 / (cfg.live.telemetry_hz * time_scale)
+        dt_tel = 1.0 / (cfg.live.telemetry_hz * speedup)
         for lk in self.by_agent:
             lk.down_after_s = max(cfg.live.down_after_periods * dt_tel, cfg.live.min_down_after_s)
-            lk.time_scale = time_scale
+            lk.speedup = speedup
 
     def connect(self, timeout_s: float | None = None) -> None:
         """Wait for a heartbeat from every vehicle (expected system id k for agent k - 1)."""
@@ -126,7 +126,7 @@ class Supervisor(SupervisorLoop):
                 lks,
                 mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
                 (msg_id, 1e6 / hz),
-                live.ack_timeout_s / self.time_scale + 0.2,
+                live.ack_timeout_s / self.speedup + 0.2,
                 live.ack_retries,
                 "telemetry rate",
             )
@@ -162,7 +162,7 @@ class Supervisor(SupervisorLoop):
             paused = self._paused_real + (
                 now - self._pause_started if self._pause_started is not None else 0.0
             )
-            return (now - self._t0_real - paused) * self.time_scale
+            return (now - self._t0_real - paused) * self.speedup
         paused_v = self._paused_vehicle + (vt - self._pause_vt if self._pause_vt is not None else 0.0)
         return vt - self.vehicle_t0_s - paused_v
 
@@ -254,19 +254,21 @@ class Supervisor(SupervisorLoop):
         t_at = now + np.broadcast_to(np.asarray(lead_s, dtype=float), (self.n,))
         stamps = np.array([lk.stamps() for lk in self.by_agent]).reshape(-1, 2)
         t_pos, t_att = stamps[:, 0], stamps[:, 1]
-        age_p = (t_at - t_pos) * self.time_scale
-        age_a = (t_at - t_att) * self.time_scale
+        age_p = (t_at - t_pos) * self.speedup
+        age_a = (t_at - t_att) * self.speedup
         north0 = np.array([t.north_m for t in tel])
         east0 = np.array([t.east_m for t in tel])
         x0, y0, psi_att = ned_to_planar(north0, east0, np.array([t.yaw_rad for t in tel]))
         vx, vy, _ = ned_to_planar(np.array([t.vn_mps for t in tel]), np.array([t.ve_mps for t in tel]), 0.0)
         omega = np.nan_to_num(yaw_rate_to_omega([t.yaw_rate_radps for t in tel]))
         # the heading at the position's stamp, then both carried through the commands in flight
-        skew = np.clip(np.nan_to_num((t_pos - t_att) * self.time_scale, posinf=0.0, neginf=0.0), -1.0, 1.0)
+        skew = np.clip(np.nan_to_num((t_pos - t_att) * self.speedup, posinf=0.0, neginf=0.0), -1.0, 1.0)
         psi0 = psi_att + omega * skew
-        scale = self.time_scale
-        hist = [h for h in self._cmd_hist if h[0] >= now - MAX_PREDICT_S / scale - float(np.max(t_at - now))]
-        if hist and (now - hist[-1][0]) * scale > self.cfg.live.command_ttl_s:
+        speedup = self.speedup
+        hist = [
+            h for h in self._cmd_hist if h[0] >= now - MAX_PREDICT_S / speedup - float(np.max(t_at - now))
+        ]
+        if hist and (now - hist[-1][0]) * speedup > self.cfg.live.command_ttl_s:
             hist = []  # not commanding (paused, stalled): the vehicles fly what they measured
         x, y, psi = replay(
             x0,
@@ -275,9 +277,9 @@ class Supervisor(SupervisorLoop):
             psi0,
             np.hypot(vx, vy),
             omega,
-            np.nan_to_num((t_pos - t_at) * scale, neginf=-np.inf),
+            np.nan_to_num((t_pos - t_at) * speedup, neginf=-np.inf),
             0.0,
-            np.array([(h[0] - now) * scale for h in hist]),
+            np.array([(h[0] - now) * speedup for h in hist]),
             np.array([h[1] for h in hist]) if hist else np.zeros((0, self.n)),
             np.array([h[2] for h in hist]) if hist else np.zeros((0, self.n)),
         )
@@ -332,7 +334,7 @@ class Supervisor(SupervisorLoop):
     def loop_delays_s(self) -> NDArray[np.float64]:
         """Each link's ``TIMESYNC``-measured lead (local seconds from its states' stamps to when
         a command sent now acts; the median of the others where a link has none yet)."""
-        cap = MAX_PREDICT_S / self.time_scale
+        cap = MAX_PREDICT_S / self.speedup
         d = np.array([np.nan if (x := lk.loop_delay_s) is None else min(x, cap) for lk in self.by_agent])
         fill = float(np.nanmedian(d)) if np.isfinite(d).any() else 0.0
         return np.where(np.isfinite(d), d, fill)
@@ -342,7 +344,7 @@ class Supervisor(SupervisorLoop):
         the median over links of their ``TIMESYNC``-measured delay (0 without answers), at most
         ``MAX_PREDICT_S`` of vehicle time."""
         ds = [d for lk in self.by_agent if (d := lk.loop_delay_s) is not None]
-        return min(float(np.median(ds)), MAX_PREDICT_S / self.time_scale) if ds else 0.0
+        return min(float(np.median(ds)), MAX_PREDICT_S / self.speedup) if ds else 0.0
 
     def _start_clock(self) -> None:
         self._t0_real = self.clock()
@@ -398,7 +400,7 @@ class Supervisor(SupervisorLoop):
         leads = delays if self.cfg.live.delay_compensation else np.zeros(self.n)  # off: "states are now"
         q, psi, active, age = self._observe(now, leads)
         lead = float(np.median(leads))
-        age += float(np.max(delays - leads)) * self.time_scale  # the states' true age, said either way
+        age += float(np.max(delays - leads)) * self.speedup  # the states' true age, said either way
         self._rejoin(active)
         t1 = time.perf_counter()
         t_m = self.mission_time(now + lead)
@@ -408,7 +410,7 @@ class Supervisor(SupervisorLoop):
         self.note_state_age(age)
         flying = active & np.isfinite(self._last_cmd_t)
         if flying.any():
-            gaps = (now - self._last_cmd_t[flying]) * self.time_scale
+            gaps = (now - self._last_cmd_t[flying]) * self.speedup
             worst = int(np.argmax(gaps))
             self.note_command_gap(float(gaps[worst]), f"vehicle {int(np.flatnonzero(flying)[worst]) + 1}")
         qq = np.where(active[:, None], q, 0.0)
@@ -422,7 +424,7 @@ class Supervisor(SupervisorLoop):
         self._last_cmd_t = np.where(active, now, np.nan)
         sent_v = np.where(active, cmd.v_mps, np.nan)
         self._cmd_hist.append((now, sent_v, np.where(active, cmd.omega_radps, np.nan)))
-        while self._cmd_hist and self._cmd_hist[0][0] < now - 2.0 * MAX_PREDICT_S / self.time_scale - 1.0:
+        while self._cmd_hist and self._cmd_hist[0][0] < now - 2.0 * MAX_PREDICT_S / self.speedup - 1.0:
             self._cmd_hist.popleft()
         t3 = time.perf_counter()
         self.last_command = (cmd.v_mps, cmd.omega_radps)

@@ -60,7 +60,7 @@ def live_markdown(m: dict[str, Any]) -> str:
     for key in (
         "vehicles",
         "control_rate_hz",
-        "time_scale",
+        "speedup",
         "ticks",
         "late_ticks",
         "max_late_ms",
