@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import math
 import os
-import socket
 import time
 from pathlib import Path
 
@@ -12,6 +11,7 @@ import numpy as np
 import pytest
 
 from gcs import config, model
+from gcs.bus.endpoints import bound_endpoints
 from gcs.bus.mission import MissionFollower, MissionMessage, decode_mission, gain_rows, offsets_dict
 from gcs.bus.zenoh import BusConfig, mission_key, open_session
 from gcs.formation.gains import design
@@ -86,13 +86,9 @@ def test_the_message_is_enough_for_each_agent_to_compute_the_centralised_command
 
 def test_mission_delivered_over_zenoh(flown) -> None:
     _, _, msg, _, _, _ = flown
-    s = socket.socket()
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    bus = BusConfig(fleet=f"m{os.getpid()}", listen=(f"tcp/127.0.0.1:{port}",))
+    bus = BusConfig(fleet=f"m{os.getpid()}", listen=("tcp/127.0.0.1:0",))
     a = open_session(bus)
-    b = open_session(bus, listen=[], connect=[f"tcp/127.0.0.1:{port}"])
+    b = open_session(bus, listen=[], connect=bound_endpoints(a))
     try:
         follower = MissionFollower()
         sub = b.declare_subscriber(
