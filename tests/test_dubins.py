@@ -151,3 +151,24 @@ def test_shortest_word_matches_shortest(s, g, r) -> None:
     path = D.shortest(s, g, r)
     assert word == path.word
     np.testing.assert_allclose(lengths, path.segment_lengths_m, atol=1e-9)
+
+
+@pytest.mark.parametrize("span_m", [5.0, 60.0, 400.0, 3000.0])
+def test_length_matrix_is_the_batch_solver_on_every_pair(span_m: float) -> None:
+    """The rendezvous cost matrix (blocked, shared trigonometry, CCC only within 4 R) equals
+    the six-word batch solver's shortest length on all n x m pairs, near and far, and refuses
+    bad input by name."""
+    rng = np.random.default_rng(int(span_m))
+    n, m, r = 70, 90, 50.0
+    a = np.column_stack([rng.uniform(-span_m, span_m, (n, 2)), rng.uniform(-7.0, 7.0, n)])
+    b = np.column_stack([rng.uniform(-span_m, span_m, (m, 2)), rng.uniform(-7.0, 7.0, m)])
+    b[:5] = a[:5]  # a goal on a start: zero length
+    got = D.length_matrix(a, b, r)
+    want = D.batch(np.repeat(a, m, axis=0), np.tile(b, (n, 1)), r).best_length_m.reshape(n, m)
+    assert got.shape == (n, m)
+    np.testing.assert_allclose(got, want, rtol=0.0, atol=1e-9)
+    assert np.allclose(np.diag(got[:5, :5]), 0.0, atol=1e-9)
+    with pytest.raises(InputError, match="starts/goals"):
+        D.length_matrix(a[:, :2], b, r)
+    with pytest.raises(InputError, match="radius_m"):
+        D.length_matrix(a, b, 0.0)

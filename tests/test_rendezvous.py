@@ -503,3 +503,41 @@ def test_the_rendezvous_is_planned_only_once_every_vehicle_reports() -> None:
     )
     m.step(0.05, q, psi, np.ones(cfg.formation.n, dtype=bool))
     assert m.rendezvous is not None and m.rendezvous_waiting_for == []
+
+
+def test_bottleneck_is_the_smallest_largest_cost_of_any_assignment() -> None:
+    """Against every permutation (n <= 6), with ties, and the assignment reaches it."""
+    from gcs.planning.rendezvous import bottleneck
+
+    rng = np.random.default_rng(4)
+    for trial in range(60):
+        n = int(rng.integers(1, 7))
+        cost = np.round(rng.uniform(0.0, 20.0, (n, n)), trial % 2)
+        brute = min(max(cost[i, p[i]] for i in range(n)) for p in itertools.permutations(range(n)))
+        assert bottleneck(cost) == brute
+        cols = assign(cost, "max")
+        assert sorted(cols.tolist()) == list(range(n)) and cost[np.arange(n), cols].max() == brute
+
+
+def test_every_pair_closest_approach_matches_brute_force() -> None:
+    """The k-d tree prefilter loses no pair: exact below the need (inf means >= need) and the
+    overall closest approach equal to every pair solved exactly, between samples too."""
+    from gcs.planning.separation import closest, interval_min, pair_minima
+
+    rng = np.random.default_rng(5)
+    for _ in range(30):
+        n, k = int(rng.integers(2, 50)), int(rng.integers(1, 40))
+        t = np.arange(k) * 0.5
+        pos = rng.uniform(-200, 200, (n, 1, 2)) + rng.uniform(-15, 15, (n, 1, 2)) * t[None, :, None]
+        pos = pos + rng.normal(0.0, 3.0, (n, k, 2))
+        ref = np.full((n, n), math.inf)
+        for i in range(n - 1):
+            ref[i, i + 1 :] = ref[i + 1 :, i] = interval_min(pos[i + 1 :] - pos[i][None])[0]
+        need = float(rng.uniform(5.0, 60.0))
+        reach = float(np.sqrt((np.diff(pos, axis=1) ** 2).sum(axis=2)).max()) if k > 1 else 0.0
+        pm = pair_minima(pos, need, reach)
+        below = ref < need
+        np.testing.assert_allclose(pm[below], ref[below], rtol=0.0, atol=1e-9)
+        assert (pm[~below] >= need - 1e-9).all()
+        d, (i, j), _ = closest(pos, t)
+        assert d == pytest.approx(ref.min(), abs=1e-9) and ref[i, j] == pytest.approx(d, abs=1e-9)

@@ -466,3 +466,98 @@ def batch(starts: ArrayLike, goals: ArrayLike, radius_m: ArrayLike) -> BatchResu
         seg[ok, w_idx] = best_l[ok]
     totals = np.where(np.isnan(seg[:, :, 0]), np.inf, np.nansum(seg, axis=2))
     return BatchResult(seg, totals, np.argmin(totals, axis=1))
+
+
+LENGTH_BLOCK = 32768  # matrix entries per block of :func:`length_matrix` (cache-sized temporaries)
+
+
+def _sweep_fast(d: NDArray[np.float64]) -> NDArray[np.float64]:
+    """:func:`_sweep_np` with floor instead of the slower ``np.mod``, in place."""
+    d -= TWO_PI * np.floor(d * (1.0 / TWO_PI))
+    d[d > TWO_PI - _ANGLE_SNAP] = 0.0
+    return d
+
+
+def length_matrix(starts: ArrayLike, goals: ArrayLike, radius_m: float) -> NDArray[np.float64]:
+    """Shortest Dubins length from every start (n, 3) to every goal (m, 3), shape (n, m): the
+    rendezvous cost matrix. The same lengths as :func:`batch` on the n m pairs (to round-off),
+    without the per-query segments: each circle centre's trigonometry is computed once per
+    pose, and the matrix is filled in blocks of rows small enough to stay in cache."""
+    S = np.asarray(starts, dtype=float)
+    G = np.asarray(goals, dtype=float)
+    if S.ndim != 2 or S.shape[1] != 3 or G.ndim != 2 or G.shape[1] != 3:
+        raise InputError(expected("starts/goals", "(n, 3) and (m, 3) poses", (S.shape, G.shape)))
+    if not (np.all(np.isfinite(S)) and np.all(np.isfinite(G))):
+        raise InputError(expected("starts/goals", "finite numbers", Shown("non-finite values")))
+    r = _check_radius(radius_m)
+    n, m = len(S), len(G)
+    out = np.empty((n, m))
+    sin0, cos0 = np.sin(S[:, 2]), np.cos(S[:, 2])
+    sin1, cos1 = np.sin(G[:, 2]), np.cos(G[:, 2])
+    cs = {d: (S[:, 0] - d * r * sin0, S[:, 1] + d * r * cos0) for d in (1, -1)}
+    cg = {d: (G[:, 0] - d * r * sin1, G[:, 1] + d * r * cos1) for d in (1, -1)}
+    step = max(1, LENGTH_BLOCK // max(m, 1))
+    for a in range(0, n, step):
+        b = min(n, a + step)
+        out[a:b] = _length_block(
+            S[a:b, 2, None],
+            G[None, :, 2],
+            {d: (c[0][a:b, None], c[1][a:b, None]) for d, c in cs.items()},
+            {d: (c[0][None], c[1][None]) for d, c in cg.items()},
+            r,
+        )
+    return out
+
+
+def _length_block(
+    p0: NDArray[np.float64], p1: NDArray[np.float64], cs: dict, cg: dict, r: float
+) -> NDArray[np.float64]:
+    """:func:`length_matrix` for a block of rows: ``p0`` (b, 1), ``p1`` (1, m), circle centres
+    by turn sign."""
+    best = np.full(np.broadcast_shapes(p0.shape, p1.shape), np.inf)
+    for word in CSC_WORDS:
+        ds, df = _TURN[word[0]], _TURN[word[2]]
+        dx = cg[df][0] - cs[ds][0]
+        dy = cg[df][1] - cs[ds][1]
+        d2 = dx * dx + dy * dy
+        if ds == df:
+            straight = np.sqrt(d2)
+            theta = np.arctan2(dy, dx)
+        else:
+            k = (df - ds) * r
+            l2sq = d2 - k * k
+            straight = np.sqrt(np.maximum(l2sq, 0.0))
+            theta = np.arctan2(straight * dy - k * dx, straight * dx + k * dy)
+            straight[l2sq < -1e-9 * np.maximum(1.0, d2)] = np.inf
+        same = d2 < 1e-18  # coincident circles: the straight has no direction, as in batch()
+        if same.any():
+            theta = np.where(same, p1, theta)
+        total = r * _sweep_fast(ds * (theta - p0))
+        total += straight
+        total += r * _sweep_fast(df * (p1 - theta))
+        np.minimum(best, total, out=best)
+    for d_out in (-1, 1):  # RLR, LRL: only where the two outer circles are within 4 R
+        dx = cg[d_out][0] - cs[d_out][0]
+        dy = cg[d_out][1] - cs[d_out][1]
+        dist = np.hypot(dx, dy)
+        rows, cols = np.nonzero((dist <= 4.0 * r) & (dist >= 1e-12))
+        if len(rows) == 0:
+            continue
+        sx, sy = (
+            np.broadcast_to(cs[d_out][0], dist.shape)[rows, cols],
+            np.broadcast_to(cs[d_out][1], dist.shape)[rows, cols],
+        )
+        fx, fy = sx + dx[rows, cols], sy + dy[rows, cols]
+        q0 = np.broadcast_to(p0, dist.shape)[rows, cols]
+        q1 = np.broadcast_to(p1, dist.shape)[rows, cols]
+        phi = np.arctan2(fy - sy, fx - sx)
+        alpha = np.arccos(np.clip(dist[rows, cols] / (4.0 * r), -1.0, 1.0))
+        for sign in (1.0, -1.0):
+            cx = sx + 2.0 * r * np.cos(phi + sign * alpha)
+            cy = sy + 2.0 * r * np.sin(phi + sign * alpha)
+            h1 = np.arctan2(cy - sy, cx - sx) + d_out * math.pi / 2.0
+            h2 = np.arctan2(fy - cy, fx - cx) - d_out * math.pi / 2.0
+            total = r * _sweep_fast(d_out * (h1 - q0)) + r * _sweep_fast(-d_out * (h2 - h1))
+            total += r * _sweep_fast(d_out * (q1 - h2))
+            best[rows, cols] = np.minimum(best[rows, cols], total)
+    return best

@@ -123,6 +123,20 @@ def pick_loiters(
     )
 
 
+def loiter_feasible(
+    table: LoiterTable, lo_m: NDArray[np.float64], hi_m: NDArray[np.float64]
+) -> NDArray[np.bool_]:
+    """Whether each vehicle has some loiter + word (full turns added) of a total length in
+    ``[lo, hi]``: :func:`pick_loiters` at stretch 0 finds a geometry for it, shape (n,)."""
+    r = table.radius_m
+    n = table.base_m.shape[0]
+    base = table.base_m.reshape(n, -1)
+    lo, hi = lo_m[:, None], hi_m[:, None]
+    k = np.maximum(0.0, np.ceil((lo - base) / (TWO_PI * r) - 1e-12))
+    total = base + k * TWO_PI * r
+    return (np.isfinite(total) & (total <= hi + 1e-9) & (total >= lo - 1e-9)).any(axis=1)
+
+
 def from_paths(owner: list[int], paths: list[Path], rank: float) -> Geometry:
     """Geometries of ready-made paths (via legs), all arcs of the table's radius."""
     m = len(paths)

@@ -26,16 +26,21 @@ fixed. If none does, ``T`` grows, then the next rendezvous points are tried.
 from __future__ import annotations
 
 import dataclasses
+import heapq
+import itertools
 import math
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import linear_sum_assignment
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import maximum_bipartite_matching
 
 from gcs.errors import InputError, expected
 from gcs.planning import legs as lg
-from gcs.planning.dubins import Path, Pose, Segment, _shortest_lengths, batch, shortest
+from gcs.planning.dubins import Path, Pose, Segment, _shortest_lengths, length_matrix, shortest
 from gcs.planning.legs import loiter_poses
 from gcs.planning.separation import boxes, clearance, clearance_rows, closest, pair_minima
 
@@ -176,6 +181,34 @@ def _f1(start: Pose, goal: Pose, turn: int, r_m: float, theta: float) -> float:
     return r_m * theta + a + b + c
 
 
+def bottleneck(cost: NDArray[np.float64]) -> float:
+    """The smallest ``c`` such that every vehicle can take a slot at a cost of at most ``c``
+    (square ``cost``): perfect matchings of the graph ``cost <= c`` (Hopcroft-Karp), searched
+    up from the bound every row and every column must reach."""
+
+    def perfect(thr: float) -> bool:
+        m = maximum_bipartite_matching(csr_matrix(cost <= thr), perm_type="column")
+        return bool((m >= 0).all())
+
+    lo = float(max(cost.min(axis=1).max(), cost.min(axis=0).max()))
+    if perfect(lo):
+        return lo
+    step = max(abs(lo) * 1e-3, 1e-9)
+    hi = lo + step
+    while not perfect(hi):  # lo stays infeasible, hi grows until feasible
+        lo, step = hi, 2.0 * step
+        hi = lo + step
+    vals = np.unique(cost[(cost > lo) & (cost <= hi)])  # the answer is one of these
+    a, b = 0, len(vals) - 1
+    while a < b:
+        mid = (a + b) // 2
+        if perfect(float(vals[mid])):
+            b = mid
+        else:
+            a = mid + 1
+    return float(vals[a])
+
+
 def assign(cost: NDArray[np.float64], objective: str = "max") -> NDArray[np.int64]:
     """Slot of each vehicle minimising the total cost (``"sum"``) or the largest cost first and
     then the total among those (``"max"``, a bottleneck assignment)."""
@@ -184,17 +217,9 @@ def assign(cost: NDArray[np.float64], objective: str = "max") -> NDArray[np.int6
     if objective in ("sum", "sumsq"):
         _, cols = linear_sum_assignment(cost if objective == "sum" else cost * cost)
         return cols.astype(np.int64)
-    vals = np.unique(cost)
-    lo, hi = 0, len(vals) - 1
-    while lo < hi:  # the smallest threshold that still allows a perfect matching
-        mid = (lo + hi) // 2
-        rows, cols = linear_sum_assignment(cost > vals[mid])
-        if (cost[rows, cols] > vals[mid]).any():
-            lo = mid + 1
-        else:
-            hi = mid
-    big = float(vals[-1]) * 10.0 + 1.0
-    _, cols = linear_sum_assignment(np.where(cost <= vals[lo], cost, big))
+    thr = bottleneck(cost)
+    big = float(cost.max()) * 10.0 + 1.0
+    _, cols = linear_sum_assignment(np.where(cost <= thr, cost, big))
     return cols.astype(np.int64)
 
 
@@ -223,9 +248,8 @@ def _solve_via(start: Pose, goal: Pose, r_m: float, lo_m: float, hi_m: float) ->
     fx = np.asarray(VIA_FRACTIONS)
     xy = (a + fx[:, None, None] * d + ys[None, :, None] * nrm).reshape(-1, 2)
     vias = np.column_stack([xy, np.full(len(xy), head)])
-    m = len(vias)
-    leg1 = batch(np.broadcast_to(np.asarray(start, dtype=float), (m, 3)), vias, r_m).best_length_m
-    leg2 = batch(vias, np.broadcast_to(np.asarray(goal, dtype=float), (m, 3)), r_m).best_length_m
+    leg1 = length_matrix(np.asarray(start, dtype=float)[None], vias, r_m)[0]
+    leg2 = length_matrix(vias, np.asarray(goal, dtype=float)[None], r_m)[:, 0]
     total = leg1 + leg2
     ok = np.isfinite(total) & (total >= lo_m - 1e-9) & (total <= hi_m + 1e-9)
     if not ok.any():
@@ -583,31 +607,45 @@ def _plan_to_stage(
     n = len(s)
     u = np.array([math.cos(heading_rad), math.sin(heading_rad)])
     centroid = s[:, :2].mean(axis=0)
-    candidates = []
-    for dist in np.linspace(0.0, 4.0 * r, RENDEZVOUS_POINTS):
+    # every rendezvous point's earliest time by its assignment alone (a lower bound of its T)
+    pre = []
+    for idx, dist in enumerate(np.linspace(0.0, 4.0 * r, RENDEZVOUS_POINTS)):
         centre_d = centroid + dist * u
         slots_d = np.column_stack([centre_d + off, np.full(n, heading_rad)])
-        cost = batch(np.repeat(s, n, axis=0), np.tile(slots_d, (n, 1)), r).best_length_m.reshape(n, n)
-        cols_d = assign(cost, objective)
-        t_min_d = max(float(cost[np.arange(n), cols_d].max()) / v_max_mps, 1e-6)
+        cost = length_matrix(s, slots_d, r)
+        cols_d = None if objective == "max" else assign(cost, objective)
+        worst = bottleneck(cost) if cols_d is None else float(cost[np.arange(n), cols_d].max())
+        pre.append((max(worst / v_max_mps, 1e-6), idx, centre_d, slots_d, cost, cols_d))
+    pre.sort(key=lambda c: (c[0], c[1]))
+
+    def evaluate(item: tuple) -> tuple:
+        t_min_d, idx, centre_d, slots_d, cost, cols_d = item
+        cols_d = assign(cost, objective) if cols_d is None else cols_d
         goals_d = slots_d[cols_d]
         table = lg.loiter_table(s, goals_d, r)
         # the earliest T every vehicle can fly: a short, nearly straight path cannot be made a
         # little longer under the turn radius (no curvature-bounded path has such a length), so
         # a vehicle close ahead of its slot may need T to grow until a whole loop fits its window
-        t_d = t_min_d
-        for _ in range(max_iterations):
-            if _geometries(table, s, goals_d, t_d, v_min_mps, v_max_mps, (0.0,)) is not None:
-                break
-            t_d *= 1.02
-        key = (t_d, float(cost[np.arange(n), cols_d].sum()))
-        candidates.append((key, centre_d, slots_d, cols_d, t_min_d, table))
-    candidates.sort(key=lambda c: c[0])
+        t_d = _earliest_t(table, s, goals_d, t_min_d, v_min_mps, v_max_mps, max_iterations)
+        key = (t_d, float(cost[np.arange(n), cols_d].sum()), idx)
+        return (key, centre_d, slots_d, cols_d, t_min_d, table)
+
+    def ordered() -> Iterator[tuple]:
+        """The points in order of (T, total length), each evaluated only once no point not yet
+        evaluated can come before it (its T is at least its lower bound)."""
+        heap: list[tuple] = []
+        i = 0
+        while i < len(pre) or heap:
+            while i < len(pre) and (not heap or pre[i][0] <= heap[0][0][0]):
+                heapq.heappush(heap, evaluate(pre[i]))
+                i += 1
+            yield heapq.heappop(heap)
+
     # the earliest rendezvous point whose legs keep the safety distance; if none does, the plan
     # with the largest closest approach
     chosen = None
-    for k_c, ((t_d, _), centre_d, slots_d, cols_d, t_min_d, table) in enumerate(
-        candidates[: 1 + (EXTRA_CANDIDATES if thorough else 0)]
+    for k_c, ((t_d, _, _), centre_d, slots_d, cols_d, t_min_d, table) in enumerate(
+        itertools.islice(ordered(), 1 + (EXTRA_CANDIDATES if thorough else 0))
     ):
         attempts = T_ATTEMPTS if k_c == 0 else max(2, T_ATTEMPTS // 4)  # bounded planning time
         attempts = attempts if thorough else 1
@@ -621,6 +659,30 @@ def _plan_to_stage(
     if chosen is None:
         raise InputError(expected("rendezvous", "a feasible plan", "none within the iterations"))
     return chosen
+
+
+def _earliest_t(
+    table: lg.LoiterTable,
+    starts: NDArray[np.float64],
+    goals: NDArray[np.float64],
+    t_s: float,
+    v_min_mps: float,
+    v_max_mps: float,
+    max_iterations: int,
+) -> float:
+    """From ``t_s`` on, 2 % at a time, the first ``T`` at which every vehicle has a leg
+    (:func:`_geometries` at stretch 0 is not None): the loiters judged at once, a via leg
+    looked for only for the vehicles no loiter serves."""
+    for _ in range(max_iterations):
+        lo, hi = v_min_mps * t_s, v_max_mps * t_s
+        miss = np.flatnonzero(~lg.loiter_feasible(table, np.full(len(starts), lo), np.full(len(starts), hi)))
+        if all(
+            _solve_via(tuple(starts[i]), tuple(goals[i]), table.radius_m, lo, hi) is not None  # type: ignore[arg-type]
+            for i in miss
+        ):
+            break
+        t_s *= 1.02
+    return t_s
 
 
 def _times(t_end_s: float, dt_s: float = SEPARATION_DT_S) -> NDArray[np.float64]:

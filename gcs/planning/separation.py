@@ -12,6 +12,7 @@ import math
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.spatial import cKDTree
 
 from gcs.planning.legs import advance
 
@@ -86,13 +87,49 @@ def clearance(
     return out
 
 
+def near_pairs(pos: NDArray[np.float64], radius_m: float) -> NDArray[np.int64]:
+    """Pairs ``(i < j)`` of trajectories ``pos`` (n, K, 2) closer than ``radius_m`` at some sample,
+    shape (P, 2), sorted: one k-d tree (:class:`scipy.spatial.cKDTree`) per sample."""
+    n = len(pos)
+    found = [cKDTree(pos[:, k]).query_pairs(radius_m, output_type="ndarray") for k in range(pos.shape[1])]
+    found = [f for f in found if len(f)]
+    if n < 2 or not found:
+        return np.zeros((0, 2), dtype=np.int64)
+    allp = np.concatenate(found).astype(np.int64)
+    key = np.unique(np.minimum(allp[:, 0], allp[:, 1]) * n + np.maximum(allp[:, 0], allp[:, 1]))
+    return np.column_stack([key // n, key % n])
+
+
+PAIR_CHUNK = 4096  # pairs evaluated exactly at once (memory: chunk x K x 2 floats)
+
+
+def _pair_exact(
+    pos: NDArray[np.float64], pairs: NDArray[np.int64]
+) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
+    """:func:`interval_min` of each pair's relative trajectory, in chunks: distances, intervals."""
+    d = np.empty(len(pairs))
+    k = np.empty(len(pairs), dtype=np.int64)
+    for a in range(0, len(pairs), PAIR_CHUNK):
+        pr = pairs[a : a + PAIR_CHUNK]
+        d[a : a + PAIR_CHUNK], k[a : a + PAIR_CHUNK] = interval_min(pos[pr[:, 1]] - pos[pr[:, 0]])
+    return d, k
+
+
 def pair_minima(
     pos: NDArray[np.float64], need_m: float = math.inf, reach_m: float = 0.0
 ) -> NDArray[np.float64]:
     """Closest approach of every pair of trajectories ``pos`` (n, K, 2): symmetric (n, n) with
-    inf on the diagonal; exact below ``need_m`` (see :func:`clearance`)."""
+    inf on the diagonal; exact below ``need_m``, inf for a pair never within ``need_m + reach_m``
+    at a sample (``reach_m``: half the most a relative position moves between two samples, so
+    such a pair is never closer than ``need_m`` in between either)."""
     n = len(pos)
     out = np.full((n, n), math.inf)
+    if math.isfinite(need_m):
+        pairs = near_pairs(pos, need_m + reach_m)
+        d, _ = _pair_exact(pos, pairs)
+        out[pairs[:, 0], pairs[:, 1]] = d
+        out[pairs[:, 1], pairs[:, 0]] = d
+        return out
     for i in range(n - 1):
         d = clearance_rows(pos[i + 1 :], pos[i], need_m, reach_m)
         out[i, i + 1 :] = d
@@ -114,21 +151,30 @@ def clearance_rows(
 
 def closest(pos: NDArray[np.float64], times: NDArray[np.float64]) -> tuple[float, tuple[int, int], float]:
     """Closest approach over trajectories ``pos`` (n, K, 2) sampled at ``times`` (K,): the
-    distance, the pair ``(i < j)`` and when."""
-    n = len(pos)
+    distance (exact between samples too), the pair ``(i < j)`` and when. The nearest neighbours
+    at every sample bound it from above; only pairs within that bound plus half the most a
+    relative position moves between samples can reach it, and only those are solved exactly."""
+    n, k_all = pos.shape[0], pos.shape[1]
     if n < 2:
         return math.inf, (0, 0), 0.0
-    m = pair_minima(pos)
-    flat = int(np.argmin(m))
-    i, j = divmod(flat, n)
-    i, j = min(i, j), max(i, j)
+    trees = [cKDTree(pos[:, k]) for k in range(k_all)]
+    sampled = min(float(t.query(pos[:, k], k=2)[0][:, 1].min()) for k, t in enumerate(trees))
+    step = float(np.sqrt((np.diff(pos, axis=1) ** 2).sum(axis=2)).max()) if k_all > 1 else 0.0
+    radius = sampled + step + 1e-9 * (1.0 + sampled)
+    found = [f for t in trees if len(f := t.query_pairs(radius, output_type="ndarray"))]
+    allp = np.concatenate(found).astype(np.int64)
+    key = np.unique(np.minimum(allp[:, 0], allp[:, 1]) * n + np.maximum(allp[:, 0], allp[:, 1]))
+    pairs = np.column_stack([key // n, key % n])
+    d, ks = _pair_exact(pos, pairs)
+    best = int(np.argmin(d))
+    i, j = int(pairs[best, 0]), int(pairs[best, 1])
+    k = int(ks[best])
     rel = pos[j] - pos[i]
-    d, k = interval_min(rel)
-    a, e = rel[k], rel[k + 1] - rel[k] if len(times) > 1 else rel[k] * 0.0
+    a, e = rel[k], rel[k + 1] - rel[k] if k_all > 1 else rel[k] * 0.0
     ee = float(e @ e)
     lam = 0.0 if ee <= 0.0 else min(1.0, max(0.0, -float(a @ e) / ee))
-    t_k = float(times[k]) + lam * (float(times[min(k + 1, len(times) - 1)]) - float(times[k]))
-    return float(d), (i, j), t_k
+    t_k = float(times[k]) + lam * (float(times[min(k + 1, k_all - 1)]) - float(times[k]))
+    return float(d[best]), (i, j), t_k
 
 
 def escape_clearance(
