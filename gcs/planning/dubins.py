@@ -47,6 +47,13 @@ def _sweep_np(delta_rad: NDArray[np.float64]) -> NDArray[np.float64]:
     return np.where(d > TWO_PI - _ANGLE_SNAP, 0.0, d)
 
 
+def _sweep_fast(d: NDArray[np.float64]) -> NDArray[np.float64]:
+    """:func:`_sweep_np` with floor instead of the slower ``np.mod``, in place."""
+    d -= TWO_PI * np.floor(d * (1.0 / TWO_PI))
+    d[d > TWO_PI - _ANGLE_SNAP] = 0.0
+    return d
+
+
 def as_pose(value: ArrayLike, field: str = "pose") -> Pose:
     """Validate a ``(x_m, y_m, psi_rad)`` triple of finite numbers."""
     try:
@@ -420,14 +427,30 @@ def batch(starts: ArrayLike, goals: ArrayLike, radius_m: ArrayLike) -> BatchResu
         raise InputError(expected("starts/goals", "finite numbers", Shown("non-finite values")))
     if not np.all((R > 0) & np.isfinite(R)):
         raise InputError(expected("radius_m", "positive finite radii", radius_m))
-    x0, y0, p0 = S.T
-    x1, y1, p1 = G.T
     n = S.shape[0]
     seg = np.full((n, 6, 3), np.nan)
+    for a in range(0, n, BATCH_BLOCK):  # cache-sized blocks of queries
+        b = min(n, a + BATCH_BLOCK)
+        _batch_block(S[a:b], G[a:b], R[a:b], seg[a:b])
+    totals = np.where(np.isnan(seg[:, :, 0]), np.inf, np.nansum(seg, axis=2))
+    return BatchResult(seg, totals, np.argmin(totals, axis=1))
+
+
+BATCH_BLOCK = 4096  # queries per block of :func:`batch`
+
+
+def _batch_block(
+    S: NDArray[np.float64], G: NDArray[np.float64], R: NDArray[np.float64], seg: NDArray[np.float64]
+) -> None:
+    """:func:`batch` for one block, written into ``seg`` (b, 6, 3) (left NaN where a word does not exist)."""
+    x0, y0, p0 = S.T
+    x1, y1, p1 = G.T
+    s0, c0, s1, c1 = np.sin(p0), np.cos(p0), np.sin(p1), np.cos(p1)
+    centre_s = {d: (x0 - d * R * s0, y0 + d * R * c0) for d in (1, -1)}
+    centre_g = {d: (x1 - d * R * s1, y1 + d * R * c1) for d in (1, -1)}
     for w_idx, word in enumerate(CSC_WORDS):
         ds, df = _TURN[word[0]], _TURN[word[2]]
-        sx, sy = x0 - ds * R * np.sin(p0), y0 + ds * R * np.cos(p0)
-        fx, fy = x1 - df * R * np.sin(p1), y1 + df * R * np.cos(p1)
+        (sx, sy), (fx, fy) = centre_s[ds], centre_g[df]
         dx, dy = fx - sx, fy - sy
         d2 = dx * dx + dy * dy
         k = (df - ds) * R
@@ -435,47 +458,41 @@ def batch(starts: ArrayLike, goals: ArrayLike, radius_m: ArrayLike) -> BatchResu
         ok = l2sq >= -1e-9 * np.maximum(1.0, d2)
         straight = np.sqrt(np.maximum(l2sq, 0.0))
         theta = np.where(d2 < 1e-18, p1, np.arctan2(straight * dy - k * dx, straight * dx + k * dy))
-        seg[ok, w_idx, 0] = (R * _sweep_np(ds * (theta - p0)))[ok]
-        seg[ok, w_idx, 1] = straight[ok]
-        seg[ok, w_idx, 2] = (R * _sweep_np(df * (p1 - theta)))[ok]
+        seg[:, w_idx, 0] = np.where(ok, R * _sweep_fast(ds * (theta - p0)), np.nan)
+        seg[:, w_idx, 1] = np.where(ok, straight, np.nan)
+        seg[:, w_idx, 2] = np.where(ok, R * _sweep_fast(df * (p1 - theta)), np.nan)
     for w_idx, word in ((4, "RLR"), (5, "LRL")):
         d_out = _TURN[word[0]]
-        sx, sy = x0 - d_out * R * np.sin(p0), y0 + d_out * R * np.cos(p0)
-        fx, fy = x1 - d_out * R * np.sin(p1), y1 + d_out * R * np.cos(p1)
+        (sx, sy), (fx, fy) = centre_s[d_out], centre_g[d_out]
         dx, dy = fx - sx, fy - sy
         d = np.hypot(dx, dy)
         ok = (d <= 4.0 * R) & (d >= 1e-12)
-        phi = np.arctan2(dy, dx)
-        alpha = np.arccos(np.clip(d / (4.0 * R), -1.0, 1.0))
-        best_l = np.full((n, 3), np.inf)
+        if not ok.any():
+            continue
+        idx = np.flatnonzero(ok)
+        sx, sy, fx, fy, q0, q1, rr = sx[idx], sy[idx], fx[idx], fy[idx], p0[idx], p1[idx], R[idx]
+        phi = np.arctan2(fy - sy, fx - sx)
+        alpha = np.arccos(np.clip(d[idx] / (4.0 * rr), -1.0, 1.0))
+        best_l = np.full((len(idx), 3), np.inf)
         for sign in (1.0, -1.0):
-            cx = sx + 2.0 * R * np.cos(phi + sign * alpha)
-            cy = sy + 2.0 * R * np.sin(phi + sign * alpha)
+            cx = sx + 2.0 * rr * np.cos(phi + sign * alpha)
+            cy = sy + 2.0 * rr * np.sin(phi + sign * alpha)
             h1 = np.arctan2(cy - sy, cx - sx) + d_out * math.pi / 2.0
             h2 = np.arctan2(fy - cy, fx - cx) - d_out * math.pi / 2.0
             lens = np.stack(
                 [
-                    R * _sweep_np(d_out * (h1 - p0)),
-                    R * _sweep_np(-d_out * (h2 - h1)),
-                    R * _sweep_np(d_out * (p1 - h2)),
+                    rr * _sweep_fast(d_out * (h1 - q0)),
+                    rr * _sweep_fast(-d_out * (h2 - h1)),
+                    rr * _sweep_fast(d_out * (q1 - h2)),
                 ],
                 axis=1,
             )
             better = lens.sum(axis=1) < best_l.sum(axis=1)
             best_l[better] = lens[better]
-        seg[ok, w_idx] = best_l[ok]
-    totals = np.where(np.isnan(seg[:, :, 0]), np.inf, np.nansum(seg, axis=2))
-    return BatchResult(seg, totals, np.argmin(totals, axis=1))
+        seg[idx, w_idx] = best_l
 
 
 LENGTH_BLOCK = 32768  # matrix entries per block of :func:`length_matrix` (cache-sized temporaries)
-
-
-def _sweep_fast(d: NDArray[np.float64]) -> NDArray[np.float64]:
-    """:func:`_sweep_np` with floor instead of the slower ``np.mod``, in place."""
-    d -= TWO_PI * np.floor(d * (1.0 / TWO_PI))
-    d[d > TWO_PI - _ANGLE_SNAP] = 0.0
-    return d
 
 
 def length_matrix(starts: ArrayLike, goals: ArrayLike, radius_m: float) -> NDArray[np.float64]:
