@@ -64,6 +64,14 @@ def bench_dubins() -> None:
         f"dubins batch of {n} (6 words)  ours {fmt_s(t_batch)}   loop of single queries {fmt_s(t_loop)}   "
         f"ratio {t_loop / t_batch:6.1f}x   ({n / t_batch:,.0f} queries/s)"
     )
+    k = 1000  # the rendezvous cost matrix: every start to every goal
+    t_mat = median_s(lambda: D.length_matrix(S[:k], Gq[:k], 90.0), repeat=3)
+    t_pairs = median_s(lambda: D.batch(np.repeat(S[:k], k, axis=0), np.tile(Gq[:k], (k, 1)), 90.0), repeat=3)
+    print(
+        f"dubins length matrix {k} x {k}  ours {fmt_s(t_mat)}   "
+        f"batch on the {k * k:,} pairs {fmt_s(t_pairs)}   "
+        f"ratio {t_pairs / t_mat:6.1f}x   ({k * k / t_mat:,.0f} entries/s)"
+    )
 
 
 def _bench_step(f) -> None:
