@@ -155,7 +155,7 @@ def test_shortest_word_matches_shortest(s, g, r) -> None:
 
 @pytest.mark.parametrize("span_m", [5.0, 60.0, 400.0, 3000.0])
 def test_length_matrix_is_the_batch_solver_on_every_pair(span_m: float) -> None:
-    """The rendezvous cost matrix (blocked, shared trigonometry, CCC only within 4 R) equals
+    """The rendezvous cost matrix (and the paired lengths) (blocked, shared trigonometry, CCC only within 4 R) equals
     the six-word batch solver's shortest length on all n x m pairs, near and far, and refuses
     bad input by name."""
     rng = np.random.default_rng(int(span_m))
@@ -168,6 +168,8 @@ def test_length_matrix_is_the_batch_solver_on_every_pair(span_m: float) -> None:
     assert got.shape == (n, m)
     np.testing.assert_allclose(got, want, rtol=0.0, atol=1e-9)
     assert np.allclose(np.diag(got[:5, :5]), 0.0, atol=1e-9)
+    pairs = D.length_pairs(np.repeat(a, m, axis=0), np.tile(b, (n, 1)), r)  # the paired form
+    np.testing.assert_allclose(pairs.reshape(n, m), want, rtol=0.0, atol=1e-9)
     with pytest.raises(InputError, match="starts/goals"):
         D.length_matrix(a[:, :2], b, r)
     with pytest.raises(InputError, match="radius_m"):

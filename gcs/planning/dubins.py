@@ -526,6 +526,26 @@ def length_matrix(starts: ArrayLike, goals: ArrayLike, radius_m: float) -> NDArr
     return out
 
 
+def length_pairs(starts: ArrayLike, goals: ArrayLike, radius_m: float) -> NDArray[np.float64]:
+    """Shortest Dubins length of each (start, goal) pair, shape (N,): :func:`batch`'s
+    ``best_length_m`` (to round-off) without the per-query segments."""
+    S = np.asarray(starts, dtype=float)
+    G = np.asarray(goals, dtype=float)
+    if S.ndim != 2 or S.shape[1] != 3 or S.shape != G.shape:
+        raise InputError(expected("starts/goals", "two (N, 3) arrays of equal shape", (S.shape, G.shape)))
+    if not (np.all(np.isfinite(S)) and np.all(np.isfinite(G))):
+        raise InputError(expected("starts/goals", "finite numbers", Shown("non-finite values")))
+    r = _check_radius(radius_m)
+    out = np.empty(len(S))
+    for a in range(0, len(S), LENGTH_BLOCK):
+        s, g = S[a : a + LENGTH_BLOCK], G[a : a + LENGTH_BLOCK]
+        sin0, cos0, sin1, cos1 = np.sin(s[:, 2]), np.cos(s[:, 2]), np.sin(g[:, 2]), np.cos(g[:, 2])
+        cs = {d: (s[:, 0] - d * r * sin0, s[:, 1] + d * r * cos0) for d in (1, -1)}
+        cg = {d: (g[:, 0] - d * r * sin1, g[:, 1] + d * r * cos1) for d in (1, -1)}
+        out[a : a + LENGTH_BLOCK] = _length_block(s[:, 2], g[:, 2], cs, cg, r)
+    return out
+
+
 def _length_block(
     p0: NDArray[np.float64], p1: NDArray[np.float64], cs: dict, cg: dict, r: float
 ) -> NDArray[np.float64]:
@@ -557,18 +577,16 @@ def _length_block(
         dx = cg[d_out][0] - cs[d_out][0]
         dy = cg[d_out][1] - cs[d_out][1]
         dist = np.hypot(dx, dy)
-        rows, cols = np.nonzero((dist <= 4.0 * r) & (dist >= 1e-12))
-        if len(rows) == 0:
+        idx = np.nonzero((dist <= 4.0 * r) & (dist >= 1e-12))
+        if len(idx[0]) == 0:
             continue
-        sx, sy = (
-            np.broadcast_to(cs[d_out][0], dist.shape)[rows, cols],
-            np.broadcast_to(cs[d_out][1], dist.shape)[rows, cols],
-        )
-        fx, fy = sx + dx[rows, cols], sy + dy[rows, cols]
-        q0 = np.broadcast_to(p0, dist.shape)[rows, cols]
-        q1 = np.broadcast_to(p1, dist.shape)[rows, cols]
+        sx = np.broadcast_to(cs[d_out][0], dist.shape)[idx]
+        sy = np.broadcast_to(cs[d_out][1], dist.shape)[idx]
+        fx, fy = sx + dx[idx], sy + dy[idx]
+        q0 = np.broadcast_to(p0, dist.shape)[idx]
+        q1 = np.broadcast_to(p1, dist.shape)[idx]
         phi = np.arctan2(fy - sy, fx - sx)
-        alpha = np.arccos(np.clip(dist[rows, cols] / (4.0 * r), -1.0, 1.0))
+        alpha = np.arccos(np.clip(dist[idx] / (4.0 * r), -1.0, 1.0))
         for sign in (1.0, -1.0):
             cx = sx + 2.0 * r * np.cos(phi + sign * alpha)
             cy = sy + 2.0 * r * np.sin(phi + sign * alpha)
@@ -576,5 +594,5 @@ def _length_block(
             h2 = np.arctan2(fy - cy, fx - cx) - d_out * math.pi / 2.0
             total = r * _sweep_fast(d_out * (h1 - q0)) + r * _sweep_fast(-d_out * (h2 - h1))
             total += r * _sweep_fast(d_out * (q1 - h2))
-            best[rows, cols] = np.minimum(best[rows, cols], total)
+            best[idx] = np.minimum(best[idx], total)
     return best

@@ -40,7 +40,7 @@ from scipy.sparse.csgraph import maximum_bipartite_matching
 
 from gcs.errors import InputError, expected
 from gcs.planning import legs as lg
-from gcs.planning.dubins import Path, Pose, Segment, _shortest_lengths, length_matrix, shortest
+from gcs.planning.dubins import Path, Pose, Segment, _shortest_lengths, length_matrix, length_pairs, shortest
 from gcs.planning.legs import loiter_poses
 from gcs.planning.separation import boxes, clearance, clearance_rows, closest, pair_minima
 
@@ -227,10 +227,11 @@ VIA_FRACTIONS = (0.25, 0.5, 0.75)  # where along start -> goal a via pose may li
 VIA_OFFSETS = 48  # lateral offsets tried per fraction, each side
 
 
-def _solve_via(start: Pose, goal: Pose, r_m: float, lo_m: float, hi_m: float) -> tuple[Pose, float] | None:
-    """A via pose beside the line from start to goal (heading along it) whose two shortest
-    Dubins legs total a length in ``[lo_m, hi_m]``, the shortest such: for the short,
-    nearly straight extensions a loiter cannot give (leaving the circle commits to a turn)."""
+def _via_totals(
+    start: Pose, goal: Pose, r_m: float, his_m: NDArray[np.float64]
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The via poses :func:`_solve_via` tries for each upper length ``his_m`` (W,) and their two
+    legs' total lengths: (W, V, 3) poses, (W, V) totals, one batch call for all windows."""
     a = np.asarray(start[:2], dtype=float)
     b = np.asarray(goal[:2], dtype=float)
     d = b - a
@@ -238,24 +239,40 @@ def _solve_via(start: Pose, goal: Pose, r_m: float, lo_m: float, hi_m: float) ->
     head = math.atan2(d[1], d[0]) if dist > 1e-9 else float(goal[2])
     u = np.array([math.cos(head), math.sin(head)])
     nrm = np.array([-u[1], u[0]])
-    reach = max(hi_m / 2.0, r_m)
-    ys = np.concatenate(
-        [
-            np.linspace(reach / VIA_OFFSETS, reach, VIA_OFFSETS),
-            -np.linspace(reach / VIA_OFFSETS, reach, VIA_OFFSETS),
-        ]
-    )
     fx = np.asarray(VIA_FRACTIONS)
-    xy = (a + fx[:, None, None] * d + ys[None, :, None] * nrm).reshape(-1, 2)
-    vias = np.column_stack([xy, np.full(len(xy), head)])
-    leg1 = length_matrix(np.asarray(start, dtype=float)[None], vias, r_m)[0]
-    leg2 = length_matrix(vias, np.asarray(goal, dtype=float)[None], r_m)[:, 0]
-    total = leg1 + leg2
+    vias = []
+    for hi in np.atleast_1d(his_m):
+        reach = max(float(hi) / 2.0, r_m)
+        ys = np.concatenate(
+            [
+                np.linspace(reach / VIA_OFFSETS, reach, VIA_OFFSETS),
+                -np.linspace(reach / VIA_OFFSETS, reach, VIA_OFFSETS),
+            ]
+        )
+        xy = (a + fx[:, None, None] * d + ys[None, :, None] * nrm).reshape(-1, 2)
+        vias.append(np.column_stack([xy, np.full(len(xy), head)]))
+    v = np.concatenate(vias)
+    m = len(v)
+    ends = np.broadcast_to(np.asarray([start, goal], dtype=float)[:, None, :], (2, m, 3)).reshape(-1, 3)
+    legs = length_pairs(np.concatenate([ends[:m], v]), np.concatenate([v, ends[m:]]), r_m)
+    w = len(vias)
+    return v.reshape(w, -1, 3), (legs[:m] + legs[m:]).reshape(w, -1)  # start -> via, via -> goal
+
+
+def _solve_via(start: Pose, goal: Pose, r_m: float, lo_m: float, hi_m: float) -> tuple[Pose, float] | None:
+    """A via pose beside the line from start to goal (heading along it) whose two shortest
+    Dubins legs total a length in ``[lo_m, hi_m]``, the shortest such: for the short,
+    nearly straight extensions a loiter cannot give (leaving the circle commits to a turn)."""
+    vias, totals = _via_totals(start, goal, r_m, np.array([hi_m]))
+    total = totals[0]
     ok = np.isfinite(total) & (total >= lo_m - 1e-9) & (total <= hi_m + 1e-9)
     if not ok.any():
         return None
     k = int(np.argmin(np.where(ok, total, np.inf)))
-    return (float(vias[k, 0]), float(vias[k, 1]), float(vias[k, 2])), float(total[k])
+    return (float(vias[0, k, 0]), float(vias[0, k, 1]), float(vias[0, k, 2])), float(total[k])
+
+
+VIA_LOOKAHEAD = 2  # windows of the T search judged at once for one vehicle's via legs
 
 
 def _geometries(
@@ -672,17 +689,28 @@ def _earliest_t(
 ) -> float:
     """From ``t_s`` on, 2 % at a time, the first ``T`` at which every vehicle has a leg
     (:func:`_geometries` at stretch 0 is not None): the loiters judged at once, a via leg
-    looked for only for the vehicles no loiter serves."""
-    for _ in range(max_iterations):
-        lo, hi = v_min_mps * t_s, v_max_mps * t_s
+    looked for only for the vehicles no loiter serves, several steps of ``T`` in one call."""
+    ts = [t_s]
+    for _ in range(max_iterations - 1):
+        ts.append(ts[-1] * 1.02)
+    via_ok: dict[tuple[int, int], bool] = {}
+
+    def has_via(i: int, j: int) -> bool:
+        if (i, j) not in via_ok:
+            js = list(range(j, min(len(ts), j + VIA_LOOKAHEAD)))
+            lo = np.array([v_min_mps * ts[x] for x in js])
+            hi = np.array([v_max_mps * ts[x] for x in js])
+            _, tot = _via_totals(tuple(starts[i]), tuple(goals[i]), table.radius_m, hi)  # type: ignore[arg-type]
+            ok = (np.isfinite(tot) & (tot >= lo[:, None] - 1e-9) & (tot <= hi[:, None] + 1e-9)).any(axis=1)
+            via_ok.update({(i, x): bool(o) for x, o in zip(js, ok, strict=True)})
+        return via_ok[(i, j)]
+
+    for j, t in enumerate(ts):
+        lo, hi = v_min_mps * t, v_max_mps * t
         miss = np.flatnonzero(~lg.loiter_feasible(table, np.full(len(starts), lo), np.full(len(starts), hi)))
-        if all(
-            _solve_via(tuple(starts[i]), tuple(goals[i]), table.radius_m, lo, hi) is not None  # type: ignore[arg-type]
-            for i in miss
-        ):
-            break
-        t_s *= 1.02
-    return t_s
+        if all(has_via(int(i), j) for i in miss):
+            return t
+    return ts[-1] * 1.02
 
 
 def _times(t_end_s: float, dt_s: float = SEPARATION_DT_S) -> NDArray[np.float64]:
