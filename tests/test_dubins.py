@@ -155,9 +155,9 @@ def test_shortest_word_matches_shortest(s, g, r) -> None:
 
 @pytest.mark.parametrize("span_m", [5.0, 60.0, 400.0, 3000.0])
 def test_length_matrix_is_the_batch_solver_on_every_pair(span_m: float) -> None:
-    """The rendezvous cost matrix (and the paired lengths) (blocked, shared trigonometry, CCC only within 4 R) equals
-    the six-word batch solver's shortest length on all n x m pairs, near and far, and refuses
-    bad input by name."""
+    """The rendezvous cost matrix (blocked, shared trigonometry, CCC only within 4 R) and the
+    paired lengths equal the six-word batch solver's shortest length on all n x m pairs, near
+    and far, and refuse bad input by name."""
     rng = np.random.default_rng(int(span_m))
     n, m, r = 70, 90, 50.0
     a = np.column_stack([rng.uniform(-span_m, span_m, (n, 2)), rng.uniform(-7.0, 7.0, n)])

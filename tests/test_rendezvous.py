@@ -522,7 +522,7 @@ def test_bottleneck_is_the_smallest_largest_cost_of_any_assignment() -> None:
 def test_every_pair_closest_approach_matches_brute_force() -> None:
     """The k-d tree prefilter loses no pair: exact below the need (inf means >= need) and the
     overall closest approach equal to every pair solved exactly, between samples too."""
-    from gcs.planning.separation import closest, interval_min, pair_minima
+    from gcs.planning.separation import clearance_matrix, closest, interval_min, pair_minima
 
     rng = np.random.default_rng(5)
     for _ in range(30):
@@ -541,3 +541,8 @@ def test_every_pair_closest_approach_matches_brute_force() -> None:
         assert (pm[~below] >= need - 1e-9).all()
         d, (i, j), _ = closest(pos, t)
         assert d == pytest.approx(ref.min(), abs=1e-9) and ref[i, j] == pytest.approx(d, abs=1e-9)
+        if n > 3:  # candidates (the first rows) against the others, bounding boxes per block
+            m = clearance_matrix(pos[:3], pos[3:], need, reach)
+            sub = ref[:3, 3:]
+            np.testing.assert_allclose(m[sub < need], sub[sub < need], rtol=0.0, atol=1e-9)
+            assert (m[sub >= need] >= need - 1e-9).all()

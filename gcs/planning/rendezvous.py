@@ -42,7 +42,14 @@ from gcs.errors import InputError, expected
 from gcs.planning import legs as lg
 from gcs.planning.dubins import Path, Pose, Segment, _shortest_lengths, length_matrix, length_pairs, shortest
 from gcs.planning.legs import loiter_poses
-from gcs.planning.separation import boxes, clearance, clearance_rows, closest, pair_minima
+from gcs.planning.separation import (
+    boxes,
+    clearance,
+    clearance_matrix,
+    clearance_rows,
+    closest,
+    pair_minima,
+)
 
 TURN_HEADROOM = 0.9  # plan arcs at 90 % of the turn-rate limit: the tracking law keeps the rest
 STRETCHES = (0.0, 0.2, 0.4, 0.6, 0.8, 0.95)  # where in its speed window a vehicle's length may lie
@@ -52,6 +59,7 @@ REPAIR_PASSES = 3  # re-planning rounds over the vehicles still in conflict, per
 T_ATTEMPTS = 8  # later T tried (5 % each) when the rounds cannot clear every conflict
 PAIR_REPAIRS = 20  # conflicts re-planned pair by pair, at most, per T
 PAIR_OPTIONS = 60  # candidates per vehicle of a pair that keep clear of everyone else
+MIN_CONFLICT_STEPS = 150  # vehicles re-planned by the min-conflicts search, at most, per T
 CHUNK = 18  # candidate legs judged at once while re-planning one vehicle (two geometries' profiles)
 EXTRA_CANDIDATES = 3  # later rendezvous points tried when the earliest cannot keep the safety distance
 STAGE_STRETCHES = (1.0, 2.0, 3.0, 4.0)  # tried in turn until the legs keep the safety distance (1: direct)
@@ -390,6 +398,10 @@ def _deconflict(
             pm = _repair_pairs(
                 pm, pos, pick, prof, cands, npro, need, reach, ctx=(starts, geo, r, kt, ks, t_s, times)
             )
+        if thorough and pm is not None and pm.min() < need:
+            pm = _min_conflicts(
+                pm, pos, pick, prof, cands, npro, need, reach, ctx=(starts, geo, r, kt, ks, t_s, times)
+            )
         sep, pair, when = closest(pos, times)
         got = _Legs(
             t_s,
@@ -408,6 +420,60 @@ def _deconflict(
             return got
         t_s *= 1.05
     return best
+
+
+def _min_conflicts(
+    pm: NDArray[np.float64],
+    pos: NDArray[np.float64],
+    pick: NDArray[np.int64],
+    prof: NDArray[np.int64],
+    cands: list[NDArray[np.int64]],
+    npro: int,
+    need: float,
+    reach: float,
+    ctx: tuple,
+) -> NDArray[np.float64]:
+    """Min-conflicts search over the vehicles still in conflict: one at a time (drawn with a
+    fixed seed, never the one just moved) takes the candidate that conflicts with the fewest
+    others (then the one farthest from them), even if that leaves a conflict for those others
+    to resolve in turn; the state with the largest closest approach (then the fewest
+    conflicts) is kept. Updates ``pos``, ``pick`` and ``prof`` in
+    place; returns the pair minima."""
+    rng = np.random.default_rng(0)
+    n = len(pos)
+    box = boxes(pos)
+    cand_pos: dict[int, tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.float64]]] = {}
+
+    def score(m: NDArray[np.float64]) -> tuple[float, int]:  # larger is better
+        return (min(float(m.min()), need), -int(np.triu(m < need, 1).sum()))
+
+    best = (score(pm), pos.copy(), pick.copy(), prof.copy(), pm.copy())
+    last = -1
+    for _ in range(MIN_CONFLICT_STEPS):
+        bad = np.flatnonzero((pm < need).any(axis=1))
+        if len(bad) == 0:
+            break
+        pool = bad[bad != last] if len(bad) > 1 else bad
+        i = int(rng.choice(pool))
+        if i not in cand_pos:
+            ci = np.repeat(cands[i], npro)
+            pi = np.tile(np.arange(npro), len(cands[i]))
+            cand_pos[i] = (ci, pi, _positions(ctx[0], ctx[1], ctx[2], ci, pi, *ctx[3:]))
+        ci, pi, cpos = cand_pos[i]
+        rest = np.flatnonzero(np.arange(n) != i)
+        d = clearance_matrix(cpos, pos[rest], need, reach, box[rest])  # (candidates, others)
+        count = (d < need).sum(axis=1)
+        worst = d.min(axis=1)
+        k = int(np.lexsort((-worst, count))[0])
+        pick[i], prof[i], pos[i] = ci[k], pi[k], cpos[k]
+        pm[i, rest] = pm[rest, i] = d[k]
+        box[i] = boxes(pos[i : i + 1])[0]
+        last = i
+        state = score(pm)
+        if state > best[0]:
+            best = (state, pos.copy(), pick.copy(), prof.copy(), pm.copy())
+    _, pos[:], pick[:], prof[:], pm = best
+    return pm
 
 
 def _repair_pairs(

@@ -87,6 +87,41 @@ def clearance(
     return out
 
 
+def clearance_matrix(
+    cands: NDArray[np.float64],
+    others: NDArray[np.float64],
+    need_m: float,
+    reach_m: float,
+    others_boxes: NDArray[np.float64] | None = None,
+) -> NDArray[np.float64]:
+    """Closest approach of each candidate (M, K, 2) to each of ``others`` (m, K, 2), shape
+    (M, m): exact below ``need_m``; elsewhere a value of at least ``need_m`` (inf for an other
+    whose bounding box stays ``need_m + reach_m`` from the candidates' in every block of
+    samples, see :func:`clearance`)."""
+    out = np.full((len(cands), len(others)), math.inf)
+    if len(others) == 0:
+        return out
+    gap = need_m + reach_m
+    boxes_o = boxes(others) if others_boxes is None else others_boxes
+    k_all = cands.shape[1]
+    for b, a in enumerate(range(0, k_all, BLOCK)):
+        sl = slice(a, min(k_all, a + BLOCK + 1))
+        c = cands[:, sl]
+        lo, hi = c.min(axis=(0, 1)), c.max(axis=(0, 1))
+        keep = np.flatnonzero(np.all((boxes_o[:, b, 0] <= hi + gap) & (boxes_o[:, b, 1] >= lo - gap), axis=1))
+        if len(keep) == 0:
+            continue
+        o = others[keep, sl]
+        rel = o[None, :, :, :] - c[:, None, :, :]  # (M, m', k, 2)
+        d2 = (rel * rel).sum(axis=3)
+        blk = np.sqrt(d2.min(axis=2))
+        ci, oi = np.nonzero(blk < gap)
+        if len(ci):
+            blk[ci, oi] = np.minimum(blk[ci, oi], interval_min(rel[ci, oi])[0])
+        out[:, keep] = np.minimum(out[:, keep], blk)
+    return out
+
+
 def near_pairs(pos: NDArray[np.float64], radius_m: float) -> NDArray[np.int64]:
     """Pairs ``(i < j)`` of trajectories ``pos`` (n, K, 2) closer than ``radius_m`` at some sample,
     shape (P, 2), sorted: one k-d tree (:class:`scipy.spatial.cKDTree`) per sample."""
