@@ -394,14 +394,10 @@ def _deconflict(
                 fixed[i] = True
                 box[i] = boxes(pos[i : i + 1])[0]
             pm = pair_minima(pos, need, reach)
-        if thorough and pm is not None and pm.min() < need:
-            pm = _repair_pairs(
-                pm, pos, pick, prof, cands, npro, need, reach, ctx=(starts, geo, r, kt, ks, t_s, times)
-            )
-        if thorough and pm is not None and pm.min() < need:
-            pm = _min_conflicts(
-                pm, pos, pick, prof, cands, npro, need, reach, ctx=(starts, geo, r, kt, ks, t_s, times)
-            )
+        search = _Search(pos, pick, prof, cands, npro, need, reach, (starts, geo, r, kt, ks, t_s, times))
+        for step in (_repair_pairs, _min_conflicts):  # pair by pair, then the min-conflicts search
+            if thorough and pm is not None and pm.min() < need:
+                pm = step(pm, search)
         sep, pair, when = closest(pos, times)
         got = _Legs(
             t_s,
@@ -422,23 +418,36 @@ def _deconflict(
     return best
 
 
-def _min_conflicts(
-    pm: NDArray[np.float64],
-    pos: NDArray[np.float64],
-    pick: NDArray[np.int64],
-    prof: NDArray[np.int64],
-    cands: list[NDArray[np.int64]],
-    npro: int,
-    need: float,
-    reach: float,
-    ctx: tuple,
-) -> NDArray[np.float64]:
+@dataclass
+class _Search:
+    """The legs being chosen at one ``T``: every vehicle's positions, geometry and profile
+    (changed in place), its candidates in order of preference, and how to sample them."""
+
+    pos: NDArray[np.float64]  # (n, K, 2)
+    pick: NDArray[np.int64]
+    prof: NDArray[np.int64]
+    cands: list[NDArray[np.int64]]
+    npro: int
+    need: float
+    reach: float
+    ctx: tuple  # (starts, geo, r, kt, ks, t_s, times) for _positions
+
+    def options(self, k: int) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.float64]]:
+        """Vehicle ``k``'s candidates (geometry, profile) in order of preference, and their positions."""
+        ck = np.repeat(self.cands[k], self.npro)
+        pk = np.tile(np.arange(self.npro), len(self.cands[k]))
+        c = self.ctx
+        return ck, pk, _positions(c[0], c[1], c[2], ck, pk, *c[3:])
+
+
+def _min_conflicts(pm: NDArray[np.float64], st: _Search) -> NDArray[np.float64]:
     """Min-conflicts search over the vehicles still in conflict: one at a time (drawn with a
     fixed seed, never the one just moved) takes the candidate that conflicts with the fewest
     others (then the one farthest from them), even if that leaves a conflict for those others
     to resolve in turn; the state with the largest closest approach (then the fewest
     conflicts) is kept. Updates ``pos``, ``pick`` and ``prof`` in
     place; returns the pair minima."""
+    pos, pick, prof, need, reach = st.pos, st.pick, st.prof, st.need, st.reach
     rng = np.random.default_rng(0)
     n = len(pos)
     box = boxes(pos)
@@ -456,9 +465,7 @@ def _min_conflicts(
         pool = bad[bad != last] if len(bad) > 1 else bad
         i = int(rng.choice(pool))
         if i not in cand_pos:
-            ci = np.repeat(cands[i], npro)
-            pi = np.tile(np.arange(npro), len(cands[i]))
-            cand_pos[i] = (ci, pi, _positions(ctx[0], ctx[1], ctx[2], ci, pi, *ctx[3:]))
+            cand_pos[i] = st.options(i)
         ci, pi, cpos = cand_pos[i]
         rest = np.flatnonzero(np.arange(n) != i)
         d = clearance_matrix(cpos, pos[rest], need, reach, box[rest])  # (candidates, others)
@@ -476,20 +483,11 @@ def _min_conflicts(
     return pm
 
 
-def _repair_pairs(
-    pm: NDArray[np.float64],
-    pos: NDArray[np.float64],
-    pick: NDArray[np.int64],
-    prof: NDArray[np.int64],
-    cands: list[NDArray[np.int64]],
-    npro: int,
-    need: float,
-    reach: float,
-    ctx: tuple,
-) -> NDArray[np.float64]:
+def _repair_pairs(pm: NDArray[np.float64], st: _Search) -> NDArray[np.float64]:
     """Re-plan the two vehicles of each remaining conflict together: of the candidates of each
     that keep ``need`` from everyone else, the most preferred pair that keeps it from each other.
     Updates ``pos``, ``pick`` and ``prof`` in place; returns the new pair minima."""
+    pos, pick, prof, need, reach = st.pos, st.pick, st.prof, st.need, st.reach
     n = len(pos)
     tried: set[tuple[int, int]] = set()
     for _ in range(PAIR_REPAIRS):
@@ -503,9 +501,7 @@ def _repair_pairs(
         rest[[i, j]] = False
         opts = []
         for k in (i, j):
-            ck = np.repeat(cands[k], npro)
-            pk = np.tile(np.arange(npro), len(cands[k]))
-            cpos = _positions(ctx[0], ctx[1], ctx[2], ck, pk, *ctx[3:])
+            ck, pk, cpos = st.options(k)
             ok = np.flatnonzero(clearance(cpos, pos[rest], need, reach) >= need)[:PAIR_OPTIONS]
             opts.append((ck[ok], pk[ok], cpos[ok]))
         (ci, pi, ai), (cj, pj, aj) = opts
