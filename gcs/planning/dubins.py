@@ -42,13 +42,9 @@ def _sweep(delta_rad: float) -> float:
     return 0.0 if d > TWO_PI - _ANGLE_SNAP else d
 
 
-def _sweep_np(delta_rad: NDArray[np.float64]) -> NDArray[np.float64]:
-    d = np.mod(delta_rad, TWO_PI)
-    return np.where(d > TWO_PI - _ANGLE_SNAP, 0.0, d)
-
-
 def _sweep_fast(d: NDArray[np.float64]) -> NDArray[np.float64]:
-    """:func:`_sweep_np` with floor instead of the slower ``np.mod``, in place."""
+    """Angles in ``[0, 2 pi)`` (round-off next to ``2 pi`` snapped to 0), in place; floor, not
+    the slower ``np.mod``."""
     d -= TWO_PI * np.floor(d * (1.0 / TWO_PI))
     d[d > TWO_PI - _ANGLE_SNAP] = 0.0
     return d

@@ -127,6 +127,11 @@ def near_pairs(pos: NDArray[np.float64], radius_m: float) -> NDArray[np.int64]:
     shape (P, 2), sorted: one k-d tree (:class:`scipy.spatial.cKDTree`) per sample."""
     n = len(pos)
     found = [cKDTree(pos[:, k]).query_pairs(radius_m, output_type="ndarray") for k in range(pos.shape[1])]
+    return _unique_pairs(found, n)
+
+
+def _unique_pairs(found: list[NDArray], n: int) -> NDArray[np.int64]:
+    """The distinct pairs ``(i < j)`` among per-sample pair lists, sorted, shape (P, 2)."""
     found = [f for f in found if len(f)]
     if n < 2 or not found:
         return np.zeros((0, 2), dtype=np.int64)
@@ -196,10 +201,7 @@ def closest(pos: NDArray[np.float64], times: NDArray[np.float64]) -> tuple[float
     sampled = min(float(t.query(pos[:, k], k=2)[0][:, 1].min()) for k, t in enumerate(trees))
     step = float(np.sqrt((np.diff(pos, axis=1) ** 2).sum(axis=2)).max()) if k_all > 1 else 0.0
     radius = sampled + step + 1e-9 * (1.0 + sampled)
-    found = [f for t in trees if len(f := t.query_pairs(radius, output_type="ndarray"))]
-    allp = np.concatenate(found).astype(np.int64)
-    key = np.unique(np.minimum(allp[:, 0], allp[:, 1]) * n + np.maximum(allp[:, 0], allp[:, 1]))
-    pairs = np.column_stack([key // n, key % n])
+    pairs = _unique_pairs([t.query_pairs(radius, output_type="ndarray") for t in trees], n)
     d, ks = _pair_exact(pos, pairs)
     best = int(np.argmin(d))
     i, j = int(pairs[best, 0]), int(pairs[best, 1])
