@@ -343,12 +343,13 @@ def test_gcs_check_says_what_cannot_be_flown(tmp_path) -> None:
     assert ok.returncode == 0, ok.stdout + ok.stderr
     doc = json.loads(ok.stdout)
     assert doc["ok"] and {f["key"] for f in doc["findings"]} >= {"gain_rate_per_s", "turn_rate_margin"}
-    # the example: a 10 x 10 lattice whose rate is below 0.01 /s (assembled by the law:
-    # no 100-vehicle rendezvous planned here), and a rendezvous that cannot finish in time
+    # a 100-vehicle lattice whose rate is below 0.01 /s (assembled by the law: no 100-vehicle
+    # rendezvous planned here; 5 x 20: 0.0043 /s; the 10 x 10 is 0.0102 /s with the
+    # pinned solvers, 0.0051 /s with cvxpy 1.8), and a rendezvous that cannot finish in time
     p = tmp_path / "bad.toml"
     p.write_text(
         _cfg_text(
-            formation='shape = "lattice"\nrows = 10\ncols = 10\nspacing_m = 30.0',
+            formation='shape = "lattice"\nrows = 5\ncols = 20\nspacing_m = 30.0',
             assembly='method = "law"\ntimeout_s = 20.0',
         )
     )

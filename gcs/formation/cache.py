@@ -2,18 +2,26 @@
 
 A thin I/O adapter around the pure designers: a cached design is verified again when it is
 loaded (cheap), so a corrupt or stale file is never used; it is re-designed and rewritten.
+The key also holds the designer's code and the solver's versions: on larger graphs the SDP's
+optimum is not unique (the anchored LMI certifies stability, not the rate), so another
+designer or solver may return other gains of another rate, and a design cached by them must
+not stand in for this one's (a 10 x 10 lattice: 0.0051 /s with cvxpy 1.8.2 and clarabel 0.10.0,
+0.0102 /s with cvxpy 1.9.4 and clarabel 0.11.1; ``constraints.txt`` pins the stack).
 """
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import os
 from collections.abc import Callable
+from importlib import metadata
 from pathlib import Path
 
 import numpy as np
 
+from gcs.formation import gains
 from gcs.formation.gains import GainDesign, design, verify
 from gcs.formation.shapes import Formation
 
@@ -28,9 +36,22 @@ def default_dir() -> Path:
     return Path(base) / "gcs" / "gains"
 
 
+@functools.cache
+def designer_version() -> str:
+    """What a design depends on besides its inputs: the designer's source and the versions of
+    the solver stack (hashed)."""
+    h = hashlib.sha256(Path(gains.__file__).read_bytes())
+    for pkg in ("cvxpy", "clarabel", "numpy", "scipy"):
+        try:
+            h.update(f"|{pkg}={metadata.version(pkg)}".encode())
+        except metadata.PackageNotFoundError:
+            h.update(f"|{pkg}=none".encode())
+    return h.hexdigest()[:16]
+
+
 def design_key(formation: Formation, method: str, gain_max: float, formulation: str) -> str:
     h = hashlib.sha256()
-    h.update(f"v{FORMAT_VERSION}|{method}|{formulation}|{gain_max!r}|".encode())
+    h.update(f"v{FORMAT_VERSION}|{designer_version()}|{method}|{formulation}|{gain_max!r}|".encode())
     h.update(formation.key())
     return h.hexdigest()[:32]
 
