@@ -23,7 +23,7 @@ from numpy.typing import NDArray
 from gcs.config import ScenarioConfig
 from gcs.formation.gains import GainDesign
 from gcs.formation.law import LawGraph, formation_step
-from gcs.formation.tracking import repel, track
+from gcs.formation.tracking import avoid, track
 from gcs.planning.dubins import Path
 from gcs.planning.obstacles import Plan, plan
 from gcs.planning.reference import PathFollower, Reference
@@ -313,11 +313,12 @@ class Mission:
         omega: NDArray[np.float64],
         active: NDArray[np.bool_] | None,
     ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """The last-resort separation term (``[assembly] repel``) for pairs closer than the
-        safety distance; the commands unchanged when nobody is."""
+        """The last-resort separation term (``[assembly] repel``, :func:`avoid`) for pairs
+        predicted to come within the safety distance (plus a margin) of each other; the
+        commands unchanged when nobody is."""
         if not self.cfg.assembly.repel:
             return v, omega
-        v2, w2, changed = repel(q, psi, v, omega, self.cfg.report.safety_distance_m, self.cfg.law, active)
+        v2, w2, changed = avoid(q, psi, v, omega, self.cfg.report.safety_distance_m, self.cfg.law, active)
         if changed.any():
             self.repel_ticks += 1
         return v2, w2

@@ -1,0 +1,133 @@
+"""The last-resort separation term (pure): every pair, predicted a few seconds ahead, the
+commands unchanged when nobody is predicted close."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from gcs.formation.law import LawParams
+from gcs.formation.tracking import GUARD_MARGIN, arcs, avoid
+
+LAW = LawParams(c_mps=12.0, m=8.0, v_min_mps=10.0, v_max_mps=18.0, omega_max_radps=0.15)
+SAFETY_M = 10.0
+DT_S = 0.05
+
+
+def closest_flown(
+    q: np.ndarray, psi: np.ndarray, v: np.ndarray, w: np.ndarray, on: bool, seconds: float = 30.0
+) -> float:
+    """Closest approach of any pair flying the commands ``v``, ``w`` (through :func:`avoid` if
+    ``on``) for ``seconds``; positions integrated exactly over each tick."""
+    best = math.inf
+    for _ in range(round(seconds / DT_S)):
+        vc, wc = (avoid(q, psi, v, w, SAFETY_M, LAW)[:2]) if on else (v, w)
+        q, psi = arcs(q, psi, vc, wc, np.array([DT_S]))[:, 0], psi + wc * DT_S
+        d = np.linalg.norm(q[:, None] - q[None], axis=-1)
+        np.fill_diagonal(d, math.inf)
+        best = min(best, float(d.min()))
+    return best
+
+
+def _ring(n: int, radius_m: float) -> tuple[np.ndarray, np.ndarray]:
+    ang = np.linspace(0.0, 2.0 * math.pi, n, endpoint=False)
+    return radius_m * np.column_stack([np.cos(ang), np.sin(ang)]), ang + math.pi
+
+
+ENCOUNTERS = {  # positions, headings, speeds: straight on, every one of them meets
+    "head-on": (np.array([[0.0, 0.0], [200.0, 0.0]]), np.array([0.0, math.pi]), np.array([14.0, 14.0])),
+    # mirror images of each other: deciding at once, both would slow down (or speed up) alike
+    "crossing": (
+        np.array([[0.0, -100.0], [-100.0, 0.0]]),
+        np.array([math.pi / 2, 0.0]),
+        np.array([14.0, 14.0]),
+    ),
+    "overtaking": (np.array([[0.0, 0.0], [60.0, 0.5]]), np.array([0.0, 0.0]), np.array([18.0, 10.0])),
+    "ring of 6": (*_ring(6, 150.0), np.full(6, 14.0)),
+}
+
+
+@pytest.mark.parametrize("name", sorted(ENCOUNTERS))
+def test_every_pair_is_kept_apart_where_the_commands_alone_collide(name: str) -> None:
+    q, psi, v = ENCOUNTERS[name]
+    w = np.zeros(len(q))
+    assert closest_flown(q, psi, v, w, on=False) < 1.0  # the commands alone: a collision
+    assert closest_flown(q, psi, v, w, on=True) >= SAFETY_M
+
+
+def test_eight_converging_at_once_is_the_known_limit() -> None:
+    """Eight vehicles heading for one point from a ring, all at once: the term's horizon
+    (3.8 s here) leaves them 9.78 m apart, 2 % inside the safety distance (a 4.8 s horizon
+    keeps 10.76 m, but it slows the law's fine assembly of agile vehicles: the paper's six
+    agents took 91.6 s instead of 35.8 s). Asserted so that a change for better or worse shows."""
+    q, psi = _ring(8, 150.0)
+    assert closest_flown(q, psi, np.full(8, 14.0), np.zeros(8), on=False) < 1.0
+    assert 0.95 * SAFETY_M <= closest_flown(q, psi, np.full(8, 14.0), np.zeros(8), on=True) < SAFETY_M
+
+
+def test_random_traffic_keeps_the_safety_distance() -> None:
+    """40 vehicles in a 600 m box, straight on at random speeds and headings, starts 40 m
+    apart: without the term several pairs meet; with it none comes within the safety
+    distance (seeds not chosen: 0-5)."""
+    for seed in range(6):
+        rng = np.random.default_rng(seed)
+        pts: list[np.ndarray] = []
+        while len(pts) < 40:
+            c = rng.uniform(-300.0, 300.0, 2)
+            if all(np.hypot(*(c - x)) > 40.0 for x in pts):
+                pts.append(c)
+        q, psi, v = np.array(pts), rng.uniform(-math.pi, math.pi, 40), rng.uniform(10.0, 18.0, 40)
+        w = np.zeros(40)
+        assert closest_flown(q, psi, v, w, on=False) < SAFETY_M
+        assert closest_flown(q, psi, v, w, on=True) >= SAFETY_M, seed
+
+
+def test_nobody_predicted_close_changes_nothing() -> None:
+    """A formation 30 m apart on parallel courses: the commands come back as they went in."""
+    xy = np.array([[x, y] for x in (0.0, 30.0, 60.0) for y in (0.0, 30.0)])
+    psi = np.zeros(6)
+    v, w = np.full(6, 12.0), np.full(6, 0.01)
+    v2, w2, changed = avoid(xy, psi, v, w, SAFETY_M, LAW)
+    assert not changed.any() and np.array_equal(v2, v) and np.array_equal(w2, w)
+    # closing in slowly still outside the guard over the horizon: unchanged too
+    assert not avoid(
+        np.array([[0.0, 0.0], [0.0, 12.0]]), np.zeros(2), np.full(2, 12.0), np.zeros(2), SAFETY_M, LAW
+    )[2].any()
+    assert avoid(
+        np.array([[0.0, 0.0], [0.0, SAFETY_M * (1 + GUARD_MARGIN) - 0.5]]),
+        np.zeros(2),
+        np.full(2, 12.0),
+        np.zeros(2),
+        SAFETY_M,
+        LAW,
+    )[2].any()
+
+
+def test_inactive_vehicles_neither_move_nor_count() -> None:
+    q, psi, v = ENCOUNTERS["head-on"]
+    w = np.zeros(2)
+    _, _, changed = avoid(q, psi, v, w, SAFETY_M, LAW, active=np.array([True, False]))
+    assert not changed.any()
+    v2, w2, _ = avoid(q, psi, v, w, 0.0, LAW)  # no safety distance: off
+    assert np.array_equal(v2, v) and np.array_equal(w2, w)
+
+
+def test_manoeuvres_stay_within_the_limits() -> None:
+    q, psi = _ring(8, 60.0)
+    v2, w2, changed = avoid(q, psi, np.full(8, 14.0), np.zeros(8), SAFETY_M, LAW)
+    assert changed.sum() >= 4  # who decides later may find the others already out of its way
+    assert (v2 >= LAW.v_min_mps).all() and (v2 <= LAW.v_max_mps).all()
+    assert (np.abs(w2) <= LAW.omega_max_radps + 1e-12).all()
+
+
+def test_predicted_arcs_are_the_unicycle_integrated_finely() -> None:
+    q, psi = np.array([[5.0, -3.0], [0.0, 0.0]]), np.array([0.3, -2.0])
+    v, w = np.array([14.0, 10.0]), np.array([0.15, 0.0])
+    got = arcs(q, psi, v, w, np.array([4.0]))[:, 0]
+    x, p = q.copy(), psi.copy()
+    for _ in range(40000):
+        x = x + 1e-4 * np.column_stack([v * np.cos(p), v * np.sin(p)])
+        p = p + 1e-4 * w
+    assert np.allclose(got, x, atol=5e-3)
