@@ -27,7 +27,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs.config.links import parse_url
 from gcs.errors import InputError, LinkError, expected
-from gcs.link import signing
+from gcs.link import codec, signing
 from gcs.link.frames import body_command
 from gcs.link.tlog import TlogWriter
 
@@ -380,7 +380,7 @@ class VehicleLink:
         self.clock = clock
         self.down_after_s = down_after_s
         self.enc = mavlink.MAVLink(None, srcSystem=source_system, srcComponent=source_component)
-        self.parser = self._new_parser()
+        self.decoder = codec.Decoder()
         self.verifier: signing.Verifier | None = None
         if signing_key is not None:
             self.verifier = signing.Verifier(signing_key)
@@ -419,7 +419,10 @@ class VehicleLink:
     # ------------------------------------------------------------------ sending
 
     def send(self, msg: mavlink.MAVLink_message) -> None:
-        frame = msg.pack(self.enc)
+        self._send_frame(msg.pack(self.enc))
+
+    def _send_frame(self, frame: bytes) -> None:
+        """Send a frame packed with the encoder's sequence number, then advance it."""
         self.enc.seq = (self.enc.seq + 1) % 256
         if not self.transport.send(frame):
             self.count("send_failed")
@@ -494,26 +497,22 @@ class VehicleLink:
     def velocity(self, v_mps: float, omega_radps: float) -> None:
         """Forward speed and counter-clockwise turn rate (paper frame) as a BODY_NED guided command."""
         vx, vy, yaw_rate = body_command(v_mps, omega_radps)
-        self.send(
-            mavlink.MAVLink_set_position_target_local_ned_message(
-                0,
-                self.sysid or 0,
-                1,
-                MAV_FRAME_BODY_NED,
-                TYPE_MASK_VELOCITY_YAW_RATE,
-                0.0,
-                0.0,
-                0.0,
-                vx,
-                vy,
-                0.0,
-                0.0,
-                0.0,
-                0.0,
-                0.0,
-                yaw_rate,
-            )
-        )
+        target = self.sysid or 0
+        if self.enc.signing.sign_outgoing:  # pymavlink signs (its timestamp and link id state)
+            self.send(
+                mavlink.MAVLink_set_position_target_local_ned_message(
+                    0, target, 1, MAV_FRAME_BODY_NED, TYPE_MASK_VELOCITY_YAW_RATE,
+                    0.0, 0.0, 0.0, vx, vy, 0.0, 0.0, 0.0, 0.0, 0.0, yaw_rate,
+                )
+            )  # fmt: skip
+        else:  # the precompiled struct: byte for byte the same frame (tests/test_codec.py)
+            self._send_frame(
+                codec.pack_set_position_target_local_ned(
+                    self.enc.seq, self.enc.srcSystem, self.enc.srcComponent, 0, target, 1,
+                    MAV_FRAME_BODY_NED, TYPE_MASK_VELOCITY_YAW_RATE,
+                    (0.0, 0.0, 0.0, vx, vy, 0.0, 0.0, 0.0, 0.0, 0.0, yaw_rate),
+                )
+            )  # fmt: skip
         self.last_command_s = self.clock()
 
     # ------------------------------------------------------------------ receiving
@@ -524,10 +523,9 @@ class VehicleLink:
         arrival = self.clock()
         if age_s and self.clock is time.monotonic:
             arrival -= age_s
-        msgs = self.parser.parse_buffer(datagram) or []
-        if not self.transport.stream and self.parser.buf_len() > 0:
+        msgs, truncated = self.decoder.feed(datagram, stream=self.transport.stream)
+        if truncated:
             self.count("truncated")
-            self.parser = self._new_parser()
         for m in msgs:
             if isinstance(m, mavlink.MAVLink_bad_data | mavlink.MAVLink_unknown):
                 self.count("bad_data")

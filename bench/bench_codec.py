@@ -1,0 +1,79 @@
+"""The telemetry codec against pymavlink, in this process (issue 11): cost per message of
+decoding the streamed telemetry (what one tick of a fleet receives) and of packing the guided
+command. Decisions and values are the same (tests/test_codec.py); this is only speed.
+
+    .venv/bin/python bench/bench_codec.py
+"""
+
+from __future__ import annotations
+
+import random
+import sys
+from pathlib import Path
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from bench.common import fmt_s, median_s
+from gcs.link import codec
+
+
+def telemetry(n: int) -> list[bytes]:
+    """``n`` datagrams as a pool sends them: positions and attitudes, a heartbeat, a status."""
+    rng = random.Random(0)
+    mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    out = []
+    for k in range(n):
+        kind = k % 10
+        if kind < 4:
+            m = mavlink.MAVLink_local_position_ned_message(
+                k, rng.uniform(-500, 500), rng.uniform(-500, 500), -30.0, 12.0, 1.0, 0.0
+            )
+        elif kind < 8:
+            m = mavlink.MAVLink_attitude_message(k, 0.0, 0.0, rng.uniform(-3, 3), 0.0, 0.0, 0.1)
+        elif kind == 8:
+            m = mavlink.MAVLink_heartbeat_message(1, 3, 217, 15, 4, 3)
+        else:
+            m = mavlink.MAVLink_sys_status_message(0, 0, 0, 500, 12000, -1, 80, 0, 0, 0, 0, 0, 0)
+        out.append(m.pack(mav))
+        mav.seq = (mav.seq + 1) % 256
+    return out
+
+
+def main() -> None:
+    data = telemetry(2000)
+    parser = mavlink.MAVLink(None)
+    parser.robust_parsing = True
+    dec = codec.Decoder()
+
+    def with_pymavlink() -> None:
+        for d in data:
+            parser.parse_buffer(d)
+
+    def with_codec() -> None:
+        for d in data:
+            dec.feed(d)
+
+    base = median_s(with_pymavlink, repeat=7) / len(data)
+    ours = median_s(with_codec, repeat=7) / len(data)
+    print(f"decode telemetry, per message: pymavlink {fmt_s(base)} codec {fmt_s(ours)} {base / ours:4.1f}x")
+
+    mav = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
+    vals = (0.0, 0.0, 0.0, 12.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -0.1)
+
+    def pack_pymavlink() -> None:
+        for _ in range(1000):
+            mavlink.MAVLink_set_position_target_local_ned_message(0, 1, 1, 8, 1511, *vals).pack(mav)
+
+    def pack_codec() -> None:
+        for _ in range(1000):
+            codec.pack_set_position_target_local_ned(mav.seq, 255, 190, 0, 1, 1, 8, 1511, vals)
+
+    base = median_s(pack_pymavlink, repeat=7) / 1000
+    ours = median_s(pack_codec, repeat=7) / 1000
+    print(f"pack guided command:           pymavlink {fmt_s(base)} codec {fmt_s(ours)} {base / ours:4.1f}x")
+
+
+if __name__ == "__main__":
+    main()

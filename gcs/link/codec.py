@@ -1,0 +1,213 @@
+"""MAVLink 2 codec for what the bridge streams (pure bytes in, messages out; no sockets).
+
+The telemetry a formation flies on (``LOCAL_POSITION_NED``, ``ATTITUDE``, ``HEARTBEAT``,
+``COMMAND_ACK``, ``SYS_STATUS``, ``STATUSTEXT``) is decoded and the guided command
+(``SET_POSITION_TARGET_LOCAL_NED``) encoded through structs compiled once, the CRC in C
+(``fastcrc``'s CRC-16/MCRF4XX, which pymavlink itself uses when it is installed). Every other
+message, and any frame the fast path does not take, goes to pymavlink's own decoder.
+
+The framing is pymavlink's robust parser's, step for step: a byte that is no start marker
+begins a run of bad data up to the next marker; a frame is as long as its header says (plus
+the signature when signed) and is consumed whole, good or bad; an unknown incompatibility
+flag, a bad CRC or an unknown message id make it bad data. So accept/reject decisions and
+decoded values are the same as pymavlink's (``tests/test_codec.py`` checks it on recorded,
+fuzzed and mutated frames); the fast path is about 10x cheaper a message (``bench/bench_codec.py``).
+"""
+
+from __future__ import annotations
+
+import operator
+import struct
+from typing import Any
+
+from fastcrc import crc16
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+MARKER_V1, MARKER_V2 = 0xFE, 0xFD
+SIGNED = 0x01  # the only incompatibility flag MAVLink 2 defines
+SIGNATURE_LEN = 13
+_HEADER_V2 = struct.Struct("<BBBBBBBHB")
+_CRC = struct.Struct("<H")
+
+FAST_IDS = (
+    mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+    mavlink.MAVLINK_MSG_ID_ATTITUDE,
+    mavlink.MAVLINK_MSG_ID_HEARTBEAT,
+    mavlink.MAVLINK_MSG_ID_COMMAND_ACK,
+    mavlink.MAVLINK_MSG_ID_SYS_STATUS,
+    mavlink.MAVLINK_MSG_ID_STATUSTEXT,
+)
+
+
+class FastMessage(tuple):
+    """A message decoded by the fast path: the fields as attributes (the names and values
+    pymavlink's message would have) and the accessors the link uses. A tuple of the field
+    values (declared order) then msg id, seq, system, component and the frame: made in one
+    call, each field a property reading its slot."""
+
+    __slots__ = ()
+    fieldnames: tuple[str, ...] = ()
+
+    def get_msgId(self) -> int:  # noqa: N802 - pymavlink's names
+        return self[-5]
+
+    def get_seq(self) -> int:
+        return self[-4]
+
+    def get_srcSystem(self) -> int:  # noqa: N802
+        return self[-3]
+
+    def get_srcComponent(self) -> int:  # noqa: N802
+        return self[-2]
+
+    def get_msgbuf(self) -> bytes:
+        return self[-1]
+
+    def to_dict(self) -> dict[str, Any]:
+        return dict(zip(self.fieldnames, self, strict=False))
+
+
+class _Spec:
+    """One fast message type, compiled from the dialect's definition: payload struct, CRC
+    extra, and which wire slot holds each declared field."""
+
+    def __init__(self, msg_id: int) -> None:
+        cls = mavlink.mavlink_map[msg_id]
+        self.id = msg_id
+        self.unpacker = struct.Struct(cls.unpacker.format)
+        self.size = self.unpacker.size
+        self.crc_extra = cls.crc_extra
+        self.fields = tuple(cls.fieldnames)
+        self.slots = tuple(cls.orders)  # declared field i is wire slot orders[i]
+        self.strings = tuple(i for i, f in enumerate(cls.fieldtypes) if f == "char")
+        props: dict[str, Any] = {name: property(operator.itemgetter(k)) for k, name in enumerate(self.fields)}
+        props["__slots__"] = ()
+        self.record = type(cls.__name__.replace("MAVLink_", "Fast_"), (FastMessage,), props)
+        self.record.fieldnames = self.fields
+        self.in_order = self.slots == tuple(range(len(self.slots))) and not self.strings
+        self.crc_tail = bytes((self.crc_extra,))
+
+
+_SPECS = {i: _Spec(i) for i in FAST_IDS}
+
+
+class Decoder:
+    """Datagrams (or a stream's chunks) to messages: :class:`FastMessage` records,
+    pymavlink messages, and ``MAVLink_bad_data`` / ``MAVLink_unknown`` for what pymavlink
+    would reject the same way."""
+
+    def __init__(self) -> None:
+        self._mav = mavlink.MAVLink(None)
+        self._mav.robust_parsing = True
+        self._rest = b""
+
+    @property
+    def pending(self) -> int:
+        """Bytes of an incomplete frame kept for the next chunk of a stream."""
+        return len(self._rest)
+
+    def reset(self) -> None:
+        self._rest = b""
+
+    def feed(self, data: bytes, stream: bool = False) -> tuple[list[Any], bool]:
+        """The messages in ``data``; with ``stream`` an incomplete last frame waits for the next
+        chunk, otherwise it is dropped. Returns ``(messages, truncated)``."""
+        buf = self._rest + data if stream and self._rest else bytes(data)
+        n = len(buf)
+        if n >= 12 and buf[0] == MARKER_V2 and n == buf[1] + (25 if buf[2] & SIGNED else 12):
+            self._rest = b""  # the usual datagram: exactly one MAVLink 2 frame
+            return [self._frame(buf, MARKER_V2, buf[2])], False
+        out: list[Any] = []
+        i = 0
+        while i < n:
+            magic = buf[i]
+            if magic != MARKER_V2 and magic != MARKER_V1:
+                j = i + 1
+                while j < n and buf[j] != MARKER_V2 and buf[j] != MARKER_V1:
+                    j += 1
+                out.append(mavlink.MAVLink_bad_data(bytearray(buf[i:j]), "Bad prefix"))
+                i = j
+                continue
+            if n - i < 3:
+                break
+            header_len = 10 if magic == MARKER_V2 else 6
+            incompat = buf[i + 2]
+            size = buf[i + 1] + header_len + 2
+            if magic == MARKER_V2 and incompat & SIGNED:
+                size += SIGNATURE_LEN
+            if n - i < size:
+                break
+            frame = buf[i : i + size]
+            i += size
+            out.append(self._frame(frame, magic, incompat))
+        rest = buf[i:]
+        self._rest = rest if stream else b""
+        return out, bool(rest) and not stream
+
+    def _frame(self, frame: bytes, magic: int, incompat: int) -> Any:
+        if magic == MARKER_V2 and incompat & ~SIGNED:
+            return mavlink.MAVLink_bad_data(
+                bytearray(frame), f"invalid incompat_flags 0x{incompat:x} 0x{magic:x} {len(frame)}"
+            )
+        if magic == MARKER_V2:
+            spec = _SPECS.get(frame[7] | (frame[8] << 8) | (frame[9] << 16))
+            if spec is not None:
+                return self._fast(spec, frame, incompat)
+        try:
+            return self._mav.decode(bytearray(frame))
+        except mavlink.MAVError as reason:
+            return mavlink.MAVLink_bad_data(bytearray(frame), reason.message)
+
+    def _fast(self, spec: _Spec, frame: bytes, incompat: int) -> Any:
+        end = len(frame) - (2 + SIGNATURE_LEN if incompat & SIGNED else 2)
+        got = frame[end] | (frame[end + 1] << 8)
+        if crc16.mcrf4xx(frame[1:end] + spec.crc_tail, 0xFFFF) != got:
+            return mavlink.MAVLink_bad_data(
+                bytearray(frame), f"invalid MAVLink CRC in msgID {spec.id} 0x{got:04x}"
+            )
+        payload = frame[10:end]
+        if len(payload) < spec.size:
+            payload += bytes(spec.size - len(payload))
+        wire = spec.unpacker.unpack_from(payload)
+        head = (spec.id, frame[4], frame[5], frame[6], frame)
+        if spec.in_order:
+            return spec.record(wire + head)
+        v = [wire[slot] for slot in spec.slots]
+        for k in spec.strings:
+            v[k] = v[k].rstrip(b"\x00").split(b"\x00", 1)[0].decode("ascii", errors="replace")
+        return spec.record((*v, *head))
+
+
+# ----------------------------------------------------------------------------- encoding
+
+_SPTLN = mavlink.mavlink_map[mavlink.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED]
+_SPTLN_PAYLOAD = struct.Struct(_SPTLN.unpacker.format)  # wire order: time, x..yaw_rate, mask, target, frame
+
+
+def pack_set_position_target_local_ned(
+    seq: int,
+    src_system: int,
+    src_component: int,
+    time_boot_ms: int,
+    target_system: int,
+    target_component: int,
+    coordinate_frame: int,
+    type_mask: int,
+    values: tuple[float, ...],
+) -> bytes:
+    """An unsigned ``SET_POSITION_TARGET_LOCAL_NED`` frame, byte for byte what pymavlink packs
+    (trailing zeros of the payload stripped, at least one byte kept). ``values`` are the eleven
+    floats ``x, y, z, vx, vy, vz, afx, afy, afz, yaw, yaw_rate``."""
+    payload = _SPTLN_PAYLOAD.pack(
+        time_boot_ms, *values, type_mask, target_system, target_component, coordinate_frame
+    )
+    plen = len(payload)
+    while plen > 1 and payload[plen - 1] == 0:
+        plen -= 1
+    head = _HEADER_V2.pack(
+        MARKER_V2, plen, 0, 0, seq, src_system, src_component, _SPTLN.id & 0xFFFF, _SPTLN.id >> 16
+    )
+    body = head + payload[:plen]
+    c = crc16.mcrf4xx(body[1:], 0xFFFF)
+    c = crc16.mcrf4xx(bytes((_SPTLN.crc_extra,)), c)
+    return body + _CRC.pack(c)
