@@ -15,7 +15,8 @@ from simtools import pool_process
 
 from gcs.errors import InputError
 from gcs.fleet import Fleet
-from gcs.link.mavlink import GUIDED, LinkError, LinkSet, VehicleLink, make_transport
+from gcs.link.mavlink import GUIDED, LinkError, LinkSet, VehicleLink
+from gcs.link.transport import make_transport
 from sim.control import PoolControl
 
 ROOT = Path(__file__).resolve().parents[1]

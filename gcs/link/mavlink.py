@@ -1,13 +1,11 @@
-"""MAVLink 2 links from the bridge (system id 255) to vehicles, over UDP or TCP.
+"""MAVLink 2 sessions from the bridge (system id 255) to vehicles: one :class:`VehicleLink` per
+vehicle (telemetry, clocks, health, commands and their acks), :class:`LinkSet` for the fleet.
+Bytes go through :mod:`gcs.link.transport` and :mod:`gcs.link.codec`.
 
 pymavlink's ``ardupilotmega`` v2.0 dialect is imported directly, so the protocol version never
 depends on the ``MAVLINK20`` environment variable and signing state cannot be dropped by
-mavutil picking the v1.0 dialect. Sockets are this module's own (non-blocking, one per
-vehicle); :class:`LinkSet` polls all of them with one selector.
-
-Link addresses are URLs built by :func:`make_transport`, which refuses an unknown scheme:
-``udpout:HOST:PORT`` (we send first, the vehicle answers), ``udpin:HOST:PORT`` (we listen,
-answer the last sender), ``tcp:HOST:PORT``.
+mavutil picking the v1.0 dialect. :class:`LinkSet` polls every link's transport with one
+selector.
 """
 
 from __future__ import annotations
@@ -15,9 +13,6 @@ from __future__ import annotations
 import logging
 import math
 import selectors
-import socket
-import struct
-import sys
 import time
 from collections import deque
 from collections.abc import Callable
@@ -30,6 +25,7 @@ from gcs.errors import InputError, LinkError, expected
 from gcs.link import codec, signing
 from gcs.link.frames import body_command
 from gcs.link.tlog import TlogWriter
+from gcs.link.transport import Transport, make_transport
 
 log = logging.getLogger("gcs.link")
 
@@ -48,122 +44,6 @@ RESULT_NAMES = {
     5: "IN_PROGRESS",
     6: "CANCELLED",
 }
-
-
-# ----------------------------------------------------------------------------- transports
-
-
-# Linux's SO_TIMESTAMPNS (asm-generic; Python's socket module does not name it)
-_SO_TIMESTAMPNS: int | None = getattr(
-    socket, "SO_TIMESTAMPNS", 35 if sys.platform.startswith("linux") else None
-)
-_TIMESPEC = struct.Struct("@qq")  # struct timespec on 64-bit Linux
-_ANC_SIZE = socket.CMSG_SPACE(_TIMESPEC.size) if hasattr(socket, "CMSG_SPACE") else 0
-
-
-class Transport:
-    """A non-blocking socket carrying MAVLink frames to one vehicle."""
-
-    stream = False
-
-    def __init__(self, sock: socket.socket, peer: tuple[str, int] | None) -> None:
-        self.sock = sock
-        self.peer = peer
-        self.count: Callable[[str], None] = lambda name: None  # the owning link's counters
-        sock.setblocking(False)
-        # the kernel's receive time of each datagram (wall clock), so a process that reads late
-        # (descheduled on a busy machine) does not stamp a late arrival: see VehicleClock
-        self.kernel_stamps = False
-        if not self.stream and _SO_TIMESTAMPNS is not None and _ANC_SIZE:
-            try:
-                sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
-                self.kernel_stamps = True
-            except OSError:
-                pass
-
-    def fileno(self) -> int:
-        return self.sock.fileno()
-
-    def send(self, data: bytes) -> bool:
-        if self.peer is None:
-            return False
-        try:
-            if self.stream:
-                self.sock.sendall(data)
-            else:
-                self.sock.sendto(data, self.peer)
-            return True
-        except OSError:  # vehicle gone or buffer full: counted by the link
-            return False
-
-    def recv(self) -> list[tuple[bytes, float]]:
-        """Every datagram waiting, each with how long ago it arrived (real seconds, from the
-        kernel's receive stamp; 0 where there is none)."""
-        out = []
-        stamps = self.kernel_stamps
-        wall = time.time() if stamps else 0.0  # one read for the batch: ages differ by microseconds
-        for _ in range(256):
-            try:
-                if stamps:
-                    data, anc, _flags, addr = self.sock.recvmsg(65535, _ANC_SIZE)
-                else:
-                    data, addr = self.sock.recvfrom(65535)
-                    anc = []
-            except (BlockingIOError, InterruptedError):
-                break
-            except OSError:  # e.g. ICMP port unreachable from a vanished vehicle: counted
-                self.count("recv_error")
-                break
-            if self.stream and not data:
-                break
-            if not self._accept(addr):
-                self.count("foreign_datagram")
-                continue
-            age = 0.0
-            for level, kind, raw in anc:
-                if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS and len(raw) >= _TIMESPEC.size:
-                    sec, nsec = _TIMESPEC.unpack_from(raw)
-                    age = min(max(wall - (sec + 1e-9 * nsec), 0.0), 1.0)
-            out.append((data, age))
-        return out
-
-    def _accept(self, addr: tuple[str, int]) -> bool:
-        """udpout: only the vehicle's own address is heard (anything else is counted)."""
-        return self.stream or self.peer is None or tuple(addr[:2]) == self.peer
-
-    def close(self) -> None:
-        self.sock.close()
-
-
-class UdpIn(Transport):
-    def _accept(self, addr: tuple[str, int]) -> bool:
-        self.peer = addr  # udpin: whoever speaks to us is the vehicle
-        return True
-
-
-class TcpClient(Transport):
-    stream = True
-
-
-def make_transport(url: str) -> Transport:
-    """The one factory for link addresses; refuses an unknown scheme."""
-    scheme, host, port = parse_url(url)
-    if scheme == "udpout":
-        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
-        s.bind(("127.0.0.1" if host.startswith("127.") or host == "localhost" else "0.0.0.0", 0))
-        try:
-            ip = socket.gethostbyname(host)
-        except OSError:
-            s.close()
-            raise InputError(expected("link url", "a resolvable host", url)) from None
-        return Transport(s, (ip, port))
-    if scheme == "udpin":
-        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        s.bind((host, port))
-        return UdpIn(s, None)
-    s = socket.create_connection((host, port), timeout=5.0)
-    return TcpClient(s, (host, port))
 
 
 # ----------------------------------------------------------------------------- state
