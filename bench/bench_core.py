@@ -14,6 +14,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from bench import dubins_baseline as B
 from bench.common import fmt_s, median_s
 from gcs.formation import gains as G
 from gcs.formation.law import LawGraph, LawParams, agent_step, formation_step
@@ -21,48 +22,28 @@ from gcs.formation.shapes import parallelogram_lattice, square_triangle, triangl
 from gcs.planning import dubins as D
 
 
-def baseline_dubins(start, goal, r):
-    """A straightforward per-query implementation: the paper's Algorithm 1 with numpy arrays."""
-    s, g = np.asarray(start, float), np.asarray(goal, float)
-    best = math.inf
-    for ds in (1, -1):
-        for df in (1, -1):
-            S = s[:2] + r * np.array([-math.sin(s[2]), math.cos(s[2])]) * ds
-            F = g[:2] + r * np.array([-math.sin(g[2]), math.cos(g[2])]) * df
-            d = np.linalg.norm(F - S)
-            k = (df - ds) * r
-            if d * d < k * k:
-                continue
-            L = math.sqrt(d * d - k * k)
-            t = (np.array([[L, k], [-k, L]]) @ (F - S)) / (d * d)
-            th = math.atan2(t[1], t[0])
-            a1 = np.mod(ds * (th - s[2]), 2 * np.pi)
-            a2 = np.mod(df * (g[2] - th), 2 * np.pi)
-            best = min(best, r * (a1 + a2) + L)
-    return best
-
-
 def bench_dubins() -> None:
+    """Single queries and batches against a straightforward pure-Python six-word solver
+    (bench/dubins_baseline.py), in this process; the issue 11 targets are 7x and 35x."""
     rng = np.random.default_rng(0)
     n = 100_000
     S = np.column_stack([rng.uniform(-1000, 1000, (n, 2)), rng.uniform(-np.pi, np.pi, n)])
     Gq = np.column_stack([rng.uniform(-1000, 1000, (n, 2)), rng.uniform(-np.pi, np.pi, n)])
-    s0, g0 = tuple(S[0]), tuple(Gq[0])
-    t_word = median_s(lambda: D.shortest_word(s0, g0, 90.0), repeat=7, number=5000)
-    t_ours = median_s(lambda: D.shortest(s0, g0, 90.0), repeat=7, number=5000)
-    t_base = median_s(lambda: baseline_dubins(s0, g0, 90.0), repeat=7, number=2000)
+    m = 2000
+    pairs = [(tuple(map(float, S[k])), tuple(map(float, Gq[k]))) for k in range(m)]
+    for s0, g0 in pairs[:200]:  # the baseline is a solver, not a stand-in: the same lengths
+        assert abs(B.shortest(s0, g0, 90.0)[1] - sum(D.shortest_word(s0, g0, 90.0)[1])) < 1e-6
+    t_base = median_s(lambda: [B.shortest(s0, g0, 90.0) for s0, g0 in pairs], repeat=7) / m
+    t_word = median_s(lambda: [D.shortest_word(s0, g0, 90.0) for s0, g0 in pairs], repeat=7) / m
+    t_ours = median_s(lambda: [D.shortest(s0, g0, 90.0) for s0, g0 in pairs], repeat=7) / m
     print(
         f"dubins single query (6 words): lengths {fmt_s(t_word)}, Path object {fmt_s(t_ours)}   "
-        f"baseline (numpy per query, 4 words) {fmt_s(t_base)}   ratio {t_base / t_word:6.1f}x"
+        f"baseline (pure Python, 6 words) {fmt_s(t_base)}   ratio {t_base / t_word:6.1f}x (target 7x)"
     )
-    t_batch = median_s(lambda: D.batch(S, Gq, 90.0), repeat=5)
-    m = 5000
-    t_loop = (
-        median_s(lambda: [D.shortest(tuple(S[k]), tuple(Gq[k]), 90.0) for k in range(m)], repeat=3) * n / m
-    )
+    t_batch = median_s(lambda: D.batch(S, Gq, 90.0), repeat=5) / n
     print(
-        f"dubins batch of {n} (6 words)  ours {fmt_s(t_batch)}   loop of single queries {fmt_s(t_loop)}   "
-        f"ratio {t_loop / t_batch:6.1f}x   ({n / t_batch:,.0f} queries/s)"
+        f"dubins batch of {n} (6 words)  ours {fmt_s(t_batch)} a query   baseline {fmt_s(t_base)} a query   "
+        f"ratio {t_base / t_batch:6.1f}x (target 35x)   ({1.0 / t_batch:,.0f} queries/s)"
     )
     k = 1000  # the rendezvous cost matrix: every start to every goal
     t_mat = median_s(lambda: D.length_matrix(S[:k], Gq[:k], 90.0), repeat=3)
