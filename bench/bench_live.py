@@ -1,6 +1,7 @@
 """Closed-loop capacity: the supervisor and the vehicle pool together, in real time.
 
-Run: ``.venv/bin/python bench/bench_live.py`` (part of ``make bench``). For each fleet size and
+Run: ``.venv/bin/python bench/bench_live.py [--cases 10x25@50,...]`` (part of ``make bench``;
+``ROWSxCOLS@HZ`` each). For each fleet size and
 control rate it flies formation control for 15 s of real time (speed-up 1) and reports the
 share of late ticks and the per-tick cost split (receive, law, send), with the law's cost
 against the cost of receiving the telemetry that feeds it.
@@ -58,19 +59,27 @@ def measure(rows: int, cols: int, rate_hz: float, seconds: float = 15.0) -> dict
         }
 
 
+DEFAULT_CASES = "4x4@20,4x4@100,4x4@200,8x8@20,10x25@20,10x25@40,10x25@50"
+
+
 if __name__ == "__main__":
-    for rows, cols, rate in (
-        (4, 4, 20.0),
-        (4, 4, 100.0),
-        (4, 4, 200.0),
-        (8, 8, 20.0),
-        (10, 25, 20.0),
-        (10, 25, 40.0),
-    ):
-        r = measure(rows, cols, rate)
+    import argparse
+
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--cases", default=DEFAULT_CASES, help="ROWSxCOLS@HZ, comma-separated")
+    ap.add_argument("--seconds", type=float, default=15.0)
+    cases = []
+    args = ap.parse_args()
+    for c in args.cases.split(","):
+        shape, hz = c.split("@")
+        rows, cols = shape.split("x")
+        cases.append((int(rows), int(cols), float(hz)))
+    for rows, cols, rate in cases:
+        r = measure(rows, cols, rate, args.seconds)
         verdict = "holds" if r["late_pct"] < 1.0 else "does not hold"
         print(
             f"closed loop {r['n']:3d} vehicles at {rate:4.0f} Hz: {r['ticks']} ticks, {r['late']} late "
             f"({r['late_pct']:.2f} %, worst {r['max_late_ms']:.1f} ms) -> {verdict}; per tick: receive "
-            f"{r['receive_ms']:.3f} ms, law {r['law_ms']:.3f} ms, send {r['send_ms']:.3f} ms"
+            f"{r['receive_ms']:.3f} ms, law {r['law_ms']:.3f} ms, send {r['send_ms']:.3f} ms",
+            flush=True,
         )

@@ -122,13 +122,15 @@ def avoid(
     tau = np.linspace(0.0, h, max(8, math.ceil(h / GUARD_STEP_S)) + 1)
     path = arcs(q, psi, v_mps, omega_radps, tau)  # (n, K, 2): everyone flying its commands
     # a pair can come within guard only if its start distance is within guard plus how far
-    # both stray from the common motion: one k-d tree on the current positions
+    # both stray from the common motion (at the samples), plus half the most a relative
+    # position moves between two samples (between them): one k-d tree on the current positions
     common = np.median(path[sel] - path[sel, :1], axis=0)  # (K, 2)
     stray = np.linalg.norm(path - path[:, :1] - common, axis=-1).max(axis=1)  # (n,)
-    pairs = sel[cKDTree(q[sel]).query_pairs(guard + 2.0 * float(stray[sel].max()), output_type="ndarray")]
+    reach = guard + law.v_max_mps * float(tau[1] - tau[0])
+    pairs = sel[cKDTree(q[sel]).query_pairs(reach + 2.0 * float(stray[sel].max()), output_type="ndarray")]
     if len(pairs):
         a, b = pairs[:, 0], pairs[:, 1]
-        pairs = pairs[np.linalg.norm(q[a] - q[b], axis=1) < guard + stray[a] + stray[b]]
+        pairs = pairs[np.linalg.norm(q[a] - q[b], axis=1) < reach + stray[a] + stray[b]]
     if len(pairs) == 0:
         return v_mps, omega_radps, changed
     d, _ = interval_min(path[pairs[:, 1]] - path[pairs[:, 0]])
@@ -145,7 +147,7 @@ def avoid(
         mine = arcs(np.broadcast_to(q[i], (len(vv), 2)), np.full(len(vv), psi[i]), vv, ww, tau)  # (O, K, 2)
         # who could come within guard of some manoeuvre: nearer than guard + its largest change
         dev = float(np.linalg.norm(mine - path[i], axis=-1).max())
-        others = sel[(np.linalg.norm(path[sel] - path[i], axis=-1).min(axis=1) < guard + dev) & (sel != i)]
+        others = sel[(np.linalg.norm(path[sel] - path[i], axis=-1).min(axis=1) < reach + dev) & (sel != i)]
         gap, _ = interval_min(mine[:, None, 1:] - path[others][None, :, 1:])  # from the next sample on
         gap = gap.min(axis=1) if len(others) else np.full(len(vv), math.inf)
         change = np.abs(vv - v_mps[i]) / max(law.v_max_mps - law.v_min_mps, 1e-9) + np.abs(
