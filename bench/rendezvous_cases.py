@@ -2,7 +2,10 @@
 ``configs/rendezvous-16-chaotic.toml``) flown in the model with the rendezvous and with the
 paper's law alone (docs/results.md). One JSON line per run.
 
-    .venv/bin/python bench/rendezvous_cases.py [--only NAME] [--no-law]
+    .venv/bin/python bench/rendezvous_cases.py [--only NAME] [--no-law] [--seeds N]
+
+``--seeds N`` flies each case from the chaotic starts of seeds 0..N-1 instead of its own seed
+(issue 10: Example 1's formation, 10 seeds, each assembled within 150 s).
 """
 
 from __future__ import annotations
@@ -40,19 +43,24 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--only")
     ap.add_argument("--no-law", action="store_true", help="skip the paper's law runs")
+    ap.add_argument("--seeds", type=int, default=0, help="seeds 0..N-1 instead of the case's own")
     args = ap.parse_args()
     files = [*CASES, Path("configs/rendezvous-16-chaotic.toml")]
     runs = [(p, False) for p in files] + ([] if args.no_law else [(p, True) for p in CASES])
     for p, law in runs:
         if args.only and p.stem != args.only:
             continue
-        cfg = config.load(p)
+        base = config.load(p)
         if law:  # the paper's law from the start, no separation term
-            cfg = dataclasses.replace(
-                cfg, assembly=dataclasses.replace(cfg.assembly, method="law", repel=False)
+            base = dataclasses.replace(
+                base, assembly=dataclasses.replace(base.assembly, method="law", repel=False)
             )
-        row = {"case": p.stem, "method": "law" if law else "rendezvous", **fly(cfg)}
-        print(json.dumps(row), flush=True)
+        for seed in range(args.seeds) if args.seeds else [None]:
+            cfg = base
+            if seed is not None:
+                cfg = dataclasses.replace(base, initial=dataclasses.replace(base.initial, seed=seed))
+            row = {"case": p.stem, "method": "law" if law else "rendezvous", "seed": cfg.initial.seed}
+            print(json.dumps(row | fly(cfg)), flush=True)
 
 
 if __name__ == "__main__":
