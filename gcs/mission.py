@@ -23,7 +23,7 @@ from numpy.typing import NDArray
 from gcs.config import ScenarioConfig
 from gcs.formation.gains import GainDesign
 from gcs.formation.law import LawGraph, formation_step
-from gcs.formation.tracking import avoid, track
+from gcs.formation.tracking import GUARD_STEP_S, avoid, guard_times, track
 from gcs.planning.dubins import Path
 from gcs.planning.obstacles import Plan, plan
 from gcs.planning.reference import PathFollower, Reference
@@ -120,6 +120,7 @@ class Mission:
         self.rendezvous: RendezvousPlan | None = None
         self.rendezvous_t0_s: float | None = None
         self.rendezvous_done_s: float | None = None
+        self._plan_samples = (np.zeros(0), np.zeros((0, 0, 2)))  # the plan every GUARD_STEP_S
         self.role_of = np.arange(n)  # vehicle i flies nominal slot role_of[i] (the law's agent)
         self.vehicle_of = np.arange(n)  # and slot j is flown by vehicle vehicle_of[j]
         self.repel_ticks = 0  # ticks on which the separation term changed a command
@@ -312,16 +313,35 @@ class Mission:
         v: NDArray[np.float64],
         omega: NDArray[np.float64],
         active: NDArray[np.bool_] | None,
+        predicted: NDArray[np.float64] | None = None,
     ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """The last-resort separation term (``[assembly] repel``, :func:`avoid`) for pairs
         predicted to come within the safety distance (plus a margin) of each other; the
         commands unchanged when nobody is."""
         if not self.cfg.assembly.repel:
             return v, omega
-        v2, w2, changed = avoid(q, psi, v, omega, self.cfg.report.safety_distance_m, self.cfg.law, active)
+        v2, w2, changed = avoid(
+            q, psi, v, omega, self.cfg.report.safety_distance_m, self.cfg.law, active, predicted_m=predicted
+        )
         if changed.any():
             self.repel_ticks += 1
         return v2, w2
+
+    def _planned_ahead(self, t_rel_s: float, q: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Where each vehicle will be over the separation term's horizon if it keeps its
+        tracking error of now: its planned positions ahead (after ``T``: its slot moving with
+        the leader), plus ``q`` minus its planned position now; shape (n, K, 2)."""
+        plan = self.rendezvous
+        assert plan is not None
+        t, pos = self._plan_samples
+        when = t_rel_s + guard_times(self.cfg.report.safety_distance_m, self.cfg.law)
+        inside = np.minimum(when, t[-1])
+        k = np.clip(np.searchsorted(t, inside, side="right") - 1, 0, len(t) - 2)
+        lam = ((inside - t[k]) / np.maximum(t[k + 1] - t[k], 1e-12))[None, :, None]
+        ahead = pos[:, k] * (1.0 - lam) + pos[:, k + 1] * lam  # (n, K, 2)
+        u = np.array([math.cos(plan.leader[2]), math.sin(plan.leader[2])])
+        ahead = ahead + (plan.c_mps * np.maximum(when - t[-1], 0.0))[None, :, None] * u
+        return ahead + (q - ahead[:, 0])[:, None, :]
 
     def rendezvous_request(
         self, t_s: float, q: NDArray[np.float64], psi: NDArray[np.float64]
@@ -360,6 +380,8 @@ class Mission:
     def set_rendezvous(self, plan: RendezvousPlan, t0_s: float, plan_time_s: float | None = None) -> None:
         """Fly ``plan`` from mission time ``t0_s``: the law's agents become the slots."""
         self.rendezvous, self.rendezvous_t0_s = plan, t0_s
+        t, pos = plan.trajectories(GUARD_STEP_S)  # sampled once: the separation term reads ahead
+        self._plan_samples = (t, pos)
         self.rendezvous_plan_time_s = plan_time_s
         self.role_of = plan.assignment.copy()
         self.vehicle_of = np.argsort(self.role_of)
@@ -413,5 +435,5 @@ class Mission:
             return None
         ref, v_ref, w_ref = plan.references(t_rel)
         v, omega = track(q, psi, ref, v_ref, w_ref, self.cfg.law)
-        v, omega = self._separate(q, psi, v, omega, active)
+        v, omega = self._separate(q, psi, v, omega, active, self._planned_ahead(t_rel, q))
         return Command(v, omega, RENDEZVOUS, self.p0, None)

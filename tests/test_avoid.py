@@ -8,8 +8,9 @@ import math
 import numpy as np
 import pytest
 
+from gcs.errors import InputError
 from gcs.formation.law import LawParams
-from gcs.formation.tracking import GUARD_MARGIN, arcs, avoid
+from gcs.formation.tracking import GUARD_MARGIN, arcs, avoid, guard_times
 
 LAW = LawParams(c_mps=12.0, m=8.0, v_min_mps=10.0, v_max_mps=18.0, omega_max_radps=0.15)
 SAFETY_M = 10.0
@@ -131,3 +132,24 @@ def test_predicted_arcs_are_the_unicycle_integrated_finely() -> None:
         x = x + 1e-4 * np.column_stack([v * np.cos(p), v * np.sin(p)])
         p = p + 1e-4 * w
     assert np.allclose(got, x, atol=5e-3)
+
+
+def test_a_planned_pass_is_judged_by_the_plan_not_by_held_commands() -> None:
+    """Two vehicles whose plans keep them 12.6 m apart on parallel lines, one turning toward
+    the other right now (its tracking law rounding off a small error): held, that turn would
+    bring them within the guard, and the term would push a vehicle off a leg that keeps the
+    distance; told where the plan takes them, it leaves both alone. A plan that does bring
+    them together is acted on."""
+    q = np.array([[0.0, 0.0], [0.0, 12.6]])
+    psi = np.zeros(2)
+    v, w = np.full(2, 14.0), np.array([0.15, 0.0])
+    tau = guard_times(SAFETY_M, LAW)
+    straight = q[:, None, :] + np.stack([14.0 * tau, np.zeros_like(tau)], axis=-1)[None]  # (2, K, 2)
+    assert avoid(q, psi, v, w, SAFETY_M, LAW)[2].any()
+    v2, w2, changed = avoid(q, psi, v, w, SAFETY_M, LAW, predicted_m=straight)
+    assert not changed.any() and np.array_equal(v2, v) and np.array_equal(w2, w)
+    closing = straight.copy()
+    closing[0, :, 1] += np.linspace(0.0, 8.0, len(tau))  # the plan itself closes to 4.6 m
+    assert avoid(q, psi, v, w, SAFETY_M, LAW, predicted_m=closing)[2].any()
+    with pytest.raises(InputError, match="predicted_m"):
+        avoid(q, psi, v, w, SAFETY_M, LAW, predicted_m=straight[:, :3])

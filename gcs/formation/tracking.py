@@ -16,6 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
+from gcs.errors import InputError, expected
 from gcs.formation.law import LawParams
 from gcs.planning.separation import interval_min
 
@@ -87,6 +88,15 @@ def guard_horizon_s(safety_m: float, law: LawParams) -> float:
     return math.sqrt(2.0 * guard / (law.v_min_mps * law.omega_max_radps))
 
 
+_KEEP = 7  # the manoeuvre (its own speed, its own turn rate) in avoid's grid of 3 x 5
+
+
+def guard_times(safety_m: float, law: LawParams, horizon_s: float | None = None) -> NDArray[np.float64]:
+    """The times (K,) from now at which :func:`avoid` predicts positions (0 first)."""
+    h = guard_horizon_s(safety_m, law) if horizon_s is None else horizon_s
+    return np.linspace(0.0, h, max(8, math.ceil(h / GUARD_STEP_S)) + 1)
+
+
 def avoid(
     q: NDArray[np.float64],
     psi: NDArray[np.float64],
@@ -96,6 +106,7 @@ def avoid(
     law: LawParams,
     active: NDArray[np.bool_] | None = None,
     horizon_s: float | None = None,
+    predicted_m: NDArray[np.float64] | None = None,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]:
     """The last-resort separation term: commands changed only for the vehicles that, flying
     their commands for ``horizon_s``, would come within ``guard = safety (1 + GUARD_MARGIN)``
@@ -110,17 +121,26 @@ def avoid(
     Decided again every tick: as soon as the commands alone keep ``guard`` over the horizon,
     they are flown unchanged. The horizon (None: :func:`guard_horizon_s`) is as long as a
     full-rate turn takes to move a vehicle sideways by ``guard``: long enough to act in time,
-    short enough that holding a law's turn rate is still a fair prediction. Returns the speed,
-    turn rate and which vehicles it changed."""
+    short enough that holding a law's turn rate is still a fair prediction.
+
+    ``predicted_m`` (n, K, 2) at :func:`guard_times`: where the vehicles will be without the
+    term, when the caller knows better than held commands (a planned rendezvous: each vehicle's
+    reference ahead, plus its tracking error now). Held commands would see conflicts in close
+    but planned passes on curving legs, and push vehicles off legs that keep the distance.
+    Returns the speed, turn rate and which vehicles it changed."""
     n = len(q)
     changed = np.zeros(n, dtype=bool)
     sel = np.arange(n) if active is None else np.flatnonzero(active)
     if safety_m <= 0.0 or len(sel) < 2:
         return v_mps, omega_radps, changed
     guard = safety_m * (1.0 + GUARD_MARGIN)
-    h = guard_horizon_s(safety_m, law) if horizon_s is None else horizon_s
-    tau = np.linspace(0.0, h, max(8, math.ceil(h / GUARD_STEP_S)) + 1)
-    path = arcs(q, psi, v_mps, omega_radps, tau)  # (n, K, 2): everyone flying its commands
+    tau = guard_times(safety_m, law, horizon_s)
+    if predicted_m is None:
+        path = arcs(q, psi, v_mps, omega_radps, tau)  # (n, K, 2): everyone flying its commands
+    else:
+        path = np.array(predicted_m, dtype=float)
+        if path.shape != (n, len(tau), 2):
+            raise InputError(expected("predicted_m", f"positions of shape {(n, len(tau), 2)}", path.shape))
     # a pair can come within guard only if its start distance is within guard plus how far
     # both stray from the common motion (at the samples), plus half the most a relative
     # position moves between two samples (between them): one k-d tree on the current positions
@@ -145,6 +165,8 @@ def avoid(
         ws = np.where(np.isnan(w_opts), omega_radps[i], w_opts)
         vv, ww = (x.ravel() for x in np.meshgrid(vs, ws, indexing="ij"))  # (O,)
         mine = arcs(np.broadcast_to(q[i], (len(vv), 2)), np.full(len(vv), psi[i]), vv, ww, tau)  # (O, K, 2)
+        if predicted_m is not None:  # its own commands: where the caller says they take it
+            mine[_KEEP] = path[i]
         # who could come within guard of some manoeuvre: nearer than guard + its largest change
         dev = float(np.linalg.norm(mine - path[i], axis=-1).max())
         others = sel[(np.linalg.norm(path[sel] - path[i], axis=-1).min(axis=1) < reach + dev) & (sel != i)]
