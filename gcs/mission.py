@@ -435,5 +435,6 @@ class Mission:
             return None
         ref, v_ref, w_ref = plan.references(t_rel)
         v, omega = track(q, psi, ref, v_ref, w_ref, self.cfg.law)
-        v, omega = self._separate(q, psi, v, omega, active, self._planned_ahead(t_rel, q))
+        ahead = self._planned_ahead(t_rel, q) if self.cfg.assembly.repel else None
+        v, omega = self._separate(q, psi, v, omega, active, ahead)
         return Command(v, omega, RENDEZVOUS, self.p0, None)
