@@ -153,3 +153,46 @@ def test_a_planned_pass_is_judged_by_the_plan_not_by_held_commands() -> None:
     assert avoid(q, psi, v, w, SAFETY_M, LAW, predicted_m=closing)[2].any()
     with pytest.raises(InputError, match="predicted_m"):
         avoid(q, psi, v, w, SAFETY_M, LAW, predicted_m=straight[:, :3])
+
+
+def test_the_mission_reads_the_plan_ahead_with_each_vehicles_tracking_error() -> None:
+    """What the mission hands the term during a rendezvous: each vehicle's planned positions
+    over the horizon (after T its slot moving with the leader), shifted by its tracking error
+    now."""
+    import tomllib
+
+    from gcs import config, model
+    from gcs.formation.gains import design
+    from gcs.mission import Mission
+
+    text = """name = "t"
+[formation]
+shape = "lattice"
+rows = 2
+cols = 3
+spacing_m = 30.0
+[limits]
+v_min_mps = 10.0
+v_max_mps = 18.0
+omega_max_radps = 0.15
+[law]
+c_mps = 12.0
+m = 8.0
+[initial]
+mode = "chaotic"
+spread_m = 300.0
+seed = 3
+[report]
+safety_distance_m = 10.0
+"""
+    cfg = config.parse(tomllib.loads(text), "t")
+    m = Mission(cfg, design(cfg.formation, "closed-form", 1.0))
+    q, psi = model.initial_states(cfg)
+    plan = m.plan_rendezvous(0.0, q, psi)
+    tau = guard_times(cfg.report.safety_distance_m, cfg.law)
+    for t_rel in (0.0, 10.3, plan.t_s - 1.0):
+        on_plan = plan.poses_at(t_rel)[:, :2]
+        want = np.stack([plan.poses_at(t_rel + x)[:, :2] for x in tau], axis=1)
+        assert np.abs(m._planned_ahead(t_rel, on_plan) - want).max() < 0.1  # sampled every 0.25 s
+        off = on_plan + np.array([3.0, -2.0])
+        assert np.allclose(m._planned_ahead(t_rel, off), m._planned_ahead(t_rel, on_plan) + [3.0, -2.0])
