@@ -30,7 +30,7 @@ def scenario(rows: int, cols: int, rate_hz: float) -> config.ScenarioConfig:
             "limits": {"v_min_mps": 8.0, "v_max_mps": 15.0, "omega_max_radps": math.pi / 35},
             "law": {"c_mps": 10.0, "m": 8.0},
             "initial": {"mode": "near-nominal", "spread_m": 20.0, "heading_spread_deg": 30.0, "seed": 3},
-            "assembly": {"timeout_s": 3600.0},
+            "assembly": {"timeout_s": 3600.0, "method": "law"},  # the loop, not a planner in a worker
             "run": {"max_time_s": 3600.0},
             "live": {"rate_hz": rate_hz, "speedup": 1.0, "connect_timeout_s": 60.0},
         }

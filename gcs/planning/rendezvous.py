@@ -40,7 +40,16 @@ from scipy.sparse.csgraph import maximum_bipartite_matching
 
 from gcs.errors import InputError, expected
 from gcs.planning import legs as lg
-from gcs.planning.dubins import Path, Pose, Segment, _shortest_lengths, length_matrix, length_pairs, shortest
+from gcs.planning.dubins import (
+    TWO_PI,
+    Path,
+    Pose,
+    Segment,
+    _shortest_lengths,
+    length_matrix,
+    length_pairs,
+    shortest,
+)
 from gcs.planning.legs import loiter_poses
 from gcs.planning.separation import (
     boxes,
@@ -751,9 +760,16 @@ def _earliest_t(
 ) -> float:
     """From ``t_s`` on, 2 % at a time, the first ``T`` at which every vehicle has a leg
     (:func:`_geometries` at stretch 0 is not None): the loiters judged at once, a via leg
-    looked for only for the vehicles no loiter serves, several steps of ``T`` in one call."""
+    looked for only for the vehicles no loiter serves, several steps of ``T`` in one call.
+
+    At least ``max_iterations`` steps, and as many as reach the ``T`` at which every vehicle
+    surely has a loiter: a speed window ``(v_max - v_min) T`` of a whole loop ``2 pi R``, with
+    ``v_max T`` beyond its shortest path (starts near the slots have a small first ``T``, and
+    a loop at v_min may take many times it)."""
+    sure = max(TWO_PI * table.radius_m / (v_max_mps - v_min_mps), float(table.shortest_m.max()) / v_max_mps)
+    steps = max(max_iterations, math.ceil(math.log(max(sure, t_s) / t_s) / math.log(1.02)) + 2)
     ts = [t_s]
-    for _ in range(max_iterations - 1):
+    for _ in range(steps - 1):
         ts.append(ts[-1] * 1.02)
     via_ok: dict[tuple[int, int], bool] = {}
 
