@@ -547,3 +547,42 @@ def test_every_pair_closest_approach_matches_brute_force() -> None:
             sub = ref[:3, 3:]
             np.testing.assert_allclose(m[sub < need], sub[sub < need], rtol=0.0, atol=1e-9)
             assert (m[sub >= need] >= need - 1e-9).all()
+
+
+def test_starts_just_short_of_their_slots_get_a_plan() -> None:
+    """250 vehicles within 20 m of a 30 m lattice's slots, headings within 30 degrees (the
+    closed-loop bench's start), planned from where the 10 s lead takes them: the first T is
+    small, and a vehicle just ahead of its slot needs T to grow until a loop fits its speed
+    window. A fixed 40 steps of 2 % raised 'none within the iterations' here."""
+    from gcs import config, model
+    from gcs.mission import rendezvous_for
+
+    cfg = config.parse(
+        {
+            "name": "near",
+            "formation": {"shape": "lattice", "rows": 10, "cols": 25, "spacing_m": 30.0},
+            "limits": {"v_min_mps": 8.0, "v_max_mps": 15.0, "omega_max_radps": math.pi / 35},
+            "law": {"c_mps": 10.0, "m": 8.0},
+            "initial": {"mode": "near-nominal", "spread_m": 20.0, "heading_spread_deg": 30.0, "seed": 3},
+        }
+    )
+    from gcs.formation.gains import design
+    from gcs.mission import Mission
+
+    m = Mission(cfg, design(cfg.formation, "closed-form", 1.0))
+    m.plan_lead_s, m.lead_manoeuvres = 10.0, True  # as a real-time supervisor plans
+    q, psi = model.initial_states(cfg)
+    _, starts = m.rendezvous_request(0.0, q, psi)
+    plan = rendezvous_for(cfg, math.atan2(m.p0[1], m.p0[0]), starts)
+    assert len(plan.vehicles) == 250 and plan.t_s >= plan.t_min_s > 0.0
+    lim = cfg.law
+    _check_legs(
+        plan,
+        starts,
+        cfg.formation,
+        lim.v_min_mps,
+        lim.v_max_mps,
+        lim.omega_max_radps,
+        lim.c_mps,
+        cfg.heading_rad,
+    )
