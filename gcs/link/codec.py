@@ -29,6 +29,12 @@ SIGNATURE_LEN = 13
 _HEADER_V2 = struct.Struct("<BBBBBBBHB")
 _CRC = struct.Struct("<H")
 
+
+def _crc(frame: bytes, end: int, crc_tail: bytes) -> int:
+    """MAVLink's CRC of ``frame[1:end]`` followed by the message's CRC extra byte (``crc_tail``)."""
+    return crc16.mcrf4xx(frame[1:end] + crc_tail, 0xFFFF)
+
+
 FAST_IDS = (
     mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
     mavlink.MAVLINK_MSG_ID_ATTITUDE,
@@ -161,7 +167,7 @@ class Decoder:
     def _fast(self, spec: _Spec, frame: bytes, incompat: int) -> Any:
         end = len(frame) - (2 + SIGNATURE_LEN if incompat & SIGNED else 2)
         got = frame[end] | (frame[end + 1] << 8)
-        if crc16.mcrf4xx(frame[1:end] + spec.crc_tail, 0xFFFF) != got:
+        if _crc(frame, end, spec.crc_tail) != got:
             return mavlink.MAVLink_bad_data(
                 bytearray(frame), f"invalid MAVLink CRC in msgID {spec.id} 0x{got:04x}"
             )
@@ -181,6 +187,7 @@ class Decoder:
 # ----------------------------------------------------------------------------- encoding
 
 _SPTLN = mavlink.mavlink_map[mavlink.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED]
+_SPTLN_CRC_TAIL = bytes((_SPTLN.crc_extra,))
 _SPTLN_PAYLOAD = struct.Struct(_SPTLN.unpacker.format)  # wire order: time, x..yaw_rate, mask, target, frame
 
 
@@ -208,6 +215,4 @@ def pack_set_position_target_local_ned(
         MARKER_V2, plen, 0, 0, seq, src_system, src_component, _SPTLN.id & 0xFFFF, _SPTLN.id >> 16
     )
     body = head + payload[:plen]
-    c = crc16.mcrf4xx(body[1:], 0xFFFF)
-    c = crc16.mcrf4xx(bytes((_SPTLN.crc_extra,)), c)
-    return body + _CRC.pack(c)
+    return body + _CRC.pack(_crc(body, len(body), _SPTLN_CRC_TAIL))
