@@ -79,6 +79,11 @@ class WindowedFlag:
     def fraction(self) -> float:
         return self._count / len(self._recent) if self._recent else 0.0
 
+    def reset(self) -> None:
+        """Forget the observations (the state stays until the next :meth:`add` decides it)."""
+        self._recent.clear()
+        self._count = 0
+
     def add(self, flag: bool) -> bool | None:
         if len(self._recent) == self._recent.maxlen:
             self._count -= self._recent[0]
@@ -126,10 +131,15 @@ class FixedRateLoop:
         self._tick_start: float | None = None
         self.late_s = 0.0  # lateness of the present tick
 
-    def set_period(self, period_s: float) -> None:
-        """A new period from the next tick on (a new speed-up)."""
+    def set_period(self, period_s: float, fresh_window: bool = False) -> None:
+        """A new period from the next tick on (a new speed-up); ``fresh_window``: the next tick
+        is due now and the late fraction counts only ticks from now on (the old period's
+        backlog and lateness say nothing of the new one)."""
         if not (math.isfinite(period_s) and period_s > 0):
             raise ValueError(f"period_s: expected a positive number of seconds, got {period_s!r}")
+        if fresh_window and period_s != self.period_s:
+            self._late.reset()
+            self._next = None  # the new pace starts now, without the old one's backlog
         self.period_s = period_s
 
     def restart(self) -> None:

@@ -219,6 +219,14 @@ class SimProcess:
         finally:
             ctl.close()
 
+    def set_speedup(self, speedup: float) -> None:
+        """The pool's speed-up from now on (its vehicles fly on in their own time)."""
+        ctl = PoolClient(self.control_port, timeout_s=2.0)
+        try:
+            self.speedup = float(ctl.request({"cmd": "set_speedup", "speedup": speedup})["speedup"])
+        finally:
+            ctl.close()
+
     def stop(self) -> None:
         if self.proc.poll() is None:
             self.proc.terminate()
@@ -250,6 +258,8 @@ class Fleet:
         self.supervisor = supervisor
         self.out_dir = out_dir
         self.sim = sim
+        if sim is not None and supervisor.stepper is None:  # a real-time pool of ours: its pace is ours
+            supervisor.pool_speedup = sim.set_speedup
         self.started_wall = time.time()
         self._closed = False
         self.distributed = False
@@ -480,6 +490,12 @@ class Fleet:
             m.phase = "path"
             sup.publish_path()
         return sup.run(**kw)
+
+    def set_speedup(self, speedup: float) -> None:
+        """Fly the simulated pool at ``speedup`` from now on (``--sim`` in real time); the
+        agents follow through a new mission version. ``[live] pace = "adaptive"`` does this by
+        itself when the loops run late."""
+        self.supervisor.set_speedup(speedup)
 
     def pause(self) -> None:
         self.supervisor.pause()

@@ -7,6 +7,9 @@ instant with this function, so the same state gives the same prediction everywhe
 
 from __future__ import annotations
 
+import bisect
+import math
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -93,4 +96,57 @@ def replay(
         x, y, course_new = carry(x, y, course, v, w, dt)
         psi = psi + (course_new - course)
         course = course_new
+    return x, y, psi
+
+
+def replay_one(
+    x_m: float,
+    y_m: float,
+    course_rad: float,
+    psi_rad: float,
+    v_mps: float,
+    omega_radps: float,
+    t_s: float,
+    t_target_s: float,
+    commands: list[tuple[float, float, float]],
+) -> tuple[float, float, float]:
+    """:func:`replay` for one vehicle in plain floats (an agent predicts only its own vehicle,
+    twice a tick, where numpy's per-call cost was a third of its process's time): the same
+    arcs, intervals and clipping; ``commands`` are ``(t_s, v_mps, omega_radps)``, ascending."""
+
+    def clean(a: float) -> float:
+        return a if math.isfinite(a) else 0.0
+
+    def arc(x: float, y: float, c: float, v: float, w: float, dt: float) -> tuple[float, float, float]:
+        dt = min(max(dt, -MAX_PREDICT_S), MAX_PREDICT_S)
+        v, w = clean(v), clean(w)
+        dpsi = w * dt
+        half = 0.5 * dpsi
+        chord = v * dt if abs(dpsi) < 1e-9 else 2.0 * v / w * math.sin(half)
+        return x + chord * math.cos(c + half), y + chord * math.sin(c + half), c + dpsi
+
+    x, y, course, psi = float(x_m), float(y_m), float(course_rad), float(psi_rad)
+    v0, w0 = clean(v_mps), clean(omega_radps)
+    t = t_target_s if math.isnan(t_s) or t_s == math.inf else t_s
+    if t > t_target_s:  # stamped after the target: carried back at the measured rates
+        x, y, c_new = arc(x, y, course, v0, w0, t_target_s - t)
+        psi += w0 * min(max(t_target_s - t, -MAX_PREDICT_S), 0.0)
+        course = c_new
+    t0 = max(min(t, t_target_s), t_target_s - MAX_PREDICT_S)
+    ct = [c[0] for c in commands]
+    k_first = bisect.bisect_right(ct, t0)
+    k_last = bisect.bisect_left(ct, t_target_s)
+    for k in range(k_first, k_last + 1):
+        start = ct[k - 1] if k > 0 else -math.inf
+        end = ct[k] if k < len(ct) else math.inf
+        dt = max(min(t_target_s, end) - max(t0, start), 0.0)
+        if k == 0:
+            v, w = v0, w0
+        else:
+            cv, cw = commands[k - 1][1], commands[k - 1][2]
+            v = cv if math.isfinite(cv) else v0
+            w = cw if math.isfinite(cw) else w0
+        x, y, c_new = arc(x, y, course, v, w, dt)
+        psi += c_new - course
+        course = c_new
     return x, y, psi

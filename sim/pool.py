@@ -162,6 +162,7 @@ class Pool:
         self.ticks = 0
         self.send_errors = 0
         self.sent_to: dict[Address, int] | None = None  # during a lockstep step: datagrams per peer
+        self.speedup = cfg.speedup  # changed at run time by ``set_speedup`` (a pace governor)
         self.loop = FixedRateLoop(self.dt_s / cfg.speedup, on_overload=self._overload)
         self._stop = threading.Event()
         self._by_fd: dict[int, Slot] = {}
@@ -342,6 +343,17 @@ class Pool:
                 self.sent_to = None
             # "sent": what each peer will find in its socket, so a lockstep driver reads it all
             return {"ok": True, "t_s": self.t_s, "ticks": self.ticks, "sent": sent}
+        if cmd == "set_speedup":
+            x = req.get("speedup")
+            number = isinstance(x, int | float) and not isinstance(x, bool)
+            if not number or not (math.isfinite(x) and 0 < x <= 1000):
+                raise ValueError(f"speedup: expected a factor in (0, 1000], got {x!r}")
+            if self.cfg.lockstep:
+                raise ValueError("speedup: a lockstep pool runs at its stepper's pace, it has no speed-up")
+            self.speedup = float(x)
+            self.loop.set_period(self.dt_s / self.speedup, fresh_window=True)
+            log.info("speed-up now %g", self.speedup)
+            return {"ok": True, "t_s": self.t_s, "speedup": self.speedup}
         if cmd == "state":
             return {"ok": True, **self._slot(req).summary()}
         if cmd == "stats":
@@ -354,6 +366,7 @@ class Pool:
                 "ok": True,
                 "t_s": self.t_s,
                 "ticks": self.ticks,
+                "speedup": self.speedup,
                 "late_ticks": self.late_ticks,
                 "max_behind_s": self.max_behind_s,
                 "send_errors": self.send_errors,
@@ -391,8 +404,8 @@ class Pool:
             self.stop()
             return {"ok": True}
         raise ValueError(
-            f"cmd: expected ping, ports, step, state, stats, kill, restart, faults, set_params or "
-            f"shutdown, got {cmd!r}"
+            "cmd: expected ping, ports, step, set_speedup, state, stats, kill, restart, faults, "
+            f"set_params or shutdown, got {cmd!r}"
         )
 
     # ------------------------------------------------------------------ loop

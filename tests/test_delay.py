@@ -11,7 +11,7 @@ import pytest
 
 from gcs import config as config_mod
 from gcs.fleet import Fleet
-from gcs.predict import MAX_PREDICT_S, carry, replay
+from gcs.predict import MAX_PREDICT_S, carry, replay, replay_one
 
 
 def _integrate(x, y, psi, segments, dt=1e-4):
@@ -64,6 +64,32 @@ def test_replay_flies_the_commands_in_flight_and_the_measured_rates_before_them(
         [1.0], [2.0], [0.5], [0.5], [9.0], [0.08], [-50.0], 0.0, [], np.zeros((0, 1)), np.zeros((0, 1))
     )
     assert (r[0][0], r[1][0], r[2][0]) == pytest.approx((float(c[0]), float(c[1]), float(c[2])))
+
+
+def test_one_vehicle_replay_in_floats_equals_the_vectorised_one() -> None:
+    """An agent's own prediction (:func:`replay_one`) is the supervisors' :func:`replay`: the
+    same arcs on 3,000 random cases, with states ahead of the target, older than the replay
+    window, non-finite stamps and rates, NaN commands and commands after the target."""
+    rng = np.random.default_rng(7)
+    worst = 0.0
+    for case in range(3000):
+        k = int(rng.integers(0, 8))
+        ct = np.sort(rng.uniform(-1.5, 0.3, k))
+        cv, cw = rng.uniform(0.0, 20.0, k), rng.uniform(-0.5, 0.5, k)
+        cv[rng.random(k) < 0.15] = np.nan
+        cw[rng.random(k) < 0.15] = np.nan
+        t = float(rng.uniform(-2.0, 0.4))
+        v, w = float(rng.uniform(0.0, 20.0)), float(rng.choice([0.0, 1e-12, rng.uniform(-0.5, 0.5)]))
+        if case % 97 == 0:
+            t = float(rng.choice([np.nan, np.inf, -np.inf]))
+        if case % 89 == 0:
+            v, w = float(rng.choice([np.nan, np.inf])), float(rng.choice([np.nan, -np.inf]))
+        x0, y0 = rng.uniform(-100, 100, 2)
+        c0, p0 = rng.uniform(-4, 4, 2)
+        ref = replay([x0], [y0], [c0], [p0], [v], [w], [t], 0.0, ct, cv[:, None], cw[:, None])
+        got = replay_one(x0, y0, c0, p0, v, w, t, 0.0, list(zip(ct, cv, cw, strict=True)))
+        worst = max(worst, *(abs(g - float(r[0])) for g, r in zip(got, ref, strict=True)))
+    assert worst <= 1e-9, worst
 
 
 def _lockstep(cfg, out, faults):

@@ -303,9 +303,15 @@ def cfg_bus_window(fleet: Fleet) -> float:
     return fleet.cfg.bus.stale_window_s(fleet.supervisor.speedup)
 
 
-def test_distributed_pause_resume_abort(tmp_path: Path) -> None:
+def test_distributed_pause_resume_speedup_abort(tmp_path: Path) -> None:
+    """Pause (the clock stands still), resume, a new speed-up from the operator (the pool and
+    every agent take it, the mission clock runs on without a jump), abort."""
+    from gcs.fleet import PoolClient
+
+    cfg = config.load(CONFIGS / "paper-assembly-6.toml")
+    cfg = dataclasses.replace(cfg, live=dataclasses.replace(cfg.live, pace="fixed"))  # only the operator's
     with Fleet.connect(
-        CONFIGS / "paper-assembly-6.toml",
+        cfg,
         sim=True,
         out_dir=tmp_path,
         speedup=4.0,
@@ -323,6 +329,23 @@ def test_distributed_pause_resume_abort(tmp_path: Path) -> None:
         fleet.resume()
         sup.run(until=lambda s: s.mission_time() > t_pause + 3.0)
         assert all(s["active"] for s in sup.states().values())
+        t_before = sup.mission_time()
+        fleet.set_speedup(2.0)
+        ctl = PoolClient(fleet.sim.control_port)
+        try:
+            assert ctl.request({"cmd": "stats"})["speedup"] == 2.0
+        finally:
+            ctl.close()
+        assert sup.speedup == 2.0 and sup.loop.period_s == pytest.approx(1.0 / 40.0)
+        assert sup.mission_time() == pytest.approx(t_before, abs=0.5)  # no jump
+        assert wait_for(lambda: all(h.get("speedup") == 2.0 for h in fleet.health().values()), 5.0, 0.05)
+        sup.run(until=lambda s: s.mission_time() > t_before + 3.0)
+        assert all(s["active"] for s in sup.states().values())
+        assert [(c["from"], c["to"], c["reason"]) for c in sup.pace_changes] == [
+            (4.0, 2.0, "asked by the operator")
+        ]
+        with pytest.raises(GcsError, match=r"speedup: expected a factor in \(0, 100\], got 0"):
+            fleet.set_speedup(0)
         refused = fleet.abort()
         assert sup.state == "aborted"
         assert wait_for(lambda: all(s["mode"] == "RTL" for s in _fresh_states(fleet).values()), 5.0, 0.05)

@@ -168,7 +168,13 @@ def test_pause_resume_and_abort(tmp_path: Path) -> None:
     with Fleet.connect(CONFIGS / "paper-assembly-6.toml", sim=True, out_dir=tmp_path, speedup=5.0) as fleet:
         sup = fleet.supervisor
         fleet.arm()
+        sup.run(until=lambda s: s.mission_time() > 4.0)
+        t_before = sup.mission_time()
+        fleet.set_speedup(4.0)  # the operator's new pace: the links and the clock follow
+        assert sup.speedup == 4.0 and all(lk.speedup == 4.0 for lk in sup.by_agent)
+        assert sup.mission_time() == pytest.approx(t_before, abs=0.5)
         sup.run(until=lambda s: s.mission_time() > 8.0)
+        assert sup.pace_changes[0]["to"] == 4.0 and sup.pace_changes[0]["reason"] == "asked by the operator"
         fleet.pause()
         t_pause = sup.mission_time()
         sup.run(until=lambda s: s.clock() > s._pause_started + 1.0)
@@ -191,6 +197,8 @@ def test_agent_killed_mid_flight_is_excluded_and_rejoins(tmp_path: Path) -> None
         assert fleet.sim is not None
         ctl = PoolControl("127.0.0.1", fleet.sim.control_port)
         sup = fleet.supervisor
+        with pytest.raises(InputError, match="speedup: expected a real-time run, got a lockstep one"):
+            fleet.set_speedup(2.0)  # a lockstep run has no pace
         fleet.arm()
         sup.run(until=lambda s: s.mission_time() > 5.0)
         ctl.request("kill", id=3)
@@ -312,15 +320,21 @@ def test_signed_live_run_and_the_bridge_verifier(tmp_path: Path) -> None:
 
 
 def test_distributed_example1_16_flies_its_path(tmp_path: Path) -> None:
-    """16 agent controllers in 4 processes fly Example 1's formation and its whole path over
-    Zenoh, through `gcs run --distributed`. They start within 1 m and 3 deg of the shape (the
-    paper's 10 m start takes 160 s of the law's slow assembly, which `make demo` flies every
-    time), so the suite spends its time on the path."""
+    """16 agent controllers in 4 processes fly Example 1's formation and a path over Zenoh,
+    through `gcs run --distributed`, in real time at up to speed-up 4 (slower where this
+    machine cannot hold it: `[live] pace`). They start within 1 m and 3 deg of the shape (the
+    paper's 10 m start takes 160 s of the law's slow assembly, and its 945 m path another 118 s:
+    `make demo` flies both every time), and the path is 200 m straight and a half turn of the
+    paper's 90 m radius (483 m), so the suite spends a minute here."""
     text = (CONFIGS / "paper-example1-16.toml").read_text(encoding="utf-8")
-    text = text.replace("spread_m = 10.0", "spread_m = 1.0").replace(
-        "heading_spread_deg = 30.0", "heading_spread_deg = 3.0"
-    )
-    assert "spread_m = 1.0" in text and "heading_spread_deg = 3.0" in text
+    for a, b in (
+        ("spread_m = 10.0", "spread_m = 1.0"),
+        ("heading_spread_deg = 30.0", "heading_spread_deg = 3.0"),
+        ("goal = [380.0, 0.0, 180.0]", "goal = [-200.0, -180.0, 0.0]"),
+        ('word = "RSR"', 'word = "LSL"'),
+    ):
+        assert a in text
+        text = text.replace(a, b)
     cfg_path = tmp_path / "example1-near.toml"
     cfg_path.write_text(text, encoding="utf-8")
     res = _gcs(
@@ -358,8 +372,9 @@ def test_distributed_example1_16_flies_its_path(tmp_path: Path) -> None:
     # allowed, each must end in a rejoin
     assert d["excluded_events"] == d["rejoin_events"] and d["neighbour_drops"] == 0, summary
     assert len(d["neighbours_per_agent"]) == 16
-    assert d["path_word"] == "RSR" and d["assembly_time_s"] < 60.0, summary
-    print(f"distributed (live, speed-up 4): {summary}")
+    assert d["path_word"] == "LSL" and d["assembly_time_s"] < 60.0, summary
+    assert d["path_length_m"] == pytest.approx(200.0 + math.pi * 90.0, abs=0.01)
+    print(f"distributed (live, speed-up {d['speedup_requested']:g} -> {d['speedup_final']:g}): {summary}")
 
 
 def test_a_sped_up_pool_gets_a_command_timeout_no_shorter_than_a_desktop_hiccup(tmp_path: Path) -> None:

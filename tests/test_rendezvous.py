@@ -364,18 +364,21 @@ def test_gcs_check_says_what_cannot_be_flown(tmp_path) -> None:
     failed = {f["key"]: f for f in json.loads(bad.stdout)["findings"] if not f["ok"]}
     assert bad.returncode == 1 and set(failed) == {"rendezvous_time_s"}, failed
     assert "timeout_s = 20" in failed["rendezvous_time_s"]["problem"]
-    # starts too dense to keep apart: the planned closest approach is flagged, with the pair
+    # starts too dense to keep apart (4 vehicles in a +-15 m box, safety 15 m): the planned
+    # closest approach is flagged, with the pair (planned in about a second: the planner keeps
+    # what the starts keep instead of searching for what no leg can give)
     p.write_text(
         _cfg_text(
-            initial='mode = "chaotic"\ncentre_m = [600.0, 0.0]\nspread_m = 200.0\nseed = 3\n'
+            formation='shape = "square-triangle"\nrows = 2\nspacing_m = 40.0\nheading_deg = 180.0',
+            initial='mode = "chaotic"\ncentre_m = [600.0, 0.0]\nspread_m = 15.0\nseed = 3\n'
             "min_spacing_m = 0.0",
-            report="safety_distance_m = 60.0",
         )
     )
     bad = check(str(p), "--json")
     failed = {f["key"]: f for f in json.loads(bad.stdout)["findings"] if not f["ok"]}
-    assert bad.returncode == 1 and "planned_closest_approach_m" in failed, bad.stdout
-    assert failed["planned_closest_approach_m"]["value"] < 60.0
+    assert bad.returncode == 1 and set(failed) == {"planned_closest_approach_m"}, bad.stdout
+    assert failed["planned_closest_approach_m"]["value"] < 15.0
+    assert "vehicles 1 and 3" in failed["planned_closest_approach_m"]["problem"]
     # the same problems as lines, one each (a small config: no 100-vehicle plan twice)
     p.write_text(_cfg_text(assembly="timeout_s = 20.0"))
     text = check(str(p))

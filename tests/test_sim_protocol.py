@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
 import pytest
 from simtools import Gcs, arm_guided, running_pool
 
+from fixedrate import RESYNC_BEHIND_S
+from sim.control import PoolControlError
 from sim.endpoint import SeqTracker
 from sim.pool import VehicleSpec
 from sim.vehicle import VehicleParams
@@ -274,3 +277,27 @@ def test_mission_requests_are_answered_as_an_empty_mission(one) -> None:
     assert [a.type for a in acks] == [13]  # MAV_MISSION_INVALID_SEQUENCE
     c = ctl.state(1)["counters"]
     assert c["mission_list_requests"] == 1 and c["mission_item_requests"] == 1 and c["mission_acks"] == 1
+
+
+def test_set_speedup_changes_the_pace_and_refuses_what_is_not_a_factor() -> None:
+    """``set_speedup`` (the bridge's pace governor): the pool keeps the new pace from then on;
+    anything but a factor in (0, 1000] is refused by name, and a lockstep pool has no pace."""
+    spec = VehicleSpec(1, 0.0, 0.0, 0.0, VehicleParams(), seed=1)
+    with running_pool([spec], speedup=10.0, rate_hz=50.0) as (_, ctl):
+        for bad in ("fast", True, 0, -1.0, 2000, None, float("nan")):
+            with pytest.raises(PoolControlError, match=r"speedup: expected a factor in \(0, 1000\], got"):
+                ctl.request("set_speedup", speedup=bad)
+        assert ctl.request("stats")["speedup"] == 10.0  # refused: unchanged
+        assert ctl.request("set_speedup", speedup=1.0)["speedup"] == 1.0
+        assert ctl.request("stats")["speedup"] == 1.0
+        t0, real0 = ctl.request("ping")["t_s"], time.monotonic()
+        time.sleep(1.0)
+        advanced, real = ctl.request("ping")["t_s"] - t0, time.monotonic() - real0
+        # at most one simulated second per real second (plus a backlog it may catch up on); at
+        # the old pace it would have been ten
+        assert advanced <= real + RESYNC_BEHIND_S + 0.05, (advanced, real)
+    with (
+        running_pool([spec], lockstep=True) as (_, ctl),
+        pytest.raises(PoolControlError, match="a lockstep pool runs at its stepper's pace"),
+    ):
+        ctl.request("set_speedup", speedup=2.0)

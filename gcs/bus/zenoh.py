@@ -129,6 +129,17 @@ def decode_state(payload: bytes) -> AgentState | str:
     return AgentState(sysid, seq, t, x, y, psi, v, phase, mv, w, flags, tm, float(ahead))
 
 
+def direct(callback: Callable[[Any], Any]) -> Any:
+    """``callback`` run on the Zenoh thread that received the sample, not handed to a Python
+    thread of its own: an agent process subscribes some 50 keys, and a thread per subscriber
+    (the default) contended for the interpreter with the control loop (16 agents at speed-up 2
+    spent 68 % of a core per process, their ticks up to 0.9 s behind). Callbacks here only
+    decode and store under a short lock."""
+    import zenoh
+
+    return zenoh.handlers.Callback(callback, indirect=False)
+
+
 def open_session(
     bus: BusConfig,
     listen: Iterable[str] | None = None,
@@ -217,10 +228,18 @@ class NeighbourTable:
         self.alive: set[int] = set()
         self.alive_changed_s: dict[int, float] = {}
         self.stats = NeighbourStats()
-        self._subs = [session.declare_subscriber(state_key(bus.fleet, j), self._on_state) for j in self.ids]
+        self._subs = [
+            session.declare_subscriber(state_key(bus.fleet, j), direct(self._on_state)) for j in self.ids
+        ]
         self._live = session.liveliness().declare_subscriber(
-            alive_key(bus.fleet, "*"), self._on_alive, history=True
+            alive_key(bus.fleet, "*"), direct(self._on_alive), history=True
         )
+
+    def set_speedup(self, speedup: float) -> None:
+        """A new pace (the run's speed-up changed): the stale window follows, states stay."""
+        with self.lock:
+            self.speedup = speedup
+            self.stale_after_s = self.bus.stale_window_s(speedup)
 
     def _on_state(self, sample: Any) -> None:
         now = self.clock()

@@ -221,6 +221,10 @@ class LiveConfig:
     # distributed agents: carry a neighbour's sample over its age by the formation reference's
     # motion ("reference", robust to bus delay) or by its own speed and turn rate ("state")
     neighbour_prediction: str = "reference"
+    # with --sim in real time: "adaptive" lowers the pool's speed-up (never below min_speedup)
+    # while the control loops run late (this machine cannot hold it), "fixed" keeps it and says so
+    pace: str = "adaptive"
+    min_speedup: float = 1.0
 
     def vehicle_url(self, k: int) -> str:
         """Vehicle ``k``'s address: ``urls[k - 1]``, else ``udpout:host:(base_port + k)``."""
@@ -486,6 +490,8 @@ def _live(sec: _Section, n: int) -> LiveConfig:
         ),
         delay_compensation=sec.boolean("delay_compensation", True),
         neighbour_prediction=sec.string("neighbour_prediction", "reference", choices=("reference", "state")),
+        pace=sec.string("pace", "adaptive", choices=("adaptive", "fixed")),
+        min_speedup=sec.number("min_speedup", 1.0, lo=0.0, lo_open=True, hi=100.0),
     )
     sec.check_unknown()
     return live

@@ -39,6 +39,7 @@ from gcs.bus.zenoh import (
     BusConfig,
     NeighbourTable,
     StatePublisher,
+    direct,
     health_key,
     mission_key,
     open_session,
@@ -52,7 +53,7 @@ from gcs.link.mavlink import GUIDED, LOITER, RTL, LinkError, LinkSet, VehicleLin
 from gcs.link.tlog import TlogWriter
 from gcs.planning.reference import PathFollower, Reference
 from gcs.planning.rendezvous import TURN_HEADROOM, leg_reference
-from gcs.predict import MAX_PREDICT_S, carry, replay
+from gcs.predict import MAX_PREDICT_S, carry, replay_one
 
 log = logging.getLogger("gcs.distributed.agent")
 
@@ -309,11 +310,15 @@ class Agent:
         self._health_version = -1
         self.pub = StatePublisher(session, bus, sysid, clock=wall)
         self._health = session.declare_publisher(health_key(bus.fleet, sysid))
-        self._mission_sub = session.declare_subscriber(mission_key(bus.fleet), self._on_mission)
-        link.speedup = speedup
-        dt_tel = 1.0 / (live.telemetry_hz * speedup)
-        link.down_after_s = max(live.down_after_periods * dt_tel, live.min_down_after_s)
+        self._mission_sub = session.declare_subscriber(mission_key(bus.fleet), direct(self._on_mission))
+        self._follow_speedup(speedup)
         self.fetch_mission()
+
+    def _follow_speedup(self, speedup: float) -> None:
+        """The run's pace (at start, or a new one in the mission): link clock and down time."""
+        self.speedup = self.link.speedup = speedup
+        dt_tel = 1.0 / (self.live.telemetry_hz * speedup)
+        self.link.down_after_s = max(self.live.down_after_periods * dt_tel, self.live.min_down_after_s)
 
     # ------------------------------------------------------------------ mission
 
@@ -341,16 +346,14 @@ class Agent:
         if row is None:
             return None
         want = sorted(set(row.neighbours) - {self.sysid})
-        if (
-            self.table is None
-            or self.table.ids != want
-            or self.table.stale_after_s != self.bus.stale_window_s(mission.speedup)
-        ):
+        if self.table is None or self.table.ids != want:
             if self.table is not None:
                 self.table.close()
             self.table = NeighbourTable(
                 self.session, self.bus, self.sysid, want, clock=self.wall, speedup=mission.speedup
             )
+        elif self.table.speedup != mission.speedup:  # a new pace: the neighbours' states stay
+            self.table.set_speedup(mission.speedup)
         return self.table
 
     # ------------------------------------------------------------------ own vehicle
@@ -376,29 +379,37 @@ class Agent:
         wr = t.yaw_rate_radps if math.isfinite(t.yaw_rate_radps) else 0.0
         vn = t.vn_mps if math.isfinite(t.vn_mps) else 0.0
         ve = t.ve_mps if math.isfinite(t.ve_mps) else 0.0
-        x0, y0, psi_att = ned_to_planar(np.array([t.north_m]), np.array([t.east_m]), np.array([t.yaw_rad]))
+        x0, y0, psi_att = (float(a) for a in ned_to_planar(t.north_m, t.east_m, t.yaw_rad))
         omega = float(yaw_rate_to_omega(wr))
         skew = min(max((t_pos - t_att) * speedup, -1.0), 1.0) if math.isfinite(t_att) else 0.0
-        hist = [h for h in self._cmd_hist if h[0] + lead <= t_local_s]
+        # the commands acting by then, from the last one acting when the replay starts (the
+        # measurement, at most MAX_PREDICT_S back): the replay skips the older ones anyway
+        start = max(t_pos, t_local_s - MAX_PREDICT_S / speedup)
+        hist = []
+        for h in reversed(self._cmd_hist):
+            if h[0] + lead > t_local_s:
+                continue
+            hist.append(h)
+            if h[0] + lead <= start:
+                break
+        hist.reverse()
         if hist and (t_local_s - lead - hist[-1][0]) * speedup > self.live.command_ttl_s:
             hist = []  # not commanding: the vehicle flies what it measured
         speed = math.hypot(vn, ve)
-        x, y, psi = replay(
+        x, y, psi = replay_one(
             x0,
             y0,
-            np.array([math.atan2(vn, ve)]),
+            math.atan2(vn, ve),
             psi_att + omega * skew,
-            np.array([speed]),
-            np.array([omega]),
-            np.array([(t_pos - t_local_s) * speedup]),
+            speed,
+            omega,
+            (t_pos - t_local_s) * speedup,
             0.0,
-            np.array([(h[0] + lead - t_local_s) * speedup for h in hist]),
-            np.array([[h[1]] for h in hist]) if hist else np.zeros((0, 1)),
-            np.array([[h[2]] for h in hist]) if hist else np.zeros((0, 1)),
+            [((h[0] + lead - t_local_s) * speedup, h[1], h[2]) for h in hist],
         )
         if hist and hist[-1][0] + lead >= t_pos:
             speed, omega = hist[-1][1], hist[-1][2]
-        return float(x[0]), float(y[0]), float(psi[0]), speed, omega
+        return x, y, psi, speed, omega
 
     def vehicle_time(self, now: float) -> float | None:
         """The own vehicle's clock now: its last ``time_boot_ms`` plus the time since the vehicle
@@ -443,7 +454,7 @@ class Agent:
         mission = self.mission
         phase = mission.phase if mission is not None else "standby"
         if mission is not None and mission.speedup != self.speedup:
-            self.speedup = self.link.speedup = mission.speedup
+            self._follow_speedup(mission.speedup)
         tel = self.link.tel
         vt_meas = tel.boot_ms / 1e3  # the vehicle's time of its last position sample
         vt_now = self.vehicle_time(now)
@@ -565,6 +576,7 @@ class Agent:
             "sysid": self.sysid,
             "wall_s": self.wall(),
             "mission_version": self.follower.version,
+            "speedup": self.speedup,
             "vehicle_minus_mission_s": self._vehicle_minus_mission_s,
             "missions_refused": dict(self.follower.refused),
             "vehicle": {
@@ -661,7 +673,7 @@ def run_agents(
                     a.publish_state()
 
         while not stop.is_set():
-            loop.set_period(1.0 / (live.rate_hz * agents[0].speedup))
+            loop.set_period(1.0 / (live.rate_hz * agents[0].speedup), fresh_window=True)
             if not loop.due(wait=wait):
                 continue
             late = loop.late_s > loop.period_s

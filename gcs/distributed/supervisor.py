@@ -49,6 +49,7 @@ from gcs.bus.zenoh import (
     AgentState,
     BusConfig,
     NeighbourTable,
+    direct,
     health_key,
     mission_key,
     open_session,
@@ -70,6 +71,8 @@ SWITCH_MARGIN_REAL_S = 0.1  # the mission's way to every agent and its next tick
 
 class DistributedSupervisor(SupervisorLoop):
     """Mission phases from the agents' published states; the mission out on the bus."""
+
+    own_loop_commands = False  # the agents' loops command the vehicles: their lateness sets the pace
 
     def __init__(
         self,
@@ -119,7 +122,7 @@ class DistributedSupervisor(SupervisorLoop):
         self._lock = threading.Lock()
         self._pub = session.declare_publisher(mission_key(bus.fleet))
         self._queryable = session.declare_queryable(mission_key(bus.fleet), self._on_query)
-        self._health_sub = session.declare_subscriber(health_key(bus.fleet, "*"), self._on_health)
+        self._health_sub = session.declare_subscriber(health_key(bus.fleet, "*"), direct(self._on_health))
 
     # ------------------------------------------------------------------ bus
 
@@ -429,6 +432,23 @@ class DistributedSupervisor(SupervisorLoop):
         the formation turn onto the first arc 2-3 m late, the whole path shifted)."""
         ahead = max((s.ahead_s for s in p.values()), default=0.0)
         return self.speedup * (ahead + SWITCH_MARGIN_REAL_S) + 2.0 / self.cfg.live.rate_hz
+
+    def agents_late(self) -> dict[int, tuple[float, float]]:
+        """Each agent's newest report at the present pace: (its wall time, recent late fraction)."""
+        with self._lock:
+            reports = list(self.reports.items())
+        out = {}
+        for k, h in reports:
+            loop, t = h.get("loop") or {}, h.get("wall_s")
+            if h.get("speedup") == self.speedup and isinstance(t, int | float):
+                out[k] = (float(t), float(loop.get("recent_late_fraction", 0.0) or 0.0))
+        return out
+
+    def _apply_speedup(self, old: float, new: float) -> None:
+        """The stale window follows, and a new mission version tells every agent the new pace."""
+        super()._apply_speedup(old, new)
+        self.table.set_speedup(new)
+        self.publish()
 
     def _check_agents(self) -> None:
         """What the agents' health reports say about their own loops (once per new report)."""

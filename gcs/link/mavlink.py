@@ -270,7 +270,8 @@ class VehicleLink:
             self.enc.signing.sign_outgoing = True
         self.transport.count = self.count
         self.tel = Telemetry()
-        self.speedup = 1.0  # vehicle seconds per local second (the sim pool's speed-up)
+        self._speedup = 1.0  # vehicle seconds per local second (the sim pool's speed-up)
+        self._paced_since = -math.inf  # local time the present speed-up was set
         self.vclock = VehicleClock()
         self.seq = SeqWindow()
         self.pending: dict[int, _Pending] = {}
@@ -475,9 +476,21 @@ class VehicleLink:
             sent = self._timesync_sent.pop(m.ts1, None)
             if sent is None:
                 self.count("timesync_unmatched")  # not ours, or answered twice
-            else:
+            elif sent >= self._paced_since:  # asked and answered at one pace: tc1 / speedup holds
                 self.last_rtt_s = now - sent
                 self.loop_delay.add(m.tc1 / 1e9, sent, self.speedup)
+
+    @property
+    def speedup(self) -> float:
+        return self._speedup
+
+    @speedup.setter
+    def speedup(self, speedup: float) -> None:
+        """A new pace: the loop delay measured at the old one (``tc1 / speedup``) is dropped."""
+        if speedup != self._speedup:
+            self._speedup = speedup
+            self._paced_since = self.clock()
+            self.loop_delay.clear()
 
     # ------------------------------------------------------------------ health
 

@@ -21,6 +21,8 @@ from numpy.typing import NDArray
 import fixedrate
 from fixedrate import FixedRateLoop, WindowedFlag
 from gcs.config import ScenarioConfig
+from gcs.errors import InputError
+from gcs.live.pace import PaceGovernor
 from gcs.live.procs import call_in_subprocess
 from gcs.mission import DONE, PATH, Mission
 from gcs.model import Trajectory
@@ -147,6 +149,12 @@ class SupervisorLoop(ABC):
     _t0_real: float | None
     _planner: Any
     _waited_for: list[int]
+    # the started pool's speed-up setter (``gcs.fleet.SimProcess.set_speedup``): set by the Fleet
+    # on a real-time run of a pool it started, None where the vehicles keep their own time
+    pool_speedup: Callable[[float], object] | None = None
+    # whether this supervisor's own loop computes the commands, so its lateness sets the pace
+    # (centralised); distributed, the agents' loops do, and the supervisor only watches
+    own_loop_commands: bool = True
 
     def _init_loop(self) -> None:
         """The fixed-rate loop, the counters and the degradation record (both modes)."""
@@ -160,6 +168,70 @@ class SupervisorLoop(ABC):
         self.stats = LoopStats(self.loop.stats)
         self.degradation = Degradation(self._warn)
         self._stale = WindowedFlag(WINDOW_TICKS, OVERLOAD_FRACTION)
+        live = self.cfg.live
+        self.speedup_requested = self.speedup
+        self.governor = (
+            PaceGovernor(live.min_speedup, live.rate_hz, window_ticks=WINDOW_TICKS)
+            if live.pace == "adaptive"
+            else None
+        )
+        self.pace_changes: list[dict[str, Any]] = []
+        self._ticks_at_pace = 0
+
+    # ------------------------------------------------------------------ pace
+
+    def set_speedup(self, speedup: float, reason: str = "asked by the operator") -> None:
+        """Run the simulated pool at ``speedup`` from now on (the operator, or the pace
+        governor); the vehicles fly on in their own time, the loops follow the new pace."""
+        if self.stepper is not None:
+            raise InputError("speedup: expected a real-time run, got a lockstep one (it runs at its steps)")
+        if self.pool_speedup is None:
+            raise InputError(
+                "speedup: expected a run on a pool the bridge started (--sim), "
+                "got vehicles that keep their own time"
+            )
+        if (
+            isinstance(speedup, bool)
+            or not isinstance(speedup, int | float)
+            or not (math.isfinite(speedup) and 0 < speedup <= 100)
+        ):
+            raise InputError(f"speedup: expected a factor in (0, 100], got {speedup!r}")
+        speedup = float(speedup)
+        if speedup == self.speedup:
+            return
+        old = self.speedup
+        t_m = self.mission_time()
+        self.pool_speedup(speedup)  # the vehicles first: the loops then follow at the new pace
+        self.speedup = speedup
+        self.loop.set_period(1.0 / (self.cfg.live.rate_hz * speedup), fresh_window=True)
+        self._ticks_at_pace = self.loop.stats.ticks
+        if self.governor is not None:
+            self.governor.changed(time.time())
+        self._apply_speedup(old, speedup)
+        self.pace_changes.append({"t_s": t_m, "from": old, "to": speedup, "reason": reason})
+        self._warn(f"speed-up {old:g} -> {speedup:g}: {reason}")
+
+    def _apply_speedup(self, old: float, new: float) -> None:
+        """What a mode keeps in real time follows a new speed-up (called by :meth:`set_speedup`)."""
+        self.mission.plan_lead_s = max(RENDEZVOUS_LEAD_S, RENDEZVOUS_LEAD_REAL_S * new)
+
+    def agents_late(self) -> dict[int, tuple[float, float]]:
+        """Agent id -> (wall time of its report, late fraction of its loop's recent ticks)."""
+        return {}
+
+    def _pace(self) -> None:
+        """Ask the governor after a tick; slow the pool down when it says so."""
+        if self.governor is None or self.pool_speedup is None or self.stepper is not None:
+            return
+        d = self.governor.decide(
+            time.time(),
+            self.speedup,
+            self.loop.recent_late_fraction() if self.own_loop_commands else 0.0,
+            self.loop.stats.ticks - self._ticks_at_pace,
+            self.agents_late(),
+        )
+        if d is not None:
+            self.set_speedup(d.speedup, d.reason)
 
     def _warn(self, text: str) -> None:
         self.stats.events.append((self.mission_time(), text))
@@ -276,6 +348,7 @@ class SupervisorLoop(ABC):
                 continue
             with self.loop.tick():
                 phase = self.tick()
+            self._pace()
             if on_tick is not None:
                 on_tick(self)
             if phase == DONE:
@@ -342,6 +415,10 @@ class SupervisorLoop(ABC):
             "max_state_age_ms": 1e3 * st.max_state_age_s,
             "max_command_gap_s": st.max_command_gap_s,
             "lockstep": self.stepper is not None,
+            "pace": None if self.stepper is not None else self.cfg.live.pace,
+            "speedup_requested": self.speedup_requested,
+            "speedup_final": self.speedup,
+            "pace_changes": self.pace_changes,
             **self.degradation.summary(),
         }
 

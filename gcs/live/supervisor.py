@@ -96,12 +96,25 @@ class Supervisor(SupervisorLoop):
         self._rx_seen = 0.0
         self.vehicle_t0_s: float | None = None  # vehicles' boot time when the mission clock started
         self.last_command: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
+        self._real_time_follows(speedup)
+
+    def _real_time_follows(self, speedup: float) -> None:
+        """Heartbeat period, link-down times and the links' clocks at ``speedup``."""
+        live = self.cfg.live
         self.heartbeat_s = 1.0 / speedup  # 1 Hz of vehicle time
-        links.heartbeat_s = self.heartbeat_s
-        dt_tel = 1.0 / (cfg.live.telemetry_hz * speedup)
+        self.links.heartbeat_s = self.heartbeat_s
+        dt_tel = 1.0 / (live.telemetry_hz * speedup)
         for lk in self.by_agent:
-            lk.down_after_s = max(cfg.live.down_after_periods * dt_tel, cfg.live.min_down_after_s)
+            lk.down_after_s = max(live.down_after_periods * dt_tel, live.min_down_after_s)
             lk.speedup = speedup
+
+    def _apply_speedup(self, old: float, new: float) -> None:
+        super()._apply_speedup(old, new)
+        self._real_time_follows(new)
+        if self._t0_real is not None:  # the wall-clock stand-in for mission time stays continuous
+            now = self.clock()
+            run = now - self._t0_real - self._paused_real
+            self._t0_real = now - self._paused_real - run * old / new
 
     def connect(self, timeout_s: float | None = None) -> None:
         """Wait for a heartbeat from every vehicle (expected system id k for agent k - 1)."""

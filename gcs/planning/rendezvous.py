@@ -37,6 +37,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import linear_sum_assignment
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import maximum_bipartite_matching
+from scipy.spatial import cKDTree
 
 from gcs.errors import InputError, expected
 from gcs.planning import legs as lg
@@ -600,6 +601,12 @@ def plan_rendezvous(
     off = off - off.mean(axis=0)
     along, across = off @ u, off @ nrm
     need = safety_m * (1.0 + SEPARATION_MARGIN)
+    if need > 0.0 and n > 1:
+        # starts already closer than that: no leg can undo it at t = 0, and the search for a
+        # plan that does would run all its rounds (75 s for 16 vehicles). Keep at least what
+        # the starts keep instead; the plan's closest approach says the rest
+        d0 = float(cKDTree(s[:, :2]).query(s[:, :2], k=2)[0][:, 1].min())
+        need = min(need, d0 - 1e-6)
     best = None
     for k_s, sigma in enumerate(stretches):
         tau, d_back, v_c = compression(along, sigma, c_mps, v_min_mps, v_max_mps)
