@@ -1,8 +1,9 @@
 """The headline live run repeated: Example 1 over real UDP (and Zenoh with --distributed), on
 a pseudo-terminal (the console drawn, as `make demo` in a terminal) or not, with optional
-telemetry delay. Prints one JSON line per run and a min / median / max summary.
+telemetry delay, and optionally with one core kept busy (``--load``, as a loaded CI box).
+Prints one JSON line per run and a min / median / max summary.
 
-    .venv/bin/python bench/live_spread.py --runs 5 [--distributed] [--tty]
+    .venv/bin/python bench/live_spread.py --runs 5 [--distributed] [--tty] [--load]
         [--delay-ms D] [--jitter-ms J] [--bus-delay-ms B]
 """
 
@@ -15,9 +16,18 @@ import statistics
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 
-FIELDS = ("waypoint_error_max_m", "assembly_time_s", "late_ticks", "ticks", "min_interagent_distance_m")
+FIELDS = (
+    "waypoint_error_max_m",
+    "final_distance_error_max_m",
+    "assembly_time_s",
+    "late_ticks",
+    "ticks",
+    "min_interagent_distance_m",
+    "speedup_final",
+)
 
 
 def one(
@@ -40,7 +50,9 @@ def one(
         cmd += ["--bus-delay-ms", repr(bus_delay_ms)]
     if tty:  # a pseudo-terminal, so the console is drawn exactly as in a terminal
         cmd = ["script", "-qec", shlex.join(cmd), "/dev/null"]
+    tic = time.monotonic()
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=1800)
+    wall_s = time.monotonic() - tic
     try:
         m = json.loads((out / "metrics.json").read_text())
     except OSError:
@@ -49,6 +61,7 @@ def one(
     row["late_pct"] = round(100 * m["late_ticks"] / max(1, m["ticks"]), 3)
     row["degraded"] = [r["key"] for r in m.get("degraded_reasons", [])]
     row["neighbour_age_p99_ms"] = m.get("neighbour_age_p99_ms")
+    row["wall_s"] = round(wall_s, 1)
     return row
 
 
@@ -58,6 +71,7 @@ def main() -> None:
     ap.add_argument("--runs", type=int, default=5)
     ap.add_argument("--distributed", action="store_true")
     ap.add_argument("--tty", action="store_true")
+    ap.add_argument("--load", action="store_true", help="one core kept busy meanwhile")
     ap.add_argument("--delay-ms", type=float, default=0.0, help="telemetry delay (vehicle ms)")
     ap.add_argument("--jitter-ms", type=float, default=0.0, help="telemetry jitter (vehicle ms)")
     ap.add_argument(
@@ -70,21 +84,30 @@ def main() -> None:
         "telemetry_delay_ms": args.delay_ms,
         "telemetry_jitter_ms": args.jitter_ms,
         "bus_delay_ms": args.bus_delay_ms,
+        "load": args.load,
     }
     rows = []
-    with tempfile.TemporaryDirectory() as tmp:
-        for i in range(args.runs):
-            r = one(
-                args.config,
-                args.distributed,
-                args.tty,
-                args.delay_ms,
-                Path(tmp) / f"run{i}",
-                args.bus_delay_ms,
-                args.jitter_ms,
-            )
-            rows.append(r)
-            print(json.dumps({**label, "run": i, **r}), flush=True)
+    busy = None
+    if args.load:  # a spinning process for the whole spread
+        busy = subprocess.Popen([sys.executable, "-c", "while True: pass"])
+    try:
+        with tempfile.TemporaryDirectory() as tmp:
+            for i in range(args.runs):
+                r = one(
+                    args.config,
+                    args.distributed,
+                    args.tty,
+                    args.delay_ms,
+                    Path(tmp) / f"run{i}",
+                    args.bus_delay_ms,
+                    args.jitter_ms,
+                )
+                rows.append(r)
+                print(json.dumps({**label, "run": i, **r}), flush=True)
+    finally:
+        if busy is not None:
+            busy.kill()
+            busy.wait()
     errs = [r["waypoint_error_max_m"] for r in rows if r.get("waypoint_error_max_m") is not None]
     late = [r["late_pct"] for r in rows if "late_pct" in r]
     summary = {**label, "runs": len(rows), "completed": len(errs)}
@@ -93,6 +116,9 @@ def main() -> None:
         summary |= {"wp_err_max_m": max(errs)}
     if late:
         summary |= {"late_pct_max": max(late)}
+    speeds = [r["speedup_final"] for r in rows if r.get("speedup_final") is not None]
+    if speeds:
+        summary |= {"speedup_final_min": min(speeds), "speedup_final_max": max(speeds)}
     print(json.dumps({"summary": summary}), flush=True)
 
 

@@ -61,6 +61,18 @@ def test_lockstep_runs_are_identical(tmp_path, load_cfg) -> None:
     assert a["final_distance_error_max_m"] < 0.1
 
 
+def _near(path: str):
+    """The config with its vehicles started within 1 m and 3 deg of the shape: the law's slow
+    assembly (160 s of Example 1's 280) is not what a path test is about."""
+    import dataclasses
+
+    from gcs import config
+
+    cfg = config.load(path)
+    near = dataclasses.replace(cfg.initial, spread_m=1.0, heading_spread_deg=3.0)
+    return dataclasses.replace(cfg, initial=near)
+
+
 def _stall_every(period_s: float, stall_s: float, first_after_s: float = 5.0):
     """A controller that stops commanding for ``stall_s`` of vehicle time on the path (what a
     busy machine does to a loop: the vehicles go past their command timeout)."""
@@ -107,9 +119,10 @@ def test_a_controller_stall_pushes_the_formation_off_its_path_and_is_said_and_re
     it back. Measured with the supervisor's recovery off: waypoint error 14.2 m after twelve
     1 s stalls. With it (guidance engaged after the first gap), three stalls 40 s apart:
     7.3 m and 5.0 m at the waypoints just after a stall, 0.07-0.74 m at the others; and the run
-    says it was degraded and why."""
+    says it was degraded and why. Started near the shape (session 10, so the suite does not
+    fly the 160 s assembly): 6.87 m and 4.85 m, at most 0.55 m elsewhere."""
     hook, st = _stall_every(40.0, 1.0)
-    m, fleet = _fly("configs/paper-example1-16.toml", tmp_path / "run", hook)
+    m, fleet = _fly(_near("configs/paper-example1-16.toml"), tmp_path / "run", hook)
     assert st["count"] >= 3
     assert m["degraded"] and any(r["key"] == "command_gap" for r in m["degraded_reasons"]), m
     assert m["max_command_gap_s"] > 1.0
@@ -176,9 +189,10 @@ def test_defaults_follow_the_machine() -> None:
 def test_guidance_engaged_late_on_the_path_follows_it_from_where_the_formation_is(tmp_path) -> None:
     """Guidance engaged 64 s into the path must search the path's progress from the reference's
     point, not from the start (it once pulled the formation back towards the start: 141.9 m in
-    a distributed demo run). Measured: every waypoint within 1.45 m after one 1 s stall."""
+    a distributed demo run). Measured: every waypoint within 1.45 m after one 1 s stall (from
+    the paper's start; 1.25 m started near the shape, as here)."""
     hook, st = _stall_every(1000.0, 1.0, first_after_s=64.0)
-    m, fleet = _fly("configs/paper-example1-16.toml", tmp_path / "run", hook)
+    m, fleet = _fly(_near("configs/paper-example1-16.toml"), tmp_path / "run", hook)
     assert st["count"] == 1 and fleet.supervisor.mission.guidance_engaged_s is not None
     wp = np.array(list(m["waypoint_errors_m"].values()))
     assert wp.max() <= 2.98, wp
