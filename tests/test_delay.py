@@ -116,8 +116,17 @@ def test_timesync_measures_the_command_to_effect_delay_whatever_the_split(tmp_pa
 
 def test_example1_holds_the_paper_under_300ms_telemetry_delay_with_jitter(tmp_path) -> None:
     """Compensated (the default). Without compensation the same run never assembles (distance
-    error chatters around 0.7 m): `make delays` measures that cell, too long for this suite."""
+    error chatters around 0.7 m): `make delays` measures that cell, too long for this suite.
+    Started within 1 m and 3 deg of the shape, so the suite flies the fine assembly under the
+    delay and the whole path, not the law's 160 s approach from the paper's 10 m. Measured
+    (session 10): 1.52 m, assembled at 11.1 s; uncompensated from the same start it is not
+    assembled after 120 s (distance error 0.57 m)."""
+    import dataclasses
+
     cfg = config_mod.load("configs/paper-example1-16.toml")
+    cfg = dataclasses.replace(
+        cfg, initial=dataclasses.replace(cfg.initial, spread_m=1.0, heading_spread_deg=3.0)
+    )
     assert cfg.live.delay_compensation
     with _lockstep(cfg, tmp_path / "run", {"down": {"latency_s": 0.3, "jitter_s": 0.04}}) as fleet:
         fleet.arm()
@@ -125,9 +134,10 @@ def test_example1_holds_the_paper_under_300ms_telemetry_delay_with_jitter(tmp_pa
         m = fleet.write_report(compare_model=False)
     reasons = [r["key"] for r in m["degraded_reasons"]]
     assert m["degraded"] and "state_age" in reasons  # said: states older than two control periods
-    # measured 1.81 m, assembly 183 s (no delay: 1.66 m, 159 s)
+    # from the paper's start: 1.81 m, assembly 183 s (no delay: 1.66 m, 159 s)
     assert final == "done" and m["waypoint_error_max_m"] <= 2.98, m["waypoint_error_max_m"]
     assert m["min_interagent_distance_m"] >= m["safety_distance_m"]
+    print(f"300 ms delay, near start: {m['waypoint_error_max_m']} m, assembly {m['assembly_time_s']:.1f} s")
 
 
 def test_an_overloaded_loop_is_said_while_it_happens_and_lands_in_the_report(tmp_path, caplog) -> None:

@@ -86,9 +86,19 @@ def test_gcs_report_rebuilds_from_the_run_folder_and_the_tlog(live6, tmp_path: P
 
 @pytest.fixture(scope="module")
 def example1_central(tmp_path_factory: pytest.TempPathFactory) -> dict:
-    out = tmp_path_factory.mktemp("example1") / "run"
+    """Example 1 started within 1 m and 3 deg of the shape (the paper's start adds 160 s of the
+    law's assembly, which `make demo` flies), its whole path, centralised, real time."""
+    tmp = tmp_path_factory.mktemp("example1")
+    text = (CONFIGS / "paper-example1-16.toml").read_text(encoding="utf-8")
+    for a, b in (
+        ("spread_m = 10.0", "spread_m = 1.0"),
+        ("heading_spread_deg = 30.0", "heading_spread_deg = 3.0"),
+    ):
+        assert a in text
+        text = text.replace(a, b)
+    (tmp / "example1-near.toml").write_text(text, encoding="utf-8")
     res = _gcs(
-        "run", "configs/paper-example1-16.toml", "--sim", "--speedup", "8", "--out", str(out), "--json"
+        "run", str(tmp / "example1-near.toml"), "--sim", "--speedup", "8", "--out", str(tmp / "run"), "--json"
     )
     assert res.returncode == 0, res.stderr[-2000:]
     return json.loads(res.stdout)
