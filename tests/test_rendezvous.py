@@ -395,12 +395,18 @@ def test_live_lockstep_rendezvous_flies_like_the_model(tmp_path) -> None:
     """Example 1's formation from a chaotic +-200 m start over the real pool and sockets,
     stepped by the bridge: rendezvous, law, path; the same phases and numbers close to the
     model run of the same config."""
+    import dataclasses
+
     from gcs import config as config_mod
     from gcs import model, report
     from gcs.fleet import Fleet
     from gcs.formation.cache import cached_design
 
     cfg = config_mod.load("configs/rendezvous-16-chaotic.toml")
+    # a path of 200 m straight and a half turn (483 m) instead of the config's 945 m: the
+    # comparison is with the model of the same config, the suite's time goes to the rendezvous
+    short = dataclasses.replace(cfg.path, goal=(-200.0, -180.0, 0.0), word="LSL")
+    cfg = dataclasses.replace(cfg, path=short)
     d = cached_design(cfg.formation, cfg.gains.method, cfg.gains.gain_max_per_s, cfg.gains.formulation)
     ref = report.metrics(model.run(cfg, d))
     with Fleet.connect(cfg, sim=True, lockstep=True, out_dir=tmp_path / "run") as fleet:
@@ -410,10 +416,16 @@ def test_live_lockstep_rendezvous_flies_like_the_model(tmp_path) -> None:
         plan = fleet.supervisor.mission.rendezvous
     assert final == "done" and m["converged"], m.get("events")
     assert plan is not None and sorted(plan.assignment.tolist()) == list(range(16))
-    # measured: live 115.4 s / 1.04 m against the model's 114.6 s / 1.04 m
+    # measured (483 m path, session 10): live 81.6 s / 1.99 m against the model's 80.9 s / 2.04 m
+    # (the 945 m path, session 4: 115.4 s / 1.04 m against 114.6 s / 1.04 m)
     assert abs(m["assembly_time_s"] - ref["assembly_time_s"]) < 0.2 * ref["assembly_time_s"]
     assert m["waypoint_error_max_m"] <= 2.98
+    assert m["path_length_m"] == pytest.approx(483.0, abs=1.0)
     assert set(m["min_interagent_distance_by_phase_m"]) == {"rendezvous", "assemble", "path"}
+    print(
+        f"live lockstep rendezvous: {m['assembly_time_s']:.1f} s / {m['waypoint_error_max_m']} m, "
+        f"model {ref['assembly_time_s']:.1f} s / {ref['waypoint_error_max_m']} m"
+    )
 
 
 def test_live_real_time_rendezvous_is_planned_off_the_loop(tmp_path) -> None:
