@@ -12,12 +12,19 @@ from gcs import model, report
 from gcs.config import InitialConfig
 
 
+def _seed_metrics(cfg, d, seed: int) -> dict:
+    return report.metrics(model.run(cfg, d, seed=seed))
+
+
 def test_six_agents_assemble_from_100_chaotic_starts(designs) -> None:
+    from concurrent.futures import ProcessPoolExecutor
+    from functools import partial
+
     cfg, d = designs("paper-assembly-6")
     worst_t, worst_e, worst_h, min_pair = 0.0, 0.0, 0.0, math.inf
-    for seed in range(100):
-        r = model.run(cfg, d, seed=seed)
-        m = report.metrics(r)
+    with ProcessPoolExecutor(2) as pool:  # independent, exact runs: one per core
+        runs = list(pool.map(partial(_seed_metrics, cfg, d), range(100), chunksize=10))
+    for seed, m in enumerate(runs):
         assert m["converged"], f"seed {seed}: no convergence within {cfg.assembly.timeout_s} s"
         assert m["final_distance_error_max_m"] < 0.1
         assert m["final_heading_error_max_deg"] < 1.0
