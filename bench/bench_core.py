@@ -96,21 +96,15 @@ def bench_gains() -> None:
     ):
         t = median_s(lambda f=f: G.design_closed_form(f, 1.0), repeat=3)
         print(f"gains closed-form (design + verify) n={f.n:6d}  {fmt_s(t)}")
-    for f, form in (
-        (triangle_lattice(3, 10.0), "dense"),
-        (triangle_lattice(4, 20.0), "dense"),
-        (square_triangle(4, 40.0), "dense"),
-        (square_triangle(4, 40.0), "anchored"),
-        (parallelogram_lattice(6, 6, 10.0), "anchored"),
-        (parallelogram_lattice(8, 8, 10.0), "anchored"),
-    ):
-        t = median_s(lambda f=f, form=form: G.design_sdp(f, 1.0, formulation=form), repeat=1)
-        d = G.design_sdp(f, 1.0, formulation=form)
+    for f in (triangle_lattice(3, 10.0), triangle_lattice(4, 20.0), square_triangle(4, 40.0)):
+        t = median_s(lambda f=f: G.design_sdp(f, 1.0, formulation="dense"), repeat=1)
+        d = G.design_sdp(f, 1.0, formulation="dense")
         cf = G.design_closed_form(f, 1.0)
         print(
-            f"gains sdp ({form:8s}) n={f.n:4d}  {fmt_s(t)}   rate {d.rate_per_s:.4f}/s  "
+            f"gains sdp (dense   ) n={f.n:4d}  {fmt_s(t)}   rate {d.rate_per_s:.4f}/s  "
             f"(closed form {cf.rate_per_s:.4f}/s, ratio {d.rate_per_s / cf.rate_per_s:.2f}x)"
         )
+    # larger formations (sparse against anchored, and the log-log figure): bench/bench_gains.py
 
 
 if __name__ == "__main__":

@@ -63,6 +63,38 @@ def test_anchored_formulation_certifies_and_reports_true_rate() -> None:
     _check_closed_loop(f, d)
 
 
+def test_sparse_formulation_reaches_the_anchored_optimum_and_verifies() -> None:
+    # the same LMI over the edge gains (kernel equations as constraints, projected after the
+    # solve) and over a dense basis of them: the optimum eps is one number; a wrong entry in the
+    # sparse map moves it or fails the verifier
+    for f in (parallelogram_lattice(5, 5, 10.0), PAPER["sixteen"]):
+        s = G.design_sdp(f, 1.0, formulation="sparse")
+        a = G.design_sdp(f, 1.0, formulation="anchored")
+        assert s.formulation == "sparse" and s.verification.ok, s.verification.reason
+        assert s.certificate_eps == pytest.approx(a.certificate_eps, rel=1e-4)
+        assert 0 < s.certificate_eps <= s.rate_per_s * (1 + 1e-6)
+        assert s.verification.kernel_residual_max < 1e-12  # exact kernel, not the solver's 1e-6
+        assert np.max(np.abs(s.edge_gains)) <= 1.0 + 1e-12
+        _check_closed_loop(f, s)
+    assert G.design_sdp(parallelogram_lattice(5, 5, 10.0), 1.0).formulation == "sparse"  # auto above 24
+
+
+def test_sparse_map_is_the_real_form_of_the_reduced_laplacian() -> None:
+    f = parallelogram_lattice(4, 5, 10.0)
+    rng = np.random.default_rng(7)
+    w = rng.normal(size=len(f.edges)) + 1j * rng.normal(size=len(f.edges))
+    x = np.concatenate([w.real, w.imag])
+    Q = G._row_space(G.kernel_constraints(f))
+    x = x - Q @ (Q.T @ x)  # onto the kernel equations (they make Im L_ii zero, which the map omits)
+    assert np.abs(G.kernel_constraints(f) @ x).max() < 1e-12
+    w = x[: len(f.edges)] + 1j * x[len(f.edges) :]
+    keep = np.setdiff1d(np.arange(f.n), [0, 7])
+    size = 2 * len(keep)
+    R = (G._reduced_real_form_map(f, keep) @ x).reshape(size, size, order="F")
+    M = G.laplacian(f, w).toarray()[np.ix_(keep, keep)]
+    assert np.allclose(R, np.block([[M.real, -M.imag], [M.imag, M.real]]), atol=1e-12)
+
+
 @pytest.mark.parametrize(("rows", "cols"), [(25, 40), (100, 100)])
 def test_closed_form_scales(rows: int, cols: int) -> None:
     f = parallelogram_lattice(rows, cols, 10.0)

@@ -344,8 +344,9 @@ def test_gcs_check_says_what_cannot_be_flown(tmp_path) -> None:
     doc = json.loads(ok.stdout)
     assert doc["ok"] and {f["key"] for f in doc["findings"]} >= {"gain_rate_per_s", "turn_rate_margin"}
     # a 100-vehicle lattice whose rate is below 0.01 /s (assembled by the law: no 100-vehicle
-    # rendezvous planned here; 5 x 20: 0.0043 /s; the 10 x 10 is 0.0102 /s with the
-    # pinned solvers, 0.0051 /s with cvxpy 1.8), and a rendezvous that cannot finish in time
+    # rendezvous planned here; 5 x 20: 0.0043 /s with the sparse and the anchored formulation;
+    # the 10 x 10 is 0.034 /s sparse, 0.0102 /s anchored with the pinned solvers, 0.0051 /s
+    # with cvxpy 1.8), and a rendezvous that cannot finish in time
     p = tmp_path / "bad.toml"
     p.write_text(
         _cfg_text(

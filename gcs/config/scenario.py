@@ -308,7 +308,7 @@ def parse(data: Mapping[str, Any], source: str = "") -> ScenarioConfig:
     gains = GainsConfig(
         gsec.string("method", "sdp", choices=("sdp", "closed-form")),
         gsec.number("gain_max_per_s", 1.0, lo=0.0, lo_open=True),
-        gsec.string("formulation", "auto", choices=("auto", "dense", "anchored")),
+        gsec.string("formulation", "auto", choices=("auto", "dense", "sparse", "anchored")),
     )
     gsec.check_unknown()
 

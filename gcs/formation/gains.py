@@ -344,27 +344,84 @@ def normalised_z(formation: Formation) -> NDArray[np.complex128]:
     return z / math.sqrt(float(np.mean(np.abs(z) ** 2)))
 
 
-def kernel_basis(formation: Formation) -> NDArray[np.float64]:
-    """Orthonormal basis (2E x K) of real edge-gain vectors ``[Re w; Im w]`` satisfying exactly
-    ``L 1 = 0`` with real diagonal and ``L z* = 0``."""
+def kernel_constraints(formation: Formation) -> sp.csr_matrix:
+    """The kernel equations as a sparse matrix ``C`` (3n x 2E) on real edge-gain vectors
+    ``x = [Re w; Im w]``: rows ``i`` and ``n + i`` are the real and imaginary parts of
+    ``(L z*)_i`` (with ``L 1 = 0`` built in), row ``2n + i`` the imaginary part of ``L_ii``."""
     n, e = formation.n, formation.edges
     E = len(e)
     z = normalised_z(formation)
-    scale = 1.0
     i, j = e[:, 0], e[:, 1]
-    C = np.zeros((3 * n, 2 * E))
     ar = np.arange(E)
+    rows, cols, vals = [], [], []
     # row i: L_ij (z_j - z_i) with L_ij = w ; row j: conj(w) (z_i - z_j)
     for node, other, conj in ((i, j, False), (j, i, True)):
-        c = (z[other] - z[node]) * scale
-        cr, ci = c.real, c.imag
+        c = z[other] - z[node]
         s = -1.0 if conj else 1.0
-        np.add.at(C, (node, ar), cr)  # real part: cr*alpha - s*ci*beta
-        np.add.at(C, (node, E + ar), -s * ci)
-        np.add.at(C, (n + node, ar), ci)  # imag part: ci*alpha + s*cr*beta
-        np.add.at(C, (n + node, E + ar), s * cr)
-        np.add.at(C, (2 * n + node, E + ar), s)  # Im of row sum: s*beta
-    return sla.null_space(C, rcond=1e-10)
+        for r, col, v in (
+            (node, ar, c.real),  # real part: cr*alpha - s*ci*beta
+            (node, E + ar, -s * c.imag),
+            (n + node, ar, c.imag),  # imag part: ci*alpha + s*cr*beta
+            (n + node, E + ar, s * c.real),
+            (2 * n + node, E + ar, np.full(E, s)),  # Im of the row sum: s*beta
+        ):
+            rows.append(r)
+            cols.append(col)
+            vals.append(v)
+    return sp.coo_matrix(
+        (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(3 * n, 2 * E)
+    ).tocsr()
+
+
+def kernel_basis(formation: Formation) -> NDArray[np.float64]:
+    """Orthonormal basis (2E x K) of real edge-gain vectors ``[Re w; Im w]`` satisfying exactly
+    ``L 1 = 0`` with real diagonal and ``L z* = 0``."""
+    return sla.null_space(kernel_constraints(formation).toarray(), rcond=1e-10)
+
+
+def _row_space(C: sp.spmatrix) -> NDArray[np.float64]:
+    """Orthonormal basis of the row space of ``C`` (QR with column pivoting of ``C^T``): the
+    projection ``x - Q Q^T x`` onto the kernel equations is exact to round-off."""
+    Q, R, _ = sla.qr(C.T.toarray(), mode="economic", pivoting=True)
+    d = np.abs(np.diag(R))
+    rank = int(np.sum(d > 1e-10 * d[0])) if d.size else 0
+    return Q[:, :rank]
+
+
+def _reduced_real_form_map(formation: Formation, keep: NDArray[np.int64]) -> sp.csr_matrix:
+    """Sparse map from ``x = [Re w; Im w]`` to the real form of ``L[keep][:, keep]``, as a
+    column-stacked ``(2m)^2`` vector (symmetric by construction; ``Im L_ii`` is left out: the
+    kernel equations make it zero)."""
+    n, e = formation.n, formation.edges
+    E, m = len(e), len(keep)
+    pos = np.full(n, -1)
+    pos[keep] = np.arange(m)
+    size = 2 * m
+    rows: list[int] = []
+    cols: list[int] = []
+    vals: list[float] = []
+
+    def put(r: int, c: int, var: int, v: float) -> None:
+        rows.append(c * size + r)
+        cols.append(var)
+        vals.append(v)
+
+    for k, (a, b) in enumerate(e):
+        pa, pb = int(pos[a]), int(pos[b])
+        for p in (pa, pb):  # Re L_pp = -sum of Re w over p's edges
+            if p >= 0:
+                put(p, p, k, -1.0)
+                put(m + p, m + p, k, -1.0)
+        if pa >= 0 and pb >= 0:  # M_ab = alpha + i beta, M_ba = alpha - i beta
+            for r, c, s in ((pa, pb, 1.0), (pb, pa, -1.0)):
+                put(r, c, k, 1.0)
+                put(m + r, m + c, k, 1.0)
+                put(m + r, c, E + k, s)  # Im M below the diagonal block
+                put(r, m + c, E + k, -s)  # -Im M above
+    return sp.coo_matrix((vals, (rows, cols)), shape=(size * size, 2 * E)).tocsr()
+
+
+SPARSE_TOL = 1e-6  # the sparse formulation's solver tolerance: the verifier, not the solver, certifies
 
 
 def design_sdp(
@@ -377,66 +434,76 @@ def design_sdp(
 ) -> GainDesign:
     """Maximum-rate design by semidefinite programming (cvxpy + CLARABEL).
 
-    ``formulation``: ``dense`` (the LMI on the complement of the kernel; its eps is the rate),
-    ``anchored`` (sparse LMI on ``L`` without two anchor agents; eps certifies stability), or
-    ``auto`` (dense up to 24 agents). ``on_status`` receives short progress messages.
+    ``formulation``:
+
+    * ``dense``: the LMI on the complement of the kernel; its eps is the rate.
+    * ``sparse``: the anchored LMI (``L`` without two anchor agents ``>= eps I``; eps certifies
+      stability and bounds the rate below) over the edge gains themselves, the kernel equations
+      as sparse equality constraints, the solution projected onto them exactly afterwards. Each
+      LMI entry is one or a few gains, so the solver's chordal decomposition sees the graph.
+    * ``anchored``: the same LMI over an orthonormal (dense) basis of the kernel equations: every
+      LMI entry depends on every parameter. Kept to reproduce designs made before ``sparse``.
+    * ``auto``: dense up to 24 agents, sparse above.
+
+    ``on_status`` receives short progress messages.
     """
     import cvxpy as cp
 
     t0 = timer()
     gmax = _check_gain_max(gain_max)
-    if formulation not in ("auto", "dense", "anchored"):
-        raise InputError(expected("formulation", "'auto', 'dense' or 'anchored'", formulation))
+    if formulation not in ("auto", "dense", "sparse", "anchored"):
+        raise InputError(expected("formulation", "'auto', 'dense', 'sparse' or 'anchored'", formulation))
     _precheck_degrees(formation)
-    form = ("dense" if formation.n <= 24 else "anchored") if formulation == "auto" else formulation
+    form = ("dense" if formation.n <= 24 else "sparse") if formulation == "auto" else formulation
     say = on_status or (lambda _msg: None)
     n, e = formation.n, formation.edges
     E = len(e)
     say(f"kernel parametrisation ({n} agents, {E} edges)")
-    B = kernel_basis(formation)
-    K = B.shape[1]
+    if form == "sparse":
+        Qc = _row_space(kernel_constraints(formation))
+        K = 2 * E - Qc.shape[1]
+    else:
+        B = kernel_basis(formation)
+        K = B.shape[1]
     if K == 0:
         raise DesignError(
             "formation: no gains satisfy the kernel equations on this graph (the graph is not rigid "
             "enough for a barycentric design: add edges)"
         )
-    z = normalised_z(formation)
-    if form == "dense":
-        V = np.stack([np.ones(n), z], axis=1)
-        Q = sla.null_space(V.conj().T)  # n x (n-2), orthonormal complement of span{1, z*}
-        keep = None
+    x = cp.Variable(2 * E) if form == "sparse" else None
+    theta = None if form == "sparse" else cp.Variable(K)
+    if x is not None:
+        C = kernel_constraints(formation)
+        keep = np.setdiff1d(np.arange(n), list(_anchors(formation)))
+        T = _reduced_real_form_map(formation, keep)
+        size = 2 * len(keep)
+        lmi = cp.reshape(T @ x, (size, size), order="F")
+        gains = cp.vstack([x[:E], x[E:]])
+        constraints = [C @ x == 0]
+        opts = {"tol_gap_abs": SPARSE_TOL, "tol_gap_rel": SPARSE_TOL, "tol_feas": SPARSE_TOL}
     else:
-        Q = None
-        a0, a1 = _anchors(formation)
-        keep = np.setdiff1d(np.arange(n), [a0, a1])
-    cols = []
-    for k in range(K):
-        wk = B[:E, k] + 1j * B[E:, k]
-        Lk = laplacian(formation, wk)
-        M = (Q.conj().T @ (Lk @ Q)) if Q is not None else Lk[keep][:, keep].toarray()
-        R = np.block([[M.real, -M.imag], [M.imag, M.real]])
-        cols.append(sp.csr_matrix(R.reshape(-1, 1, order="F")))
-    m = cols[0].shape[0]
-    size = round(math.sqrt(m))
-    T = sp.hstack(cols).tocsr()
-    T.data[np.abs(T.data) < 1e-14 * np.abs(T.data).max()] = 0.0
-    T.eliminate_zeros()
-    theta = cp.Variable(K)
+        assert theta is not None
+        T, size = _basis_map(formation, B, form)
+        lmi = cp.reshape(T @ theta, (size, size), order="F")
+        gains = cp.vstack([B[:E] @ theta, B[E:] @ theta])
+        constraints = []
+        opts = {}
     eps = cp.Variable()
-    lmi = cp.reshape(T @ theta, (size, size), order="F")
     lmi = (lmi + lmi.T) / 2
-    gains = cp.vstack([B[:E] @ theta, B[E:] @ theta])
-    prob = cp.Problem(cp.Maximize(eps), [lmi - eps * np.eye(size) >> 0, cp.norm(gains, 2, axis=0) <= gmax])
+    eye = sp.eye(size) if form == "sparse" else np.eye(size)
+    constraints += [lmi - eps * eye >> 0, cp.norm(gains, 2, axis=0) <= gmax]
+    prob = cp.Problem(cp.Maximize(eps), constraints)
     say(f"solving {form} SDP: {K} parameters, LMI {size}x{size}")
     try:
         with warnings.catch_warnings():
             # "optimal_inaccurate" is reported in solver_status; the verifier below decides
             warnings.filterwarnings("ignore", message="Solution may be inaccurate")
-            prob.solve(solver=cp.CLARABEL, verbose=verbose)
+            prob.solve(solver=cp.CLARABEL, verbose=verbose, **opts)  # type: ignore[arg-type]
     except cp.error.SolverError as exc:
         raise DesignError(f"gain design (sdp): solver CLARABEL failed: {exc}") from exc
     status = str(prob.status)
-    if status not in ("optimal", "optimal_inaccurate") or theta.value is None:
+    solved = (x if x is not None else theta).value  # type: ignore[union-attr]
+    if status not in ("optimal", "optimal_inaccurate") or solved is None:
         raise DesignError(f"gain design (sdp): solver status {status!r}, expected 'optimal'")
     cert = float(eps.value)
     if cert <= 0:
@@ -444,8 +511,17 @@ def design_sdp(
             f"gain design (sdp): best certificate eps = {cert:.3e} <= 0: no gains make every "
             "non-kernel eigenvalue negative on this graph (not rigid enough: add edges)"
         )
-    th = np.asarray(theta.value)
-    w = B[:E] @ th + 1j * (B[E:] @ th)
+    if x is not None:
+        # exact kernel, then the gain bound (a scale keeps the kernel); the verifier certifies
+        xv = np.asarray(solved, dtype=float)
+        xv = xv - Qc @ (Qc.T @ xv)
+        top = float(np.max(np.hypot(xv[:E], xv[E:])))
+        if top > gmax:
+            xv *= gmax / top
+        w = xv[:E] + 1j * xv[E:]
+    else:
+        th = np.asarray(solved)
+        w = B[:E] @ th + 1j * (B[E:] @ th)
     say("verifying")
     return _finish(
         formation,
@@ -457,6 +533,30 @@ def design_sdp(
         certificate_eps=cert,
         solver_status=status,
     )
+
+
+def _basis_map(formation: Formation, B: NDArray[np.float64], form: str) -> tuple[sp.csr_matrix, int]:
+    """The ``dense`` and ``anchored`` LMIs as a column-stacked linear map of the coefficients on
+    the kernel basis ``B``, and the LMI's size."""
+    n, E = formation.n, len(formation.edges)
+    if form == "dense":
+        V = np.stack([np.ones(n), normalised_z(formation)], axis=1)
+        Q = sla.null_space(V.conj().T)  # n x (n-2), orthonormal complement of span{1, z*}
+        keep = None
+    else:
+        Q = None
+        keep = np.setdiff1d(np.arange(n), list(_anchors(formation)))
+    cols = []
+    for k in range(B.shape[1]):
+        Lk = laplacian(formation, B[:E, k] + 1j * B[E:, k])
+        M = (Q.conj().T @ (Lk @ Q)) if Q is not None else Lk[keep][:, keep].toarray()
+        R = np.block([[M.real, -M.imag], [M.imag, M.real]])
+        cols.append(sp.csr_matrix(R.reshape(-1, 1, order="F")))
+    size = round(math.sqrt(cols[0].shape[0]))
+    T = sp.hstack(cols).tocsr()
+    T.data[np.abs(T.data) < 1e-14 * np.abs(T.data).max()] = 0.0
+    T.eliminate_zeros()
+    return T, size
 
 
 def design(

@@ -1,0 +1,85 @@
+"""SDP gain design time against the number of agents (issue 11, item 5), same process.
+
+The ``sparse`` formulation (the default above 24 agents) against the ``anchored`` one it replaced
+(same LMI, same optimum, over a dense basis of the kernel equations), on parallelogram lattices.
+Every design is verified (``GainDesign.verification``); the figure is written to
+``docs/img/sdp_design_time.png`` (log-log).
+
+    .venv/bin/python bench/bench_gains.py [--sizes 4x4,5x5,...] [--baseline-max 100] [--plot PATH]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+from gcs.formation import gains as G
+from gcs.formation.shapes import parallelogram_lattice
+
+SIZES = "4x4,5x5,6x6,7x7,8x8,10x10,12x12,10x20"
+PLOT = Path(__file__).resolve().parent.parent / "docs" / "img" / "sdp_design_time.png"
+
+
+def timed(f: object, formulation: str) -> tuple[float, G.GainDesign]:
+    t0 = time.perf_counter()
+    d = G.design_sdp(f, 1.0, formulation=formulation)  # type: ignore[arg-type]
+    return time.perf_counter() - t0, d
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--sizes", default=SIZES, help="lattices ROWSxCOLS, comma-separated")
+    ap.add_argument("--baseline-max", type=int, default=100, help="time 'anchored' up to this many agents")
+    ap.add_argument("--plot", type=Path, default=PLOT, help="where to write the log-log figure ('' for none)")
+    args = ap.parse_args()
+    timed(parallelogram_lattice(3, 3, 10.0), "sparse")  # import cvxpy and the solver once
+    rows = []
+    for spec in args.sizes.split(","):
+        r, c = (int(v) for v in spec.split("x"))
+        f = parallelogram_lattice(r, c, 10.0)
+        t_s, d = timed(f, "sparse")
+        line = (
+            f"gains sdp n={f.n:4d} ({spec:>5s}) sparse {t_s:7.2f} s  rate {d.rate_per_s:.4f}/s  "
+            f"eps {d.certificate_eps:.2e}  ok={d.verification.ok}"
+        )
+        t_a = None
+        if f.n <= args.baseline_max:
+            t_a, a = timed(f, "anchored")
+            line += (
+                f"   anchored {t_a:7.2f} s  rate {a.rate_per_s:.4f}/s  eps {a.certificate_eps:.2e}  "
+                f"ratio {t_a / t_s:.1f}x"
+            )
+        print(line, flush=True)
+        rows.append((f.n, t_s, t_a))
+    if args.plot and str(args.plot):
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        fig, ax = plt.subplots(figsize=(6, 4))
+        ax.loglog([n for n, _, _ in rows], [t for _, t, _ in rows], "o-", label="sparse (default above 24)")
+        base = [(n, t) for n, _, t in rows if t is not None]
+        if base:
+            ax.loglog([n for n, _ in base], [t for _, t in base], "s--", label="anchored (dense basis)")
+        for target_s, n_target in ((5.0, 100), (30.0, 200)):
+            ax.axhline(target_s, color="grey", lw=0.8, ls=":")
+            label = f"issue 11: {n_target} agents <= {target_s:g} s"
+            ax.annotate(label, (rows[0][0], target_s * 1.08), fontsize=8)
+        ticks = [n for n, _, _ in rows]
+        ax.set_xticks(ticks, [str(n) for n in ticks])
+        ax.minorticks_off()
+        ax.set_xlabel("agents (parallelogram lattice)")
+        ax.set_ylabel("design + verification time (s)")
+        ax.set_title("SDP gain design (cvxpy + CLARABEL), this machine")
+        ax.grid(True, which="both", lw=0.3)
+        ax.legend()
+        args.plot.parent.mkdir(parents=True, exist_ok=True)
+        fig.tight_layout()
+        fig.savefig(args.plot, dpi=120)
+        print(f"wrote {args.plot}")
+
+
+if __name__ == "__main__":
+    main()
