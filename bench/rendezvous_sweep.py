@@ -6,7 +6,8 @@ distance apart throughout. One JSON line per run, then a table (docs/results.md)
     .venv/bin/python bench/rendezvous_sweep.py [--sizes 6,16,25,50,100] [--seeds 100] [--jobs 2]
 
 No config of these was tuned: one set of limits (10-18 m/s, 0.15 rad/s, c = 12 m/s), 30 m
-spacing, 10 m safety distance.
+spacing, 10 m safety distance (``configs/sweeps/lattice-chaotic.toml``; ``tests/test_avoid.py``
+flies the same file).
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ import math
 import time
 import tomllib
 from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
 
 from gcs import config, model, report
 from gcs.formation.cache import cached_design
@@ -24,39 +26,17 @@ from gcs.formation.cache import cached_design
 SHAPES = {6: (2, 3), 16: (4, 4), 25: (5, 5), 50: (5, 10), 100: (10, 10)}
 SPACING_M = 30.0
 GRACE_S = 60.0  # assembled within the planned T + this
+BASE = Path(__file__).resolve().parent.parent / "configs" / "sweeps" / "lattice-chaotic.toml"
 
 
 def scenario(n: int, seed: int) -> config.ScenarioConfig:
+    """The sweep's scenario (``configs/sweeps/lattice-chaotic.toml``) at ``n`` vehicles, ``seed``."""
     rows, cols = SHAPES[n]
-    text = f"""
-name = "sweep-{n}-{seed}"
-[formation]
-shape = "lattice"
-rows = {rows}
-cols = {cols}
-spacing_m = {SPACING_M}
-heading_deg = 0.0
-[limits]
-v_min_mps = 10.0
-v_max_mps = 18.0
-omega_max_radps = 0.15
-[law]
-c_mps = 12.0
-m = 8.0
-[initial]
-mode = "chaotic"
-centre_m = [0.0, 0.0]
-spread_m = {10 * SPACING_M}
-seed = {seed}
-[assembly]
-timeout_s = 900.0
-[run]
-dt_s = 0.05
-max_time_s = 1000.0
-[report]
-safety_distance_m = 10.0
-"""
-    return config.parse(tomllib.loads(text), f"sweep-{n}-{seed}")
+    doc = tomllib.loads(BASE.read_text())
+    doc["name"] = f"sweep-{n}-{seed}"
+    doc["formation"].update(rows=rows, cols=cols, spacing_m=SPACING_M)
+    doc["initial"].update(spread_m=10 * SPACING_M, seed=seed)
+    return config.parse(doc, doc["name"])
 
 
 def fly(job: tuple[int, int]) -> dict:

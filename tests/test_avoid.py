@@ -4,6 +4,7 @@ commands unchanged when nobody is predicted close."""
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -165,27 +166,11 @@ def test_the_mission_reads_the_plan_ahead_with_each_vehicles_tracking_error() ->
     from gcs.formation.gains import design
     from gcs.mission import Mission
 
-    text = """name = "t"
-[formation]
-shape = "lattice"
-rows = 2
-cols = 3
-spacing_m = 30.0
-[limits]
-v_min_mps = 10.0
-v_max_mps = 18.0
-omega_max_radps = 0.15
-[law]
-c_mps = 12.0
-m = 8.0
-[initial]
-mode = "chaotic"
-spread_m = 300.0
-seed = 3
-[report]
-safety_distance_m = 10.0
-"""
-    cfg = config.parse(tomllib.loads(text), "t")
+    # the rendezvous sweep's scenario (bench/rendezvous_sweep.py), 6 vehicles, seed 3
+    base = Path(__file__).resolve().parent.parent / "configs" / "sweeps" / "lattice-chaotic.toml"
+    doc = tomllib.loads(base.read_text())
+    doc["initial"]["seed"] = 3
+    cfg = config.parse(doc, "t")
     m = Mission(cfg, design(cfg.formation, "closed-form", 1.0))
     q, psi = model.initial_states(cfg)
     plan = m.plan_rendezvous(0.0, q, psi)

@@ -104,6 +104,7 @@ class DistributedSupervisor(SupervisorLoop):
         self.stepper = None
         self._init_loop()
         self._checked_reports: dict[int, float] = {}
+        self._late_at_pace: dict[int, tuple[float, float]] = {}
         self._gap_seen: dict[int, float] = {}  # each agent's largest reported command gap so far
         self.state = "idle"
         self.version = 0
@@ -434,19 +435,14 @@ class DistributedSupervisor(SupervisorLoop):
         return self.speedup * (ahead + SWITCH_MARGIN_REAL_S) + 2.0 / self.cfg.live.rate_hz
 
     def agents_late(self) -> dict[int, tuple[float, float]]:
-        """Each agent's newest report at the present pace: (its wall time, recent late fraction)."""
-        with self._lock:
-            reports = list(self.reports.items())
-        out = {}
-        for k, h in reports:
-            loop, t = h.get("loop") or {}, h.get("wall_s")
-            if h.get("speedup") == self.speedup and isinstance(t, int | float):
-                out[k] = (float(t), float(loop.get("recent_late_fraction", 0.0) or 0.0))
-        return out
+        """Each agent's newest report at the present pace: (its wall time, recent late fraction);
+        kept by :meth:`_check_agents` as reports arrive (about once a second each)."""
+        return self._late_at_pace
 
     def _apply_speedup(self, old: float, new: float) -> None:
         """The stale window follows, and a new mission version tells every agent the new pace."""
         super()._apply_speedup(old, new)
+        self._late_at_pace = {}  # reports made at the old pace do not count at the new one
         self.table.set_speedup(new)
         self.publish()
 
@@ -459,6 +455,10 @@ class DistributedSupervisor(SupervisorLoop):
         for k, h in reports:
             self._checked_reports[k] = h.get("wall_s")
             loop = h.get("loop") or {}
+            t = h.get("wall_s")
+            if h.get("speedup") == self.speedup and isinstance(t, int | float):
+                self._late_at_pace[k] = (float(t), float(loop.get("recent_late_fraction", 0.0) or 0.0))
+                self.pace_news = True
             if loop.get("recent_late_fraction", 0.0) > 0.01:
                 self.degradation.raise_(
                     "agent_late_ticks",

@@ -177,6 +177,7 @@ class SupervisorLoop(ABC):
         )
         self.pace_changes: list[dict[str, Any]] = []
         self._ticks_at_pace = 0
+        self.pace_news = False  # a report the governor has not seen (distributed: the agents')
 
     # ------------------------------------------------------------------ pace
 
@@ -220,9 +221,14 @@ class SupervisorLoop(ABC):
         return {}
 
     def _pace(self) -> None:
-        """Ask the governor after a tick; slow the pool down when it says so."""
+        """Ask the governor after a tick where there is news for it (this loop commands, so its
+        own late fraction moves each tick, or an agent's report came in); slow the pool down
+        when it says so."""
         if self.governor is None or self.pool_speedup is None or self.stepper is not None:
             return
+        if not (self.own_loop_commands or self.pace_news):
+            return
+        self.pace_news = False
         d = self.governor.decide(
             time.time(),
             self.speedup,
