@@ -152,19 +152,20 @@ def test_per_agent_commands_from_zenoh_equal_the_centralised_step(hub) -> None:
 
 
 AGENT_SCRIPT = """
-import sys, time
+import signal, sys, time
 from gcs.bus.zenoh import BusConfig, StatePublisher, open_session
 bus = BusConfig(fleet=sys.argv[1], lease_ms=1000)
 s = open_session(bus, listen=[], connect=[sys.argv[2]])
 pub = StatePublisher(s, bus, int(sys.argv[3]))
+stalled = []
+if sys.argv[4] == "stall":  # stops publishing (keeping its token) when told: SIGUSR1
+    signal.signal(signal.SIGUSR1, lambda *_: stalled.append(True))
 print("up", flush=True)
 k = 0
 while True:
     k += 1
-    if sys.argv[4] == "stall" and k > 20:
-        time.sleep(0.05)
-        continue
-    pub.publish(float(k), 0.0, 0.0, 9.0)
+    if not stalled:
+        pub.publish(float(k), 0.0, 0.0, 9.0)
     time.sleep(0.05)
 """
 
@@ -215,7 +216,9 @@ def test_stalled_publisher_is_stale_and_stopped_one_is_excluded_after_the_lease(
     stop = _agent_process(bus, hub_ep, 7)
     try:
         assert wait_for(lambda: {6, 7} <= set(table.present()), 10.0)
-        # agent 6 stops publishing after 1 s but keeps its token: its samples go stale
+        # agent 6 stops publishing but keeps its token: its samples go stale (told to once both
+        # are seen: a fixed 1 s of publishing from its start was missed whole on a busy machine)
+        stall.send_signal(signal.SIGUSR1)
         assert wait_for(lambda: 6 not in table.present(), 5.0)
         assert 6 in table.alive
         t0 = time.time()
