@@ -455,11 +455,11 @@ class DistributedSupervisor(SupervisorLoop):
         for k, h in reports:
             self._checked_reports[k] = h.get("wall_s")
             loop = h.get("loop") or {}
-            t = h.get("wall_s")
+            t, late = h.get("wall_s"), float(loop.get("recent_late_fraction", 0.0) or 0.0)
             if h.get("speedup") == self.speedup and isinstance(t, int | float):
-                self._late_at_pace[k] = (float(t), float(loop.get("recent_late_fraction", 0.0) or 0.0))
+                self._late_at_pace[k] = (float(t), late)
                 self.pace_news = True
-            if loop.get("recent_late_fraction", 0.0) > 0.01:
+            if late > 0.01:
                 self.degradation.raise_(
                     "agent_late_ticks",
                     f"agent {k}: {100 * loop['recent_late_fraction']:.1f} % of its recent control ticks late "

@@ -460,7 +460,8 @@ def design_sdp(
     E = len(e)
     say(f"kernel parametrisation ({n} agents, {E} edges)")
     if form == "sparse":
-        Qc = _row_space(kernel_constraints(formation))
+        C = kernel_constraints(formation)
+        Qc = _row_space(C)
         K = 2 * E - Qc.shape[1]
     else:
         B = kernel_basis(formation)
@@ -473,7 +474,6 @@ def design_sdp(
     x = cp.Variable(2 * E) if form == "sparse" else None
     theta = None if form == "sparse" else cp.Variable(K)
     if x is not None:
-        C = kernel_constraints(formation)
         keep = np.setdiff1d(np.arange(n), list(_anchors(formation)))
         T = _reduced_real_form_map(formation, keep)
         size = 2 * len(keep)
