@@ -221,7 +221,7 @@ class SimProcess:
 
     def set_speedup(self, speedup: float) -> None:
         """The pool's speed-up from now on (its vehicles fly on in their own time)."""
-        ctl = PoolClient(self.control_port, timeout_s=2.0)
+        ctl = PoolClient(self.control_port, timeout_s=1.0)
         try:
             self.speedup = float(ctl.request({"cmd": "set_speedup", "speedup": speedup})["speedup"])
         finally:

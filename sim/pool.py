@@ -427,13 +427,23 @@ class Pool:
             else:
                 self._drain(key.data)
 
+    def serve_once(self) -> None:
+        """One turn of the event loop: a lockstep pool waits for its sockets; a real-time one
+        waits for its next tick (reading its sockets meanwhile) or, due, reads what came in
+        and ticks. A pool running behind its pace still reads before every tick: waiting only
+        when ahead, a loaded pool went up to a second (its resync) without reading its
+        vehicles' commands or its control port (measured: ``set_speedup`` unanswered in 2 s
+        under one busy core, which ended the bridge's run)."""
+        if self.cfg.lockstep:
+            self._wait(0.1)
+            return
+        loop = self.loop
+        if loop.due(wait=self._wait, max_wait_s=0.1):
+            self._wait(0.0)
+            with loop.tick():
+                self.tick()
+
     def serve(self) -> None:
         """Run until :meth:`stop` (or a ``shutdown`` request). Sockets must be open."""
-        loop = self.loop
         while not self._stop.is_set():
-            if self.cfg.lockstep:
-                self._wait(0.1)
-                continue
-            if loop.due(wait=self._wait, max_wait_s=0.1):
-                with loop.tick():
-                    self.tick()
+            self.serve_once()

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import signal
 import socket
 import subprocess
 import sys
@@ -185,6 +187,19 @@ def test_pause_resume_and_abort(tmp_path: Path) -> None:
         assert sup.mission_time() == pytest.approx(t_before, abs=0.5)
         sup.run(until=lambda s: s.mission_time() > 8.0)
         assert sup.pace_changes[0]["to"] == 4.0 and sup.pace_changes[0]["reason"] == "asked by the operator"
+        # a pace step the pool does not answer (its process stopped): the run flies on at its
+        # pace and says so, and the same step is asked again until the pool answers
+        assert fleet.sim is not None
+        os.kill(fleet.sim.proc.pid, signal.SIGSTOP)
+        try:
+            sup.request_speedup(3.0, "a step the pool misses")
+        finally:
+            os.kill(fleet.sim.proc.pid, signal.SIGCONT)
+        assert sup.speedup == 4.0 and "not applied" in sup.degradation.open["pace_request"]
+        t_asked = sup.mission_time()
+        sup.run(until=lambda s: s.speedup == 3.0 or s.mission_time() > t_asked + 20.0)
+        assert sup.speedup == 3.0 and "pace_request" not in sup.degradation.open
+        assert sup.pace_changes[-1]["reason"] == "a step the pool misses"
         fleet.pause()
         t_pause = sup.mission_time()
         sup.run(until=lambda s: s.clock() > s._pause_started + 1.0)

@@ -2,17 +2,19 @@
 
 from __future__ import annotations
 
+import json
 import math
+import socket
 import time
 
 import numpy as np
 import pytest
 from simtools import Gcs, arm_guided, running_pool
 
-from fixedrate import RESYNC_BEHIND_S
+from fixedrate import RESYNC_BEHIND_S, FixedRateLoop
 from sim.control import PoolControlError
 from sim.endpoint import SeqTracker
-from sim.pool import VehicleSpec
+from sim.pool import Pool, PoolConfig, VehicleSpec
 from sim.vehicle import VehicleParams
 
 DT = 0.02  # 50 Hz physics
@@ -301,3 +303,45 @@ def test_set_speedup_changes_the_pace_and_refuses_what_is_not_a_factor() -> None
         pytest.raises(PoolControlError, match="a lockstep pool runs at its stepper's pace"),
     ):
         ctl.request("set_speedup", speedup=2.0)
+
+
+class _BehindClock:
+    """A clock that advances two periods per reading: the loop is always due, never ahead."""
+
+    def __init__(self, step_s: float) -> None:
+        self.t_s, self.step_s = 0.0, step_s
+
+    def __call__(self) -> float:
+        self.t_s += self.step_s
+        return self.t_s
+
+
+def test_a_pool_behind_its_pace_still_reads_its_control_port_and_its_vehicles() -> None:
+    """A real-time pool that runs behind (a loaded machine) reads its sockets before every
+    tick, not only when it is ahead and waits: one turn of its loop answers a control request
+    and takes in a ground station's heartbeat. Deterministic: the loop's clock always says due."""
+    spec = VehicleSpec(1, 0.0, 0.0, 0.0, VehicleParams(), seed=1)
+    pool = Pool(PoolConfig(base_port=0, control_port=0, rate_hz=50.0), [spec])
+    pool.open()
+    pool.loop = FixedRateLoop(pool.dt_s, clock=_BehindClock(2 * pool.dt_s))
+    ask = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    gcs = Gcs(pool.ports[1])
+    try:
+        ask.bind(("127.0.0.1", 0))
+        ask.settimeout(5.0)  # the answer is in the socket when serve_once returns; a bound, not a speed
+        for _ in range(3):  # a few turns first: due every time, never waiting
+            pool.serve_once()
+        ticks = pool.ticks
+        assert ticks == 3 and pool.loop.late_s > pool.loop.period_s  # behind, not ahead
+        ask.sendto(json.dumps({"cmd": "ping", "rid": 7}).encode(), ("127.0.0.1", pool.control_port))
+        gcs.heartbeat()
+        pool.serve_once()
+        assert pool.ticks == ticks + 1
+        reply = json.loads(ask.recv(65535))
+        assert reply["ok"] and reply["rid"] == 7 and reply["t_s"] == pytest.approx(ticks * pool.dt_s)
+        senders = pool.slots[1].summary()["senders"]
+        assert senders and sum(s["received"] for s in senders.values()) == 1, senders
+    finally:
+        gcs.close()
+        ask.close()
+        pool.close()

@@ -21,8 +21,8 @@ from numpy.typing import NDArray
 import fixedrate
 from fixedrate import FixedRateLoop, WindowedFlag
 from gcs.config import ScenarioConfig
-from gcs.errors import InputError
-from gcs.live.pace import PaceGovernor
+from gcs.errors import InputError, LinkError
+from gcs.live.pace import PaceDecision, PaceGovernor
 from gcs.live.procs import call_in_subprocess
 from gcs.mission import DONE, PATH, Mission
 from gcs.model import Trajectory
@@ -33,6 +33,7 @@ RENDEZVOUS_LEAD_S = 10.0  # real-time runs plan the rendezvous this far ahead (v
 RENDEZVOUS_LEAD_REAL_S = 4.0  # ... and at least this much real time ahead
 OVERLOAD_FRACTION = 0.01  # late ticks (or stale states) above this share of the last window: degraded
 WINDOW_TICKS = 200
+PACE_RETRY_S = 1.0  # a pace step the pool did not answer is asked again this often (real s)
 
 
 @dataclass
@@ -178,6 +179,8 @@ class SupervisorLoop(ABC):
         self.pace_changes: list[dict[str, Any]] = []
         self._ticks_at_pace = 0
         self.pace_news = False  # a report the governor has not seen (distributed: the agents')
+        self._pace_pending: PaceDecision | None = None  # a step the pool has not answered yet
+        self._pace_retry_at = -math.inf
 
     # ------------------------------------------------------------------ pace
 
@@ -226,6 +229,9 @@ class SupervisorLoop(ABC):
         when it says so."""
         if self.governor is None or self.pool_speedup is None or self.stepper is not None:
             return
+        if self._pace_pending is not None:  # a step not answered yet: that one first
+            self._apply_pace()
+            return
         if not (self.own_loop_commands or self.pace_news):
             return
         self.pace_news = False
@@ -237,7 +243,35 @@ class SupervisorLoop(ABC):
             self.agents_late(),
         )
         if d is not None:
+            self.request_speedup(d.speedup, d.reason)
+
+    def request_speedup(self, speedup: float, reason: str) -> None:
+        """Slow (or speed) the pool to ``speedup`` as the pace governor does: a pool that does
+        not answer does not end the run; the step is asked again until it does."""
+        self._pace_pending = PaceDecision(speedup, reason)
+        self._apply_pace()
+
+    def _apply_pace(self) -> None:
+        """Send the pending step to the pool. Unanswered (the pool may have applied it and the
+        answer is lost), the same step is asked again every ``PACE_RETRY_S`` until answered,
+        whatever the governor says meanwhile, so the pool and the loops never keep two paces;
+        the run flies on at the old pace and says so."""
+        d = self._pace_pending
+        if d is None or time.monotonic() < self._pace_retry_at:
+            return
+        try:
             self.set_speedup(d.speedup, d.reason)
+        except LinkError as exc:
+            self._pace_retry_at = time.monotonic() + PACE_RETRY_S
+            self.degradation.raise_(
+                "pace_request",
+                f"speed-up {self.speedup:g} -> {d.speedup:g} not applied ({exc}); asked again "
+                f"every {PACE_RETRY_S:g} s",
+                self.mission_time(),
+            )
+            return
+        self._pace_pending = None
+        self.degradation.clear("pace_request")
 
     def _warn(self, text: str) -> None:
         self.stats.events.append((self.mission_time(), text))
