@@ -15,8 +15,9 @@ $(STAMP): pyproject.toml constraints.txt
 demo: $(STAMP)
 	$(BIN)/gcs run configs/paper-example1-16.toml --sim --distributed --out runs/demo-example1
 
-test: $(STAMP)
-	$(BIN)/python -m pytest
+test: $(STAMP)  # the deterministic tests on every core, then the real-time ones alone (docs/testing.md)
+	$(BIN)/python -m pytest -m deterministic -n auto --dist loadgroup
+	$(BIN)/python -m pytest -m "not deterministic"
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

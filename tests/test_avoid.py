@@ -13,6 +13,8 @@ from gcs.errors import InputError
 from gcs.formation.law import LawParams
 from gcs.formation.tracking import GUARD_MARGIN, arcs, avoid, guard_times
 
+pytestmark = pytest.mark.deterministic  # no wall clock: make test runs these on every core
+
 LAW = LawParams(c_mps=12.0, m=8.0, v_min_mps=10.0, v_max_mps=18.0, omega_max_radps=0.15)
 SAFETY_M = 10.0
 DT_S = 0.05

@@ -12,6 +12,8 @@ import pytest
 from gcs import config
 from gcs.errors import ConfigError
 
+pytestmark = pytest.mark.deterministic  # no wall clock: make test runs these on every core
+
 ROOT = Path(__file__).resolve().parents[1]
 
 

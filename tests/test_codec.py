@@ -11,9 +11,12 @@ import socket
 import struct
 import time
 
+import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs.link import codec
+
+pytestmark = pytest.mark.deterministic  # no wall clock: make test runs these on every core
 
 
 def reference(datagram: bytes) -> tuple[list, bool]:

@@ -24,6 +24,7 @@ def _integrate(x, y, psi, segments, dt=1e-4):
     return x, y, psi
 
 
+@pytest.mark.deterministic
 def test_replay_flies_the_commands_in_flight_and_the_measured_rates_before_them() -> None:
     # measured at t = -0.3 s turning at 0.05 rad/s; commands act from -0.2 s (hard left) and -0.1 s
     x, y, psi = replay(
@@ -66,6 +67,7 @@ def test_replay_flies_the_commands_in_flight_and_the_measured_rates_before_them(
     assert (r[0][0], r[1][0], r[2][0]) == pytest.approx((float(c[0]), float(c[1]), float(c[2])))
 
 
+@pytest.mark.deterministic
 def test_one_vehicle_replay_in_floats_equals_the_vectorised_one() -> None:
     """An agent's own prediction (:func:`replay_one`) is the supervisors' :func:`replay`: the
     same arcs on 3,000 random cases, with states ahead of the target, older than the replay
@@ -96,6 +98,7 @@ def _lockstep(cfg, out, faults):
     return Fleet.connect(cfg, sim=True, lockstep=True, out_dir=out, link_faults=faults)
 
 
+@pytest.mark.deterministic
 def test_timesync_measures_the_command_to_effect_delay_whatever_the_split(tmp_path) -> None:
     """200 ms on telemetry and 100 ms on commands: the TIMESYNC answer's vehicle clock, mapped
     like telemetry, gives 300 ms; the raw round trip reads the same here (lockstep)."""
@@ -114,6 +117,7 @@ def test_timesync_measures_the_command_to_effect_delay_whatever_the_split(tmp_pa
         assert all(lk.counters.get("timesync_unmatched", 0) == 0 for lk in sup.by_agent)
 
 
+@pytest.mark.deterministic
 def test_example1_holds_the_paper_under_300ms_telemetry_delay_with_jitter(tmp_path) -> None:
     """Compensated (the default). Without compensation the same run never assembles (distance
     error chatters around 0.7 m): `make delays` measures that cell, too long for this suite.

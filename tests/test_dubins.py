@@ -15,6 +15,8 @@ from hypothesis import strategies as st
 from gcs.errors import InputError
 from gcs.planning import dubins as D
 
+pytestmark = pytest.mark.deterministic  # no wall clock: make test runs these on every core
+
 PAPER = [
     # Example 1 (Sec. 5.2, Fig. 10)
     ("0,0,180", "380,0,180", {"LSL": 945.4867, "RSR": 945.4867, "LSR": 1104.7414, "RSL": 1104.7414}),

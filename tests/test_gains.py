@@ -11,6 +11,8 @@ from gcs.errors import DesignError
 from gcs.formation import gains as G
 from gcs.formation.shapes import make_formation, parallelogram_lattice, square_triangle, triangle_lattice
 
+pytestmark = pytest.mark.deterministic  # no wall clock: make test runs these on every core
+
 PAPER = {
     "six": triangle_lattice(3, 10.0),
     "sixteen": square_triangle(4, 40.0),

@@ -15,6 +15,8 @@ from gcs.formation.law import LawGraph, LawParams, agent_step, formation_step
 from gcs.formation.shapes import rotated, square_triangle, triangle_lattice
 from gcs.model import unicycle_step
 
+pytestmark = pytest.mark.deterministic  # no wall clock: make test runs these on every core
+
 F16 = square_triangle(4, 40.0)
 D16 = G.design_sdp(F16, 1.0)
 GRAPH = LawGraph.build(F16, D16)

@@ -7,6 +7,10 @@ from __future__ import annotations
 import ast
 from pathlib import Path
 
+import pytest
+
+pytestmark = pytest.mark.deterministic  # no wall clock: make test runs these on every core
+
 ROOT = Path(__file__).resolve().parents[1]
 CORE = [
     *sorted((ROOT / "gcs" / "formation").glob("*.py")),

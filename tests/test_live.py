@@ -41,6 +41,8 @@ def live6(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict, Path]:
     return json.loads(res.stdout), out
 
 
+@pytest.mark.xdist_group("live6")  # one worker flies the shared run once
+@pytest.mark.deterministic
 def test_live_assembly_6_matches_the_model_run(live6) -> None:
     m, _out = live6
     assert m["converged"] and m["completed"] and m["final_state"] == "done"
@@ -59,6 +61,8 @@ def test_live_assembly_6_matches_the_model_run(live6) -> None:
     )
 
 
+@pytest.mark.xdist_group("live6")  # one worker flies the shared run once
+@pytest.mark.deterministic
 def test_tlog_parses_with_pymavlink_and_has_both_directions(live6) -> None:
     _, out = live6
     mlog = mavutil.mavlink_connection(str(out / "flight.tlog"))
@@ -75,6 +79,8 @@ def test_tlog_parses_with_pymavlink_and_has_both_directions(live6) -> None:
         assert {"HEARTBEAT", "LOCAL_POSITION_NED", "ATTITUDE", "COMMAND_ACK"} <= sources[k]
 
 
+@pytest.mark.xdist_group("live6")  # one worker flies the shared run once
+@pytest.mark.deterministic
 def test_gcs_report_rebuilds_from_the_run_folder_and_the_tlog(live6, tmp_path: Path) -> None:
     m, out = live6
     res = _gcs("report", str(out), "--from-tlog", "--out", str(tmp_path), "--json", timeout=120)
@@ -122,6 +128,7 @@ def test_live_example1_16_real_time_flies_and_finishes(example1_central: dict) -
     print(f"live 16 (real time): {summary}")
 
 
+@pytest.mark.deterministic
 def test_frames_turn_direction_matches_the_paper_convention() -> None:
     """A counter-clockwise (positive) omega must turn the vehicle left, as the supervisor sees it."""
     from pymavlink.dialects.v20 import ardupilotmega as mav
@@ -165,6 +172,7 @@ def test_frames_turn_direction_matches_the_paper_convention() -> None:
     assert math.cos(psi0) * d[1] - math.sin(psi0) * d[0] > 0  # moved to the left of its heading
 
 
+@pytest.mark.deterministic
 def test_link_url_factory_refuses_unknown_schemes() -> None:
     for bad in (
         "serial:/dev/ttyUSB0:57600",
@@ -217,6 +225,7 @@ def test_pause_resume_and_abort(tmp_path: Path) -> None:
         assert sup.state == "aborted"
 
 
+@pytest.mark.deterministic
 def test_agent_killed_mid_flight_is_excluded_and_rejoins(tmp_path: Path) -> None:
     with Fleet.connect(CONFIGS / "paper-assembly-6.toml", sim=True, out_dir=tmp_path, lockstep=True) as fleet:
         assert fleet.sim is not None
@@ -256,6 +265,7 @@ def test_vehicle_that_denies_arming_is_a_clear_operator_error(tmp_path: Path) ->
     assert "PreArm: SIM_ARM_DENY is set" in msg and "vehicle 1" not in msg
 
 
+@pytest.mark.deterministic
 def test_lossy_duplicated_telemetry_still_converges(tmp_path: Path) -> None:
     with Fleet.connect(CONFIGS / "paper-assembly-6.toml", sim=True, out_dir=tmp_path, lockstep=True) as fleet:
         assert fleet.sim is not None

@@ -11,6 +11,8 @@ import pytest
 from gcs import model, report
 from gcs.config import InitialConfig
 
+pytestmark = pytest.mark.deterministic  # no wall clock: make test runs these on every core
+
 
 def _seed_metrics(cfg, d, seed: int) -> dict:
     return report.metrics(model.run(cfg, d, seed=seed))

@@ -13,6 +13,8 @@ from gcs.errors import PlanningError
 from gcs.planning import dubins as D
 from gcs.planning.obstacles import Obstacle, min_clearance_m, plan, segment_distance_m
 
+pytestmark = pytest.mark.deterministic  # no wall clock: make test runs these on every core
+
 OBSTACLES = (Obstacle(450.0, 100.0, 40.0), Obstacle(240.0, 225.0, 70.0))
 START, GOAL = (500.0, 200.0, 0.0), (100.0, 100.0, math.radians(225.0))
 

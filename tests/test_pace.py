@@ -8,6 +8,8 @@ import pytest
 
 from gcs.live.pace import SETTLE_TICKS, PaceGovernor
 
+pytestmark = pytest.mark.deterministic  # no wall clock: make test runs these on every core
+
 
 def gov(min_speedup: float = 1.0) -> PaceGovernor:
     return PaceGovernor(min_speedup, rate_hz=20.0, window_ticks=200)

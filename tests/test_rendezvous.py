@@ -68,6 +68,7 @@ def _check_legs(p, starts, f, vmin: float, vmax: float, wmax: float, c: float, h
     assert np.allclose(later[:, :2] - p.slot_poses[:, :2], 10.0 * c * u)
 
 
+@pytest.mark.deterministic
 @pytest.mark.parametrize("case", range(len(CASES)))
 @pytest.mark.parametrize("seed", [0, 1])
 def test_every_vehicle_reaches_its_slot_pose_at_t_within_the_limits(case: int, seed: int) -> None:
@@ -87,6 +88,7 @@ def test_every_vehicle_reaches_its_slot_pose_at_t_within_the_limits(case: int, s
     assert free.t_min_s - 1e-6 <= free.t_s <= d.t_s + 1e-6
 
 
+@pytest.mark.deterministic
 @pytest.mark.parametrize("sigma", [2.0, 3.0])
 def test_a_stretched_stage_compresses_into_the_formation_without_closing_in(sigma: float) -> None:
     f, vmin, vmax, wmax, c, box = CASES[0]
@@ -116,6 +118,7 @@ def test_a_stretched_stage_compresses_into_the_formation_without_closing_in(sigm
         assert np.allclose(np.cos(p.poses_at(float(t))[:, 2] - heading), 1.0)
 
 
+@pytest.mark.deterministic
 def test_candidate_legs_sampled_as_arrays_are_the_paths_flown() -> None:
     from gcs.planning import legs as lg
 
@@ -135,6 +138,7 @@ def test_candidate_legs_sampled_as_arrays_are_the_paths_flown() -> None:
         assert np.allclose(path.pose_at(s_m[k])[:, :2], xy[k], atol=1e-6)
 
 
+@pytest.mark.deterministic
 def test_chaotic_starts_never_hold_a_pair_that_cannot_turn_away() -> None:
     from gcs.model import _spaced_poses
     from gcs.planning.separation import escape_clearance
@@ -151,6 +155,7 @@ def test_chaotic_starts_never_hold_a_pair_that_cannot_turn_away() -> None:
         assert escape_clearance(poses[:i], poses[i], r).min() >= need
 
 
+@pytest.mark.deterministic
 def test_while_the_plan_is_made_vehicles_on_a_collision_course_turn_away() -> None:
     from gcs.planning.separation import interval_min, lead_poses, lead_turns
 
@@ -168,6 +173,7 @@ def test_while_the_plan_is_made_vehicles_on_a_collision_course_turn_away() -> No
     assert np.allclose(end[:, :2], flown[:, -1]) and end.shape == (3, 3)
 
 
+@pytest.mark.deterministic
 def test_loiter_length_never_decreases_with_the_loiter_angle() -> None:
     rng = np.random.default_rng(5)
     for _ in range(20):
@@ -180,6 +186,7 @@ def test_loiter_length_never_decreases_with_the_loiter_angle() -> None:
             assert f[0] == pytest.approx(shortest(start, goal, 120.0).length_m)
 
 
+@pytest.mark.deterministic
 def test_assignment_is_optimal_against_every_permutation() -> None:
     rng = np.random.default_rng(2)
     for _ in range(10):
@@ -200,6 +207,7 @@ def test_assignment_is_optimal_against_every_permutation() -> None:
         assign(np.ones((2, 2)), "mean")
 
 
+@pytest.mark.deterministic
 def test_closest_approach_is_what_the_trajectories_do() -> None:
     f, vmin, vmax, wmax, c, box = CASES[0]
     starts = spaced_starts(16, box, 30.0, 3)
@@ -219,6 +227,7 @@ def test_closest_approach_is_what_the_trajectories_do() -> None:
         assert sep == pytest.approx(free.min_separation_m, abs=1e-6) and pair == free.closest_pair
 
 
+@pytest.mark.deterministic
 def test_bad_input_names_the_field() -> None:
     f = square_triangle(2, 40.0)
     with pytest.raises(InputError, match="starts/offsets_m"):
@@ -259,6 +268,7 @@ def _model(tmp_path, text: str):
     return cfg, res, report.metrics(res)
 
 
+@pytest.mark.deterministic
 def test_rendezvous_assembles_example1_from_a_chaotic_start_where_the_law_alone_does_not(tmp_path) -> None:
     """Example 1's formation and limits from +-200 m with any headings (issue: the law alone
     was not assembled after 600 s): the rendezvous brings every vehicle to its slot at T and
@@ -273,6 +283,7 @@ def test_rendezvous_assembles_example1_from_a_chaotic_start_where_the_law_alone_
     assert not law["converged"]
 
 
+@pytest.mark.deterministic
 def test_rendezvous_assembles_the_ten_agent_case_of_the_issue(tmp_path) -> None:
     """10 agents, 30 m triangle, 12-22 m/s, 0.25 rad/s, c = 15 m/s, +-200 m: the law alone took
     660 s and passed two agents 0.16 m apart."""
@@ -288,6 +299,7 @@ def test_rendezvous_assembles_the_ten_agent_case_of_the_issue(tmp_path) -> None:
     assert m["min_interagent_distance_m"] > 1.0  # reported either way; the separation term acts below 10 m
 
 
+@pytest.mark.deterministic
 def test_chaotic_starts_keep_twice_the_safety_distance(tmp_path) -> None:
     from scipy.spatial.distance import pdist
 
@@ -303,6 +315,7 @@ def test_chaotic_starts_keep_twice_the_safety_distance(tmp_path) -> None:
         model.initial_states(config_mod.load(p))
 
 
+@pytest.mark.deterministic
 def test_denser_graphs_are_faster(tmp_path) -> None:
     from gcs import config as config_mod
     from gcs.formation.gains import design
@@ -329,6 +342,7 @@ def test_denser_graphs_are_faster(tmp_path) -> None:
     assert r_d > 1.5 * r_s, (r_s, r_d)
 
 
+@pytest.mark.deterministic
 def test_gcs_check_says_what_cannot_be_flown(tmp_path) -> None:
     import json
     import subprocess
@@ -392,6 +406,7 @@ def test_gcs_check_says_what_cannot_be_flown(tmp_path) -> None:
 # ----------------------------------------------------------------------------- live
 
 
+@pytest.mark.deterministic
 def test_live_lockstep_rendezvous_flies_like_the_model(tmp_path) -> None:
     """Example 1's formation from a chaotic +-200 m start over the real pool and sockets,
     stepped by the bridge: rendezvous, law, path; the same phases and numbers close to the
@@ -500,6 +515,7 @@ def test_distributed_rendezvous_each_agent_flies_its_leg_to_its_slot(tmp_path) -
     assert m["assembly_time_s"] is not None and "rendezvous" in m["min_interagent_distance_by_phase_m"]
 
 
+@pytest.mark.deterministic
 def test_the_rendezvous_is_planned_only_once_every_vehicle_reports() -> None:
     """A vehicle not reporting yet has no measured pose: the plan waits (everyone straight at
     c) and names it, and is made as soon as all report."""
@@ -522,6 +538,7 @@ def test_the_rendezvous_is_planned_only_once_every_vehicle_reports() -> None:
     assert m.rendezvous is not None and m.rendezvous_waiting_for == []
 
 
+@pytest.mark.deterministic
 def test_bottleneck_is_the_smallest_largest_cost_of_any_assignment() -> None:
     """Against every permutation (n <= 6), with ties, and the assignment reaches it."""
     from gcs.planning.rendezvous import bottleneck
@@ -536,6 +553,7 @@ def test_bottleneck_is_the_smallest_largest_cost_of_any_assignment() -> None:
         assert sorted(cols.tolist()) == list(range(n)) and cost[np.arange(n), cols].max() == brute
 
 
+@pytest.mark.deterministic
 def test_every_pair_closest_approach_matches_brute_force() -> None:
     """The k-d tree prefilter loses no pair: exact below the need (inf means >= need) and the
     overall closest approach equal to every pair solved exactly, between samples too."""
@@ -565,6 +583,7 @@ def test_every_pair_closest_approach_matches_brute_force() -> None:
             assert (m[sub >= need] >= need - 1e-9).all()
 
 
+@pytest.mark.deterministic
 def test_starts_just_short_of_their_slots_get_a_plan() -> None:
     """250 vehicles within 20 m of a 30 m lattice's slots, headings within 30 degrees (the
     closed-loop bench's start), planned from where the 10 s lead takes them: the first T is

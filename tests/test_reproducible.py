@@ -13,6 +13,8 @@ from gcs.fleet import Fleet, default_agents_per_process, lockstep_physics_hz
 from gcs.mission import PATH, Mission
 from gcs.predict import MAX_PREDICT_S, carry
 
+pytestmark = pytest.mark.deterministic  # no wall clock: make test runs these on every core
+
 KEYS = ("assembly_time_s", "waypoint_error_max_m", "final_distance_error_max_m", "min_interagent_distance_m")
 
 

@@ -38,6 +38,7 @@ def _types(msgs, name):
     return [m for m in msgs if m.get_type() == name]
 
 
+@pytest.mark.deterministic
 def test_heartbeat_and_telemetry_at_their_rates(one) -> None:
     _, ctl, gcs = one
     gcs.heartbeat()
@@ -80,6 +81,7 @@ def _expected_ned(n, e, yaw, v, w, ticks):
     return n, e, yaw
 
 
+@pytest.mark.deterministic
 def test_guided_commands_move_the_vehicle_as_the_unicycle_says(one) -> None:
     _, ctl, gcs = one
     gcs.mav.param_set_send(1, 1, b"CMD_TTL", 100.0, 9)
@@ -104,6 +106,7 @@ def test_guided_commands_move_the_vehicle_as_the_unicycle_says(one) -> None:
     assert pos.x == pytest.approx(st["north_m"], abs=1e-3) and pos.y == pytest.approx(st["east_m"], abs=1e-3)
 
 
+@pytest.mark.deterministic
 def test_positive_yaw_rate_turns_clockwise_seen_from_above(one) -> None:
     _, ctl, gcs = one
     arm_guided(gcs, ctl)
@@ -116,6 +119,7 @@ def test_positive_yaw_rate_turns_clockwise_seen_from_above(one) -> None:
     assert att.yawspeed > 0 and att.roll > 0  # right wing down in a right turn
 
 
+@pytest.mark.deterministic
 def test_every_bad_command_is_rejected_and_counted(one) -> None:
     _, ctl, gcs = one
     gcs.heartbeat()
@@ -147,6 +151,7 @@ def test_every_bad_command_is_rejected_and_counted(one) -> None:
     assert ctl.state(1)["counters"]["commands"] == 2
 
 
+@pytest.mark.deterministic
 def test_command_ttl_then_hold_then_loiter_then_resume(one) -> None:
     _, ctl, gcs = one
     gcs.mav.param_set_send(1, 1, b"CMD_TTL", 0.5, 9)
@@ -175,6 +180,7 @@ def test_command_ttl_then_hold_then_loiter_then_resume(one) -> None:
     assert any("holding heading" in t for t in texts) and any("loitering" in t for t in texts)
 
 
+@pytest.mark.deterministic
 def test_gcs_heartbeat_loss_switches_to_loiter(one) -> None:
     _, ctl, gcs = one
     gcs.mav.param_set_send(1, 1, b"CMD_TTL", 100.0, 9)
@@ -194,6 +200,7 @@ def test_gcs_heartbeat_loss_switches_to_loiter(one) -> None:
     assert ctl.state(1)["mode"] == "LOITER"
 
 
+@pytest.mark.deterministic
 def test_exactly_one_ack_per_command(one) -> None:
     _, ctl, gcs = one
     gcs.heartbeat()
@@ -223,6 +230,7 @@ def test_exactly_one_ack_per_command(one) -> None:
     assert all(a.target_system == 255 and a.target_component == 190 for a in acks)
 
 
+@pytest.mark.deterministic
 def test_parameter_read_set_round_trip(one) -> None:
     _, ctl, gcs = one
     gcs.mav.param_request_list_send(1, 1)
@@ -244,6 +252,7 @@ def test_parameter_read_set_round_trip(one) -> None:
     assert ctl.state(1)["counters"]["param_unknown"] == 1
 
 
+@pytest.mark.deterministic
 def test_messages_for_another_system_are_ignored(one) -> None:
     _, ctl, gcs = one
     gcs.heartbeat()
@@ -255,6 +264,7 @@ def test_messages_for_another_system_are_ignored(one) -> None:
     assert not st["armed"] and st["counters"]["other_target"] == 2
 
 
+@pytest.mark.deterministic
 def test_sequence_tracking_is_windowed() -> None:
     t = SeqTracker()
     for s in [250, 251, 253, 252, 252, 254, 255, 0, 1, 3]:  # reorder, duplicate, wrap, one loss (2)
@@ -264,6 +274,7 @@ def test_sequence_tracking_is_windowed() -> None:
     assert (t.lost, t.reordered) == (0, 2)
 
 
+@pytest.mark.deterministic
 def test_mission_requests_are_answered_as_an_empty_mission(one) -> None:
     """QGroundControl and MAVProxy's wp module ask for the mission at connect."""
     _, ctl, gcs = one
@@ -316,6 +327,7 @@ class _BehindClock:
         return self.t_s
 
 
+@pytest.mark.deterministic
 def test_a_pool_behind_its_pace_still_reads_its_control_port_and_its_vehicles() -> None:
     """A real-time pool that runs behind (a loaded machine) reads its sockets before every
     tick, not only when it is ahead and waits: one turn of its loop answers a control request

@@ -8,6 +8,8 @@ import pytest
 
 from sim.vehicle import Mode, Vehicle, VehicleParams, set_param
 
+pytestmark = pytest.mark.deterministic  # no wall clock: make test runs these on every core
+
 
 def _fly(v: Vehicle, seconds: float, dt: float = 0.02) -> None:
     for _ in range(round(seconds / dt)):
