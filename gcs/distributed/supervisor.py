@@ -55,13 +55,13 @@ from gcs.bus.zenoh import (
     open_session,
 )
 from gcs.config import LiveConfig, ScenarioConfig
-from gcs.distributed.agent import predicted_pose
 from gcs.errors import GcsError, ProcessError, WaitTimeoutError
 from gcs.formation.gains import GainDesign
 from gcs.live.loop import RENDEZVOUS_LEAD_REAL_S, RENDEZVOUS_LEAD_S, SupervisorLoop, VehicleRow
 from gcs.live.procs import die_with_parent
 from gcs.mission import ASSEMBLE, DONE, PATH, RENDEZVOUS, Mission
 from gcs.model import Trajectory
+from gcs.predict import carry
 
 log = logging.getLogger("gcs.distributed.supervisor")
 
@@ -362,10 +362,16 @@ class DistributedSupervisor(SupervisorLoop):
         q = np.full((self.n, 2), np.nan)
         psi = np.full(self.n, np.nan)
         active = np.zeros(self.n, dtype=bool)
-        for k, s in p.items():
-            x, y, psi[k - 1] = predicted_pose(s, wall, self.speedup)  # as the agents do
-            q[k - 1] = (x, y)
-            active[k - 1] = s.active
+        if not p:
+            return q, psi, active
+        # the agents' own prediction (predicted_pose), carried for all of them in one call
+        idx = np.fromiter(p.keys(), dtype=np.int64, count=len(p)) - 1
+        cols = np.array(
+            [(s.x_m, s.y_m, s.psi_rad, s.v_mps, s.omega_radps, s.t_state_s) for s in p.values()]
+        ).T
+        x, y, h = carry(*cols[:5], (wall - cols[5]) * self.speedup)
+        q[idx, 0], q[idx, 1], psi[idx] = x, y, h
+        active[idx] = [s.active for s in p.values()]
         return q, psi, active
 
     def _transitions(self, active: NDArray[np.bool_]) -> None:

@@ -20,6 +20,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -153,10 +154,24 @@ class Path:
         )
         return cls(start, segs, str(d["word"]))  # type: ignore[arg-type]
 
-    @property
+    @cached_property
     def length_m(self) -> float:
         """Total length, the sum of the segment lengths."""
         return float(sum(seg.length_m for seg in self.segments))
+
+    @cached_property
+    def _layout(self) -> tuple[tuple[Pose, ...], NDArray[np.float64], NDArray[np.float64]]:
+        """Each segment's start pose, its start and its end in arc length (computed once: a
+        path is immutable, and the reference asks for poses every control tick)."""
+        starts = [self.start]
+        offsets, ends = [], []
+        offset = 0.0
+        for seg in self.segments:
+            starts.append(_advance1(starts[-1], seg, seg.length_m))
+            offsets.append(offset)
+            ends.append(offset + seg.length_m)
+            offset += seg.length_m
+        return tuple(starts), np.array(offsets), np.array(ends)
 
     @property
     def segment_lengths_m(self) -> tuple[float, ...]:
@@ -164,10 +179,7 @@ class Path:
 
     def segment_starts(self) -> list[Pose]:
         """Pose at the start of each segment, then the end pose (len = segments + 1)."""
-        poses = [self.start]
-        for seg in self.segments:
-            poses.append(_advance1(poses[-1], seg, seg.length_m))
-        return poses
+        return list(self._layout[0])
 
     @property
     def end(self) -> Pose:
@@ -176,19 +188,19 @@ class Path:
     def pose_at(self, s_m: ArrayLike) -> NDArray[np.float64]:
         """Poses at arc lengths ``s_m`` (clipped to ``[0, length]``); shape (N, 3), psi unwrapped."""
         s = np.clip(np.atleast_1d(np.asarray(s_m, dtype=float)), 0.0, self.length_m)
-        out = np.empty((s.size, 3))
-        starts = self.segment_starts()
-        offset = 0.0
-        done = np.zeros(s.size, dtype=bool)
-        for k, seg in enumerate(self.segments):
-            last = k == len(self.segments) - 1
-            sel = ~done & ((s <= offset + seg.length_m) | last)
-            if np.any(sel):
-                out[sel] = advance(starts[k], seg, s[sel] - offset)
-                done |= sel
-            offset += seg.length_m
         if not self.segments:
-            out[:] = self.start
+            return np.tile(np.asarray(self.start, dtype=float), (s.size, 1))
+        starts, offsets, ends = self._layout
+        # each length on the first segment that ends at or after it (the last takes the rest)
+        k = np.minimum(np.searchsorted(ends, s, side="left"), len(self.segments) - 1)
+        if s.size == 1:  # one query (the reference each tick): no masks
+            j = int(k[0])
+            return advance(starts[j], self.segments[j], s - offsets[j])
+        out = np.empty((s.size, 3))
+        for j in range(int(k.min()), int(k.max()) + 1):
+            sel = k == j
+            if sel.any():
+                out[sel] = advance(starts[j], self.segments[j], s[sel] - offsets[j])
         return out
 
     def sample(self, spacing_m: float) -> NDArray[np.float64]:
