@@ -33,6 +33,14 @@ def main() -> None:
         sup.run(max_time_s=sup.mission_time() + args.seconds)
         loops = [h["loop"] for _, h in sorted(fleet.health().items())]
     cost = [lp["tick_cost_ms"] for lp in loops]
+    # the whole agent process's CPU (its agents' ticks, the publishes between them, Zenoh's
+    # threads) per agent tick: what a process of n agents needs is n x rate x speed-up x this
+    procs: dict[int, list[dict]] = {}
+    for lp in loops:
+        procs.setdefault(lp["pid"], []).append(lp)
+    cpu_per_tick = [
+        1e3 * max(lp["process_cpu_s"] for lp in g) / sum(lp["ticks"] for lp in g) for g in procs.values()
+    ]
     print(
         json.dumps(
             {
@@ -41,6 +49,8 @@ def main() -> None:
                 "late_ticks_max": max(lp["late_ticks"] for lp in loops),
                 "commands_min": min(lp["commands"] for lp in loops),
                 "tick_cost_ms_median": round(float(np.median(cost)), 3),
+                "process_cpu_ms_per_agent_tick": [round(c, 3) for c in cpu_per_tick],
+                "speedup_final": sup.speedup,
                 "max_command_gap_s": max(lp["max_command_gap_s"] for lp in loops),
             }
         )

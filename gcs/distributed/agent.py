@@ -17,6 +17,7 @@ import gc
 import json
 import logging
 import math
+import os
 import threading
 import time
 from collections import deque
@@ -268,6 +269,7 @@ class AgentStats:
     busy_s: float = 0.0  # time spent in ticks (observe, publish, law, send)
     max_command_gap_s: float = 0.0  # longest time (vehicle s) the flying vehicle went without a command
     recent_late_fraction: float = 0.0  # of the loop's last window of ticks
+    process_cpu_s: float = 0.0  # CPU time of the whole agent process (all its agents, all threads)
 
 
 class Agent:
@@ -596,6 +598,8 @@ class Agent:
                 "tick_cost_ms": 1e3 * st.busy_s / max(st.ticks, 1),
                 "max_command_gap_s": st.max_command_gap_s,
                 "recent_late_fraction": st.recent_late_fraction,
+                "process_cpu_s": st.process_cpu_s,
+                "pid": os.getpid(),
             },
             "neighbours": None if self.table is None else self.table.summary(),
             "absent_since": {}
@@ -666,6 +670,7 @@ def run_agents(
         if on_ready is not None:
             on_ready(agents)
         loop = FixedRateLoop(1.0 / (live.rate_hz * agents[0].speedup))
+        cpu0_s = time.process_time()
 
         def wait(timeout_s: float) -> None:
             if linkset.poll(timeout_s):
@@ -680,9 +685,11 @@ def run_agents(
             recent = loop.recent_late_fraction()
             with loop.tick():
                 linkset.poll(0.0)
+                cpu = time.process_time() - cpu0_s
                 for a in agents:
                     a.stats.late_ticks += late
                     a.stats.recent_late_fraction = recent
+                    a.stats.process_cpu_s = cpu
                     a.tick()
         return {a.sysid: a.health(time.monotonic()) for a in agents}
     finally:
