@@ -515,7 +515,7 @@ def cmd_report(args: argparse.Namespace, out: Console) -> int:
     if args.from_tlog:
         run = FsPath(args.run_dir)
         tlogs = (
-            [run / "flight.tlog"]
+            [run / "flight.tlog", *sorted(g for g in run.glob("flight-*.tlog") if g.stem[7:].isdigit())]
             if (run / "flight.tlog").is_file()
             else sorted((run / "agents").glob("*.tlog"))
         )

@@ -39,7 +39,7 @@ from gcs.formation.cache import cached_design
 from gcs.formation.gains import GainDesign
 from gcs.link import signing
 from gcs.link.frames import planar_to_ned
-from gcs.link.mavlink import LinkError, LinkSet, VehicleLink
+from gcs.link.mavlink import POOL_MAX_VEHICLES, LinkError, LinkSet, VehicleLink, vehicle_sysid
 from gcs.link.tlog import TlogWriter
 from gcs.live.loop import SupervisorLoop, VirtualClock
 from gcs.live.procs import die_with_parent
@@ -81,9 +81,16 @@ class PoolClient:
         self._rid = 0
 
     def request(self, req: dict[str, Any]) -> dict[str, Any]:
+        return self.answer(req, self.ask(req))
+
+    def ask(self, req: dict[str, Any]) -> int:
+        """Send ``req``; returns its request id for :meth:`answer`."""
         self._rid += 1
-        rid = self._rid
-        self.sock.sendto(json.dumps({**req, "rid": rid}).encode(), self.addr)
+        self.sock.sendto(json.dumps({**req, "rid": self._rid}).encode(), self.addr)
+        return self._rid
+
+    def answer(self, req: dict[str, Any], rid: int) -> dict[str, Any]:
+        """The pool's answer to request ``rid`` (``req`` names it in errors)."""
         t_end = time.monotonic() + self.timeout_s
         while True:
             try:
@@ -106,14 +113,20 @@ class PoolClient:
         self.sock.close()
 
 
-class PoolStepper(PoolClient):
-    """Steps a lockstep ``gcs-sim`` through its control port; the run's clock is the pool's
-    simulated time."""
+class PoolStepper:
+    """Steps lockstep ``gcs-sim`` pools through their control ports, all pools each step (the
+    request goes to every pool before any answer is read, so the pools step side by side);
+    the run's clock is the pools' simulated time, which they share."""
 
-    def __init__(self, control_port: int, physics_hz: float, timeout_s: float = 10.0) -> None:
-        super().__init__(control_port, timeout_s)
+    def __init__(self, control_ports: int | list[int], physics_hz: float, timeout_s: float = 10.0) -> None:
+        ports = [control_ports] if isinstance(control_ports, int) else list(control_ports)
+        self.clients = [PoolClient(p, timeout_s) for p in ports]
         self.physics_hz = physics_hz
-        self.clock = VirtualClock(float(self.request({"cmd": "ping"})["t_s"]))
+        t = {float(c.request({"cmd": "ping"})["t_s"]) for c in self.clients}
+        if len(t) != 1:
+            self.close()
+            raise InputError(f"lockstep: expected pools at one simulated time, got {sorted(t)}")
+        self.clock = VirtualClock(t.pop())
 
     def step(self, dt_s: float) -> dict[tuple[str, int], int]:
         n = round(dt_s * self.physics_hz)
@@ -122,9 +135,19 @@ class PoolStepper(PoolClient):
                 f"lockstep: expected a step that is a whole number of physics ticks "
                 f"(1 / {self.physics_hz:g} s), got {dt_s!r} s"
             )
-        reply = self.request({"cmd": "step", "n": n})
-        self.clock.t_s = float(reply["t_s"])
-        return {(h, int(p)): int(c) for h, p, c in reply.get("sent", [])}
+        req = {"cmd": "step", "n": n}
+        rids = [c.ask(req) for c in self.clients]
+        sent: dict[tuple[str, int], int] = {}
+        for c, rid in zip(self.clients, rids, strict=True):
+            reply = c.answer(req, rid)
+            self.clock.t_s = float(reply["t_s"])
+            for h, p, k in reply.get("sent", []):
+                sent[(h, int(p))] = sent.get((h, int(p)), 0) + int(k)
+        return sent
+
+    def close(self) -> None:
+        for c in self.clients:
+            c.close()
 
 
 class SimProcess:
@@ -139,11 +162,20 @@ class SimProcess:
         extra: tuple[str, ...] = (),
         sim_table: dict[str, Any] | None = None,
         log_path: FsPath | None = None,
+        agents: range | None = None,
     ) -> None:
-        """``log_path``: where the pool's log goes (default ``workdir/pool.log``)."""
+        """``log_path``: where the pool's log goes (default ``workdir/pool.log``); ``agents``:
+        the fleet's agents (1-based) this pool flies, default all (at most 250: system ids
+        :func:`vehicle_sysid` of each)."""
+        n = cfg.formation.n
+        self.agents = range(1, n + 1) if agents is None else agents
+        a = self.agents
+        if not (len(a) <= POOL_MAX_VEHICLES and a.start >= 1 and a.stop <= n + 1):
+            raise InputError(f"agents: expected at most {POOL_MAX_VEHICLES} of 1..{n} per pool, got {a}")
         q, psi = model.initial_states(cfg)
-        north, east, yaw = planar_to_ned(q[:, 0], q[:, 1], psi)
-        init = workdir / "initial_states.json"
+        sel = np.arange(self.agents.start - 1, self.agents.stop - 1)
+        north, east, yaw = planar_to_ned(q[sel, 0], q[sel, 1], psi[sel])
+        init = workdir / f"initial_states-{self.agents.start}.json"
         init.write_text(
             json.dumps(
                 [
@@ -152,7 +184,7 @@ class SimProcess:
                 ]
             )
         )
-        limits = workdir / "sim_limits.toml"
+        limits = workdir / f"sim_limits-{self.agents.start}.toml"
         lim = cfg.law
         text = (
             f"[limits]\nv_min_mps = {lim.v_min_mps!r}\nv_max_mps = {lim.v_max_mps!r}\n"
@@ -166,7 +198,7 @@ class SimProcess:
             "-m",
             "sim.cli",
             "--count",
-            str(cfg.formation.n),
+            str(len(self.agents)),
             "--base-port",
             "0",
             "--control-port",
@@ -198,7 +230,8 @@ class SimProcess:
         self.speedup = speedup
 
     def urls(self) -> list[str]:
-        return [f"udpout:127.0.0.1:{self.ports[k]}" for k in sorted(self.ports)]
+        """One link URL per vehicle, in the order of the pool's agents."""
+        return [f"udpout:127.0.0.1:{self.ports[vehicle_sysid(a)]}" for a in self.agents]
 
     def set_faults(self, faults: dict[str, dict[str, Any]]) -> None:
         """The same radio faults on every vehicle (see :meth:`Fleet.connect`); a refusal stops
@@ -209,9 +242,15 @@ class SimProcess:
             raise InputError(f"link_faults.{bad[0]}: expected 'down' (telemetry) or 'up' (commands)")
         ctl = PoolClient(self.control_port)
         try:
-            for k in sorted(self.ports):
+            for a in self.agents:  # seeded by agent: the same faults whichever pool flies it
                 ctl.request(
-                    {"cmd": "faults", "id": k, "seed": k, "up": faults.get("up"), "down": faults.get("down")}
+                    {
+                        "cmd": "faults",
+                        "id": vehicle_sysid(a),
+                        "seed": a,
+                        "up": faults.get("up"),
+                        "down": faults.get("down"),
+                    }
                 )
         except LinkError:
             self.stop()
@@ -239,6 +278,78 @@ class SimProcess:
             self.proc.stdout.close()
 
 
+class SimPools:
+    """The simulated fleet: one ``gcs-sim`` per 250 vehicles (a pool's system ids are 1..250),
+    agent ``k`` in pool ``(k - 1) // 250`` with system id :func:`vehicle_sysid` ``(k)``. Each
+    pool writes its own log (``pool.log``, then ``pool-2.log``, ...)."""
+
+    def __init__(
+        self,
+        cfg: ScenarioConfig,
+        workdir: FsPath,
+        speedup: float,
+        extra: tuple[str, ...] = (),
+        sim_table: dict[str, Any] | None = None,
+        log_dir: FsPath | None = None,
+    ) -> None:
+        n = cfg.formation.n
+        self.pools: list[SimProcess] = []
+        try:
+            for i, a in enumerate(range(1, n + 1, POOL_MAX_VEHICLES)):
+                agents = range(a, min(n, a + POOL_MAX_VEHICLES - 1) + 1)
+                log = None if log_dir is None else log_dir / ("pool.log" if i == 0 else f"pool-{i + 1}.log")
+                self.pools.append(SimProcess(cfg, workdir, speedup, extra, sim_table, log, agents))
+        except BaseException:
+            self.stop()
+            raise
+        self.speedup = speedup
+
+    def _one(self, what: str) -> SimProcess:
+        if len(self.pools) != 1:
+            raise InputError(f"{what}: expected a fleet in one pool, got {len(self.pools)} (use .pools)")
+        return self.pools[0]
+
+    @property
+    def control_port(self) -> int:
+        """The pool's control port (a fleet in one pool; else each of :attr:`pools` has its own)."""
+        return self._one("control_port").control_port
+
+    @property
+    def proc(self) -> subprocess.Popen[str]:
+        """The pool's process (a fleet in one pool)."""
+        return self._one("proc").proc
+
+    @property
+    def control_ports(self) -> list[int]:
+        return [p.control_port for p in self.pools]
+
+    def pool_of(self, agent: int) -> tuple[SimProcess, int]:
+        """The pool flying agent ``agent`` (1-based) and the vehicle's system id in it."""
+        return self.pools[(agent - 1) // POOL_MAX_VEHICLES], vehicle_sysid(agent)
+
+    def urls(self) -> list[str]:
+        """One link URL per agent, in agent order."""
+        return [u for p in self.pools for u in p.urls()]
+
+    def set_faults(self, faults: dict[str, dict[str, Any]]) -> None:
+        try:
+            for p in self.pools:
+                p.set_faults(faults)
+        except (InputError, LinkError):
+            self.stop()
+            raise
+
+    def set_speedup(self, speedup: float) -> None:
+        """Every pool's speed-up (asked again as a whole if one does not answer: it is idempotent)."""
+        for p in self.pools:
+            p.set_speedup(speedup)
+        self.speedup = speedup
+
+    def stop(self) -> None:
+        for p in self.pools:
+            p.stop()
+
+
 class Fleet:
     """A connected formation: links, supervisor, optional simulated pool, recorded run."""
 
@@ -249,7 +360,7 @@ class Fleet:
         links: LinkSet | None,
         supervisor: SupervisorLoop,
         out_dir: FsPath,
-        sim: SimProcess | None,
+        sim: SimPools | None,
     ) -> None:
         """``links`` is None in distributed mode (the agents hold the vehicle links)."""
         self.cfg = cfg
@@ -346,7 +457,7 @@ class Fleet:
                 cfg = dataclasses.replace(cfg, live=live)
             work = FsPath(tempfile.mkdtemp(prefix="gcs-sim-"))
             try:
-                proc = SimProcess(cfg, work, run_speedup, sim_args, sim_table, log_path=out / "pool.log")
+                proc = SimPools(cfg, work, run_speedup, sim_args, sim_table, log_dir=out)
                 if link_faults:
                     proc.set_faults(link_faults)
             finally:
@@ -371,15 +482,21 @@ class Fleet:
         tlog = TlogWriter(out / "flight.tlog")
         links: LinkSet | None = None
         stepper = None
+        vl: list[VehicleLink] = []
         try:
             vl = [
-                VehicleLink(u, sysid=k + 1, source_system=live.sysid, signing_key=key)
+                VehicleLink(u, sysid=vehicle_sysid(k + 1), source_system=live.sysid, signing_key=key)
                 for k, u in enumerate(addrs)
             ]
+            # one tlog per group of 250 (a pool, a radio): its system ids are unique in it
+            for g in range(POOL_MAX_VEHICLES, len(vl), POOL_MAX_VEHICLES):
+                group_tlog = TlogWriter(out / f"flight-{g // POOL_MAX_VEHICLES + 1}.tlog")
+                for lk in vl[g : g + POOL_MAX_VEHICLES]:
+                    lk.tlog = group_tlog
             links = LinkSet(vl, tlog=tlog, forward_url=live.forward)
             if lockstep:
                 assert proc is not None
-                stepper = PoolStepper(proc.control_port, physics_hz)
+                stepper = PoolStepper(proc.control_ports, physics_hz)
             sup = Supervisor(cfg, d, links, speedup=run_speedup, stepper=stepper)
             fleet = cls(cfg, d, links, sup, out, proc)
             fleet.stepper = stepper
@@ -390,7 +507,10 @@ class Fleet:
             if links is not None:
                 links.close()
             else:
-                tlog.close()
+                for lk in vl:
+                    lk.close()
+                for t in {id(w): w for w in [tlog, *(lk.tlog for lk in vl)] if w is not None}.values():
+                    t.close()
             if proc is not None:
                 proc.stop()
             raise
@@ -402,7 +522,7 @@ class Fleet:
         cfg: ScenarioConfig,
         d: GainDesign,
         out: FsPath,
-        proc: SimProcess | None,
+        proc: SimPools | None,
         addrs: list[str],
         run_speedup: float,
         per_process: int | None,
@@ -417,6 +537,13 @@ class Fleet:
             write_resolved,
         )
 
+        if cfg.formation.n > POOL_MAX_VEHICLES:
+            if proc is not None:
+                proc.stop()
+            raise InputError(
+                f"distributed: expected at most {POOL_MAX_VEHICLES} agents (a state sample on the bus "
+                f"carries the agent id in one byte), got {cfg.formation.n}; fly it centralised"
+            )
         if per_process is None:
             per_process = cfg.live.agents_per_process or default_agents_per_process(cfg.formation.n)
         if not isinstance(per_process, int) or not 1 <= per_process <= cfg.formation.n:
@@ -639,4 +766,4 @@ class Fleet:
         self.close()
 
 
-__all__ = ["Fleet", "LinkError", "SimProcess"]
+__all__ = ["Fleet", "LinkError", "SimPools", "SimProcess"]

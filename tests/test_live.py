@@ -11,6 +11,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 from pymavlink import mavutil
 from simtools import pool_process
@@ -435,3 +436,61 @@ def test_a_sped_up_pool_gets_a_command_timeout_no_shorter_than_a_desktop_hiccup(
         CONFIGS / "paper-assembly-6.toml", sim=True, lockstep=True, out_dir=tmp_path / "b"
     ) as f:
         assert f.cfg.live.command_ttl_s == 0.5
+
+
+@pytest.mark.deterministic
+def test_a_fleet_above_250_flies_over_two_pools_in_lockstep(tmp_path: Path) -> None:
+    """260 vehicles: two pools (250 + 10), system ids 1..250 then 1..10 again, each vehicle
+    told apart by its own link. Every vehicle of both pools is armed and commanded, the law
+    closes the gaps of a near-shape start, each pool's traffic lands in its own tlog, and the
+    run rebuilt from the tlogs puts every agent where the run had it (a mix-up of the two
+    pools' system ids would move agents 1-10 onto 251-260)."""
+    from gcs.report.runs import _agents_by_sysid
+
+    text = (CONFIGS / "sweeps" / "lattice-chaotic.toml").read_text(encoding="utf-8")
+    for a, b in (
+        ('name = "lattice-chaotic"', 'name = "lattice-260"'),
+        ("rows = 2\ncols = 3", "rows = 13\ncols = 20"),
+        ("[limits]", '[gains]\nmethod = "closed-form"\n\n[limits]'),
+        ('mode = "chaotic"', 'mode = "near-nominal"'),
+        ("spread_m = 300.0\nseed = 0", "spread_m = 2.0\nheading_spread_deg = 5.0\nseed = 4"),
+        ("timeout_s = 900.0", 'method = "law"\ntimeout_s = 60.0'),
+    ):
+        assert a in text
+        text = text.replace(a, b)
+    cfg = tmp_path / "lattice-260.toml"
+    cfg.write_text(text, encoding="utf-8")
+    out = tmp_path / "run"
+    with Fleet.connect(cfg, sim=True, lockstep=True, out_dir=out) as fleet:
+        assert fleet.sim is not None and [len(p.agents) for p in fleet.sim.pools] == [250, 10]
+        with pytest.raises(InputError, match="expected a fleet in one pool, got 2"):
+            _ = fleet.sim.control_port
+        sup = fleet.supervisor
+        assert [lk.sysid for lk in sup.by_agent[248:252]] == [249, 250, 1, 2]
+        fleet.arm()
+        q0, psi0, _ = sup.observe()
+        sup.run(max_time_s=sup.mission_time() + 3.0)
+        q1, psi1, active = sup.observe()
+        assert active.all(), np.flatnonzero(~active) + 1
+        ctl = PoolControl("127.0.0.1", fleet.sim.pools[1].control_port)
+        try:
+            last = ctl.request("state", id=10)  # agent 260
+        finally:
+            ctl.close()
+        assert last["mode"] == "GUIDED" and last["armed"] and last["counters"]["commands"] >= 50
+        # agent 260's own vehicle, not pool 1's system id 10 (agent 10)
+        assert (last["east_m"], last["north_m"]) == pytest.approx(tuple(q1[259]), abs=2.0)
+        assert np.linalg.norm(q1[259] - q1[9]) > 100.0
+        d0, _ = sup.mission.errors(q0, psi0, sup.mission.p0, active)
+        d1, _ = sup.mission.errors(q1, psi1, sup.mission.p0, active)
+        m = fleet.write_report(compare_model=False)
+    assert m["vehicles"] == 260 and m["late_ticks"] == 0 and not m["degraded"], m["degraded_reasons"]
+    assert m["min_interagent_distance_m"] >= m["safety_distance_m"]
+    assert (out / "flight.tlog").stat().st_size > 0 and (out / "flight-2.tlog").stat().st_size > 0
+    assert _agents_by_sysid(out / "flight-2.tlog", 260) == {k: 250 + k for k in range(1, 11)}
+    res = _gcs("report", str(out), "--from-tlog", "--out", str(tmp_path / "rebuilt"), "--json")
+    assert res.returncode == 0, res.stderr[-2000:]
+    run, rebuilt = np.load(out / "run.npz"), np.load(tmp_path / "rebuilt" / "run.npz")
+    last_tick = np.flatnonzero(np.isfinite(rebuilt["q_m"][:, 259, 0]))[-1]
+    assert np.allclose(rebuilt["q_m"][last_tick], run["q_m"][last_tick], atol=2.0)
+    assert d1 < d0, (d0, d1)  # the law acts on both pools' vehicles

@@ -50,7 +50,7 @@ from gcs.errors import GcsError
 from gcs.formation.law import agent_step
 from gcs.formation.tracking import track
 from gcs.link.frames import ned_to_planar, yaw_rate_to_omega
-from gcs.link.mavlink import GUIDED, LOITER, RTL, LinkError, LinkSet, VehicleLink
+from gcs.link.mavlink import GUIDED, LOITER, RTL, LinkError, LinkSet, VehicleLink, vehicle_sysid
 from gcs.link.tlog import TlogWriter
 from gcs.planning.reference import PathFollower, Reference
 from gcs.planning.rendezvous import TURN_HEADROOM, leg_reference
@@ -642,7 +642,7 @@ def run_agents(
         raise GcsError(f"agent: expected one --vehicle URL per --id, got {len(urls)} for {len(ids)} ids")
     stop = stop or threading.Event()
     links = [
-        VehicleLink(u, sysid=k, source_system=live.sysid, signing_key=signing_key)
+        VehicleLink(u, sysid=vehicle_sysid(k), source_system=live.sysid, signing_key=signing_key)
         for k, u in zip(ids, urls, strict=True)
     ]
     linkset = LinkSet(links, tlog=TlogWriter(tlog_path) if tlog_path else None)

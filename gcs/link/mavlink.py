@@ -14,7 +14,7 @@ import logging
 import math
 import selectors
 import time
-from collections import deque
+from collections import Counter, deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -196,6 +196,18 @@ class Telemetry:
     @property
     def valid(self) -> bool:
         return math.isfinite(self.north_m) and math.isfinite(self.yaw_rad)
+
+
+POOL_MAX_VEHICLES = 250  # vehicles one link group (a pool, a radio) holds: system ids 1..250
+
+
+def vehicle_sysid(agent: int) -> int:
+    """The MAVLink system id agent ``agent`` (1-based) expects on its own link: ``agent`` up
+    to 250, then 1..250 again in each further group of 250 (a fleet above 250 spans several
+    pools or radios; the vehicle is identified by its link and its system id)."""
+    if not (isinstance(agent, int) and agent >= 1):
+        raise InputError(expected("agent", "an agent number >= 1", agent))
+    return (agent - 1) % POOL_MAX_VEHICLES + 1
 
 
 REBOOT_BACKSTEP_MS = 2000  # a sample older than the newest by more than this: the vehicle rebooted
@@ -518,6 +530,11 @@ class VehicleLink:
             self.tel.armed,
         )
 
+    @property
+    def name(self) -> str:
+        """How errors name this vehicle: its system id, or its URL before its first heartbeat."""
+        return str(self.sysid) if self.sysid is not None else self.url
+
     def close(self) -> None:
         self.transport.close()
 
@@ -548,13 +565,11 @@ class LinkSet:
             self._fwd = make_transport(self.forward_url)
             self.sel.register(self._fwd.sock, selectors.EVENT_READ, None)
         for link in self.links:
-            link.tlog = self.tlog
+            if link.tlog is None:  # a link may bring its own (a fleet over several pools: one per pool)
+                link.tlog = self.tlog
             if self._fwd is not None:
                 link.forward = self._fwd.send
             self.sel.register(link.transport.sock, selectors.EVENT_READ, link)
-
-    def by_sysid(self) -> dict[int, VehicleLink]:
-        return {lk.sysid: lk for lk in self.links if lk.sysid is not None}
 
     def poll(self, timeout_s: float) -> int:
         """Read every ready socket; returns the number of datagrams handled."""
@@ -575,14 +590,14 @@ class LinkSet:
     def _from_forward(self) -> int:
         """Frames from the forward peer (a ground station watching) go to the vehicle they target."""
         assert self._fwd is not None
-        targets = self.by_sysid()
+        targets = [(lk.sysid, lk) for lk in self.links if lk.sysid is not None]  # ids repeat across pools
         n = 0
         for d, _ in self._fwd.recv():
             for m in self._fwd_parser.parse_buffer(d) or []:
                 if isinstance(m, mavlink.MAVLink_bad_data | mavlink.MAVLink_unknown):
                     continue
                 ts = getattr(m, "target_system", 0)
-                for sysid, link in targets.items():
+                for sysid, link in targets:
                     if ts in (0, sysid):
                         link.transport.send(bytes(m.get_msgbuf()))
                 n += 1
@@ -633,22 +648,25 @@ class LinkSet:
                 lk.command_long(command, *params)
         problems = []
         reasons = self.refusal_reasons(links, command, timeout_s)
+        ids = Counter(lk.sysid for lk in links)
         for lk in links:
             r = lk.pending[command].result
+            # system ids repeat across pools (vehicle_sysid): then the link's URL says which
+            name = lk.name if ids[lk.sysid] < 2 else f"{lk.sysid} at {lk.url}"
             if r is None:
-                problems.append(f"vehicle {lk.sysid or lk.url}: no COMMAND_ACK after {retries + 1} tries")
+                problems.append(f"vehicle {name}: no COMMAND_ACK after {retries + 1} tries")
             elif r != mavlink.MAV_RESULT_ACCEPTED:
-                why = f" ({reasons[lk.sysid]})" if reasons.get(lk.sysid) else ""
-                problems.append(f"vehicle {lk.sysid}: {RESULT_NAMES.get(r, r)}{why}")
+                why = f" ({reasons[lk.url]})" if reasons.get(lk.url) else ""
+                problems.append(f"vehicle {name}: {RESULT_NAMES.get(r, r)}{why}")
         if problems:
             raise LinkError(f"{label}: expected ACCEPTED from every vehicle, got " + "; ".join(problems))
 
     def refusal_reasons(
         self, links: list[VehicleLink], command: int, timeout_s: float = 0.5
-    ) -> dict[int | None, str | None]:
-        """For each link whose last ``command`` was refused: the STATUSTEXT the vehicle sent
-        with the refusal (it follows the ``COMMAND_ACK``; waited for at most ``timeout_s``),
-        else its last STATUSTEXT, else None."""
+    ) -> dict[str, str | None]:
+        """For each link (by its URL) whose last ``command`` was refused: the STATUSTEXT the
+        vehicle sent with the refusal (it follows the ``COMMAND_ACK``; waited for at most
+        ``timeout_s``), else its last STATUSTEXT, else None."""
         refused = [
             lk
             for lk in links
@@ -659,7 +677,7 @@ class LinkSet:
         self.wait(
             lambda: all(lk.texts_received > lk.pending[command].texts_at_ack for lk in refused), timeout_s
         )
-        return {lk.sysid: (lk.texts[-1] if lk.texts else None) for lk in refused}
+        return {lk.url: (lk.texts[-1] if lk.texts else None) for lk in refused}
 
     def close(self) -> None:
         for lk in self.links:
@@ -672,5 +690,5 @@ class LinkSet:
             self.sel.unregister(self._fwd.sock)
             self._fwd.close()
         self.sel.close()
-        if self.tlog is not None:
-            self.tlog.close()
+        for t in {id(w): w for w in [self.tlog, *(lk.tlog for lk in self.links)] if w is not None}.values():
+            t.close()

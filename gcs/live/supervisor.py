@@ -26,7 +26,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from gcs.config import ScenarioConfig
 from gcs.formation.gains import GainDesign
 from gcs.link.frames import ned_to_planar, yaw_rate_to_omega
-from gcs.link.mavlink import GUIDED, LOITER, RTL, LinkError, LinkHealth, LinkSet, VehicleLink
+from gcs.link.mavlink import GUIDED, LOITER, RTL, LinkError, LinkHealth, LinkSet, VehicleLink, vehicle_sysid
 from gcs.live.loop import (
     RENDEZVOUS_LEAD_REAL_S,
     RENDEZVOUS_LEAD_S,
@@ -117,7 +117,8 @@ class Supervisor(SupervisorLoop):
             self._t0_real = now - self._paused_real - run * old / new
 
     def connect(self, timeout_s: float | None = None) -> None:
-        """Wait for a heartbeat from every vehicle (expected system id k for agent k - 1)."""
+        """Wait for a heartbeat from every vehicle (agent k expects system id
+        :func:`~gcs.link.mavlink.vehicle_sysid` ``(k)`` on its own link: k up to 250)."""
         t = self.cfg.live.connect_timeout_s if timeout_s is None else timeout_s
         ok = self.links.wait(lambda: all(lk.tel.mode is not None for lk in self.by_agent), t)
         if not ok:
@@ -125,9 +126,12 @@ class Supervisor(SupervisorLoop):
             raise LinkError(
                 f"connect: expected a heartbeat from every vehicle within {t:g} s, got none from {missing}"
             )
-        wrong = [(k + 1, lk.sysid) for k, lk in enumerate(self.by_agent) if lk.sysid != k + 1]
+        wrong = [(k + 1, lk.sysid) for k, lk in enumerate(self.by_agent) if lk.sysid != vehicle_sysid(k + 1)]
         if wrong:
-            raise LinkError(f"connect: expected system id k for agent k, got (agent, sysid) {wrong}")
+            raise LinkError(
+                f"connect: expected system id k for agent k (k - 250 above 250, and so on), "
+                f"got (agent, sysid) {wrong[:10]}"
+            )
 
     def prepare(self) -> None:
         """Telemetry rates, GUIDED, arm: every vehicle must ACCEPT (else :class:`LinkError` naming it)."""
@@ -232,7 +236,7 @@ class Supervisor(SupervisorLoop):
         for k, lk in enumerate(self.by_agent):
             r = lk.pending[mavlink.MAV_CMD_COMPONENT_ARM_DISARM].result
             if r != mavlink.MAV_RESULT_ACCEPTED:
-                refused.append(f"vehicle {k + 1}: disarm refused ({reasons.get(lk.sysid) or r}); RTL")
+                refused.append(f"vehicle {k + 1}: disarm refused ({reasons.get(lk.url) or r}); RTL")
         self.state = "aborted"
         self.event(
             "aborted: RTL, " + (f"{len(refused)} vehicles still flying" if refused else "all disarmed")

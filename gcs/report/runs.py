@@ -4,6 +4,7 @@ run rebuilt from its folder or from the vehicles' own telemetry in its tlogs."""
 from __future__ import annotations
 
 import json
+import re
 import shutil
 from collections.abc import Callable
 from pathlib import Path as FsPath
@@ -24,6 +25,22 @@ def save_run(result: RunResult, out: FsPath) -> None:
     if result.offsets_m is not None:
         arrays["offsets_m"] = result.offsets_m
     np.savez_compressed(out / "run.npz", **arrays)
+
+
+def _agents_by_sysid(tlog: FsPath, n: int) -> dict[int, int]:
+    """Which agent each system id in ``tlog`` is: the tlog's name says whose links wrote it
+    (``flight.tlog`` agents 1-250, ``flight-G.tlog`` group G of 250, ``agents-A-B.tlog`` a
+    distributed process's agents A..B); system ids repeat across groups
+    (:func:`gcs.link.mavlink.vehicle_sysid`)."""
+    from gcs.link.mavlink import POOL_MAX_VEHICLES, vehicle_sysid
+
+    first, last = 1, min(n, POOL_MAX_VEHICLES)
+    if (m := re.fullmatch(r"flight-(\d+)\.tlog", tlog.name)) is not None:
+        first = (int(m.group(1)) - 1) * POOL_MAX_VEHICLES + 1
+        last = min(n, first + POOL_MAX_VEHICLES - 1)
+    elif (m := re.fullmatch(r"agents-(\d+)-(\d+)\.tlog", tlog.name)) is not None:
+        first, last = int(m.group(1)), min(n, int(m.group(2)))
+    return {vehicle_sysid(k): k for k in range(first, last + 1)}
 
 
 def from_tlog(result: RunResult, tlog_path: str | FsPath | list[FsPath]) -> RunResult:
@@ -49,15 +66,18 @@ def from_tlog(result: RunResult, tlog_path: str | FsPath | list[FsPath]) -> RunR
     att: dict[int, list[tuple[float, float]]] = {k: [] for k in range(1, n + 1)}
     parser = mavlink.MAVLink(None)
     parser.robust_parsing = True
-    for _, frame in (rec for p in paths for rec in read(p)):
-        for m in parser.parse_buffer(frame) or []:
-            src = m.get_srcSystem() if hasattr(m, "get_srcSystem") else 0
-            if src not in pos or m.get_srcComponent() != 1:
-                continue
-            if m.get_msgId() == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
-                pos[src].append((m.time_boot_ms / 1e3, m.x, m.y))
-            elif m.get_msgId() == mavlink.MAVLINK_MSG_ID_ATTITUDE:
-                att[src].append((m.time_boot_ms / 1e3, m.yaw))
+    for p in paths:
+        agent_of = _agents_by_sysid(p, n)
+        for _, frame in read(p):
+            for m in parser.parse_buffer(frame) or []:
+                src = m.get_srcSystem() if hasattr(m, "get_srcSystem") else 0
+                k = agent_of.get(src)
+                if k is None or m.get_srcComponent() != 1:
+                    continue
+                if m.get_msgId() == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+                    pos[k].append((m.time_boot_ms / 1e3, m.x, m.y))
+                elif m.get_msgId() == mavlink.MAVLINK_MSG_ID_ATTITUDE:
+                    att[k].append((m.time_boot_ms / 1e3, m.yaw))
     grid = result.data["t_s"] + t0
     q = np.full((len(grid), n, 2), np.nan)
     psi = np.full((len(grid), n), np.nan)
