@@ -320,6 +320,11 @@ class SimPools:
         return self._one("proc").proc
 
     @property
+    def ports(self) -> dict[int, int]:
+        """The pool's vehicle ports by system id (a fleet in one pool)."""
+        return self._one("ports").ports
+
+    @property
     def control_ports(self) -> list[int]:
         return [p.control_port for p in self.pools]
 
