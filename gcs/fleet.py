@@ -40,7 +40,7 @@ from gcs.formation.gains import GainDesign
 from gcs.link import signing
 from gcs.link.frames import planar_to_ned
 from gcs.link.mavlink import POOL_MAX_VEHICLES, LinkError, LinkSet, VehicleLink, vehicle_sysid
-from gcs.link.tlog import TlogWriter
+from gcs.link.tlog import TlogWriter, close_all
 from gcs.live.loop import SupervisorLoop, VirtualClock
 from gcs.live.procs import die_with_parent
 from gcs.live.supervisor import Supervisor
@@ -514,8 +514,7 @@ class Fleet:
             else:
                 for lk in vl:
                     lk.close()
-                for t in {id(w): w for w in [tlog, *(lk.tlog for lk in vl)] if w is not None}.values():
-                    t.close()
+                close_all([tlog, *(lk.tlog for lk in vl)])
             if proc is not None:
                 proc.stop()
             raise

@@ -24,7 +24,7 @@ from gcs.config.links import parse_url
 from gcs.errors import InputError, LinkError, expected
 from gcs.link import codec, signing
 from gcs.link.frames import body_command
-from gcs.link.tlog import TlogWriter
+from gcs.link.tlog import TlogWriter, close_all
 from gcs.link.transport import Transport, make_transport
 
 log = logging.getLogger("gcs.link")
@@ -690,5 +690,4 @@ class LinkSet:
             self.sel.unregister(self._fwd.sock)
             self._fwd.close()
         self.sel.close()
-        for t in {id(w): w for w in [self.tlog, *(lk.tlog for lk in self.links)] if w is not None}.values():
-            t.close()
+        close_all([self.tlog, *(lk.tlog for lk in self.links)])

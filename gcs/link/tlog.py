@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import struct
 import time
+from collections.abc import Iterable
 from pathlib import Path
 from typing import BinaryIO
 
@@ -31,6 +32,12 @@ class TlogWriter:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def close_all(writers: Iterable[TlogWriter | None]) -> None:
+    """Close each distinct writer once (links of one pool share theirs)."""
+    for w in {id(w): w for w in writers if w is not None}.values():
+        w.close()
 
 
 def read(path: str | Path) -> list[tuple[float, bytes]]:
