@@ -21,8 +21,8 @@ from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from sim import signing
-from sim.vehicle import PARAMS, Mode, Vehicle, param_value, set_param
+from sim import signing, wire
+from sim.vehicle import PARAMS, Mode, Telemetry, Vehicle, param_value, set_param
 
 log = logging.getLogger("gcs_sim")
 
@@ -61,6 +61,8 @@ DATA_STREAMS: dict[int, tuple[int, ...]] = {
     mavlink.MAV_DATA_STREAM_EXTRA1: (mavlink.MAVLINK_MSG_ID_ATTITUDE,),
     mavlink.MAV_DATA_STREAM_EXTRA2: (mavlink.MAVLINK_MSG_ID_VFR_HUD,),
 }
+SIGNED_FLAG = 0x01  # MAVLink 2's only incompatibility flag
+MAX_DATAGRAM_BYTES = 1400  # frames packed per datagram: below an Ethernet MTU's UDP payload
 UNSIGNED_OK = frozenset({mavlink.MAVLINK_MSG_ID_RADIO_STATUS})
 EARTH_RADIUS_M = 6378137.0
 
@@ -74,35 +76,38 @@ class SeqTracker:
     """
 
     WINDOW = 128
+    _FULL = (1 << WINDOW) - 1
 
     def __init__(self) -> None:
         self.newest: int | None = None  # unwrapped position of the newest sequence number
         self.first = 0
-        self.seen: set[int] = set()
+        self.seen = 0  # bit k set: position ``newest - k`` was received (k < WINDOW)
         self.received = self.duplicates = self.reordered = self.late = 0
 
     def add(self, seq: int) -> None:
+        """Account one received sequence number (O(1): the window is a bit mask, so a busy
+        pool does not rebuild a set per frame)."""
         if self.newest is None:
             self.newest = self.first = seq
-            self.seen = {seq}
+            self.seen = 1
             self.received = 1
             return
         delta = (seq - self.newest) % 256
         if 0 < delta < 128:
-            pos = self.newest + delta
-            self.newest = pos
-            self.seen = {p for p in self.seen if p > pos - self.WINDOW}
-        else:
-            pos = self.newest - ((256 - delta) % 256)
-            if pos <= self.newest - self.WINDOW:
-                self.late += 1
-                return
-            if pos not in self.seen:
-                self.reordered += 1
-        if pos in self.seen:
+            self.newest += delta
+            self.seen = ((self.seen << delta) | 1) & self._FULL
+            self.received += 1
+            return
+        back = (256 - delta) % 256  # how far behind the newest (0: the newest again)
+        if back >= self.WINDOW:
+            self.late += 1
+            return
+        bit = 1 << back
+        if self.seen & bit:
             self.duplicates += 1
             return
-        self.seen.add(pos)
+        self.reordered += 1
+        self.seen |= bit
         self.received += 1
 
     @property
@@ -171,6 +176,9 @@ class Endpoint:
         self.stats = LinkStats()
         self.periods_s: dict[int, float] = {m: 1.0 / hz for m, hz in DEFAULT_RATES_HZ.items()}
         self.next_due_s: dict[int, float] = dict.fromkeys(self.periods_s, 0.0)
+        self._soonest_due_s = 0.0  # the earliest of next_due_s (-inf: to be found again)
+        self._measured: Telemetry | None = None
+        self._measured_at = math.nan
         self._last_text_s: dict[str, float] = {}
 
     @staticmethod
@@ -186,9 +194,24 @@ class Endpoint:
         return self.vehicle.state.t_s
 
     def _flush(self, to: list[Address]) -> list[tuple[bytes, Address]]:
+        """What this step produced, as datagrams to each address: the frames packed in order,
+        up to :data:`MAX_DATAGRAM_BYTES` a datagram, as an autopilot's UDP link sends its
+        buffer (PX4 does; a vehicle's position and attitude of one step travel together, and
+        both ends make half the system calls)."""
         frames, self.out.frames = self.out.frames, []
         self.stats.tx_frames += len(frames) * max(1, len(to))
+        if len(frames) == 1:
+            self.stats.tx_bytes += len(frames[0]) * max(1, len(to))
+            return [(frames[0], a) for a in to]
         self.stats.tx_bytes += sum(len(f) for f in frames) * max(1, len(to))
+        if len(frames) > 1:
+            packed: list[bytes] = []
+            for f in frames:
+                if packed and len(packed[-1]) + len(f) <= MAX_DATAGRAM_BYTES:
+                    packed[-1] += f
+                else:
+                    packed.append(f)
+            frames = packed
         return [(f, a) for f in frames for a in to]
 
     def _statustext(self, severity: int, text: str, key: str | None = None) -> None:
@@ -207,10 +230,24 @@ class Endpoint:
     def _boot_ms(self) -> int:
         return int(self.now_s * 1000) & 0xFFFFFFFF
 
+    def _emit(self, framer: wire.Framer, fields: tuple[float, ...]) -> None:
+        """One unsigned frame in the outgoing buffer, numbered in the link's sequence."""
+        mav = self.mav
+        self.out.frames.append(framer.frame(mav.seq, mav.srcSystem, mav.srcComponent, *fields))
+        mav.seq = (mav.seq + 1) % 256
+
+    def _measure(self) -> Telemetry:
+        """The vehicle's measurement at this step: taken once a step, so the messages of one
+        step (position, attitude, ...) report one state and one draw of sensor noise."""
+        t_s = self.vehicle.state.t_s
+        if self._measured_at != t_s or self._measured is None:
+            self._measured, self._measured_at = self.vehicle.telemetry(), t_s
+        return self._measured
+
     def _send_message(self, msg_id: int) -> bool:
         v = self.vehicle
         st = v.state
-        tel = v.telemetry()
+        tel = self._measure()
         if msg_id == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
             base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
             if st.armed:
@@ -240,12 +277,18 @@ class Endpoint:
                 0,
             )
         elif msg_id == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
-            self.mav.local_position_ned_send(
-                self._boot_ms(), tel.north_m, tel.east_m, -self.altitude_m, tel.vn_mps, tel.ve_mps, 0.0
-            )
+            fields = (self._boot_ms(), tel.north_m, tel.east_m, -self.altitude_m, tel.vn_mps, tel.ve_mps, 0.0)
+            if self.verifier is None:  # the precompiled frame (sim.wire), pymavlink's bytes
+                self._emit(wire.LOCAL_POSITION_NED, fields)
+            else:
+                self.mav.local_position_ned_send(*fields)
         elif msg_id == mavlink.MAVLINK_MSG_ID_ATTITUDE:
             roll = math.atan2(tel.v_mps * tel.yaw_rate_radps, 9.80665)  # coordinated turn
-            self.mav.attitude_send(self._boot_ms(), roll, 0.0, tel.yaw_rad, 0.0, 0.0, tel.yaw_rate_radps)
+            fields = (self._boot_ms(), roll, 0.0, tel.yaw_rad, 0.0, 0.0, tel.yaw_rate_radps)
+            if self.verifier is None:
+                self._emit(wire.ATTITUDE, fields)
+            else:
+                self.mav.attitude_send(*fields)
         elif msg_id == mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
             lat0, lon0, alt0 = self.home
             lat = lat0 + math.degrees(tel.north_m / EARTH_RADIUS_M)
@@ -313,7 +356,7 @@ class Endpoint:
         """Handle one datagram; returns the replies to send."""
         self.stats.rx_datagrams += 1
         self.stats.rx_bytes += len(data)
-        msgs = self.rx.parse_buffer(data) or []
+        msgs = self._parse(data)
         if self.rx.buf_len() > 0:  # a truncated frame at the end: drop it, start clean
             self.stats.count("truncated")
             self.rx = self._new_parser()
@@ -342,6 +385,27 @@ class Endpoint:
         # replies go to the sender once it is a valid peer; notices about rejected frames go to
         # the established peers only (an unauthenticated sender learns nothing)
         return self._flush([addr] if replies_to_sender else list(self.peers))
+
+    def _parse(self, data: bytes) -> list[mavlink.MAVLink_message]:
+        """The frames in one datagram, as pymavlink's robust parser gives them. A datagram that
+        is one good guided command is unpacked by a precompiled struct (:mod:`sim.wire`); any
+        other single MAVLink 2 frame with known flags goes straight to pymavlink's ``decode``
+        (what its parser calls for such a frame, without its byte-buffer steps)."""
+        fast = wire.SET_POSITION_TARGET_LOCAL_NED.unframe(data)  # the guided command, most of them
+        if fast is not None:
+            return [fast]
+        n = len(data)
+        if (
+            n >= 12
+            and data[0] == 0xFD
+            and not data[2] & ~SIGNED_FLAG
+            and n == data[1] + (12 + signing.SIGNATURE_LEN if data[2] & SIGNED_FLAG else 12)
+        ):
+            try:
+                return [self.rx.decode(bytearray(data))]
+            except mavlink.MAVError as reason:
+                return [mavlink.MAVLink_bad_data(bytearray(data), reason.message)]
+        return self.rx.parse_buffer(data) or []
 
     def _add_peer(self, addr: Address) -> None:
         self.peers[addr] = self.now_s
@@ -459,9 +523,11 @@ class Endpoint:
         if hz <= 0:
             self.periods_s.pop(msg_id, None)
             self.next_due_s.pop(msg_id, None)
+            self._soonest_due_s = -math.inf
         else:
             self.periods_s[msg_id] = 1.0 / hz
             self.next_due_s[msg_id] = self.now_s
+            self._soonest_due_s = -math.inf
 
     def _command(self, m: mavlink.MAVLink_message) -> None:
         v = self.vehicle
@@ -519,18 +585,28 @@ class Endpoint:
     def tick(self) -> list[tuple[bytes, Address]]:
         """Telemetry that is due at the vehicle's current time, for every live peer."""
         now = self.now_s
-        for addr in [a for a, seen in self.peers.items() if now - seen > PEER_EXPIRY_S]:
-            del self.peers[addr]
-        if not self.peers:
+        peers = self.peers
+        while peers:  # least recently heard first (receive moves a sender to the end)
+            addr, seen = next(iter(peers.items()))
+            if now - seen <= PEER_EXPIRY_S:
+                break
+            del peers[addr]
+        if not peers:
             return []
-        for msg_id, period in self.periods_s.items():
-            due = self.next_due_s.get(msg_id, now)
-            if now + 1e-9 >= due:
-                self._send_message(msg_id)
-                self.next_due_s[msg_id] = due + period if now - due < period else now + period
-        for severity, text in self.vehicle.drain_events():
-            self._statustext(severity, text)
-        return self._flush(list(self.peers))
+        if now + 1e-9 >= self._soonest_due_s:  # most steps of a fast physics rate send nothing
+            due_times = self.next_due_s
+            for msg_id, period in self.periods_s.items():
+                due = due_times.get(msg_id, now)
+                if now + 1e-9 >= due:
+                    self._send_message(msg_id)
+                    due_times[msg_id] = due + period if now - due < period else now + period
+            self._soonest_due_s = min(due_times.values(), default=math.inf)
+        if self.vehicle.state.events:
+            for severity, text in self.vehicle.drain_events():
+                self._statustext(severity, text)
+        if not self.out.frames:
+            return []
+        return self._flush(list(peers))
 
     def counters(self) -> dict[str, int]:
         """Vehicle counters (rejections, failsafes) and endpoint counters (parsing, signing) merged."""

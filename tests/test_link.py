@@ -187,3 +187,107 @@ def test_the_links_sequence_window_wraps_without_counting_loss() -> None:
     missing = len([k for k in range(4, 4 + 3 * 256) if k % 10 == 0])
     assert w.lost == missing and w.duplicates == 1
     assert w.loss == pytest.approx(missing / (w.received + missing))
+
+
+def test_the_links_sequence_window_equals_the_set_reading_on_random_streams() -> None:
+    """The bit-mask window counts what a set of unwrapped positions counts: 40 streams of
+    loss, duplicates, reordering, late frames and jumps of every size."""
+    from gcs.link.mavlink import SeqWindow
+
+    rng = np.random.default_rng(12)
+    for _ in range(40):
+        w = SeqWindow()
+        top = None
+        members: set[int] = set()
+        received = duplicates = 0
+        start = seq = int(rng.integers(256))
+        for _ in range(600):
+            r = rng.random()
+            seq = (
+                seq + (1 if r < 0.6 else int(rng.integers(-140, 141)) if r < 0.9 else int(rng.integers(256)))
+            ) % 256
+            w.add(seq)
+            if top is None:
+                top, members, received, start = seq, {seq}, 1, seq
+                continue
+            step = (seq - top) % 256
+            pos = top + step if 0 < step < 128 else top - ((256 - step) % 256)
+            if pos in members or pos <= top - 128:
+                duplicates += 1
+            else:
+                top = max(top, pos)
+                members = {p for p in members | {pos} if p > top - 128}
+                received += 1
+            assert (w.top, w.received, w.duplicates) == (top, received, duplicates)
+        assert w.lost == max(0, top - start + 1 - received)
+
+
+def _udp_pair() -> tuple[socket.socket, int]:
+    vehicle = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    vehicle.bind(("127.0.0.1", 0))
+    return vehicle, vehicle.getsockname()[1]
+
+
+def test_a_link_set_behind_its_telemetry_drops_superseded_states_and_says_so() -> None:
+    """Over real UDP: a vehicle's backlog of 30 position+attitude datagrams, an ack and a
+    heartbeat among them. A set that is not behind reads them all; behind, it keeps the
+    newest state, the ack and the heartbeat, drops the rest unread, counts them, and does not
+    take them for loss."""
+    from gcs.link.mavlink import LinkSet
+
+    vehicle, port = _udp_pair()
+    links = LinkSet([VehicleLink(f"udpout:127.0.0.1:{port}", sysid=1)])
+    lk = links.links[0]
+    try:
+        lk.heartbeat()  # the vehicle learns our address
+        _, gcs_addr = vehicle.recvfrom(1024)
+        enc = mav.MAVLink(None, srcSystem=1, srcComponent=1)
+
+        def pack(msg) -> bytes:
+            frame = msg.pack(enc)
+            enc.seq = (enc.seq + 1) % 256
+            return frame
+
+        def burst(t0_ms: int) -> None:
+            for k in range(30):
+                pos = mav.MAVLink_local_position_ned_message(t0_ms + 20 * k, float(k), 0.0, -100.0, 0, 0, 0)
+                att = mav.MAVLink_attitude_message(t0_ms + 20 * k, 0, 0, 0.1 * k, 0, 0, 0)
+                vehicle.sendto(pack(pos) + pack(att), gcs_addr)
+                if k == 10:
+                    vehicle.sendto(pack(mav.MAVLink_command_ack_message(400, 0)), gcs_addr)
+                if k == 20:
+                    vehicle.sendto(pack(mav.MAVLink_heartbeat_message(1, 3, 0x80, 15, 4, 3)), gcs_addr)
+
+        burst(1000)
+        assert links.poll(1.0) == 32 and "shed_datagrams" not in lk.counters
+        links.behind = True
+        burst(2000)
+        assert links.poll(1.0) == 3  # the ack, the heartbeat, the newest state
+        assert lk.counters["shed_datagrams"] == 29
+        assert (lk.tel.north_m, lk.tel.yaw_rad) == (29.0, pytest.approx(2.9))
+        assert lk.tel.armed and lk.seq.lost == 0 and lk.seq.received == 2 * (2 * 30 + 2)
+    finally:
+        links.close()
+        vehicle.close()
+
+
+def test_a_receive_budget_defers_the_unread_sockets_to_the_next_poll_first() -> None:
+    """Twenty vehicles ready and no budget to speak of: one poll reads one socket, says it is
+    behind, and the sockets it left go first next time, so every vehicle is read in turn."""
+    from gcs.link.mavlink import LinkSet
+
+    pairs = [_udp_pair() for _ in range(20)]
+    links = LinkSet([VehicleLink(f"udpout:127.0.0.1:{p}", sysid=1) for _, p in pairs], receive_budget_s=0.0)
+    try:
+        enc = mav.MAVLink(None, srcSystem=1, srcComponent=1)
+        for lk, (vehicle, _) in zip(links.links, pairs, strict=True):
+            lk.heartbeat()
+            _, addr = vehicle.recvfrom(1024)
+            vehicle.sendto(mav.MAVLink_heartbeat_message(1, 3, 0x80, 15, 4, 3).pack(enc), addr)
+        read = [links.poll(1.0) for _ in range(20)]
+        assert read == [1] * 20 and all(lk.tel.armed for lk in links.links)
+        assert links.budget_spent_polls == 19 and not links.behind  # the last poll read the last socket
+    finally:
+        links.close()
+        for v, _ in pairs:
+            v.close()

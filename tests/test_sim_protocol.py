@@ -9,13 +9,15 @@ import time
 
 import numpy as np
 import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from simtools import Gcs, arm_guided, running_pool
 
 from fixedrate import RESYNC_BEHIND_S, FixedRateLoop
+from sim import wire
 from sim.control import PoolControlError
-from sim.endpoint import SeqTracker
+from sim.endpoint import Endpoint, SeqTracker
 from sim.pool import Pool, PoolConfig, VehicleSpec
-from sim.vehicle import VehicleParams
+from sim.vehicle import Vehicle, VehicleParams
 
 DT = 0.02  # 50 Hz physics
 
@@ -272,6 +274,122 @@ def test_sequence_tracking_is_windowed() -> None:
     assert (t.received, t.duplicates, t.reordered, t.lost) == (9, 1, 1, 1)
     t.add(2)  # late but inside the window: not lost after all
     assert (t.lost, t.reordered) == (0, 2)
+
+
+@pytest.mark.deterministic
+def test_the_vehicles_telemetry_frames_are_pymavlinks_bytes() -> None:
+    """Position and attitude framed by the precompiled structs equal pymavlink's packing, for
+    random values, zeros (the payload's trailing zeros are dropped) and every sequence number."""
+    rng = np.random.default_rng(8)
+    ref = mavlink.MAVLink(None, srcSystem=7, srcComponent=1)
+    for k in range(600):
+        ref.seq = k % 256
+        vals = [float(np.float32(v)) for v in rng.normal(0, 100, 6)]
+        if k % 3 == 0:
+            cut = int(rng.integers(6))
+            vals[cut:] = [0.0] * (6 - cut)
+        boot = int(rng.integers(0, 2**32)) if k % 5 else 0
+        for framer, cls in ((wire.LOCAL_POSITION_NED, mavlink.MAVLink_local_position_ned_message),
+                            (wire.ATTITUDE, mavlink.MAVLink_attitude_message)):  # fmt: skip
+            assert framer.frame(k % 256, 7, 1, boot, *vals) == bytes(cls(boot, *vals).pack(ref))
+    with pytest.raises(ValueError, match="array"):
+        wire.Framer(mavlink.MAVLINK_MSG_ID_STATUSTEXT)
+
+
+class _SetTracker:
+    """The window as a set of unwrapped positions: the straightforward reading of the spec
+    that :class:`SeqTracker`'s bit mask must equal."""
+
+    def __init__(self) -> None:
+        self.newest = None
+        self.seen: set[int] = set()
+        self.received = self.duplicates = self.reordered = self.late = 0
+
+    def add(self, seq: int) -> None:
+        if self.newest is None:
+            self.newest, self.seen, self.received = seq, {seq}, 1
+            return
+        delta = (seq - self.newest) % 256
+        if 0 < delta < 128:
+            pos = self.newest = self.newest + delta
+            self.seen = {p for p in self.seen if p > pos - SeqTracker.WINDOW}
+        else:
+            pos = self.newest - ((256 - delta) % 256)
+            if pos <= self.newest - SeqTracker.WINDOW:
+                self.late += 1
+                return
+            if pos not in self.seen:
+                self.reordered += 1
+        if pos in self.seen:
+            self.duplicates += 1
+            return
+        self.seen.add(pos)
+        self.received += 1
+
+
+@pytest.mark.deterministic
+def test_sequence_tracking_equals_the_set_reading_on_random_streams() -> None:
+    """Loss, duplicates, reordering, late frames and jumps of every size, 40 streams."""
+    rng = np.random.default_rng(11)
+    for _ in range(40):
+        fast, ref = SeqTracker(), _SetTracker()
+        seq = int(rng.integers(256))
+        for _ in range(600):
+            r = rng.random()
+            step = 1 if r < 0.6 else int(rng.integers(-140, 141)) if r < 0.9 else int(rng.integers(256))
+            seq = (seq + step) % 256
+            fast.add(seq)
+            ref.add(seq)
+            assert (fast.newest, fast.received, fast.duplicates, fast.reordered, fast.late) == (
+                ref.newest, ref.received, ref.duplicates, ref.reordered, ref.late,
+            )  # fmt: skip
+        assert fast.lost == max(0, ref.newest - fast.first + 1 - ref.received)
+
+
+def _decoded(m) -> tuple:
+    if isinstance(m, mavlink.MAVLink_bad_data):
+        return ("bad", bytes(m.data), m.reason)
+    return (m.get_type(), m.get_msgId(), m.get_seq(), m.get_srcSystem(), str(m.to_dict()))
+
+
+@pytest.mark.deterministic
+def test_the_endpoints_datagram_parse_equals_pymavlinks_parser() -> None:
+    """The shortcuts (the guided command's precompiled struct, pymavlink's ``decode`` for
+    other single frames) decide and decode as ``parse_buffer`` does: valid frames of several
+    types, signed ones, a command whose payload is all zeros (truncated on the wire), every
+    single-byte mutation of a command, truncations, two frames in one datagram, random bytes."""
+    ep = Endpoint(Vehicle(1))
+    src = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
+    frames = [
+        src.set_position_target_local_ned_encode(
+            0, 1, 1, 8, 0xDC7, 0, 0, 0, 12.0, 0, 0, 0, 0, 0, 0, -0.05
+        ).pack(src),
+        src.heartbeat_encode(6, 8, 0, 0, 4, 3).pack(src),
+        src.command_long_encode(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0).pack(src),
+        src.timesync_encode(0, 123456789).pack(src),
+        src.statustext_encode(4, b"hello").pack(src),
+    ]
+    signer = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
+    signer.signing.secret_key, signer.signing.sign_outgoing, signer.signing.link_id = bytes(32), True, 0
+    frames.append(signer.heartbeat_encode(6, 8, 0, 0, 4, 3).pack(signer))
+    frames.append(signer.set_position_target_local_ned_encode(0, 1, 1, 8, 0xDC7, *[0.5] * 11).pack(signer))
+    frames.append(src.set_position_target_local_ned_encode(0, 1, 1, 8, 0xDC7, *[0.0] * 11).pack(src))
+    cases = list(frames)
+    cmd = frames[0]
+    for i in range(len(cmd)):  # every byte changed (the CRC, the length, the flags, the id...)
+        cases.append(cmd[:i] + bytes([cmd[i] ^ 0x5A]) + cmd[i + 1 :])
+    cases += [cmd[:k] for k in (1, 3, 11, len(cmd) - 1)] + [cmd + frames[1], b"\x00" + cmd]
+    rng = np.random.default_rng(5)
+    cases += [bytes(rng.integers(0, 256, int(rng.integers(1, 80)), dtype=np.uint8)) for _ in range(300)]
+    cases += [
+        bytes([0xFD, len(cmd) - 12, *rng.integers(0, 256, len(cmd) - 2, dtype=np.uint8)]) for _ in range(300)
+    ]
+    for data in cases:
+        ref = mavlink.MAVLink(None)
+        ref.robust_parsing = True
+        want = [_decoded(m) for m in ref.parse_buffer(bytearray(data)) or []]
+        ep.rx = Endpoint._new_parser()
+        assert [_decoded(m) for m in ep._parse(data)] == want, data.hex()
 
 
 @pytest.mark.deterministic

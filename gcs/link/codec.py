@@ -184,6 +184,34 @@ class Decoder:
         return spec.record((*v, *head))
 
 
+STREAMED_STATE_IDS = frozenset((mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mavlink.MAVLINK_MSG_ID_ATTITUDE))
+
+
+def state_only_headers(datagram: bytes) -> list[tuple[int, int, int, int]] | None:
+    """``(msg_id, seq, system, component)`` of each frame when ``datagram`` is nothing but whole
+    MAVLink 2 frames of streamed state (``LOCAL_POSITION_NED``, ``ATTITUDE``), else None.
+
+    Read from the headers alone (no CRC, no signature): what a receiver behind on its
+    telemetry may drop unparsed when a newer datagram of the same vehicle is waiting, since
+    a newer state supersedes it."""
+    n = len(datagram)
+    i = 0
+    out = []
+    while i < n:
+        if n - i < 12 or datagram[i] != MARKER_V2:
+            return None
+        incompat = datagram[i + 2]
+        if incompat & ~SIGNED:
+            return None
+        size = datagram[i + 1] + (12 + SIGNATURE_LEN if incompat & SIGNED else 12)
+        msg_id = datagram[i + 7] | (datagram[i + 8] << 8) | (datagram[i + 9] << 16)
+        if n - i < size or msg_id not in STREAMED_STATE_IDS:
+            return None
+        out.append((msg_id, datagram[i + 4], datagram[i + 5], datagram[i + 6]))
+        i += size
+    return out or None
+
+
 # ----------------------------------------------------------------------------- encoding
 
 _SPTLN = mavlink.mavlink_map[mavlink.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED]

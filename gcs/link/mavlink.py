@@ -52,34 +52,34 @@ RESULT_NAMES = {
 class SeqWindow:
     """Sequence-number loss for one sender in a 128-wide window (duplicates, reordering: not loss)."""
 
+    _FULL = (1 << 128) - 1
+
     def __init__(self) -> None:
         self.top: int | None = None
         self.start = 0
-        self.window: deque[int] = deque()
-        self.members: set[int] = set()
+        self.window = 0  # bit k set: position ``top - k`` was received (k < 128)
         self.received = 0
         self.duplicates = 0
 
     def add(self, seq: int) -> None:
         if self.top is None:
             self.top = self.start = seq
-            self._keep(seq)
+            self.window = 1
             self.received = 1
             return
         step = (seq - self.top) % 256
-        pos = self.top + step if step and step < 128 else self.top - ((256 - step) % 256)
-        if pos in self.members or pos <= self.top - 128:
+        if step and step < 128:
+            self.top += step
+            self.window = ((self.window << step) | 1) & self._FULL
+            self.received += 1
+            return
+        back = (256 - step) % 256
+        bit = 1 << back
+        if back >= 128 or self.window & bit:  # seen, or too old to tell
             self.duplicates += 1
             return
-        self.top = max(self.top, pos)
-        self._keep(pos)
+        self.window |= bit
         self.received += 1
-
-    def _keep(self, pos: int) -> None:
-        self.window.append(pos)
-        self.members.add(pos)
-        while self.window and self.window[0] <= (self.top or 0) - 128:
-            self.members.discard(self.window.popleft())
 
     @property
     def lost(self) -> int:
@@ -410,6 +410,27 @@ class VehicleLink:
 
     # ------------------------------------------------------------------ receiving
 
+    def shed_superseded(self, batch: list[tuple[bytes, float]]) -> list[tuple[bytes, float]]:
+        """``batch`` (oldest first) without each datagram of nothing but streamed state whose
+        every message a newer datagram of the batch carries too; what is dropped is counted
+        (``shed_datagrams``, and its frames' sequence numbers, so it is not taken for loss)."""
+        newer: set[int] = set()
+        drop = [False] * len(batch)
+        for k in range(len(batch) - 1, -1, -1):
+            heads = codec.state_only_headers(batch[k][0])
+            if heads is None:
+                continue
+            ids = {h[0] for h in heads}
+            if ids <= newer:
+                drop[k] = True
+                self.count("shed_datagrams")
+                if self.verifier is None:  # unsigned: the header's seq is all there is to trust
+                    for _id, seq, src, comp in heads:
+                        if src == self.sysid and comp == 1:
+                            self.seq.add(seq)
+            newer |= ids
+        return [b for b, d in zip(batch, drop, strict=True) if not d]
+
     def receive(self, datagram: bytes, age_s: float = 0.0) -> None:
         """Handle one datagram that arrived ``age_s`` real seconds ago (its kernel stamp; taken
         only while the link's clock is the real monotonic clock)."""
@@ -554,8 +575,12 @@ class LinkSet:
     heartbeat_s: float = 1.0  # ground-station heartbeat period (real seconds)
     rx_busy_s: float = 0.0  # time spent reading and parsing (not waiting)
     pump: Callable[[], object] | None = None  # lockstep: advance the pool one period (and read it)
+    receive_budget_s: float | None = None  # real seconds of reading per poll (None: no limit)
 
     def __post_init__(self) -> None:
+        self._deferred: set[VehicleLink] = set()
+        self.behind = False  # the last poll left ready sockets unread
+        self.polls = self.budget_spent_polls = self.shed_datagrams = 0
         self._fwd: Transport | None = None
         self._fwd_parser = VehicleLink._new_parser()
         if self.forward_url is not None:
@@ -572,18 +597,49 @@ class LinkSet:
             self.sel.register(link.transport.sock, selectors.EVENT_READ, link)
 
     def poll(self, timeout_s: float) -> int:
-        """Read every ready socket; returns the number of datagrams handled."""
+        """Read the ready sockets; returns the number of datagrams handled.
+
+        With a :attr:`receive_budget_s` the reading stops once the budget is spent: the
+        sockets not read yet go first at the next poll (so none starves), and until a poll
+        gets through them all the set is *behind*. Behind, an older datagram of nothing but
+        streamed state (``LOCAL_POSITION_NED`` / ``ATTITUDE``) is dropped unread when a newer
+        one of the same messages from the same vehicle is waiting: the newest state is what the
+        law needs, and a backlog then shrinks instead of growing. Commands' answers, heartbeats
+        and text are always read. Both are counted (:attr:`shed_datagrams`,
+        :attr:`budget_spent_polls`) and the supervisor says them."""
         n = 0
         events = self.sel.select(max(0.0, timeout_s))
         t0 = time.perf_counter()
+        budget = self.receive_budget_s
+        deadline = math.inf if budget is None else t0 + budget
+        if self._deferred:  # last poll's unread sockets first
+            first = self._deferred
+            events.sort(key=lambda e: e[0].data not in first)
+        deferred: set[VehicleLink] = set()
+        shed = self.behind
+        read = 0
         for key, _ in events:
             if key.data is None:
                 n += self._from_forward()
                 continue
             link: VehicleLink = key.data
-            for d, age in link.transport.recv():
+            if deferred or (read and time.perf_counter() > deadline):  # one socket at least: progress
+                deferred.add(link)
+                continue
+            read += 1
+            batch = link.transport.recv()
+            if shed and len(batch) > 1:
+                before = len(batch)
+                batch = link.shed_superseded(batch)
+                self.shed_datagrams += before - len(batch)
+            for d, age in batch:
                 link.receive(d, age)
                 n += 1
+        self._deferred = deferred
+        self.polls += 1
+        if deferred:
+            self.budget_spent_polls += 1
+        self.behind = bool(deferred)
         self.rx_busy_s += time.perf_counter() - t0
         return n
 

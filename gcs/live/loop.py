@@ -48,6 +48,8 @@ class LoopStats:
     rejoins: int = 0
     downs: int = 0
     stale_ticks: int = 0  # ticks that flew on a state older than two control periods
+    shed_datagrams: int = 0  # older state datagrams dropped unread while the bridge was behind
+    budget_spent_polls: int = 0  # polls that used up their receive budget before every socket
     max_state_age_s: float = 0.0  # oldest state (vehicle seconds) that entered a tick
     max_command_gap_s: float = 0.0  # longest time (vehicle s) a flying vehicle went without a command
     events: list[tuple[float, str]] = field(default_factory=list)
@@ -169,6 +171,7 @@ class SupervisorLoop(ABC):
         self.stats = LoopStats(self.loop.stats)
         self.degradation = Degradation(self._warn)
         self._stale = WindowedFlag(WINDOW_TICKS, OVERLOAD_FRACTION)
+        self._behind = WindowedFlag(WINDOW_TICKS, OVERLOAD_FRACTION)
         live = self.cfg.live
         self.speedup_requested = self.speedup
         self.governor = (
@@ -309,6 +312,26 @@ class SupervisorLoop(ABC):
             )
         elif change is False:
             self.degradation.clear("state_age")
+
+    def note_receive_backlog(self, shed: int, spent: int, budget_s: float) -> None:
+        """Since the last tick: ``shed`` superseded state datagrams dropped unread and ``spent``
+        polls that used up their receive budget (``budget_s`` real s). Either on more than 1 %
+        of the recent ticks is degraded: the bridge does not keep up with its telemetry."""
+        st = self.stats
+        st.shed_datagrams += shed
+        st.budget_spent_polls += spent
+        change = self._behind.add(bool(shed or spent))
+        if change:
+            self.degradation.raise_(
+                "receive_backlog",
+                f"the bridge fell behind its telemetry on {100 * self._behind.fraction:.1f} % of the recent "
+                f"ticks: {st.shed_datagrams} older state datagrams dropped unread (a newer state of the same "
+                f"vehicle was waiting), the receive budget ({1e3 * budget_s:.1f} ms real a poll) used up "
+                f"{st.budget_spent_polls} times",
+                self.mission_time(),
+            )
+        elif change is False:
+            self.degradation.clear("receive_backlog")
 
     def note_command_gap(self, gap_s: float, who: str) -> None:
         """A flying vehicle went ``gap_s`` vehicle seconds without a command."""
@@ -452,6 +475,8 @@ class SupervisorLoop(ABC):
         return {
             "loop": ls.as_dict(),
             "stale_ticks": st.stale_ticks,
+            "shed_datagrams": st.shed_datagrams,
+            "receive_budget_spent_polls": st.budget_spent_polls,
             "max_state_age_ms": 1e3 * st.max_state_age_s,
             "max_command_gap_s": st.max_command_gap_s,
             "lockstep": self.stepper is not None,

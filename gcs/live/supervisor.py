@@ -41,6 +41,7 @@ from gcs.predict import MAX_PREDICT_S, replay
 log = logging.getLogger("gcs.live.supervisor")
 
 REJOIN_RETRY_S = 1.0
+RECEIVE_BUDGET_PERIODS = 0.5  # real time: a poll of the links reads for at most this share of a period
 
 
 class Supervisor(SupervisorLoop):
@@ -94,6 +95,7 @@ class Supervisor(SupervisorLoop):
         self._rejoin_at: dict[int, float] = {}
         self._active = np.zeros(self.n, dtype=bool)
         self._rx_seen = 0.0
+        self._shed_seen = self._spent_seen = 0
         self.vehicle_t0_s: float | None = None  # vehicles' boot time when the mission clock started
         self.last_command: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
         self._real_time_follows(speedup)
@@ -407,8 +409,16 @@ class Supervisor(SupervisorLoop):
         when this tick's commands take effect (its start plus the measured loop delay), and
         the mission time is the vehicles' clock at that instant."""
         t0 = time.perf_counter()
-        if self.stepper is None:
-            self.links.poll(0.0)
+        links = self.links
+        if self.stepper is None:  # real time: a poll reads at most half a control period
+            links.receive_budget_s = RECEIVE_BUDGET_PERIODS * self.loop.period_s
+            links.poll(0.0)
+            self.note_receive_backlog(
+                links.shed_datagrams - self._shed_seen,
+                links.budget_spent_polls - self._spent_seen,
+                links.receive_budget_s,
+            )
+            self._shed_seen, self._spent_seen = links.shed_datagrams, links.budget_spent_polls
         rx_between = self.links.rx_busy_s - self._rx_seen  # parsing done while waiting for this tick
         self._rx_seen = self.links.rx_busy_s
         now = self.clock()
