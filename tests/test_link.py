@@ -291,3 +291,25 @@ def test_a_receive_budget_defers_the_unread_sockets_to_the_next_poll_first() -> 
         links.close()
         for v, _ in pairs:
             v.close()
+
+
+def test_a_command_refused_by_many_vehicles_is_one_readable_error() -> None:
+    """Twelve silent vehicles: one line naming eight and counting the rest, not twelve clauses."""
+    from gcs.link.mavlink import LinkSet
+
+    silent = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    silent.bind(("127.0.0.1", 0))
+    port = silent.getsockname()[1]
+    links = LinkSet([VehicleLink(f"udpout:127.0.0.1:{port}", sysid=k) for k in range(1, 13)])
+    try:
+        with pytest.raises(LinkError) as exc:
+            links.command(links.links, 400, (1.0,), timeout_s=0.05, retries=0, what="arm")
+        assert str(exc.value) == (
+            "arm: expected ACCEPTED from every vehicle, got 12 of 12 vehicles "
+            "(1, 2, 3, 4, 5, 6, 7, 8 and 4 more): no COMMAND_ACK after 1 tries"
+        )
+        with pytest.raises(LinkError, match=r"got vehicles 1, 2: no COMMAND_ACK after 1 tries$"):
+            links.command(links.links[:2], 400, (1.0,), timeout_s=0.05, retries=0, what="arm")
+    finally:
+        links.close()
+        silent.close()

@@ -563,6 +563,16 @@ class VehicleLink:
 # ----------------------------------------------------------------------------- many links
 
 
+def _some_vehicles(names: list[str], of: int, shown: int = 8) -> str:
+    """``vehicle 3`` / ``vehicles 3, 5`` / ``40 of 1000 vehicles (1, 2, ... and 32 more)``: an
+    error about a large fleet stays readable."""
+    if len(names) == 1:
+        return f"vehicle {names[0]}"
+    if len(names) <= shown:
+        return "vehicles " + ", ".join(names)
+    return f"{len(names)} of {of} vehicles ({', '.join(names[:shown])} and {len(names) - shown} more)"
+
+
 @dataclass
 class LinkSet:
     """All vehicle links with one selector; optional tlog and traffic forward."""
@@ -690,19 +700,20 @@ class LinkSet:
         what: str = "",
     ) -> None:
         """Send one ``COMMAND_LONG`` to each link and wait for every ``COMMAND_ACK``, retrying a
-        silent vehicle up to ``retries`` times. Raises :class:`LinkError` naming each vehicle that
+        silent vehicle up to ``retries`` times (silent: no answer ``timeout_s`` after the last
+        answer of any link). Raises :class:`LinkError` naming each vehicle that
         answered other than ACCEPTED (with its last STATUSTEXT) or never answered."""
         label = what or f"command {command}"
         for lk in links:
             lk.command_long(command, *params)
-        for _attempt in range(retries + 1):
-            self.wait(lambda: all(lk.pending[command].result is not None for lk in links), timeout_s)
+        for attempt in range(retries + 1):
+            self._await_answers(links, command, timeout_s)
             silent = [lk for lk in links if lk.pending[command].result is None]
-            if not silent:
+            if not silent or attempt == retries:
                 break
             for lk in silent:
                 lk.command_long(command, *params)
-        problems = []
+        problems: dict[str, list[str]] = {}  # what went wrong -> the vehicles it went wrong for
         reasons = self.refusal_reasons(links, command, timeout_s)
         ids = Counter(lk.sysid for lk in links)
         for lk in links:
@@ -710,12 +721,33 @@ class LinkSet:
             # system ids repeat across pools (vehicle_sysid): then the link's URL says which
             name = lk.name if ids[lk.sysid] < 2 else f"{lk.sysid} at {lk.url}"
             if r is None:
-                problems.append(f"vehicle {name}: no COMMAND_ACK after {retries + 1} tries")
+                problems.setdefault(f"no COMMAND_ACK after {retries + 1} tries", []).append(name)
             elif r != mavlink.MAV_RESULT_ACCEPTED:
                 why = f" ({reasons[lk.url]})" if reasons.get(lk.url) else ""
-                problems.append(f"vehicle {name}: {RESULT_NAMES.get(r, r)}{why}")
+                problems.setdefault(f"{RESULT_NAMES.get(r, r)}{why}", []).append(name)
         if problems:
-            raise LinkError(f"{label}: expected ACCEPTED from every vehicle, got " + "; ".join(problems))
+            raise LinkError(
+                f"{label}: expected ACCEPTED from every vehicle, got "
+                + "; ".join(
+                    _some_vehicles(names, len(links)) + f": {what}" for what, names in problems.items()
+                )
+            )
+
+    def _await_answers(self, links: list[VehicleLink], command: int, timeout_s: float) -> None:
+        """Until every link answered ``command``, or ``timeout_s`` passed with no new answer: a
+        large fleet on a busy machine answers in a queue, and a vehicle is silent only once the
+        answers stopped coming (bounded: each extension needs one more answer)."""
+
+        def answered() -> int:
+            return sum(lk.pending[command].result is not None for lk in links)
+
+        got = answered()
+        while got < len(links):
+            before = got
+            self.wait(lambda before=before: answered() > before, timeout_s)
+            got = answered()
+            if got == before:
+                return
 
     def refusal_reasons(
         self, links: list[VehicleLink], command: int, timeout_s: float = 0.5

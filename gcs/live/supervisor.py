@@ -82,6 +82,8 @@ class Supervisor(SupervisorLoop):
         self._waited_for: list[int] = []  # vehicles the rendezvous plan waits for (said once)
         self.traj = Trajectory()
         self._init_loop()
+        if stepper is None:  # real time: a poll reads for at most half a period (also while arming)
+            links.receive_budget_s = RECEIVE_BUDGET_PERIODS * self.loop.period_s
         self._last_cmd_t = np.full(self.n, np.nan)  # local time of each vehicle's last command
         # commands sent (local time, v, omega; NaN where not sent), replayed by the prediction
         self._cmd_hist: deque[tuple[float, NDArray[np.float64], NDArray[np.float64]]] = deque()
