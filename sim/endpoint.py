@@ -525,8 +525,11 @@ class Endpoint:
             self.next_due_s.pop(msg_id, None)
             self._soonest_due_s = -math.inf
         else:
-            self.periods_s[msg_id] = 1.0 / hz
-            self.next_due_s[msg_id] = self.now_s
+            period = 1.0 / hz
+            self.periods_s[msg_id] = period
+            # on the grid of the period since boot (ArduPilot buckets its streams by interval):
+            # messages at one rate go out at one step, in one datagram, whenever each was asked
+            self.next_due_s[msg_id] = math.ceil(self.now_s / period - 1e-6) * period
             self._soonest_due_s = -math.inf
 
     def _command(self, m: mavlink.MAVLink_message) -> None:
