@@ -494,3 +494,25 @@ def test_a_fleet_above_250_flies_over_two_pools_in_lockstep(tmp_path: Path) -> N
     last_tick = np.flatnonzero(np.isfinite(rebuilt["q_m"][:, 259, 0]))[-1]
     assert np.allclose(rebuilt["q_m"][last_tick], run["q_m"][last_tick], atol=2.0)
     assert d1 < d0, (d0, d1)  # the law acts on both pools' vehicles
+
+
+@pytest.mark.deterministic
+def test_a_bridge_behind_its_telemetry_is_said_counted_and_cleared(tmp_path: Path) -> None:
+    """The supervisor's account of a receive backlog: shed datagrams and spent budgets on more
+    than 1 % of the recent ticks raise ``receive_backlog`` with the counts, ``metrics.json``
+    carries them, and a window of clean ticks closes the reason (it stays in the record)."""
+    with Fleet.connect(CONFIGS / "paper-assembly-6.toml", sim=True, out_dir=tmp_path, lockstep=True) as fleet:
+        sup = fleet.supervisor
+        assert sup.links.receive_budget_s is None  # lockstep reads every step whole
+        for _ in range(25):
+            sup.note_receive_backlog(4, 1, 0.01)
+        assert "receive_backlog" in sup.degradation.open
+        text = sup.degradation.open["receive_backlog"]
+        # said when it turns on (at 20 observations, the window's minimum), with the counts then
+        assert "80 older state datagrams dropped unread" in text and "used up 20 times" in text
+        for _ in range(400):
+            sup.note_receive_backlog(0, 0, 0.01)
+        assert "receive_backlog" not in sup.degradation.open
+        m = sup.loop_metrics()
+    assert m["shed_datagrams"] == 100 and m["receive_budget_spent_polls"] == 25 and m["degraded"]
+    assert [r["key"] for r in m["degraded_reasons"]] == ["receive_backlog"]

@@ -301,17 +301,25 @@ class SupervisorLoop(ABC):
         limit = 2.0 / self.cfg.live.rate_hz
         stale = age_s > limit
         st.stale_ticks += stale
-        change = self._stale.add(stale)
-        if change:
-            self.degradation.raise_(
-                "state_age",
+        self._windowed(
+            self._stale,
+            "state_age",
+            stale,
+            lambda: (
                 f"states up to {1e3 * age_s:.0f} ms old (vehicle time) entered the law on "
                 f"{100 * self._stale.fraction:.1f} % of the recent ticks, more than two control periods "
-                f"({1e3 * limit:.0f} ms): the telemetry or the bus is late",
-                self.mission_time(),
-            )
+                f"({1e3 * limit:.0f} ms): the telemetry or the bus is late"
+            ),
+        )
+
+    def _windowed(self, flag: WindowedFlag, key: str, observed: bool, text: Callable[[], str]) -> None:
+        """One tick's observation into ``flag``: the reason ``key`` is raised when the flag turns
+        on (with ``text()``) and cleared when it turns off."""
+        change = flag.add(observed)
+        if change:
+            self.degradation.raise_(key, text(), self.mission_time())
         elif change is False:
-            self.degradation.clear("state_age")
+            self.degradation.clear(key)
 
     def note_receive_backlog(self, shed: int, spent: int, budget_s: float) -> None:
         """Since the last tick: ``shed`` superseded state datagrams dropped unread and ``spent``
@@ -320,18 +328,17 @@ class SupervisorLoop(ABC):
         st = self.stats
         st.shed_datagrams += shed
         st.budget_spent_polls += spent
-        change = self._behind.add(bool(shed or spent))
-        if change:
-            self.degradation.raise_(
-                "receive_backlog",
-                f"the bridge fell behind its telemetry on {100 * self._behind.fraction:.1f} % of the recent "
-                f"ticks: {st.shed_datagrams} older state datagrams dropped unread (a newer state of the same "
-                f"vehicle was waiting), the receive budget ({1e3 * budget_s:.1f} ms real a poll) used up "
-                f"{st.budget_spent_polls} times",
-                self.mission_time(),
-            )
-        elif change is False:
-            self.degradation.clear("receive_backlog")
+        self._windowed(
+            self._behind,
+            "receive_backlog",
+            bool(shed or spent),
+            lambda: (
+                f"the bridge fell behind its telemetry on {100 * self._behind.fraction:.1f} % of "
+                f"the recent ticks: {st.shed_datagrams} older state datagrams dropped unread (a newer "
+                f"state of the same vehicle was waiting), the receive budget ({1e3 * budget_s:.1f} ms "
+                f"real a poll) used up {st.budget_spent_polls} times"
+            ),
+        )
 
     def note_command_gap(self, gap_s: float, who: str) -> None:
         """A flying vehicle went ``gap_s`` vehicle seconds without a command."""
