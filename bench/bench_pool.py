@@ -121,8 +121,77 @@ def per_message() -> None:
     )
 
 
+def step_cost(count: int = 250, steps: int = 200) -> dict:
+    """The pool's own cost per vehicle and physics step, in this process: ``count`` vehicles in
+    a lockstep pool on loopback, each streaming position and attitude at 50 Hz and sent one
+    guided command a step; the reading of the commands and the step (physics, telemetry,
+    sends) are timed apart. A baseline is this function run from another checkout."""
+    from sim.pool import Pool, PoolConfig, VehicleSpec
+    from sim.vehicle import VehicleParams
+
+    specs = [VehicleSpec(k, 30.0 * k, 0.0, 0.0, VehicleParams(), seed=k) for k in range(1, count + 1)]
+    pool = Pool(PoolConfig(base_port=0, control_port=0, lockstep=True), specs)
+    pool.open()
+    gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    gcs.bind(("127.0.0.1", 0))
+    gcs.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 24)
+    gcs.setblocking(False)
+    enc = mav2.MAVLink(None, srcSystem=255, srcComponent=190)
+
+    def to_all(make) -> None:
+        for k, port in pool.ports.items():
+            gcs.sendto(make(k).pack(enc), ("127.0.0.1", port))
+            enc.seq = (enc.seq + 1) % 256
+
+    def drain() -> None:
+        try:
+            while True:
+                gcs.recvfrom(65535)
+        except BlockingIOError:
+            pass
+
+    try:
+        to_all(lambda k: mav2.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3))
+        to_all(lambda k: mav2.MAVLink_command_long_message(k, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0))
+        to_all(lambda k: mav2.MAVLink_set_mode_message(k, 1, 15))
+        for msg_id in (mav2.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mav2.MAVLINK_MSG_ID_ATTITUDE):
+            to_all(
+                lambda k, m=msg_id: mav2.MAVLink_command_long_message(k, 1, 511, 0, m, 20000, 0, 0, 0, 0, 0)
+            )
+        pool.drain_all()
+        drain()
+        cmd = [
+            mav2.MAVLink_set_position_target_local_ned_message(
+                0, k, 1, 8, 1511, 0, 0, 0, 12, 0, 0, 0, 0, 0, 0, 0.01
+            )
+            for k in range(count + 1)
+        ]
+        read_s = step_s = 0.0
+        for n in range(steps + 20):
+            to_all(lambda k: cmd[k])
+            t0 = time.perf_counter()
+            pool.drain_all()
+            t1 = time.perf_counter()
+            pool.tick()
+            t2 = time.perf_counter()
+            drain()
+            if n >= 20:  # warmed up
+                read_s += t1 - t0
+                step_s += t2 - t1
+    finally:
+        pool.close()
+        gcs.close()
+    per = steps * count
+    return {"read_us": 1e6 * read_s / per, "step_us": 1e6 * step_s / per}
+
+
 if __name__ == "__main__":
     per_message()
+    c = step_cost()
+    print(
+        f"pool step cost, 250 vehicles in lockstep: reading a guided command {c['read_us']:.1f} us, "
+        f"a physics step with telemetry {c['step_us']:.1f} us, per vehicle"
+    )
     for n in (16, 64, 128, 250):
         r = capacity(n)
         held = r["ticks"] >= 0.99 * r["expected_ticks"] and r["late_ticks"] <= 0.01 * r["ticks"]

@@ -47,7 +47,7 @@ def _sweep_fast(d: NDArray[np.float64]) -> NDArray[np.float64]:
     """Angles in ``[0, 2 pi)`` (round-off next to ``2 pi`` snapped to 0), in place; floor, not
     the slower ``np.mod``."""
     d -= TWO_PI * np.floor(d * (1.0 / TWO_PI))
-    d[d > TWO_PI - _ANGLE_SNAP] = 0.0
+    d *= d <= TWO_PI - _ANGLE_SNAP  # a product, not a masked store (NaN stays NaN)
     return d
 
 
@@ -264,6 +264,15 @@ def csc_lengths(
     return (arc_s, straight, arc_f)
 
 
+def _ccc_headings(phi: Any, alpha: Any, d_out: int) -> tuple[Any, Any]:
+    """Headings at the two tangent points of a CCC word whose middle circle's centre lies at
+    angle ``phi + alpha`` from the start circle's (``phi``: start to goal circle, ``cos alpha
+    = d / 4R``). The three centres form an isosceles triangle (sides 2R, 2R, d), so the middle
+    circle's centre sees the goal circle's at ``phi - alpha``: no trigonometry beyond ``phi``
+    and ``alpha`` (floats or arrays)."""
+    return phi + alpha + d_out * (math.pi / 2.0), phi - alpha - d_out * (math.pi / 2.0)
+
+
 def ccc_lengths(start: Pose, goal: Pose, word: str, r_m: float) -> tuple[float, float, float] | None:
     """Segment lengths of the shorter of the two LRL (or RLR) solutions; None if infeasible."""
     d_out = _TURN[word[0]]
@@ -279,10 +288,7 @@ def ccc_lengths(start: Pose, goal: Pose, word: str, r_m: float) -> tuple[float, 
     alpha = math.acos(d / (4.0 * r_m))
     best: tuple[float, float, float] | None = None
     for sign in (1.0, -1.0):
-        cx = sx + 2.0 * r_m * math.cos(phi + sign * alpha)
-        cy = sy + 2.0 * r_m * math.sin(phi + sign * alpha)
-        h1 = math.atan2(cy - sy, cx - sx) + d_out * math.pi / 2.0
-        h2 = math.atan2(fy - cy, fx - cx) - d_out * math.pi / 2.0
+        h1, h2 = _ccc_headings(phi, sign * alpha, d_out)
         lengths = (
             r_m * _sweep(d_out * (h1 - p0)),
             r_m * _sweep(-d_out * (h2 - h1)),
@@ -357,7 +363,6 @@ def _shortest_lengths(
             best, bw, b1, b2, b3 = total, w, r * a, straight, r * b
     if not ccc:
         return bw, b1, b2, b3
-    half_pi = math.pi / 2.0
     for w, d_out, sx, sy, fx, fy in ((4, -1, rsx, rsy, rfx, rfy), (5, 1, lsx, lsy, lfx, lfy)):
         dx, dy = fx - sx, fy - sy
         d = math.sqrt(dx * dx + dy * dy)
@@ -366,10 +371,7 @@ def _shortest_lengths(
         phi = math.atan2(dy, dx)
         alpha = math.acos(d / (4.0 * r))
         for sign in (1.0, -1.0):
-            cx = sx + 2.0 * r * math.cos(phi + sign * alpha)
-            cy = sy + 2.0 * r * math.sin(phi + sign * alpha)
-            h1 = math.atan2(cy - sy, cx - sx) + d_out * half_pi
-            h2 = math.atan2(fy - cy, fx - cx) - d_out * half_pi
+            h1, h2 = _ccc_headings(phi, sign * alpha, d_out)
             a, m, b = _sweep(d_out * (h1 - p0)), _sweep(-d_out * (h2 - h1)), _sweep(d_out * (p1 - h2))
             total = r * (a + m + b)
             if total < best:
@@ -440,7 +442,8 @@ def batch(starts: ArrayLike, goals: ArrayLike, radius_m: ArrayLike) -> BatchResu
     for a in range(0, n, BATCH_BLOCK):  # cache-sized blocks of queries
         b = min(n, a + BATCH_BLOCK)
         _batch_block(S[a:b], G[a:b], R[a:b], seg[a:b])
-    totals = np.where(np.isnan(seg[:, :, 0]), np.inf, np.nansum(seg, axis=2))
+    totals = seg.sum(axis=2)  # a word that does not exist is NaN throughout, one that does has none
+    totals[np.isnan(totals)] = np.inf
     return BatchResult(seg, totals, np.argmin(totals, axis=1))
 
 
@@ -483,10 +486,7 @@ def _batch_block(
         alpha = np.arccos(np.clip(d[idx] / (4.0 * rr), -1.0, 1.0))
         best_l = np.full((len(idx), 3), np.inf)
         for sign in (1.0, -1.0):
-            cx = sx + 2.0 * rr * np.cos(phi + sign * alpha)
-            cy = sy + 2.0 * rr * np.sin(phi + sign * alpha)
-            h1 = np.arctan2(cy - sy, cx - sx) + d_out * math.pi / 2.0
-            h2 = np.arctan2(fy - cy, fx - cx) - d_out * math.pi / 2.0
+            h1, h2 = _ccc_headings(phi, sign * alpha, d_out)
             lens = np.stack(
                 [
                     rr * _sweep_fast(d_out * (h1 - q0)),
@@ -596,10 +596,7 @@ def _length_block(
         phi = np.arctan2(fy - sy, fx - sx)
         alpha = np.arccos(np.clip(dist[idx] / (4.0 * r), -1.0, 1.0))
         for sign in (1.0, -1.0):
-            cx = sx + 2.0 * r * np.cos(phi + sign * alpha)
-            cy = sy + 2.0 * r * np.sin(phi + sign * alpha)
-            h1 = np.arctan2(cy - sy, cx - sx) + d_out * math.pi / 2.0
-            h2 = np.arctan2(fy - cy, fx - cx) - d_out * math.pi / 2.0
+            h1, h2 = _ccc_headings(phi, sign * alpha, d_out)
             total = r * _sweep_fast(d_out * (h1 - q0)) + r * _sweep_fast(-d_out * (h2 - h1))
             total += r * _sweep_fast(d_out * (q1 - h2))
             best[idx] = np.minimum(best[idx], total)
