@@ -4,7 +4,8 @@ Run: ``.venv/bin/python bench/bench_live.py [--cases 10x25@50,...]`` (part of ``
 ``ROWSxCOLS@HZ`` each). For each fleet size and
 control rate it flies formation control for 15 s of real time (speed-up 1) and reports the
 share of late ticks and the per-tick cost split (receive, law, send), with the law's cost
-against the cost of receiving the telemetry that feeds it.
+against the cost of receiving the telemetry that feeds it, and how far the bridge fell behind
+its telemetry (superseded state datagrams shed, polls that spent their receive budget).
 """
 
 from __future__ import annotations
@@ -56,6 +57,8 @@ def measure(rows: int, cols: int, rate_hz: float, seconds: float = 15.0) -> dict
             "receive_ms": 1e3 * st.receive_s / n,
             "law_ms": 1e3 * st.law_s / n,
             "send_ms": 1e3 * st.send_s / n,
+            "shed": st.shed_datagrams,  # older state datagrams dropped unread while behind
+            "spent_polls": st.budget_spent_polls,  # polls that ran out of receive budget
         }
 
 
@@ -80,6 +83,7 @@ if __name__ == "__main__":
         print(
             f"closed loop {r['n']:3d} vehicles at {rate:4.0f} Hz: {r['ticks']} ticks, {r['late']} late "
             f"({r['late_pct']:.2f} %, worst {r['max_late_ms']:.1f} ms) -> {verdict}; per tick: receive "
-            f"{r['receive_ms']:.3f} ms, law {r['law_ms']:.3f} ms, send {r['send_ms']:.3f} ms",
+            f"{r['receive_ms']:.3f} ms, law {r['law_ms']:.3f} ms, send {r['send_ms']:.3f} ms; behind: "
+            f"{r['shed']} datagrams shed, budget spent on {r['spent_polls']} polls",
             flush=True,
         )
