@@ -266,6 +266,18 @@ def test_a_link_set_behind_its_telemetry_drops_superseded_states_and_says_so() -
         assert lk.counters["shed_datagrams"] == 29
         assert (lk.tel.north_m, lk.tel.yaw_rad) == (29.0, pytest.approx(2.9))
         assert lk.tel.armed and lk.seq.lost == 0 and lk.seq.received == 2 * (2 * 30 + 2)
+        # what only looks newer is no evidence: a corrupted state (bad CRC) and another
+        # system's state after the real one; the real one is read, the two are refused
+        real = pack(mav.MAVLink_local_position_ned_message(9000, 55.0, 0.0, -100.0, 0, 0, 0))
+        bad = bytearray(pack(mav.MAVLink_local_position_ned_message(9020, 66.0, 0.0, -100.0, 0, 0, 0)))
+        bad[-1] ^= 0xFF
+        other = mav.MAVLink(None, srcSystem=7, srcComponent=1)
+        foreign = mav.MAVLink_local_position_ned_message(9040, 77.0, 0.0, -100.0, 0, 0, 0).pack(other)
+        links.behind = True
+        for d in (real, bytes(bad), foreign):
+            vehicle.sendto(d, gcs_addr)
+        assert links.poll(1.0) == 3 and lk.counters["shed_datagrams"] == 29
+        assert lk.tel.north_m == 55.0 and lk.counters["bad_data"] == 1 and lk.counters["other_system"] == 1
     finally:
         links.close()
         vehicle.close()

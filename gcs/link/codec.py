@@ -189,11 +189,12 @@ STREAMED_STATE_IDS = frozenset((mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mavli
 
 def state_only_headers(datagram: bytes) -> list[tuple[int, int, int, int]] | None:
     """``(msg_id, seq, system, component)`` of each frame when ``datagram`` is nothing but whole
-    MAVLink 2 frames of streamed state (``LOCAL_POSITION_NED``, ``ATTITUDE``), else None.
+    MAVLink 2 frames of streamed state (``LOCAL_POSITION_NED``, ``ATTITUDE``) with good CRCs,
+    else None.
 
-    Read from the headers alone (no CRC, no signature): what a receiver behind on its
-    telemetry may drop unparsed when a newer datagram of the same vehicle is waiting, since
-    a newer state supersedes it."""
+    Headers and CRCs only, no unpacking (and no signature): what a receiver behind on its
+    telemetry may drop unparsed when a newer datagram of the same vehicle is waiting, since a
+    newer state supersedes it; a corrupted or forged-looking datagram is never that evidence."""
     n = len(datagram)
     i = 0
     out = []
@@ -206,6 +207,9 @@ def state_only_headers(datagram: bytes) -> list[tuple[int, int, int, int]] | Non
         size = datagram[i + 1] + (12 + SIGNATURE_LEN if incompat & SIGNED else 12)
         msg_id = datagram[i + 7] | (datagram[i + 8] << 8) | (datagram[i + 9] << 16)
         if n - i < size or msg_id not in STREAMED_STATE_IDS:
+            return None
+        end = i + size - (2 + SIGNATURE_LEN if incompat & SIGNED else 2)
+        if _crc(datagram[i:], end - i, _SPECS[msg_id].crc_tail) != datagram[end] | (datagram[end + 1] << 8):
             return None
         out.append((msg_id, datagram[i + 4], datagram[i + 5], datagram[i + 6]))
         i += size

@@ -413,21 +413,23 @@ class VehicleLink:
     def shed_superseded(self, batch: list[tuple[bytes, float]]) -> list[tuple[bytes, float]]:
         """``batch`` (oldest first) without each datagram of nothing but streamed state whose
         every message a newer datagram of the batch carries too; what is dropped is counted
-        (``shed_datagrams``, and its frames' sequence numbers, so it is not taken for loss)."""
+        (``shed_datagrams``, and its frames' sequence numbers, so it is not taken for loss).
+        A signed link sheds nothing: only a verified signature says a newer frame is the
+        vehicle's, and a forged one must not make the bridge drop a real state."""
+        if self.verifier is not None:
+            return batch
         newer: set[int] = set()
         drop = [False] * len(batch)
         for k in range(len(batch) - 1, -1, -1):
             heads = codec.state_only_headers(batch[k][0])
-            if heads is None:
-                continue
+            if heads is None or any(src != self.sysid or comp != 1 for _id, _seq, src, comp in heads):
+                continue  # parsed as usual (another system's frames are no evidence either)
             ids = {h[0] for h in heads}
             if ids <= newer:
                 drop[k] = True
                 self.count("shed_datagrams")
-                if self.verifier is None:  # unsigned: the header's seq is all there is to trust
-                    for _id, seq, src, comp in heads:
-                        if src == self.sysid and comp == 1:
-                            self.seq.add(seq)
+                for _id, seq, _src, _comp in heads:  # arrived, not used: not loss
+                    self.seq.add(seq)
             newer |= ids
         return [b for b, d in zip(batch, drop, strict=True) if not d]
 
