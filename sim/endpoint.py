@@ -61,7 +61,6 @@ DATA_STREAMS: dict[int, tuple[int, ...]] = {
     mavlink.MAV_DATA_STREAM_EXTRA1: (mavlink.MAVLINK_MSG_ID_ATTITUDE,),
     mavlink.MAV_DATA_STREAM_EXTRA2: (mavlink.MAVLINK_MSG_ID_VFR_HUD,),
 }
-SIGNED_FLAG = 0x01  # MAVLink 2's only incompatibility flag
 MAX_DATAGRAM_BYTES = 1400  # frames packed per datagram: below an Ethernet MTU's UDP payload
 UNSIGNED_OK = frozenset({mavlink.MAVLINK_MSG_ID_RADIO_STATUS})
 EARTH_RADIUS_M = 6378137.0
@@ -204,15 +203,13 @@ class Endpoint:
             self.stats.tx_bytes += len(frames[0]) * max(1, len(to))
             return [(frames[0], a) for a in to]
         self.stats.tx_bytes += sum(len(f) for f in frames) * max(1, len(to))
-        if len(frames) > 1:
-            packed: list[bytes] = []
-            for f in frames:
-                if packed and len(packed[-1]) + len(f) <= MAX_DATAGRAM_BYTES:
-                    packed[-1] += f
-                else:
-                    packed.append(f)
-            frames = packed
-        return [(f, a) for f in frames for a in to]
+        packed: list[bytes] = []
+        for f in frames:
+            if packed and len(packed[-1]) + len(f) <= MAX_DATAGRAM_BYTES:
+                packed[-1] += f
+            else:
+                packed.append(f)
+        return [(f, a) for f in packed for a in to]
 
     def _statustext(self, severity: int, text: str, key: str | None = None) -> None:
         k = key or text
@@ -394,13 +391,7 @@ class Endpoint:
         fast = wire.SET_POSITION_TARGET_LOCAL_NED.unframe(data)  # the guided command, most of them
         if fast is not None:
             return [fast]
-        n = len(data)
-        if (
-            n >= 12
-            and data[0] == 0xFD
-            and not data[2] & ~SIGNED_FLAG
-            and n == data[1] + (12 + signing.SIGNATURE_LEN if data[2] & SIGNED_FLAG else 12)
-        ):
+        if wire.one_frame(data):
             try:
                 return [self.rx.decode(bytearray(data))]
             except mavlink.MAVError as reason:

@@ -18,8 +18,21 @@ from fastcrc import crc16
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 MARKER_V2 = 0xFD
+SIGNED = 0x01  # MAVLink 2's only incompatibility flag
 _HEADER = struct.Struct("<BBBBBBBHB")
 _CRC = struct.Struct("<H")
+
+
+def one_frame(data: bytes) -> bool:
+    """Whether ``data`` is exactly one whole MAVLink 2 frame with known flags (signed or not):
+    the usual datagram, which a receiver may decode without a stream parser's buffering."""
+    n = len(data)
+    return (
+        n >= 12
+        and data[0] == MARKER_V2
+        and not data[2] & ~SIGNED
+        and n == data[1] + (25 if data[2] & SIGNED else 12)
+    )
 
 
 class Framer:
@@ -106,12 +119,9 @@ class Unframer:
         )
 
     def unframe(self, frame: bytes) -> Record | None:
-        n = len(frame)
-        if n < 12 or frame[0] != MARKER_V2 or frame[2] & ~0x01:
+        if not one_frame(frame):
             return None
         end = 10 + frame[1]
-        if n != end + (15 if frame[2] & 0x01 else 2):
-            return None
         if frame[7] | (frame[8] << 8) | (frame[9] << 16) != self.msg_id:
             return None
         if crc16.mcrf4xx(frame[1:end] + self._crc_tail, 0xFFFF) != frame[end] | (frame[end + 1] << 8):

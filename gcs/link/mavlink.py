@@ -592,7 +592,7 @@ class LinkSet:
     def __post_init__(self) -> None:
         self._deferred: set[VehicleLink] = set()
         self.behind = False  # the last poll left ready sockets unread
-        self.polls = self.budget_spent_polls = self.shed_datagrams = 0
+        self.budget_spent_polls = self.shed_datagrams = 0
         self._fwd: Transport | None = None
         self._fwd_parser = VehicleLink._new_parser()
         if self.forward_url is not None:
@@ -648,7 +648,6 @@ class LinkSet:
                 link.receive(d, age)
                 n += 1
         self._deferred = deferred
-        self.polls += 1
         if deferred:
             self.budget_spent_polls += 1
         self.behind = bool(deferred)

@@ -82,8 +82,6 @@ class Supervisor(SupervisorLoop):
         self._waited_for: list[int] = []  # vehicles the rendezvous plan waits for (said once)
         self.traj = Trajectory()
         self._init_loop()
-        if stepper is None:  # real time: a poll reads for at most half a period (also while arming)
-            links.receive_budget_s = RECEIVE_BUDGET_PERIODS * self.loop.period_s
         self._last_cmd_t = np.full(self.n, np.nan)  # local time of each vehicle's last command
         # commands sent (local time, v, omega; NaN where not sent), replayed by the prediction
         self._cmd_hist: deque[tuple[float, NDArray[np.float64], NDArray[np.float64]]] = deque()
@@ -103,10 +101,13 @@ class Supervisor(SupervisorLoop):
         self._real_time_follows(speedup)
 
     def _real_time_follows(self, speedup: float) -> None:
-        """Heartbeat period, link-down times and the links' clocks at ``speedup``."""
+        """Heartbeat period, link-down times, the links' clocks and (real time) the links'
+        receive budget at ``speedup``."""
         live = self.cfg.live
         self.heartbeat_s = 1.0 / speedup  # 1 Hz of vehicle time
         self.links.heartbeat_s = self.heartbeat_s
+        if self.stepper is None:  # a poll reads for at most half a control period, arming too
+            self.links.receive_budget_s = RECEIVE_BUDGET_PERIODS / (live.rate_hz * speedup)
         dt_tel = 1.0 / (live.telemetry_hz * speedup)
         for lk in self.by_agent:
             lk.down_after_s = max(live.down_after_periods * dt_tel, live.min_down_after_s)
@@ -412,8 +413,7 @@ class Supervisor(SupervisorLoop):
         the mission time is the vehicles' clock at that instant."""
         t0 = time.perf_counter()
         links = self.links
-        if self.stepper is None:  # real time: a poll reads at most half a control period
-            links.receive_budget_s = RECEIVE_BUDGET_PERIODS * self.loop.period_s
+        if self.stepper is None:  # real time: a poll reads at most its budget
             links.poll(0.0)
             self.note_receive_backlog(
                 links.shed_datagrams - self._shed_seen,
