@@ -1,7 +1,7 @@
 """The fast codec decides and decodes exactly as pymavlink does: on a stream recorded from a
 real pool vehicle over UDP, on fuzzed frames of every fast message (signed and unsigned, any
-values), and on those frames mutated (bit flips, cuts, joins, garbage); and its guided command
-is byte for byte pymavlink's."""
+values), and on those frames mutated (bit flips, cuts, joins, garbage); so does the streamed
+state's reader (``codec.state_frames``); and its guided command is byte for byte pymavlink's."""
 
 from __future__ import annotations
 
@@ -33,8 +33,37 @@ def fields(m: object) -> dict:
     return d
 
 
+def _same_values(a: object, b: object) -> bool:
+    """Equal, NaN equal to NaN: the same bits decoded the same way."""
+    return a == b or (isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b))
+
+
+def state_frames_as_pymavlink(datagram: bytes, want: list, want_cut: bool) -> None:
+    """:func:`codec.state_frames` takes a datagram exactly when pymavlink reads it as nothing
+    but good unsigned frames of streamed state (``LOCAL_POSITION_NED``, ``ATTITUDE``,
+    ``GLOBAL_POSITION_INT``, ``VFR_HUD``), and gives their values."""
+    streamed = (
+        bool(want)
+        and not want_cut
+        and all(
+            not isinstance(w, mavlink.MAVLink_bad_data | mavlink.MAVLink_unknown)
+            and w.get_msgId() in codec.STREAMED_STATE_IDS
+            and not bytes(w.get_msgbuf())[2] & codec.SIGNED  # a signed frame is for the verifier
+            for w in want
+        )
+    )
+    got = codec.state_frames(datagram)
+    assert (got is not None) == streamed, datagram.hex()
+    for g, w in zip(got, want, strict=True) if got is not None else ():
+        assert g[:4] == (w.get_msgId(), w.get_seq(), w.get_srcSystem(), w.get_srcComponent())
+        assert g[4] == bytes(w.get_msgbuf())
+        assert len(g[5]) == len(w.fieldnames)
+        assert all(_same_values(a, getattr(w, k)) for a, k in zip(g[5], w.fieldnames, strict=True))
+
+
 def same_as_pymavlink(datagram: bytes) -> None:
     want, want_cut = reference(datagram)
+    state_frames_as_pymavlink(datagram, want, want_cut)
     got, got_cut = codec.Decoder().feed(datagram)
     assert got_cut == want_cut, datagram.hex()
     assert len(got) == len(want), (datagram.hex(), want, got)
@@ -51,9 +80,8 @@ def same_as_pymavlink(datagram: bytes) -> None:
         assert bytes(g.get_msgbuf()) == bytes(w.get_msgbuf())
         fg, fw = fields(g), fields(w)
         assert fg.keys() == fw.keys()
-        for k in fw:  # NaN equals NaN here: the same bits decoded the same way
-            a, b = fg[k], fw[k]
-            assert a == b or (isinstance(a, float) and math.isnan(a) and math.isnan(b)), (k, a, b)
+        for k in fw:
+            assert _same_values(fg[k], fw[k]), (k, fg[k], fw[k])
 
 
 def _random_message(rng: random.Random, msg_id: int) -> mavlink.MAVLink_message:

@@ -12,7 +12,9 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from gcs import config
 from gcs.fleet import Fleet
+from gcs.link import tlog
 from gcs.link.mavlink import LinkError, SeqWindow, VehicleLink
+from gcs.link.tlog import TlogWriter
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 
@@ -83,6 +85,72 @@ def test_telemetry_delivered_out_of_order_never_moves_the_state_back() -> None:
         assert (lk.tel.east_m, lk.tel.boot_ms) == (1.0, 100)
     finally:
         lk.close()
+
+
+def test_streamed_state_read_without_messages_lands_as_the_parser_lands_it(tmp_path: Path) -> None:
+    """The datagram of position, attitude, global position and HUD a vehicle streams is taken
+    straight into the telemetry (``codec.state_frames``). The same datagrams with a junk byte after them go
+    through the general parser; both links then hold the same state, sequence window,
+    counters (but the junk) and tlog frames: in order, reordered, repeated, NaN, after a
+    reboot, from another system or component."""
+    pos = mav.MAVLink_local_position_ned_message
+    att = mav.MAVLink_attitude_message
+    rng = np.random.default_rng(4)
+    datagrams = []
+    seq = foreign = 0
+    for k in range(400):
+        boot = 20 * k if k < 300 else 20 * (k - 300)  # a reboot at k = 300
+        boot = max(0, boot + int(rng.choice([0, 0, 0, -40, 20])))  # some reordered, some repeated
+        x = float(rng.choice([rng.normal(0, 100), float("nan")], p=[0.95, 0.05]))
+        sysid = int(rng.choice([1, 1, 1, 1, 2]))
+        comp = int(rng.choice([1, 1, 1, 1, 154]))
+        frames = []
+        streamed = [
+            pos(boot, x, 3.0, -100.0, 8.0, -1.0, 0.0),
+            att(boot, 0.0, 0.1, 0.7, 0.0, 0.0, 0.02),
+            mav.MAVLink_global_position_int_message(boot, 473977000 + k, 85456000, 10**5, 10**5, 0, 0, 0, 90),
+            mav.MAVLink_vfr_hud_message(12.0, 12.0, 90, 0, 100.0, 0.0),
+        ]
+        for i in rng.permutation(4)[: int(rng.integers(1, 5))]:  # some of them, any order
+            frames.append(_frame(streamed[i], sysid=sysid, comp=comp, seq=seq))
+            seq = (seq + int(rng.choice([1, 1, 1, 2]))) % 256
+        datagrams.append(b"".join(frames))
+        foreign += (sysid, comp) != (1, 1)
+    fast = VehicleLink("udpout:127.0.0.1:9", sysid=1, clock=lambda: 0.0)
+    slow = VehicleLink("udpout:127.0.0.1:9", sysid=1, clock=lambda: 0.0)
+    try:
+        t = [0.0]
+        for lk in (fast, slow):
+            lk.clock = lambda: t[0]
+            lk.tlog = TlogWriter(tmp_path / f"{id(lk)}.tlog")
+        parsed = []  # what reached the general parser
+        feed = fast.decoder.feed
+        fast.decoder.feed = lambda data, stream=False: parsed.append(data) or feed(data, stream)
+        for k, d in enumerate(datagrams):
+            t[0] = 0.02 * k
+            fast.receive(d)
+            slow.receive(d + b"\x00")
+        assert fast.counters.get("bad_data", 0) == 0 and slow.counters.pop("bad_data") == len(datagrams)
+        assert fast.counters == slow.counters and fast.counters["out_of_order_telemetry"] > 20
+        assert len(parsed) == foreign > 40  # only another system's or component's frames
+        assert _nan_equal(fast.tel, slow.tel)
+        assert vars(fast.seq) == vars(slow.seq)
+        assert (fast.last_heard_s, list(fast._pos_times)) == (slow.last_heard_s, list(slow._pos_times))
+        assert list(fast.vclock._q) == list(slow.vclock._q)
+        for lk in (fast, slow):
+            lk.tlog.close()
+        frames = [[f for _t, f in tlog.read(lk.tlog.path)] for lk in (fast, slow)]
+        assert frames[0] == frames[1] and len(frames[0]) > 400
+    finally:
+        fast.close()
+        slow.close()
+
+
+def _nan_equal(a: object, b: object) -> bool:
+    da, db = dataclasses.asdict(a), dataclasses.asdict(b)
+    return da.keys() == db.keys() and all(
+        da[k] == db[k] or (isinstance(da[k], float) and np.isnan(da[k]) and np.isnan(db[k])) for k in da
+    )
 
 
 def test_udpout_hears_only_its_vehicle_and_counts_the_rest() -> None:

@@ -1,7 +1,7 @@
 """MAVLink 2 codec for what the bridge streams (pure bytes in, messages out; no sockets).
 
-The telemetry a formation flies on (``LOCAL_POSITION_NED``, ``ATTITUDE``, ``HEARTBEAT``,
-``COMMAND_ACK``, ``SYS_STATUS``, ``STATUSTEXT``) is decoded and the guided command
+The telemetry a formation flies on (``LOCAL_POSITION_NED``, ``ATTITUDE``, ``GLOBAL_POSITION_INT``,
+``VFR_HUD``, ``HEARTBEAT``, ``COMMAND_ACK``, ``SYS_STATUS``, ``STATUSTEXT``) is decoded and the guided command
 (``SET_POSITION_TARGET_LOCAL_NED``) encoded through structs compiled once, the CRC in C
 (``fastcrc``'s CRC-16/MCRF4XX, which pymavlink itself uses when it is installed). Every other
 message, and any frame the fast path does not take, goes to pymavlink's own decoder.
@@ -38,6 +38,8 @@ def _crc(frame: bytes, end: int, crc_tail: bytes) -> int:
 FAST_IDS = (
     mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
     mavlink.MAVLINK_MSG_ID_ATTITUDE,
+    mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+    mavlink.MAVLINK_MSG_ID_VFR_HUD,
     mavlink.MAVLINK_MSG_ID_HEARTBEAT,
     mavlink.MAVLINK_MSG_ID_COMMAND_ACK,
     mavlink.MAVLINK_MSG_ID_SYS_STATUS,
@@ -184,36 +186,53 @@ class Decoder:
         return spec.record((*v, *head))
 
 
-STREAMED_STATE_IDS = frozenset((mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mavlink.MAVLINK_MSG_ID_ATTITUDE))
+STREAMED_STATE_IDS = frozenset(
+    (
+        mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+        mavlink.MAVLINK_MSG_ID_ATTITUDE,
+        mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+        mavlink.MAVLINK_MSG_ID_VFR_HUD,
+    )
+)
+StateFrame = tuple[int, int, int, int, bytes, tuple[Any, ...]]  # id, seq, system, component, frame, values
 
 
-def state_only_headers(datagram: bytes) -> list[tuple[int, int, int, int]] | None:
-    """``(msg_id, seq, system, component)`` of each frame when ``datagram`` is nothing but whole
-    MAVLink 2 frames of streamed state (``LOCAL_POSITION_NED``, ``ATTITUDE``) with good CRCs,
-    else None.
+def state_frames(datagram: bytes) -> list[StateFrame] | None:
+    """``(msg_id, seq, system, component, frame, values)`` of each frame when ``datagram`` is
+    nothing but whole unsigned MAVLink 2 frames of streamed state (``LOCAL_POSITION_NED``,
+    ``ATTITUDE``, ``GLOBAL_POSITION_INT``, ``VFR_HUD``) with good CRCs, else None.
+    ``values`` are the message's fields in declared order, as :class:`Decoder` gives them.
 
-    Headers and CRCs only, no unpacking (and no signature): what a receiver behind on its
-    telemetry may drop unparsed when a newer datagram of the same vehicle is waiting, since a
-    newer state supersedes it; a corrupted or forged-looking datagram is never that evidence."""
+    The datagram a vehicle streams at the control rate, read without making messages: what
+    a receiver takes straight into its telemetry, and what one behind on its telemetry may
+    drop unread when a newer datagram of the same vehicle is waiting (a newer state
+    supersedes it). Anything else (a signed, corrupted, truncated or other frame) is None
+    and goes to :class:`Decoder`, whose decisions for these frames are the same."""
     n = len(datagram)
     i = 0
     out = []
     while i < n:
-        if n - i < 12 or datagram[i] != MARKER_V2:
+        if n - i < 12 or datagram[i] != MARKER_V2 or datagram[i + 2]:
             return None
-        incompat = datagram[i + 2]
-        if incompat & ~SIGNED:
+        size = datagram[i + 1] + 12
+        spec = _STATE_SPECS.get(datagram[i + 7] | (datagram[i + 8] << 8) | (datagram[i + 9] << 16))
+        if n - i < size or spec is None:
             return None
-        size = datagram[i + 1] + (12 + SIGNATURE_LEN if incompat & SIGNED else 12)
-        msg_id = datagram[i + 7] | (datagram[i + 8] << 8) | (datagram[i + 9] << 16)
-        if n - i < size or msg_id not in STREAMED_STATE_IDS:
+        frame = datagram[i : i + size]
+        end = size - 2
+        if _crc(frame, end, spec.crc_tail) != frame[end] | (frame[end + 1] << 8):
             return None
-        end = i + size - (2 + SIGNATURE_LEN if incompat & SIGNED else 2)
-        if _crc(datagram[i:], end - i, _SPECS[msg_id].crc_tail) != datagram[end] | (datagram[end + 1] << 8):
-            return None
-        out.append((msg_id, datagram[i + 4], datagram[i + 5], datagram[i + 6]))
+        payload = frame[10:end]
+        if end - 10 < spec.size:
+            payload += bytes(spec.size - end + 10)
+        wire = spec.unpacker.unpack_from(payload)
+        values = wire if spec.in_order else tuple([wire[slot] for slot in spec.slots])
+        out.append((spec.id, frame[4], frame[5], frame[6], frame, values))
         i += size
     return out or None
+
+
+_STATE_SPECS = {i: _SPECS[i] for i in STREAMED_STATE_IDS}
 
 
 # ----------------------------------------------------------------------------- encoding

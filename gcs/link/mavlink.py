@@ -18,6 +18,8 @@ from collections import Counter, deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
+import numpy as np
+from numpy.typing import NDArray
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs.config.links import parse_url
@@ -108,32 +110,30 @@ class VehicleClock:
         self.window_s = window_s
         self._q: deque[tuple[float, float]] = deque()
         self._last_vehicle_s = -math.inf
-        self._speedup = 1.0
+        self.offset_s: float | None = None  # local minus vehicle time (None: no sample yet)
+        self.speedup = 1.0  # vehicle seconds per local second of the samples
         self.resets = 0
 
-    @property
-    def offset_s(self) -> float | None:
-        return self._q[0][1] if self._q else None
-
     def update(self, vehicle_s: float, arrival_wall_s: float, speedup: float) -> None:
-        if vehicle_s < self._last_vehicle_s or speedup != self._speedup:  # a reboot, a new speed-up
+        if vehicle_s < self._last_vehicle_s or speedup != self.speedup:  # a reboot, a new speed-up
             self._q.clear()
             self.resets += 1
-        self._last_vehicle_s, self._speedup = vehicle_s, speedup
+        self._last_vehicle_s, self.speedup = vehicle_s, speedup
         off = arrival_wall_s - vehicle_s / speedup
         while self._q and self._q[-1][1] >= off:
             self._q.pop()
         self._q.append((arrival_wall_s, off))
         while self._q[0][0] < arrival_wall_s - self.window_s:
             self._q.popleft()
+        self.offset_s = self._q[0][1]
 
     def local_time(self, vehicle_s: float) -> float:
-        assert self._q
-        return self._q[0][1] + vehicle_s / self._speedup
+        assert self.offset_s is not None
+        return self.offset_s + vehicle_s / self.speedup
 
     def vehicle_time(self, local_s: float) -> float:
-        assert self._q
-        return (local_s - self._q[0][1]) * self._speedup
+        assert self.offset_s is not None
+        return (local_s - self.offset_s) * self.speedup
 
 
 class LoopDelay:
@@ -151,22 +151,25 @@ class LoopDelay:
 
     def __init__(self, window: int = 4) -> None:
         self._raw: deque[float] = deque(maxlen=window)
+        self.least_s = math.nan  # the least kept answer (NaN: none)
 
     def add(self, tc1_s: float, sent_local_s: float, speedup: float) -> None:
         """One answer: the vehicle's time in it (vehicle seconds) and when we asked (local)."""
         r = tc1_s / speedup - sent_local_s
         if math.isfinite(r):
             self._raw.append(r)
+            self.least_s = min(self._raw)
 
     def delay_s(self, offset_s: float | None) -> float | None:
         """Local seconds from a state's stamp to when a command sent now acts, for the clock
         mapping's current ``offset_s``; None before the first answer."""
         if not self._raw or offset_s is None:
             return None
-        return max(0.0, min(self._raw) + offset_s)
+        return max(0.0, self.least_s + offset_s)
 
     def clear(self) -> None:
         self._raw.clear()
+        self.least_s = math.nan
 
 
 @dataclass
@@ -196,6 +199,63 @@ class Telemetry:
     @property
     def valid(self) -> bool:
         return math.isfinite(self.north_m) and math.isfinite(self.yaw_rad)
+
+
+@dataclass(frozen=True)
+class FleetTelemetry:
+    """Every link's latest telemetry as arrays (one row a link, in the order given), read in
+    one pass: what a control tick needs of hundreds of vehicles without a call a vehicle.
+    Stamps are mapped as :meth:`VehicleLink.stamps` maps them; NaN where a link has none."""
+
+    north_m: NDArray[np.float64]
+    east_m: NDArray[np.float64]
+    yaw_rad: NDArray[np.float64]
+    vn_mps: NDArray[np.float64]
+    ve_mps: NDArray[np.float64]
+    yaw_rate_radps: NDArray[np.float64]
+    t_pos_s: NDArray[np.float64]  # when the position arrived (local clock)
+    t_pos_meas_s: NDArray[np.float64]  # when the vehicle measured it (the clock mapping as it is now)
+    t_att_meas_s: NDArray[np.float64]
+    last_heard_s: NDArray[np.float64]
+    down_after_s: NDArray[np.float64]
+    offset_s: NDArray[np.float64]  # the clock mapping's offset (NaN: none yet)
+    clock_speedup: NDArray[np.float64]
+    loop_least_s: NDArray[np.float64]  # the least TIMESYNC answer kept (NaN: none)
+    armed: NDArray[np.bool_]
+    guided: NDArray[np.bool_]
+
+    @classmethod
+    def of(cls, links: list[VehicleLink]) -> FleetTelemetry:
+        rows = [
+            (
+                t.north_m, t.east_m, t.yaw_rad, t.vn_mps, t.ve_mps, t.yaw_rate_radps, t.t_pos_s,
+                t.t_pos_meas_s, t.t_att_meas_s, t.boot_ms, t.att_boot_ms, lk.last_heard_s,
+                lk.down_after_s, math.nan if c.offset_s is None else c.offset_s, c.speedup,
+                lk.loop_delay.least_s, t.armed, t.mode == GUIDED,
+            )
+            for lk in links
+            for t, c in ((lk.tel, lk.vclock),)
+        ]  # fmt: skip
+        a = np.array(rows, dtype=float).reshape(-1, 18)
+        off, sp = a[:, 13], a[:, 14]
+        pos_raw, att_raw = a[:, 7], a[:, 8]
+        mapped = np.isfinite(off) & np.isfinite(pos_raw)
+        with np.errstate(invalid="ignore"):
+            pos = np.where(mapped, off + (a[:, 9] / 1e3) / sp, pos_raw)
+            att = np.where(mapped & np.isfinite(att_raw), off + (a[:, 10] / 1e3) / sp, att_raw)
+        return cls(
+            *(a[:, k] for k in range(7)), pos, att, *(a[:, k] for k in range(11, 16)),
+            a[:, 16] != 0.0, a[:, 17] != 0.0,
+        )  # fmt: skip
+
+    @property
+    def valid(self) -> NDArray[np.bool_]:
+        """A position and an attitude heard (as :attr:`Telemetry.valid`)."""
+        return np.isfinite(self.north_m) & np.isfinite(self.yaw_rad)
+
+    def up(self, now: float) -> NDArray[np.bool_]:
+        """Heard within each link's ``down_after_s`` (as :meth:`VehicleLink.is_up`)."""
+        return now - self.last_heard_s <= self.down_after_s
 
 
 POOL_MAX_VEHICLES = 250  # vehicles one link group (a pool, a radio) holds: system ids 1..250
@@ -357,9 +417,6 @@ class VehicleLink:
     def loop_delay_s(self) -> float | None:
         """Local seconds from a telemetry stamp to when a command sent now takes effect (see
         :class:`LoopDelay`); None before the first ``TIMESYNC`` answer."""
-        if self.vclock.resets != self._vclock_resets:  # a reboot: the old answers mean nothing
-            self._vclock_resets = self.vclock.resets
-            self.loop_delay.clear()
         return self.loop_delay.delay_s(self.vclock.offset_s)
 
     def timesync(self) -> None:
@@ -421,15 +478,15 @@ class VehicleLink:
         newer: set[int] = set()
         drop = [False] * len(batch)
         for k in range(len(batch) - 1, -1, -1):
-            heads = codec.state_only_headers(batch[k][0])
-            if heads is None or any(src != self.sysid or comp != 1 for _id, _seq, src, comp in heads):
+            frames = codec.state_frames(batch[k][0])
+            if frames is None or not self._own(frames):
                 continue  # parsed as usual (another system's frames are no evidence either)
-            ids = {h[0] for h in heads}
+            ids = {f[0] for f in frames}
             if ids <= newer:
                 drop[k] = True
                 self.count("shed_datagrams")
-                for _id, seq, _src, _comp in heads:  # arrived, not used: not loss
-                    self.seq.add(seq)
+                for f in frames:  # arrived, not used: not loss
+                    self.seq.add(f[1])
             newer |= ids
         return [b for b, d in zip(batch, drop, strict=True) if not d]
 
@@ -439,6 +496,11 @@ class VehicleLink:
         arrival = self.clock()
         if age_s and self.clock is time.monotonic:
             arrival -= age_s
+        if self.verifier is None and not self.transport.stream:
+            frames = codec.state_frames(datagram)
+            if frames is not None and self._own(frames):
+                self._take_state(frames, arrival)
+                return
         msgs, truncated = self.decoder.feed(datagram, stream=self.transport.stream)
         if truncated:
             self.count("truncated")
@@ -468,32 +530,70 @@ class VehicleLink:
             self.last_heard_s = arrival
             self._handle(m)
 
+    def _own(self, frames: list[codec.StateFrame]) -> bool:
+        """Every frame of :func:`codec.state_frames` is this vehicle's autopilot's."""
+        sysid = self.sysid
+        return all(f[2] == sysid and f[3] == 1 for f in frames)
+
+    def _take_state(self, frames: list[codec.StateFrame], arrival: float) -> None:
+        """A datagram of this vehicle's streamed state (:func:`codec.state_frames`): logged,
+        forwarded, counted and taken as :meth:`receive` takes the same frames through
+        :class:`codec.Decoder`, without making messages."""
+        if self.tlog is not None:
+            self.tlog.write_frames([f[4] for f in frames])
+        for mid, seq, _src, _comp, frame, x in frames:
+            if self.forward is not None:
+                self.forward(frame)
+            self.seq.add(seq)
+            self.last_heard_s = arrival
+            if mid == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:  # time_boot_ms, x, y, z, vx, vy, vz
+                self._position(x[0], x[1], x[2], x[4], x[5])
+            elif mid == mavlink.MAVLINK_MSG_ID_ATTITUDE:  # time_boot_ms, roll, pitch, yaw, rates
+                self._attitude(x[0], x[3], x[6])
+            elif mid == mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:  # time_boot_ms, lat, lon, ...
+                self.tel.lat_deg, self.tel.lon_deg = x[1] / 1e7, x[2] / 1e7
+            # VFR_HUD: heard, nothing the formation uses (as in _handle)
+
+    def _position(self, boot_ms: int, north_m: float, east_m: float, vn_mps: float, ve_mps: float) -> None:
+        """A ``LOCAL_POSITION_NED`` sample, heard at :attr:`last_heard_s`."""
+        t = self.tel
+        if _older(boot_ms, t.boot_ms):
+            self.count("out_of_order_telemetry")  # a jittery link delivered it after a newer one
+        elif all(map(math.isfinite, (north_m, east_m, vn_mps, ve_mps))):
+            now = self.last_heard_s
+            t.north_m, t.east_m, t.vn_mps, t.ve_mps = north_m, east_m, vn_mps, ve_mps
+            t.t_pos_s, t.boot_ms = now, boot_ms
+            self.vclock.update(boot_ms / 1e3, now, self.speedup)
+            if self.vclock.resets != self._vclock_resets:  # a reboot: the old answers mean nothing
+                self._vclock_resets = self.vclock.resets
+                self.loop_delay.clear()
+            t.t_pos_meas_s = self.vclock.local_time(boot_ms / 1e3)
+            self._pos_times.append(now)
+        else:
+            self.count("non_finite_telemetry")
+
+    def _attitude(self, boot_ms: int, yaw_rad: float, yaw_rate_radps: float) -> None:
+        """An ``ATTITUDE`` sample, heard at :attr:`last_heard_s`."""
+        t = self.tel
+        if _older(boot_ms, t.att_boot_ms):
+            self.count("out_of_order_telemetry")
+        elif math.isfinite(yaw_rad) and math.isfinite(yaw_rate_radps):
+            now = self.last_heard_s
+            t.yaw_rad, t.yaw_rate_radps, t.t_att_s = yaw_rad, yaw_rate_radps, now
+            t.att_boot_ms = boot_ms
+            clock = self.vclock
+            t.t_att_meas_s = clock.local_time(boot_ms / 1e3) if clock.offset_s is not None else now
+        else:
+            self.count("non_finite_telemetry")
+
     def _handle(self, m: mavlink.MAVLink_message) -> None:
         now = self.last_heard_s
         t = self.tel
         mid = m.get_msgId()
         if mid == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
-            if _older(m.time_boot_ms, t.boot_ms):
-                self.count("out_of_order_telemetry")  # a jittery link delivered it after a newer one
-            elif all(math.isfinite(x) for x in (m.x, m.y, m.vx, m.vy)):
-                t.north_m, t.east_m, t.vn_mps, t.ve_mps = m.x, m.y, m.vx, m.vy
-                t.t_pos_s, t.boot_ms = now, m.time_boot_ms
-                self.vclock.update(m.time_boot_ms / 1e3, now, self.speedup)
-                t.t_pos_meas_s = self.vclock.local_time(m.time_boot_ms / 1e3)
-                self._pos_times.append(now)
-            else:
-                self.count("non_finite_telemetry")
+            self._position(m.time_boot_ms, m.x, m.y, m.vx, m.vy)
         elif mid == mavlink.MAVLINK_MSG_ID_ATTITUDE:
-            if _older(m.time_boot_ms, t.att_boot_ms):
-                self.count("out_of_order_telemetry")
-            elif math.isfinite(m.yaw) and math.isfinite(m.yawspeed):
-                t.yaw_rad, t.yaw_rate_radps, t.t_att_s = m.yaw, m.yawspeed, now
-                t.att_boot_ms = m.time_boot_ms
-                t.t_att_meas_s = (
-                    self.vclock.local_time(m.time_boot_ms / 1e3) if self.vclock.offset_s is not None else now
-                )
-            else:
-                self.count("non_finite_telemetry")
+            self._attitude(m.time_boot_ms, m.yaw, m.yawspeed)
         elif mid == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
             t.mode, t.mav_type, t.autopilot = m.custom_mode, m.type, m.autopilot
             t.armed = bool(m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)

@@ -23,6 +23,12 @@ class TlogWriter:
         self._f.write(struct.pack(">Q", int(t * 1e6)) + frame)
         self.frames += 1
 
+    def write_frames(self, frames: list[bytes], wall_s: float | None = None) -> None:
+        """Several frames received together, with one time."""
+        stamp = struct.pack(">Q", int((time.time() if wall_s is None else wall_s) * 1e6))
+        self._f.write(stamp + stamp.join(frames))
+        self.frames += len(frames)
+
     def close(self) -> None:
         if not self._f.closed:
             self._f.close()

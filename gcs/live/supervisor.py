@@ -26,7 +26,17 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from gcs.config import ScenarioConfig
 from gcs.formation.gains import GainDesign
 from gcs.link.frames import ned_to_planar, yaw_rate_to_omega
-from gcs.link.mavlink import GUIDED, LOITER, RTL, LinkError, LinkHealth, LinkSet, VehicleLink, vehicle_sysid
+from gcs.link.mavlink import (
+    GUIDED,
+    LOITER,
+    RTL,
+    FleetTelemetry,
+    LinkError,
+    LinkHealth,
+    LinkSet,
+    VehicleLink,
+    vehicle_sysid,
+)
 from gcs.live.loop import (
     RENDEZVOUS_LEAD_REAL_S,
     RENDEZVOUS_LEAD_S,
@@ -169,7 +179,7 @@ class Supervisor(SupervisorLoop):
 
     # ------------------------------------------------------------------ time
 
-    def mission_time(self, now: float | None = None) -> float:
+    def mission_time(self, now: float | None = None, fleet: FleetTelemetry | None = None) -> float:
         """Seconds of vehicle time since the mission started, pauses excluded.
 
         The vehicles' own clock (``time_boot_ms``) is the time base, so the law and the path
@@ -179,7 +189,7 @@ class Supervisor(SupervisorLoop):
         if self._t0_real is None:
             return 0.0
         now = self.clock() if now is None else now
-        vt = self.vehicle_time(now)
+        vt = self.vehicle_time(now, fleet)
         if vt is None or self.vehicle_t0_s is None:
             paused = self._paused_real + (
                 now - self._pause_started if self._pause_started is not None else 0.0
@@ -266,30 +276,27 @@ class Supervisor(SupervisorLoop):
         return q, psi, active
 
     def _observe(
-        self, now: float, lead_s: NDArray[np.float64] | float = 0.0
+        self, now: float, lead_s: NDArray[np.float64] | float = 0.0, fleet: FleetTelemetry | None = None
     ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_], float]:
         """:meth:`observe` with vehicle ``k`` carried to ``now + lead_s[k]`` (when a command
         sent now acts on it), and the age (vehicle s) of the oldest active vehicle's telemetry
         at that instant. Each link's lead and stamps share that link's clock mapping, so the
-        mapping's offset cancels; commands act ``now - sent`` before the instant on every link."""
-        tel = [lk.tel for lk in self.by_agent]
+        mapping's offset cancels; commands act ``now - sent`` before the instant on every link.
+        ``fleet``: the links' telemetry already read this tick."""
+        ft = FleetTelemetry.of(self.by_agent) if fleet is None else fleet
         t_at = now + np.broadcast_to(np.asarray(lead_s, dtype=float), (self.n,))
-        stamps = np.array([lk.stamps() for lk in self.by_agent]).reshape(-1, 2)
-        t_pos, t_att = stamps[:, 0], stamps[:, 1]
+        t_pos, t_att = ft.t_pos_meas_s, ft.t_att_meas_s
         age_p = (t_at - t_pos) * self.speedup
         age_a = (t_at - t_att) * self.speedup
-        north0 = np.array([t.north_m for t in tel])
-        east0 = np.array([t.east_m for t in tel])
-        x0, y0, psi_att = ned_to_planar(north0, east0, np.array([t.yaw_rad for t in tel]))
-        vx, vy, _ = ned_to_planar(np.array([t.vn_mps for t in tel]), np.array([t.ve_mps for t in tel]), 0.0)
-        omega = np.nan_to_num(yaw_rate_to_omega([t.yaw_rate_radps for t in tel]))
+        x0, y0, psi_att = ned_to_planar(ft.north_m, ft.east_m, ft.yaw_rad)
+        vx, vy, _ = ned_to_planar(ft.vn_mps, ft.ve_mps, 0.0)
+        omega = np.nan_to_num(yaw_rate_to_omega(ft.yaw_rate_radps))
         # the heading at the position's stamp, then both carried through the commands in flight
         skew = np.clip(np.nan_to_num((t_pos - t_att) * self.speedup, posinf=0.0, neginf=0.0), -1.0, 1.0)
         psi0 = psi_att + omega * skew
         speedup = self.speedup
-        hist = [
-            h for h in self._cmd_hist if h[0] >= now - MAX_PREDICT_S / speedup - float(np.max(t_at - now))
-        ]
+        since = now - MAX_PREDICT_S / speedup - float(np.max(t_at - now))
+        hist = [h for h in self._cmd_hist if h[0] >= since]
         if hist and (now - hist[-1][0]) * speedup > self.cfg.live.command_ttl_s:
             hist = []  # not commanding (paused, stalled): the vehicles fly what they measured
         x, y, psi = replay(
@@ -306,29 +313,25 @@ class Supervisor(SupervisorLoop):
             np.array([h[2] for h in hist]) if hist else np.zeros((0, self.n)),
         )
         q = np.stack([x, y], axis=1)
-        active = np.array(
-            [
-                lk.is_up(now) and lk.tel.valid and lk.tel.armed and lk.tel.mode == GUIDED
-                for lk in self.by_agent
-            ]
-        )
+        active = ft.up(now) & ft.valid & ft.armed & ft.guided
         age = float(np.max(np.maximum(age_p, age_a)[active])) if active.any() else 0.0
         return q, psi, active, age
 
-    def vehicle_time(self, now: float | None = None) -> float | None:
+    def vehicle_time(self, now: float | None = None, fleet: FleetTelemetry | None = None) -> float | None:
         """The vehicles' clock at local time ``now``: the median over fresh links of their
-        vehicle clocks (each a jitter-free mapping of its ``time_boot_ms``)."""
+        vehicle clocks (each a jitter-free mapping of its ``time_boot_ms``). ``fleet``: the
+        links' telemetry already read."""
         now = self.clock() if now is None else now
-        ts = [
-            lk.vclock.vehicle_time(now)
-            for lk in self.by_agent
-            if lk.tel.valid and lk.vclock.offset_s is not None and now - lk.tel.t_pos_s < 2.0
-        ]
-        return float(np.median(ts)) if ts else None
+        ft = FleetTelemetry.of(self.by_agent) if fleet is None else fleet
+        fresh = ft.valid & np.isfinite(ft.offset_s) & (now - ft.t_pos_s < 2.0)
+        if not fresh.any():
+            return None
+        return float(np.median((now - ft.offset_s[fresh]) * ft.clock_speedup[fresh]))
 
     def _rejoin(self, active: NDArray[np.bool_]) -> None:
         now = self.clock()
-        for k, lk in enumerate(self.by_agent):
+        for k in np.flatnonzero((active != self._active) | ~active).tolist():  # the others: nothing to do
+            lk = self.by_agent[k]
             was = self._active[k]
             if was and not active[k]:
                 self.stats.downs += 1
@@ -353,11 +356,11 @@ class Supervisor(SupervisorLoop):
                 lk.timesync()
             self._last_hb = now
 
-    def loop_delays_s(self) -> NDArray[np.float64]:
+    def loop_delays_s(self, fleet: FleetTelemetry | None = None) -> NDArray[np.float64]:
         """Each link's ``TIMESYNC``-measured lead (local seconds from its states' stamps to when
         a command sent now acts; the median of the others where a link has none yet)."""
-        cap = MAX_PREDICT_S / self.speedup
-        d = np.array([np.nan if (x := lk.loop_delay_s) is None else min(x, cap) for lk in self.by_agent])
+        ft = FleetTelemetry.of(self.by_agent) if fleet is None else fleet
+        d = np.minimum(np.maximum(0.0, ft.loop_least_s + ft.offset_s), MAX_PREDICT_S / self.speedup)
         fill = float(np.nanmedian(d)) if np.isfinite(d).any() else 0.0
         return np.where(np.isfinite(d), d, fill)
 
@@ -425,14 +428,15 @@ class Supervisor(SupervisorLoop):
         self._rx_seen = self.links.rx_busy_s
         now = self.clock()
         self._heartbeat(now)
-        delays = self.loop_delays_s()
+        fleet = FleetTelemetry.of(self.by_agent)  # one read of every link's telemetry
+        delays = self.loop_delays_s(fleet)
         leads = delays if self.cfg.live.delay_compensation else np.zeros(self.n)  # off: "states are now"
-        q, psi, active, age = self._observe(now, leads)
+        q, psi, active, age = self._observe(now, leads, fleet)
         lead = float(np.median(leads))
         age += float(np.max(delays - leads)) * self.speedup  # the states' true age, said either way
         self._rejoin(active)
         t1 = time.perf_counter()
-        t_m = self.mission_time(now + lead)
+        t_m = self.mission_time(now + lead, fleet)
         if not active.any():
             self.stats.receive_s += t1 - t0 + rx_between
             return self.mission.phase
@@ -447,9 +451,14 @@ class Supervisor(SupervisorLoop):
         cmd = self.mission.step(t_m, qq, pp, active)
         self._plan_off_loop()
         t2 = time.perf_counter()
-        for k, lk in enumerate(self.by_agent):
-            if active[k]:
-                lk.velocity(float(cmd.v_mps[k]), float(cmd.omega_radps[k]))
+        links = self.by_agent
+        for k, v_mps, omega_radps in zip(
+            np.flatnonzero(active).tolist(),
+            cmd.v_mps[active].tolist(),
+            cmd.omega_radps[active].tolist(),
+            strict=True,
+        ):
+            links[k].velocity(v_mps, omega_radps)
         self._last_cmd_t = np.where(active, now, np.nan)
         sent_v = np.where(active, cmd.v_mps, np.nan)
         self._cmd_hist.append((now, sent_v, np.where(active, cmd.omega_radps, np.nan)))
