@@ -291,7 +291,7 @@ class Endpoint:
             lat = lat0 + math.degrees(tel.north_m / EARTH_RADIUS_M)
             lon = lon0 + math.degrees(tel.east_m / (EARTH_RADIUS_M * math.cos(math.radians(lat0))))
             hdg = round(math.degrees(tel.yaw_rad) * 100) % 36000
-            self.mav.global_position_int_send(
+            fields = (
                 self._boot_ms(),
                 round(lat * 1e7),
                 round(lon * 1e7),
@@ -302,10 +302,18 @@ class Endpoint:
                 0,
                 hdg,
             )
+            if self.verifier is None:
+                self._emit(wire.GLOBAL_POSITION_INT, fields)
+            else:
+                self.mav.global_position_int_send(*fields)
         elif msg_id == mavlink.MAVLINK_MSG_ID_VFR_HUD:
             gs = math.hypot(tel.vn_mps, tel.ve_mps)
             heading = round(math.degrees(tel.yaw_rad)) % 360
-            self.mav.vfr_hud_send(tel.v_mps, gs, heading, 50 if st.armed else 0, self.altitude_m, 0.0)
+            fields = (tel.v_mps, gs, heading, 50 if st.armed else 0, self.altitude_m, 0.0)
+            if self.verifier is None:
+                self._emit(wire.VFR_HUD, fields)
+            else:
+                self.mav.vfr_hud_send(*fields)
         elif msg_id == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
             caps = (
                 mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2

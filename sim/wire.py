@@ -1,6 +1,7 @@
 """The vehicle's streamed telemetry framed from the MAVLink 2 spec with precompiled structs.
 
-A vehicle sends ``LOCAL_POSITION_NED`` and ``ATTITUDE`` every physics step to every peer;
+A vehicle sends ``LOCAL_POSITION_NED`` and ``ATTITUDE`` every physics step to every peer (and
+``GLOBAL_POSITION_INT``, ``VFR_HUD`` at their rates);
 pymavlink's generic ``*_send`` path costs about 20 us a message, most of it bookkeeping. A
 :class:`Framer` packs one message type the way the spec says (payload in wire order, trailing
 zero bytes of the payload dropped with at least one kept, the 10-byte header, CRC-16/MCRF4XX
@@ -66,6 +67,8 @@ class Framer:
 
 LOCAL_POSITION_NED = Framer(mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED)
 ATTITUDE = Framer(mavlink.MAVLINK_MSG_ID_ATTITUDE)
+GLOBAL_POSITION_INT = Framer(mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT)
+VFR_HUD = Framer(mavlink.MAVLINK_MSG_ID_VFR_HUD)
 
 
 class Record(tuple):

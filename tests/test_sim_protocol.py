@@ -278,8 +278,9 @@ def test_sequence_tracking_is_windowed() -> None:
 
 @pytest.mark.deterministic
 def test_the_vehicles_telemetry_frames_are_pymavlinks_bytes() -> None:
-    """Position and attitude framed by the precompiled structs equal pymavlink's packing, for
-    random values, zeros (the payload's trailing zeros are dropped) and every sequence number."""
+    """Position, attitude, global position and HUD framed by the precompiled structs equal
+    pymavlink's packing, for random values, zeros (the payload's trailing zeros are dropped)
+    and every sequence number (the HUD's fields are not in wire order)."""
     rng = np.random.default_rng(8)
     ref = mavlink.MAVLink(None, srcSystem=7, srcComponent=1)
     for k in range(600):
@@ -292,6 +293,14 @@ def test_the_vehicles_telemetry_frames_are_pymavlinks_bytes() -> None:
         for framer, cls in ((wire.LOCAL_POSITION_NED, mavlink.MAVLink_local_position_ned_message),
                             (wire.ATTITUDE, mavlink.MAVLink_attitude_message)):  # fmt: skip
             assert framer.frame(k % 256, 7, 1, boot, *vals) == bytes(cls(boot, *vals).pack(ref))
+        i32, i16 = rng.integers(-(2**31), 2**31, 4).tolist(), rng.integers(-(2**15), 2**15, 3).tolist()
+        gpi = (boot, *i32, *i16, int(rng.integers(0, 36000)) if k % 4 else 0)
+        hud = (vals[0], vals[1], int(rng.integers(0, 360)), int(rng.integers(0, 101)), vals[2], vals[3])
+        assert wire.GLOBAL_POSITION_INT.frame(k % 256, 7, 1, *gpi) == bytes(
+            mavlink.MAVLink_global_position_int_message(*gpi).pack(ref)
+        )
+        hud_ref = mavlink.MAVLink_vfr_hud_message(*hud).pack(ref)
+        assert wire.VFR_HUD.frame(k % 256, 7, 1, *hud) == bytes(hud_ref)
     with pytest.raises(ValueError, match="array"):
         wire.Framer(mavlink.MAVLINK_MSG_ID_STATUSTEXT)
 

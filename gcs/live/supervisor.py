@@ -179,7 +179,7 @@ class Supervisor(SupervisorLoop):
 
     # ------------------------------------------------------------------ time
 
-    def mission_time(self, now: float | None = None, fleet: FleetTelemetry | None = None) -> float:
+    def mission_time(self, now: float | None = None) -> float:
         """Seconds of vehicle time since the mission started, pauses excluded.
 
         The vehicles' own clock (``time_boot_ms``) is the time base, so the law and the path
@@ -189,7 +189,7 @@ class Supervisor(SupervisorLoop):
         if self._t0_real is None:
             return 0.0
         now = self.clock() if now is None else now
-        vt = self.vehicle_time(now, fleet)
+        vt = self.vehicle_time(now)
         if vt is None or self.vehicle_t0_s is None:
             paused = self._paused_real + (
                 now - self._pause_started if self._pause_started is not None else 0.0
@@ -317,16 +317,19 @@ class Supervisor(SupervisorLoop):
         age = float(np.max(np.maximum(age_p, age_a)[active])) if active.any() else 0.0
         return q, psi, active, age
 
-    def vehicle_time(self, now: float | None = None, fleet: FleetTelemetry | None = None) -> float | None:
+    def vehicle_time(self, now: float | None = None) -> float | None:
         """The vehicles' clock at local time ``now``: the median over fresh links of their
-        vehicle clocks (each a jitter-free mapping of its ``time_boot_ms``). ``fleet``: the
-        links' telemetry already read."""
+        vehicle clocks (each a jitter-free mapping of its ``time_boot_ms``)."""
         now = self.clock() if now is None else now
-        ft = FleetTelemetry.of(self.by_agent) if fleet is None else fleet
-        fresh = ft.valid & np.isfinite(ft.offset_s) & (now - ft.t_pos_s < 2.0)
-        if not fresh.any():
-            return None
-        return float(np.median((now - ft.offset_s[fresh]) * ft.clock_speedup[fresh]))
+        isfinite = math.isfinite
+        ts = [
+            (now - c.offset_s) * c.speedup  # VehicleClock.vehicle_time, inline: the loop asks every tick
+            for lk in self.by_agent
+            for t, c in ((lk.tel, lk.vclock),)
+            if c.offset_s is not None and now - t.t_pos_s < 2.0
+            if isfinite(t.north_m) and isfinite(t.yaw_rad)  # Telemetry.valid
+        ]
+        return float(np.median(ts)) if ts else None
 
     def _rejoin(self, active: NDArray[np.bool_]) -> None:
         now = self.clock()
@@ -436,7 +439,7 @@ class Supervisor(SupervisorLoop):
         age += float(np.max(delays - leads)) * self.speedup  # the states' true age, said either way
         self._rejoin(active)
         t1 = time.perf_counter()
-        t_m = self.mission_time(now + lead, fleet)
+        t_m = self.mission_time(now + lead)
         if not active.any():
             self.stats.receive_s += t1 - t0 + rx_between
             return self.mission.phase
