@@ -467,20 +467,26 @@ class VehicleLink:
 
     # ------------------------------------------------------------------ receiving
 
-    def shed_superseded(self, batch: list[tuple[bytes, float]]) -> list[tuple[bytes, float]]:
+    def shed_superseded(
+        self, batch: list[tuple[bytes, float]]
+    ) -> list[tuple[bytes, float, list[codec.StateFrame] | None]]:
         """``batch`` (oldest first) without each datagram of nothing but streamed state whose
         every message a newer datagram of the batch carries too; what is dropped is counted
         (``shed_datagrams``, and its frames' sequence numbers, so it is not taken for loss).
         A signed link sheds nothing: only a verified signature says a newer frame is the
-        vehicle's, and a forged one must not make the bridge drop a real state."""
+        vehicle's, and a forged one must not make the bridge drop a real state. Each kept
+        datagram comes with its frames where it is this vehicle's streamed state (for
+        :meth:`receive`, which then does not read it again), else None."""
         if self.verifier is not None:
-            return batch
+            return [(d, age, None) for d, age in batch]
         newer: set[int] = set()
         drop = [False] * len(batch)
+        parsed: list[list[codec.StateFrame] | None] = [None] * len(batch)
         for k in range(len(batch) - 1, -1, -1):
             frames = codec.state_frames(batch[k][0])
             if frames is None or not self._own(frames):
                 continue  # parsed as usual (another system's frames are no evidence either)
+            parsed[k] = frames
             ids = {f[0] for f in frames}
             if ids <= newer:
                 drop[k] = True
@@ -488,14 +494,20 @@ class VehicleLink:
                 for f in frames:  # arrived, not used: not loss
                     self.seq.add(f[1])
             newer |= ids
-        return [b for b, d in zip(batch, drop, strict=True) if not d]
+        return [(d, age, f) for (d, age), f, x in zip(batch, parsed, drop, strict=True) if not x]
 
-    def receive(self, datagram: bytes, age_s: float = 0.0) -> None:
+    def receive(
+        self, datagram: bytes, age_s: float = 0.0, frames: list[codec.StateFrame] | None = None
+    ) -> None:
         """Handle one datagram that arrived ``age_s`` real seconds ago (its kernel stamp; taken
-        only while the link's clock is the real monotonic clock)."""
+        only while the link's clock is the real monotonic clock). ``frames``: the datagram
+        already read as this vehicle's streamed state (:meth:`shed_superseded`)."""
         arrival = self.clock()
         if age_s and self.clock is time.monotonic:
             arrival -= age_s
+        if frames is not None:
+            self._take_state(frames, arrival)
+            return
         if self.verifier is None and not self.transport.stream:
             frames = codec.state_frames(datagram)
             if frames is not None and self._own(frames):
@@ -741,9 +753,12 @@ class LinkSet:
             read += 1
             batch = link.transport.recv()
             if shed and len(batch) > 1:
-                before = len(batch)
-                batch = link.shed_superseded(batch)
-                self.shed_datagrams += before - len(batch)
+                kept = link.shed_superseded(batch)
+                self.shed_datagrams += len(batch) - len(kept)
+                for d, age, frames in kept:
+                    link.receive(d, age, frames)
+                n += len(kept)
+                continue
             for d, age in batch:
                 link.receive(d, age)
                 n += 1
