@@ -1,6 +1,8 @@
 """The telemetry codec against pymavlink, in this process (issue 11): cost per message of
 decoding the streamed telemetry (what one tick of a fleet receives) and of packing the guided
-command. Decisions and values are the same (tests/test_codec.py); this is only speed.
+command, and of reading the datagram of position and attitude a vehicle streams each tick
+(pymavlink, the codec's decoder, and ``codec.state_frames``, which makes no messages).
+Decisions and values are the same (tests/test_codec.py); this is only speed.
 
     .venv/bin/python bench/bench_codec.py
 """
@@ -9,6 +11,7 @@ from __future__ import annotations
 
 import random
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -41,23 +44,50 @@ def telemetry(n: int) -> list[bytes]:
     return out
 
 
+def state_datagrams(n: int) -> list[bytes]:
+    """``n`` datagrams as a pool vehicle streams them at the control rate: a position and an
+    attitude measured at one step, in one datagram."""
+    rng = random.Random(1)
+    mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    out = []
+    for k in range(n):
+        pos = mavlink.MAVLink_local_position_ned_message(
+            20 * k, rng.uniform(-500, 500), rng.uniform(-500, 500), -30.0, 12.0, 1.0, 0.0
+        ).pack(mav)
+        mav.seq = (mav.seq + 1) % 256
+        att = mavlink.MAVLink_attitude_message(20 * k, 0.1, 0.0, rng.uniform(-3, 3), 0.0, 0.0, 0.1).pack(mav)
+        mav.seq = (mav.seq + 1) % 256
+        out.append(bytes(pos + att))
+    return out
+
+
+def per_item_s(fn: Callable[[bytes], object], items: list[bytes]) -> float:
+    """Median seconds of ``fn`` per item over all of ``items``."""
+
+    def run() -> None:
+        for d in items:
+            fn(d)
+
+    return median_s(run, repeat=7) / len(items)
+
+
 def main() -> None:
     data = telemetry(2000)
     parser = mavlink.MAVLink(None)
     parser.robust_parsing = True
     dec = codec.Decoder()
-
-    def with_pymavlink() -> None:
-        for d in data:
-            parser.parse_buffer(d)
-
-    def with_codec() -> None:
-        for d in data:
-            dec.feed(d)
-
-    base = median_s(with_pymavlink, repeat=7) / len(data)
-    ours = median_s(with_codec, repeat=7) / len(data)
+    base = per_item_s(parser.parse_buffer, data)
+    ours = per_item_s(dec.feed, data)
     print(f"decode telemetry, per message: pymavlink {fmt_s(base)} codec {fmt_s(ours)} {base / ours:4.1f}x")
+
+    streamed = state_datagrams(2000)
+    base = per_item_s(parser.parse_buffer, streamed)
+    general = per_item_s(dec.feed, streamed)
+    ours = per_item_s(codec.state_frames, streamed)
+    print(
+        f"read a position + attitude datagram: pymavlink {fmt_s(base)} codec {fmt_s(general)} "
+        f"({base / general:4.1f}x) state_frames {fmt_s(ours)} ({base / ours:4.1f}x)"
+    )
 
     mav = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
     vals = (0.0, 0.0, 0.0, 12.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -0.1)

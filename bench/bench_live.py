@@ -1,11 +1,12 @@
 """Closed-loop capacity: the supervisor and the vehicle pool together, in real time.
 
-Run: ``.venv/bin/python bench/bench_live.py [--cases 10x25@50,...]`` (part of ``make bench``;
+Run: ``.venv/bin/python bench/bench_live.py [--cases 10x25@50,...] [--lockstep]`` (part of ``make bench``;
 ``ROWSxCOLS@HZ`` each). For each fleet size and
 control rate it flies formation control for 15 s of real time (speed-up 1) and reports the
 share of late ticks and the per-tick cost split (receive, law, send), with the law's cost
 against the cost of receiving the telemetry that feeds it, and how far the bridge fell behind
 its telemetry (superseded state datagrams shed, polls that spent their receive budget).
+``--lockstep`` measures the bridge's CPU per tick instead, in lockstep (:func:`tick_cost`).
 """
 
 from __future__ import annotations
@@ -62,6 +63,32 @@ def measure(rows: int, cols: int, rate_hz: float, seconds: float = 15.0) -> dict
         }
 
 
+def tick_cost(rows: int, cols: int, rate_hz: float, ticks: int = 400) -> dict:
+    """The bridge's own cost per control tick, free of the machine's pace: the same closed
+    loop in lockstep (the pool steps only when asked), ``ticks`` ticks after 20 to settle; the
+    CPU time of this process per tick (reading the telemetry, the law, the sends, the wait for
+    the pool's step excluded as it is not CPU). A baseline is this function run from another
+    checkout in the same minutes."""
+    cfg = scenario(rows, cols, rate_hz)
+    with tempfile.TemporaryDirectory() as tmp, Fleet.connect(cfg, sim=True, out_dir=tmp, lockstep=True) as f:
+        f.arm()
+        sup = f.supervisor
+        sup.run(until=lambda s: s.stats.ticks >= 20)
+        st = sup.stats
+        r0, l0, s0, n0 = st.receive_s, st.law_s, st.send_s, st.ticks
+        cpu0 = time.process_time()
+        sup.run(until=lambda s: s.stats.ticks >= n0 + ticks)
+        n = max(st.ticks - n0, 1)
+        return {
+            "n": cfg.formation.n,
+            "rate_hz": rate_hz,
+            "cpu_ms": 1e3 * (time.process_time() - cpu0) / n,
+            "receive_ms": 1e3 * (st.receive_s - r0) / n,
+            "law_ms": 1e3 * (st.law_s - l0) / n,
+            "send_ms": 1e3 * (st.send_s - s0) / n,
+        }
+
+
 DEFAULT_CASES = "4x4@20,4x4@100,4x4@200,8x8@20,10x25@20,10x25@40,10x25@50"
 
 
@@ -71,12 +98,24 @@ if __name__ == "__main__":
     ap = argparse.ArgumentParser()
     ap.add_argument("--cases", default=DEFAULT_CASES, help="ROWSxCOLS@HZ, comma-separated")
     ap.add_argument("--seconds", type=float, default=15.0)
+    ap.add_argument(
+        "--lockstep", action="store_true", help="the bridge's CPU per tick in lockstep (tick_cost) instead"
+    )
     cases = []
     args = ap.parse_args()
     for c in args.cases.split(","):
         shape, hz = c.split("@")
         rows, cols = shape.split("x")
         cases.append((int(rows), int(cols), float(hz)))
+    if args.lockstep:
+        for rows, cols, rate in cases:
+            r = tick_cost(rows, cols, rate)
+            print(
+                f"lockstep {r['n']:3d} vehicles at {rate:4.0f} Hz: bridge CPU {r['cpu_ms']:.2f} ms a tick; "
+                f"receive {r['receive_ms']:.2f} ms, law {r['law_ms']:.2f} ms, send {r['send_ms']:.2f} ms",
+                flush=True,
+            )
+        sys.exit(0)
     for rows, cols, rate in cases:
         r = measure(rows, cols, rate, args.seconds)
         verdict = "holds" if r["late_pct"] < 1.0 else "does not hold"
