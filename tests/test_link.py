@@ -13,7 +13,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 from gcs import config
 from gcs.fleet import Fleet
 from gcs.link import tlog
-from gcs.link.mavlink import LinkError, SeqWindow, VehicleLink
+from gcs.link.mavlink import FleetTelemetry, LinkError, SeqWindow, VehicleLink
 from gcs.link.tlog import TlogWriter
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
@@ -144,6 +144,51 @@ def test_streamed_state_read_without_messages_lands_as_the_parser_lands_it(tmp_p
     finally:
         fast.close()
         slow.close()
+
+
+def test_the_fleet_table_reads_each_link_as_its_own_methods_do() -> None:
+    """``FleetTelemetry`` (one read of every link, as arrays) gives what each link's stamps,
+    liveness, validity and loop delay say: before any telemetry, with a position but no
+    attitude, after a clock reset, with and without TIMESYNC answers, armed or not, GUIDED
+    or not."""
+    pos = mav.MAVLink_local_position_ned_message
+    att = mav.MAVLink_attitude_message
+    hb = mav.MAVLink_heartbeat_message
+    t = [0.0]
+    links = [VehicleLink("udpout:127.0.0.1:9", sysid=1, clock=lambda: t[0]) for _ in range(7)]
+    try:
+        rng = np.random.default_rng(9)
+        for k, lk in enumerate(links):
+            lk.speedup = 1.0 + 0.5 * (k % 3)
+            for j in range(k):  # link 0 hears nothing; link 1 a position only
+                t[0] = 0.05 * j + 0.003 * k
+                boot = 40 * j + (5000 if k == 5 and j == 0 else 0)  # link 5 steps back: a reset
+                lk.receive(_frame(pos(boot, float(rng.normal()), 1.0, -50.0, 9.0, 1.0, 0.0), seq=2 * j))
+                if k > 1:
+                    lk.receive(_frame(att(boot, 0.0, 0.0, float(rng.normal()), 0.0, 0.0, 0.1), seq=2 * j + 1))
+            if k % 2:
+                lk.receive(_frame(hb(1, 3, 129 if k > 2 else 1, 15 if k != 3 else 12, 4, 3), seq=99))
+            if k >= 4:  # a TIMESYNC answer: the loop delay is measured
+                lk.loop_delay.add(0.2 * k, 0.01 * k, lk.speedup)
+        now = 0.4
+        ft = FleetTelemetry.of(links)
+        for k, lk in enumerate(links):
+            p_s, a_s = lk.stamps()
+            assert _same(ft.t_pos_meas_s[k], p_s) and _same(ft.t_att_meas_s[k], a_s), k
+            assert ft.up(now)[k] == lk.is_up(now) and ft.valid[k] == lk.tel.valid, k
+            assert ft.armed[k] == lk.tel.armed and ft.guided[k] == (lk.tel.mode == 15), k
+            d = lk.loop_delay_s
+            assert _same(np.maximum(0.0, ft.loop_least_s[k] + ft.offset_s[k]), np.nan if d is None else d), k
+            assert (ft.north_m[k], ft.yaw_rad[k]) == (lk.tel.north_m, lk.tel.yaw_rad) or not lk.tel.valid
+        assert ft.valid.tolist() == [False, False, True, True, True, True, True]
+        assert links[5].vclock.resets >= 2 and ft.armed.any() and not ft.armed.all()
+    finally:
+        for lk in links:
+            lk.close()
+
+
+def _same(a: float, b: float) -> bool:
+    return a == b or (np.isnan(a) and np.isnan(b))
 
 
 def _nan_equal(a: object, b: object) -> bool:
