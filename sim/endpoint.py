@@ -228,8 +228,13 @@ class Endpoint:
         return int(self.now_s * 1000) & 0xFFFFFFFF
 
     def _emit(self, framer: wire.Framer, fields: tuple[float, ...]) -> None:
-        """One unsigned frame in the outgoing buffer, numbered in the link's sequence."""
+        """One streamed message in the outgoing buffer, numbered in the link's sequence:
+        framed by the precompiled struct (pymavlink's bytes), or by pymavlink on a signed
+        link (its signing timestamp and link id state)."""
         mav = self.mav
+        if self.verifier is not None:
+            mav.send(mavlink.mavlink_map[framer.msg_id](*fields))
+            return
         self.out.frames.append(framer.frame(mav.seq, mav.srcSystem, mav.srcComponent, *fields))
         mav.seq = (mav.seq + 1) % 256
 
@@ -275,17 +280,11 @@ class Endpoint:
             )
         elif msg_id == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
             fields = (self._boot_ms(), tel.north_m, tel.east_m, -self.altitude_m, tel.vn_mps, tel.ve_mps, 0.0)
-            if self.verifier is None:  # the precompiled frame (sim.wire), pymavlink's bytes
-                self._emit(wire.LOCAL_POSITION_NED, fields)
-            else:
-                self.mav.local_position_ned_send(*fields)
+            self._emit(wire.LOCAL_POSITION_NED, fields)
         elif msg_id == mavlink.MAVLINK_MSG_ID_ATTITUDE:
             roll = math.atan2(tel.v_mps * tel.yaw_rate_radps, 9.80665)  # coordinated turn
             fields = (self._boot_ms(), roll, 0.0, tel.yaw_rad, 0.0, 0.0, tel.yaw_rate_radps)
-            if self.verifier is None:
-                self._emit(wire.ATTITUDE, fields)
-            else:
-                self.mav.attitude_send(*fields)
+            self._emit(wire.ATTITUDE, fields)
         elif msg_id == mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
             lat0, lon0, alt0 = self.home
             lat = lat0 + math.degrees(tel.north_m / EARTH_RADIUS_M)
@@ -302,18 +301,12 @@ class Endpoint:
                 0,
                 hdg,
             )
-            if self.verifier is None:
-                self._emit(wire.GLOBAL_POSITION_INT, fields)
-            else:
-                self.mav.global_position_int_send(*fields)
+            self._emit(wire.GLOBAL_POSITION_INT, fields)
         elif msg_id == mavlink.MAVLINK_MSG_ID_VFR_HUD:
             gs = math.hypot(tel.vn_mps, tel.ve_mps)
             heading = round(math.degrees(tel.yaw_rad)) % 360
             fields = (tel.v_mps, gs, heading, 50 if st.armed else 0, self.altitude_m, 0.0)
-            if self.verifier is None:
-                self._emit(wire.VFR_HUD, fields)
-            else:
-                self.mav.vfr_hud_send(*fields)
+            self._emit(wire.VFR_HUD, fields)
         elif msg_id == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
             caps = (
                 mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2

@@ -95,6 +95,20 @@ class _Spec:
         self.in_order = self.slots == tuple(range(len(self.slots))) and not self.strings
         self.crc_tail = bytes((self.crc_extra,))
 
+    def values(self, frame: bytes, end: int) -> tuple[Any, ...]:
+        """The fields of a frame whose payload is ``frame[10:end]``, in declared order (the
+        payload's dropped trailing zeros restored, strings decoded as pymavlink does)."""
+        payload = frame[10:end]
+        if len(payload) < self.size:
+            payload += bytes(self.size - len(payload))
+        wire = self.unpacker.unpack_from(payload)
+        if self.in_order:
+            return wire
+        v = [wire[slot] for slot in self.slots]
+        for k in self.strings:
+            v[k] = v[k].rstrip(b"\x00").split(b"\x00", 1)[0].decode("ascii", errors="replace")
+        return tuple(v)
+
 
 _SPECS = {i: _Spec(i) for i in FAST_IDS}
 
@@ -173,17 +187,7 @@ class Decoder:
             return mavlink.MAVLink_bad_data(
                 bytearray(frame), f"invalid MAVLink CRC in msgID {spec.id} 0x{got:04x}"
             )
-        payload = frame[10:end]
-        if len(payload) < spec.size:
-            payload += bytes(spec.size - len(payload))
-        wire = spec.unpacker.unpack_from(payload)
-        head = (spec.id, frame[4], frame[5], frame[6], frame)
-        if spec.in_order:
-            return spec.record(wire + head)
-        v = [wire[slot] for slot in spec.slots]
-        for k in spec.strings:
-            v[k] = v[k].rstrip(b"\x00").split(b"\x00", 1)[0].decode("ascii", errors="replace")
-        return spec.record((*v, *head))
+        return spec.record(spec.values(frame, end) + (spec.id, frame[4], frame[5], frame[6], frame))
 
 
 STREAMED_STATE_IDS = frozenset(
@@ -222,12 +226,7 @@ def state_frames(datagram: bytes) -> list[StateFrame] | None:
         end = size - 2
         if _crc(frame, end, spec.crc_tail) != frame[end] | (frame[end + 1] << 8):
             return None
-        payload = frame[10:end]
-        if end - 10 < spec.size:
-            payload += bytes(spec.size - end + 10)
-        wire = spec.unpacker.unpack_from(payload)
-        values = wire if spec.in_order else tuple([wire[slot] for slot in spec.slots])
-        out.append((spec.id, frame[4], frame[5], frame[6], frame, values))
+        out.append((spec.id, frame[4], frame[5], frame[6], frame, spec.values(frame, end)))
         i += size
     return out or None
 

@@ -236,16 +236,15 @@ class FleetTelemetry:
             for lk in links
             for t, c in ((lk.tel, lk.vclock),)
         ]  # fmt: skip
-        a = np.array(rows, dtype=float).reshape(-1, 18)
-        off, sp = a[:, 13], a[:, 14]
-        pos_raw, att_raw = a[:, 7], a[:, 8]
+        (north, east, yaw, vn, ve, yaw_rate, t_pos, pos_raw, att_raw, boot_ms, att_boot_ms, heard, down,
+         off, sp, least, armed, guided) = np.array(rows, dtype=float).reshape(-1, 18).T  # fmt: skip
         mapped = np.isfinite(off) & np.isfinite(pos_raw)
         with np.errstate(invalid="ignore"):
-            pos = np.where(mapped, off + (a[:, 9] / 1e3) / sp, pos_raw)
-            att = np.where(mapped & np.isfinite(att_raw), off + (a[:, 10] / 1e3) / sp, att_raw)
+            pos = np.where(mapped, off + (boot_ms / 1e3) / sp, pos_raw)
+            att = np.where(mapped & np.isfinite(att_raw), off + (att_boot_ms / 1e3) / sp, att_raw)
         return cls(
-            *(a[:, k] for k in range(7)), pos, att, *(a[:, k] for k in range(11, 16)),
-            a[:, 16] != 0.0, a[:, 17] != 0.0,
+            north, east, yaw, vn, ve, yaw_rate, t_pos, pos, att, heard, down, off, sp, least,
+            armed != 0.0, guided != 0.0,
         )  # fmt: skip
 
     @property
@@ -505,14 +504,13 @@ class VehicleLink:
         arrival = self.clock()
         if age_s and self.clock is time.monotonic:
             arrival -= age_s
+        if frames is None and self.verifier is None and not self.transport.stream:
+            frames = codec.state_frames(datagram)
+            if frames is not None and not self._own(frames):
+                frames = None
         if frames is not None:
             self._take_state(frames, arrival)
             return
-        if self.verifier is None and not self.transport.stream:
-            frames = codec.state_frames(datagram)
-            if frames is not None and self._own(frames):
-                self._take_state(frames, arrival)
-                return
         msgs, truncated = self.decoder.feed(datagram, stream=self.transport.stream)
         if truncated:
             self.count("truncated")

@@ -19,12 +19,10 @@ class TlogWriter:
         self.frames = 0
 
     def write(self, frame: bytes, wall_s: float | None = None) -> None:
-        t = time.time() if wall_s is None else wall_s
-        self._f.write(struct.pack(">Q", int(t * 1e6)) + frame)
-        self.frames += 1
+        self.write_frames([frame], wall_s)
 
     def write_frames(self, frames: list[bytes], wall_s: float | None = None) -> None:
-        """Several frames received together, with one time."""
+        """Frames sent or received together, with one time (now, unless ``wall_s``)."""
         stamp = struct.pack(">Q", int((time.time() if wall_s is None else wall_s) * 1e6))
         self._f.write(stamp + stamp.join(frames))
         self.frames += len(frames)
