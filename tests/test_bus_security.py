@@ -11,7 +11,7 @@ import time
 from pathlib import Path
 
 import pytest
-from simtools import wait_for
+import zenoh
 
 from gcs import config
 from gcs.bus.endpoints import bound_endpoints
@@ -121,16 +121,24 @@ def test_acl_lets_an_agent_publish_only_its_own_state(secured) -> None:
             k += 1
             time.sleep(0.01)
         assert got and missions, "the allowed routes never worked"
-        # ... then the denied ones, then allowed ones again: those arrive after anything forged would
+        # ... then the denied ones, then allowed ones again: those arrive after anything forged
+        # would. The forged puts block rather than drop when Zenoh's send queue is full (its
+        # default for a put is to drop), so only the router's ACL can stop them; the allowed
+        # states are best effort like every state sample (a burst can lose some on a busy
+        # machine), so they are repeated until they arrive, as in discovery above.
+        block = zenoh.CongestionControl.BLOCK
         forged = AgentState(2, 1, time.time(), 0.0, 0.0, 0.0, 8.0, 0, 0).encode()
-        a1.put(state_key(bus.fleet, 2), forged)  # another agent's key: denied
+        a1.put(state_key(bus.fleet, 2), forged, congestion_control=block)  # another agent's key: denied
         token2 = a1.liveliness().declare_token(alive_key(bus.fleet, 2))  # another agent's token: denied
-        a1.put(f"formation/{bus.fleet}/mission", b"{}")  # only the supervisor may: denied
+        a1.put(f"formation/{bus.fleet}/mission", b"{}", congestion_control=block)  # supervisor's: denied
         n_got = len(got)
-        for j in range(5):
-            own.publish(float(k + j), 0.0, 0.0, 8.0)
-        sup.put(f"formation/{bus.fleet}/mission", b"after")
-        assert wait_for(lambda: len(got) >= n_got + 5 and b"after" in missions, timeout_s=30.0)
+        deadline = time.monotonic() + 30.0
+        while not (len(got) >= n_got + 5 and b"after" in missions) and time.monotonic() < deadline:
+            own.publish(float(k), 0.0, 0.0, 8.0)
+            sup.put(f"formation/{bus.fleet}/mission", b"after")
+            k += 1
+            time.sleep(0.01)
+        assert len(got) >= n_got + 5 and b"after" in missions, (len(got) - n_got, missions[-3:])
         time.sleep(0.3)
         assert {k for k, _ in got} == {state_key(bus.fleet, 1)}, got
         assert alive == [alive_key(bus.fleet, 1)], alive
