@@ -45,6 +45,11 @@ def bench_dubins() -> None:
         f"dubins batch of {n} (6 words)  ours {fmt_s(t_batch)} a query   baseline {fmt_s(t_base)} a query   "
         f"ratio {t_base / t_batch:6.1f}x (target 35x)   ({1.0 / t_batch:,.0f} queries/s)"
     )
+    t_pl = median_s(lambda: D.length_pairs(S, Gq, 90.0), repeat=5) / n
+    print(
+        f"dubins shortest lengths of {n} pairs (length_pairs)  ours {fmt_s(t_pl)} a query   "
+        f"ratio {t_base / t_pl:6.1f}x (target 35x)"
+    )
     k = 1000  # the rendezvous cost matrix: every start to every goal
     t_mat = median_s(lambda: D.length_matrix(S[:k], Gq[:k], 90.0), repeat=3)
     t_pairs = median_s(lambda: D.batch(np.repeat(S[:k], k, axis=0), np.tile(Gq[:k], (k, 1)), 90.0), repeat=3)

@@ -176,3 +176,43 @@ def test_length_matrix_is_the_batch_solver_on_every_pair(span_m: float) -> None:
         D.length_matrix(a[:, :2], b, r)
     with pytest.raises(InputError, match="radius_m"):
         D.length_matrix(a, b, 0.0)
+
+
+def test_single_query_is_the_batch_solver_on_hard_queries() -> None:
+    """The single query (normalised closed forms, trigonometry shared, CCC middle arc > pi) and
+    the batch solver (world coordinates, every word, both CCC solutions) agree on the shortest
+    length and word for queries a shared-trigonometry solver gets wrong most easily: equal
+    poses, equal positions or headings, goals a hair away or straight ahead, concentric and
+    tangent circles, near and far, with small and large radii."""
+    rng = np.random.default_rng(7)
+    rows = []
+    for span_m, r in ((2000.0, 90.0), (300.0, 90.0), (60.0, 50.0), (5.0, 50.0), (1e-6, 20.0), (200.0, 1.0)):
+        s = np.column_stack([rng.uniform(-span_m, span_m, (3000, 2)), rng.uniform(-7.0, 7.0, 3000)])
+        g = np.column_stack([rng.uniform(-span_m, span_m, (3000, 2)), rng.uniform(-7.0, 7.0, 3000)])
+        g[:300] = s[:300]  # the same pose
+        g[300:600, :2] = s[300:600, :2]  # the same position
+        g[600:900, 2] = s[600:900, 2]  # the same heading
+        g[900:1200] = s[900:1200] + [1e-7, 0.0, 1e-12]  # a hair away
+        g[1200:1500] = s[1200:1500] + [0.0, 2.0 * r, 0.0]  # the left start circle is the right goal one
+        g[1200:1500, 2] = s[1200:1500, 2] + math.pi  # ... turned round: concentric and tangent circles
+        # straight ahead: arcs of zero within round-off (from 1 mm: closer, the batch solver's
+        # circle centres, differences of numbers near r, lose the direction; the single query's
+        # normalised forms do not)
+        ahead = rng.uniform(1e-3, 1e-3 + 3.0 * span_m, 300)
+        g[1500:1800] = s[1500:1800] + np.column_stack(
+            [ahead * np.cos(s[1500:1800, 2]), ahead * np.sin(s[1500:1800, 2]), np.zeros(300)]
+        )
+        rows += [(tuple(map(float, a)), tuple(map(float, b)), r) for a, b in zip(s, g, strict=True)]
+    S = np.array([q[0] for q in rows])
+    G = np.array([q[1] for q in rows])
+    R = np.array([q[2] for q in rows])
+    res = D.batch(S, G, R)
+    got = [D.shortest_word(a, b, r) for a, b, r in rows]
+    lengths = np.array([sum(seg) for _, seg in got])
+    np.testing.assert_allclose(lengths, res.best_length_m, rtol=0.0, atol=1e-7)
+    words = np.array([D.WORDS.index(w) for w, _ in got])
+    tie = np.abs(res.lengths_m[np.arange(len(rows)), words] - res.best_length_m) <= 1e-7
+    assert tie.all(), np.flatnonzero(~tie)[:5]
+    assert (lengths[:300] == 0.0).all()  # nothing to fly between equal poses
+    ahead = np.hypot(G[:, 0] - S[:, 0], G[:, 1] - S[:, 1]).reshape(6, 3000)[:, 1500:1800]
+    np.testing.assert_allclose(lengths.reshape(6, 3000)[:, 1500:1800], ahead, rtol=1e-9, atol=1e-7)

@@ -30,6 +30,8 @@ from gcs.errors import InputError, Shown, expected
 
 TWO_PI = 2.0 * math.pi
 _ANGLE_SNAP = 1e-10
+_TWO_PI = TWO_PI
+_SNAP = TWO_PI - _ANGLE_SNAP
 WORDS: tuple[str, ...] = ("LSL", "LSR", "RSR", "RSL", "RLR", "LRL")
 CSC_WORDS: tuple[str, ...] = WORDS[:4]
 _TURN = {"L": 1, "R": -1, "S": 0}
@@ -53,6 +55,11 @@ def _sweep_fast(d: NDArray[np.float64]) -> NDArray[np.float64]:
 
 def as_pose(value: ArrayLike, field: str = "pose") -> Pose:
     """Validate a ``(x_m, y_m, psi_rad)`` triple of finite numbers."""
+    if type(value) is tuple and len(value) == 3:  # the common case, checked in a few bytecodes
+        x, y, p = value
+        # x - x is 0 exactly for a finite float, NaN for inf and NaN
+        if type(x) is float and type(y) is float and type(p) is float and x - x == y - y == p - p == 0.0:
+            return value
     try:
         if isinstance(value, tuple | list) and len(value) == 3:
             x, y, p = float(value[0]), float(value[1]), float(value[2])
@@ -69,6 +76,8 @@ def as_pose(value: ArrayLike, field: str = "pose") -> Pose:
 
 
 def _check_radius(radius_m: float, field: str = "radius_m") -> float:
+    if type(radius_m) is float and 0.0 < radius_m < math.inf:
+        return radius_m
     try:
         r = float(radius_m)
     except (TypeError, ValueError):
@@ -329,54 +338,81 @@ def candidates(
 def _shortest_lengths(
     x0: float, y0: float, p0: float, x1: float, y1: float, p1: float, r: float, ccc: bool
 ) -> tuple[int, float, float, float]:
-    """Index into ``WORDS`` and segment lengths of the shortest word (trig shared by all words)."""
-    s0, c0, s1, c1 = math.sin(p0), math.cos(p0), math.sin(p1), math.cos(p1)
-    # left (+1) and right (-1) circle centres at start and goal
-    lsx, lsy, rsx, rsy = x0 - r * s0, y0 + r * c0, x0 + r * s0, y0 - r * c0
-    lfx, lfy, rfx, rfy = x1 - r * s1, y1 + r * c1, x1 + r * s1, y1 - r * c1
-    best, bw, b1, b2, b3 = math.inf, -1, 0.0, 0.0, 0.0
-    two_pi = TWO_PI
-    for w, ds, df, sx, sy, fx, fy in (
-        (0, 1, 1, lsx, lsy, lfx, lfy),
-        (1, 1, -1, lsx, lsy, rfx, rfy),
-        (2, -1, -1, rsx, rsy, rfx, rfy),
-        (3, -1, 1, rsx, rsy, lfx, lfy),
-    ):
-        dx, dy = fx - sx, fy - sy
-        d2 = dx * dx + dy * dy
-        k = (df - ds) * r
-        l2sq = d2 - k * k
-        if l2sq < 0.0:
-            if l2sq < -1e-9 * max(1.0, d2):
+    """Index into ``WORDS`` and segment lengths (metres) of the shortest word.
+
+    The textbook closed forms in normalised coordinates (distance over radius, both headings
+    from the line between the poses), with the trigonometry every word shares computed once:
+    four sines and cosines, one arctangent per word pair (LSL with LRL, RSR with RLR), and the
+    CCC words' middle arc taken longer than pi, as Dubins showed it is when a CCC word is
+    shortest. :func:`batch` computes the same lengths in world coordinates."""
+    dx, dy = x1 - x0, y1 - y0
+    d = math.sqrt(dx * dx + dy * dy) / r
+    phi = math.atan2(dy, dx)
+    a = (p0 - phi) % _TWO_PI
+    b = (p1 - phi) % _TWO_PI
+    sa, ca, sb, cb = math.sin(a), math.cos(a), math.sin(b), math.cos(b)
+    tiny = 1e-18 / (r * r)  # centres closer than 1e-9 m: concentric, as in :func:`csc_lengths`
+    # LSL: (X, Y) is the left circles' centre difference over r, in the frame of the line;
+    # equal centres mean one arc, from heading a to heading b
+    X, Y = d + sa - sb, cb - ca
+    p2_lsl = X * X + Y * Y
+    tl = math.atan2(Y, X) if p2_lsl >= tiny else b
+    t = (tl - a) % _TWO_PI
+    if t > _SNAP:
+        t = 0.0
+    q = (b - tl) % _TWO_PI
+    if q > _SNAP:
+        q = 0.0
+    p = math.sqrt(p2_lsl)
+    best, bw, bt, bp, bq = t + p + q, 0, t, p, q
+    # RSR
+    X, Y = d - sa + sb, ca - cb
+    p2_rsr = X * X + Y * Y
+    tr = math.atan2(Y, X) if p2_rsr >= tiny else b
+    t = (a - tr) % _TWO_PI
+    if t > _SNAP:
+        t = 0.0
+    q = (tr - b) % _TWO_PI
+    if q > _SNAP:
+        q = 0.0
+    p = math.sqrt(p2_rsr)
+    if t + p + q < best:
+        best, bw, bt, bp, bq = t + p + q, 2, t, p, q
+    # LSR and RSL: the straight is the tangent between circles whose centres are sqrt(X^2 + Y^2)
+    # apart (tangent within round-off)
+    for w, sgn in ((1, 1.0), (3, -1.0)):
+        X, Y = d + sgn * (sa + sb), -sgn * (ca + cb)
+        c2 = X * X + Y * Y
+        p2 = c2 - 4.0
+        if p2 < 0.0:
+            if p2 < -1e-9 * max(1.0 / (r * r), c2):
                 continue
-            l2sq = 0.0
-        straight = math.sqrt(l2sq)
-        th = p1 if d2 < 1e-18 else math.atan2(straight * dy - k * dx, straight * dx + k * dy)
-        a = (ds * (th - p0)) % two_pi
-        b = (df * (p1 - th)) % two_pi
-        if a > two_pi - _ANGLE_SNAP:
-            a = 0.0
-        if b > two_pi - _ANGLE_SNAP:
-            b = 0.0
-        total = r * (a + b) + straight
-        if total < best:
-            best, bw, b1, b2, b3 = total, w, r * a, straight, r * b
-    if not ccc:
-        return bw, b1, b2, b3
-    for w, d_out, sx, sy, fx, fy in ((4, -1, rsx, rsy, rfx, rfy), (5, 1, lsx, lsy, lfx, lfy)):
-        dx, dy = fx - sx, fy - sy
-        d = math.sqrt(dx * dx + dy * dy)
-        if d > 4.0 * r or d < 1e-12:
-            continue
-        phi = math.atan2(dy, dx)
-        alpha = math.acos(d / (4.0 * r))
-        for sign in (1.0, -1.0):
-            h1, h2 = _ccc_headings(phi, sign * alpha, d_out)
-            a, m, b = _sweep(d_out * (h1 - p0)), _sweep(-d_out * (h2 - h1)), _sweep(d_out * (p1 - h2))
-            total = r * (a + m + b)
-            if total < best:
-                best, bw, b1, b2, b3 = total, w, r * a, r * m, r * b
-    return bw, b1, b2, b3
+            p2 = 0.0
+        p = math.sqrt(p2)
+        th = math.atan2(Y, X) - math.atan2(-2.0 * sgn, p)
+        t = (sgn * (th - a)) % _TWO_PI
+        if t > _SNAP:
+            t = 0.0
+        q = (sgn * (th - b)) % _TWO_PI
+        if q > _SNAP:
+            q = 0.0
+        if t + p + q < best:
+            best, bw, bt, bp, bq = t + p + q, w, t, p, q
+    if ccc:
+        # RLR and LRL on the RSR and LSL circles: their centres within 4 r (and apart)
+        for w, c, t0, sgn in ((4, 1.0 - p2_rsr / 8.0, tr, -1.0), (5, 1.0 - p2_lsl / 8.0, tl, 1.0)):
+            if not -1.0 <= c < 1.0:
+                continue
+            p = _TWO_PI - math.acos(c)
+            t = (sgn * (t0 - a) + 0.5 * p) % _TWO_PI
+            if t > _SNAP:
+                t = 0.0
+            q = (sgn * (b - a) - t + p) % _TWO_PI
+            if q > _SNAP:
+                q = 0.0
+            if t + p + q < best:
+                best, bw, bt, bp, bq = t + p + q, w, t, p, q
+    return bw, r * bt, r * bp, r * bq
 
 
 def shortest_word(
