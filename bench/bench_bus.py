@@ -22,8 +22,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from gcs.bus.endpoints import bound_endpoints, enable_readback  # noqa: E402
-from gcs.bus.zenoh import STATE_FORMAT  # noqa: E402
+from gcs.bus.endpoints import bound_endpoints, enable_readback, tune_transport  # noqa: E402
+from gcs.bus.zenoh import STATE_FORMAT, NeighbourTable, StatePublisher, open_session  # noqa: E402
+from gcs.config.bus import BusConfig  # noqa: E402
 from gcs.formation.shapes import parallelogram_lattice  # noqa: E402
 
 WORKER = r"""
@@ -74,6 +75,7 @@ def run(rows: int, cols: int, per_process: int, seconds: float = 10.0, rate_hz: 
     cfg.insert_json5("scouting/multicast/enabled", "false")
     cfg.insert_json5("listen/endpoints", json.dumps(["tcp/127.0.0.1:0"]))
     enable_readback(cfg, ["tcp/127.0.0.1:0"])
+    tune_transport(cfg)  # as gcs router does
     router = zenoh.open(cfg)
     router_ep = bound_endpoints(router)[0]
     fleet = f"bench{rows}x{cols}"
@@ -125,6 +127,49 @@ def run(rows: int, cols: int, per_process: int, seconds: float = 10.0, rate_hz: 
     }
 
 
+def burst(tuned: bool, agents: int = 8, bursts: int = 300) -> dict:
+    """One process's agents publishing their states back to back (as ``gcs agent`` does after a
+    read), to a peer session on loopback that subscribes to all of them: time per put and what
+    arrived. ``tuned``: the sessions ``open_session`` makes; else Zenoh's default send queue
+    (the baseline, in this process)."""
+    import zenoh
+
+    listen = ["tcp/127.0.0.1:0"]
+    bus = BusConfig(fleet=f"burst{int(tuned)}", mode="peer", connect=(), publish_hz=20.0)
+    if tuned:
+        a = open_session(bus, listen=listen)
+    else:
+        cfg = zenoh.Config()
+        cfg.insert_json5("mode", '"peer"')
+        cfg.insert_json5("scouting/multicast/enabled", "false")
+        cfg.insert_json5("listen/endpoints", json.dumps(listen))
+        enable_readback(cfg, listen)
+        a = zenoh.open(cfg)
+    b = open_session(bus, connect=bound_endpoints(a))
+    pubs = [StatePublisher(a, bus, k) for k in range(1, agents + 1)]
+    table = NeighbourTable(b, bus, 0, range(1, agents + 1))
+    time.sleep(1.0)  # discovery
+    per_put = []
+    for n in range(bursts):
+        t = time.perf_counter()
+        for p in pubs:
+            p.publish(float(n), 0.0, 0.0, 8.0)
+        per_put.append((time.perf_counter() - t) / agents)
+        time.sleep(0.002)
+    time.sleep(0.5)
+    got = table.stats.received
+    for x in (table, *pubs):
+        x.close()
+    a.close()
+    b.close()
+    per_put.sort()
+    return {
+        "p50_s": per_put[len(per_put) // 2],
+        "p99_s": per_put[int(0.99 * len(per_put))],
+        "delivered": got / (bursts * agents),
+    }
+
+
 def udp_baseline() -> float:
     a, b = socket.socket(socket.AF_INET, socket.SOCK_DGRAM), socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     b.bind(("127.0.0.1", 0))
@@ -144,6 +189,14 @@ if __name__ == "__main__":
     base = udp_baseline()
     size = STATE_FORMAT.size
     print(f"baseline: raw loopback UDP send -> receive of {size} bytes, median {1e6 * base:.1f} us")
+    for _ in range(2):
+        d, t = burst(False), burst(True)
+        print(
+            f"burst of 8 states from one session (an agent process): {1e6 * t['p50_s']:.1f} us a put "
+            f"(p99 {1e6 * t['p99_s']:.1f}), {100 * t['delivered']:.2f} % delivered; Zenoh's default send "
+            f"queue {1e6 * d['p50_s']:.1f} us (p99 {1e6 * d['p99_s']:.1f}), {100 * d['delivered']:.2f} %; "
+            f"ratio {d['p50_s'] / t['p50_s']:.1f}x"
+        )
     for rows, cols, per_process in ((4, 4, 1), (4, 4, 16), (10, 25, 25)):
         r = run(rows, cols, per_process)
         print(

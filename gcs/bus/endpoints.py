@@ -1,4 +1,5 @@
-"""Listen endpoints with an ephemeral port (``tcp/127.0.0.1:0``) and the ports they really got.
+"""Listen endpoints with an ephemeral port (``tcp/127.0.0.1:0``) and the ports they really got,
+and the transport setting every session and router of the fleet shares (:func:`tune_transport`).
 
 A ``:0`` port is bound by the OS when the session opens, so nothing can take it in between (as
 it can with a port found free and released). The bound endpoints are read back from the
@@ -17,6 +18,18 @@ from gcs.errors import GcsError
 def ephemeral(endpoints: Iterable[str]) -> bool:
     """Whether any endpoint asks for a port the OS picks (``...:0``)."""
     return any(e.split("#")[0].rstrip("/").endswith(":0") for e in endpoints)
+
+
+SEND_QUEUE_BATCHES = 16  # Zenoh's largest; its default is 2
+
+
+def tune_transport(cfg: Any) -> None:
+    """Room for 16 batches in each link's send queue for data (Zenoh's default is 2). A state
+    sample is express, a batch of its own; an agent process of several agents publishes their
+    states in a burst, and with room for 2 each further put waited for the link's send thread
+    (up to 1 ms, then dropped) in the control loop: a burst of 8 on loopback cost 62-76 us a put
+    against 5.3-5.8 us (``bench/bench_bus.py``, "burst")."""
+    cfg.insert_json5("transport/link/tx/queue/size/data", json.dumps(SEND_QUEUE_BATCHES))
 
 
 def enable_readback(cfg: Any, endpoints: Iterable[str]) -> None:

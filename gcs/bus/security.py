@@ -17,7 +17,7 @@ from __future__ import annotations
 import json
 from typing import Any
 
-from gcs.bus.endpoints import enable_readback
+from gcs.bus.endpoints import enable_readback, tune_transport
 from gcs.config.bus import RouterConfig, SecurityConfig, expand_identity
 from gcs.errors import GcsError
 
@@ -138,6 +138,7 @@ def open_router(
         cfg.insert_json5("listen/endpoints", json.dumps(eps))
         enable_readback(cfg, eps)
         cfg.insert_json5("transport/link/tx/lease", json.dumps(lease_ms))
+        tune_transport(cfg)
         if router.users_file is not None:
             cfg.insert_json5(
                 "transport/auth/usrpwd/dictionary_file", json.dumps(str(router.path("users_file")))

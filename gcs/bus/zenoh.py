@@ -28,7 +28,7 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from typing import Any
 
-from gcs.bus.endpoints import enable_readback
+from gcs.bus.endpoints import enable_readback, tune_transport
 from gcs.bus.security import apply
 from gcs.config.bus import BusConfig
 from gcs.errors import GcsError
@@ -157,6 +157,7 @@ def open_session(
         cfg.insert_json5("mode", json.dumps(bus.mode))
         cfg.insert_json5("scouting/multicast/enabled", json.dumps(bus.multicast_scouting))
         cfg.insert_json5("transport/link/tx/lease", json.dumps(bus.lease_ms))
+        tune_transport(cfg)
         if bus.mode == "peer":
             cfg.insert_json5("listen/endpoints", json.dumps(ls))
             enable_readback(cfg, ls)
