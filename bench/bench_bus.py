@@ -23,7 +23,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from gcs.bus.endpoints import bound_endpoints, enable_readback, tune_transport  # noqa: E402
-from gcs.bus.zenoh import STATE_FORMAT, NeighbourTable, StatePublisher, open_session  # noqa: E402
+from gcs.bus.zenoh import STATE_FORMAT, LocalStates, NeighbourTable, StatePublisher, open_session  # noqa: E402
 from gcs.config.bus import BusConfig  # noqa: E402
 from gcs.formation.shapes import parallelogram_lattice  # noqa: E402
 
@@ -127,15 +127,17 @@ def run(rows: int, cols: int, per_process: int, seconds: float = 10.0, rate_hz: 
     }
 
 
-def burst(tuned: bool, agents: int = 8, bursts: int = 300) -> dict:
-    """One process's agents publishing their states back to back (as ``gcs agent`` does after a
-    read), to a peer session on loopback that subscribes to all of them: time per put and what
-    arrived. ``tuned``: the sessions ``open_session`` makes; else Zenoh's default send queue
-    (the baseline, in this process)."""
+def burst(tuned: bool, local: bool, bursts: int = 300) -> dict:
+    """An agent process's puts: agents 1-8 share a session (as in one ``gcs agent`` process) and
+    publish their states back to back, as after a read of their links; each follows six of
+    agents 1-16, whose other half is in a peer session on loopback. Time per put (with what it
+    delivers in the process) and what arrived. ``tuned``: the send queue ``open_session``
+    sets (else Zenoh's default, the baseline); ``local``: the agents' states to each other
+    through :class:`LocalStates` (else through Zenoh)."""
     import zenoh
 
     listen = ["tcp/127.0.0.1:0"]
-    bus = BusConfig(fleet=f"burst{int(tuned)}", mode="peer", connect=(), publish_hz=20.0)
+    bus = BusConfig(fleet=f"burst{int(tuned)}{int(local)}", mode="peer", connect=(), publish_hz=20.0)
     if tuned:
         a = open_session(bus, listen=listen)
     else:
@@ -146,28 +148,35 @@ def burst(tuned: bool, agents: int = 8, bursts: int = 300) -> dict:
         enable_readback(cfg, listen)
         a = zenoh.open(cfg)
     b = open_session(bus, connect=bound_endpoints(a))
-    pubs = [StatePublisher(a, bus, k) for k in range(1, agents + 1)]
-    table = NeighbourTable(b, bus, 0, range(1, agents + 1))
+    hub = LocalStates() if local else None
+
+    def follows(k: int) -> list[int]:
+        return [j for j in range(1, 17) if j != k][k % 4 : k % 4 + 6]
+
+    pubs = [StatePublisher(a, bus, k, local=hub) for k in range(1, 9)]
+    tables = [NeighbourTable(a, bus, k, follows(k), local=hub) for k in range(1, 9)]
+    others = [StatePublisher(b, bus, k) for k in range(9, 17)]
+    tables += [NeighbourTable(b, bus, k, follows(k)) for k in range(9, 17)]
     time.sleep(1.0)  # discovery
     per_put = []
     for n in range(bursts):
         t = time.perf_counter()
         for p in pubs:
             p.publish(float(n), 0.0, 0.0, 8.0)
-        per_put.append((time.perf_counter() - t) / agents)
+        per_put.append((time.perf_counter() - t) / len(pubs))
+        for p in others:
+            p.publish(float(n), 0.0, 0.0, 8.0)
         time.sleep(0.002)
     time.sleep(0.5)
-    got = table.stats.received
-    for x in (table, *pubs):
+    got = sum(t.stats.received for t in tables)
+    want = bursts * sum(len(t.ids) for t in tables)
+    for x in (*tables, *pubs, *others):
         x.close()
     a.close()
     b.close()
     per_put.sort()
-    return {
-        "p50_s": per_put[len(per_put) // 2],
-        "p99_s": per_put[int(0.99 * len(per_put))],
-        "delivered": got / (bursts * agents),
-    }
+    p50, p99 = per_put[len(per_put) // 2], per_put[int(0.99 * len(per_put))]
+    return {"p50_s": p50, "p99_s": p99, "delivered": got / want}
 
 
 def udp_baseline() -> float:
@@ -190,12 +199,19 @@ if __name__ == "__main__":
     size = STATE_FORMAT.size
     print(f"baseline: raw loopback UDP send -> receive of {size} bytes, median {1e6 * base:.1f} us")
     for _ in range(2):
-        d, t = burst(False), burst(True)
+        runs = [burst(tuned, local) for tuned, local in ((False, False), (True, False), (True, True))]
+        t0 = runs[0]["p50_s"]
         print(
-            f"burst of 8 states from one session (an agent process): {1e6 * t['p50_s']:.1f} us a put "
-            f"(p99 {1e6 * t['p99_s']:.1f}), {100 * t['delivered']:.2f} % delivered; Zenoh's default send "
-            f"queue {1e6 * d['p50_s']:.1f} us (p99 {1e6 * d['p99_s']:.1f}), {100 * d['delivered']:.2f} %; "
-            f"ratio {d['p50_s'] / t['p50_s']:.1f}x"
+            "burst of 8 states from one session (an agent process), a put: "
+            + "; ".join(
+                f"{name} {1e6 * r['p50_s']:.1f} us (p99 {1e6 * r['p99_s']:.1f}, {100 * r['delivered']:.2f} % "
+                f"delivered, {t0 / r['p50_s']:.1f}x)"
+                for name, r in zip(
+                    ("Zenoh's default send queue (baseline)", "send queue of 16", "and LocalStates"),
+                    runs,
+                    strict=True,
+                )
+            )
         )
     for rows, cols, per_process in ((4, 4, 1), (4, 4, 16), (10, 25, 25)):
         r = run(rows, cols, per_process)

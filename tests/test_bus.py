@@ -22,6 +22,7 @@ from gcs.bus.zenoh import (
     STATE_FORMAT,
     AgentState,
     BusConfig,
+    LocalStates,
     NeighbourTable,
     StatePublisher,
     decode_state,
@@ -107,6 +108,57 @@ def test_delivery_sequence_numbers_wrong_keys_and_garbage(hub) -> None:
         raw.undeclare()
         pub.close()
         table.close()
+    finally:
+        s2.close()
+
+
+def test_agents_sharing_a_session_get_each_others_states_once_and_as_over_zenoh(hub) -> None:
+    """Agents 1 and 2 share the hub's session (as in one ``gcs agent`` process) with its
+    LocalStates; agent 3 and a watcher (agent 4) are in another session. Agent 2's table gets
+    agent 1 through LocalStates and agent 3 over Zenoh; the watcher gets 1 and 2 over Zenoh.
+    Both tables see the same decoded states (``ahead_s`` rounded as on the wire), the same
+    refusals, nothing twice; a closed table is no longer fed."""
+    bus, hub_ep, s1 = hub
+    s2 = _peer(bus, hub_ep)
+    local = LocalStates()
+    try:
+        mine = NeighbourTable(s1, bus, own_id=2, neighbours=[1, 3], local=local)
+        watcher = NeighbourTable(s2, bus, own_id=4, neighbours=[1, 2])
+        p1 = StatePublisher(s1, bus, 1, local=local)
+        p2 = StatePublisher(s1, bus, 2, local=local)
+        p3 = StatePublisher(s2, bus, 3)
+        assert wait_for(lambda: {1, 3} <= mine.alive and {1, 2} <= watcher.alive)
+
+        # every route works first (discovery, however long it takes), then the counted part
+        def routes() -> bool:
+            for p in (p1, p2, p3):
+                p.publish(0.0, 0.0, 0.0, 9.0)
+            return 3 in mine.latest and {1, 2} <= set(watcher.latest)
+
+        assert wait_for(routes)
+        time.sleep(0.3)  # the discovery samples still on the way arrive
+        base_mine, base_watch = mine.stats.received, watcher.stats.received
+        for k in range(20):
+            p1.publish(float(k), 1.0, 0.5, 9.0, ahead_s=0.1)
+            p2.publish(float(k), 2.0, 0.5, 9.0)
+            p3.publish(float(k), 3.0, 0.5, 9.0)
+            time.sleep(0.005)
+        p1.publish(math.nan, 1.0, 0.5, 9.0)  # refused by every table that follows agent 1
+        assert wait_for(
+            lambda: mine.stats.received - base_mine >= 40 and watcher.stats.received - base_watch >= 40
+        )
+        assert wait_for(lambda: mine.stats.drops == {"non_finite": 1} == watcher.stats.drops)
+        time.sleep(0.2)  # anything delivered twice would be counted by now
+        assert mine.stats.received - base_mine == 40, mine.stats  # 20 of agent 1, 20 of agent 3
+        assert watcher.stats.received - base_watch == 40, watcher.stats
+        assert mine.latest[1][0] == watcher.latest[1][0]  # the same decoded state
+        assert mine.latest[1][0].ahead_s == float(np.float32(0.1)) and mine.latest[1][0].x_m == 19.0
+        assert mine.latest[3][0].x_m == 19.0 and watcher.latest[2][0].x_m == 19.0
+        mine.close()
+        p1.publish(99.0, 1.0, 0.5, 9.0)
+        assert mine.latest[1][0].x_m == 19.0
+        for x in (p1, p2, p3, watcher):
+            x.close()
     finally:
         s2.close()
 

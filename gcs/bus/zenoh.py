@@ -212,9 +212,11 @@ class NeighbourTable:
         neighbours: Iterable[int],
         clock: Callable[[], float] = time.time,
         speedup: float = 1.0,
+        local: LocalStates | None = None,
     ) -> None:
         """``speedup``: simulated seconds per real second, so a sample is stale after
-        ``stale_periods`` publish periods of the vehicles' time."""
+        ``stale_periods`` publish periods of the vehicles' time. ``local``: the session's
+        :class:`LocalStates`, through which its own agents' states arrive."""
         self.bus = bus
         self.own_id = own_id
         self.ids = sorted(set(neighbours) - {own_id})
@@ -235,6 +237,9 @@ class NeighbourTable:
         self._live = session.liveliness().declare_subscriber(
             alive_key(bus.fleet, "*"), direct(self._on_alive), history=True
         )
+        self._local = local
+        if local is not None:
+            local.add(self)
 
     def set_speedup(self, speedup: float) -> None:
         """A new pace (the run's speed-up changed): the stale window follows, states stay."""
@@ -243,13 +248,18 @@ class NeighbourTable:
             self.stale_after_s = self.bus.stale_window_s(speedup)
 
     def _on_state(self, sample: Any) -> None:
+        key_id = str(sample.key_expr).split("/")[3]
+        self.take(key_id, decode_state(bytes(sample.payload.to_bytes())))
+
+    def take(self, key_id: str, st: AgentState | str) -> None:
+        """A state decoded from a sample on neighbour ``key_id``'s key (or why it was refused),
+        from Zenoh or from the session's :class:`LocalStates`: counted, held for an injected
+        delay, or taken in."""
         now = self.clock()
-        st = decode_state(bytes(sample.payload.to_bytes()))
         with self.lock:
             if isinstance(st, str):
                 self.stats.drop(st)
                 return
-            key_id = str(sample.key_expr).split("/")[3]
             if key_id != str(st.sysid) or st.sysid not in self.ids:
                 self.stats.drop("wrong_key")
                 return
@@ -327,20 +337,64 @@ class NeighbourTable:
         for s in self._subs:
             s.undeclare()
         self._live.undeclare()
+        if self._local is not None:
+            self._local.remove(self)
+
+
+class LocalStates:
+    """The states a session's own agents publish, handed to the same session's neighbour tables
+    in the publishing thread, decoded once (the agents of one ``gcs agent`` process share a
+    session). Their publishers reach only other sessions (``allowed_destination=REMOTE``), so
+    such a state is not routed through Zenoh, made into a sample and decoded again for each
+    neighbour in the process (a put cost 100-107 us this way, 56-58 us with this, 8 agents of
+    6 neighbours in one session; docs/bus.md). What a table sees is the same as over Zenoh:
+    the decoded payload, refusals counted by reason, injected delay applied."""
+
+    def __init__(self) -> None:
+        self._tables: dict[int, tuple[NeighbourTable, ...]] = {}
+
+    def add(self, table: NeighbourTable) -> None:
+        for j in table.ids:
+            self._tables[j] = (*self._tables.get(j, ()), table)
+
+    def remove(self, table: NeighbourTable) -> None:
+        for j in table.ids:
+            self._tables[j] = tuple(t for t in self._tables.get(j, ()) if t is not table)
+
+    def deliver(self, sysid: int, payload: bytes) -> None:
+        """Agent ``sysid``'s state sample to every table of the session that follows it."""
+        tables = self._tables.get(sysid)
+        if tables:
+            st, key_id = decode_state(payload), str(sysid)
+            for t in tables:
+                t.take(key_id, st)
 
 
 class StatePublisher:
     """Publishes one agent's state with an increasing sequence number; holds its liveliness token."""
 
     def __init__(
-        self, session: Any, bus: BusConfig, sysid: int, clock: Callable[[], float] = time.time
+        self,
+        session: Any,
+        bus: BusConfig,
+        sysid: int,
+        clock: Callable[[], float] = time.time,
+        local: LocalStates | None = None,
     ) -> None:
+        """``local``: the session's :class:`LocalStates`; the session's own neighbour tables
+        then get the state from it, and Zenoh carries it only to other sessions."""
+        import zenoh
+
         self.bus = bus
         self.sysid = sysid
         self.clock = clock
         self.seq = 0
+        self.local = local
         # express: no batching; a state sample is small and latency matters more than throughput
-        self.pub = session.declare_publisher(state_key(bus.fleet, sysid), express=True)
+        where = zenoh.Locality.REMOTE if local is not None else zenoh.Locality.ANY
+        self.pub = session.declare_publisher(
+            state_key(bus.fleet, sysid), express=True, allowed_destination=where
+        )
         self.token = session.liveliness().declare_token(alive_key(bus.fleet, sysid))
 
     def publish(
@@ -375,7 +429,10 @@ class StatePublisher:
             t_mission_s,
             ahead_s,
         )
-        self.pub.put(st.encode())
+        payload = st.encode()
+        self.pub.put(payload)
+        if self.local is not None:
+            self.local.deliver(self.sysid, payload)
 
     def close(self) -> None:
         self.pub.undeclare()

@@ -38,6 +38,7 @@ from gcs.bus.zenoh import (
     FLAG_READY,
     AgentState,
     BusConfig,
+    LocalStates,
     NeighbourTable,
     StatePublisher,
     direct,
@@ -285,8 +286,11 @@ class Agent:
         speedup: float = 1.0,
         wall: Callable[[], float] = time.time,
         clock: Callable[[], float] = time.monotonic,
+        local: LocalStates | None = None,
     ) -> None:
+        """``local``: the :class:`LocalStates` of ``session`` when other agents share it."""
         self.sysid = sysid
+        self.local = local
         self.link = link
         self.session = session
         self.bus = bus
@@ -310,7 +314,7 @@ class Agent:
         self._last_health = -math.inf
         self._next_pub = -math.inf
         self._health_version = -1
-        self.pub = StatePublisher(session, bus, sysid, clock=wall)
+        self.pub = StatePublisher(session, bus, sysid, clock=wall, local=local)
         self._health = session.declare_publisher(health_key(bus.fleet, sysid))
         self._mission_sub = session.declare_subscriber(mission_key(bus.fleet), direct(self._on_mission))
         self._follow_speedup(speedup)
@@ -352,7 +356,13 @@ class Agent:
             if self.table is not None:
                 self.table.close()
             self.table = NeighbourTable(
-                self.session, self.bus, self.sysid, want, clock=self.wall, speedup=mission.speedup
+                self.session,
+                self.bus,
+                self.sysid,
+                want,
+                clock=self.wall,
+                speedup=mission.speedup,
+                local=self.local,
             )
         elif self.table.speedup != mission.speedup:  # a new pace: the neighbours' states stay
             self.table.set_speedup(mission.speedup)
@@ -656,16 +666,17 @@ def run_agents(
                 f"agent: expected a heartbeat from vehicles {ids} within {live.connect_timeout_s:g} s, "
                 f"got none from {missing}"
             )
-        shared = None
+        shared = local = None
         if not bus.security.per_identity:  # one session for the process: fewer threads and hops
             shared = open_session(bus, identity=f"agents-{ids[0]}-{ids[-1]}")
             sessions.append(shared)
+            local = LocalStates()  # and its agents' states to each other without Zenoh
         for k, lk in zip(ids, links, strict=True):
             s = shared
             if s is None:
                 s = open_session(bus, identity=f"agent-{k}")
                 sessions.append(s)
-            agents.append(Agent(k, lk, s, bus, live, speedup))
+            agents.append(Agent(k, lk, s, bus, live, speedup, local=local))
         gc.freeze()  # what exists now lives as long as the process: keep it out of collections
         if on_ready is not None:
             on_ready(agents)
