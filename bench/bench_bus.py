@@ -1,7 +1,8 @@
 """Neighbour exchange over Zenoh on loopback: publish -> neighbour's callback latency, throughput.
 
 Run: ``.venv/bin/python bench/bench_bus.py``. Agents run in worker processes (1, 16 or 25
-agents each, every agent with its own session), as a distributed fleet would; every agent
+agents each, sharing a session and :class:`LocalStates` as ``gcs agent`` runs them; at 250
+also each with its own session), as a distributed fleet would; every agent
 publishes its state at 20 Hz and subscribes to its neighbours in a triangular lattice. The
 sessions are clients of one Zenoh router (eclipse-zenoh in router mode, in this process): a
 peer mesh of 250 sessions would need 62,000 TCP connections. Latency is the receiver's wall
@@ -29,17 +30,19 @@ from gcs.formation.shapes import parallelogram_lattice  # noqa: E402
 
 WORKER = r"""
 import json, sys, time
-from gcs.bus.zenoh import BusConfig, NeighbourTable, StatePublisher, open_session
+from gcs.bus.zenoh import BusConfig, LocalStates, NeighbourTable, StatePublisher, open_session
 fleet, router_ep, seconds, rate = sys.argv[1], sys.argv[2], float(sys.argv[3]), float(sys.argv[4])
 agents = json.loads(sys.argv[5])  # {id: [neighbour ids]}
-total = int(sys.argv[6])
+total, shared = int(sys.argv[6]), sys.argv[7] == "shared"
 bus = BusConfig(fleet=fleet, mode="client", connect=(router_ep,), publish_hz=rate)
 sessions, pubs, tables = [], [], []
+local = LocalStates() if shared else None  # as gcs agent: one session, states to each other
 for k, nb in agents.items():
-    s = open_session(bus)
-    sessions.append(s)
-    pubs.append(StatePublisher(s, bus, int(k)))
-    tables.append(NeighbourTable(s, bus, int(k), nb))
+    if not sessions or not shared:
+        sessions.append(open_session(bus))
+    s = sessions[-1]
+    pubs.append(StatePublisher(s, bus, int(k), local=local))
+    tables.append(NeighbourTable(s, bus, int(k), nb, local=local))
 print("ready", flush=True)
 start = float(sys.stdin.readline())
 while time.time() < start:
@@ -66,7 +69,11 @@ for s in sessions:
 """
 
 
-def run(rows: int, cols: int, per_process: int, seconds: float = 10.0, rate_hz: float = 20.0) -> dict:
+def run(
+    rows: int, cols: int, per_process: int, seconds: float = 10.0, rate_hz: float = 20.0, shared: bool = True
+) -> dict:
+    """``shared``: the agents of a process share one session and :class:`LocalStates`, as
+    ``gcs agent`` runs them; else each has a session of its own (as with per-agent credentials)."""
     f = parallelogram_lattice(rows, cols, 20.0)
     import zenoh
 
@@ -96,6 +103,7 @@ def run(rows: int, cols: int, per_process: int, seconds: float = 10.0, rate_hz: 
                     str(rate_hz),
                     json.dumps(agents),
                     str(f.n),
+                    "shared" if shared else "own",
                 ],
                 stdin=subprocess.PIPE,
                 stdout=subprocess.PIPE,
@@ -213,10 +221,16 @@ if __name__ == "__main__":
                 )
             )
         )
-    for rows, cols, per_process in ((4, 4, 1), (4, 4, 16), (10, 25, 25)):
-        r = run(rows, cols, per_process)
+    for rows, cols, per_process, shared in (
+        (4, 4, 1, True),
+        (4, 4, 16, True),
+        (10, 25, 25, False),
+        (10, 25, 25, True),
+    ):
+        r = run(rows, cols, per_process, shared=shared)
+        how = "one session a process" if shared else "a session an agent"
         print(
-            f"zenoh neighbour exchange, {r['n']} agents in {r['processes']} processes x 20 Hz: "
+            f"zenoh neighbour exchange, {r['n']} agents in {r['processes']} processes ({how}) x 20 Hz: "
             "latency median "
             f"{r['p50_ms']:.2f} ms, p99 {r['p99_ms']:.2f} ms ({r['p50_ms'] / (1e3 * base):.0f}x the UDP "
             f"baseline); {r['msgs_per_s']:,.0f} neighbour samples/s, {100 * r['delivered']:.1f} % delivered"
