@@ -27,8 +27,8 @@ def tune_transport(cfg: Any) -> None:
     """Room for 16 batches in each link's send queue for data (Zenoh's default is 2). A state
     sample is express, a batch of its own; an agent process of several agents publishes their
     states in a burst, and with room for 2 each further put waited for the link's send thread
-    (up to 1 ms, then dropped) in the control loop: a burst of 8 on loopback cost 62-76 us a put
-    against 5.3-5.8 us (``bench/bench_bus.py``, "burst")."""
+    (up to 1 ms, then dropped) in the control loop (``bench/bench_bus.py``, "burst": 124-142 us
+    a put against 379-386 us; docs/bus.md)."""
     cfg.insert_json5("transport/link/tx/queue/size/data", json.dumps(SEND_QUEUE_BATCHES))
 
 

@@ -346,9 +346,9 @@ class LocalStates:
     in the publishing thread, decoded once (the agents of one ``gcs agent`` process share a
     session). Their publishers reach only other sessions (``allowed_destination=REMOTE``), so
     such a state is not routed through Zenoh, made into a sample and decoded again for each
-    neighbour in the process (a put cost 100-107 us this way, 56-58 us with this, 8 agents of
-    6 neighbours in one session; docs/bus.md). What a table sees is the same as over Zenoh:
-    the decoded payload, refusals counted by reason, injected delay applied."""
+    neighbour in the process (``bench/bench_bus.py``, "burst": 41-48 us a put against 124-142
+    us; docs/bus.md). What a table sees is the same as over Zenoh: the decoded payload,
+    refusals counted by reason, injected delay applied."""
 
     def __init__(self) -> None:
         self._tables: dict[int, tuple[NeighbourTable, ...]] = {}
