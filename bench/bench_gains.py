@@ -31,7 +31,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sizes", default=SIZES, help="lattices ROWSxCOLS, comma-separated")
     ap.add_argument("--baseline-max", type=int, default=100, help="time 'anchored' up to this many agents")
-    ap.add_argument("--plot", type=Path, default=PLOT, help="where to write the log-log figure ('' for none)")
+    ap.add_argument("--plot", default=str(PLOT), help="where to write the log-log figure ('' for none)")
     args = ap.parse_args()
     timed(parallelogram_lattice(3, 3, 10.0), "sparse")  # import cvxpy and the solver once
     rows = []
@@ -52,7 +52,8 @@ def main() -> None:
             )
         print(line, flush=True)
         rows.append((f.n, t_s, t_a))
-    if args.plot and str(args.plot):
+    plot = Path(args.plot) if args.plot else None  # Path("") would be the current folder
+    if plot is not None:
         import matplotlib
 
         matplotlib.use("Agg")
@@ -75,10 +76,10 @@ def main() -> None:
         ax.set_title("SDP gain design (cvxpy + CLARABEL), this machine")
         ax.grid(True, which="both", lw=0.3)
         ax.legend()
-        args.plot.parent.mkdir(parents=True, exist_ok=True)
+        plot.parent.mkdir(parents=True, exist_ok=True)
         fig.tight_layout()
-        fig.savefig(args.plot, dpi=120)
-        print(f"wrote {args.plot}")
+        fig.savefig(plot, dpi=120)
+        print(f"wrote {plot}")
 
 
 if __name__ == "__main__":
