@@ -356,12 +356,12 @@ def cmd_agent(args: argparse.Namespace) -> int:
     import dataclasses
     import json
     import os
-    import signal
     import threading
 
     from gcs import config as config_mod
     from gcs.distributed.agent import run_agents
     from gcs.link import signing
+    from gcs.live.procs import stop_on_signals
 
     if args.resolved:  # started by a supervisor: its configuration, overrides and all
         from gcs.distributed.supervisor import read_resolved
@@ -382,8 +382,7 @@ def cmd_agent(args: argparse.Namespace) -> int:
     if bus.mode == "peer" and not bus.listen:
         bus = dataclasses.replace(bus, listen=("tcp/127.0.0.1:0",))
     stop = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    stop_on_signals(stop.set)
     key = signing.passphrase_key(live.signing_passphrase) if live.signing_passphrase else None
 
     def ready(agents: list[Any]) -> None:
@@ -407,17 +406,16 @@ def cmd_agent(args: argparse.Namespace) -> int:
 def cmd_router(args: argparse.Namespace) -> int:
     """A Zenoh router (eclipse-zenoh, router mode) for the fleet, with its auth, TLS and ACL."""
     import json
-    import signal
     import threading
 
     from gcs import config as config_mod
     from gcs.bus.endpoints import bound_endpoints, ephemeral
     from gcs.bus.security import open_router
+    from gcs.live.procs import stop_on_signals
 
     cfg = config_mod.load(args.config)
     stop = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    stop_on_signals(stop.set)
     r = cfg.bus.router
     session = open_router(r, cfg.bus.fleet, cfg.formation.n, cfg.bus.lease_ms, args.listen)
     try:

@@ -15,6 +15,7 @@ import signal
 import subprocess
 import sys
 import tomllib
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -255,6 +256,23 @@ def _run_workers(args: argparse.Namespace, argv: list[str]) -> int:
     return max(codes)
 
 
+def stop_on_signals(
+    stop: Callable[[], None], signals: tuple[int, ...] = (signal.SIGTERM, signal.SIGINT)
+) -> None:
+    """Call ``stop`` on the first of ``signals``; later ones are ignored (the pool is already
+    stopping). ``stop`` sets a ``threading.Event``, which takes a lock: a second signal handled
+    while the first handler held it (handlers nest, in the main thread) would wait for it
+    forever, and the pool would keep flying. The handlers are switched off before ``stop``."""
+
+    def handler(_signum: int, _frame: object) -> None:
+        for s in signals:
+            signal.signal(s, signal.SIG_IGN)
+        stop()
+
+    for s in signals:
+        signal.signal(s, handler)
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     args = parser().parse_args(argv)
@@ -276,11 +294,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"gcs-sim: error: cannot bind the vehicle sockets ({exc.strerror})", file=sys.stderr)
         return 2
 
-    def stop(_signum: int, _frame: object) -> None:
-        pool.stop()
-
-    signal.signal(signal.SIGINT, stop)
-    signal.signal(signal.SIGTERM, stop)
+    stop_on_signals(pool.stop)
     print(
         json.dumps(
             {

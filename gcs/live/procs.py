@@ -14,11 +14,31 @@ import pickle
 import signal
 import subprocess
 import sys
+from collections.abc import Callable
 from typing import Any
 
 from gcs.errors import GcsError
 
 _PR_SET_PDEATHSIG = 1
+
+
+def stop_on_signals(
+    stop: Callable[[], None], signals: tuple[signal.Signals, ...] = (signal.SIGTERM, signal.SIGINT)
+) -> None:
+    """Call ``stop`` on the first of ``signals``; later ones are ignored, the process being
+    already on its way out. ``threading.Event.set`` takes a lock, and a second signal handled
+    while the first handler held it (handlers nest, in the main thread) waited for that lock
+    forever: a ``gcs agent`` process sent a burst of SIGTERMs at shutdown was found an hour
+    later, its main thread four handlers deep. The handlers are switched off before ``stop``
+    runs, so none can nest inside it."""
+
+    def handler(_signum: int, _frame: object) -> None:
+        for s in signals:
+            signal.signal(s, signal.SIG_IGN)
+        stop()
+
+    for s in signals:
+        signal.signal(s, handler)
 
 
 def die_with_parent() -> None:
