@@ -2,8 +2,8 @@
 
 Run: ``.venv/bin/python bench/bench_distributed.py`` (part of ``make bench``). For each fleet
 size it flies formation control for 15 s of real time (speed-up 1, control and publishing at
-20 Hz) with ``gcs agent`` processes (several agents per process, each agent its own Zenoh
-session, peer mode on loopback), then reads every agent's health report: late ticks, tick
+20 Hz) with ``gcs agent`` processes (several agents per process sharing one Zenoh session, peer
+mode on loopback), then reads every agent's health report: late ticks, tick
 cost, neighbour-data age. The baseline is the centralised loop for the same fleet, run in
 this process just before: the ratio is distributed late-tick share against centralised.
 """
