@@ -30,7 +30,6 @@ from gcs.errors import InputError, Shown, expected
 
 TWO_PI = 2.0 * math.pi
 _ANGLE_SNAP = 1e-10
-_TWO_PI = TWO_PI
 _SNAP = TWO_PI - _ANGLE_SNAP
 WORDS: tuple[str, ...] = ("LSL", "LSR", "RSR", "RSL", "RLR", "LRL")
 CSC_WORDS: tuple[str, ...] = WORDS[:4]
@@ -348,8 +347,8 @@ def _shortest_lengths(
     dx, dy = x1 - x0, y1 - y0
     d = math.sqrt(dx * dx + dy * dy) / r
     phi = math.atan2(dy, dx)
-    a = (p0 - phi) % _TWO_PI
-    b = (p1 - phi) % _TWO_PI
+    a = (p0 - phi) % TWO_PI
+    b = (p1 - phi) % TWO_PI
     sa, ca, sb, cb = math.sin(a), math.cos(a), math.sin(b), math.cos(b)
     tiny = 1e-18 / (r * r)  # centres closer than 1e-9 m: concentric, as in :func:`csc_lengths`
     # LSL: (X, Y) is the left circles' centre difference over r, in the frame of the line;
@@ -357,10 +356,10 @@ def _shortest_lengths(
     X, Y = d + sa - sb, cb - ca
     p2_lsl = X * X + Y * Y
     tl = math.atan2(Y, X) if p2_lsl >= tiny else b
-    t = (tl - a) % _TWO_PI
+    t = (tl - a) % TWO_PI
     if t > _SNAP:
         t = 0.0
-    q = (b - tl) % _TWO_PI
+    q = (b - tl) % TWO_PI
     if q > _SNAP:
         q = 0.0
     p = math.sqrt(p2_lsl)
@@ -369,10 +368,10 @@ def _shortest_lengths(
     X, Y = d - sa + sb, ca - cb
     p2_rsr = X * X + Y * Y
     tr = math.atan2(Y, X) if p2_rsr >= tiny else b
-    t = (a - tr) % _TWO_PI
+    t = (a - tr) % TWO_PI
     if t > _SNAP:
         t = 0.0
-    q = (tr - b) % _TWO_PI
+    q = (tr - b) % TWO_PI
     if q > _SNAP:
         q = 0.0
     p = math.sqrt(p2_rsr)
@@ -390,10 +389,10 @@ def _shortest_lengths(
             p2 = 0.0
         p = math.sqrt(p2)
         th = math.atan2(Y, X) - math.atan2(-2.0 * sgn, p)
-        t = (sgn * (th - a)) % _TWO_PI
+        t = (sgn * (th - a)) % TWO_PI
         if t > _SNAP:
             t = 0.0
-        q = (sgn * (th - b)) % _TWO_PI
+        q = (sgn * (th - b)) % TWO_PI
         if q > _SNAP:
             q = 0.0
         if t + p + q < best:
@@ -403,11 +402,11 @@ def _shortest_lengths(
         for w, c, t0, sgn in ((4, 1.0 - p2_rsr / 8.0, tr, -1.0), (5, 1.0 - p2_lsl / 8.0, tl, 1.0)):
             if not -1.0 <= c < 1.0:
                 continue
-            p = _TWO_PI - math.acos(c)
-            t = (sgn * (t0 - a) + 0.5 * p) % _TWO_PI
+            p = TWO_PI - math.acos(c)
+            t = (sgn * (t0 - a) + 0.5 * p) % TWO_PI
             if t > _SNAP:
                 t = 0.0
-            q = (sgn * (b - a) - t + p) % _TWO_PI
+            q = (sgn * (b - a) - t + p) % TWO_PI
             if q > _SNAP:
                 q = 0.0
             if t + p + q < best:
