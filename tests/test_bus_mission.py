@@ -12,7 +12,14 @@ import pytest
 
 from gcs import config, model
 from gcs.bus.endpoints import bound_endpoints
-from gcs.bus.mission import MissionFollower, MissionMessage, decode_mission, gain_rows, offsets_dict
+from gcs.bus.mission import (
+    MissionDecoder,
+    MissionFollower,
+    MissionMessage,
+    decode_mission,
+    gain_rows,
+    offsets_dict,
+)
 from gcs.bus.zenoh import BusConfig, mission_key, open_session
 from gcs.formation.gains import design
 from gcs.formation.law import LawGraph, agent_step, formation_step
@@ -69,6 +76,25 @@ def test_follower_flies_only_the_newest_complete_version(flown) -> None:
     assert not f.offer(msg.encode()[:-10])  # truncated
     assert f.offer(dataclasses.replace(msg, version=9).encode()) and f.version == 9
     assert f.refused == {"old_version": 1, "malformed": 1}
+
+
+def test_the_agents_of_a_process_decode_each_mission_once_and_share_it(flown) -> None:
+    _, _, msg, _, _, _ = flown
+    import dataclasses
+
+    dec = MissionDecoder(keep=2)
+    agents = [MissionFollower(dec) for _ in range(5)]
+    raw = msg.encode()
+    assert all(f.offer(raw) for f in agents)
+    assert dec.decoded == 1 and len({id(f.current) for f in agents}) == 1
+    assert agents[0].current == decode_mission(raw)  # what a follower of its own decodes
+    assert not any(f.offer(raw[:-10]) for f in agents)  # a refusal is refused by each, decoded once
+    assert dec.decoded == 2 and all(f.refused == {"malformed": 1} for f in agents)
+    newer = [dataclasses.replace(msg, version=v).encode() for v in (8, 9)]
+    for raw_v in newer:
+        assert all(f.offer(raw_v) for f in agents)
+    assert dec.decoded == 4 and agents[3].version == 9
+    assert not agents[0].offer(raw) and dec.decoded == 5  # kept 2: the first was let go
 
 
 def test_the_message_is_enough_for_each_agent_to_compute_the_centralised_command(flown) -> None:

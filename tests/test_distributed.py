@@ -22,7 +22,7 @@ from gcs import config, model
 from gcs.bus.endpoints import bound_endpoints
 from gcs.bus.mission import MissionMessage, decode_mission, gain_rows, offsets_dict
 from gcs.bus.zenoh import AgentState, BusConfig, NeighbourTable, StatePublisher, open_session
-from gcs.distributed.agent import AgentLaw, MissionClock, predicted_position
+from gcs.distributed.agent import AgentLaw, LawTerms, MissionClock, law_commands, predicted_position
 from gcs.errors import GcsError
 from gcs.fleet import Fleet
 from gcs.formation.gains import design
@@ -133,6 +133,47 @@ def test_agents_commands_from_zenoh_states_equal_the_centralised_step(example1_o
             for k, c in got.items()
         )
         assert worst <= 1e-9, worst
+
+
+def test_agents_ticked_together_compute_what_each_computes_alone(example1_on_path) -> None:
+    """``gcs agent`` ticks its agents together: one reference evaluation carries all their
+    neighbours, one vectorised law step gives all their commands. Both must be bit for bit what
+    each agent computes alone, with neighbours missing and with two sets of law parameters (a
+    process whose agents hold different mission versions)."""
+    _cfg, _d, m, msg, q, psi, t = example1_on_path
+    msg = decode_mission(msg.encode())
+    assert isinstance(msg, MissionMessage)
+    other = dataclasses.replace(msg, law=dataclasses.replace(msg.law, c_mps=9.0, omega_max_radps=0.2))
+    rng = np.random.default_rng(5)
+    q = q + rng.normal(0.0, 3.0, q.shape)
+    alone, together = {}, {}
+    for k in msg.rows:
+        mk = other if k % 3 == 0 else msg
+        laws = [AgentLaw(k), AgentLaw(k)]
+        for law in laws:
+            law._follower.resume(msg.path, m._follower.s_m[k - 1 : k])
+        nb = {j: (float(q[j - 1, 0]), float(q[j - 1, 1])) for j in msg.rows[k].neighbours if j != 7}
+        pose = (float(q[k - 1, 0]), float(q[k - 1, 1]), float(psi[k - 1]))
+        alone[k] = laws[0].command(mk, t, *pose, nb)
+        together[k] = laws[1].terms(mk, t, *pose, nb)
+    assert all(isinstance(x, LawTerms) for x in together.values())
+    batch = law_commands(list(together.values()))
+    assert len(batch) == len(alone)
+    for k, got in zip(together, batch, strict=True):
+        assert got == alone[k], k  # AgentCommand: v, omega, p and the neighbours used
+        assert 7 not in got.used
+    # the neighbours of several agents carried in one call, each at its own command time
+    times = [(t - 0.3 - 0.01 * k, t + 0.02 * k) for k in range(1, 9)]
+    law = AgentLaw(1)
+    one = np.concatenate([law.formation_motion_m(msg, [f, f - 0.1], to) for f, to in times])
+    many = law.formation_motion_m(
+        msg, [x for f, _ in times for x in (f, f - 0.1)], [to for _, to in times for _ in (0, 1)]
+    )
+    assert np.array_equal(one, many)
+    assembling = dataclasses.replace(msg, phase="assemble")
+    one = np.concatenate([law.formation_motion_m(assembling, [f], to) for f, to in times])
+    many = law.formation_motion_m(assembling, [f for f, _ in times], [to for _, to in times])
+    assert np.array_equal(one, many)
 
 
 def test_mission_clock_counts_vehicle_time_and_stands_still_on_hold(example1_on_path) -> None:

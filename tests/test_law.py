@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 
 from gcs.errors import InputError
 from gcs.formation import gains as G
-from gcs.formation.law import LawGraph, LawParams, agent_step, formation_step
+from gcs.formation.law import LawGraph, LawParams, agent_step, agents_step, formation_step
 from gcs.formation.shapes import rotated, square_triangle, triangle_lattice
 from gcs.model import unicycle_step
 
@@ -54,6 +54,49 @@ def test_vectorised_equals_per_agent(seed: int, spread: float, drop: bool) -> No
     live = ~np.isnan(v1)
     assert np.all((v1[live] >= PARAMS.v_min_mps) & (v1[live] <= PARAMS.v_max_mps))
     assert np.all(np.abs(w1[live]) <= PARAMS.omega_max_radps)
+
+
+WIDE = LawParams(8.0, 3.0, 0.1, 100.0, 10.0)  # limits that rarely bind: the sums show through
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(1, 30), st.booleans())
+def test_agents_step_gives_each_agent_exactly_its_agent_step(seed: int, k: int, wide: bool) -> None:
+    """The vectorised form of a process's agents: bit for bit what each agent computes alone,
+    with 0 to 8 neighbour terms each (an agent with none included), saturated or not."""
+    params = WIDE if wide else PARAMS
+    rng = np.random.default_rng(seed)
+    counts = rng.integers(0, 9, k)
+    owner = np.repeat(np.arange(k), counts)
+    e = int(counts.sum())
+    rel = rng.uniform(-300.0, 300.0, (e, 2)) * rng.choice([1e-3, 1.0], (e, 1))
+    a, b = rng.normal(0.0, 0.05, e), rng.normal(0.0, 0.05, e)
+    d = rng.uniform(5.0, 80.0, e)
+    psi = rng.uniform(-math.pi, math.pi, k)
+    ang = rng.uniform(-math.pi, math.pi, k)
+    p = np.stack([np.cos(ang), np.sin(ang)], axis=1)
+    v, w = agents_step(psi, owner, rel, a, b, d, params, p)
+    assert v.shape == w.shape == (k,)
+    for i in range(k):
+        sel = owner == i
+        one = agent_step(float(psi[i]), rel[sel], a[sel], b[sel], d[sel], params, p[i])
+        assert (float(v[i]), float(w[i])) == one, (i, int(counts[i]))
+
+
+def test_agents_step_refuses_what_it_cannot_use() -> None:
+    one = dict(rel_m=[[10.0, 0.0]], a=[0.1], b=[0.0], d_star_m=[10.0], params=PARAMS)
+    with pytest.raises(InputError, match=r"owner: expected integer agent indices in 0\.\.1"):
+        agents_step([0.0, 0.0], [2], p=[[1.0, 0.0]] * 2, **one)
+    with pytest.raises(InputError, match="owner: expected integer"):
+        agents_step([0.0], [0.0], p=[[1.0, 0.0]], **one)
+    with pytest.raises(InputError, match=r"p: expected shape \(2, 2\)"):
+        agents_step([0.0, 0.0], [0], p=[1.0, 0.0], **one)
+    with pytest.raises(InputError, match="owner/rel_m/a/b/d_star_m"):
+        agents_step([0.0], [0, 0], p=[[1.0, 0.0]], **one)
+    with pytest.raises(InputError, match="psi_rad: expected finite"):
+        agents_step([np.nan], [0], p=[[1.0, 0.0]], **one)
+    v, w = agents_step([0.5], [], [], [], [], [], PARAMS, [[1.0, 0.0]])  # no neighbour present
+    assert (float(v[0]), float(w[0])) == agent_step(0.5, [], [], [], [], PARAMS, [1.0, 0.0])
 
 
 def test_rigid_motion_is_an_equilibrium() -> None:

@@ -14,6 +14,8 @@ import hashlib
 import itertools
 import json
 import math
+import threading
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -233,16 +235,42 @@ def decode_mission(payload: bytes) -> MissionMessage | str:
         return "malformed"
 
 
+class MissionDecoder:
+    """:func:`decode_mission` with its last few results kept: the agents of one process get
+    every mission payload once each, and decode it once between them. They then share one
+    (frozen) message, so what they derive from it (the path reference) is shared too."""
+
+    def __init__(self, keep: int = 4) -> None:
+        self.keep = keep
+        self.decoded = 0  # payloads actually decoded (not served from what was kept)
+        self._lock = threading.Lock()
+        self._kept: dict[bytes, MissionMessage | str] = {}
+
+    def __call__(self, payload: bytes) -> MissionMessage | str:
+        with self._lock:
+            m = self._kept.get(payload)
+            if m is None:
+                m = decode_mission(payload)
+                self.decoded += 1
+                if len(self._kept) >= self.keep:
+                    del self._kept[next(iter(self._kept))]  # the oldest
+                self._kept[payload] = m
+            return m
+
+
 class MissionFollower:
     """An agent's view: the newest fully received, valid mission version, and what was refused."""
 
-    def __init__(self) -> None:
+    def __init__(self, decode: Callable[[bytes], MissionMessage | str] = decode_mission) -> None:
+        """``decode``: a :class:`MissionDecoder` shared by the agents of a process, or the plain
+        :func:`decode_mission`."""
         self.current: MissionMessage | None = None
         self.refused: dict[str, int] = {}
+        self._decode = decode
 
     def offer(self, payload: bytes) -> bool:
         """True when ``payload`` became the mission to fly."""
-        m = decode_mission(payload)
+        m = self._decode(payload)
         if isinstance(m, str):
             self.refused[m] = self.refused.get(m, 0) + 1
             return False

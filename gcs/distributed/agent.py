@@ -2,7 +2,8 @@
 
 The agent reads its own vehicle over MAVLink, publishes its state on Zenoh, keeps the newest
 fresh state of each neighbour in its gain row, and computes its own ``(v, omega)`` with the
-per-agent form of the law (:func:`gcs.formation.law.agent_step`). Everything it needs of the
+per-agent form of the law (:func:`gcs.formation.law.agent_step`; the agents of one process
+in one vectorised :func:`gcs.formation.law.agents_step`). Everything it needs of the
 design arrives in the supervisor's mission message (:mod:`gcs.bus.mission`): its gain row,
 the law's parameters, the phase, the desired direction and, on the path, the path, its start
 time and its own offset in the rigid formation.
@@ -21,7 +22,7 @@ import os
 import threading
 import time
 from collections import deque
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path as FsPath
 from typing import Any
@@ -30,7 +31,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from fixedrate import FixedRateLoop
-from gcs.bus.mission import MissionFollower, MissionMessage
+from gcs.bus.mission import MissionDecoder, MissionFollower, MissionMessage, decode_mission
 from gcs.bus.zenoh import (
     AGENT_PHASES,
     FLAG_ACTIVE,
@@ -48,7 +49,7 @@ from gcs.bus.zenoh import (
 )
 from gcs.config import LiveConfig
 from gcs.errors import GcsError
-from gcs.formation.law import agent_step
+from gcs.formation.law import LawParams, agents_step
 from gcs.formation.tracking import track
 from gcs.link.frames import ned_to_planar, yaw_rate_to_omega
 from gcs.link.mavlink import GUIDED, LOITER, RTL, LinkError, LinkSet, VehicleLink, vehicle_sysid
@@ -109,11 +110,13 @@ class AgentLaw:
         return self._follower.directions(ref, t_s, centre, mission.law.c_mps, mission.lookahead_m)[0]
 
     def formation_motion_m(
-        self, mission: MissionMessage, t_from_s: ArrayLike, t_to_s: float
+        self, mission: MissionMessage, t_from_s: ArrayLike, t_to_s: ArrayLike
     ) -> NDArray[np.float64]:
         """How far the formation's reference moves from each mission time in ``t_from_s`` to
-        ``t_to_s`` (at most ``MAX_PREDICT_S``), shape ``(k, 2)``: ``c p0`` times the interval
-        while assembling, the path's own displacement (extended straight past its ends) on it.
+        ``t_to_s`` (one time, or one per row; at most ``MAX_PREDICT_S``), shape ``(k, 2)``:
+        ``c p0`` times the interval while assembling, the path's own displacement (extended
+        straight past its ends) on it. Rows are independent, so the neighbours of several agents
+        that fly the same mission can be carried in one call.
 
         A rigidly translating formation moves every agent by exactly this much, so carrying a
         neighbour's sample by it (``[live] neighbour_prediction = "reference"``) needs nothing
@@ -121,15 +124,15 @@ class AgentLaw:
         knows, do not enter. Carrying by the neighbour's own last speed and turn rate instead
         feeds its command chatter back over the bus delay (measured: 100 ms of bus delay made
         the Example 1 formation oscillate at full speed, waypoint error 51-67 m)."""
-        t_from = t_to_s - np.clip(
-            t_to_s - np.asarray(t_from_s, dtype=float).reshape(-1), -MAX_PREDICT_S, MAX_PREDICT_S
-        )
+        t_from_arr = np.asarray(t_from_s, dtype=float).reshape(-1)
+        t_to = np.broadcast_to(np.asarray(t_to_s, dtype=float), t_from_arr.shape)
+        t_from = t_to - np.clip(t_to - t_from_arr, -MAX_PREDICT_S, MAX_PREDICT_S)
         c = mission.law.c_mps
         ref = self._reference(mission)
         if ref is not None:
-            xy = ref.position_extended(np.append(t_from, t_to_s))
-            return xy[-1] - xy[:-1]
-        return np.outer(t_to_s - t_from, np.asarray(mission.p0, dtype=float) * c)
+            xy = ref.position_extended(np.concatenate([t_from, t_to]))
+            return xy[t_from.size :] - xy[: t_from.size]
+        return np.outer(t_to - t_from, np.asarray(mission.p0, dtype=float) * c)
 
     def rendezvous_command(
         self, mission: MissionMessage, t_s: float, x_m: float, y_m: float, psi_rad: float
@@ -158,6 +161,43 @@ class AgentLaw:
         )
         return AgentCommand(float(v[0]), float(w[0]), (math.cos(pose[2]), math.sin(pose[2])), (), False)
 
+    def terms(
+        self,
+        mission: MissionMessage,
+        t_s: float,
+        x_m: float,
+        y_m: float,
+        psi_rad: float,
+        neighbours_m: Mapping[int, tuple[float, float]],
+    ) -> LawTerms | AgentCommand | None:
+        """What the law needs at mission time ``t_s`` (:class:`LawTerms`), a command that needs
+        no law (a rendezvous leg), or None when the mission does not fly (or has no row for this
+        agent). ``neighbours_m`` maps present neighbours to planar positions; an absent
+        neighbour's terms are dropped, as the centralised step drops them."""
+        row = mission.rows.get(self.sysid)
+        if mission.phase not in FLYING or row is None:
+            return None
+        if mission.phase == "rendezvous":
+            cmd = self.rendezvous_command(mission, t_s, x_m, y_m, psi_rad)
+            if cmd is not None:
+                return cmd
+        sel = [k for k, j in enumerate(row.neighbours) if j in neighbours_m]
+        rel = []
+        for k in sel:
+            xj, yj = neighbours_m[row.neighbours[k]]
+            rel.append((xj - x_m, yj - y_m))
+        p = self.direction(mission, t_s, x_m, y_m)
+        return LawTerms(
+            mission.law,
+            psi_rad,
+            rel,
+            [row.a[k] for k in sel],
+            [row.b[k] for k in sel],
+            [row.d_star_m[k] for k in sel],
+            (float(p[0]), float(p[1])),
+            tuple(row.neighbours[k] for k in sel),
+        )
+
     def command(
         self,
         mission: MissionMessage,
@@ -167,34 +207,60 @@ class AgentLaw:
         psi_rad: float,
         neighbours_m: Mapping[int, tuple[float, float]],
     ) -> AgentCommand | None:
-        """The command at mission time ``t_s``, or None when the mission does not fly (or has
-        no row for this agent). ``neighbours_m`` maps present neighbours to planar positions;
-        an absent neighbour's terms are dropped, as the centralised step drops them."""
-        row = mission.rows.get(self.sysid)
-        if mission.phase not in FLYING or row is None:
-            return None
-        if mission.phase == "rendezvous":
-            cmd = self.rendezvous_command(mission, t_s, x_m, y_m, psi_rad)
-            if cmd is not None:
-                return cmd
-        sel = [k for k, j in enumerate(row.neighbours) if j in neighbours_m]
-        rel = np.array(
-            [
-                [neighbours_m[row.neighbours[k]][0] - x_m, neighbours_m[row.neighbours[k]][1] - y_m]
-                for k in sel
-            ]
-        ).reshape(-1, 2)
-        p = self.direction(mission, t_s, x_m, y_m)
-        v, w = agent_step(
-            psi_rad,
-            rel,
-            [row.a[k] for k in sel],
-            [row.b[k] for k in sel],
-            [row.d_star_m[k] for k in sel],
-            mission.law,
-            p,
+        """The command at mission time ``t_s`` (:meth:`terms`, then the law), or None."""
+        t = self.terms(mission, t_s, x_m, y_m, psi_rad, neighbours_m)
+        return law_commands([t])[0] if isinstance(t, LawTerms) else t
+
+
+@dataclass(frozen=True)
+class LawTerms:
+    """One agent's input to the law: its heading, desired direction and present neighbours'
+    terms (relative position, gain block, desired distance), in its gain row's order."""
+
+    law: LawParams
+    psi_rad: float
+    rel_m: list[tuple[float, float]]
+    a: list[float]
+    b: list[float]
+    d_star_m: list[float]
+    p: tuple[float, float]
+    used: tuple[int, ...]
+
+
+def law_commands(terms: Sequence[LawTerms]) -> list[AgentCommand]:
+    """The commands of several agents' :class:`LawTerms`: one vectorised
+    :func:`gcs.formation.law.agents_step` per set of law parameters, each agent's command what
+    :func:`gcs.formation.law.agent_step` gives it alone."""
+    out: list[AgentCommand | None] = [None] * len(terms)
+    groups: dict[LawParams, list[int]] = {}
+    for i, t in enumerate(terms):
+        groups.setdefault(t.law, []).append(i)
+    for law, idx in groups.items():
+        owner: list[int] = []
+        rel: list[tuple[float, float]] = []
+        a: list[float] = []
+        b: list[float] = []
+        d: list[float] = []
+        for k, i in enumerate(idx):
+            t = terms[i]
+            owner.extend([k] * len(t.rel_m))
+            rel.extend(t.rel_m)
+            a.extend(t.a)
+            b.extend(t.b)
+            d.extend(t.d_star_m)
+        v, w = agents_step(
+            [terms[i].psi_rad for i in idx],
+            np.array(owner, dtype=np.int64),
+            np.array(rel, dtype=float).reshape(-1, 2),
+            a,
+            b,
+            d,
+            law,
+            [terms[i].p for i in idx],
         )
-        return AgentCommand(v, w, (float(p[0]), float(p[1])), tuple(row.neighbours[k] for k in sel))
+        for k, i in enumerate(idx):
+            out[i] = AgentCommand(float(v[k]), float(w[k]), terms[i].p, terms[i].used)
+    return [c for c in out if c is not None]
 
 
 class MissionClock:
@@ -287,8 +353,11 @@ class Agent:
         wall: Callable[[], float] = time.time,
         clock: Callable[[], float] = time.monotonic,
         local: LocalStates | None = None,
+        decode: Callable[[bytes], MissionMessage | str] = decode_mission,
     ) -> None:
-        """``local``: the :class:`LocalStates` of ``session`` when other agents share it."""
+        """``local``: the :class:`LocalStates` of ``session`` when other agents share it;
+        ``decode``: the process's :class:`gcs.bus.mission.MissionDecoder` (one decode of each
+        mission payload for all its agents)."""
         self.sysid = sysid
         self.local = local
         self.link = link
@@ -302,7 +371,7 @@ class Agent:
         self.mclock = MissionClock()
         self._pub_boot = -1
         self._vehicle_minus_mission_s: float | None = None  # for rebuilding the run from tlogs
-        self.follower = MissionFollower()
+        self.follower = MissionFollower(decode)
         self.stats = AgentStats()
         self.table: NeighbourTable | None = None
         self.last_command: AgentCommand | None = None
@@ -519,66 +588,84 @@ class Agent:
         return True
 
     def tick(self) -> AgentCommand | None:
-        """Observe, compute, send (and publish if not yet done); returns the command sent."""
+        """Observe, compute, send (and publish if not yet done); returns the command sent.
+        The agents of one process tick together, in :func:`tick_agents`."""
+        return tick_agents([self])[0]
+
+    def _tick_begin(self) -> _Tick:
+        """A tick up to the law: heartbeat, sense, mode requests, publish, the present neighbours
+        and the mission times their samples refer to."""
         t_busy = time.perf_counter()
         now, wall = self.clock(), self.wall()
-        st = self.stats
-        st.ticks += 1
+        self.stats.ticks += 1
         if now - self._last_hb >= 1.0 / self.speedup:  # the ground-station heartbeat, 1 Hz vehicle
             self.link.heartbeat()
             self.link.timesync()
             self._last_hb = now
         s = self._sense(now, wall)
-        mission, phase, own = s.mission, s.phase, s.own
-        self._request(now, phase)
+        self._request(now, s.phase)
         self.publish_state(s)
-        version = self.follower.version
-        cmd = None
-        if mission is not None and phase in FLYING and own is not None and s.active:
-            table = self._table_for(mission)
-            if table is not None:
-                present = table.present(wall)
-                lead = self.lead_s()
-                t_to = s.t_m + lead * self.speedup
-                if self.live.neighbour_prediction == "reference" and present:
-                    ages = [(wall + lead - p.t_state_s) * self.speedup for p in present.values()]
-                    moved = self.law.formation_motion_m(mission, t_to - np.array(ages), t_to)
-                    nb = {
-                        j: (p.x_m + float(d[0]), p.y_m + float(d[1]))
-                        for (j, p), d in zip(present.items(), moved, strict=True)
-                    }
-                else:
-                    nb = {j: predicted_position(p, wall + lead, self.speedup) for j, p in present.items()}
-                # the reference, own state and neighbours where the command will act
-                cmd = self.law.command(mission, t_to, own[0], own[1], own[2], nb)
-                if cmd is not None:
-                    self.link.velocity(cmd.v_mps, cmd.omega_radps)
-                    self._cmd_hist.append((now, cmd.v_mps, cmd.omega_radps))
-                    while (
-                        self._cmd_hist
-                        and self._cmd_hist[0][0] < now - 2.0 * MAX_PREDICT_S / self.speedup - 1.0
-                    ):
-                        self._cmd_hist.popleft()
-                    if self._last_cmd_s is not None:
-                        gap = (now - self._last_cmd_s) * self.speedup
-                        st.max_command_gap_s = max(st.max_command_gap_s, gap)
-                    self._last_cmd_s = now
-                    st.commands += 1
-                    ages = [1e3 * (wall - present[j].t_send_s) for j in cmd.used]
-                    if ages:
-                        st.max_used_age_ms = max(st.max_used_age_ms, max(ages))
-                    if cmd.law and len(cmd.used) < len(table.ids):
-                        st.absent_ticks += 1
+        tk = _Tick(self, s, self.follower.version, t_busy)
+        mission = s.mission
+        if mission is None or s.phase not in FLYING or s.own is None or not s.active:
+            return tk
+        table = self._table_for(mission)
+        if table is None:
+            return tk
+        tk.table, tk.present, tk.lead_s = table, table.present(wall), self.lead_s()
+        tk.t_to = s.t_m + tk.lead_s * self.speedup
+        if self.live.neighbour_prediction == "reference" and tk.present:
+            tk.t_from = [
+                tk.t_to - (wall + tk.lead_s - p.t_state_s) * self.speedup for p in tk.present.values()
+            ]
+        return tk
+
+    def _tick_terms(self, tk: _Tick) -> None:
+        """The neighbours where the command will act (``tk.moved``: carried by the reference),
+        then the law's terms, or a command that needs none."""
+        if tk.table is None or tk.t_to is None or tk.present is None:
+            return
+        s, own = tk.s, tk.s.own
+        assert s.mission is not None and own is not None
+        if tk.moved is not None:
+            nb = {
+                j: (p.x_m + float(d[0]), p.y_m + float(d[1]))
+                for (j, p), d in zip(tk.present.items(), tk.moved, strict=True)
+            }
+        else:
+            nb = {j: predicted_position(p, s.wall_s + tk.lead_s, self.speedup) for j, p in tk.present.items()}
+        # the reference, own state and neighbours where the command will act
+        tk.terms = self.law.terms(s.mission, tk.t_to, own[0], own[1], own[2], nb)
+
+    def _tick_end(self, tk: _Tick, cmd: AgentCommand | None, shared_s: float) -> AgentCommand | None:
+        """Send ``cmd`` and keep the counts; ``shared_s``: this agent's part of the batched work."""
+        t_end = time.perf_counter()
+        st, s, now = self.stats, tk.s, tk.s.now_s
+        if cmd is not None and tk.table is not None and tk.present is not None:
+            self.link.velocity(cmd.v_mps, cmd.omega_radps)
+            self._cmd_hist.append((now, cmd.v_mps, cmd.omega_radps))
+            while self._cmd_hist and self._cmd_hist[0][0] < now - 2.0 * MAX_PREDICT_S / self.speedup - 1.0:
+                self._cmd_hist.popleft()
+            if self._last_cmd_s is not None:
+                gap = (now - self._last_cmd_s) * self.speedup
+                st.max_command_gap_s = max(st.max_command_gap_s, gap)
+            self._last_cmd_s = now
+            st.commands += 1
+            ages = [1e3 * (s.wall_s - tk.present[j].t_send_s) for j in cmd.used]
+            if ages:
+                st.max_used_age_ms = max(st.max_used_age_ms, max(ages))
+            if cmd.law and len(cmd.used) < len(tk.table.ids):
+                st.absent_ticks += 1
         self.last_command = cmd
-        flying = mission is not None and phase in FLYING and s.active
+        flying = s.mission is not None and s.phase in FLYING and s.active
         if cmd is None and not flying:
             # not flying: the next command starts a new count (a flying vehicle whose own state
             # is too old for a command keeps counting: after a stall that is the gap itself)
             self._last_cmd_s = None
-        if now - self._last_health >= HEALTH_PERIOD_S or version != self._health_version:
-            self._health_version = version
+        if now - self._last_health >= HEALTH_PERIOD_S or tk.version != self._health_version:
+            self._health_version = tk.version
             self.publish_health(now)
-        st.busy_s += time.perf_counter() - t_busy
+        st.busy_s += tk.busy_s + shared_s + (time.perf_counter() - t_end)
         return cmd
 
     def health(self, now: float) -> dict[str, Any]:
@@ -633,6 +720,63 @@ class Agent:
         self._health.undeclare()
 
 
+@dataclass
+class _Tick:
+    """One agent's tick between its phases (:func:`tick_agents`)."""
+
+    agent: Agent
+    s: Sensed
+    version: int
+    t0_s: float  # perf_counter at its start
+    table: NeighbourTable | None = None
+    present: dict[int, AgentState] | None = None
+    lead_s: float = 0.0
+    t_to: float | None = None  # the mission time the command acts at
+    t_from: list[float] | None = None  # the mission times the neighbours' samples refer to
+    moved: NDArray[np.float64] | None = None  # how far the formation moved since each sample
+    terms: LawTerms | AgentCommand | None = None
+    busy_s: float = 0.0  # time in this agent's own phases so far
+
+
+def tick_agents(agents: Sequence[Agent]) -> list[AgentCommand | None]:
+    """One tick of every agent in ``agents`` (the agents of one process), their commands.
+
+    Each agent senses, publishes and sends on its own, as :meth:`Agent.tick` alone would; what
+    the agents share is done once for all of them: the neighbours of agents flying the same
+    mission are carried by its reference in one call, and the law runs vectorised over every
+    agent (:func:`law_commands`). Each agent's command is what it would compute alone.
+    """
+    ticks = []
+    for a in agents:
+        tk = a._tick_begin()
+        tk.busy_s = time.perf_counter() - tk.t0_s
+        ticks.append(tk)
+    t_shared = time.perf_counter()
+    groups: dict[int, list[_Tick]] = {}  # agents of one process share the decoded mission
+    for tk in ticks:
+        if tk.t_from is not None:
+            groups.setdefault(id(tk.s.mission), []).append(tk)
+    for group in groups.values():
+        mission = group[0].s.mission
+        assert mission is not None
+        moved = group[0].agent.law.formation_motion_m(
+            mission,
+            [t for tk in group for t in tk.t_from or ()],
+            [tk.t_to for tk in group for _ in tk.t_from or ()],
+        )
+        k = 0
+        for tk in group:
+            n = len(tk.t_from or ())
+            tk.moved, k = moved[k : k + n], k + n
+    for tk in ticks:
+        tk.agent._tick_terms(tk)
+    law = [tk.terms for tk in ticks if isinstance(tk.terms, LawTerms)]
+    done = iter(law_commands(law))
+    cmds = [next(done) if isinstance(tk.terms, LawTerms) else tk.terms for tk in ticks]
+    shared_s = (time.perf_counter() - t_shared) / max(len(ticks), 1)
+    return [tk.agent._tick_end(tk, c, shared_s) for tk, c in zip(ticks, cmds, strict=True)]
+
+
 def run_agents(
     live: LiveConfig,
     bus: BusConfig,
@@ -645,9 +789,9 @@ def run_agents(
     signing_key: bytes | None = None,
 ) -> dict[int, dict[str, Any]]:
     """The ``gcs agent`` process: one :class:`Agent` per id (all on one Zenoh session, or each on
-    its own when ``[bus.security]`` credentials name the agent),
-    one loop at ``live.rate_hz`` of vehicle time until ``stop`` is set. Returns each agent's
-    final health report."""
+    its own when ``[bus.security]`` credentials name the agent), one loop at ``live.rate_hz`` of
+    vehicle time until ``stop`` is set that ticks them together (:func:`tick_agents`). Returns
+    each agent's final health report."""
     if len(ids) != len(urls):
         raise GcsError(f"agent: expected one --vehicle URL per --id, got {len(urls)} for {len(ids)} ids")
     stop = stop or threading.Event()
@@ -667,6 +811,7 @@ def run_agents(
                 f"got none from {missing}"
             )
         shared = local = None
+        decode = MissionDecoder()  # each mission payload decoded once for all the agents
         if not bus.security.per_identity:  # one session for the process: fewer threads and hops
             shared = open_session(bus, identity=f"agents-{ids[0]}-{ids[-1]}")
             sessions.append(shared)
@@ -676,7 +821,7 @@ def run_agents(
             if s is None:
                 s = open_session(bus, identity=f"agent-{k}")
                 sessions.append(s)
-            agents.append(Agent(k, lk, s, bus, live, speedup, local=local))
+            agents.append(Agent(k, lk, s, bus, live, speedup, local=local, decode=decode))
         gc.freeze()  # what exists now lives as long as the process: keep it out of collections
         if on_ready is not None:
             on_ready(agents)
@@ -701,7 +846,7 @@ def run_agents(
                     a.stats.late_ticks += late
                     a.stats.recent_late_fraction = recent
                     a.stats.process_cpu_s = cpu
-                    a.tick()
+                tick_agents(agents)
         return {a.sysid: a.health(time.monotonic()) for a in agents}
     finally:
         for a in agents:

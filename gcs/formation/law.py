@@ -11,10 +11,12 @@ with ``s`` clipping to ``+-u_max = (v_max - v_min)/2``, ``sbar`` clipping to
 ``[v_min, v_max]`` and ``r`` clipping to ``+-omega_max`` (eq. 22). An optional extra velocity
 (the path-tracking term, beyond the paper) is added to ``u_i`` before projection.
 
-Two forms with identical outputs: :func:`formation_step` for all agents at once (O(edges),
-sparse) and :func:`agent_step`, which needs only the agent's own heading and its neighbours'
-relative positions - what a distributed agent runs. Because every gain block is a scaled
-rotation, the law is the same in any frame rotated consistently (paper Sec. 4.1).
+Three forms with identical outputs: :func:`formation_step` for all agents at once (O(edges),
+sparse); :func:`agent_step`, which needs only the agent's own heading and its neighbours'
+relative positions - what a distributed agent runs; and :func:`agents_step`, the same for
+several such agents in one vectorised call (the agents one ``gcs agent`` process runs).
+Because every gain block is a scaled rotation, the law is the same in any frame rotated
+consistently (paper Sec. 4.1).
 """
 
 from __future__ import annotations
@@ -197,3 +199,49 @@ def agent_step(
         u = u + extra
     v, omega = saturate(np.array([psi_rad]), u, pv.reshape(1, 2), params)
     return float(v[0]), float(omega[0])
+
+
+def agents_step(
+    psi_rad: ArrayLike,
+    owner: ArrayLike,
+    rel_m: ArrayLike,
+    a: ArrayLike,
+    b: ArrayLike,
+    d_star_m: ArrayLike,
+    params: LawParams,
+    p: ArrayLike,
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """:func:`agent_step` for ``k`` agents at once: ``(v_mps, omega_radps)``, each ``(k,)``.
+
+    Row ``e`` of ``rel_m`` (e, 2), ``a``, ``b`` and ``d_star_m`` (e,) is one present neighbour
+    term of agent ``owner[e]`` (in ``0..k-1``); ``psi_rad`` (k,) and ``p`` (k, 2) are the agents'
+    headings and desired directions. An agent's terms are summed in the order of its rows, as
+    :func:`agent_step` sums them, so each agent gets exactly what :func:`agent_step` gives it.
+    An agent with no row gets the command of no neighbour terms.
+    """
+    psi = np.asarray(psi_rad, dtype=float).reshape(-1)
+    k = psi.size
+    own = np.asarray(owner).reshape(-1)
+    if own.size == 0:
+        own = own.astype(np.int64)
+    rel = np.asarray(rel_m, dtype=float).reshape(-1, 2)
+    av, bv, dv = (np.asarray(x, dtype=float).reshape(-1) for x in (a, b, d_star_m))
+    pv = np.asarray(p, dtype=float)
+    if pv.shape != (k, 2):
+        raise InputError(expected("p", f"shape ({k}, 2), one direction per agent", pv.shape))
+    if not (own.size == av.size == bv.size == dv.size == rel.shape[0]):
+        raise InputError(
+            expected("owner/rel_m/a/b/d_star_m", "one row per neighbour term", (own.size, rel.shape, av.size))
+        )
+    if own.size and (own.dtype.kind not in "iu" or own.min() < 0 or own.max() >= k):
+        got = Shown(f"{own.dtype} values {own.min()}..{own.max()}")
+        raise InputError(expected("owner", f"integer agent indices in 0..{k - 1}", got))
+    _finite("psi_rad", psi)
+    _finite("rel_m", rel)
+    _finite("p", pv)
+    dx, dy = rel[:, 0], rel[:, 1]
+    f = distance_term(np.hypot(dx, dy), dv, params.m)
+    ux = (av + f) * dx + bv * dy
+    uy = (av + f) * dy - bv * dx
+    u = np.stack([np.bincount(own, ux, k), np.bincount(own, uy, k)], axis=1)
+    return saturate(psi, u, pv, params)
