@@ -23,6 +23,7 @@ from gcs.bus.zenoh import (
     AgentState,
     BusConfig,
     LocalStates,
+    NeighbourStats,
     NeighbourTable,
     StatePublisher,
     decode_state,
@@ -322,3 +323,14 @@ def test_a_state_published_ahead_is_carried_from_the_instant_it_refers_to() -> N
     assert predicted_position(d, 100.25, 2.0) == pytest.approx((10.0, 0.0))
     assert predicted_position(d, 100.5, 2.0) == pytest.approx((10.0, 4.0))
     assert decode_state(dataclasses.replace(s, ahead_s=-1.0).encode()) == "bad_ahead"
+
+
+@settings(max_examples=50, deadline=None)
+@given(st.lists(st.floats(0.0, 5.0), min_size=0, max_size=300))
+def test_age_quantiles_are_the_sorted_windows_elements(ages: list[float]) -> None:
+    """A health report's ages: element ``int(q n)`` of the sorted window, as documented."""
+    s = NeighbourStats()
+    s.ages_s.extend(ages)
+    a = sorted(ages)
+    want = [1e3 * a[min(len(a) - 1, int(q * len(a)))] if a else None for q in (0.5, 0.99, 0.0, 1.0)]
+    assert s.age_quantiles_ms(0.5, 0.99, 0.0, 1.0) == want

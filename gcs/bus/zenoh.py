@@ -28,6 +28,8 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
+
 from gcs.bus.endpoints import enable_readback, tune_transport
 from gcs.bus.security import apply
 from gcs.config.bus import BusConfig
@@ -191,11 +193,15 @@ class NeighbourStats:
     def drop(self, reason: str) -> None:
         self.drops[reason] = self.drops.get(reason, 0) + 1
 
-    def age_quantile_ms(self, q: float) -> float | None:
+    def age_quantiles_ms(self, *qs: float) -> list[float | None]:
+        """The ages (ms) at quantiles ``qs`` of the kept window: the sorted window's element
+        ``int(q n)``, found by one partial sort for all of them (a health report's cost)."""
         if not self.ages_s:
-            return None
-        a = sorted(self.ages_s)
-        return 1e3 * a[min(len(a) - 1, int(q * len(a)))]
+            return [None] * len(qs)
+        a = np.fromiter(self.ages_s, float, len(self.ages_s))
+        at = [min(a.size - 1, int(q * a.size)) for q in qs]
+        part = np.partition(a, sorted(set(at)))
+        return [1e3 * float(part[i]) for i in at]
 
 
 class NeighbourTable:
@@ -322,14 +328,15 @@ class NeighbourTable:
         """Counters for health reports: received, lost (sequence gaps), dropped, ages (ms)."""
         with self.lock:
             s = self.stats
+            p50, p99 = s.age_quantiles_ms(0.5, 0.99)
             return {
                 "received": s.received,
                 "lost": s.gaps,
                 "loss": s.loss,
                 "dropped": s.dropped,
                 "drops": dict(s.drops),
-                "age_p50_ms": s.age_quantile_ms(0.5),
-                "age_p99_ms": s.age_quantile_ms(0.99),
+                "age_p50_ms": p50,
+                "age_p99_ms": p99,
                 "alive": sorted(self.alive & set(self.ids)),
             }
 
