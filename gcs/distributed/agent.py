@@ -826,7 +826,7 @@ def run_agents(
         if on_ready is not None:
             on_ready(agents)
         loop = FixedRateLoop(1.0 / (live.rate_hz * agents[0].speedup))
-        cpu0_s = time.process_time()
+        cpu0_s, cpu, cpu_next_s = time.process_time(), 0.0, -math.inf
 
         def wait(timeout_s: float) -> None:
             if linkset.poll(timeout_s):
@@ -841,7 +841,11 @@ def run_agents(
             recent = loop.recent_late_fraction()
             with loop.tick():
                 linkset.poll(0.0)
-                cpu = time.process_time() - cpu0_s
+                now = time.monotonic()
+                if now >= cpu_next_s:  # 10 times a second, for the health reports: reading it
+                    # each tick took 12 % of the main thread's samples with 25 agents a process
+                    # and 250 in all (the process CPU clock sums every thread's; py-spy --native)
+                    cpu, cpu_next_s = time.process_time() - cpu0_s, now + 0.1
                 for a in agents:
                     a.stats.late_ticks += late
                     a.stats.recent_late_fraction = recent
