@@ -45,6 +45,7 @@ spread_m = 20.0
 heading_spread_deg = 30.0
 seed = 3
 [assembly]
+method = "law"  # the formation law from the first tick: what the agents' capacity is about
 timeout_s = 3600.0
 [run]
 max_time_s = 3600.0

@@ -401,7 +401,7 @@ class DistributedSupervisor(SupervisorLoop):
             return self.mission.phase
         ages = [(wall - s.t_send_s) * self.speedup for k, s in p.items() if active[k - 1]]
         self.note_state_age(max(ages))
-        self._check_agents()
+        self._check_agents(t_m)
         before = self.mission.phase
         qq = np.where(active[:, None], q, 0.0)
         pp = np.where(active, psi, 0.0)
@@ -452,8 +452,10 @@ class DistributedSupervisor(SupervisorLoop):
         self.table.set_speedup(new)
         self.publish()
 
-    def _check_agents(self) -> None:
-        """What the agents' health reports say about their own loops (once per new report)."""
+    def _check_agents(self, t_m: float) -> None:
+        """What the agents' health reports say about their own loops (once per new report);
+        ``t_m``: the tick's mission time (computing it again for each report of a late agent
+        took 45 % of the supervisor's samples with 250 agents, when many were late)."""
         with self._lock:
             reports = [
                 (k, h) for k, h in self.reports.items() if h.get("wall_s") != self._checked_reports.get(k)
@@ -470,7 +472,7 @@ class DistributedSupervisor(SupervisorLoop):
                     "agent_late_ticks",
                     f"agent {k}: {100 * loop['recent_late_fraction']:.1f} % of its recent control ticks late "
                     f"(its process does not get the CPU it needs)",
-                    self.mission_time(),
+                    t_m,
                 )
             gap = loop.get("max_command_gap_s", 0.0) or 0.0
             new_gap = gap > self._gap_seen.get(k, 0.0)  # the report's maximum grew: a gap just now
@@ -478,14 +480,14 @@ class DistributedSupervisor(SupervisorLoop):
             self.stats.max_command_gap_s = max(self.stats.max_command_gap_s, gap)
             if gap > self.cfg.live.command_ttl_s:
                 long_failsafe = gap > self.cfg.live.command_ttl_s + self.cfg.live.guidance_after_failsafe_s
-                if new_gap and long_failsafe and self.mission.engage_guidance(self.mission_time()):
+                if new_gap and long_failsafe and self.mission.engage_guidance(t_m):
                     self.publish()  # the agents fly path-tracking guidance from this version on
                     self.event("path-tracking guidance engaged for the rest of the path (command gap)")
                 self.degradation.raise_(
                     "command_gap",
                     f"agent {k}'s vehicle went {gap:.2f} s (vehicle time) without a command, longer than "
                     f"its guided-command timeout ({self.cfg.live.command_ttl_s:g} s): it flew its failsafe",
-                    self.mission_time(),
+                    t_m,
                 )
 
     # ------------------------------------------------------------------ health
