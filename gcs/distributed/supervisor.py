@@ -374,16 +374,19 @@ class DistributedSupervisor(SupervisorLoop):
         active[idx] = [s.active for s in p.values()]
         return q, psi, active
 
-    def _transitions(self, active: NDArray[np.bool_]) -> None:
-        for k in range(self.n):
+    def _transitions(self, active: NDArray[np.bool_], t_m: float) -> None:
+        """Agents excluded and rejoined since the last tick, as events at the tick's mission
+        time ``t_m`` (computing it again for each took a fifth of the supervisor's samples with
+        250 agents on a saturated machine, where many come and go)."""
+        for k in np.flatnonzero(self._active != active):
             if self._active[k] and not active[k]:
                 self.stats.downs += 1
-                self.event(f"agent {k + 1} excluded from the formation (no fresh active state)")
-                self._excluded.add(k)
+                self.event(f"agent {k + 1} excluded from the formation (no fresh active state)", t_m)
+                self._excluded.add(int(k))
             elif active[k] and k in self._excluded:
-                self._excluded.discard(k)
+                self._excluded.discard(int(k))
                 self.stats.rejoins += 1
-                self.event(f"agent {k + 1} rejoined the formation")
+                self.event(f"agent {k + 1} rejoined the formation", t_m)
         self._active = active
 
     def tick(self) -> str:
@@ -393,8 +396,8 @@ class DistributedSupervisor(SupervisorLoop):
         wall = self.wall()
         p = self.table.present(wall, active_only=False)  # one snapshot for the whole tick
         q, psi, active = self._arrays(p, wall)
-        self._transitions(active)
         t_m = self._mission_time(p, wall)
+        self._transitions(active, t_m)
         t1 = time.perf_counter()
         self.stats.receive_s += t1 - t0
         if not active.any():

@@ -357,8 +357,9 @@ class SupervisorLoop(ABC):
 
     # ------------------------------------------------------------------ setup
 
-    def event(self, text: str) -> None:
-        self.stats.events.append((self.mission_time(), text))
+    def event(self, text: str, t_s: float | None = None) -> None:
+        """Record ``text`` at mission time ``t_s`` (default: now)."""
+        self.stats.events.append((self.mission_time() if t_s is None else t_s, text))
         log.info(text)
 
     def _plan_off_loop(self) -> None:
