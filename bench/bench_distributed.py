@@ -94,7 +94,7 @@ def distributed(rows: int, cols: int, per_process: int, seconds: float = 15.0) -
 
 
 if __name__ == "__main__":
-    for rows, cols, per in ((4, 4, 4), (5, 5, 5), (6, 6, 6), (7, 7, 7), (8, 8, 16)):
+    for rows, cols, per in ((4, 4, 4), (7, 7, 7), (8, 8, 16), (10, 10, 25), (10, 25, 25)):
         base = centralised(rows, cols, 20.0)
         r = distributed(rows, cols, per)
         verdict = "holds" if r["late_pct"] < 1.0 and r["agents_reporting"] == r["n"] else "does not hold"

@@ -597,8 +597,9 @@ def parser() -> argparse.ArgumentParser:
         type=int,
         default=None,
         metavar="N",
-        help="with --distributed: agents per process, each still with its own Zenoh session "
-        "(default: [live] agents_per_process, else the fleet spread over this machine's cores)",
+        help="with --distributed: agents per process, sharing one Zenoh session unless [bus.security] "
+        "names each agent (default: [live] agents_per_process, else the fleet spread over this "
+        "machine's cores, at most 25 a process)",
     )
     ru.add_argument(
         "--lockstep",

@@ -59,13 +59,19 @@ def lockstep_physics_hz(rate_hz: float) -> float:
     return rate_hz * max(1, math.ceil(LOCKSTEP_PHYSICS_HZ / rate_hz - 1e-9))
 
 
+MAX_AGENTS_PER_PROCESS = 25  # the default's cap: a process ticks its agents back to back
+
+
 def default_agents_per_process(n: int, cores: int | None = None) -> int:
     """Agents per ``gcs agent`` process so the fleet runs in as many processes as there are
-    cores (fewer processes than that only waste context switches on a shared machine)."""
+    cores (more processes than that only waste context switches on a shared machine), at most
+    :data:`MAX_AGENTS_PER_PROCESS`: a process ticks its agents one after the other, and 250
+    agents at 20 Hz in two processes of 125 were 90 % late where ten of 25 were 3-5 % late
+    (``bench/bench_distributed.py``, docs/results.md, "Session 16")."""
     if cores is None:
         cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     c = cores or 1
-    return max(1, math.ceil(n / c))
+    return max(1, min(math.ceil(n / c), MAX_AGENTS_PER_PROCESS))
 
 
 class PoolClient:

@@ -185,6 +185,7 @@ def test_prediction_is_the_exact_arc_and_bounded() -> None:
 
 def test_defaults_follow_the_machine() -> None:
     assert default_agents_per_process(16, cores=2) == 8 and default_agents_per_process(16, cores=32) == 1
+    assert default_agents_per_process(250, cores=2) == 25 and default_agents_per_process(60, cores=2) == 25
     assert lockstep_physics_hz(20.0) == 60.0 and lockstep_physics_hz(50.0) == 50.0
 
 
