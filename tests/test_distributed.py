@@ -23,7 +23,7 @@ from gcs.bus.endpoints import bound_endpoints
 from gcs.bus.mission import MissionMessage, decode_mission, gain_rows, offsets_dict
 from gcs.bus.zenoh import AgentState, BusConfig, NeighbourTable, StatePublisher, open_session
 from gcs.distributed.agent import AgentLaw, LawTerms, MissionClock, law_commands, predicted_position
-from gcs.errors import GcsError
+from gcs.errors import GcsError, InputError
 from gcs.fleet import Fleet
 from gcs.formation.gains import design
 from gcs.link.mavlink import VehicleClock
@@ -174,6 +174,37 @@ def test_agents_ticked_together_compute_what_each_computes_alone(example1_on_pat
     one = np.concatenate([law.formation_motion_m(assembling, [f], to) for f, to in times])
     many = law.formation_motion_m(assembling, [f for f, _ in times], [to for _, to in times])
     assert np.array_equal(one, many)
+
+
+def test_one_agents_refused_law_input_leaves_the_others_of_its_batch_their_commands(
+    example1_on_path,
+) -> None:
+    """A non-finite value in one agent's terms: that agent gets no command and the refusal is
+    reported; every other agent of the batch gets exactly its own command (one agent's bad input
+    never stops its process's other agents). Without a handler the refusal is raised."""
+    _cfg, _d, m, msg, q, psi, t = example1_on_path
+    msg = decode_mission(msg.encode())
+    assert isinstance(msg, MissionMessage)
+    terms = []
+    for k in msg.rows:
+        law = AgentLaw(k)
+        law._follower.resume(msg.path, m._follower.s_m[k - 1 : k])
+        nb = {j: (float(q[j - 1, 0]), float(q[j - 1, 1])) for j in msg.rows[k].neighbours}
+        terms.append(law.terms(msg, t, float(q[k - 1, 0]), float(q[k - 1, 1]), float(psi[k - 1]), nb))
+    assert all(isinstance(x, LawTerms) for x in terms)
+    good = law_commands(terms)
+    bad = list(terms)
+    bad[4] = dataclasses.replace(bad[4], rel_m=[(math.nan, 0.0), *bad[4].rel_m[1:]])
+    bad[9] = dataclasses.replace(bad[9], psi_rad=math.inf)
+    said: list[tuple[int, str]] = []
+    got = law_commands(bad, lambda i, exc: said.append((i, str(exc))))
+    assert got[4] is None and got[9] is None
+    others = [i for i in range(len(terms)) if i not in (4, 9)]
+    assert [got[i] for i in others] == [good[i] for i in others] and None not in good
+    assert [i for i, _ in said] == [4, 9]
+    assert "rel_m: expected finite numbers" in said[0][1] and "psi_rad" in said[1][1]
+    with pytest.raises(InputError, match="expected finite numbers"):
+        law_commands(bad)
 
 
 def test_mission_clock_counts_vehicle_time_and_stands_still_on_hold(example1_on_path) -> None:

@@ -48,7 +48,7 @@ from gcs.bus.zenoh import (
     open_session,
 )
 from gcs.config import LiveConfig
-from gcs.errors import GcsError
+from gcs.errors import GcsError, InputError
 from gcs.formation.law import LawParams, agents_step
 from gcs.formation.tracking import track
 from gcs.link.frames import ned_to_planar, yaw_rate_to_omega
@@ -209,7 +209,7 @@ class AgentLaw:
     ) -> AgentCommand | None:
         """The command at mission time ``t_s`` (:meth:`terms`, then the law), or None."""
         t = self.terms(mission, t_s, x_m, y_m, psi_rad, neighbours_m)
-        return law_commands([t])[0] if isinstance(t, LawTerms) else t
+        return law_commands([t])[0] if isinstance(t, LawTerms) else t  # raises on refused input
 
 
 @dataclass(frozen=True)
@@ -227,40 +227,63 @@ class LawTerms:
     used: tuple[int, ...]
 
 
-def law_commands(terms: Sequence[LawTerms]) -> list[AgentCommand]:
+def law_commands(
+    terms: Sequence[LawTerms], on_error: Callable[[int, InputError], None] | None = None
+) -> list[AgentCommand | None]:
     """The commands of several agents' :class:`LawTerms`: one vectorised
     :func:`gcs.formation.law.agents_step` per set of law parameters, each agent's command what
-    :func:`gcs.formation.law.agent_step` gives it alone."""
+    :func:`gcs.formation.law.agent_step` gives it alone.
+
+    An agent whose terms the law refuses (a non-finite value) gets None and ``on_error(i,
+    error)`` is called; the others of its batch get their commands all the same, so one agent's
+    bad input never stops its process's other agents. Without ``on_error`` the error is raised.
+    """
     out: list[AgentCommand | None] = [None] * len(terms)
     groups: dict[LawParams, list[int]] = {}
     for i, t in enumerate(terms):
         groups.setdefault(t.law, []).append(i)
     for law, idx in groups.items():
-        owner: list[int] = []
-        rel: list[tuple[float, float]] = []
-        a: list[float] = []
-        b: list[float] = []
-        d: list[float] = []
-        for k, i in enumerate(idx):
-            t = terms[i]
-            owner.extend([k] * len(t.rel_m))
-            rel.extend(t.rel_m)
-            a.extend(t.a)
-            b.extend(t.b)
-            d.extend(t.d_star_m)
-        v, w = agents_step(
-            [terms[i].psi_rad for i in idx],
-            np.array(owner, dtype=np.int64),
-            np.array(rel, dtype=float).reshape(-1, 2),
-            a,
-            b,
-            d,
-            law,
-            [terms[i].p for i in idx],
-        )
+        try:
+            v, w = _law_batch(law, [terms[i] for i in idx])
+        except InputError:
+            if on_error is None:
+                raise
+            for i in idx:  # find whose: each alone (the same numbers as in the batch)
+                try:
+                    (v1,), (w1,) = _law_batch(law, [terms[i]])
+                except InputError as exc:
+                    on_error(i, exc)
+                    continue
+                out[i] = AgentCommand(float(v1), float(w1), terms[i].p, terms[i].used)
+            continue
         for k, i in enumerate(idx):
             out[i] = AgentCommand(float(v[k]), float(w[k]), terms[i].p, terms[i].used)
-    return [c for c in out if c is not None]
+    return out
+
+
+def _law_batch(law: LawParams, terms: Sequence[LawTerms]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """One :func:`gcs.formation.law.agents_step` over ``terms`` (one set of law parameters)."""
+    owner: list[int] = []
+    rel: list[tuple[float, float]] = []
+    a: list[float] = []
+    b: list[float] = []
+    d: list[float] = []
+    for k, t in enumerate(terms):
+        owner.extend([k] * len(t.rel_m))
+        rel.extend(t.rel_m)
+        a.extend(t.a)
+        b.extend(t.b)
+        d.extend(t.d_star_m)
+    return agents_step(
+        [t.psi_rad for t in terms],
+        np.array(owner, dtype=np.int64),
+        np.array(rel, dtype=float).reshape(-1, 2),
+        a,
+        b,
+        d,
+        law,
+        [t.p for t in terms],
+    )
 
 
 class MissionClock:
@@ -337,6 +360,7 @@ class AgentStats:
     max_command_gap_s: float = 0.0  # longest time (vehicle s) the flying vehicle went without a command
     recent_late_fraction: float = 0.0  # of the loop's last window of ticks
     process_cpu_s: float = 0.0  # CPU time of the whole agent process (all its agents, all threads)
+    law_refusals: int = 0  # ticks whose law input was refused (non-finite): no command sent
 
 
 class Agent:
@@ -696,6 +720,7 @@ class Agent:
                 "max_command_gap_s": st.max_command_gap_s,
                 "recent_late_fraction": st.recent_late_fraction,
                 "process_cpu_s": st.process_cpu_s,
+                "law_refusals": st.law_refusals,
                 "pid": os.getpid(),
             },
             "neighbours": None if self.table is None else self.table.summary(),
@@ -770,8 +795,20 @@ def tick_agents(agents: Sequence[Agent]) -> list[AgentCommand | None]:
             tk.moved, k = moved[k : k + n], k + n
     for tk in ticks:
         tk.agent._tick_terms(tk)
-    law = [tk.terms for tk in ticks if isinstance(tk.terms, LawTerms)]
-    done = iter(law_commands(law))
+    flying = [tk for tk in ticks if isinstance(tk.terms, LawTerms)]
+
+    def refused(i: int, exc: InputError) -> None:  # said, counted; that agent sends nothing
+        st = flying[i].agent.stats
+        st.law_refusals += 1
+        if st.law_refusals == 1 or st.law_refusals % 1000 == 0:
+            log.warning(
+                "agent %d: the law refused its input (%d times): %s",
+                flying[i].agent.sysid,
+                st.law_refusals,
+                exc,
+            )
+
+    done = iter(law_commands([tk.terms for tk in flying if isinstance(tk.terms, LawTerms)], refused))
     cmds = [next(done) if isinstance(tk.terms, LawTerms) else tk.terms for tk in ticks]
     shared_s = (time.perf_counter() - t_shared) / max(len(ticks), 1)
     return [tk.agent._tick_end(tk, c, shared_s) for tk, c in zip(ticks, cmds, strict=True)]
