@@ -173,6 +173,56 @@ def test_while_the_plan_is_made_vehicles_on_a_collision_course_turn_away() -> No
     assert np.allclose(end[:, :2], flown[:, -1]) and end.shape == (3, 3)
 
 
+def _lead_turns_every_pair(starts, c_mps, r_m, lead_s, enough_m, dt_s=0.25, rounds=3):
+    """The lead-turn search as first written: every other vehicle, every choice, every round."""
+    from gcs.planning.separation import interval_min, lead_poses
+
+    n = len(starts)
+    s = c_mps * np.append(np.arange(0.0, lead_s, dt_s), lead_s)
+    modes = np.array([0, 1, -1])
+    traj = np.stack([lead_poses(starts, np.full(n, m), r_m, s)[..., :2] for m in modes], axis=1)
+    pick = np.zeros(n, dtype=np.int64)
+    for _ in range(rounds):
+        changed = False
+        for i in range(n):
+            others = traj[np.arange(n) != i, pick[np.arange(n) != i]]
+            clr = np.array([interval_min(others - traj[i, m][None])[0].min() for m in range(3)])
+            clr = np.minimum(clr, enough_m)
+            best = int(np.argmax(clr))
+            if clr[best] > clr[pick[i]] + 1e-9:
+                pick[i], changed = best, True
+        if not changed:
+            break
+    return modes[pick]
+
+
+@pytest.mark.deterministic
+def test_lead_turns_looking_only_at_pairs_within_reach_choose_as_every_pair_does() -> None:
+    """Only pairs that start within ``enough + 2 c lead`` can decide a choice; the search that
+    skips the others (and computes each pair's 3 x 3 closest approaches once) must choose
+    exactly what the every-pair search chooses: crowds, sparse fleets, pairs at the reach."""
+    from gcs.planning.separation import lead_turns
+
+    rng = np.random.default_rng(11)
+    turned = 0
+    for _ in range(80):
+        n = int(rng.integers(2, 30))
+        spread = float(rng.choice([20.0, 60.0, 200.0, 800.0]))
+        starts = np.column_stack([rng.uniform(-spread, spread, (n, 2)), rng.uniform(-math.pi, math.pi, n)])
+        c, r = float(rng.uniform(5.0, 15.0)), float(rng.uniform(30.0, 150.0))
+        lead, enough = float(rng.choice([2.0, 5.0, 10.0])), float(rng.uniform(10.0, 60.0))
+        want = _lead_turns_every_pair(starts, c, r, lead, enough)
+        assert np.array_equal(lead_turns(starts, c, r, lead, enough), want)
+        turned += int(np.any(want != 0))
+    assert turned > 40  # most cases turn someone: the comparison is not all straight on
+    # two nose to nose just inside the reach: they must still turn away from each other
+    c, lead, enough = 10.0, 5.0, 30.0
+    gap = enough + 2 * c * lead - 1.0
+    starts = np.array([[0.0, 0.0, 0.0], [gap, 0.0, math.pi]])
+    want = _lead_turns_every_pair(starts, c, 60.0, lead, enough)
+    assert np.any(want != 0) and np.array_equal(lead_turns(starts, c, 60.0, lead, enough), want)
+
+
 @pytest.mark.deterministic
 def test_loiter_length_never_decreases_with_the_loiter_angle() -> None:
     rng = np.random.default_rng(5)

@@ -259,12 +259,33 @@ def lead_turns(
     traj = np.stack(
         [lead_poses(starts, np.full(n, m), r_m, s)[..., :2] for m in modes], axis=1
     )  # (n, 3, K, 2)
+    # Every sample (and every chord between two) lies within c lead of its start, so a pair that
+    # starts further apart than enough + 2 c lead keeps more than ``enough_m`` whatever both fly:
+    # only the closer pairs can decide a choice. Their closest approach for each of the 3 x 3
+    # choices is computed once, in blocks; the rounds then only look it up.
+    reach = enough_m + 2.0 * float(s[-1]) + 1e-6 * (1.0 + enough_m + float(s[-1]))
+    pairs = cKDTree(np.asarray(starts, dtype=float)[:, :2]).query_pairs(reach, output_type="ndarray")
+    near: list[list[int]] = [[] for _ in range(n)]
+    clr_ij = np.empty((len(pairs), 3, 3))  # [pair, mode of i, mode of j]
+    for a in range(0, len(pairs), 2048):
+        i, j = pairs[a : a + 2048, 0], pairs[a : a + 2048, 1]
+        rel = traj[j][:, None, :, :, :] - traj[i][:, :, None, :, :]  # (p, 3, 3, K, 2)
+        clr_ij[a : a + 2048] = interval_min(rel)[0]
+    table: list[list[NDArray[np.float64]]] = [[] for _ in range(n)]
+    for p_k, (i, j) in enumerate(pairs):  # each side's view: [its mode, the other's mode]
+        near[i].append(int(j))
+        table[i].append(clr_ij[p_k])
+        near[j].append(int(i))
+        table[j].append(clr_ij[p_k].T)
+    nb = [np.array(x, dtype=np.int64) for x in near]
+    tab = [np.array(x).reshape(-1, 3, 3) for x in table]
     pick = np.zeros(n, dtype=np.int64)  # index into modes: straight on
     for _ in range(rounds):
         changed = False
         for i in range(n):
-            others = traj[np.arange(n) != i, pick[np.arange(n) != i]]  # (n-1, K, 2)
-            clr = np.array([interval_min(others - traj[i, m][None])[0].min() for m in range(3)])
+            if nb[i].size == 0:
+                continue  # nobody within reach: every choice keeps enough, straight on stays
+            clr = tab[i][np.arange(nb[i].size), :, pick[nb[i]]].min(axis=0)
             clr = np.minimum(clr, enough_m)
             best = int(np.argmax(clr))
             if clr[best] > clr[pick[i]] + 1e-9:
