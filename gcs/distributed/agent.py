@@ -130,8 +130,9 @@ class AgentLaw:
         c = mission.law.c_mps
         ref = self._reference(mission)
         if ref is not None:
-            xy = ref.position_extended(np.concatenate([t_from, t_to]))
-            return xy[t_from.size :] - xy[: t_from.size]
+            ends, at = np.unique(t_to, return_inverse=True)  # each command time once
+            xy = ref.position_extended(np.concatenate([t_from, ends]))
+            return xy[t_from.size :][at] - xy[: t_from.size]
         return np.outer(t_to - t_from, np.asarray(mission.p0, dtype=float) * c)
 
     def rendezvous_command(
@@ -793,9 +794,13 @@ def tick_agents(agents: Sequence[Agent]) -> list[AgentCommand | None]:
         for tk in group:
             n = len(tk.t_from or ())
             tk.moved, k = moved[k : k + n], k + n
+    flying: list[_Tick] = []
+    terms: list[LawTerms] = []
     for tk in ticks:
         tk.agent._tick_terms(tk)
-    flying = [tk for tk in ticks if isinstance(tk.terms, LawTerms)]
+        if isinstance(tk.terms, LawTerms):
+            flying.append(tk)
+            terms.append(tk.terms)
 
     def refused(i: int, exc: InputError) -> None:  # said, counted; that agent sends nothing
         st = flying[i].agent.stats
@@ -808,7 +813,7 @@ def tick_agents(agents: Sequence[Agent]) -> list[AgentCommand | None]:
                 exc,
             )
 
-    done = iter(law_commands([tk.terms for tk in flying if isinstance(tk.terms, LawTerms)], refused))
+    done = iter(law_commands(terms, refused))
     cmds = [next(done) if isinstance(tk.terms, LawTerms) else tk.terms for tk in ticks]
     shared_s = (time.perf_counter() - t_shared) / max(len(ticks), 1)
     return [tk.agent._tick_end(tk, c, shared_s) for tk, c in zip(ticks, cmds, strict=True)]

@@ -265,20 +265,19 @@ def lead_turns(
     # choices is computed once, in blocks; the rounds then only look it up.
     reach = enough_m + 2.0 * float(s[-1]) + 1e-6 * (1.0 + enough_m + float(s[-1]))
     pairs = cKDTree(np.asarray(starts, dtype=float)[:, :2]).query_pairs(reach, output_type="ndarray")
-    near: list[list[int]] = [[] for _ in range(n)]
     clr_ij = np.empty((len(pairs), 3, 3))  # [pair, mode of i, mode of j]
     for a in range(0, len(pairs), 2048):
         i, j = pairs[a : a + 2048, 0], pairs[a : a + 2048, 1]
         rel = traj[j][:, None, :, :, :] - traj[i][:, :, None, :, :]  # (p, 3, 3, K, 2)
         clr_ij[a : a + 2048] = interval_min(rel)[0]
-    table: list[list[NDArray[np.float64]]] = [[] for _ in range(n)]
-    for p_k, (i, j) in enumerate(pairs):  # each side's view: [its mode, the other's mode]
-        near[i].append(int(j))
-        table[i].append(clr_ij[p_k])
-        near[j].append(int(i))
-        table[j].append(clr_ij[p_k].T)
-    nb = [np.array(x, dtype=np.int64) for x in near]
-    tab = [np.array(x).reshape(-1, 3, 3) for x in table]
+    # each side's view, grouped by vehicle: [its mode, the other's mode]
+    own = np.concatenate([pairs[:, 0], pairs[:, 1]]).astype(np.int64)
+    other = np.concatenate([pairs[:, 1], pairs[:, 0]]).astype(np.int64)
+    views = np.concatenate([clr_ij, clr_ij.transpose(0, 2, 1)])
+    order = np.argsort(own, kind="stable")
+    cut = np.cumsum(np.bincount(own, minlength=n))[:-1]
+    nb = np.split(other[order], cut)
+    tab = np.split(views[order], cut)
     pick = np.zeros(n, dtype=np.int64)  # index into modes: straight on
     for _ in range(rounds):
         changed = False
