@@ -38,8 +38,11 @@ def main() -> None:
     procs: dict[int, list[dict]] = {}
     for lp in loops:
         procs.setdefault(lp["pid"], []).append(lp)
+    # each agent reports at its own phase of the second, so the process's CPU and its ticks are
+    # taken from one report: the agents of a process tick together, as many ticks each
+    last = [max(g, key=lambda lp: lp["process_cpu_s"]) for g in procs.values()]
     cpu_per_tick = [
-        1e3 * max(lp["process_cpu_s"] for lp in g) / sum(lp["ticks"] for lp in g) for g in procs.values()
+        1e3 * lp["process_cpu_s"] / (len(g) * lp["ticks"]) for lp, g in zip(last, procs.values(), strict=True)
     ]
     print(
         json.dumps(

@@ -76,6 +76,15 @@ def distributed(rows: int, cols: int, per_process: int, seconds: float = 15.0) -
             nm = sup.neighbour_metrics()
     loops = [r["loop"] for r in reps.values()]
     ticks = sum(lp["ticks"] for lp in loops)
+    procs: dict[int, list[dict]] = {}
+    for lp in loops:
+        procs.setdefault(lp["pid"], []).append(lp)
+    # a process's CPU (all its threads) per agent tick, from one report (its agents tick together)
+    cpu_ms = [
+        1e3 * lp["process_cpu_s"] / (len(g) * lp["ticks"])
+        for g in procs.values()
+        for lp in [max(g, key=lambda lp: lp["process_cpu_s"])]
+    ]
     late = sum(lp["late_ticks"] for lp in loops)
     return {
         "n": n,
@@ -84,6 +93,7 @@ def distributed(rows: int, cols: int, per_process: int, seconds: float = 15.0) -
         "ticks": ticks,
         "late_pct": 100.0 * late / max(ticks, 1),
         "tick_cost_ms": statistics.median(lp["tick_cost_ms"] for lp in loops),
+        "process_cpu_ms_per_agent_tick": statistics.median(cpu_ms),
         "age_p99_ms": nm["neighbour_age_p99_ms"],
         "age_p50_ms": statistics.median(
             r["age_p50_ms"] for r in nm["neighbours_per_agent"].values() if r["age_p50_ms"] is not None
@@ -101,7 +111,8 @@ if __name__ == "__main__":
         ratio = (r["late_pct"] + 0.01) / (base["late_pct"] + 0.01)
         print(
             f"distributed {r['n']:3d} agents ({r['per_process']} per process) at 20 Hz: {r['ticks']} ticks, "
-            f"{r['late_pct']:.2f} % late -> {verdict}; agent tick {r['tick_cost_ms']:.3f} ms (median); "
+            f"{r['late_pct']:.2f} % late -> {verdict}; agent tick {r['tick_cost_ms']:.3f} ms (median), "
+            f"process CPU {r['process_cpu_ms_per_agent_tick']:.3f} ms an agent tick (median process); "
             f"neighbour age p50 {r['age_p50_ms']:.2f} ms, worst agent's p99 {r['age_p99_ms']:.2f} ms, "
             f"{r['lost']} lost; supervisor {r['supervisor_late_pct']:.2f} % late. Baseline centralised: "
             f"{base['late_pct']:.2f} % late (late-share ratio distributed/centralised {ratio:.1f})"

@@ -21,6 +21,7 @@ from gcs.bus.zenoh import (
     AGENT_PHASES,
     STATE_FORMAT,
     AgentState,
+    AgeWindow,
     BusConfig,
     LocalStates,
     NeighbourStats,
@@ -323,6 +324,21 @@ def test_a_state_published_ahead_is_carried_from_the_instant_it_refers_to() -> N
     assert predicted_position(d, 100.25, 2.0) == pytest.approx((10.0, 0.0))
     assert predicted_position(d, 100.5, 2.0) == pytest.approx((10.0, 4.0))
     assert decode_state(dataclasses.replace(s, ahead_s=-1.0).encode()) == "bad_ahead"
+
+
+@settings(max_examples=50, deadline=None)
+@given(st.lists(st.floats(0.0, 5.0), min_size=0, max_size=60), st.integers(1, 20))
+def test_the_age_window_keeps_the_last_ages(ages: list[float], size: int) -> None:
+    """Once full, each new age replaces the oldest; the window's quantiles are over what it keeps."""
+    w = AgeWindow(size)
+    w.extend(ages)
+    kept = ages[-size:] if ages else []
+    assert len(w) == len(kept) and sorted(w) == sorted(kept)
+    s = NeighbourStats(ages_s=w)
+    a = sorted(kept)
+    assert s.age_quantiles_ms(0.5) == [1e3 * a[min(len(a) - 1, len(a) // 2)] if a else None]
+    w.clear()
+    assert len(w) == 0 and s.age_quantiles_ms(0.5, 0.99) == [None, None]
 
 
 @settings(max_examples=50, deadline=None)

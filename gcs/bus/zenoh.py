@@ -23,12 +23,12 @@ import random
 import struct
 import threading
 import time
-from collections import deque
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from gcs.bus.endpoints import enable_readback, tune_transport
 from gcs.bus.security import apply
@@ -172,6 +172,37 @@ def open_session(
         ) from None
 
 
+class AgeWindow:
+    """The last ``size`` sample ages (s) in one preallocated array, for the health reports'
+    quantiles: reading a 4,096-age deque into an array took 75 us a report, and 7 % of an agent
+    process's main thread with 25 agents a process and 250 in all (py-spy --native)."""
+
+    def __init__(self, size: int = 4096) -> None:
+        self._a = np.empty(size)
+        self._n = 0
+
+    def append(self, age_s: float) -> None:
+        self._a[self._n % self._a.size] = age_s
+        self._n += 1
+
+    def extend(self, ages_s: Iterable[float]) -> None:
+        for a in ages_s:
+            self.append(a)
+
+    def clear(self) -> None:
+        self._n = 0
+
+    def values(self) -> NDArray[np.float64]:
+        """The kept ages, in no particular order (a view: copy it to keep it)."""
+        return self._a[: min(self._n, self._a.size)]
+
+    def __len__(self) -> int:
+        return min(self._n, self._a.size)
+
+    def __iter__(self) -> Iterator[float]:
+        return iter(self.values().tolist())
+
+
 @dataclass
 class NeighbourStats:
     """What a table received: samples, drops by reason, sequence gaps (lost samples), ages."""
@@ -179,7 +210,7 @@ class NeighbourStats:
     received: int = 0
     drops: dict[str, int] = field(default_factory=dict)
     gaps: int = 0  # samples missing between consecutive sequence numbers (lost on the way)
-    ages_s: deque[float] = field(default_factory=lambda: deque(maxlen=4096))
+    ages_s: AgeWindow = field(default_factory=AgeWindow)
 
     @property
     def dropped(self) -> int:
@@ -196,9 +227,9 @@ class NeighbourStats:
     def age_quantiles_ms(self, *qs: float) -> list[float | None]:
         """The ages (ms) at quantiles ``qs`` of the kept window: the sorted window's element
         ``int(q n)``, found by one partial sort for all of them (a health report's cost)."""
-        if not self.ages_s:
+        a = self.ages_s.values()
+        if not a.size:
             return [None] * len(qs)
-        a = np.fromiter(self.ages_s, float, len(self.ages_s))
         at = [min(a.size - 1, int(q * a.size)) for q in qs]
         part = np.partition(a, sorted(set(at)))
         return [1e3 * float(part[i]) for i in at]

@@ -63,6 +63,7 @@ log = logging.getLogger("gcs.distributed.agent")
 FLYING = ("assemble", "path", "rendezvous")
 RETRY_S = 1.0  # mode / arm requests to the own vehicle, at most once per this (real seconds)
 HEALTH_PERIOD_S = 1.0
+GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0  # spreads the agents' once-a-second work over the second
 
 
 @dataclass(frozen=True)
@@ -404,6 +405,10 @@ class Agent:
         self._retry_at = -math.inf
         self._last_cmd_s: float | None = None
         self._cmd_hist: deque[tuple[float, float, float]] = deque()  # (local time, v, omega) sent
+        # once-a-second work (heartbeat, health report) at a phase of its own: all the agents of a
+        # process tick in one loop pass, so in step they made every twentieth tick of every process
+        # several times a usual one, and on a loaded machine late (issue 11)
+        self._phase = (sysid * GOLDEN) % 1.0
         self._last_hb = -math.inf
         self._last_health = -math.inf
         self._next_pub = -math.inf
@@ -626,7 +631,7 @@ class Agent:
         if now - self._last_hb >= 1.0 / self.speedup:  # the ground-station heartbeat, 1 Hz vehicle
             self.link.heartbeat()
             self.link.timesync()
-            self._last_hb = now
+            self._last_hb = self._phased(self._last_hb, now, 1.0 / self.speedup)
         s = self._sense(now, wall)
         self._request(now, s.phase)
         self.publish_state(s)
@@ -687,9 +692,12 @@ class Agent:
             # not flying: the next command starts a new count (a flying vehicle whose own state
             # is too old for a command keeps counting: after a stall that is the gap itself)
             self._last_cmd_s = None
-        if now - self._last_health >= HEALTH_PERIOD_S or tk.version != self._health_version:
+        due = now - self._last_health >= HEALTH_PERIOD_S
+        if due or tk.version != self._health_version:  # a new mission is answered at once
             self._health_version = tk.version
             self.publish_health(now)
+            if due:
+                self._last_health = self._phased(self._last_health, now, HEALTH_PERIOD_S)
         st.busy_s += tk.busy_s + shared_s + (time.perf_counter() - t_end)
         return cmd
 
@@ -727,12 +735,25 @@ class Agent:
             "neighbours": None if self.table is None else self.table.summary(),
             "absent_since": {}
             if self.table is None
-            else {str(j): s for j, s in self.table.alive_changed_s.items() if j not in self.table.alive},
+            else {  # its neighbours' (the liveliness table follows every agent of the fleet)
+                str(j): self.table.alive_changed_s[j]
+                for j in self.table.ids
+                if j not in self.table.alive and j in self.table.alive_changed_s
+            },
         }
 
     def publish_health(self, now: float) -> None:
         self._health.put(json.dumps(self.health(now)).encode())
-        self._last_health = now
+
+    def _phased(self, last_s: float, now: float, period_s: float) -> float:
+        """The ``last`` time for periodic work just done at ``now``: the first time it is set
+        back by this agent's phase, so the next one comes at its own point of the period; after
+        that the schedule keeps its phase (a report a tick late does not delay the next ones)
+        unless it fell a period behind."""
+        if last_s == -math.inf:
+            return now - self._phase * period_s
+        nxt = last_s + period_s
+        return nxt if now - nxt < period_s else now
 
     def stop(self) -> None:
         """A clean stop: the vehicle loiters (when it was flying) and the bus declarations go."""
