@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+import json
+import subprocess
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -79,6 +83,48 @@ def test_sparse_formulation_reaches_the_anchored_optimum_and_verifies() -> None:
         assert np.max(np.abs(s.edge_gains)) <= 1.0 + 1e-12
         _check_closed_loop(f, s)
     assert G.design_sdp(parallelogram_lattice(5, 5, 10.0), 1.0).formulation == "sparse"  # auto above 24
+
+
+DATA = Path(__file__).resolve().parent / "data"
+DESIGN_FILE = """
+import json, sys
+from gcs.formation import gains as G
+from gcs.formation.shapes import make_formation
+doc = json.load(open(sys.argv[1]))
+d = G.design_sdp(make_formation(doc["positions_m"], doc["edges"]), 1.0)
+print(json.dumps({"formulation": d.formulation, "ok": d.verification.ok, "eps": d.certificate_eps}))
+"""
+
+
+def test_a_formation_whose_clique_merging_never_finished_designs() -> None:
+    """An untuned formation (80 random points, Delaunay edges thinned): with Clarabel's default
+    clique merging its setup ran for over 10 minutes, so the design runs in its own process with
+    a bound a hundred times what it needs (about 1 s) and fails instead of hanging."""
+    try:
+        out = subprocess.run(
+            [sys.executable, "-c", DESIGN_FILE, str(DATA / "thinned_delaunay_80.json")],
+            capture_output=True,
+            text=True,
+            timeout=120,
+            check=True,
+        )
+    except subprocess.TimeoutExpired:
+        pytest.fail("the 80-agent design did not finish within 120 s (the solver's clique merging)")
+    got = json.loads(out.stdout.strip().splitlines()[-1])
+    assert got["formulation"] == "sparse" and got["ok"] and got["eps"] > 0
+
+
+def test_a_fast_solve_the_verifier_cannot_use_is_solved_again_refined(monkeypatch) -> None:
+    """The sparse design first solves without iterative refinement; when that attempt fails (here:
+    one iteration allowed), it solves again with the full settings and says so."""
+    monkeypatch.setattr(G, "SPARSE_FAST", {"iterative_refinement_enable": False, "max_iter": 1})
+    said: list[str] = []
+    f = parallelogram_lattice(5, 5, 10.0)
+    d = G.design_sdp(f, 1.0, formulation="sparse", on_status=said.append)
+    assert d.verification.ok and d.solver_status.endswith("(refined)")
+    assert any("solving again with iterative refinement" in m for m in said)
+    ref = G.design_sdp(f, 1.0, formulation="anchored")
+    assert d.certificate_eps == pytest.approx(ref.certificate_eps, rel=1e-4)
 
 
 def test_sparse_map_is_the_real_form_of_the_reduced_laplacian() -> None:

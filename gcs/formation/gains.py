@@ -31,6 +31,7 @@ import time
 import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import scipy.linalg as sla
@@ -422,6 +423,19 @@ def _reduced_real_form_map(formation: Formation, keep: NDArray[np.int64]) -> sp.
 
 
 SPARSE_TOL = 1e-6  # the sparse formulation's solver tolerance: the verifier, not the solver, certifies
+SPARSE_SETTINGS: dict[str, Any] = {
+    "tol_gap_abs": SPARSE_TOL,
+    "tol_gap_rel": SPARSE_TOL,
+    "tol_feas": SPARSE_TOL,
+    # Clarabel's default clique merging ("clique_graph") never finished the setup of some thinned
+    # random formations (80 agents: over 10 minutes, tests/test_gains.py); "parent_child"
+    # finished every formation tried, 0.1-0.2x slower on lattices
+    "chordal_decomposition_merge_method": "parent_child",
+}
+# tried first: without iterative refinement of each Newton step the solve takes 0.6x the time on
+# lattices of 100-200 agents, the same certificate to 4 digits; refused by the verifier (or the
+# solver), the design is solved again with it
+SPARSE_FAST: dict[str, Any] = {"iterative_refinement_enable": False}
 
 
 def design_sdp(
@@ -459,6 +473,8 @@ def design_sdp(
     n, e = formation.n, formation.edges
     E = len(e)
     say(f"kernel parametrisation ({n} agents, {E} edges)")
+    Qc: NDArray[np.float64] | None = None
+    B: NDArray[np.float64] | None = None
     if form == "sparse":
         C = kernel_constraints(formation)
         Qc = _row_space(C)
@@ -480,9 +496,9 @@ def design_sdp(
         lmi = cp.reshape(T @ x, (size, size), order="F")
         gains = cp.vstack([x[:E], x[E:]])
         constraints = [C @ x == 0]
-        opts = {"tol_gap_abs": SPARSE_TOL, "tol_gap_rel": SPARSE_TOL, "tol_feas": SPARSE_TOL}
+        opts: dict[str, Any] = dict(SPARSE_SETTINGS)
     else:
-        assert theta is not None
+        assert theta is not None and B is not None
         T, size = _basis_map(formation, B, form)
         lmi = cp.reshape(T @ theta, (size, size), order="F")
         gains = cp.vstack([B[:E] @ theta, B[E:] @ theta])
@@ -494,15 +510,53 @@ def design_sdp(
     constraints += [lmi - eps * eye >> 0, cp.norm(gains, 2, axis=0) <= gmax]
     prob = cp.Problem(cp.Maximize(eps), constraints)
     say(f"solving {form} SDP: {K} parameters, LMI {size}x{size}")
+    tries = [opts | SPARSE_FAST, opts] if form == "sparse" else [opts]
+    for k, settings in enumerate(tries):
+        try:
+            status, cert, w = _solve(prob, eps, x, theta, settings, verbose, gmax, E, form, Qc, B)
+            say("verifying")
+            return _finish(
+                formation,
+                w,
+                method="sdp",
+                formulation=form,
+                gain_max=gmax,
+                design_time_s=timer() - t0,
+                certificate_eps=cert,
+                solver_status=status if k == 0 else f"{status} (refined)",
+            )
+        except DesignError as exc:
+            if k == len(tries) - 1:
+                raise
+            say(f"{exc}; solving again with iterative refinement")
+    raise AssertionError("unreachable")  # the last try returns or raises
+
+
+def _solve(
+    prob: Any,
+    eps: Any,
+    x: Any,
+    theta: Any,
+    settings: dict[str, Any],
+    verbose: bool,
+    gmax: float,
+    E: int,
+    form: str,
+    Qc: NDArray[np.float64] | None,
+    B: NDArray[np.float64] | None,
+) -> tuple[str, float, NDArray[np.complex128]]:
+    """Solve the built SDP once with CLARABEL ``settings``: its status, certificate and edge gains."""
+    import cvxpy as cp
+
     try:
         with warnings.catch_warnings():
-            # "optimal_inaccurate" is reported in solver_status; the verifier below decides
+            # "optimal_inaccurate" is reported in solver_status; the verifier decides
             warnings.filterwarnings("ignore", message="Solution may be inaccurate")
-            prob.solve(solver=cp.CLARABEL, verbose=verbose, **opts)  # type: ignore[arg-type]
+            prob.solve(solver=cp.CLARABEL, verbose=verbose, **settings)
     except cp.error.SolverError as exc:
         raise DesignError(f"gain design (sdp): solver CLARABEL failed: {exc}") from exc
     status = str(prob.status)
-    solved = (x if x is not None else theta).value  # type: ignore[union-attr]
+    solved = (x if x is not None else theta).value
     if status not in ("optimal", "optimal_inaccurate") or solved is None:
         raise DesignError(f"gain design (sdp): solver status {status!r}, expected 'optimal'")
     cert = float(eps.value)
@@ -512,27 +566,17 @@ def design_sdp(
             "non-kernel eigenvalue negative on this graph (not rigid enough: add edges)"
         )
     if x is not None:
+        assert Qc is not None
         # exact kernel, then the gain bound (a scale keeps the kernel); the verifier certifies
         xv = np.asarray(solved, dtype=float)
         xv = xv - Qc @ (Qc.T @ xv)
         top = float(np.max(np.hypot(xv[:E], xv[E:])))
         if top > gmax:
             xv *= gmax / top
-        w = xv[:E] + 1j * xv[E:]
-    else:
-        th = np.asarray(solved)
-        w = B[:E] @ th + 1j * (B[E:] @ th)
-    say("verifying")
-    return _finish(
-        formation,
-        w,
-        method="sdp",
-        formulation=form,
-        gain_max=gmax,
-        design_time_s=timer() - t0,
-        certificate_eps=cert,
-        solver_status=status,
-    )
+        return status, cert, xv[:E] + 1j * xv[E:]
+    assert B is not None and form != "sparse"
+    th = np.asarray(solved)
+    return status, cert, B[:E] @ th + 1j * (B[E:] @ th)
 
 
 def _basis_map(formation: Formation, B: NDArray[np.float64], form: str) -> tuple[sp.csr_matrix, int]:
