@@ -6,6 +6,10 @@ Every design is verified (``GainDesign.verification``); the figure is written to
 ``docs/img/sdp_design_time.png`` (log-log).
 
     .venv/bin/python bench/bench_gains.py [--sizes 4x4,5x5,...] [--baseline-max 100] [--plot PATH]
+        [--previous]
+
+``--previous`` also times the sparse formulation with its solver settings before session 17
+(Clarabel's default clique merging, every Newton step refined), in the same process.
 """
 
 from __future__ import annotations
@@ -21,10 +25,21 @@ SIZES = "4x4,5x5,6x6,7x7,8x8,10x10,12x12,10x20"
 PLOT = Path(__file__).resolve().parent.parent / "docs" / "img" / "sdp_design_time.png"
 
 
-def timed(f: object, formulation: str) -> tuple[float, G.GainDesign]:
-    t0 = time.perf_counter()
-    d = G.design_sdp(f, 1.0, formulation=formulation)  # type: ignore[arg-type]
-    return time.perf_counter() - t0, d
+# the sparse formulation's solver settings before session 17: Clarabel's default clique merging,
+# every Newton step refined (the baseline of --previous)
+PREVIOUS = {"tol_gap_abs": G.SPARSE_TOL, "tol_gap_rel": G.SPARSE_TOL, "tol_feas": G.SPARSE_TOL}
+
+
+def timed(f: object, formulation: str, previous: bool = False) -> tuple[float, G.GainDesign]:
+    kept = G.SPARSE_SETTINGS, G.SPARSE_FAST
+    if previous:
+        G.SPARSE_SETTINGS, G.SPARSE_FAST = PREVIOUS, {}
+    try:
+        t0 = time.perf_counter()
+        d = G.design_sdp(f, 1.0, formulation=formulation)  # type: ignore[arg-type]
+        return time.perf_counter() - t0, d
+    finally:
+        G.SPARSE_SETTINGS, G.SPARSE_FAST = kept
 
 
 def main() -> None:
@@ -32,6 +47,9 @@ def main() -> None:
     ap.add_argument("--sizes", default=SIZES, help="lattices ROWSxCOLS, comma-separated")
     ap.add_argument("--baseline-max", type=int, default=100, help="time 'anchored' up to this many agents")
     ap.add_argument("--plot", default=str(PLOT), help="where to write the log-log figure ('' for none)")
+    ap.add_argument(
+        "--previous", action="store_true", help="also time the sparse solver settings before session 17"
+    )
     args = ap.parse_args()
     timed(parallelogram_lattice(3, 3, 10.0), "sparse")  # import cvxpy and the solver once
     rows = []
@@ -50,6 +68,9 @@ def main() -> None:
                 f"   anchored {t_a:7.2f} s  rate {a.rate_per_s:.4f}/s  eps {a.certificate_eps:.2e}  "
                 f"ratio {t_a / t_s:.1f}x"
             )
+        if args.previous:
+            t_p, p = timed(f, "sparse", previous=True)
+            line += f"   previous settings {t_p:7.2f} s  eps {p.certificate_eps:.2e}  ratio {t_p / t_s:.2f}x"
         print(line, flush=True)
         rows.append((f.n, t_s, t_a))
     plot = Path(args.plot) if args.plot else None  # Path("") would be the current folder
