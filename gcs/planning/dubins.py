@@ -616,20 +616,24 @@ def _length_block(
         total += straight
         total += r * _sweep_fast(df * (p1 - theta))
         np.minimum(best, total, out=best)
-    for d_out in (-1, 1):  # RLR, LRL: only where the two outer circles are within 4 R
+    # RLR, LRL: only where the two outer circles are within 4 R, and only where the best CSC is
+    # longer than pi R: a CCC candidate's middle arc is longer than pi (Dubins), so elsewhere
+    # it cannot win (the same minimum, without its arithmetic)
+    can = best > math.pi * r
+    for d_out in (-1, 1):
         dx = cg[d_out][0] - cs[d_out][0]
         dy = cg[d_out][1] - cs[d_out][1]
-        dist = np.hypot(dx, dy)
-        idx = np.nonzero((dist <= 4.0 * r) & (dist >= 1e-12))
+        dist2 = dx * dx + dy * dy
+        idx = np.nonzero(can & (dist2 <= 16.0 * r * r) & (dist2 >= 1e-24))
         if len(idx[0]) == 0:
             continue
-        sx = np.broadcast_to(cs[d_out][0], dist.shape)[idx]
-        sy = np.broadcast_to(cs[d_out][1], dist.shape)[idx]
+        sx = np.broadcast_to(cs[d_out][0], dist2.shape)[idx]
+        sy = np.broadcast_to(cs[d_out][1], dist2.shape)[idx]
         fx, fy = sx + dx[idx], sy + dy[idx]
-        q0 = np.broadcast_to(p0, dist.shape)[idx]
-        q1 = np.broadcast_to(p1, dist.shape)[idx]
+        q0 = np.broadcast_to(p0, dist2.shape)[idx]
+        q1 = np.broadcast_to(p1, dist2.shape)[idx]
         phi = np.arctan2(fy - sy, fx - sx)
-        alpha = np.arccos(np.clip(dist[idx] / (4.0 * r), -1.0, 1.0))
+        alpha = np.arccos(np.clip(np.hypot(dx[idx], dy[idx]) / (4.0 * r), -1.0, 1.0))
         for sign in (1.0, -1.0):
             h1, h2 = _ccc_headings(phi, sign * alpha, d_out)
             total = r * _sweep_fast(d_out * (h1 - q0)) + r * _sweep_fast(-d_out * (h2 - h1))
