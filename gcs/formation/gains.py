@@ -510,73 +510,57 @@ def design_sdp(
     constraints += [lmi - eps * eye >> 0, cp.norm(gains, 2, axis=0) <= gmax]
     prob = cp.Problem(cp.Maximize(eps), constraints)
     say(f"solving {form} SDP: {K} parameters, LMI {size}x{size}")
-    tries = [opts | SPARSE_FAST, opts] if form == "sparse" else [opts]
-    for k, settings in enumerate(tries):
+
+    def attempt(settings: dict[str, Any], note: str) -> GainDesign:
+        """Solve with CLARABEL ``settings`` and verify; :class:`DesignError` when either refuses."""
         try:
-            status, cert, w = _solve(prob, eps, x, theta, settings, verbose, gmax, E, form, Qc, B)
-            say("verifying")
-            return _finish(
-                formation,
-                w,
-                method="sdp",
-                formulation=form,
-                gain_max=gmax,
-                design_time_s=timer() - t0,
-                certificate_eps=cert,
-                solver_status=status if k == 0 else f"{status} (refined)",
+            with warnings.catch_warnings():
+                # "optimal_inaccurate" is reported in solver_status; the verifier decides
+                warnings.filterwarnings("ignore", message="Solution may be inaccurate")
+                prob.solve(solver=cp.CLARABEL, verbose=verbose, **settings)
+        except cp.error.SolverError as exc:
+            raise DesignError(f"gain design (sdp): solver CLARABEL failed: {exc}") from exc
+        status = str(prob.status)
+        solved = (x if x is not None else theta).value  # type: ignore[union-attr]
+        if status not in ("optimal", "optimal_inaccurate") or solved is None:
+            raise DesignError(f"gain design (sdp): solver status {status!r}, expected 'optimal'")
+        cert = float(eps.value)
+        if cert <= 0:
+            raise DesignError(
+                f"gain design (sdp): best certificate eps = {cert:.3e} <= 0: no gains make every "
+                "non-kernel eigenvalue negative on this graph (not rigid enough: add edges)"
             )
-        except DesignError as exc:
-            if k == len(tries) - 1:
-                raise
-            say(f"{exc}; solving again with iterative refinement")
-    raise AssertionError("unreachable")  # the last try returns or raises
-
-
-def _solve(
-    prob: Any,
-    eps: Any,
-    x: Any,
-    theta: Any,
-    settings: dict[str, Any],
-    verbose: bool,
-    gmax: float,
-    E: int,
-    form: str,
-    Qc: NDArray[np.float64] | None,
-    B: NDArray[np.float64] | None,
-) -> tuple[str, float, NDArray[np.complex128]]:
-    """Solve the built SDP once with CLARABEL ``settings``: its status, certificate and edge gains."""
-    import cvxpy as cp
-
-    try:
-        with warnings.catch_warnings():
-            # "optimal_inaccurate" is reported in solver_status; the verifier decides
-            warnings.filterwarnings("ignore", message="Solution may be inaccurate")
-            prob.solve(solver=cp.CLARABEL, verbose=verbose, **settings)
-    except cp.error.SolverError as exc:
-        raise DesignError(f"gain design (sdp): solver CLARABEL failed: {exc}") from exc
-    status = str(prob.status)
-    solved = (x if x is not None else theta).value
-    if status not in ("optimal", "optimal_inaccurate") or solved is None:
-        raise DesignError(f"gain design (sdp): solver status {status!r}, expected 'optimal'")
-    cert = float(eps.value)
-    if cert <= 0:
-        raise DesignError(
-            f"gain design (sdp): best certificate eps = {cert:.3e} <= 0: no gains make every "
-            "non-kernel eigenvalue negative on this graph (not rigid enough: add edges)"
+        if Qc is not None:
+            # exact kernel, then the gain bound (a scale keeps the kernel); the verifier certifies
+            xv = np.asarray(solved, dtype=float)
+            xv = xv - Qc @ (Qc.T @ xv)
+            top = float(np.max(np.hypot(xv[:E], xv[E:])))
+            if top > gmax:
+                xv *= gmax / top
+            w = xv[:E] + 1j * xv[E:]
+        else:
+            assert B is not None
+            th = np.asarray(solved)
+            w = B[:E] @ th + 1j * (B[E:] @ th)
+        say("verifying")
+        return _finish(
+            formation,
+            w,
+            method="sdp",
+            formulation=form,
+            gain_max=gmax,
+            design_time_s=timer() - t0,
+            certificate_eps=cert,
+            solver_status=status + note,
         )
-    if x is not None:
-        assert Qc is not None
-        # exact kernel, then the gain bound (a scale keeps the kernel); the verifier certifies
-        xv = np.asarray(solved, dtype=float)
-        xv = xv - Qc @ (Qc.T @ xv)
-        top = float(np.max(np.hypot(xv[:E], xv[E:])))
-        if top > gmax:
-            xv *= gmax / top
-        return status, cert, xv[:E] + 1j * xv[E:]
-    assert B is not None and form != "sparse"
-    th = np.asarray(solved)
-    return status, cert, B[:E] @ th + 1j * (B[E:] @ th)
+
+    if form != "sparse":
+        return attempt(opts, "")
+    try:
+        return attempt(opts | SPARSE_FAST, "")
+    except DesignError as exc:
+        say(f"{exc}; solving again with iterative refinement")
+        return attempt(opts, " (refined)")
 
 
 def _basis_map(formation: Formation, B: NDArray[np.float64], form: str) -> tuple[sp.csr_matrix, int]:
