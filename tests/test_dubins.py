@@ -9,7 +9,7 @@ import sys
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from gcs.errors import InputError
@@ -106,6 +106,7 @@ def test_every_candidate_reaches_goal_with_bounded_curvature(s, g, r) -> None:
 
 @settings(max_examples=300, deadline=None)
 @given(poses, poses, radii)
+@example((1.0, 0.0, 0.0), (1.0, 0.0, 1e-9), 1.0)  # found by hypothesis: a full circle was said
 def test_shortest_is_no_longer_than_any_word(s, g, r) -> None:
     best = D.shortest(s, g, r)
     for c in D.candidates(s, g, r):
@@ -114,6 +115,7 @@ def test_shortest_is_no_longer_than_any_word(s, g, r) -> None:
 
 @settings(max_examples=50, deadline=None)
 @given(st.lists(st.tuples(poses, poses, radii), min_size=1, max_size=40))
+@example([((1.0, 0.0, 0.0), (1.0, 0.0, 1e-9), 1.0)])  # centres 1e-9 m apart: one arc, both solvers
 def test_batch_equals_single(queries) -> None:
     S = np.array([q[0] for q in queries])
     G = np.array([q[1] for q in queries])

@@ -247,6 +247,17 @@ def _circle_centre(x: float, y: float, psi: float, turn: int, r: float) -> tuple
     return (x - turn * r * math.sin(psi), y + turn * r * math.cos(psi))
 
 
+def _concentric(
+    x0: float, y0: float, p0: float, x1: float, y1: float, p1: float, turn: int, r: float
+) -> bool:
+    """Whether the start and goal circles of ``turn`` are concentric by :func:`csc_lengths`' test
+    (centres closer than 1e-9 m, in its world coordinates)."""
+    sx, sy = _circle_centre(x0, y0, p0, turn, r)
+    fx, fy = _circle_centre(x1, y1, p1, turn, r)
+    dx, dy = fx - sx, fy - sy
+    return dx * dx + dy * dy < 1e-18
+
+
 def csc_lengths(
     start: Pose, goal: Pose, word: str, r_start_m: float, r_end_m: float
 ) -> tuple[float, float, float] | None:
@@ -350,12 +361,16 @@ def _shortest_lengths(
     a = (p0 - phi) % TWO_PI
     b = (p1 - phi) % TWO_PI
     sa, ca, sb, cb = math.sin(a), math.cos(a), math.sin(b), math.cos(b)
-    tiny = 1e-18 / (r * r)  # centres closer than 1e-9 m: concentric, as in :func:`csc_lengths`
+    # centres closer than 1e-9 m are concentric; near that bound the normalised distance and
+    # :func:`csc_lengths`' world one round differently (a goal 1e-9 rad off: one said a full
+    # circle, the other an arc of 1e-9), so there the world test decides, as for every other word
+    near = 4e-18 / (r * r)
     # LSL: (X, Y) is the left circles' centre difference over r, in the frame of the line;
     # equal centres mean one arc, from heading a to heading b
     X, Y = d + sa - sb, cb - ca
     p2_lsl = X * X + Y * Y
-    tl = math.atan2(Y, X) if p2_lsl >= tiny else b
+    one_arc = p2_lsl < near and _concentric(x0, y0, p0, x1, y1, p1, 1, r)
+    tl = b if one_arc else math.atan2(Y, X)
     t = (tl - a) % TWO_PI
     if t > _SNAP:
         t = 0.0
@@ -367,7 +382,8 @@ def _shortest_lengths(
     # RSR
     X, Y = d - sa + sb, ca - cb
     p2_rsr = X * X + Y * Y
-    tr = math.atan2(Y, X) if p2_rsr >= tiny else b
+    one_arc = p2_rsr < near and _concentric(x0, y0, p0, x1, y1, p1, -1, r)
+    tr = b if one_arc else math.atan2(Y, X)
     t = (a - tr) % TWO_PI
     if t > _SNAP:
         t = 0.0
