@@ -41,6 +41,7 @@ from gcs.link import signing
 from gcs.link.frames import planar_to_ned
 from gcs.link.mavlink import POOL_MAX_VEHICLES, LinkError, LinkSet, VehicleLink, vehicle_sysid
 from gcs.link.tlog import TlogWriter, close_all
+from gcs.link.transport import UdpHubs
 from gcs.live.loop import SupervisorLoop, VirtualClock
 from gcs.live.procs import die_with_parent
 from gcs.live.supervisor import Supervisor
@@ -495,8 +496,11 @@ class Fleet:
         stepper = None
         vl: list[VehicleLink] = []
         try:
+            hubs = UdpHubs() if live.sockets == "shared" else None
             vl = [
-                VehicleLink(u, sysid=vehicle_sysid(k + 1), source_system=live.sysid, signing_key=key)
+                VehicleLink(
+                    u, sysid=vehicle_sysid(k + 1), source_system=live.sysid, signing_key=key, hubs=hubs
+                )
                 for k, u in enumerate(addrs)
             ]
             # one tlog per group of 250 (a pool, a radio): its system ids are unique in it

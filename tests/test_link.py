@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import socket
+import time
 from pathlib import Path
 
 import numpy as np
@@ -15,6 +16,7 @@ from gcs.fleet import Fleet
 from gcs.link import tlog
 from gcs.link.mavlink import FleetTelemetry, LinkError, SeqWindow, VehicleLink
 from gcs.link.tlog import TlogWriter
+from gcs.link.transport import UdpHubs
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 
@@ -341,7 +343,11 @@ def _udp_pair() -> tuple[socket.socket, int]:
     return vehicle, vehicle.getsockname()[1]
 
 
-def test_a_link_set_behind_its_telemetry_drops_superseded_states_and_says_so() -> None:
+SOCKETS = pytest.mark.parametrize("shared", [False, True], ids=["per-vehicle", "shared"])
+
+
+@SOCKETS
+def test_a_link_set_behind_its_telemetry_drops_superseded_states_and_says_so(shared: bool) -> None:
     """Over real UDP: a vehicle's backlog of 30 position+attitude datagrams, an ack and a
     heartbeat among them. A set that is not behind reads them all; behind, it keeps the
     newest state, the ack and the heartbeat, drops the rest unread, counts them, and does not
@@ -349,7 +355,7 @@ def test_a_link_set_behind_its_telemetry_drops_superseded_states_and_says_so() -
     from gcs.link.mavlink import LinkSet
 
     vehicle, port = _udp_pair()
-    links = LinkSet([VehicleLink(f"udpout:127.0.0.1:{port}", sysid=1)])
+    links = LinkSet([VehicleLink(f"udpout:127.0.0.1:{port}", sysid=1, hubs=UdpHubs() if shared else None)])
     lk = links.links[0]
     try:
         lk.heartbeat()  # the vehicle learns our address
@@ -396,13 +402,18 @@ def test_a_link_set_behind_its_telemetry_drops_superseded_states_and_says_so() -
         vehicle.close()
 
 
-def test_a_receive_budget_defers_the_unread_sockets_to_the_next_poll_first() -> None:
-    """Twenty vehicles ready and no budget to speak of: one poll reads one socket, says it is
-    behind, and the sockets it left go first next time, so every vehicle is read in turn."""
+@SOCKETS
+def test_a_receive_budget_defers_the_unread_sockets_to_the_next_poll_first(shared: bool) -> None:
+    """Twenty vehicles ready and no budget to speak of: one poll handles one vehicle, says it is
+    behind, and the vehicles it left go first next time, so every vehicle is read in turn
+    (shared: the socket was read, the datagrams wait in the links' inboxes)."""
     from gcs.link.mavlink import LinkSet
 
     pairs = [_udp_pair() for _ in range(20)]
-    links = LinkSet([VehicleLink(f"udpout:127.0.0.1:{p}", sysid=1) for _, p in pairs], receive_budget_s=0.0)
+    hubs = UdpHubs() if shared else None
+    links = LinkSet(
+        [VehicleLink(f"udpout:127.0.0.1:{p}", sysid=1, hubs=hubs) for _, p in pairs], receive_budget_s=0.0
+    )
     try:
         enc = mav.MAVLink(None, srcSystem=1, srcComponent=1)
         for lk, (vehicle, _) in zip(links.links, pairs, strict=True):
@@ -416,6 +427,109 @@ def test_a_receive_budget_defers_the_unread_sockets_to_the_next_poll_first() -> 
         links.close()
         for v, _ in pairs:
             v.close()
+
+
+def _position(sysid: int, seq: int, boot_ms: int, north_m: float) -> bytes:
+    msg = mav.MAVLink_local_position_ned_message(boot_ms, north_m, 0.0, -100.0, 0, 0, 0)
+    return _frame(msg, sysid, seq=seq)
+
+
+def test_a_shared_socket_hands_each_vehicle_its_own_datagrams_and_counts_strangers() -> None:
+    """Three vehicles on one bridge socket, over real UDP: each hears the bridge at the same
+    address, each link gets its own vehicle's states in order, and a stranger's datagram (one
+    claiming to be vehicle 1) is counted and reaches no link."""
+    from gcs.link.mavlink import LinkSet
+
+    pairs = [_udp_pair() for _ in range(3)]
+    stranger, _ = _udp_pair()
+    hubs = UdpHubs()
+    links = LinkSet(
+        [VehicleLink(f"udpout:127.0.0.1:{p}", sysid=k + 1, hubs=hubs) for k, (_, p) in enumerate(pairs)]
+    )
+    try:
+        assert len(links.hubs) == 1 and len(links.sel.get_map()) == 1  # one socket for three vehicles
+        heard = set()
+        for lk, (v, _) in zip(links.links, pairs, strict=True):
+            lk.heartbeat()
+            heard.add(v.recvfrom(1024)[1])
+        assert len(heard) == 1
+        gcs_addr = heard.pop()
+        stranger.sendto(_position(1, 0, 5000, 99.0), gcs_addr)
+        for s in range(3):
+            for k, (v, _) in enumerate(pairs):
+                v.sendto(_position(k + 1, s, 1000 + 20 * s, 10.0 * (k + 1) + s), gcs_addr)
+        got, t_end = 0, time.monotonic() + 5.0
+        while got < 9 and time.monotonic() < t_end:
+            got += links.poll(0.5)
+        assert got == 9 and links.foreign_datagrams == 1
+        assert [lk.tel.north_m for lk in links.links] == [12.0, 22.0, 32.0]
+        assert [lk.seq.received for lk in links.links] == [3, 3, 3]
+        assert all(lk.seq.lost == 0 and "out_of_order_telemetry" not in lk.counters for lk in links.links)
+    finally:
+        links.close()
+        stranger.close()
+        for v, _ in pairs:
+            v.close()
+    assert all(h.sock.fileno() == -1 for h in hubs.hubs)  # closed with its last link
+
+
+@SOCKETS
+def test_datagrams_the_kernel_drops_on_a_full_buffer_are_counted(shared: bool) -> None:
+    """A burst into the kernel's smallest receive buffer: what did not fit is dropped by the
+    kernel, and the link set counts exactly those (``SO_RXQ_OVFL``), so an overload is said."""
+    from gcs.link.mavlink import LinkSet
+
+    vehicle, port = _udp_pair()
+    links = LinkSet([VehicleLink(f"udpout:127.0.0.1:{port}", sysid=1, hubs=UdpHubs() if shared else None)])
+    lk = links.links[0]
+    try:
+        lk.transport.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1)  # the kernel's minimum
+        lk.heartbeat()
+        _, gcs_addr = vehicle.recvfrom(1024)
+        sent = 300
+        for s in range(sent):
+            vehicle.sendto(_position(1, s % 256, 1000 + 20 * s, float(s)), gcs_addr)
+        got = links.poll(1.0)
+        assert 0 < got < sent  # the buffer holds a few
+        vehicle.sendto(_position(1, 44, 1000 + 20 * sent, 1.0), gcs_addr)  # brings the kernel's count
+        got += links.poll(1.0)
+        assert links.kernel_drops == sent + 1 - got
+    finally:
+        links.close()
+        vehicle.close()
+
+
+def test_a_fleet_larger_than_the_open_file_limit_connects_over_shared_sockets() -> None:
+    """1,000 links under a limit of 256 open files (a desktop's default is 1,024): over shared
+    sockets they open (a few sockets), with a socket each they cannot. No datagram is sent."""
+    import subprocess
+    import sys
+
+    code = """
+import resource
+_, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
+resource.setrlimit(resource.RLIMIT_NOFILE, (256, hard))
+from gcs.link.mavlink import LinkSet, VehicleLink
+from gcs.link.transport import UdpHubs
+hubs = UdpHubs()
+links = LinkSet([VehicleLink(f"udpout:127.0.0.1:{20000 + k}", sysid=1, hubs=hubs) for k in range(1000)])
+print("shared", len(links.hubs), len(links.sel.get_map()))
+links.close()
+opened = []
+try:
+    for k in range(1000):
+        opened.append(VehicleLink(f"udpout:127.0.0.1:{20000 + k}", sysid=1))
+except OSError as exc:
+    print("per-vehicle", len(opened), exc.errno)
+"""
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True
+    )
+    lines = dict(line.split(" ", 1) for line in out.stdout.splitlines())
+    hubs, registered = map(int, lines["shared"].split())
+    assert 1 <= hubs <= 64 and registered == hubs, out.stdout
+    opened, errno = map(int, lines["per-vehicle"].split())
+    assert opened < 256 and errno == 24, out.stdout  # EMFILE
 
 
 def test_a_command_refused_by_many_vehicles_is_one_readable_error() -> None:

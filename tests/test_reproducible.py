@@ -54,8 +54,16 @@ def test_lockstep_example1_flies_like_the_model_and_within_the_paper(
 
 
 def test_lockstep_runs_are_identical(tmp_path, load_cfg) -> None:
-    a, _ = _fly("configs/paper-assembly-6.toml", tmp_path / "a")
-    b, _ = _fly("configs/paper-assembly-6.toml", tmp_path / "b")
+    """Two runs, one over shared sockets (the default) and one with a socket per vehicle
+    (``[live] sockets``): the same numbers, bit for bit."""
+    import dataclasses
+
+    cfg = load_cfg("paper-assembly-6")
+    a, fa = _fly(cfg, tmp_path / "a")
+    per_vehicle = dataclasses.replace(cfg, live=dataclasses.replace(cfg.live, sockets="per-vehicle"))
+    b, fb = _fly(per_vehicle, tmp_path / "b")
+    assert len({id(lk.transport.sock) for lk in fa.links.links}) == 1  # one socket for the six
+    assert len({id(lk.transport.sock) for lk in fb.links.links}) == 6
     for k in (*KEYS, "ticks"):
         assert a[k] == b[k], (k, a[k], b[k])
     ra, rb = np.load(tmp_path / "a" / "run.npz"), np.load(tmp_path / "b" / "run.npz")

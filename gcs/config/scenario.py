@@ -225,6 +225,9 @@ class LiveConfig:
     # while the control loops run late (this machine cannot hold it), "fixed" keeps it and says so
     pace: str = "adaptive"
     min_speedup: float = 1.0
+    # "shared": udpout links share a few sockets, demultiplexed by the vehicle's address (fewer
+    # open files and system calls); "per-vehicle": each link has a socket of its own
+    sockets: str = "shared"
 
     def vehicle_url(self, k: int) -> str:
         """Vehicle ``k``'s address: ``urls[k - 1]``, else ``udpout:host:(base_port + k)``."""
@@ -492,6 +495,7 @@ def _live(sec: _Section, n: int) -> LiveConfig:
         neighbour_prediction=sec.string("neighbour_prediction", "reference", choices=("reference", "state")),
         pace=sec.string("pace", "adaptive", choices=("adaptive", "fixed")),
         min_speedup=sec.number("min_speedup", 1.0, lo=0.0, lo_open=True, hi=100.0),
+        sockets=sec.string("sockets", "shared", choices=("shared", "per-vehicle")),
     )
     sec.check_unknown()
     return live

@@ -54,6 +54,7 @@ from gcs.formation.tracking import track
 from gcs.link.frames import ned_to_planar, yaw_rate_to_omega
 from gcs.link.mavlink import GUIDED, LOITER, RTL, LinkError, LinkSet, VehicleLink, vehicle_sysid
 from gcs.link.tlog import TlogWriter
+from gcs.link.transport import UdpHubs
 from gcs.planning.reference import PathFollower, Reference
 from gcs.planning.rendezvous import TURN_HEADROOM, leg_reference
 from gcs.predict import MAX_PREDICT_S, carry, replay_one
@@ -858,8 +859,9 @@ def run_agents(
     if len(ids) != len(urls):
         raise GcsError(f"agent: expected one --vehicle URL per --id, got {len(urls)} for {len(ids)} ids")
     stop = stop or threading.Event()
+    hubs = UdpHubs() if live.sockets == "shared" else None
     links = [
-        VehicleLink(u, sysid=vehicle_sysid(k), source_system=live.sysid, signing_key=signing_key)
+        VehicleLink(u, sysid=vehicle_sysid(k), source_system=live.sysid, signing_key=signing_key, hubs=hubs)
         for k, u in zip(ids, urls, strict=True)
     ]
     linkset = LinkSet(links, tlog=TlogWriter(tlog_path) if tlog_path else None)

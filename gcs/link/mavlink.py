@@ -17,6 +17,7 @@ import time
 from collections import Counter, deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -27,7 +28,7 @@ from gcs.errors import InputError, LinkError, expected
 from gcs.link import codec, signing
 from gcs.link.frames import body_command
 from gcs.link.tlog import TlogWriter, close_all
-from gcs.link.transport import Transport, make_transport
+from gcs.link.transport import SharedUdp, Transport, UdpHub, UdpHubs, make_transport
 
 log = logging.getLogger("gcs.link")
 
@@ -324,9 +325,12 @@ class VehicleLink:
         signing_key: bytes | None = None,
         clock: Callable[[], float] = time.monotonic,
         down_after_s: float = 0.3,
+        hubs: UdpHubs | None = None,
     ) -> None:
+        """``hubs``: a ``udpout`` link shares a socket with the other links of these hubs
+        (:class:`gcs.link.transport.UdpHubs`), else it has its own."""
         self.url = url
-        self.transport = make_transport(url)
+        self.transport = make_transport(url, hubs)
         self.sysid = sysid  # expected system id (None: take the first heartbeat's)
         self.clock = clock
         self.down_after_s = down_after_s
@@ -700,7 +704,7 @@ class LinkSet:
     receive_budget_s: float | None = None  # real seconds of reading per poll (None: no limit)
 
     def __post_init__(self) -> None:
-        self._deferred: set[VehicleLink] = set()
+        self._deferred: set[Any] = set()  # links and shared sockets the last poll left unread
         self.behind = False  # the last poll left ready sockets unread
         self.budget_spent_polls = self.shed_datagrams = 0
         self._fwd: Transport | None = None
@@ -711,12 +715,35 @@ class LinkSet:
                 raise InputError(expected("forward", "udpout:HOST:PORT", self.forward_url))
             self._fwd = make_transport(self.forward_url)
             self.sel.register(self._fwd.sock, selectors.EVENT_READ, None)
+        self.hubs: list[UdpHub] = []  # the shared sockets among the links' transports
+        self._by_transport = {lk.transport: lk for lk in self.links}
         for link in self.links:
             if link.tlog is None:  # a link may bring its own (a fleet over several pools: one per pool)
                 link.tlog = self.tlog
             if self._fwd is not None:
                 link.forward = self._fwd.send
-            self.sel.register(link.transport.sock, selectors.EVENT_READ, link)
+            t = link.transport
+            if isinstance(t, SharedUdp):
+                if t.hub not in self.hubs:
+                    self.hubs.append(t.hub)
+                    self.sel.register(t.hub.sock, selectors.EVENT_READ, t.hub)
+            else:
+                self.sel.register(t.sock, selectors.EVENT_READ, link)
+        self._sockets: list[Transport | UdpHub] = [
+            *self.hubs,
+            *(lk.transport for lk in self.links if not isinstance(lk.transport, SharedUdp)),
+        ]
+
+    @property
+    def kernel_drops(self) -> int:
+        """Datagrams the kernel dropped on the links' sockets (their buffers were full)."""
+        return sum(x.kernel_drops for x in self._sockets)
+
+    @property
+    def foreign_datagrams(self) -> int:
+        """Datagrams the shared sockets received from no link's vehicle (a link's own socket
+        counts them in the link's counters, ``foreign_datagram``)."""
+        return sum(h.foreign_datagrams for h in self.hubs)
 
     def poll(self, timeout_s: float) -> int:
         """Read the ready sockets; returns the number of datagrams handled.
@@ -734,38 +761,60 @@ class LinkSet:
         t0 = time.perf_counter()
         budget = self.receive_budget_s
         deadline = math.inf if budget is None else t0 + budget
-        if self._deferred:  # last poll's unread sockets first
-            first = self._deferred
+        first = self._deferred  # last poll's unread links (and sockets) go first
+        if first:
             events.sort(key=lambda e: e[0].data not in first)
-        deferred: set[VehicleLink] = set()
+        # links of a shared socket whose datagrams the last poll read but did not handle
+        todo = [lk for lk in first if isinstance(lk.transport, SharedUdp) and lk.transport.inbox]
+        deferred: set[Any] = set()
         shed = self.behind
-        read = 0
+        done = 0  # links handled: one at least a poll, so the reading always progresses
+        for lk in todo:
+            if done and time.perf_counter() > deadline:
+                deferred.add(lk)
+                continue
+            done += 1
+            n += self._handle(lk, shed)
         for key, _ in events:
-            if key.data is None:
+            src = key.data
+            if src is None:
                 n += self._from_forward()
                 continue
-            link: VehicleLink = key.data
-            if deferred or (read and time.perf_counter() > deadline):  # one socket at least: progress
-                deferred.add(link)
+            if deferred or (done and time.perf_counter() > deadline):
+                deferred.add(src)
                 continue
-            read += 1
-            batch = link.transport.recv()
-            if shed and len(batch) > 1:
-                kept = link.shed_superseded(batch)
-                self.shed_datagrams += len(batch) - len(kept)
-                for d, age, frames in kept:
-                    link.receive(d, age, frames)
-                n += len(kept)
+            if not isinstance(src, UdpHub):
+                done += 1
+                n += self._handle(src, shed)
                 continue
-            for d, age in batch:
-                link.receive(d, age)
-                n += 1
+            for t in src.read(deadline):
+                lk = self._by_transport[t]
+                if lk in deferred:
+                    continue  # its older datagrams wait in its inbox: handled first next poll
+                if done and time.perf_counter() > deadline:
+                    deferred.add(lk)
+                    continue
+                done += 1
+                n += self._handle(lk, shed)
         self._deferred = deferred
         if deferred:
             self.budget_spent_polls += 1
         self.behind = bool(deferred)
         self.rx_busy_s += time.perf_counter() - t0
         return n
+
+    def _handle(self, link: VehicleLink, shed: bool) -> int:
+        """Read one link's waiting datagrams (behind: without the superseded ones)."""
+        batch = link.transport.recv()
+        if shed and len(batch) > 1:
+            kept = link.shed_superseded(batch)
+            self.shed_datagrams += len(batch) - len(kept)
+            for d, age, frames in kept:
+                link.receive(d, age, frames)
+            return len(kept)
+        for d, age in batch:
+            link.receive(d, age)
+        return len(batch)
 
     def _from_forward(self) -> int:
         """Frames from the forward peer (a ground station watching) go to the vehicle they target."""
@@ -882,11 +931,14 @@ class LinkSet:
         return {lk.url: (lk.texts[-1] if lk.texts else None) for lk in refused}
 
     def close(self) -> None:
+        for hub in self.hubs:
+            self.sel.unregister(hub.sock)
         for lk in self.links:
-            try:
-                self.sel.unregister(lk.transport.sock)
-            except (KeyError, ValueError):
-                log.debug("link %s was not registered", lk.url)
+            if not isinstance(lk.transport, SharedUdp):
+                try:
+                    self.sel.unregister(lk.transport.sock)
+                except (KeyError, ValueError):
+                    log.debug("link %s was not registered", lk.url)
             lk.close()
         if self._fwd is not None:
             self.sel.unregister(self._fwd.sock)

@@ -50,6 +50,7 @@ class LoopStats:
     stale_ticks: int = 0  # ticks that flew on a state older than two control periods
     shed_datagrams: int = 0  # older state datagrams dropped unread while the bridge was behind
     budget_spent_polls: int = 0  # polls that used up their receive budget before every socket
+    kernel_drops: int = 0  # datagrams the kernel dropped on the bridge's full receive buffers
     max_state_age_s: float = 0.0  # oldest state (vehicle seconds) that entered a tick
     max_command_gap_s: float = 0.0  # longest time (vehicle s) a flying vehicle went without a command
     events: list[tuple[float, str]] = field(default_factory=list)
@@ -321,22 +322,25 @@ class SupervisorLoop(ABC):
         elif change is False:
             self.degradation.clear(key)
 
-    def note_receive_backlog(self, shed: int, spent: int, budget_s: float) -> None:
-        """Since the last tick: ``shed`` superseded state datagrams dropped unread and ``spent``
-        polls that used up their receive budget (``budget_s`` real s). Either on more than 1 %
-        of the recent ticks is degraded: the bridge does not keep up with its telemetry."""
+    def note_receive_backlog(self, shed: int, spent: int, budget_s: float, dropped: int = 0) -> None:
+        """Since the last tick: ``shed`` superseded state datagrams dropped unread, ``spent``
+        polls that used up their receive budget (``budget_s`` real s) and ``dropped`` datagrams
+        the kernel dropped on a full receive buffer. Any of them on more than 1 % of the recent
+        ticks is degraded: the bridge does not keep up with its telemetry."""
         st = self.stats
         st.shed_datagrams += shed
         st.budget_spent_polls += spent
+        st.kernel_drops += dropped
         self._windowed(
             self._behind,
             "receive_backlog",
-            bool(shed or spent),
+            bool(shed or spent or dropped),
             lambda: (
                 f"the bridge fell behind its telemetry on {100 * self._behind.fraction:.1f} % of "
                 f"the recent ticks: {st.shed_datagrams} older state datagrams dropped unread (a newer "
                 f"state of the same vehicle was waiting), the receive budget ({1e3 * budget_s:.1f} ms "
-                f"real a poll) used up {st.budget_spent_polls} times"
+                f"real a poll) used up {st.budget_spent_polls} times, {st.kernel_drops} datagrams "
+                "dropped by the kernel (a full receive buffer)"
             ),
         )
 
@@ -485,6 +489,7 @@ class SupervisorLoop(ABC):
             "stale_ticks": st.stale_ticks,
             "shed_datagrams": st.shed_datagrams,
             "receive_budget_spent_polls": st.budget_spent_polls,
+            "kernel_receive_drops": st.kernel_drops,
             "max_state_age_ms": 1e3 * st.max_state_age_s,
             "max_command_gap_s": st.max_command_gap_s,
             "lockstep": self.stepper is not None,

@@ -105,7 +105,7 @@ class Supervisor(SupervisorLoop):
         self._rejoin_at: dict[int, float] = {}
         self._active = np.zeros(self.n, dtype=bool)
         self._rx_seen = 0.0
-        self._shed_seen = self._spent_seen = 0
+        self._shed_seen = self._spent_seen = self._drops_seen = 0
         self.vehicle_t0_s: float | None = None  # vehicles' boot time when the mission clock started
         self.last_command: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
         self._real_time_follows(speedup)
@@ -421,12 +421,15 @@ class Supervisor(SupervisorLoop):
         links = self.links
         if self.stepper is None:  # real time: a poll reads at most its budget
             links.poll(0.0)
+            drops = links.kernel_drops
             self.note_receive_backlog(
                 links.shed_datagrams - self._shed_seen,
                 links.budget_spent_polls - self._spent_seen,
                 links.receive_budget_s,
+                drops - self._drops_seen,
             )
             self._shed_seen, self._spent_seen = links.shed_datagrams, links.budget_spent_polls
+            self._drops_seen = drops
         rx_between = self.links.rx_busy_s - self._rx_seen  # parsing done while waiting for this tick
         self._rx_seen = self.links.rx_busy_s
         now = self.clock()
