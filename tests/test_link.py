@@ -402,15 +402,15 @@ def test_a_link_set_behind_its_telemetry_drops_superseded_states_and_says_so(sha
         vehicle.close()
 
 
-@SOCKETS
-def test_a_receive_budget_defers_the_unread_sockets_to_the_next_poll_first(shared: bool) -> None:
+@pytest.mark.parametrize("sockets", [None, 0, 8], ids=["per-vehicle", "shared", "three-shared"])
+def test_a_receive_budget_defers_the_unread_sockets_to_the_next_poll_first(sockets: int | None) -> None:
     """Twenty vehicles ready and no budget to speak of: one poll handles one vehicle, says it is
     behind, and the vehicles it left go first next time, so every vehicle is read in turn
-    (shared: the socket was read, the datagrams wait in the links' inboxes)."""
+    (shared: a socket read waits in its links' inboxes, and a socket not read yet waits too)."""
     from gcs.link.mavlink import LinkSet
 
     pairs = [_udp_pair() for _ in range(20)]
-    hubs = UdpHubs() if shared else None
+    hubs = None if sockets is None else UdpHubs(max_links=sockets or None)
     links = LinkSet(
         [VehicleLink(f"udpout:127.0.0.1:{p}", sysid=1, hubs=hubs) for _, p in pairs], receive_budget_s=0.0
     )
@@ -420,6 +420,7 @@ def test_a_receive_budget_defers_the_unread_sockets_to_the_next_poll_first(share
             lk.heartbeat()
             _, addr = vehicle.recvfrom(1024)
             vehicle.sendto(mav.MAVLink_heartbeat_message(1, 3, 0x80, 15, 4, 3).pack(enc), addr)
+        assert len(links.sel.get_map()) == {None: 20, 0: 1, 8: 3}[sockets]
         read = [links.poll(1.0) for _ in range(20)]
         assert read == [1] * 20 and all(lk.tel.armed for lk in links.links)
         assert links.budget_spent_polls == 19 and not links.behind  # the last poll read the last socket

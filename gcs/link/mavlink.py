@@ -765,7 +765,11 @@ class LinkSet:
         if first:
             events.sort(key=lambda e: e[0].data not in first)
         # links of a shared socket whose datagrams the last poll read but did not handle
-        todo = [lk for lk in first if isinstance(lk.transport, SharedUdp) and lk.transport.inbox]
+        todo = [
+            lk
+            for lk in first
+            if isinstance(lk, VehicleLink) and isinstance(lk.transport, SharedUdp) and lk.transport.inbox
+        ]
         deferred: set[Any] = set()
         shed = self.behind
         done = 0  # links handled: one at least a poll, so the reading always progresses

@@ -276,12 +276,15 @@ class UdpHubs:
     socket would be (loopback or any address) that has room (:attr:`UdpHub.capacity`, from the
     receive buffer the kernel grants) and no link to the same address yet, else a new hub."""
 
-    def __init__(self) -> None:
+    def __init__(self, max_links: int | None = None) -> None:
+        """``max_links``: at most this many links a socket (besides the buffer's capacity)."""
         self.hubs: list[UdpHub] = []
+        self.max_links = max_links
 
     def join(self, bind_host: str, peer: tuple[str, int]) -> SharedUdp:
         for hub in self.hubs:
-            room = 0 < len(hub.peers) < hub.capacity  # a hub whose links all left has closed its socket
+            cap = hub.capacity if self.max_links is None else min(hub.capacity, self.max_links)
+            room = 0 < len(hub.peers) < cap  # a hub whose links all left has closed its socket
             if room and hub.bind_host == bind_host and peer not in hub.peers:
                 return hub.join(peer)
         hub = UdpHub(bind_host)
