@@ -254,24 +254,43 @@ class Pool:
             return
         self._send(slot, self._guard(slot, "receive", slot.endpoint.receive, data, addr))
 
-    def _drain(self, slot: Slot) -> None:
+    def _read_one(self, slot: Slot) -> bool:
+        """One datagram of ``slot``'s socket, delivered; False when none waited."""
         sock = slot.sock
+        if sock is None:
+            return False
+        try:
+            data, addr = sock.recvfrom(65535)
+        except (BlockingIOError, InterruptedError):
+            return False
+        except OSError:
+            self.send_errors += 1
+            return False
+        self._deliver(slot, data, addr)
+        return True
+
+    def _read_ready(self, timeout_s: float, control: bool = True) -> None:
+        """Read what waits, in rounds: a round reads one datagram of each vehicle socket the
+        selector says is ready (and the control socket, with ``control``); rounds follow until
+        no vehicle socket is ready, at most ``MAX_DATAGRAMS_PER_READ``. So each socket is read
+        to the end in order, without the read that finds it empty (a failed system call and an
+        exception a vehicle a tick, where a round costs one ``select``)."""
+        events = self.sel.select(timeout_s)
         for _ in range(MAX_DATAGRAMS_PER_READ):
-            if sock is None:
+            got = False
+            for key, _ in events:
+                if key.data is None:
+                    if control:
+                        self._control()
+                elif self._read_one(key.data):
+                    got = True
+            if not got:
                 return
-            try:
-                data, addr = sock.recvfrom(65535)
-            except (BlockingIOError, InterruptedError):
-                return
-            except OSError:
-                self.send_errors += 1
-                return
-            self._deliver(slot, data, addr)
+            events = self.sel.select(0.0)
 
     def drain_all(self) -> None:
-        for slot in self.slots.values():
-            if slot.alive:
-                self._drain(slot)
+        """Read every vehicle's waiting datagrams (the control socket is left alone)."""
+        self._read_ready(0.0, control=False)
 
     def tick(self) -> None:
         """One physics step of every live vehicle, then its due telemetry."""
@@ -421,11 +440,7 @@ class Pool:
             log.info("pool keeps its rate again")
 
     def _wait(self, timeout_s: float) -> None:
-        for key, _ in self.sel.select(timeout_s):
-            if key.data is None:
-                self._control()
-            else:
-                self._drain(key.data)
+        self._read_ready(timeout_s)
 
     def serve_once(self) -> None:
         """One turn of the event loop: a lockstep pool waits for its sockets; a real-time one
