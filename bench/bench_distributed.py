@@ -53,17 +53,21 @@ max_time_s = 3600.0
 rate_hz = 20.0
 speedup = 1.0
 connect_timeout_s = 60.0
+sockets = "{sockets}"
 [bus]
 fleet = "bench{n}"
 publish_hz = 20.0
 """
 
 
-def distributed(rows: int, cols: int, per_process: int, seconds: float = 15.0) -> dict:
+def distributed(
+    rows: int, cols: int, per_process: int, seconds: float = 15.0, sockets: str = "shared"
+) -> dict:
+    """``sockets``: ``[live] sockets`` of the agents' links ("shared" or "per-vehicle")."""
     n = rows * cols
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "scenario.toml"
-        path.write_text(SCENARIO.format(n=n, rows=rows, cols=cols))
+        path.write_text(SCENARIO.format(n=n, rows=rows, cols=cols, sockets=sockets))
         with Fleet.connect(
             path, sim=True, out_dir=Path(tmp) / "run", distributed=True, agents_per_process=per_process
         ) as fleet:
