@@ -23,6 +23,7 @@ from gcs.bus.zenoh import (
     AgentState,
     AgeWindow,
     BusConfig,
+    FleetLiveliness,
     LocalStates,
     NeighbourStats,
     NeighbourTable,
@@ -244,11 +245,17 @@ def _kill(proc: subprocess.Popen[str]) -> None:
         proc.stdout.close()
 
 
-def test_sigkilled_agent_loses_liveliness(hub) -> None:
+TOKENS = pytest.mark.parametrize("shared", [False, True], ids=["own-tokens", "fleet-liveliness"])
+
+
+@TOKENS
+def test_sigkilled_agent_loses_liveliness(hub, shared: bool) -> None:
     """The token goes when the process dies (not after the lease). How fast is measured (about
-    a millisecond here) and printed, not asserted: a busy machine may take longer."""
+    a millisecond here) and printed, not asserted: a busy machine may take longer. The same
+    through a session's :class:`FleetLiveliness`."""
     bus, hub_ep, s = hub
-    table = NeighbourTable(s, bus, own_id=1, neighbours=[5])
+    tokens = FleetLiveliness(s, bus) if shared else None
+    table = NeighbourTable(s, bus, own_id=1, neighbours=[5], liveliness=tokens)
     proc = _agent_process(bus, hub_ep, 5)
     try:
         assert wait_for(lambda: 5 in table.present(), 10.0)
@@ -261,6 +268,8 @@ def test_sigkilled_agent_loses_liveliness(hub) -> None:
     finally:
         _kill(proc)
         table.close()
+        if tokens is not None:
+            tokens.close()
 
 
 def test_stalled_publisher_is_stale_and_stopped_one_is_excluded_after_the_lease(hub) -> None:
@@ -292,9 +301,11 @@ def test_stalled_publisher_is_stale_and_stopped_one_is_excluded_after_the_lease(
         table.close()
 
 
-def test_restarted_agent_rejoins(hub) -> None:
+@TOKENS
+def test_restarted_agent_rejoins(hub, shared: bool) -> None:
     bus, hub_ep, s = hub
-    table = NeighbourTable(s, bus, own_id=1, neighbours=[8])
+    tokens = FleetLiveliness(s, bus) if shared else None
+    table = NeighbourTable(s, bus, own_id=1, neighbours=[8], liveliness=tokens)
     proc = _agent_process(bus, hub_ep, 8)
     try:
         assert wait_for(lambda: 8 in table.present(), 10.0)
@@ -309,6 +320,41 @@ def test_restarted_agent_rejoins(hub) -> None:
     finally:
         _kill(proc)
         table.close()
+        if tokens is not None:
+            tokens.close()
+
+
+def test_a_table_made_after_the_tokens_arrived_is_told_them_and_only_its_own(hub) -> None:
+    """A session's :class:`FleetLiveliness` subscribes once for the fleet: a table made later
+    (an agent's, as its flight starts) knows its neighbours' tokens at once, with when they
+    came, and hears of its neighbours only; a closed table is no longer told."""
+    bus, hub_ep, s = hub
+    tokens = FleetLiveliness(s, bus)
+    s2 = _peer(bus, hub_ep)
+    pubs = {k: StatePublisher(s2, bus, k) for k in (3, 4)}
+    table = None
+    try:
+        assert wait_for(lambda: {3, 4} <= tokens.alive, 10.0)
+        table = NeighbourTable(s, bus, own_id=1, neighbours=[3, 9], liveliness=tokens)
+        assert table.alive == {3}  # at once: no wait, no subscriber of its own
+        assert table.alive_changed_s == {3: tokens.changed_s[3]}
+        other = NeighbourTable(s, bus, own_id=2, neighbours=[3], liveliness=tokens)
+        other.close()
+        pubs.pop(3).close()
+        assert wait_for(lambda: 3 not in table.alive, 5.0)
+        assert 3 not in tokens.alive and 4 in tokens.alive
+        assert table.alive_changed_s[3] == tokens.changed_s[3]
+        assert other.alive == {3}  # closed before the token went: not told
+        p9 = StatePublisher(s2, bus, 9)
+        assert wait_for(lambda: 9 in table.alive, 10.0)
+        p9.close()
+    finally:
+        for p in pubs.values():
+            p.close()
+        if table is not None:
+            table.close()
+        tokens.close()
+        s2.close()
 
 
 def test_a_state_published_ahead_is_carried_from_the_instant_it_refers_to() -> None:

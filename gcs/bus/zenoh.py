@@ -250,10 +250,13 @@ class NeighbourTable:
         clock: Callable[[], float] = time.time,
         speedup: float = 1.0,
         local: LocalStates | None = None,
+        liveliness: FleetLiveliness | None = None,
     ) -> None:
         """``speedup``: simulated seconds per real second, so a sample is stale after
         ``stale_periods`` publish periods of the vehicles' time. ``local``: the session's
-        :class:`LocalStates`, through which its own agents' states arrive."""
+        :class:`LocalStates`, through which its own agents' states arrive. ``liveliness``: the
+        session's :class:`FleetLiveliness`, which tells the table its neighbours' tokens (else
+        the table subscribes to the fleet's tokens itself)."""
         self.bus = bus
         self.own_id = own_id
         self.ids = sorted(set(neighbours) - {own_id})
@@ -271,9 +274,14 @@ class NeighbourTable:
         self._subs = [
             session.declare_subscriber(state_key(bus.fleet, j), direct(self._on_state)) for j in self.ids
         ]
-        self._live = session.liveliness().declare_subscriber(
-            alive_key(bus.fleet, "*"), direct(self._on_alive), history=True
-        )
+        self._liveliness = liveliness
+        self._live = None
+        if liveliness is None:
+            self._live = session.liveliness().declare_subscriber(
+                alive_key(bus.fleet, "*"), direct(self._on_alive), history=True
+            )
+        else:
+            liveliness.add(self)
         self._local = local
         if local is not None:
             local.add(self)
@@ -328,17 +336,21 @@ class NeighbourTable:
             self._accept(st, t_rel)
 
     def _on_alive(self, sample: Any) -> None:
-        try:
-            sysid = int(str(sample.key_expr).rsplit("/", 1)[1])
-        except ValueError:
-            return
+        token = _token(sample)
+        if token is not None:
+            self.token(*token)
+
+    def token(self, sysid: int, alive: bool, t_s: float | None = None) -> None:
+        """Agent ``sysid``'s liveliness token came (``alive``) or went, at ``t_s`` (now when
+        None); a neighbour's gone token forgets its stream, so a restarted agent's new sequence
+        numbers count."""
         with self.lock:
-            if str(sample.kind).endswith("PUT"):
+            if alive:
                 self.alive.add(sysid)
-            else:  # gone: forget its stream, so a restarted agent's new sequence numbers count
+            else:
                 self.alive.discard(sysid)
                 self.latest.pop(sysid, None)
-            self.alive_changed_s[sysid] = self.clock()
+            self.alive_changed_s[sysid] = self.clock() if t_s is None else t_s
 
     def present(self, now: float | None = None, active_only: bool = True) -> dict[int, AgentState]:
         """Neighbours whose token lives and whose newest sample is fresh (younger than the
@@ -374,9 +386,72 @@ class NeighbourTable:
     def close(self) -> None:
         for s in self._subs:
             s.undeclare()
-        self._live.undeclare()
+        if self._live is not None:
+            self._live.undeclare()
+        if self._liveliness is not None:
+            self._liveliness.remove(self)
         if self._local is not None:
             self._local.remove(self)
+
+
+def _token(sample: Any) -> tuple[int, bool] | None:
+    """A liveliness sample as ``(sysid, alive)``; None for a key that names no agent."""
+    try:
+        sysid = int(str(sample.key_expr).rsplit("/", 1)[1])
+    except ValueError:
+        return None
+    return sysid, str(sample.kind).endswith("PUT")
+
+
+class FleetLiveliness:
+    """The fleet's liveliness tokens for the neighbour tables of one session: one subscriber
+    (with its history) for all of them, each token handed to the tables that follow that agent.
+    A table of its own would subscribe to every token of the fleet and take the history of
+    all of them: with 25 agents a process and 250 in all, 6,250 callbacks a process when the
+    tables are made as the flight starts, which held the agents' neighbour states for up to a
+    second (docs/results.md, session 18). A table added later is told the tokens known so far,
+    with the time each last changed."""
+
+    def __init__(self, session: Any, bus: BusConfig, clock: Callable[[], float] = time.time) -> None:
+        self.clock = clock
+        self._lock = threading.Lock()
+        self.alive: set[int] = set()
+        self.changed_s: dict[int, float] = {}
+        self._tables: dict[int, tuple[NeighbourTable, ...]] = {}
+        self._sub = session.liveliness().declare_subscriber(
+            alive_key(bus.fleet, "*"), direct(self._on_alive), history=True
+        )
+
+    def _on_alive(self, sample: Any) -> None:
+        token = _token(sample)
+        if token is None:
+            return
+        sysid, alive = token
+        now = self.clock()
+        with self._lock:
+            if alive:
+                self.alive.add(sysid)
+            else:
+                self.alive.discard(sysid)
+            self.changed_s[sysid] = now
+            tables = self._tables.get(sysid, ())
+        for t in tables:
+            t.token(sysid, alive, now)
+
+    def add(self, table: NeighbourTable) -> None:
+        with self._lock:
+            for j in table.ids:
+                self._tables[j] = (*self._tables.get(j, ()), table)
+                if j in self.changed_s:
+                    table.token(j, j in self.alive, self.changed_s[j])
+
+    def remove(self, table: NeighbourTable) -> None:
+        with self._lock:
+            for j in table.ids:
+                self._tables[j] = tuple(t for t in self._tables.get(j, ()) if t is not table)
+
+    def close(self) -> None:
+        self._sub.undeclare()
 
 
 class LocalStates:

@@ -39,6 +39,7 @@ from gcs.bus.zenoh import (
     FLAG_READY,
     AgentState,
     BusConfig,
+    FleetLiveliness,
     LocalStates,
     NeighbourTable,
     StatePublisher,
@@ -381,12 +382,15 @@ class Agent:
         clock: Callable[[], float] = time.monotonic,
         local: LocalStates | None = None,
         decode: Callable[[bytes], MissionMessage | str] = decode_mission,
+        liveliness: FleetLiveliness | None = None,
     ) -> None:
-        """``local``: the :class:`LocalStates` of ``session`` when other agents share it;
-        ``decode``: the process's :class:`gcs.bus.mission.MissionDecoder` (one decode of each
-        mission payload for all its agents)."""
+        """``local``, ``liveliness``: the :class:`LocalStates` and :class:`FleetLiveliness` of
+        ``session`` when other agents share it; ``decode``: the process's
+        :class:`gcs.bus.mission.MissionDecoder` (one decode of each mission payload for all its
+        agents)."""
         self.sysid = sysid
         self.local = local
+        self.liveliness = liveliness
         self.link = link
         self.session = session
         self.bus = bus
@@ -463,6 +467,7 @@ class Agent:
                 clock=self.wall,
                 speedup=mission.speedup,
                 local=self.local,
+                liveliness=self.liveliness,
             )
         elif self.table.speedup != mission.speedup:  # a new pace: the neighbours' states stay
             self.table.set_speedup(mission.speedup)
@@ -868,6 +873,7 @@ def run_agents(
     linkset.heartbeat_s = 1.0 / speedup
     agents: list[Agent] = []
     sessions: list[Any] = []
+    tokens: FleetLiveliness | None = None
     try:
         if not linkset.wait(lambda: all(lk.tel.mode is not None for lk in links), live.connect_timeout_s):
             missing = [lk.sysid for lk in links if lk.tel.mode is None]
@@ -881,12 +887,13 @@ def run_agents(
             shared = open_session(bus, identity=f"agents-{ids[0]}-{ids[-1]}")
             sessions.append(shared)
             local = LocalStates()  # and its agents' states to each other without Zenoh
+            tokens = FleetLiveliness(shared, bus)  # and one subscriber to the fleet's tokens
         for k, lk in zip(ids, links, strict=True):
             s = shared
             if s is None:
                 s = open_session(bus, identity=f"agent-{k}")
                 sessions.append(s)
-            agents.append(Agent(k, lk, s, bus, live, speedup, local=local, decode=decode))
+            agents.append(Agent(k, lk, s, bus, live, speedup, local=local, decode=decode, liveliness=tokens))
         gc.freeze()  # what exists now lives as long as the process: keep it out of collections
         if on_ready is not None:
             on_ready(agents)
@@ -925,5 +932,7 @@ def run_agents(
                 log.warning("agent %d: clean stop incomplete: %s", a.sysid, exc)
         linkset.poll(0.0)
         linkset.close()
+        if tokens is not None:
+            tokens.close()
         for s in sessions:
             s.close()
