@@ -1,6 +1,7 @@
 """Distributed loop capacity: agent processes, the supervisor and the pool together, real time.
 
-Run: ``.venv/bin/python bench/bench_distributed.py`` (part of ``make bench``). For each fleet
+Run: ``.venv/bin/python bench/bench_distributed.py [--cases 10x25/25] [--runs N] [--no-baseline]
+[--sockets per-vehicle]`` (part of ``make bench``). For each fleet
 size it flies formation control for 15 s of real time (speed-up 1, control and publishing at
 20 Hz) with ``gcs agent`` processes (several agents per process sharing one Zenoh session, peer
 mode on loopback), then reads every agent's health report: late ticks, tick
@@ -107,18 +108,43 @@ def distributed(
     }
 
 
-if __name__ == "__main__":
-    for rows, cols, per in ((4, 4, 4), (7, 7, 7), (8, 8, 16), (10, 10, 25), (10, 25, 25)):
-        base = centralised(rows, cols, 20.0)
-        r = distributed(rows, cols, per)
-        verdict = "holds" if r["late_pct"] < 1.0 and r["agents_reporting"] == r["n"] else "does not hold"
+def _report(r: dict, base: dict | None) -> str:
+    verdict = "holds" if r["late_pct"] < 1.0 and r["agents_reporting"] == r["n"] else "does not hold"
+    text = (
+        f"distributed {r['n']:3d} agents ({r['per_process']} per process) at 20 Hz: {r['ticks']} ticks, "
+        f"{r['late_pct']:.2f} % late -> {verdict}; agent tick {r['tick_cost_ms']:.3f} ms (median), "
+        f"process CPU {r['process_cpu_ms_per_agent_tick']:.3f} ms an agent tick (median process); "
+        f"neighbour age p50 {r['age_p50_ms']:.2f} ms, worst agent's p99 {r['age_p99_ms']:.2f} ms, "
+        f"{r['lost']} lost; {r['agents_reporting']} agents reporting; supervisor "
+        f"{r['supervisor_late_pct']:.2f} % late."
+    )
+    if base is not None:
         ratio = (r["late_pct"] + 0.01) / (base["late_pct"] + 0.01)
-        print(
-            f"distributed {r['n']:3d} agents ({r['per_process']} per process) at 20 Hz: {r['ticks']} ticks, "
-            f"{r['late_pct']:.2f} % late -> {verdict}; agent tick {r['tick_cost_ms']:.3f} ms (median), "
-            f"process CPU {r['process_cpu_ms_per_agent_tick']:.3f} ms an agent tick (median process); "
-            f"neighbour age p50 {r['age_p50_ms']:.2f} ms, worst agent's p99 {r['age_p99_ms']:.2f} ms, "
-            f"{r['lost']} lost; supervisor {r['supervisor_late_pct']:.2f} % late. Baseline centralised: "
-            f"{base['late_pct']:.2f} % late (late-share ratio distributed/centralised {ratio:.1f})"
+        text += (
+            f" Baseline centralised: {base['late_pct']:.2f} % late (late-share ratio "
+            f"distributed/centralised {ratio:.1f})"
         )
-        print(json.dumps(r))
+    return text
+
+
+if __name__ == "__main__":
+    import argparse
+
+    ap = argparse.ArgumentParser()
+    ap.add_argument(
+        "--cases",
+        default="4x4/4,7x7/7,8x8/16,10x10/25,10x25/25",
+        help="ROWSxCOLS/AGENTS_PER_PROCESS, comma-separated",
+    )
+    ap.add_argument("--runs", type=int, default=1, help="runs of each case")
+    ap.add_argument("--sockets", choices=("shared", "per-vehicle"), default="shared", help="[live] sockets")
+    ap.add_argument("--no-baseline", action="store_true", help="skip the centralised baseline run")
+    args = ap.parse_args()
+    for case in args.cases.split(","):
+        shape, per = case.split("/")
+        rows, cols = (int(x) for x in shape.split("x"))
+        base = None if args.no_baseline else centralised(rows, cols, 20.0)
+        for _ in range(args.runs):
+            r = distributed(rows, cols, int(per), sockets=args.sockets)
+            print(_report(r, base), flush=True)
+            print(json.dumps(r), flush=True)
