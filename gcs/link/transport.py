@@ -44,20 +44,17 @@ HUB_BYTES_PER_VEHICLE = 16 * 1024
 
 def _enable_stamps(sock: socket.socket) -> tuple[bool, bool]:
     """Kernel receive stamps and drop counts on a UDP socket, where this OS gives them."""
-    stamps = drops = False
-    if _SO_TIMESTAMPNS is not None and _ANC_SIZE:
+
+    def enable(option: int | None) -> bool:
+        if option is None or not _ANC_SIZE:
+            return False
         try:
-            sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
-            stamps = True
+            sock.setsockopt(socket.SOL_SOCKET, option, 1)
         except OSError:
-            pass
-    if _SO_RXQ_OVFL is not None and _ANC_SIZE:
-        try:
-            sock.setsockopt(socket.SOL_SOCKET, _SO_RXQ_OVFL, 1)
-            drops = True
-        except OSError:
-            pass
-    return stamps, drops
+            return False
+        return True
+
+    return enable(_SO_TIMESTAMPNS), enable(_SO_RXQ_OVFL)
 
 
 class _Reader:
