@@ -496,7 +496,7 @@ class Fleet:
         stepper = None
         vl: list[VehicleLink] = []
         try:
-            hubs = UdpHubs() if live.sockets == "shared" else None
+            hubs = UdpHubs.for_links(live.sockets)
             vl = [
                 VehicleLink(
                     u, sysid=vehicle_sysid(k + 1), source_system=live.sysid, signing_key=key, hubs=hubs

@@ -864,7 +864,7 @@ def run_agents(
     if len(ids) != len(urls):
         raise GcsError(f"agent: expected one --vehicle URL per --id, got {len(urls)} for {len(ids)} ids")
     stop = stop or threading.Event()
-    hubs = UdpHubs() if live.sockets == "shared" else None
+    hubs = UdpHubs.for_links(live.sockets)
     links = [
         VehicleLink(u, sysid=vehicle_sysid(k), source_system=live.sysid, signing_key=signing_key, hubs=hubs)
         for k, u in zip(ids, urls, strict=True)

@@ -17,7 +17,6 @@ import time
 from collections import Counter, deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -704,7 +703,8 @@ class LinkSet:
     receive_budget_s: float | None = None  # real seconds of reading per poll (None: no limit)
 
     def __post_init__(self) -> None:
-        self._deferred: set[Any] = set()  # links and shared sockets the last poll left unread
+        self._deferred: set[VehicleLink | UdpHub] = set()  # sockets the last poll left unread
+        self._carried: list[VehicleLink] = []  # shared-socket links read but left unhandled
         self.behind = False  # the last poll left ready sockets unread
         self.budget_spent_polls = self.shed_datagrams = 0
         self._fwd: Transport | None = None
@@ -761,49 +761,44 @@ class LinkSet:
         t0 = time.perf_counter()
         budget = self.receive_budget_s
         deadline = math.inf if budget is None else t0 + budget
-        first = self._deferred  # last poll's unread links (and sockets) go first
+        first = self._deferred  # last poll's unread sockets go first
         if first:
             events.sort(key=lambda e: e[0].data not in first)
-        # links of a shared socket whose datagrams the last poll read but did not handle
-        todo = [
-            lk
-            for lk in first
-            if isinstance(lk, VehicleLink) and isinstance(lk.transport, SharedUdp) and lk.transport.inbox
-        ]
-        deferred: set[Any] = set()
+        deferred: set[VehicleLink | UdpHub] = set()
+        carried: list[VehicleLink] = []  # their datagrams wait in their inboxes
         shed = self.behind
         done = 0  # links handled: one at least a poll, so the reading always progresses
-        for lk in todo:
+
+        def handle(lk: VehicleLink) -> int:
+            nonlocal done
             if done and time.perf_counter() > deadline:
-                deferred.add(lk)
-                continue
+                carried.append(lk)
+                return 0
             done += 1
-            n += self._handle(lk, shed)
+            return self._handle(lk, shed)
+
+        for lk in self._carried:  # what the last poll read and left first
+            n += handle(lk)
         for key, _ in events:
             src = key.data
             if src is None:
                 n += self._from_forward()
-                continue
-            if deferred or (done and time.perf_counter() > deadline):
+            elif deferred or (done and time.perf_counter() > deadline):
                 deferred.add(src)
-                continue
-            if not isinstance(src, UdpHub):
+            elif isinstance(src, UdpHub):
+                waiting = set(carried)
+                for t in src.read(deadline):
+                    lk = self._by_transport[t]
+                    if lk not in waiting:  # a carried link's older datagrams go first next poll
+                        n += handle(lk)
+            else:  # a socket of its own (read now: the deadline was checked above)
                 done += 1
                 n += self._handle(src, shed)
-                continue
-            for t in src.read(deadline):
-                lk = self._by_transport[t]
-                if lk in deferred:
-                    continue  # its older datagrams wait in its inbox: handled first next poll
-                if done and time.perf_counter() > deadline:
-                    deferred.add(lk)
-                    continue
-                done += 1
-                n += self._handle(lk, shed)
+        self._carried = carried
         self._deferred = deferred
-        if deferred:
+        if deferred or carried:
             self.budget_spent_polls += 1
-        self.behind = bool(deferred)
+        self.behind = bool(deferred or carried)
         self.rx_busy_s += time.perf_counter() - t0
         return n
 

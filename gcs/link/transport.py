@@ -196,14 +196,14 @@ class UdpHub:
         self.capacity = max(1, granted // HUB_BYTES_PER_VEHICLE)
         self.peers: dict[tuple[str, int], SharedUdp] = {}
         self.foreign_datagrams = 0
-        self.recv_errors = 0
 
     @property
     def kernel_drops(self) -> int:
         return self._reader.kernel_drops
 
-    def fileno(self) -> int:
-        return self.sock.fileno()
+    @property
+    def recv_errors(self) -> int:
+        return self._reader.errors
 
     def join(self, peer: tuple[str, int]) -> SharedUdp:
         if peer in self.peers:
@@ -224,7 +224,6 @@ class UdpHub:
         inboxes; returns the links that got datagrams, in the order of their first one."""
         ready: dict[SharedUdp, None] = {}
         peers = self.peers
-        errors = self._reader.errors
         n = max(len(peers), 1)
         while True:
             got = self._reader.read(n)
@@ -237,7 +236,6 @@ class UdpHub:
                 ready[t] = None
             if len(got) < n or time.perf_counter() > deadline:
                 break
-        self.recv_errors += self._reader.errors - errors
         return list(ready)
 
 
@@ -277,6 +275,12 @@ class UdpHubs:
         """``max_links``: at most this many links a socket (besides the buffer's capacity)."""
         self.hubs: list[UdpHub] = []
         self.max_links = max_links
+
+    @classmethod
+    def for_links(cls, sockets: str) -> UdpHubs | None:
+        """The hubs for ``[live] sockets``: shared sockets for ``"shared"``, None (a socket a
+        link) for ``"per-vehicle"``."""
+        return cls() if sockets == "shared" else None
 
     def join(self, bind_host: str, peer: tuple[str, int]) -> SharedUdp:
         for hub in self.hubs:
