@@ -135,6 +135,10 @@ class Mission:
         # (centralised) or flies straight on at c (distributed agents: they do not get the turns)
         self.lead_manoeuvres = False
         self.lead_turns = np.zeros(n, dtype=np.int64)
+        # False: the phases and the reference only, every command NaN (the distributed
+        # supervisor, whose agents compute their own: the law and the separation term for the
+        # whole fleet took a third of its main thread at 250 agents, for nothing)
+        self.commands = True
         self.rendezvous_waiting_for: list[int] = []  # vehicles (1-based) not reporting yet
         psi0 = cfg.path.start[2] if cfg.path is not None else cfg.heading_rad
         self.p0 = np.array([math.cos(psi0), math.sin(psi0)])
@@ -267,12 +271,13 @@ class Mission:
         psi: NDArray[np.float64],
         active: NDArray[np.bool_] | None = None,
     ) -> Command:
-        """Commands for time ``t_s`` from positions ``q`` (n, 2) and headings ``psi`` (n,)."""
+        """Commands for time ``t_s`` from positions ``q`` (n, 2) and headings ``psi`` (n,); with
+        :attr:`commands` False, the same phases and reference and NaN commands."""
         cfg = self.cfg
         if self.phase == RENDEZVOUS:
             cmd = self._rendezvous_step(t_s, q, psi, active)
             if cmd is not None:
-                return cmd
+                return cmd if self.commands else self._uncommanded(cmd.phase, cmd.p, cmd.ref_pose)
         if self.phase == ASSEMBLE:
             d_err, h_err = self.errors(q, psi, self.p0, active)
             ok = d_err < cfg.assembly.distance_tol_m and h_err < math.radians(cfg.assembly.heading_tol_deg)
@@ -298,6 +303,8 @@ class Mission:
                 )
         else:
             p = self.p0
+        if not self.commands:
+            return self._uncommanded(self.phase, p, ref_pose)
         order = self.vehicle_of  # the law's agents are the slots
         ar = None if active is None else active[order]
         v_r, w_r = formation_step(q[order], psi[order], self.graph, cfg.law, p, None, ar)
@@ -305,6 +312,12 @@ class Mission:
         v[order], omega[order] = v_r, w_r
         v, omega = self._separate(q, psi, v, omega, active)
         return Command(v, omega, self.phase, p, ref_pose)
+
+    def _uncommanded(
+        self, phase: str, p: NDArray[np.float64], ref_pose: NDArray[np.float64] | None
+    ) -> Command:
+        nan = np.full(self.cfg.formation.n, math.nan)
+        return Command(nan, nan.copy(), phase, p, ref_pose)
 
     def _separate(
         self,
@@ -317,8 +330,8 @@ class Mission:
     ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """The last-resort separation term (``[assembly] repel``, :func:`avoid`) for pairs
         predicted to come within the safety distance (plus a margin) of each other; the
-        commands unchanged when nobody is."""
-        if not self.cfg.assembly.repel:
+        commands unchanged when nobody is (or when no commands are wanted)."""
+        if not self.cfg.assembly.repel or not self.commands:
             return v, omega
         v2, w2, changed = avoid(
             q, psi, v, omega, self.cfg.report.safety_distance_m, self.cfg.law, active, predicted_m=predicted

@@ -117,3 +117,50 @@ def test_waypoint_distance_survives_gaps_in_a_track() -> None:
         np.array([[2.0, 1.0]]), np.array([[np.nan, np.nan], [2.0, 0.0]])
     ) == pytest.approx([1.0])
     assert np.isnan(point_to_polyline_m(np.array([[0.0, 0.0]]), np.full((3, 2), np.nan)))[0]
+
+
+@pytest.mark.parametrize(
+    ("name", "seed", "repel"),
+    [("sweeps/lattice-chaotic", 2, None), ("paper-example1-16", 0, True)],
+)
+def test_a_mission_without_commands_keeps_the_phases_and_the_reference(
+    name: str, seed: int, repel: bool | None
+) -> None:
+    """The distributed supervisor's mission (``commands = False``: its agents compute their
+    own) passes the same phases and reference as the mission that commands the fleet, fed the
+    same states, on a flight where the separation term acts; every command is NaN."""
+    import tomllib
+    from pathlib import Path
+
+    from gcs import config
+    from gcs.formation.gains import design
+    from gcs.mission import DONE, Mission
+
+    doc = tomllib.loads((Path(__file__).resolve().parent.parent / "configs" / f"{name}.toml").read_text())
+    doc.setdefault("initial", {})["seed"] = seed
+    if repel is not None:
+        doc.setdefault("assembly", {})["repel"] = repel
+    cfg = config.parse(doc, name)
+    d = design(cfg.formation, "closed-form", 1.0)
+    flying, watching = Mission(cfg, d), Mission(cfg, d)
+    watching.commands = False
+    q, psi = model.initial_states(cfg)
+    phases = []
+    for k in range(math.ceil(cfg.max_time_s / cfg.dt_s)):
+        t = k * cfg.dt_s
+        cmd, seen = flying.step(t, q, psi), watching.step(t, q, psi)
+        assert seen.phase == cmd.phase, f"{name} t = {t:.2f} s"
+        assert (seen.ref_pose is None) == (cmd.ref_pose is None)
+        if cmd.ref_pose is not None:
+            assert np.array_equal(seen.ref_pose, cmd.ref_pose)
+        assert np.array_equal(seen.p, cmd.p)
+        assert np.isnan(seen.v_mps).all() and np.isnan(seen.omega_radps).all()
+        if not phases or phases[-1] != cmd.phase:
+            phases.append(cmd.phase)
+        if cmd.phase == DONE:
+            break
+        q, psi = model.unicycle_step(q, psi, cmd.v_mps, cmd.omega_radps, cfg.dt_s)
+    assert len(phases) == 3 and phases[-1] == DONE, phases  # rendezvous or path on the way
+    assert flying.repel_ticks > 0, "the flight should make the separation term act"
+    assert watching.repel_ticks == 0
+    assert watching.assembly_time_s == flying.assembly_time_s is not None

@@ -95,6 +95,7 @@ class DistributedSupervisor(SupervisorLoop):
         # the rendezvous is planned here, ahead and off the loop, and each agent gets its leg
         self.mission.plan_lead_s = max(RENDEZVOUS_LEAD_S, RENDEZVOUS_LEAD_REAL_S * speedup)
         self.mission.lead_manoeuvres = True
+        self.mission.commands = False  # the agents compute theirs: phases and reference only
         self._lead_sent = False  # the lead turns went out with a mission version
         self._planner: Any = None
         self._waited_for: list[int] = []
