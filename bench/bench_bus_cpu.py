@@ -20,7 +20,6 @@ what it did to the agents when tried.
 from __future__ import annotations
 
 import argparse
-import json
 import subprocess
 import sys
 import time
@@ -32,19 +31,15 @@ sys.path.insert(0, str(ROOT))
 
 import zenoh  # noqa: E402
 
-from gcs.bus.endpoints import bound_endpoints, enable_readback, tune_transport  # noqa: E402
+from gcs.bus.endpoints import bound_endpoints  # noqa: E402
+from gcs.bus.zenoh import BusConfig, open_session  # noqa: E402
 
 PAYLOAD = bytes(68)
 CHILD = r"""
-import sys, time, zenoh
-from gcs.bus.endpoints import tune_transport
+import sys, time
+from gcs.bus.zenoh import BusConfig, open_session
 role, ep, seconds = sys.argv[1], sys.argv[2], float(sys.argv[3])
-cfg = zenoh.Config()
-cfg.insert_json5("mode", '"peer"')
-cfg.insert_json5("scouting/multicast/enabled", "false")
-cfg.insert_json5("connect/endpoints", '["%s"]' % ep)
-tune_transport(cfg)
-s = zenoh.open(cfg)
+s = open_session(BusConfig(connect=(ep,)))
 end = time.monotonic() + seconds
 if role == "sub":
     sub = s.declare_subscriber("bench/put/**", lambda smp: None)
@@ -61,17 +56,6 @@ else:
             time.sleep(0.005)
 s.close()
 """
-
-
-def session() -> Any:
-    cfg = zenoh.Config()
-    ep = ["tcp/127.0.0.1:0"]
-    cfg.insert_json5("mode", '"peer"')
-    cfg.insert_json5("scouting/multicast/enabled", "false")
-    cfg.insert_json5("listen/endpoints", json.dumps(ep))
-    enable_readback(cfg, ep)
-    tune_transport(cfg)
-    return zenoh.open(cfg)
 
 
 def child(role: str, endpoint: str, seconds: float) -> subprocess.Popen:
@@ -123,7 +107,7 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--rounds", type=int, default=3)
     args = ap.parse_args()
-    s = session()
+    s = open_session(BusConfig(listen=("tcp/127.0.0.1:0",)))  # every session's send queue
     ep = next(e for e in bound_endpoints(s) if e.startswith("tcp/"))
     try:
         sub = child("sub", ep, 6.0 + 8.0 * args.rounds)

@@ -403,6 +403,24 @@ def _token(sample: Any) -> tuple[int, bool] | None:
     return sysid, str(sample.kind).endswith("PUT")
 
 
+class _Followers:
+    """The neighbour tables of a session that follow each agent (by its id)."""
+
+    def __init__(self) -> None:
+        self._by_id: dict[int, tuple[NeighbourTable, ...]] = {}
+
+    def add(self, table: NeighbourTable) -> None:
+        for j in table.ids:
+            self._by_id[j] = (*self._by_id.get(j, ()), table)
+
+    def remove(self, table: NeighbourTable) -> None:
+        for j in table.ids:
+            self._by_id[j] = tuple(t for t in self._by_id.get(j, ()) if t is not table)
+
+    def of(self, sysid: int) -> tuple[NeighbourTable, ...]:
+        return self._by_id.get(sysid, ())
+
+
 class FleetLiveliness:
     """The fleet's liveliness tokens for the neighbour tables of one session: one subscriber
     (with its history) for all of them, each token handed to the tables that follow that agent.
@@ -417,7 +435,7 @@ class FleetLiveliness:
         self._lock = threading.Lock()
         self.alive: set[int] = set()
         self.changed_s: dict[int, float] = {}
-        self._tables: dict[int, tuple[NeighbourTable, ...]] = {}
+        self._tables = _Followers()
         self._sub = session.liveliness().declare_subscriber(
             alive_key(bus.fleet, "*"), direct(self._on_alive), history=True
         )
@@ -434,21 +452,20 @@ class FleetLiveliness:
             else:
                 self.alive.discard(sysid)
             self.changed_s[sysid] = now
-            tables = self._tables.get(sysid, ())
+            tables = self._tables.of(sysid)
         for t in tables:
             t.token(sysid, alive, now)
 
     def add(self, table: NeighbourTable) -> None:
         with self._lock:
+            self._tables.add(table)
             for j in table.ids:
-                self._tables[j] = (*self._tables.get(j, ()), table)
                 if j in self.changed_s:
                     table.token(j, j in self.alive, self.changed_s[j])
 
     def remove(self, table: NeighbourTable) -> None:
         with self._lock:
-            for j in table.ids:
-                self._tables[j] = tuple(t for t in self._tables.get(j, ()) if t is not table)
+            self._tables.remove(table)
 
     def close(self) -> None:
         self._sub.undeclare()
@@ -464,19 +481,17 @@ class LocalStates:
     refusals counted by reason, injected delay applied."""
 
     def __init__(self) -> None:
-        self._tables: dict[int, tuple[NeighbourTable, ...]] = {}
+        self._tables = _Followers()
 
     def add(self, table: NeighbourTable) -> None:
-        for j in table.ids:
-            self._tables[j] = (*self._tables.get(j, ()), table)
+        self._tables.add(table)
 
     def remove(self, table: NeighbourTable) -> None:
-        for j in table.ids:
-            self._tables[j] = tuple(t for t in self._tables.get(j, ()) if t is not table)
+        self._tables.remove(table)
 
     def deliver(self, sysid: int, payload: bytes) -> None:
         """Agent ``sysid``'s state sample to every table of the session that follows it."""
-        tables = self._tables.get(sysid)
+        tables = self._tables.of(sysid)
         if tables:
             st, key_id = decode_state(payload), str(sysid)
             for t in tables:
