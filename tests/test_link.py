@@ -407,12 +407,26 @@ def test_a_receive_budget_defers_the_unread_sockets_to_the_next_poll_first(socke
     """Twenty vehicles ready and no budget to speak of: one poll handles one vehicle, says it is
     behind, and the vehicles it left go first next time, so every vehicle is read in turn
     (shared: a socket read waits in its links' inboxes, and a socket not read yet waits too)."""
+    import selectors
+
     from gcs.link.mavlink import LinkSet
+
+    class Watched(selectors.DefaultSelector):  # the real selector, remembering how long it was asked to wait
+        def __init__(self) -> None:
+            super().__init__()
+            self.timeouts: list[float | None] = []
+
+        def select(self, timeout: float | None = None) -> list:
+            self.timeouts.append(timeout)
+            return super().select(timeout)
 
     pairs = [_udp_pair() for _ in range(20)]
     hubs = None if sockets is None else UdpHubs(max_links=sockets or None)
+    sel = Watched()
     links = LinkSet(
-        [VehicleLink(f"udpout:127.0.0.1:{p}", sysid=1, hubs=hubs) for _, p in pairs], receive_budget_s=0.0
+        [VehicleLink(f"udpout:127.0.0.1:{p}", sysid=1, hubs=hubs) for _, p in pairs],
+        receive_budget_s=0.0,
+        sel=sel,
     )
     try:
         enc = mav.MAVLink(None, srcSystem=1, srcComponent=1)
@@ -421,8 +435,13 @@ def test_a_receive_budget_defers_the_unread_sockets_to_the_next_poll_first(socke
             _, addr = vehicle.recvfrom(1024)
             vehicle.sendto(mav.MAVLink_heartbeat_message(1, 3, 0x80, 15, 4, 3).pack(enc), addr)
         assert len(links.sel.get_map()) == {None: 20, 0: 1, 8: 3}[sockets]
+        sel.timeouts.clear()
         read = [links.poll(1.0) for _ in range(20)]
         assert read == [1] * 20 and all(lk.tel.armed for lk in links.links)
+        # datagrams already read and left in a link's inbox are handled without waiting for more
+        # (a poll may wait only when nothing was carried over: once for each socket read)
+        sockets_read = {None: 20, 0: 1, 8: 3}[sockets]
+        assert sel.timeouts.count(1.0) == sockets_read and sel.timeouts.count(0.0) == 20 - sockets_read
         assert links.budget_spent_polls == 19 and not links.behind  # the last poll read the last socket
     finally:
         links.close()

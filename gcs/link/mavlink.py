@@ -757,7 +757,8 @@ class LinkSet:
         and text are always read. Both are counted (:attr:`shed_datagrams`,
         :attr:`budget_spent_polls`) and the supervisor says them."""
         n = 0
-        events = self.sel.select(max(0.0, timeout_s))
+        # datagrams the last poll read and left in inboxes are here already: do not wait for more
+        events = self.sel.select(0.0 if self._carried else max(0.0, timeout_s))
         t0 = time.perf_counter()
         budget = self.receive_budget_s
         deadline = math.inf if budget is None else t0 + budget
