@@ -29,6 +29,7 @@ from gcs.planning.obstacles import Plan, plan
 from gcs.planning.reference import PathFollower, Reference
 from gcs.planning.rendezvous import SEPARATION_MARGIN, TURN_HEADROOM, RendezvousPlan, plan_rendezvous
 from gcs.planning.separation import lead_poses, lead_turns
+from gcs.stats import median
 
 ASSEMBLE, PATH, DONE, RENDEZVOUS = "assemble", "path", "done", "rendezvous"
 ARRIVAL_GRACE_S = 60.0
@@ -249,7 +250,7 @@ class Mission:
         if not self.tracking or s_m is None or self.reference is None:
             return True
         late = t_s - (self.reference.t0_s + self.reference.duration_s)
-        return bool(np.median(s_m) >= self.reference.path.length_m - 1.0) or late > ARRIVAL_GRACE_S
+        return bool(median(s_m) >= self.reference.path.length_m - 1.0) or late > ARRIVAL_GRACE_S
 
     def engage_guidance(self, t_s: float) -> bool:
         """Switch to path-tracking guidance for the rest of the path (beyond the paper).

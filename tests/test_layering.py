@@ -16,7 +16,10 @@ CORE = [
     *sorted((ROOT / "gcs" / "formation").glob("*.py")),
     *sorted((ROOT / "gcs" / "planning").glob("*.py")),
     *sorted((ROOT / "gcs" / "config").glob("*.py")),
-    *(ROOT / "gcs" / name for name in ("mission.py", "model.py", "predict.py", "preflight.py", "errors.py")),
+    *(
+        ROOT / "gcs" / name
+        for name in ("mission.py", "model.py", "predict.py", "preflight.py", "errors.py", "stats.py")
+    ),
 ]
 NETWORK_OR_THREADS = {"socket", "selectors", "zenoh", "pymavlink", "subprocess", "threading", "asyncio"}
 

@@ -62,6 +62,7 @@ from gcs.live.procs import die_with_parent
 from gcs.mission import ASSEMBLE, DONE, PATH, RENDEZVOUS, Mission
 from gcs.model import Trajectory
 from gcs.predict import carry
+from gcs.stats import median
 
 log = logging.getLogger("gcs.distributed.supervisor")
 
@@ -271,7 +272,7 @@ class DistributedSupervisor(SupervisorLoop):
             if s.mission_version == self.version
         ]
         if ts:
-            t = float(np.median(ts))
+            t = median(ts)
         else:
             assert self.message is not None
             t = self.message.mission_time(wall)
@@ -290,7 +291,7 @@ class DistributedSupervisor(SupervisorLoop):
             for h in self.health().values()
             if h.get("vehicle_minus_mission_s") is not None
         ]
-        return float(np.median(vals)) if vals else None
+        return median(vals) if vals else None
 
     def _wait(self, timeout_s: float) -> None:
         time.sleep(max(0.0, min(timeout_s, 0.05)))

@@ -47,6 +47,7 @@ from gcs.live.loop import (
 from gcs.mission import Mission
 from gcs.model import Trajectory
 from gcs.predict import MAX_PREDICT_S, replay
+from gcs.stats import median, nanmedian
 
 log = logging.getLogger("gcs.live.supervisor")
 
@@ -329,7 +330,7 @@ class Supervisor(SupervisorLoop):
             if c.offset_s is not None and now - t.t_pos_s < 2.0
             if isfinite(t.north_m) and isfinite(t.yaw_rad)  # Telemetry.valid
         ]
-        return float(np.median(ts)) if ts else None
+        return median(ts) if ts else None
 
     def _rejoin(self, active: NDArray[np.bool_]) -> None:
         now = self.clock()
@@ -364,7 +365,7 @@ class Supervisor(SupervisorLoop):
         a command sent now acts; the median of the others where a link has none yet)."""
         ft = FleetTelemetry.of(self.by_agent) if fleet is None else fleet
         d = np.minimum(np.maximum(0.0, ft.loop_least_s + ft.offset_s), MAX_PREDICT_S / self.speedup)
-        fill = float(np.nanmedian(d)) if np.isfinite(d).any() else 0.0
+        fill = nanmedian(d) if np.isfinite(d).any() else 0.0
         return np.where(np.isfinite(d), d, fill)
 
     def loop_delay_s(self) -> float:
@@ -372,7 +373,7 @@ class Supervisor(SupervisorLoop):
         the median over links of their ``TIMESYNC``-measured delay (0 without answers), at most
         ``MAX_PREDICT_S`` of vehicle time."""
         ds = [d for lk in self.by_agent if (d := lk.loop_delay_s) is not None]
-        return min(float(np.median(ds)), MAX_PREDICT_S / self.speedup) if ds else 0.0
+        return min(median(ds), MAX_PREDICT_S / self.speedup) if ds else 0.0
 
     def _start_clock(self) -> None:
         self._t0_real = self.clock()
@@ -438,7 +439,7 @@ class Supervisor(SupervisorLoop):
         delays = self.loop_delays_s(fleet)
         leads = delays if self.cfg.live.delay_compensation else np.zeros(self.n)  # off: "states are now"
         q, psi, active, age = self._observe(now, leads, fleet)
-        lead = float(np.median(leads))
+        lead = median(leads)
         age += float(np.max(delays - leads)) * self.speedup  # the states' true age, said either way
         self._rejoin(active)
         t1 = time.perf_counter()
