@@ -205,7 +205,7 @@ def test_multi_host_recipe_through_a_secured_router(tmp_path: Path) -> None:
     router_cfg = write(tmp_path / "router.toml", {**table, "mode": "peer", "connect": []})
     procs: list[subprocess.Popen[str]] = []
 
-    def start(*args: str) -> dict:
+    def spawn(*args: str) -> tuple[subprocess.Popen[str], Path]:
         log = tmp_path / f"proc-{len(procs)}.log"  # a file, not a pipe nobody reads
         with log.open("w", encoding="utf-8") as err:
             p = subprocess.Popen(
@@ -216,9 +216,15 @@ def test_multi_host_recipe_through_a_secured_router(tmp_path: Path) -> None:
                 cwd=ROOT,
             )
         procs.append(p)
+        return p, log
+
+    def ready_line(p: subprocess.Popen[str], log: Path) -> dict:
         line = p.stdout.readline() if p.stdout else ""
         assert line.startswith("{"), log.read_text(encoding="utf-8")
         return json.loads(line)
+
+    def start(*args: str) -> dict:
+        return ready_line(*spawn(*args))
 
     pool = None
     try:
@@ -229,8 +235,12 @@ def test_multi_host_recipe_through_a_secured_router(tmp_path: Path) -> None:
         work = tmp_path / "pool"
         work.mkdir()
         pool = SimProcess(cfg, work, 4.0)
-        for k, url in enumerate(pool.urls(), start=1):
-            start("agent", str(cfg_path), "--id", str(k), "--vehicle", url, "--speedup", "4")
+        agents = [  # started together, as on separate hosts; then each one's ready line
+            spawn("agent", str(cfg_path), "--id", str(k), "--vehicle", url, "--speedup", "4")
+            for k, url in enumerate(pool.urls(), start=1)
+        ]
+        for p, log in agents:
+            ready_line(p, log)
         with Fleet.connect(
             cfg_path, out_dir=tmp_path / "run", speedup=4.0, distributed=True, external_agents=True
         ) as fleet:
