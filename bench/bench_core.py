@@ -36,8 +36,9 @@ def bench_dubins() -> None:
     t_base = median_s(lambda: [B.shortest(s0, g0, 90.0) for s0, g0 in pairs], repeat=7) / m
     t_word = median_s(lambda: [D.shortest_word(s0, g0, 90.0) for s0, g0 in pairs], repeat=7) / m
     t_ours = median_s(lambda: [D.shortest(s0, g0, 90.0) for s0, g0 in pairs], repeat=7) / m
+    kind = "compiled, gcs/planning/_dubins_c.c" if D.COMPILED else "Python: the C query is not built"
     print(
-        f"dubins single query (6 words): lengths {fmt_s(t_word)}, Path object {fmt_s(t_ours)}   "
+        f"dubins single query (6 words; {kind}): lengths {fmt_s(t_word)}, Path object {fmt_s(t_ours)}   "
         f"baseline (pure Python, 6 words) {fmt_s(t_base)}   ratio {t_base / t_word:6.1f}x (target 7x)"
     )
     t_batch = median_s(lambda: D.batch(S, Gq, 90.0), repeat=5) / n

@@ -180,13 +180,10 @@ def test_length_matrix_is_the_batch_solver_on_every_pair(span_m: float) -> None:
         D.length_matrix(a, b, 0.0)
 
 
-def test_single_query_is_the_batch_solver_on_hard_queries() -> None:
-    """The single query (normalised closed forms, trigonometry shared, CCC middle arc > pi) and
-    the batch solver (world coordinates, every word, both CCC solutions) agree on the shortest
-    length and word for queries a shared-trigonometry solver gets wrong most easily: equal
-    poses, equal positions or headings, goals a hair away or straight ahead, concentric and
-    tangent circles, near and far, with small and large radii."""
-    rng = np.random.default_rng(7)
+def _hard_queries(rng: np.random.Generator) -> list[tuple[D.Pose, D.Pose, float]]:
+    """Queries a shared-trigonometry solver gets wrong most easily: equal poses, equal positions
+    or headings, goals a hair away or straight ahead, concentric and tangent circles, near and
+    far, with small and large radii (3,000 of each span and radius)."""
     rows = []
     for span_m, r in ((2000.0, 90.0), (300.0, 90.0), (60.0, 50.0), (5.0, 50.0), (1e-6, 20.0), (200.0, 1.0)):
         s = np.column_stack([rng.uniform(-span_m, span_m, (3000, 2)), rng.uniform(-7.0, 7.0, 3000)])
@@ -205,6 +202,16 @@ def test_single_query_is_the_batch_solver_on_hard_queries() -> None:
             [ahead * np.cos(s[1500:1800, 2]), ahead * np.sin(s[1500:1800, 2]), np.zeros(300)]
         )
         rows += [(tuple(map(float, a)), tuple(map(float, b)), r) for a, b in zip(s, g, strict=True)]
+    return rows
+
+
+def test_single_query_is_the_batch_solver_on_hard_queries() -> None:
+    """The single query (normalised closed forms, trigonometry shared, CCC middle arc > pi) and
+    the batch solver (world coordinates, every word, both CCC solutions) agree on the shortest
+    length and word for queries a shared-trigonometry solver gets wrong most easily: equal
+    poses, equal positions or headings, goals a hair away or straight ahead, concentric and
+    tangent circles, near and far, with small and large radii."""
+    rows = _hard_queries(np.random.default_rng(7))
     S = np.array([q[0] for q in rows])
     G = np.array([q[1] for q in rows])
     R = np.array([q[2] for q in rows])
@@ -218,3 +225,36 @@ def test_single_query_is_the_batch_solver_on_hard_queries() -> None:
     assert (lengths[:300] == 0.0).all()  # nothing to fly between equal poses
     ahead = np.hypot(G[:, 0] - S[:, 0], G[:, 1] - S[:, 1]).reshape(6, 3000)[:, 1500:1800]
     np.testing.assert_allclose(lengths.reshape(6, 3000)[:, 1500:1800], ahead, rtol=1e-9, atol=1e-7)
+
+
+@pytest.mark.skipif(
+    not D.COMPILED, reason="the compiled Dubins query is not built (no C compiler at install)"
+)
+def test_the_compiled_single_query_gives_the_python_codes_bits() -> None:
+    """gcs/planning/_dubins_c.c mirrors ``_shortest_lengths`` operation for operation: the same
+    word and the same bits on the hard queries and on random ones, CCC words on and off, through
+    ``shortest_word``'s checks (which fall back to Python for anything but tuples of floats)."""
+    rng = np.random.default_rng(11)
+    rows = _hard_queries(rng)
+    far = rng.uniform(-5000.0, 5000.0, (20000, 6))
+    far[:, 2::3] = rng.uniform(-20.0, 20.0, (20000, 2))  # headings, several turns round
+    radii = rng.uniform(0.5, 300.0, 20000)
+    rows += [
+        ((a, b, c), (d, e, f), r) for (a, b, c, d, e, f), r in zip(far.tolist(), radii.tolist(), strict=True)
+    ]
+    for ccc in (True, False):
+        got = [D._compiled.shortest_lengths(*s, *g, r, ccc) for s, g, r in rows]
+        want = [D._shortest_lengths_py(*s, *g, r, ccc) for s, g, r in rows]
+        diff = [k for k, (a, b) in enumerate(zip(got, want, strict=True)) if a != b]
+        assert not diff, [(rows[k], got[k], want[k]) for k in diff[:3]]
+    for s, g, r in rows[::7]:
+        w, seg = D.shortest_word(s, g, r)
+        k, *lengths = D._shortest_lengths_py(*s, *g, r, True)
+        assert (w, seg) == (D.WORDS[k], tuple(lengths))
+        assert D.shortest_word(list(s), np.array(g), int(r) or 1) == D.shortest_word(s, g, float(int(r) or 1))
+    for bad in ((0.0, 0.0, math.nan), (0.0, math.inf, 0.0), (0.0, 0.0), (0.0, 0.0, 0.0, 0.0)):
+        with pytest.raises(InputError, match="start"):
+            D.shortest_word(bad, (1.0, 0.0, 0.0), 10.0)
+    for r in (0.0, -1.0, math.inf, math.nan):
+        with pytest.raises(InputError, match="radius_m"):
+            D.shortest_word((0.0, 0.0, 0.0), (1.0, 0.0, 0.0), r)

@@ -28,6 +28,12 @@ from numpy.typing import ArrayLike, NDArray
 
 from gcs.errors import InputError, Shown, expected
 
+try:  # the single query compiled (setup.py); the same numbers as the Python code below
+    from gcs.planning import _dubins_c as _compiled
+except ImportError:  # not built (no C compiler at install): the Python code
+    _compiled = None
+COMPILED = _compiled is not None  # which one this process uses (bench/bench_core.py says it)
+
 TWO_PI = 2.0 * math.pi
 _ANGLE_SNAP = 1e-10
 _SNAP = TWO_PI - _ANGLE_SNAP
@@ -345,7 +351,7 @@ def candidates(
     return [Candidate(w, word_path(s, g, w, r)) for w in words]
 
 
-def _shortest_lengths(
+def _shortest_lengths_py(
     x0: float, y0: float, p0: float, x1: float, y1: float, p1: float, r: float, ccc: bool
 ) -> tuple[int, float, float, float]:
     """Index into ``WORDS`` and segment lengths (metres) of the shortest word.
@@ -430,10 +436,18 @@ def _shortest_lengths(
     return bw, r * bt, r * bp, r * bq
 
 
+# gcs/planning/_dubins_c.c is this function operation for operation (the same bits)
+_shortest_lengths = _shortest_lengths_py if _compiled is None else _compiled.shortest_lengths
+
+
 def shortest_word(
     start: ArrayLike, goal: ArrayLike, radius_m: float
 ) -> tuple[str, tuple[float, float, float]]:
     """Word and segment lengths of the shortest of the six words, without building a :class:`Path`."""
+    if _compiled is not None:  # poses as tuples of three finite floats: checked and solved in C
+        found = _compiled.shortest_word(start, goal, radius_m)
+        if found is not None:
+            return found
     s, g, r = as_pose(start, "start"), as_pose(goal, "goal"), _check_radius(radius_m)
     w, l1, l2, l3 = _shortest_lengths(*s, *g, r, True)
     return WORDS[w], (l1, l2, l3)
