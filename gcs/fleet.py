@@ -713,9 +713,11 @@ class Fleet:
             m.update(sup.neighbour_metrics())
         return m
 
-    def write_report(self, compare_model: bool = True) -> dict[str, Any]:
+    def write_report(self, compare_model: bool = True, figures_png: bool = True) -> dict[str, Any]:
         """metrics.json (model keys + live keys + the model run's difference), report.md, figures,
-        run.npz, mission.json and a copy of the scenario, in the run folder (each written once)."""
+        run.npz, mission.json and a copy of the scenario, in the run folder (each written once).
+        ``figures_png=False``: no PNG figures (a script's or a test's run that only reads the
+        metrics; ``gcs report RUN_DIR`` draws them later)."""
 
         def live(m: dict[str, Any]) -> str:
             m.update(self.live_metrics())
@@ -747,6 +749,7 @@ class Fleet:
                 "vehicle_time_at_start_s": self.supervisor.vehicle_t0_s,
                 "speedup": self.supervisor.speedup,
             },
+            figures_png=figures_png,
         )
 
     def close(self) -> None:

@@ -248,7 +248,7 @@ def test_multi_host_recipe_through_a_secured_router(tmp_path: Path) -> None:
             # coarse health in real time: every agent flies through the secured router and the
             # formation closes in (from errors of metres); exact convergence is a lockstep matter
             fleet.supervisor.run(max_time_s=80.0)
-            m = fleet.write_report(compare_model=False)
+            m = fleet.write_report(compare_model=False, figures_png=False)
         summary = {
             k: m.get(k)
             for k in ("final_distance_error_max_m", "events", "degraded_reasons", "neighbours_per_agent")

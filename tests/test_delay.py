@@ -135,7 +135,7 @@ def test_example1_holds_the_paper_under_300ms_telemetry_delay_with_jitter(tmp_pa
     with _lockstep(cfg, tmp_path / "run", {"down": {"latency_s": 0.3, "jitter_s": 0.04}}) as fleet:
         fleet.arm()
         final = fleet.fly()
-        m = fleet.write_report(compare_model=False)
+        m = fleet.write_report(compare_model=False, figures_png=False)
     reasons = [r["key"] for r in m["degraded_reasons"]]
     assert m["degraded"] and "state_age" in reasons  # said: states older than two control periods
     # from the paper's start: 1.81 m, assembly 183 s (no delay: 1.66 m, 159 s)
@@ -163,7 +163,7 @@ def test_an_overloaded_loop_is_said_while_it_happens_and_lands_in_the_report(tmp
         sup.run(until=lambda s: "late_ticks" in s.degradation.open, on_tick=heavy, max_time_s=t0 + 60.0)
         assert "late_ticks" in sup.degradation.open
         assert any("late" in w for w in sup.snapshot()["warnings"])
-        m = fleet.write_report(compare_model=False)
+        m = fleet.write_report(compare_model=False, figures_png=False)
     assert m["degraded"] and "late_ticks" in [r["key"] for r in m["degraded_reasons"]]
     assert m["late_ticks"] > 0
     said = [r.getMessage() for r in caplog.records if r.getMessage().startswith("DEGRADED")]

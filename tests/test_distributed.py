@@ -343,7 +343,7 @@ def test_agent_processes_survive_kill_stop_and_restart(tmp_path: Path) -> None:
         window_ms = 1e3 * cfg_bus_window(fleet)
         for k, h in fleet.health().items():
             assert h["loop"]["max_used_age_ms"] <= window_ms, (k, h["loop"])
-        m = fleet.write_report(compare_model=False)
+        m = fleet.write_report(compare_model=False, figures_png=False)
     assert m["mode"] == "live-distributed" and m["excluded_events"] >= 2 and m["rejoin_events"] >= 1
     assert m["neighbour_age_p99_ms"] is not None and "neighbours_per_agent" in m
     assert "Neighbour data over Zenoh" in (tmp_path / "run" / "report.md").read_text()

@@ -247,7 +247,7 @@ def test_agent_killed_mid_flight_is_excluded_and_rejoins(tmp_path: Path) -> None
         sup.run(until=rejoined, max_time_s=60.0)
         assert rejoined(sup), sup.stats.events
         fleet.fly()
-        m = fleet.write_report(compare_model=False)
+        m = fleet.write_report(compare_model=False, figures_png=False)
         ctl.close()
     assert m["converged"] and m["final_distance_error_max_m"] < 0.1
     assert m["excluded_events"] >= 1 and m["rejoin_events"] >= 1
@@ -275,7 +275,7 @@ def test_lossy_duplicated_telemetry_still_converges(tmp_path: Path) -> None:
                 ctl.request("faults", id=k, down={"loss": 0.10, "duplicate": 0.05}, seed=k)
         fleet.arm()
         state = fleet.fly()
-        m = fleet.write_report(compare_model=False)
+        m = fleet.write_report(compare_model=False, figures_png=False)
     assert state == "done" and m["converged"]
     assert m["final_distance_error_max_m"] < 0.1
     assert 0.05 < m["link_loss_max"] < 0.2  # duplicates are not counted as loss
@@ -483,7 +483,7 @@ def test_a_fleet_above_250_flies_over_two_pools_in_lockstep(tmp_path: Path) -> N
         assert np.linalg.norm(q1[259] - q1[9]) > 100.0
         d0, _ = sup.mission.errors(q0, psi0, sup.mission.p0, active)
         d1, _ = sup.mission.errors(q1, psi1, sup.mission.p0, active)
-        m = fleet.write_report(compare_model=False)
+        m = fleet.write_report(compare_model=False, figures_png=False)
     assert m["vehicles"] == 260 and m["late_ticks"] == 0 and not m["degraded"], m["degraded_reasons"]
     assert m["min_interagent_distance_m"] >= m["safety_distance_m"]
     assert (out / "flight.tlog").stat().st_size > 0 and (out / "flight-2.tlog").stat().st_size > 0

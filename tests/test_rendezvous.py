@@ -478,7 +478,7 @@ def test_live_lockstep_rendezvous_flies_like_the_model(tmp_path) -> None:
     with Fleet.connect(cfg, sim=True, lockstep=True, out_dir=tmp_path / "run") as fleet:
         fleet.arm()
         final = fleet.fly()
-        m = fleet.write_report(compare_model=False)
+        m = fleet.write_report(compare_model=False, figures_png=False)
         plan = fleet.supervisor.mission.rendezvous
     assert final == "done" and m["converged"], m.get("events")
     assert plan is not None and sorted(plan.assignment.tolist()) == list(range(16))
@@ -540,7 +540,7 @@ def test_distributed_rendezvous_each_agent_flies_its_leg_to_its_slot(tmp_path) -
         t = fleet.assemble(timeout_s=300.0)
         plan, t0 = sup.mission.rendezvous, sup.mission.rendezvous_t0_s
         msg = sup.message
-        m = fleet.write_report(compare_model=False)
+        m = fleet.write_report(compare_model=False, figures_png=False)
     events = [e for _, e in sup.stats.events]
     assert any(e.startswith("rendezvous: T =") for e in events), events
     assert any(e.endswith(": assemble") for e in events), events  # published at T

@@ -22,8 +22,11 @@ def _fly(cfg, out, on_tick=None) -> tuple[dict, Fleet]:
     with Fleet.connect(cfg, sim=True, lockstep=True, out_dir=out) as fleet:
         fleet.arm()
         final = fleet.fly(on_tick=on_tick)
-        m = fleet.write_report(compare_model=False)
+        m = fleet.write_report(compare_model=False, figures_png=False)
     assert final == "done", m.get("events")
+    written = {p.name for p in fleet.out_dir.iterdir()}
+    assert {"metrics.json", "report.md", "run.npz", "mission.json"} <= written  # no figures asked
+    assert not any(name.endswith(".png") for name in written), written
     return m, fleet
 
 

@@ -163,16 +163,19 @@ def write(
     out_dir: str | FsPath,
     extend: Callable[[dict[str, Any]], str] | None = None,
     mission_extra: dict[str, Any] | None = None,
+    figures_png: bool = True,
 ) -> dict[str, Any]:
     """Write metrics.json, report.md, run.npz, mission.json, the PNG figures and a copy of the
     scenario, each once; return the metrics. ``extend`` (a live run's) adds its keys to the
     metrics in place and returns its section of report.md; ``mission_extra`` goes into
-    mission.json."""
+    mission.json; ``figures_png=False`` leaves the figures out (they take about a second;
+    ``gcs report RUN_DIR`` draws them later from run.npz)."""
     out = FsPath(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     m = metrics(result, str(out))
     section = extend(m) if extend is not None else ""
-    figures(slot_ordered(result), out)
+    if figures_png:
+        figures(slot_ordered(result), out)
     save_run(result, out)
     save_mission(result, out, mission_extra)
     if result.cfg.source:
