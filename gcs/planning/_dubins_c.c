@@ -36,6 +36,28 @@ static int concentric(double x0, double y0, double p0, double x1, double y1, dou
     return dx * dx + dy * dy < 1e-18;
 }
 
+/* Python's `x % TWO_PI` with round-off next to 2 pi snapped to 0, as the Python code does it. */
+static double sweep(double x) {
+    double d = py_mod(x, TWO_PI);
+    return d > SNAP ? 0.0 : d;
+}
+
+typedef struct {
+    double len, t, p, q; /* the shortest word so far: its length over r and its three parts */
+    int w;               /* its index in dubins.WORDS */
+} Best;
+
+/* The word w (parts t, p, q over r) if it is shorter than the best so far. */
+static void consider(Best *b, int w, double t, double p, double q) {
+    if (t + p + q < b->len) {
+        b->len = t + p + q;
+        b->w = w;
+        b->t = t;
+        b->p = p;
+        b->q = q;
+    }
+}
+
 /* dubins._shortest_lengths; out: word index (WORDS order) and the three lengths in metres. */
 static void shortest(double x0, double y0, double p0, double x1, double y1, double p1, double r, int ccc,
                      int *w_out, double out[3]) {
@@ -46,45 +68,26 @@ static void shortest(double x0, double y0, double p0, double x1, double y1, doub
     double b = py_mod(p1 - phi, TWO_PI);
     double sa = sin(a), ca = cos(a), sb = sin(b), cb = cos(b);
     double near = 4e-18 / (r * r);
-    double X, Y, t, p, q, best, bt, bp, bq;
-    int bw;
-    /* LSL */
+    double X, Y, t, p, q;
+    /* LSL, the first candidate */
     X = d + sa - sb;
     Y = cb - ca;
     double p2_lsl = X * X + Y * Y;
     int one_arc = p2_lsl < near && concentric(x0, y0, p0, x1, y1, p1, 1.0, r);
     double tl = one_arc ? b : atan2(Y, X);
-    t = py_mod(tl - a, TWO_PI);
-    if (t > SNAP) t = 0.0;
-    q = py_mod(b - tl, TWO_PI);
-    if (q > SNAP) q = 0.0;
+    t = sweep(tl - a);
+    q = sweep(b - tl);
     p = sqrt(p2_lsl);
-    best = t + p + q;
-    bw = 0;
-    bt = t;
-    bp = p;
-    bq = q;
+    Best best = {t + p + q, t, p, q, 0};
     /* RSR */
     X = d - sa + sb;
     Y = ca - cb;
     double p2_rsr = X * X + Y * Y;
     one_arc = p2_rsr < near && concentric(x0, y0, p0, x1, y1, p1, -1.0, r);
     double tr = one_arc ? b : atan2(Y, X);
-    t = py_mod(a - tr, TWO_PI);
-    if (t > SNAP) t = 0.0;
-    q = py_mod(tr - b, TWO_PI);
-    if (q > SNAP) q = 0.0;
-    p = sqrt(p2_rsr);
-    if (t + p + q < best) {
-        best = t + p + q;
-        bw = 2;
-        bt = t;
-        bp = p;
-        bq = q;
-    }
+    consider(&best, 2, sweep(a - tr), sqrt(p2_rsr), sweep(tr - b));
     /* LSR (1) and RSL (3) */
     for (int k = 0; k < 2; k++) {
-        int w = k ? 3 : 1;
         double sgn = k ? -1.0 : 1.0;
         X = d + sgn * (sa + sb);
         Y = -sgn * (ca + cb);
@@ -97,44 +100,24 @@ static void shortest(double x0, double y0, double p0, double x1, double y1, doub
         }
         p = sqrt(p2);
         double th = atan2(Y, X) - atan2(-2.0 * sgn, p);
-        t = py_mod(sgn * (th - a), TWO_PI);
-        if (t > SNAP) t = 0.0;
-        q = py_mod(sgn * (th - b), TWO_PI);
-        if (q > SNAP) q = 0.0;
-        if (t + p + q < best) {
-            best = t + p + q;
-            bw = w;
-            bt = t;
-            bp = p;
-            bq = q;
-        }
+        consider(&best, k ? 3 : 1, sweep(sgn * (th - a)), p, sweep(sgn * (th - b)));
     }
     if (ccc) {
         /* RLR (4) on the RSR circles, LRL (5) on the LSL circles */
         for (int k = 0; k < 2; k++) {
-            int w = k ? 5 : 4;
             double c = k ? 1.0 - p2_lsl / 8.0 : 1.0 - p2_rsr / 8.0;
             double t0 = k ? tl : tr;
             double sgn = k ? 1.0 : -1.0;
             if (!(-1.0 <= c && c < 1.0)) continue;
             p = TWO_PI - acos(c);
-            t = py_mod(sgn * (t0 - a) + 0.5 * p, TWO_PI);
-            if (t > SNAP) t = 0.0;
-            q = py_mod(sgn * (b - a) - t + p, TWO_PI);
-            if (q > SNAP) q = 0.0;
-            if (t + p + q < best) {
-                best = t + p + q;
-                bw = w;
-                bt = t;
-                bp = p;
-                bq = q;
-            }
+            t = sweep(sgn * (t0 - a) + 0.5 * p);
+            consider(&best, k ? 5 : 4, t, p, sweep(sgn * (b - a) - t + p));
         }
     }
-    *w_out = bw;
-    out[0] = r * bt;
-    out[1] = r * bp;
-    out[2] = r * bq;
+    *w_out = best.w;
+    out[0] = r * best.t;
+    out[1] = r * best.p;
+    out[2] = r * best.q;
 }
 
 static PyObject *py_shortest_lengths(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
