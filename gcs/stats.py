@@ -7,12 +7,13 @@ flight's bridge time. These give the same values in a few microseconds.
 
 from __future__ import annotations
 
+import statistics
 from collections.abc import Sequence
 
 import numpy as np
 from numpy.typing import NDArray
 
-_SORT_BELOW = 64  # shorter than this, a Python sort beats numpy's call overhead
+_SORT_BELOW = 64  # shorter than this, the standard library's sort beats numpy's call overhead
 
 
 def median(values: Sequence[float] | NDArray[np.float64]) -> float:
@@ -21,12 +22,12 @@ def median(values: Sequence[float] | NDArray[np.float64]) -> float:
     n = len(values)
     if n == 0:
         raise ValueError("values: expected at least one number, got none")
-    k = n // 2
     if n < _SORT_BELOW:
-        s = sorted(values.tolist() if isinstance(values, np.ndarray) else values)
-        if any(x != x for x in s):  # a NaN: np.median's answer
+        s = values.tolist() if isinstance(values, np.ndarray) else values
+        if any(x != x for x in s):  # a NaN: np.median's answer (a sort would not say it)
             return float("nan")
-        return float(s[k]) if n % 2 else 0.5 * (float(s[k - 1]) + float(s[k]))
+        return float(statistics.median(s))  # the mean of the two middle ones: (a + b) / 2, as numpy
+    k = n // 2
     a = np.asarray(values, dtype=float)
     if np.isnan(a).any():
         return float("nan")

@@ -3,8 +3,8 @@
  *
  * shortest_lengths() is gcs.planning.dubins._shortest_lengths operation for operation: the
  * same libm calls in the same order, Python's float remainder, no contraction into fused
- * multiply-adds (setup.py builds with -ffp-contract=off), so both give the same bits; the
- * tests compare them on hundreds of thousands of queries. shortest_word() adds the pose and
+ * multiply-adds (setup.py builds with -ffp-contract=off), so both give the same bits;
+ * tests/test_dubins.py compares them on 38,000 queries. shortest_word() adds the pose and
  * radius checks of dubins.as_pose's fast path and returns None for anything else, which the
  * Python side then validates (and refuses with its errors).
  */
@@ -36,7 +36,7 @@ static int concentric(double x0, double y0, double p0, double x1, double y1, dou
     return dx * dx + dy * dy < 1e-18;
 }
 
-/* Python's `x % TWO_PI` with round-off next to 2 pi snapped to 0, as the Python code does it. */
+/* dubins._sweep: `x % TWO_PI` with round-off next to 2 pi snapped to 0. */
 static double sweep(double x) {
     double d = py_mod(x, TWO_PI);
     return d > SNAP ? 0.0 : d;
