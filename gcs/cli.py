@@ -273,8 +273,8 @@ def cmd_run(args: argparse.Namespace, out: Console, err: Console) -> int:
     import signal
 
     from gcs import config as config_mod
+    from gcs.errors import LinkError
     from gcs.fleet import Fleet
-    from gcs.link.mavlink import LinkError
     from gcs.live.console import ConsoleProcess
 
     interactive = out.is_terminal and not args.json
@@ -359,7 +359,7 @@ def cmd_agent(args: argparse.Namespace) -> int:
     import threading
 
     from gcs import config as config_mod
-    from gcs.distributed.agent import run_agents
+    from gcs.distributed.main import run_agents
     from gcs.link import signing
     from gcs.live.procs import stop_on_signals
 
@@ -456,7 +456,8 @@ def cmd_certs(args: argparse.Namespace, out: Console) -> int:
 
 def cmd_status(args: argparse.Namespace, out: Console) -> int:
     from gcs.link.frames import yaw_rate_to_omega
-    from gcs.link.mavlink import LinkSet, VehicleLink
+    from gcs.link.linkset import LinkSet
+    from gcs.link.vehicle import VehicleLink
 
     links = LinkSet([VehicleLink(u) for u in args.urls])
     try:

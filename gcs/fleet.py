@@ -34,14 +34,16 @@ import numpy as np
 from gcs import config as config_mod
 from gcs import model, report
 from gcs.config import ScenarioConfig
-from gcs.errors import GcsError, InputError, ProcessError, WaitTimeoutError
+from gcs.errors import GcsError, InputError, LinkError, ProcessError, WaitTimeoutError
 from gcs.formation.cache import cached_design
 from gcs.formation.gains import GainDesign
 from gcs.link import signing
 from gcs.link.frames import planar_to_ned
-from gcs.link.mavlink import POOL_MAX_VEHICLES, LinkError, LinkSet, VehicleLink, vehicle_sysid
+from gcs.link.ids import POOL_MAX_VEHICLES, vehicle_sysid
+from gcs.link.linkset import LinkSet
 from gcs.link.tlog import TlogWriter, close_all
 from gcs.link.transport import UdpHubs
+from gcs.link.vehicle import VehicleLink
 from gcs.live.loop import SupervisorLoop, VirtualClock
 from gcs.live.procs import die_with_parent
 from gcs.live.supervisor import Supervisor

@@ -362,7 +362,7 @@ def test_a_state_published_ahead_is_carried_from_the_instant_it_refers_to() -> N
     after the send time; receivers carry it from there."""
     import dataclasses
 
-    from gcs.distributed.agent import predicted_position
+    from gcs.distributed.law import predicted_position
 
     s = AgentState(7, 42, 100.0, 10.0, 0.0, math.pi / 2, 8.0, 1, 3, ahead_s=0.25)
     d = decode_state(s.encode())

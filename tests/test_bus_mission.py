@@ -137,7 +137,7 @@ def test_rendezvous_legs_and_slot_rows_give_each_agent_the_centralised_command()
     decoded message alone it computes the centralised mission's command, during the legs (the
     tracking law) and after ``T`` (the law on the slots, neighbours named by vehicle)."""
     from gcs.bus.mission import Leg
-    from gcs.distributed.agent import AgentLaw
+    from gcs.distributed.law import AgentLaw
     from gcs.mission import ASSEMBLE, RENDEZVOUS
 
     text = (CONFIGS / "paper-assembly-6.toml").read_text(encoding="utf-8")

@@ -22,11 +22,11 @@ from gcs import config, model
 from gcs.bus.endpoints import bound_endpoints
 from gcs.bus.mission import MissionMessage, decode_mission, gain_rows, offsets_dict
 from gcs.bus.zenoh import AgentState, BusConfig, NeighbourTable, StatePublisher, open_session
-from gcs.distributed.agent import AgentLaw, LawTerms, MissionClock, law_commands, predicted_position
+from gcs.distributed.law import AgentLaw, LawTerms, MissionClock, law_commands, predicted_position
 from gcs.errors import GcsError, InputError
 from gcs.fleet import Fleet
 from gcs.formation.gains import design
-from gcs.link.mavlink import VehicleClock
+from gcs.link.estimators import VehicleClock
 from gcs.mission import PATH, Mission
 from gcs.planning.reference import Reference
 from gcs.predict import MAX_PREDICT_S

@@ -12,11 +12,14 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from gcs import config
+from gcs.errors import LinkError
 from gcs.fleet import Fleet
 from gcs.link import tlog
-from gcs.link.mavlink import FleetTelemetry, LinkError, SeqWindow, VehicleLink
+from gcs.link.estimators import SeqWindow
+from gcs.link.telemetry import FleetTelemetry
 from gcs.link.tlog import TlogWriter
 from gcs.link.transport import UdpHubs
+from gcs.link.vehicle import VehicleLink
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 
@@ -288,7 +291,7 @@ def test_plan_accepts_negative_values_after_a_space() -> None:
 def test_the_links_sequence_window_wraps_without_counting_loss() -> None:
     """The bridge's own loss count across the 255 -> 0 wrap: reordering and duplicates are not
     loss, a gap is, and a late arrival inside the window takes its loss back; 3 wraps in a row."""
-    from gcs.link.mavlink import SeqWindow
+    from gcs.link.estimators import SeqWindow
 
     w = SeqWindow()
     for s in [250, 251, 253, 252, 252, 254, 255, 0, 1, 3]:  # reorder, duplicate, wrap, one gap (2)
@@ -307,7 +310,7 @@ def test_the_links_sequence_window_wraps_without_counting_loss() -> None:
 def test_the_links_sequence_window_equals_the_set_reading_on_random_streams() -> None:
     """The bit-mask window counts what a set of unwrapped positions counts: 40 streams of
     loss, duplicates, reordering, late frames and jumps of every size."""
-    from gcs.link.mavlink import SeqWindow
+    from gcs.link.estimators import SeqWindow
 
     rng = np.random.default_rng(12)
     for _ in range(40):
@@ -352,7 +355,7 @@ def test_a_link_set_behind_its_telemetry_drops_superseded_states_and_says_so(sha
     heartbeat among them. A set that is not behind reads them all; behind, it keeps the
     newest state, the ack and the heartbeat, drops the rest unread, counts them, and does not
     take them for loss."""
-    from gcs.link.mavlink import LinkSet
+    from gcs.link.linkset import LinkSet
 
     vehicle, port = _udp_pair()
     links = LinkSet([VehicleLink(f"udpout:127.0.0.1:{port}", sysid=1, hubs=UdpHubs() if shared else None)])
@@ -409,7 +412,7 @@ def test_a_receive_budget_defers_the_unread_sockets_to_the_next_poll_first(socke
     (shared: a socket read waits in its links' inboxes, and a socket not read yet waits too)."""
     import selectors
 
-    from gcs.link.mavlink import LinkSet
+    from gcs.link.linkset import LinkSet
 
     class Watched(selectors.DefaultSelector):  # the real selector, remembering how long it was asked to wait
         def __init__(self) -> None:
@@ -458,7 +461,7 @@ def test_a_shared_socket_hands_each_vehicle_its_own_datagrams_and_counts_strange
     """Three vehicles on one bridge socket, over real UDP: each hears the bridge at the same
     address, each link gets its own vehicle's states in order, and a stranger's datagram (one
     claiming to be vehicle 1) is counted and reaches no link."""
-    from gcs.link.mavlink import LinkSet
+    from gcs.link.linkset import LinkSet
 
     pairs = [_udp_pair() for _ in range(3)]
     stranger, _ = _udp_pair()
@@ -497,7 +500,7 @@ def test_a_shared_socket_hands_each_vehicle_its_own_datagrams_and_counts_strange
 def test_datagrams_the_kernel_drops_on_a_full_buffer_are_counted(shared: bool) -> None:
     """A burst into the kernel's smallest receive buffer: what did not fit is dropped by the
     kernel, and the link set counts exactly those (``SO_RXQ_OVFL``), so an overload is said."""
-    from gcs.link.mavlink import LinkSet
+    from gcs.link.linkset import LinkSet
 
     vehicle, port = _udp_pair()
     links = LinkSet([VehicleLink(f"udpout:127.0.0.1:{port}", sysid=1, hubs=UdpHubs() if shared else None)])
@@ -529,7 +532,8 @@ def test_a_fleet_larger_than_the_open_file_limit_connects_over_shared_sockets() 
 import resource
 _, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
 resource.setrlimit(resource.RLIMIT_NOFILE, (256, hard))
-from gcs.link.mavlink import LinkSet, VehicleLink
+from gcs.link.linkset import LinkSet
+from gcs.link.vehicle import VehicleLink
 from gcs.link.transport import UdpHubs
 hubs = UdpHubs()
 links = LinkSet([VehicleLink(f"udpout:127.0.0.1:{20000 + k}", sysid=1, hubs=hubs) for k in range(1000)])
@@ -554,7 +558,7 @@ except OSError as exc:
 
 def test_a_command_refused_by_many_vehicles_is_one_readable_error() -> None:
     """Twelve silent vehicles: one line naming eight and counting the rest, not twelve clauses."""
-    from gcs.link.mavlink import LinkSet
+    from gcs.link.linkset import LinkSet
 
     silent = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     silent.bind(("127.0.0.1", 0))

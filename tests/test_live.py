@@ -16,10 +16,12 @@ import pytest
 from pymavlink import mavutil
 from simtools import pool_process
 
-from gcs.errors import InputError
+from gcs.errors import InputError, LinkError
 from gcs.fleet import Fleet
-from gcs.link.mavlink import GUIDED, LinkError, LinkSet, VehicleLink
+from gcs.link.ids import GUIDED
+from gcs.link.linkset import LinkSet
 from gcs.link.transport import make_transport
+from gcs.link.vehicle import VehicleLink
 from sim.control import PoolControl
 
 ROOT = Path(__file__).resolve().parents[1]

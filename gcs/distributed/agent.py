@@ -1,20 +1,16 @@
-"""One agent's controller, as a companion computer runs it (distributed mode).
+"""One agent's controller, as a companion computer runs it (distributed mode): the thin I/O
+around the pure :mod:`gcs.distributed.law`.
 
-The agent reads its own vehicle over MAVLink, publishes its state on Zenoh, keeps the newest
-fresh state of each neighbour in its gain row, and computes its own ``(v, omega)`` with the
-per-agent form of the law (:func:`gcs.formation.law.agent_step`; the agents of one process
-in one vectorised :func:`gcs.formation.law.agents_step`). Everything it needs of the
-design arrives in the supervisor's mission message (:mod:`gcs.bus.mission`): its gain row,
-the law's parameters, the phase, the desired direction and, on the path, the path, its start
-time and its own offset in the rigid formation.
-
-:class:`AgentLaw` is pure (states in, command out); :class:`Agent` is the thin I/O around it
-(one vehicle link, one Zenoh session); :func:`run_agents` is the process loop of ``gcs agent``.
-"""
+:class:`Agent` reads its own vehicle over MAVLink, publishes its state on Zenoh, keeps the newest
+fresh state of each neighbour in its gain row, and computes its own ``(v, omega)`` with the law.
+Everything it needs of the design arrives in the supervisor's mission message
+(:mod:`gcs.bus.mission`): its gain row, the law's parameters, the phase, the desired direction
+and, on the path, the path, its start time and its own offset in the rigid formation.
+:func:`tick_agents` ticks the agents of one process together; the process loop of ``gcs agent``
+is :func:`gcs.distributed.main.run_agents`."""
 
 from __future__ import annotations
 
-import gc
 import json
 import logging
 import math
@@ -22,16 +18,14 @@ import os
 import threading
 import time
 from collections import deque
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from pathlib import Path as FsPath
 from typing import Any
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import NDArray
 
-from fixedrate import FixedRateLoop
-from gcs.bus.mission import MissionDecoder, MissionFollower, MissionMessage, decode_mission
+from gcs.bus.mission import MissionFollower, MissionMessage, decode_mission
 from gcs.bus.zenoh import (
     AGENT_PHASES,
     FLAG_ACTIVE,
@@ -46,293 +40,28 @@ from gcs.bus.zenoh import (
     direct,
     health_key,
     mission_key,
-    open_session,
 )
 from gcs.config import LiveConfig
-from gcs.errors import GcsError, InputError
-from gcs.formation.law import LawParams, agents_step
-from gcs.formation.tracking import track
+from gcs.distributed.law import (
+    FLYING,
+    AgentCommand,
+    AgentLaw,
+    LawTerms,
+    MissionClock,
+    law_commands,
+    predicted_position,
+)
+from gcs.errors import InputError
 from gcs.link.frames import ned_to_planar, yaw_rate_to_omega
-from gcs.link.mavlink import GUIDED, LOITER, RTL, LinkError, LinkSet, VehicleLink, vehicle_sysid
-from gcs.link.tlog import TlogWriter
-from gcs.link.transport import UdpHubs
-from gcs.planning.reference import PathFollower, Reference
-from gcs.planning.rendezvous import TURN_HEADROOM, leg_reference
-from gcs.predict import MAX_PREDICT_S, carry, replay_one
+from gcs.link.ids import GUIDED, LOITER, RTL
+from gcs.link.vehicle import VehicleLink
+from gcs.predict import MAX_PREDICT_S, replay_one
 
 log = logging.getLogger("gcs.distributed.agent")
 
-FLYING = ("assemble", "path", "rendezvous")
 RETRY_S = 1.0  # mode / arm requests to the own vehicle, at most once per this (real seconds)
 HEALTH_PERIOD_S = 1.0
 GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0  # spreads the agents' once-a-second work over the second
-
-
-@dataclass(frozen=True)
-class AgentCommand:
-    v_mps: float
-    omega_radps: float
-    p: tuple[float, float]  # the desired direction used (eq. 5)
-    used: tuple[int, ...]  # the neighbours whose terms entered the sum
-    law: bool = True  # False: a rendezvous leg (or straight at c), no neighbour terms
-
-
-class AgentLaw:
-    """Agent ``sysid``'s law: its own pose, its present neighbours' positions -> ``(v, omega)``.
-
-    Pure apart from the path-following progress it carries from tick to tick (the same state
-    the centralised :class:`gcs.mission.Mission` keeps per agent).
-    """
-
-    def __init__(self, sysid: int) -> None:
-        self.sysid = sysid
-        self._follower = PathFollower()  # path-tracking guidance, as the centralised mission
-        self._ref_key: tuple[int, float, float] | None = None
-        self._ref: Reference | None = None
-
-    def _reference(self, mission: MissionMessage) -> Reference | None:
-        """The mission's path reference (None off the path), built once per mission version."""
-        if mission.phase != "path" or mission.path is None or mission.path_t0_s is None:
-            return None
-        key = (id(mission.path), mission.path_t0_s, mission.law.c_mps)
-        if key != self._ref_key:
-            self._ref_key, self._ref = key, Reference(mission.path, mission.law.c_mps, mission.path_t0_s)
-        return self._ref
-
-    def direction(self, mission: MissionMessage, t_s: float, x_m: float, y_m: float) -> np.ndarray:
-        """The desired direction ``p_i``: the assembly direction, the path tangent at the
-        reference point, or (path tracking) this agent's own guidance direction."""
-        ref = self._reference(mission)
-        if ref is None:
-            return np.asarray(mission.p0, dtype=float)
-        psi = float(ref.pose(t_s)[2])
-        if not mission.tracking or mission.offsets_m is None or self.sysid not in mission.offsets_m:
-            return np.array([math.cos(psi), math.sin(psi)])
-        off = mission.offsets_m[self.sysid]
-        centre = np.array([[x_m - off[0], y_m - off[1]]])
-        return self._follower.directions(ref, t_s, centre, mission.law.c_mps, mission.lookahead_m)[0]
-
-    def formation_motion_m(
-        self, mission: MissionMessage, t_from_s: ArrayLike, t_to_s: ArrayLike
-    ) -> NDArray[np.float64]:
-        """How far the formation's reference moves from each mission time in ``t_from_s`` to
-        ``t_to_s`` (one time, or one per row; at most ``MAX_PREDICT_S``), shape ``(k, 2)``:
-        ``c p0`` times the interval while assembling, the path's own displacement (extended
-        straight past its ends) on it. Rows are independent, so the neighbours of several agents
-        that fly the same mission can be carried in one call.
-
-        A rigidly translating formation moves every agent by exactly this much, so carrying a
-        neighbour's sample by it (``[live] neighbour_prediction = "reference"``) needs nothing
-        from the neighbour but its position: its commands since the sample, which nobody here
-        knows, do not enter. Carrying by the neighbour's own last speed and turn rate instead
-        feeds its command chatter back over the bus delay (measured: 100 ms of bus delay made
-        the Example 1 formation oscillate at full speed, waypoint error 51-67 m)."""
-        t_from_arr = np.asarray(t_from_s, dtype=float).reshape(-1)
-        t_to = np.broadcast_to(np.asarray(t_to_s, dtype=float), t_from_arr.shape)
-        t_from = t_to - np.clip(t_to - t_from_arr, -MAX_PREDICT_S, MAX_PREDICT_S)
-        c = mission.law.c_mps
-        ref = self._reference(mission)
-        if ref is not None:
-            ends, at = np.unique(t_to, return_inverse=True)  # each command time once
-            xy = ref.position_extended(np.concatenate([t_from, ends]))
-            return xy[t_from.size :][at] - xy[: t_from.size]
-        return np.outer(t_to - t_from, np.asarray(mission.p0, dtype=float) * c)
-
-    def rendezvous_command(
-        self, mission: MissionMessage, t_s: float, x_m: float, y_m: float, psi_rad: float
-    ) -> AgentCommand | None:
-        """Phase ``rendezvous``: straight at ``c`` until this vehicle's leg starts (or while the
-        plan is being made), then its leg tracked as the centralised mission tracks it; None
-        from ``T`` on, when the law flies the slots."""
-        law = mission.law
-        legs, t0, dur = mission.legs, mission.rendezvous_t0_s, mission.rendezvous_t_s
-        leg = None if legs is None else legs.get(self.sysid)
-        if leg is None or t0 is None or dur is None or t_s < t0:
-            # while it is planned: the lead turn the supervisor chose for this vehicle (else straight)
-            turn = 0 if mission.lead_turns is None else mission.lead_turns.get(self.sysid, 0)
-            omega = turn * TURN_HEADROOM * law.omega_max_radps  # radius c / (0.9 omega_max) at c
-            return AgentCommand(law.c_mps, omega, (float(mission.p0[0]), float(mission.p0[1])), (), False)
-        if t_s - t0 >= dur:
-            return None
-        pose, v_ref, w_ref = leg_reference(leg.path, leg.speed_mps, t_s - t0, leg.knots)
-        v, w = track(
-            np.array([[x_m, y_m]]),
-            np.array([psi_rad]),
-            pose[None, :],
-            np.array([v_ref]),
-            np.array([w_ref]),
-            law,
-        )
-        return AgentCommand(float(v[0]), float(w[0]), (math.cos(pose[2]), math.sin(pose[2])), (), False)
-
-    def terms(
-        self,
-        mission: MissionMessage,
-        t_s: float,
-        x_m: float,
-        y_m: float,
-        psi_rad: float,
-        neighbours_m: Mapping[int, tuple[float, float]],
-    ) -> LawTerms | AgentCommand | None:
-        """What the law needs at mission time ``t_s`` (:class:`LawTerms`), a command that needs
-        no law (a rendezvous leg), or None when the mission does not fly (or has no row for this
-        agent). ``neighbours_m`` maps present neighbours to planar positions; an absent
-        neighbour's terms are dropped, as the centralised step drops them."""
-        row = mission.rows.get(self.sysid)
-        if mission.phase not in FLYING or row is None:
-            return None
-        if mission.phase == "rendezvous":
-            cmd = self.rendezvous_command(mission, t_s, x_m, y_m, psi_rad)
-            if cmd is not None:
-                return cmd
-        sel = [k for k, j in enumerate(row.neighbours) if j in neighbours_m]
-        rel = []
-        for k in sel:
-            xj, yj = neighbours_m[row.neighbours[k]]
-            rel.append((xj - x_m, yj - y_m))
-        p = self.direction(mission, t_s, x_m, y_m)
-        return LawTerms(
-            mission.law,
-            psi_rad,
-            rel,
-            [row.a[k] for k in sel],
-            [row.b[k] for k in sel],
-            [row.d_star_m[k] for k in sel],
-            (float(p[0]), float(p[1])),
-            tuple(row.neighbours[k] for k in sel),
-        )
-
-    def command(
-        self,
-        mission: MissionMessage,
-        t_s: float,
-        x_m: float,
-        y_m: float,
-        psi_rad: float,
-        neighbours_m: Mapping[int, tuple[float, float]],
-    ) -> AgentCommand | None:
-        """The command at mission time ``t_s`` (:meth:`terms`, then the law), or None."""
-        t = self.terms(mission, t_s, x_m, y_m, psi_rad, neighbours_m)
-        return law_commands([t])[0] if isinstance(t, LawTerms) else t  # raises on refused input
-
-
-@dataclass(frozen=True)
-class LawTerms:
-    """One agent's input to the law: its heading, desired direction and present neighbours'
-    terms (relative position, gain block, desired distance), in its gain row's order."""
-
-    law: LawParams
-    psi_rad: float
-    rel_m: list[tuple[float, float]]
-    a: list[float]
-    b: list[float]
-    d_star_m: list[float]
-    p: tuple[float, float]
-    used: tuple[int, ...]
-
-
-def law_commands(
-    terms: Sequence[LawTerms], on_error: Callable[[int, InputError], None] | None = None
-) -> list[AgentCommand | None]:
-    """The commands of several agents' :class:`LawTerms`: one vectorised
-    :func:`gcs.formation.law.agents_step` per set of law parameters, each agent's command what
-    :func:`gcs.formation.law.agent_step` gives it alone.
-
-    An agent whose terms the law refuses (a non-finite value) gets None and ``on_error(i,
-    error)`` is called; the others of its batch get their commands all the same, so one agent's
-    bad input never stops its process's other agents. Without ``on_error`` the error is raised.
-    """
-    out: list[AgentCommand | None] = [None] * len(terms)
-    groups: dict[LawParams, list[int]] = {}
-    for i, t in enumerate(terms):
-        groups.setdefault(t.law, []).append(i)
-    for law, idx in groups.items():
-        try:
-            v, w = _law_batch(law, [terms[i] for i in idx])
-        except InputError:
-            if on_error is None:
-                raise
-            for i in idx:  # find whose: each alone (the same numbers as in the batch)
-                try:
-                    (v1,), (w1,) = _law_batch(law, [terms[i]])
-                except InputError as exc:
-                    on_error(i, exc)
-                    continue
-                out[i] = AgentCommand(float(v1), float(w1), terms[i].p, terms[i].used)
-            continue
-        for k, i in enumerate(idx):
-            out[i] = AgentCommand(float(v[k]), float(w[k]), terms[i].p, terms[i].used)
-    return out
-
-
-def _law_batch(law: LawParams, terms: Sequence[LawTerms]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """One :func:`gcs.formation.law.agents_step` over ``terms`` (one set of law parameters)."""
-    owner: list[int] = []
-    rel: list[tuple[float, float]] = []
-    a: list[float] = []
-    b: list[float] = []
-    d: list[float] = []
-    for k, t in enumerate(terms):
-        owner.extend([k] * len(t.rel_m))
-        rel.extend(t.rel_m)
-        a.extend(t.a)
-        b.extend(t.b)
-        d.extend(t.d_star_m)
-    return agents_step(
-        [t.psi_rad for t in terms],
-        np.array(owner, dtype=np.int64),
-        np.array(rel, dtype=float).reshape(-1, 2),
-        a,
-        b,
-        d,
-        law,
-        [t.p for t in terms],
-    )
-
-
-class MissionClock:
-    """An agent's mission clock: anchored to the supervisor's at each new mission version, then
-    advanced by the agent's own vehicle clock (``time_boot_ms``), so the path reference runs in
-    the time the vehicle flies in, whatever the wall clock or a lagging simulator do. It stands
-    still while the mission holds; without vehicle time it falls back to the wall clock."""
-
-    def __init__(self) -> None:
-        self.version = -1
-        self.t_anchor_s = 0.0
-        self.vt_anchor_s: float | None = None
-        self.held = False
-
-    def anchor(self, mission: MissionMessage, wall_s: float, vehicle_s: float | None) -> None:
-        self.version = mission.version
-        self.held = mission.phase == "hold"
-        self.t_anchor_s = mission.t_pub_s if self.held else mission.mission_time(wall_s)
-        self.vt_anchor_s = vehicle_s
-
-    def now(self, mission: MissionMessage, wall_s: float, vehicle_s: float | None) -> float:
-        """Mission time now (anchoring first when ``mission`` is a new version)."""
-        if mission.version != self.version:
-            self.anchor(mission, wall_s, vehicle_s)
-        if self.held:
-            return self.t_anchor_s
-        if vehicle_s is None or self.vt_anchor_s is None or vehicle_s < self.vt_anchor_s:
-            # no vehicle clock, or it went back (a reboot): re-anchor on the wall clock
-            self.anchor(mission, wall_s, vehicle_s)
-            return self.t_anchor_s
-        return self.t_anchor_s + (vehicle_s - self.vt_anchor_s)
-
-
-def predicted_pose(st: AgentState, wall_s: float, speedup: float) -> tuple[float, float, float]:
-    """A neighbour's ``(x_m, y_m, psi_rad)`` carried from the time its state refers to to
-    ``wall_s`` along the exact arc of its speed and turn rate (:func:`gcs.predict.carry`, at
-    most ``MAX_PREDICT_S`` of vehicle time either way)."""
-    x, y, psi = carry(st.x_m, st.y_m, st.psi_rad, st.v_mps, st.omega_radps, (wall_s - st.t_state_s) * speedup)
-    return float(x), float(y), float(psi)
-
-
-def predicted_position(st: AgentState, wall_s: float, speedup: float) -> tuple[float, float]:
-    """The position of :func:`predicted_pose`."""
-    x, y, _ = predicted_pose(st, wall_s, speedup)
-    return x, y
 
 
 @dataclass(frozen=True)
@@ -844,95 +573,3 @@ def tick_agents(agents: Sequence[Agent]) -> list[AgentCommand | None]:
     cmds = [next(done) if isinstance(tk.terms, LawTerms) else tk.terms for tk in ticks]
     shared_s = (time.perf_counter() - t_shared) / max(len(ticks), 1)
     return [tk.agent._tick_end(tk, c, shared_s) for tk, c in zip(ticks, cmds, strict=True)]
-
-
-def run_agents(
-    live: LiveConfig,
-    bus: BusConfig,
-    ids: list[int],
-    urls: list[str],
-    speedup: float = 1.0,
-    tlog_path: FsPath | None = None,
-    stop: threading.Event | None = None,
-    on_ready: Callable[[list[Agent]], None] | None = None,
-    signing_key: bytes | None = None,
-) -> dict[int, dict[str, Any]]:
-    """The ``gcs agent`` process: one :class:`Agent` per id (all on one Zenoh session, or each on
-    its own when ``[bus.security]`` credentials name the agent), one loop at ``live.rate_hz`` of
-    vehicle time until ``stop`` is set that ticks them together (:func:`tick_agents`). Returns
-    each agent's final health report."""
-    if len(ids) != len(urls):
-        raise GcsError(f"agent: expected one --vehicle URL per --id, got {len(urls)} for {len(ids)} ids")
-    stop = stop or threading.Event()
-    hubs = UdpHubs.for_links(live.sockets)
-    links = [
-        VehicleLink(u, sysid=vehicle_sysid(k), source_system=live.sysid, signing_key=signing_key, hubs=hubs)
-        for k, u in zip(ids, urls, strict=True)
-    ]
-    linkset = LinkSet(links, tlog=TlogWriter(tlog_path) if tlog_path else None)
-    linkset.heartbeat_s = 1.0 / speedup
-    agents: list[Agent] = []
-    sessions: list[Any] = []
-    tokens: FleetLiveliness | None = None
-    try:
-        if not linkset.wait(lambda: all(lk.tel.mode is not None for lk in links), live.connect_timeout_s):
-            missing = [lk.sysid for lk in links if lk.tel.mode is None]
-            raise LinkError(
-                f"agent: expected a heartbeat from vehicles {ids} within {live.connect_timeout_s:g} s, "
-                f"got none from {missing}"
-            )
-        shared = local = None
-        decode = MissionDecoder()  # each mission payload decoded once for all the agents
-        if not bus.security.per_identity:  # one session for the process: fewer threads and hops
-            shared = open_session(bus, identity=f"agents-{ids[0]}-{ids[-1]}")
-            sessions.append(shared)
-            local = LocalStates()  # and its agents' states to each other without Zenoh
-            tokens = FleetLiveliness(shared, bus)  # and one subscriber to the fleet's tokens
-        for k, lk in zip(ids, links, strict=True):
-            s = shared
-            if s is None:
-                s = open_session(bus, identity=f"agent-{k}")
-                sessions.append(s)
-            agents.append(Agent(k, lk, s, bus, live, speedup, local=local, decode=decode, liveliness=tokens))
-        gc.freeze()  # what exists now lives as long as the process: keep it out of collections
-        if on_ready is not None:
-            on_ready(agents)
-        loop = FixedRateLoop(1.0 / (live.rate_hz * agents[0].speedup))
-        cpu0_s, cpu, cpu_next_s = time.process_time(), 0.0, -math.inf
-
-        def wait(timeout_s: float) -> None:
-            if linkset.poll(timeout_s):
-                for a in agents:
-                    a.publish_state()
-
-        while not stop.is_set():
-            loop.set_period(1.0 / (live.rate_hz * agents[0].speedup), fresh_window=True)
-            if not loop.due(wait=wait):
-                continue
-            late = loop.late_s > loop.period_s
-            recent = loop.recent_late_fraction()
-            with loop.tick():
-                linkset.poll(0.0)
-                now = time.monotonic()
-                if now >= cpu_next_s:  # 10 times a second, for the health reports: reading it
-                    # each tick took 12 % of the main thread's samples with 25 agents a process
-                    # and 250 in all (the process CPU clock sums every thread's; py-spy --native)
-                    cpu, cpu_next_s = time.process_time() - cpu0_s, now + 0.1
-                for a in agents:
-                    a.stats.late_ticks += late
-                    a.stats.recent_late_fraction = recent
-                    a.stats.process_cpu_s = cpu
-                tick_agents(agents)
-        return {a.sysid: a.health(time.monotonic()) for a in agents}
-    finally:
-        for a in agents:
-            try:
-                a.stop()
-            except (OSError, GcsError) as exc:
-                log.warning("agent %d: clean stop incomplete: %s", a.sysid, exc)
-        linkset.poll(0.0)
-        linkset.close()
-        if tokens is not None:
-            tokens.close()
-        for s in sessions:
-            s.close()

@@ -10,7 +10,7 @@ catches up.
 
 The mission clock runs on the vehicles' time. Each version carries the supervisor's mission
 time and wall clock at publication; an agent anchors its clock there and then counts its own
-vehicle's ``time_boot_ms`` (:class:`gcs.distributed.agent.MissionClock`), and publishes its mission time
+vehicle's ``time_boot_ms`` (:class:`gcs.distributed.law.MissionClock`), and publishes its mission time
 in every state sample; the supervisor's mission time is the median of those (carried forward
 over their age), so the path reference runs in the time the vehicles fly in even when a
 simulator lags the wall clock. A pause publishes ``hold``: every agent loiters its vehicle and

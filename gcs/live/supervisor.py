@@ -24,19 +24,13 @@ from numpy.typing import NDArray
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs.config import ScenarioConfig
+from gcs.errors import LinkError
 from gcs.formation.gains import GainDesign
 from gcs.link.frames import ned_to_planar, yaw_rate_to_omega
-from gcs.link.mavlink import (
-    GUIDED,
-    LOITER,
-    RTL,
-    FleetTelemetry,
-    LinkError,
-    LinkHealth,
-    LinkSet,
-    VehicleLink,
-    vehicle_sysid,
-)
+from gcs.link.ids import GUIDED, LOITER, RTL, vehicle_sysid
+from gcs.link.linkset import LinkSet
+from gcs.link.telemetry import FleetTelemetry, LinkHealth
+from gcs.link.vehicle import VehicleLink
 from gcs.live.loop import (
     RENDEZVOUS_LEAD_REAL_S,
     RENDEZVOUS_LEAD_S,
@@ -134,7 +128,7 @@ class Supervisor(SupervisorLoop):
 
     def connect(self, timeout_s: float | None = None) -> None:
         """Wait for a heartbeat from every vehicle (agent k expects system id
-        :func:`~gcs.link.mavlink.vehicle_sysid` ``(k)`` on its own link: k up to 250)."""
+        :func:`~gcs.link.ids.vehicle_sysid` ``(k)`` on its own link: k up to 250)."""
         t = self.cfg.live.connect_timeout_s if timeout_s is None else timeout_s
         ok = self.links.wait(lambda: all(lk.tel.mode is not None for lk in self.by_agent), t)
         if not ok:
@@ -271,7 +265,7 @@ class Supervisor(SupervisorLoop):
     ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]:
         """Planar positions (n, 2), headings (n,) and the active mask, every vehicle's latest
         telemetry carried from when the vehicle measured it (its ``time_boot_ms`` on the
-        link's :class:`~gcs.link.mavlink.VehicleClock`) to the one instant ``now``, so arrival
+        link's :class:`~gcs.link.estimators.VehicleClock`) to the one instant ``now``, so arrival
         jitter and delay do not enter the relative positions."""
         q, psi, active, _age = self._observe(self.clock() if now is None else now)
         return q, psi, active

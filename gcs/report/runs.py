@@ -31,8 +31,8 @@ def _agents_by_sysid(tlog: FsPath, n: int) -> dict[int, int]:
     """Which agent each system id in ``tlog`` is: the tlog's name says whose links wrote it
     (``flight.tlog`` agents 1-250, ``flight-G.tlog`` group G of 250, ``agents-A-B.tlog`` a
     distributed process's agents A..B); system ids repeat across groups
-    (:func:`gcs.link.mavlink.vehicle_sysid`)."""
-    from gcs.link.mavlink import POOL_MAX_VEHICLES, vehicle_sysid
+    (:func:`gcs.link.ids.vehicle_sysid`)."""
+    from gcs.link.ids import POOL_MAX_VEHICLES, vehicle_sysid
 
     first, last = 1, min(n, POOL_MAX_VEHICLES)
     if (m := re.fullmatch(r"flight-(\d+)\.tlog", tlog.name)) is not None:

@@ -1,0 +1,114 @@
+"""What the bridge knows of each vehicle: the latest telemetry of one link
+(:class:`Telemetry`), all links' as arrays (:class:`FleetTelemetry`), a health row
+(:class:`LinkHealth`)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+from numpy.typing import NDArray
+
+from gcs.link.ids import GUIDED
+
+if TYPE_CHECKING:
+    from gcs.link.vehicle import VehicleLink
+
+
+@dataclass
+class Telemetry:
+    """The latest of each message that matters, with the local receive time (``clock`` seconds)."""
+
+    north_m: float = math.nan
+    east_m: float = math.nan
+    vn_mps: float = math.nan
+    ve_mps: float = math.nan
+    yaw_rad: float = math.nan
+    yaw_rate_radps: float = math.nan
+    t_pos_s: float = -math.inf  # when the position arrived (local clock)
+    t_att_s: float = -math.inf
+    t_pos_meas_s: float = -math.inf  # when the vehicle measured it, on the local clock (VehicleClock)
+    t_att_meas_s: float = -math.inf
+    boot_ms: int = 0  # time_boot_ms of the position sample
+    att_boot_ms: int = 0  # time_boot_ms of the attitude sample
+    mode: int | None = None
+    armed: bool = False
+    mav_type: int | None = None
+    autopilot: int | None = None
+    t_heartbeat_s: float = -math.inf
+    lat_deg: float = math.nan
+    lon_deg: float = math.nan
+
+    @property
+    def valid(self) -> bool:
+        return math.isfinite(self.north_m) and math.isfinite(self.yaw_rad)
+
+
+@dataclass(frozen=True)
+class FleetTelemetry:
+    """Every link's latest telemetry as arrays (one row a link, in the order given), read in
+    one pass: what a control tick needs of hundreds of vehicles without a call a vehicle.
+    Stamps are mapped as :meth:`VehicleLink.stamps` maps them; NaN where a link has none."""
+
+    north_m: NDArray[np.float64]
+    east_m: NDArray[np.float64]
+    yaw_rad: NDArray[np.float64]
+    vn_mps: NDArray[np.float64]
+    ve_mps: NDArray[np.float64]
+    yaw_rate_radps: NDArray[np.float64]
+    t_pos_s: NDArray[np.float64]  # when the position arrived (local clock)
+    t_pos_meas_s: NDArray[np.float64]  # when the vehicle measured it (the clock mapping as it is now)
+    t_att_meas_s: NDArray[np.float64]
+    last_heard_s: NDArray[np.float64]
+    down_after_s: NDArray[np.float64]
+    offset_s: NDArray[np.float64]  # the clock mapping's offset (NaN: none yet)
+    clock_speedup: NDArray[np.float64]
+    loop_least_s: NDArray[np.float64]  # the least TIMESYNC answer kept (NaN: none)
+    armed: NDArray[np.bool_]
+    guided: NDArray[np.bool_]
+
+    @classmethod
+    def of(cls, links: list[VehicleLink]) -> FleetTelemetry:
+        rows = [
+            (
+                t.north_m, t.east_m, t.yaw_rad, t.vn_mps, t.ve_mps, t.yaw_rate_radps, t.t_pos_s,
+                t.t_pos_meas_s, t.t_att_meas_s, t.boot_ms, t.att_boot_ms, lk.last_heard_s,
+                lk.down_after_s, math.nan if c.offset_s is None else c.offset_s, c.speedup,
+                lk.loop_delay.least_s, t.armed, t.mode == GUIDED,
+            )
+            for lk in links
+            for t, c in ((lk.tel, lk.vclock),)
+        ]  # fmt: skip
+        (north, east, yaw, vn, ve, yaw_rate, t_pos, pos_raw, att_raw, boot_ms, att_boot_ms, heard, down,
+         off, sp, least, armed, guided) = np.array(rows, dtype=float).reshape(-1, 18).T  # fmt: skip
+        mapped = np.isfinite(off) & np.isfinite(pos_raw)
+        with np.errstate(invalid="ignore"):
+            pos = np.where(mapped, off + (boot_ms / 1e3) / sp, pos_raw)
+            att = np.where(mapped & np.isfinite(att_raw), off + (att_boot_ms / 1e3) / sp, att_raw)
+        return cls(
+            north, east, yaw, vn, ve, yaw_rate, t_pos, pos, att, heard, down, off, sp, least,
+            armed != 0.0, guided != 0.0,
+        )  # fmt: skip
+
+    @property
+    def valid(self) -> NDArray[np.bool_]:
+        """A position and an attitude heard (as :attr:`Telemetry.valid`)."""
+        return np.isfinite(self.north_m) & np.isfinite(self.yaw_rad)
+
+    def up(self, now: float) -> NDArray[np.bool_]:
+        """Heard within each link's ``down_after_s`` (as :meth:`VehicleLink.is_up`)."""
+        return now - self.last_heard_s <= self.down_after_s
+
+
+@dataclass(frozen=True)
+class LinkHealth:
+    sysid: int
+    up: bool
+    last_heard_age_s: float
+    telemetry_hz: float
+    loss: float
+    command_age_s: float
+    mode: str
+    armed: bool
