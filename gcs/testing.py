@@ -28,7 +28,8 @@ from typing import Any
 import pytest
 
 from gcs.errors import GcsError, ProcessError
-from gcs.fleet import Fleet, PoolClient
+from gcs.fleet import Fleet
+from gcs.live.pools import PoolClient
 from gcs.live.procs import die_with_parent
 
 

@@ -20,7 +20,8 @@ from gcs.bus.security import open_router
 from gcs.bus.zenoh import AgentState, StatePublisher, alive_key, open_session, state_key
 from gcs.config.bus import parse_bus
 from gcs.errors import ConfigError, GcsError
-from gcs.fleet import Fleet, SimProcess
+from gcs.fleet import Fleet
+from gcs.live.pools import SimProcess
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = ROOT / "configs"

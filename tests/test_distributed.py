@@ -378,7 +378,7 @@ def cfg_bus_window(fleet: Fleet) -> float:
 def test_distributed_pause_resume_speedup_abort(tmp_path: Path) -> None:
     """Pause (the clock stands still), resume, a new speed-up from the operator (the pool and
     every agent take it, the mission clock runs on without a jump), abort."""
-    from gcs.fleet import PoolClient
+    from gcs.live.pools import PoolClient
 
     cfg = config.load(CONFIGS / "paper-assembly-6.toml")
     cfg = dataclasses.replace(cfg, live=dataclasses.replace(cfg.live, pace="fixed"))  # only the operator's

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from fixedrate import FixedRateLoop
-from gcs.fleet import Fleet, default_agents_per_process, lockstep_physics_hz
+from gcs.fleet import Fleet, default_agents_per_process
+from gcs.live.pools import lockstep_physics_hz
 from gcs.mission import PATH, Mission
 from gcs.predict import MAX_PREDICT_S, carry
 

@@ -153,7 +153,7 @@ class SupervisorLoop(ABC):
     _t0_real: float | None
     _planner: Any
     _waited_for: list[int]
-    # the started pool's speed-up setter (``gcs.fleet.SimProcess.set_speedup``): set by the Fleet
+    # the started pool's speed-up setter (``gcs.live.pools.SimProcess.set_speedup``): set by the Fleet
     # on a real-time run of a pool it started, None where the vehicles keep their own time
     pool_speedup: Callable[[float], object] | None = None
     # whether this supervisor's own loop computes the commands, so its lateness sets the pace
