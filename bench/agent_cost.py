@@ -31,7 +31,7 @@ def main() -> None:
         sup = fleet.supervisor
         fleet.arm()
         sup.run(max_time_s=sup.mission_time() + args.seconds)
-        loops = [h["loop"] for _, h in sorted(fleet.health().items())]
+        loops = [h.report["loop"] for _, h in sorted(fleet.health().items())]
     cost = [lp["tick_cost_ms"] for lp in loops]
     # the whole agent process's CPU (its agents' ticks, the publishes between them, Zenoh's
     # threads) per agent tick: what a process of n agents needs is n x rate x speed-up x this

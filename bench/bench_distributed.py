@@ -79,7 +79,7 @@ def distributed(
             time.sleep(1.2)  # one more health report from every agent
             reps = fleet.health()
             nm = sup.neighbour_metrics()
-    loops = [r["loop"] for r in reps.values()]
+    loops = [r.report["loop"] for r in reps.values()]
     ticks = sum(lp["ticks"] for lp in loops)
     procs: dict[int, list[dict]] = {}
     for lp in loops:

@@ -29,22 +29,24 @@ import numpy as np
 
 from gcs import config as config_mod
 from gcs import model, report
+from gcs.addressing import POOL_MAX_VEHICLES, vehicle_sysid
 from gcs.config import ScenarioConfig
 from gcs.errors import GcsError, InputError, LinkError, WaitTimeoutError
 from gcs.formation.cache import cached_design
 from gcs.formation.gains import GainDesign
 from gcs.link import signing
-from gcs.link.ids import POOL_MAX_VEHICLES, vehicle_sysid
 from gcs.link.linkset import LinkSet
 from gcs.link.tlog import TlogWriter, close_all
 from gcs.link.transport import UdpHubs
 from gcs.link.vehicle import VehicleLink
 from gcs.live.loop import SupervisorLoop
 from gcs.live.pools import PoolStepper, SimPools, SimProcess, lockstep_physics_hz
+from gcs.live.records import HealthRow
 from gcs.live.supervisor import Supervisor
 from gcs.mission import ASSEMBLE, DONE, RENDEZVOUS
 from gcs.planning.dubins import Path
 from gcs.planning.reference import Reference
+from gcs.runfolder import RunFolder
 
 log = logging.getLogger("gcs.fleet")
 
@@ -61,7 +63,6 @@ def default_agents_per_process(n: int, cores: int | None = None) -> int:
         cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     c = cores or 1
     return max(1, min(math.ceil(n / c), MAX_AGENTS_PER_PROCESS))
-
 
 
 class Fleet:
@@ -194,7 +195,8 @@ class Fleet:
                 external_agents,
             )
         key = signing.passphrase_key(live.signing_passphrase) if live.signing_passphrase else None
-        tlog = TlogWriter(out / "flight.tlog")
+        folder = RunFolder(out)
+        tlog = TlogWriter(folder.flight_tlog())
         links: LinkSet | None = None
         stepper = None
         vl: list[VehicleLink] = []
@@ -208,7 +210,7 @@ class Fleet:
             ]
             # one tlog per group of 250 (a pool, a radio): its system ids are unique in it
             for g in range(POOL_MAX_VEHICLES, len(vl), POOL_MAX_VEHICLES):
-                group_tlog = TlogWriter(out / f"flight-{g // POOL_MAX_VEHICLES + 1}.tlog")
+                group_tlog = TlogWriter(folder.flight_tlog(g // POOL_MAX_VEHICLES + 1))
                 for lk in vl[g : g + POOL_MAX_VEHICLES]:
                     lk.tlog = group_tlog
             links = LinkSet(vl, tlog=tlog, forward_url=live.forward)
@@ -247,12 +249,8 @@ class Fleet:
         agent_args: tuple[str, ...],
         external: bool = False,
     ) -> Fleet:
-        from gcs.distributed.supervisor import (
-            AgentProcesses,
-            DistributedSupervisor,
-            supervisor_session,
-            write_resolved,
-        )
+        from gcs.distributed.processes import AgentProcesses, supervisor_session, write_resolved
+        from gcs.distributed.supervisor import DistributedSupervisor
 
         if cfg.formation.n > POOL_MAX_VEHICLES:
             if proc is not None:
@@ -276,7 +274,7 @@ class Fleet:
             sup.publish("standby")
             extra = (*(("--rate-hz", repr(rate_hz)) if rate_hz else ()), *agent_args)
             if not external:
-                resolved = out / "agents" / "resolved.pickle"  # overrides reach the agents
+                resolved = RunFolder(out).agents_dir / "resolved.pickle"  # overrides reach the agents
                 write_resolved(resolved, cfg)
                 extra = ("--resolved", str(resolved), *extra)
                 agents = AgentProcesses(
@@ -357,8 +355,9 @@ class Fleet:
         """Each vehicle's planar state, mode and whether it flies the formation."""
         return self.supervisor.states()
 
-    def health(self) -> dict[int, Any]:
-        """Per vehicle: its link health (centralised) or its agent's last health report (distributed)."""
+    def health(self) -> dict[int, HealthRow]:
+        """Per vehicle: its health row, the same in both modes (distributed, ``report`` holds
+        the agent's own last health report)."""
         return self.supervisor.health()
 
     # ------------------------------------------------------------------ results
@@ -407,12 +406,12 @@ class Fleet:
             "final_state": sup.state,
             **sup.loop_metrics(),
             "events": [{"t_s": t, "event": e} for t, e in st.events],
-            "tlog": str(self.out_dir / "flight.tlog"),
+            "tlog": str(RunFolder(self.out_dir).flight_tlog()),
         }
         if self.distributed:
             m["mode"] = "live-distributed"
             m["agents_per_process"] = self.agents.per_process if self.agents is not None else None
-            m["tlog"] = str(self.out_dir / "agents")
+            m["tlog"] = str(RunFolder(self.out_dir).agents_dir)
             m.update(sup.neighbour_metrics())
         return m
 

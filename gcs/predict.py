@@ -9,11 +9,43 @@ from __future__ import annotations
 
 import bisect
 import math
+from collections import deque
+from collections.abc import Iterator
+from typing import Generic, TypeVar
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 MAX_PREDICT_S = 1.0  # never carry a state further than this (vehicle seconds)
+
+C = TypeVar("C")
+
+
+class CommandHistory(Generic[C]):
+    """The commands sent, ``(t_s, v, omega)`` on the sender's local clock, oldest first, kept as
+    far back as a replay can reach: ``2 * MAX_PREDICT_S`` of vehicle time plus one second of
+    slack (the replay goes back ``MAX_PREDICT_S`` from a measurement up to ``MAX_PREDICT_S``
+    old). ``C`` is a float (one agent) or an array (the fleet, NaN where none was sent)."""
+
+    def __init__(self) -> None:
+        self._q: deque[tuple[float, C, C]] = deque()
+
+    def add(self, t_s: float, v_mps: C, omega_radps: C, speedup: float) -> None:
+        """Record a command sent at ``t_s`` and forget those no replay reaches at ``speedup``
+        (vehicle seconds per local second)."""
+        self._q.append((t_s, v_mps, omega_radps))
+        oldest = t_s - 2.0 * MAX_PREDICT_S / speedup - 1.0
+        while self._q and self._q[0][0] < oldest:
+            self._q.popleft()
+
+    def __iter__(self) -> Iterator[tuple[float, C, C]]:
+        return iter(self._q)
+
+    def __reversed__(self) -> Iterator[tuple[float, C, C]]:
+        return reversed(self._q)
+
+    def __len__(self) -> int:
+        return len(self._q)
 
 
 def carry(

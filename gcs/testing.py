@@ -23,14 +23,20 @@ import time
 from collections.abc import Callable, Iterator
 from contextlib import ExitStack, contextmanager
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import pytest
 
 from gcs.errors import GcsError, ProcessError
-from gcs.fleet import Fleet
-from gcs.live.pools import PoolClient
-from gcs.live.procs import die_with_parent
+
+if TYPE_CHECKING:  # the stack is imported inside the fixtures: loading the plugin costs nothing
+    from gcs.fleet import Fleet
+
+
+def _die_with_parent() -> None:
+    from gcs.live.procs import die_with_parent
+
+    die_with_parent()
 
 
 @contextmanager
@@ -44,7 +50,7 @@ def pool_process(
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
-        preexec_fn=die_with_parent,
+        preexec_fn=_die_with_parent,
     )
     try:
         line = proc.stdout.readline() if proc.stdout else ""
@@ -72,6 +78,8 @@ class VehiclePool:
         self.proc = proc
         self.lockstep = lockstep
         self.ports: dict[int, int] = {int(k): int(v) for k, v in ready["vehicles"].items()}
+        from gcs.live.pools import PoolClient
+
         self.control = PoolClient(int(ready["control"]))
 
     def url(self, sysid: int) -> str:
@@ -215,6 +223,8 @@ def fleet(tmp_path: Path) -> Iterator[Callable[..., Fleet]]:
         def connect(config: Any, lockstep: bool = True, **kw: Any) -> Fleet:
             made[0] += 1
             kw.setdefault("out_dir", tmp_path / f"fleet-{made[0]}")
+            from gcs.fleet import Fleet
+
             return stack.enter_context(Fleet.connect(config, sim=True, lockstep=lockstep, **kw))
 
         yield connect

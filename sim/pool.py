@@ -22,9 +22,9 @@ import threading
 from dataclasses import dataclass, field
 from typing import Any
 
-from fixedrate import FixedRateLoop
 from sim.endpoint import Endpoint
 from sim.faults import FaultChannel, FaultSpec
+from sim.fixedrate import FixedRateLoop
 from sim.vehicle import Mode, Vehicle, VehicleParams, set_param
 
 log = logging.getLogger("gcs_sim")

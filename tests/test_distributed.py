@@ -268,7 +268,7 @@ def _scenario(tmp_path: Path, base: str, extra: str) -> Path:
 def _reports_show_absent(fleet: Fleet, sysid: int, neighbours: list[int]) -> dict[int, float]:
     out = {}
     for k in neighbours:
-        a = fleet.health().get(k, {}).get("absent_since", {})
+        a = (fleet.health()[k].report or {}).get("absent_since", {}) if k in fleet.health() else {}
         if str(sysid) in a:
             out[k] = a[str(sysid)]
     return out
@@ -304,9 +304,9 @@ def test_agent_processes_survive_kill_stop_and_restart(tmp_path: Path) -> None:
         lag_ms = {k: 1e3 * (t - t_kill) for k, t in seen.items()}
         assert all(v >= 0 for v in lag_ms.values()), lag_ms  # gone after the kill, not before
         print(f"SIGKILL of agent 3 -> its token gone for its neighbours after {lag_ms} ms")
-        cmds = {k: fleet.health()[k]["loop"]["commands"] for k in nb3}
+        cmds = {k: fleet.health()[k].report["loop"]["commands"] for k in nb3}
         sup.run(max_time_s=sup.mission_time() + 3.0)
-        assert all(fleet.health()[k]["loop"]["commands"] > cmds[k] for k in nb3)  # they fly on
+        assert all(fleet.health()[k].report["loop"]["commands"] > cmds[k] for k in nb3)  # they fly on
         assert any("agent 3 excluded" in e for _, e in sup.stats.events)
         _, _, active = sup.observe()
         assert not active[2] and active[[0, 1, 3, 4, 5]].all()
@@ -342,7 +342,7 @@ def test_agent_processes_survive_kill_stop_and_restart(tmp_path: Path) -> None:
         # the filter's age is never the smaller, so this holds on any machine however loaded
         window_ms = 1e3 * cfg_bus_window(fleet)
         for k, h in fleet.health().items():
-            assert h["loop"]["max_used_age_ms"] <= window_ms, (k, h["loop"])
+            assert h.report["loop"]["max_used_age_ms"] <= window_ms, (k, h.report["loop"])
         m = fleet.write_report(compare_model=False, figures_png=False)
     assert m["mode"] == "live-distributed" and m["excluded_events"] >= 2 and m["rejoin_events"] >= 1
     assert m["neighbour_age_p99_ms"] is not None and "neighbours_per_agent" in m
@@ -410,7 +410,7 @@ def test_distributed_pause_resume_speedup_abort(tmp_path: Path) -> None:
             ctl.close()
         assert sup.speedup == 2.0 and sup.loop.period_s == pytest.approx(1.0 / 40.0)
         assert sup.mission_time() == pytest.approx(t_before, abs=0.5)  # no jump
-        assert wait_for(lambda: all(h.get("speedup") == 2.0 for h in fleet.health().values()), 5.0, 0.05)
+        assert wait_for(lambda: all(h.report["speedup"] == 2.0 for h in fleet.health().values()), 5.0, 0.05)
         sup.run(until=lambda s: s.mission_time() > t_before + 3.0)
         assert all(s["active"] for s in sup.states().values())
         assert [(c["from"], c["to"], c["reason"]) for c in sup.pace_changes] == [
@@ -426,7 +426,7 @@ def test_distributed_pause_resume_speedup_abort(tmp_path: Path) -> None:
 
 
 def _fresh_states(fleet: Fleet) -> dict[int, dict]:
-    return {k: h["vehicle"] for k, h in fleet.health().items()}
+    return {k: h.report["vehicle"] for k, h in fleet.health().items()}
 
 
 def test_a_vehicle_that_denies_arming_is_named_with_its_reason(tmp_path: Path) -> None:

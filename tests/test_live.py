@@ -447,7 +447,7 @@ def test_a_fleet_above_250_flies_over_two_pools_in_lockstep(tmp_path: Path) -> N
     closes the gaps of a near-shape start, each pool's traffic lands in its own tlog, and the
     run rebuilt from the tlogs puts every agent where the run had it (a mix-up of the two
     pools' system ids would move agents 1-10 onto 251-260)."""
-    from gcs.report.runs import _agents_by_sysid
+    from gcs.runfolder import RunFolder, agents_in
 
     text = (CONFIGS / "sweeps" / "lattice-chaotic.toml").read_text(encoding="utf-8")
     for a, b in (
@@ -489,7 +489,8 @@ def test_a_fleet_above_250_flies_over_two_pools_in_lockstep(tmp_path: Path) -> N
     assert m["vehicles"] == 260 and m["late_ticks"] == 0 and not m["degraded"], m["degraded_reasons"]
     assert m["min_interagent_distance_m"] >= m["safety_distance_m"]
     assert (out / "flight.tlog").stat().st_size > 0 and (out / "flight-2.tlog").stat().st_size > 0
-    assert _agents_by_sysid(out / "flight-2.tlog", 260) == {k: 250 + k for k in range(1, 11)}
+    assert agents_in(out / "flight-2.tlog", 260) == range(251, 261)
+    assert RunFolder(out).tlogs() == [out / "flight.tlog", out / "flight-2.tlog"]
     res = _gcs("report", str(out), "--from-tlog", "--out", str(tmp_path / "rebuilt"), "--json")
     assert res.returncode == 0, res.stderr[-2000:]
     run, rebuilt = np.load(out / "run.npz"), np.load(tmp_path / "rebuilt" / "run.npz")

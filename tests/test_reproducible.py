@@ -8,11 +8,11 @@ import math
 import numpy as np
 import pytest
 
-from fixedrate import FixedRateLoop
 from gcs.fleet import Fleet, default_agents_per_process
 from gcs.live.pools import lockstep_physics_hz
 from gcs.mission import PATH, Mission
 from gcs.predict import MAX_PREDICT_S, carry
+from sim.fixedrate import FixedRateLoop
 
 pytestmark = pytest.mark.deterministic  # no wall clock: make test runs these on every core
 

@@ -12,10 +12,11 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from simtools import Gcs, arm_guided, running_pool
 
-from fixedrate import RESYNC_BEHIND_S, FixedRateLoop
 from sim import wire
 from sim.control import PoolControlError
-from sim.endpoint import Endpoint, SeqTracker
+from sim.endpoint import Endpoint
+from sim.fixedrate import RESYNC_BEHIND_S, FixedRateLoop
+from sim.linkstats import SeqTracker
 from sim.pool import Pool, PoolConfig, VehicleSpec
 from sim.vehicle import Vehicle, VehicleParams
 

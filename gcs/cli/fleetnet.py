@@ -25,7 +25,7 @@ def cmd_agent(args: argparse.Namespace, out: Console, err: Console) -> int:
     from gcs.live.procs import stop_on_signals
 
     if args.resolved:  # started by a supervisor: its configuration, overrides and all
-        from gcs.distributed.supervisor import read_resolved
+        from gcs.distributed.processes import read_resolved
 
         n, live, bus = read_resolved(FsPath(args.resolved))
     else:

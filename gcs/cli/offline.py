@@ -13,6 +13,7 @@ from rich.console import Console
 from rich.table import Table
 
 from gcs.cli.common import design_for, spinner, triple
+from gcs.runfolder import REPORT, RunFolder
 
 
 def cmd_plan(args: argparse.Namespace, out: Console, err: Console) -> int:
@@ -189,7 +190,7 @@ def cmd_model(args: argparse.Namespace, out: Console, err: Console) -> int:
     if args.json:
         print(report.to_json(m))
         return 0
-    print((out_dir / "report.md").read_text(encoding="utf-8"))
+    print(RunFolder(out_dir).read_text(REPORT))
     out.print(f"report written to [bold]{out_dir}[/bold]")
     return 0 if m["converged"] else 1
 

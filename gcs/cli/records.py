@@ -12,8 +12,6 @@ from typing import Any
 
 from rich.console import Console
 
-from gcs.errors import GcsError
-
 
 def cmd_status(args: argparse.Namespace, out: Console, err: Console) -> int:
     from gcs.link.frames import yaw_rate_to_omega
@@ -70,27 +68,20 @@ def cmd_status(args: argparse.Namespace, out: Console, err: Console) -> int:
 
 def cmd_report(args: argparse.Namespace, out: Console, err: Console) -> int:
     from gcs import report
+    from gcs.runfolder import REPORT, RunFolder
 
     result = report.load_run(args.run_dir)
     if args.from_tlog:
-        run = FsPath(args.run_dir)
-        tlogs = (
-            [run / "flight.tlog", *sorted(g for g in run.glob("flight-*.tlog") if g.stem[7:].isdigit())]
-            if (run / "flight.tlog").is_file()
-            else sorted((run / "agents").glob("*.tlog"))
-        )
-        if not tlogs:
-            raise GcsError(
-                f"--from-tlog: expected {run / 'flight.tlog'} (centralised) or {run / 'agents'}/*.tlog "
-                "(distributed), got neither"
-            )
-        result = report.from_tlog(result, tlogs)
+        from gcs.link.tlog import read_states
+
+        positions, headings = read_states(RunFolder(FsPath(args.run_dir)).tlogs(), result.cfg.formation.n)
+        result = report.from_states(result, positions, headings, report.vehicle_time_at_start_s(args.run_dir))
     dest = FsPath(args.out or args.run_dir)
     m = report.write(result, dest)
     if args.json:
         print(report.to_json(m))
     else:
-        print((dest / "report.md").read_text(encoding="utf-8"))
+        print(RunFolder(dest).read_text(REPORT))
     return 0
 
 

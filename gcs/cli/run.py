@@ -9,6 +9,7 @@ from rich.console import Console
 
 from gcs.cli.common import fraction, nonnegative, spinner
 from gcs.errors import GcsError
+from gcs.runfolder import REPORT, RunFolder
 
 
 def rehearsal_faults(args: argparse.Namespace) -> dict[str, dict[str, float]] | None:
@@ -101,7 +102,7 @@ def cmd_run(args: argparse.Namespace, out: Console, err: Console) -> int:
 
         print(to_json(m))
     else:
-        print((fleet.out_dir / "report.md").read_text(encoding="utf-8"))
+        print(RunFolder(fleet.out_dir).read_text(REPORT))
         out.print(f"run folder: [bold]{fleet.out_dir}[/bold] (state {final})")
     for r in m.get("degraded_reasons", []):
         err.print(f"gcs: degraded: {r['reason']}")

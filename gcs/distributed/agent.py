@@ -17,7 +17,6 @@ import math
 import os
 import threading
 import time
-from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -55,7 +54,7 @@ from gcs.errors import InputError
 from gcs.link.frames import ned_to_planar, yaw_rate_to_omega
 from gcs.link.ids import GUIDED, LOITER, RTL
 from gcs.link.vehicle import VehicleLink
-from gcs.predict import MAX_PREDICT_S, replay_one
+from gcs.predict import MAX_PREDICT_S, CommandHistory, replay_one
 
 log = logging.getLogger("gcs.distributed.agent")
 
@@ -138,7 +137,7 @@ class Agent:
         self._lock = threading.Lock()
         self._retry_at = -math.inf
         self._last_cmd_s: float | None = None
-        self._cmd_hist: deque[tuple[float, float, float]] = deque()  # (local time, v, omega) sent
+        self._cmd_hist: CommandHistory[float] = CommandHistory()  # (local time, v, omega) sent
         # once-a-second work (heartbeat, health report) at a phase of its own: all the agents of a
         # process tick in one loop pass, so in step they made every twentieth tick of every process
         # several times a usual one, and on a loaded machine late (issue 11)
@@ -408,9 +407,7 @@ class Agent:
         st, s, now = self.stats, tk.s, tk.s.now_s
         if cmd is not None and tk.table is not None and tk.present is not None:
             self.link.velocity(cmd.v_mps, cmd.omega_radps)
-            self._cmd_hist.append((now, cmd.v_mps, cmd.omega_radps))
-            while self._cmd_hist and self._cmd_hist[0][0] < now - 2.0 * MAX_PREDICT_S / self.speedup - 1.0:
-                self._cmd_hist.popleft()
+            self._cmd_hist.add(now, cmd.v_mps, cmd.omega_radps, self.speedup)
             if self._last_cmd_s is not None:
                 gap = (now - self._last_cmd_s) * self.speedup
                 st.max_command_gap_s = max(st.max_command_gap_s, gap)

@@ -12,7 +12,7 @@ from collections.abc import Callable
 from pathlib import Path as FsPath
 from typing import Any
 
-from fixedrate import FixedRateLoop
+from gcs.addressing import vehicle_sysid
 from gcs.bus.mission import MissionDecoder
 from gcs.bus.zenoh import (
     BusConfig,
@@ -23,11 +23,11 @@ from gcs.bus.zenoh import (
 from gcs.config import LiveConfig
 from gcs.distributed.agent import Agent, tick_agents
 from gcs.errors import GcsError, LinkError
-from gcs.link.ids import vehicle_sysid
 from gcs.link.linkset import LinkSet
 from gcs.link.tlog import TlogWriter
 from gcs.link.transport import UdpHubs
 from gcs.link.vehicle import VehicleLink
+from sim.fixedrate import FixedRateLoop
 
 log = logging.getLogger("gcs.distributed.agent")
 

@@ -26,21 +26,14 @@ from __future__ import annotations
 import json
 import logging
 import math
-import os
-import pickle
-import signal
-import subprocess
-import sys
 import threading
 import time
 from collections.abc import Callable
-from pathlib import Path as FsPath
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from gcs.bus.endpoints import bound_endpoints
 from gcs.bus.mission import Leg, MissionMessage, gain_rows, offsets_dict
 from gcs.bus.zenoh import (
     AGENT_PHASES,
@@ -52,15 +45,13 @@ from gcs.bus.zenoh import (
     direct,
     health_key,
     mission_key,
-    open_session,
 )
-from gcs.config import LiveConfig, ScenarioConfig
-from gcs.errors import GcsError, ProcessError, WaitTimeoutError
+from gcs.config import ScenarioConfig
+from gcs.errors import GcsError
 from gcs.formation.gains import GainDesign
-from gcs.live.loop import RENDEZVOUS_LEAD_REAL_S, RENDEZVOUS_LEAD_S, SupervisorLoop, VehicleRow
-from gcs.live.procs import die_with_parent
-from gcs.mission import ASSEMBLE, DONE, PATH, RENDEZVOUS, Mission
-from gcs.model import Trajectory
+from gcs.live.loop import RENDEZVOUS_LEAD_REAL_S, RENDEZVOUS_LEAD_S, SupervisorLoop
+from gcs.live.records import HealthRow, Observation, VehicleRow
+from gcs.mission import ASSEMBLE, DONE, PATH, RENDEZVOUS, Command
 from gcs.predict import carry
 from gcs.stats import median
 
@@ -85,39 +76,27 @@ class DistributedSupervisor(SupervisorLoop):
         clock: Callable[[], float] = time.monotonic,
         wall: Callable[[], float] = time.time,
     ) -> None:
-        self.cfg = cfg
-        self.n = cfg.formation.n
+        super().__init__(cfg, design, speedup, clock)
         self.session = session
         self.bus = bus
-        self.speedup = speedup
-        self.clock = clock
         self.wall = wall
-        self.mission = Mission(cfg, design)
         # the rendezvous is planned here, ahead and off the loop, and each agent gets its leg
         self.mission.plan_lead_s = max(RENDEZVOUS_LEAD_S, RENDEZVOUS_LEAD_REAL_S * speedup)
         self.mission.lead_manoeuvres = True
         self.mission.commands = False  # the agents compute theirs: phases and reference only
         self._lead_sent = False  # the lead turns went out with a mission version
-        self._planner: Any = None
-        self._waited_for: list[int] = []
         self._legs_sent: object | None = None  # the plan whose legs are on the bus
         self.rows = gain_rows(self.mission.graph)
-        self.traj = Trajectory()
-        self.stepper = None
-        self._init_loop()
         self._checked_reports: dict[int, float] = {}
         self._late_at_pace: dict[int, tuple[float, float]] = {}
         self._gap_seen: dict[int, float] = {}  # each agent's largest reported command gap so far
-        self.state = "idle"
         self.version = 0
         self.published_phase = "standby"
         self.message: MissionMessage | None = None
         self._payload: bytes | None = None
         self._t_frozen: float | None = 0.0  # mission time while not running (before start, paused)
         self._t_last = 0.0
-        self._t0_real: float | None = None
         self._last_publish = -math.inf
-        self._active = np.zeros(self.n, dtype=bool)
         self._excluded: set[int] = set()
         self._resume_phase = "assemble"
         self.table = NeighbourTable(session, bus, 0, range(1, self.n + 1), clock=wall, speedup=speedup)
@@ -288,7 +267,7 @@ class DistributedSupervisor(SupervisorLoop):
         be rebuilt from the agents' tlogs."""
         vals = [
             h["vehicle_minus_mission_s"]
-            for h in self.health().values()
+            for h in self._reports().values()
             if h.get("vehicle_minus_mission_s") is not None
         ]
         return median(vals) if vals else None
@@ -319,8 +298,8 @@ class DistributedSupervisor(SupervisorLoop):
         self.state = "flying"
         self.event("resumed")
 
-    def abort(self) -> list[str]:
-        """Every agent sends its vehicle RTL and disarms it; returns those still armed after 2 s."""
+    def _abort_vehicles(self) -> list[str]:
+        """Every agent sends its vehicle RTL and disarms it; those still armed after 2 s."""
         self.publish("abort")
 
         def armed() -> list[int]:
@@ -338,12 +317,7 @@ class DistributedSupervisor(SupervisorLoop):
             ]
             if len(fresh) == self.n and not armed():
                 break
-        refused = [f"vehicle {k}: still armed; RTL" for k in armed()]
-        self.state = "aborted"
-        self.event(
-            "aborted: RTL, " + (f"{len(refused)} vehicles still flying" if refused else "all disarmed")
-        )
-        return refused
+        return [f"vehicle {k}: still armed; RTL" for k in armed()]
 
     def hold(self) -> None:
         """The last word of a clean stop: every agent loiters its vehicle."""
@@ -391,50 +365,44 @@ class DistributedSupervisor(SupervisorLoop):
                 self.event(f"agent {k + 1} rejoined the formation", t_m)
         self._active = active
 
-    def tick(self) -> str:
-        t0 = time.perf_counter()
+    def _observe_tick(self) -> Observation:
+        """The agents' newest states (one snapshot for the whole tick), the mission's
+        transitions of who flies, and the mission time they imply."""
         if self.clock() - self._last_publish >= REPUBLISH_S:
             self._put()
         wall = self.wall()
-        p = self.table.present(wall, active_only=False)  # one snapshot for the whole tick
+        p = self.table.present(wall, active_only=False)
         q, psi, active = self._arrays(p, wall)
         t_m = self._mission_time(p, wall)
         self._transitions(active, t_m)
-        t1 = time.perf_counter()
-        self.stats.receive_s += t1 - t0
-        if not active.any():
-            return self.mission.phase
         ages = [(wall - s.t_send_s) * self.speedup for k, s in p.items() if active[k - 1]]
-        self.note_state_age(max(ages))
-        self._check_agents(t_m)
-        before = self.mission.phase
-        qq = np.where(active[:, None], q, 0.0)
-        pp = np.where(active, psi, 0.0)
+        return Observation(self.clock(), t_m, q, psi, active, max(ages, default=0.0), present=p)
+
+    def _before_step(self, obs: Observation) -> None:
+        self._check_agents(obs.t_m)
         if self.mission.phase == ASSEMBLE:  # only the switch to the path needs it
-            self.mission.switch_lead_s = self.switch_lead_s(p)
-        cmd = self.mission.step(t_m, qq, pp, active)
-        self._plan_off_loop()
+            self.mission.switch_lead_s = self.switch_lead_s(obs.present)
+
+    def _act(
+        self, obs: Observation, cmd: Command, phase_before: str
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Publish what changed (the lead turns, the legs, the phase); this process commands
+        nothing, so it records the agents' measured speeds and turn rates."""
         if self.mission.pending_rendezvous is not None and not self._lead_sent:
             self._lead_sent = True  # the agents turn away from each other while it is planned
             self.publish("rendezvous")
-        t2 = time.perf_counter()
         if self.mission.rendezvous is not None and self._legs_sent is not self.mission.rendezvous:
             # the plan is in: every vehicle gets its leg and its slot's gain row
             self._legs_sent = self.mission.rendezvous
             self.rows = gain_rows(self.mission.graph, self.mission.vehicle_of)
             if cmd.phase == RENDEZVOUS:
                 self.publish("rendezvous")
-        if cmd.phase != before:
+        if cmd.phase != phase_before:
             self.publish({ASSEMBLE: "assemble", PATH: "path", DONE: "done"}[cmd.phase])
-        # the agents' measured speed and turn rate (this process commands nothing)
+        p, active = obs.present, obs.active
         v = np.array([p[k].v_mps if active[k - 1] else np.nan for k in range(1, self.n + 1)])
         w = np.array([p[k].omega_radps if active[k - 1] else np.nan for k in range(1, self.n + 1)])
-        qa = np.where(active[:, None], q, np.nan)
-        pa = np.where(active, psi, np.nan)
-        self.traj.append(t_m, qa, pa, v, w, cmd.phase, cmd.ref_pose)
-        self.stats.law_s += t2 - t1
-        self.stats.send_s += time.perf_counter() - t2
-        return cmd.phase
+        return v, w
 
     def switch_lead_s(self, p: dict[int, AgentState]) -> float:
         """How long after this tick (vehicle s) a phase switch can act on every vehicle: the
@@ -520,9 +488,27 @@ class DistributedSupervisor(SupervisorLoop):
             }
         return out
 
-    def health(self) -> dict[int, dict[str, Any]]:
+    def _reports(self) -> dict[int, dict[str, Any]]:
+        """A copy of each agent's last health report."""
         with self._lock:
             return {k: dict(v) for k, v in sorted(self.reports.items())}
+
+    def health(self) -> dict[int, HealthRow]:
+        """Each agent's last health report, as the row both modes give."""
+        wall = self.wall()
+        rows = {}
+        for k, r in self._reports().items():
+            veh = r.get("vehicle", {})
+            rows[k] = HealthRow(
+                k,
+                bool(veh.get("up", False)),
+                str(veh.get("mode", "?")),
+                bool(veh.get("armed", False)),
+                float(veh.get("loss", 0.0)),
+                wall - float(r.get("wall_s", -math.inf)),
+                report=r,
+            )
+        return rows
 
     def link_losses(self) -> list[float]:
         return [
@@ -533,7 +519,7 @@ class DistributedSupervisor(SupervisorLoop):
         """Neighbour-data age and loss per agent (from the agents' health reports), and totals."""
         per: dict[str, Any] = {}
         p99s, drops, lost = [], 0, 0
-        for k, h in sorted(self.health().items()):
+        for k, h in sorted(self._reports().items()):
             nb = h.get("neighbours") or {}
             loop = h.get("loop") or {}
             per[str(k)] = {
@@ -563,136 +549,3 @@ class DistributedSupervisor(SupervisorLoop):
         self._health_sub.undeclare()
         self._queryable.undeclare()
         self._pub.undeclare()
-
-
-def write_resolved(path: FsPath, cfg: ScenarioConfig) -> None:
-    """What local agents need of the resolved configuration (fleet size, ``[live]``, ``[bus]``),
-    overrides included, for ``gcs agent --resolved``: a pickle in the run folder."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_bytes(pickle.dumps({"n": cfg.formation.n, "live": cfg.live, "bus": cfg.bus}))
-
-
-def read_resolved(path: FsPath) -> tuple[int, LiveConfig, BusConfig]:
-    """The configuration :func:`write_resolved` wrote (a file of this run, from this user)."""
-    try:
-        d = pickle.loads(path.read_bytes())
-        n, live, bus = int(d["n"]), d["live"], d["bus"]
-    except (OSError, pickle.UnpicklingError, KeyError, TypeError, ValueError, EOFError) as exc:
-        raise GcsError(
-            f"--resolved: expected a configuration written by the supervisor, got {path} ({exc})"
-        ) from None
-    if not isinstance(live, LiveConfig) or not isinstance(bus, BusConfig):
-        raise GcsError(f"--resolved: expected [live] and [bus] configurations in {path}, got something else")
-    return n, live, bus
-
-
-class AgentProcesses:
-    """``gcs agent`` processes for a fleet: ``per_process`` agents each, started and stopped together."""
-
-    def __init__(
-        self,
-        config_path: str,
-        urls: list[str],
-        bus_args: list[str],
-        speedup: float,
-        out_dir: FsPath,
-        per_process: int = 1,
-        extra: tuple[str, ...] = (),
-        ready_timeout_s: float = 60.0,
-    ) -> None:
-        self.procs: dict[tuple[int, ...], subprocess.Popen[str]] = {}
-        self.per_process = per_process
-        self.args: dict[tuple[int, ...], list[str]] = {}
-        ids = list(range(1, len(urls) + 1))
-        groups = [tuple(ids[i : i + per_process]) for i in range(0, len(ids), per_process)]
-        (out_dir / "agents").mkdir(parents=True, exist_ok=True)
-        try:
-            for g in groups:
-                args = [sys.executable, "-m", "gcs.cli", "agent", config_path]
-                for k in g:
-                    args += ["--id", str(k), "--vehicle", urls[k - 1]]
-                name = f"agents-{g[0]}-{g[-1]}" if len(g) > 1 else f"agent-{g[0]}"
-                args += ["--speedup", repr(speedup), "--tlog", str(out_dir / "agents" / f"{name}.tlog")]
-                args += [*bus_args, *extra]
-                self.args[g] = args
-                self.procs[g] = self._spawn(args, out_dir / "agents" / f"{name}.log")
-            t_end = time.monotonic() + ready_timeout_s
-            for g, p in self.procs.items():
-                self._ready(g, p, t_end)
-        except BaseException:
-            self.stop()
-            raise
-
-    @staticmethod
-    def _spawn(args: list[str], log_path: FsPath) -> subprocess.Popen[str]:
-        err = log_path.open("a", encoding="utf-8")
-        try:
-            return subprocess.Popen(
-                args, stdout=subprocess.PIPE, stderr=err, text=True, preexec_fn=die_with_parent
-            )
-        finally:
-            err.close()
-
-    @staticmethod
-    def _ready(g: tuple[int, ...], p: subprocess.Popen[str], t_end: float) -> None:
-        import selectors
-
-        assert p.stdout is not None
-        with selectors.DefaultSelector() as sel:
-            sel.register(p.stdout, selectors.EVENT_READ)
-            if not sel.select(max(0.0, t_end - time.monotonic())):
-                raise WaitTimeoutError(f"--distributed: agents {list(g)} did not report ready in time")
-        line = p.stdout.readline()
-        if not line.startswith("{"):
-            raise ProcessError(
-                f"--distributed: agents {list(g)} did not start (see their log in the run folder)"
-            )
-
-    def group_of(self, sysid: int) -> tuple[int, ...]:
-        return next(g for g in self.procs if sysid in g)
-
-    def signal(self, sysid: int, sig: int) -> None:
-        """Send ``sig`` to the process running agent ``sysid`` (fault tests)."""
-        os.kill(self.procs[self.group_of(sysid)].pid, sig)
-
-    def restart(self, sysid: int, out_dir: FsPath) -> None:
-        """Start the process of agent ``sysid`` again (after it was killed)."""
-        g = self.group_of(sysid)
-        old = self.procs[g]
-        if old.poll() is None:
-            old.kill()
-        old.wait()
-        if old.stdout is not None:
-            old.stdout.close()
-        self.procs[g] = self._spawn(self.args[g], out_dir / "agents" / f"agent-{g[0]}-restart.log")
-        self._ready(g, self.procs[g], time.monotonic() + 60.0)
-
-    def stop(self, timeout_s: float = 10.0) -> None:
-        for p in self.procs.values():
-            if p.poll() is None:
-                try:
-                    p.send_signal(signal.SIGCONT)
-                    p.terminate()
-                except ProcessLookupError:
-                    log.debug("agent process %d already gone", p.pid)
-        t_end = time.monotonic() + timeout_s
-        for p in self.procs.values():
-            try:
-                p.wait(max(0.1, t_end - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
-            if p.stdout is not None:
-                p.stdout.close()
-
-
-def supervisor_session(bus: BusConfig) -> tuple[Any, list[str]]:
-    """The supervisor's session and the bus arguments its agents need to reach it.
-
-    Peer mode without configured listeners: listen on a loopback port the OS picks and have every
-    agent connect to it (the mesh then forms by gossip). Otherwise the configured endpoints."""
-    if bus.mode == "peer" and not bus.listen:
-        session = open_session(bus, listen=["tcp/127.0.0.1:0"], identity="supervisor")
-        eps = bound_endpoints(session)  # the port the OS picked: nothing can take it in between
-        return session, [a for c in (*eps, *bus.connect) for a in ("--bus-connect", c)]
-    return open_session(bus, identity="supervisor"), []

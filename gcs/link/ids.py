@@ -3,8 +3,6 @@ ArduPilot mode numbers and names, command result names."""
 
 from __future__ import annotations
 
-from gcs.errors import InputError, expected
-
 MAV_TYPE_GCS = 6
 MAV_AUTOPILOT_INVALID = 8
 MAV_FRAME_BODY_NED = 8
@@ -32,15 +30,3 @@ MODE_NAMES = {
     12: "LOITER",
     15: "GUIDED",
 }
-
-
-POOL_MAX_VEHICLES = 250  # vehicles one link group (a pool, a radio) holds: system ids 1..250
-
-
-def vehicle_sysid(agent: int) -> int:
-    """The MAVLink system id agent ``agent`` (1-based) expects on its own link: ``agent`` up
-    to 250, then 1..250 again in each further group of 250 (a fleet above 250 spans several
-    pools or radios; the vehicle is identified by its link and its system id)."""
-    if not (isinstance(agent, int) and agent >= 1):
-        raise InputError(expected("agent", "an agent number >= 1", agent))
-    return (agent - 1) % POOL_MAX_VEHICLES + 1

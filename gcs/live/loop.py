@@ -12,20 +12,20 @@ import math
 import time
 from abc import ABC, abstractmethod
 from collections.abc import Callable
-from dataclasses import dataclass, field
-from typing import Any, NotRequired, Protocol, TypedDict
+from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 
-import fixedrate
-from fixedrate import FixedRateLoop, WindowedFlag
 from gcs.config import ScenarioConfig
 from gcs.errors import InputError, LinkError
+from gcs.formation.gains import GainDesign
 from gcs.live.pace import PaceDecision, PaceGovernor
 from gcs.live.procs import call_in_subprocess
-from gcs.mission import DONE, PATH, Mission
+from gcs.live.records import Degradation, HealthRow, LoopStats, Observation, VehicleRow
+from gcs.mission import DONE, PATH, Command, Mission
 from gcs.model import Trajectory
+from sim.fixedrate import FixedRateLoop, WindowedFlag
 
 log = logging.getLogger("gcs.live")
 
@@ -34,72 +34,6 @@ RENDEZVOUS_LEAD_REAL_S = 4.0  # ... and at least this much real time ahead
 OVERLOAD_FRACTION = 0.01  # late ticks (or stale states) above this share of the last window: degraded
 WINDOW_TICKS = 200
 PACE_RETRY_S = 1.0  # a pace step the pool did not answer is asked again this often (real s)
-
-
-@dataclass
-class LoopStats:
-    """The run's counters; ``ticks``, ``late_ticks`` and ``max_late_s`` (real seconds) are
-    the :class:`fixedrate.FixedRateLoop`'s own, the costs are split by stage."""
-
-    loop: fixedrate.LoopStats = field(default_factory=fixedrate.LoopStats)
-    receive_s: float = 0.0
-    law_s: float = 0.0
-    send_s: float = 0.0
-    rejoins: int = 0
-    downs: int = 0
-    stale_ticks: int = 0  # ticks that flew on a state older than two control periods
-    shed_datagrams: int = 0  # older state datagrams dropped unread while the bridge was behind
-    budget_spent_polls: int = 0  # polls that used up their receive budget before every socket
-    kernel_drops: int = 0  # datagrams the kernel dropped on the bridge's full receive buffers
-    max_state_age_s: float = 0.0  # oldest state (vehicle seconds) that entered a tick
-    max_command_gap_s: float = 0.0  # longest time (vehicle s) a flying vehicle went without a command
-    events: list[tuple[float, str]] = field(default_factory=list)
-
-    @property
-    def ticks(self) -> int:
-        return self.loop.ticks
-
-    @property
-    def late_ticks(self) -> int:
-        return self.loop.late_ticks
-
-    @property
-    def max_late_s(self) -> float:
-        return self.loop.max_late_s
-
-
-class Degradation:
-    """Why a run is not as good as the machine and the link should allow, said while it happens.
-
-    Each reason has a key (``late_ticks``, ``telemetry_age``, ...); the first time a key is
-    raised it is logged as a warning (the console shows the open ones), and every key ever
-    raised lands in ``metrics.json`` as ``degraded: true`` with its text and counts."""
-
-    def __init__(self, say: Callable[[str], None]) -> None:
-        self.say = say
-        self.reasons: dict[str, dict[str, Any]] = {}
-        self.open: dict[str, str] = {}
-
-    def raise_(self, key: str, text: str, t_s: float) -> None:
-        r = self.reasons.get(key)
-        if r is None:
-            self.reasons[key] = {"reason": text, "first_t_s": t_s, "episodes": 1}
-            self.say(f"DEGRADED: {text}")
-        elif key not in self.open:
-            r["episodes"] += 1
-            r["reason"] = text
-        self.open[key] = text
-
-    def clear(self, key: str) -> None:
-        self.open.pop(key, None)
-
-    @property
-    def degraded(self) -> bool:
-        return bool(self.reasons)
-
-    def summary(self) -> dict[str, Any]:
-        reasons = [dict(v, key=k) for k, v in self.reasons.items()]
-        return {"degraded": self.degraded, "degraded_reasons": reasons}
 
 
 class VirtualClock:
@@ -119,23 +53,6 @@ class Stepper(Protocol):
     clock: VirtualClock
 
     def step(self, dt_s: float) -> dict[tuple[str, int], int]: ...
-
-
-class VehicleRow(TypedDict):
-    """One vehicle as either supervisor reports it (:meth:`SupervisorLoop.states`)."""
-
-    x_m: float
-    y_m: float
-    psi_rad: float
-    speed_mps: float
-    omega_radps: float
-    mode: str
-    armed: bool
-    active: bool  # flies the formation now
-    heard_age_s: float  # since its last telemetry (centralised) or its agent's last state
-    loss: float  # link loss, 0..1
-    phase: NotRequired[str | None]  # distributed: the phase its agent flies
-    mission_version: NotRequired[int | None]  # distributed: the mission version it acknowledged
 
 
 class SupervisorLoop(ABC):
@@ -160,8 +77,28 @@ class SupervisorLoop(ABC):
     # (centralised); distributed, the agents' loops do, and the supervisor only watches
     own_loop_commands: bool = True
 
-    def _init_loop(self) -> None:
-        """The fixed-rate loop, the counters and the degradation record (both modes)."""
+    def __init__(
+        self,
+        cfg: ScenarioConfig,
+        design: GainDesign,
+        speedup: float,
+        clock: Callable[[], float],
+        stepper: Stepper | None = None,
+    ) -> None:
+        """What both modes hold: the scenario, the mission, the trajectory, the state, the
+        fixed-rate loop, the counters and the degradation record."""
+        self.cfg = cfg
+        self.n = cfg.formation.n
+        self.speedup = speedup
+        self.clock = clock
+        self.stepper = stepper
+        self.mission = Mission(cfg, design)
+        self.traj = Trajectory()
+        self.state = "idle"
+        self._t0_real = None
+        self._planner = None  # (future, t0, tic) while a rendezvous is being planned
+        self._waited_for = []  # vehicles the rendezvous plan waits for (said once)
+        self._active = np.zeros(self.n, dtype=bool)
         self.loop = FixedRateLoop(
             1.0 / (self.cfg.live.rate_hz * self.speedup),
             self.clock,
@@ -359,6 +296,64 @@ class SupervisorLoop(ABC):
                 self.mission_time(),
             )
 
+    # ------------------------------------------------------------------ the tick
+
+    def tick(self) -> str:
+        """One control period, the same in both modes: observe (:meth:`_observe_tick`), step the
+        mission, act on its output (:meth:`_act`), record; returns the mission phase."""
+        t0 = time.perf_counter()
+        obs = self._observe_tick()
+        t1 = time.perf_counter()
+        self.stats.receive_s += t1 - t0 + obs.receive_s
+        active = obs.active
+        if not active.any():
+            return self.mission.phase
+        self.note_state_age(obs.age_s)
+        self._before_step(obs)
+        before = self.mission.phase
+        cmd = self.mission.step(
+            obs.t_m, np.where(active[:, None], obs.q_m, 0.0), np.where(active, obs.psi_rad, 0.0), active
+        )
+        self._plan_off_loop()
+        t2 = time.perf_counter()
+        v_mps, omega_radps = self._act(obs, cmd, before)
+        t3 = time.perf_counter()
+        q = np.where(active[:, None], obs.q_m, np.nan)
+        psi = np.where(active, obs.psi_rad, np.nan)
+        self.traj.append(obs.t_m, q, psi, v_mps, omega_radps, cmd.phase, cmd.ref_pose)
+        self.stats.law_s += t2 - t1
+        self.stats.send_s += t3 - t2
+        return cmd.phase
+
+    @abstractmethod
+    def _observe_tick(self) -> Observation:
+        """Read the fleet for this tick: its states carried to when the tick's commands act."""
+
+    def _before_step(self, obs: Observation) -> None:
+        """What a mode checks between observing and stepping the mission (nothing by default)."""
+        return None
+
+    @abstractmethod
+    def _act(
+        self, obs: Observation, cmd: Command, phase_before: str
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Carry out the mission's output (send commands, publish the mission); returns the
+        speeds and turn rates to record (commanded, or measured where this process commands
+        nothing)."""
+
+    def abort(self) -> list[str]:
+        """RTL and disarm every vehicle; returns what each vehicle refused."""
+        refused = self._abort_vehicles()
+        self.state = "aborted"
+        self.event(
+            "aborted: RTL, " + (f"{len(refused)} vehicles still flying" if refused else "all disarmed")
+        )
+        return refused
+
+    @abstractmethod
+    def _abort_vehicles(self) -> list[str]:
+        """Send every vehicle RTL and disarm it; one line per vehicle still armed."""
+
     # ------------------------------------------------------------------ setup
 
     def event(self, text: str, t_s: float | None = None) -> None:
@@ -538,10 +533,6 @@ class SupervisorLoop(ABC):
         """Back to the phase that was paused; the mission clock runs again."""
 
     @abstractmethod
-    def abort(self) -> list[str]:
-        """RTL and disarm every vehicle; returns the refusals."""
-
-    @abstractmethod
     def hold(self) -> None:
         """The last word of a clean stop: every vehicle loiters."""
 
@@ -550,16 +541,12 @@ class SupervisorLoop(ABC):
         """Positions (n, 2), headings (n,) and the active mask now."""
 
     @abstractmethod
-    def tick(self) -> str:
-        """One control period; returns the mission phase."""
-
-    @abstractmethod
     def states(self) -> dict[int, VehicleRow]:
         """One row per vehicle (1-based): pose, speed, mode, armed, active, loss, heard age."""
 
     @abstractmethod
-    def health(self) -> dict[int, Any]:
-        """Per vehicle: its link's health (centralised) or its agent's last report (distributed)."""
+    def health(self) -> dict[int, HealthRow]:
+        """One health row per vehicle (1-based), the same in both modes."""
 
     @abstractmethod
     def link_losses(self) -> list[float]:

@@ -18,12 +18,13 @@ import numpy as np
 import tomli_w
 
 from gcs import model
+from gcs.addressing import POOL_MAX_VEHICLES, vehicle_sysid
 from gcs.config import ScenarioConfig
 from gcs.errors import InputError, LinkError, ProcessError
 from gcs.link.frames import planar_to_ned
-from gcs.link.ids import POOL_MAX_VEHICLES, vehicle_sysid
 from gcs.live.loop import VirtualClock
 from gcs.live.procs import die_with_parent
+from gcs.runfolder import RunFolder
 
 log = logging.getLogger("gcs.fleet")
 log = logging.getLogger("gcs.live.pools")
@@ -187,7 +188,7 @@ class SimProcess:
         if cfg.live.signing_passphrase:
             args += ["--sign-passphrase", cfg.live.signing_passphrase]
         # the pool's log goes to a file: a pipe nobody reads fills up and stops the pool
-        self.log_path = log_path if log_path is not None else workdir / "pool.log"
+        self.log_path = log_path if log_path is not None else RunFolder(workdir).pool_log()
         with self.log_path.open("a", encoding="utf-8") as err:
             self.proc = subprocess.Popen(
                 args, stdout=subprocess.PIPE, stderr=err, text=True, preexec_fn=die_with_parent
@@ -270,7 +271,7 @@ class SimPools:
         try:
             for i, a in enumerate(range(1, n + 1, POOL_MAX_VEHICLES)):
                 agents = range(a, min(n, a + POOL_MAX_VEHICLES - 1) + 1)
-                log = None if log_dir is None else log_dir / ("pool.log" if i == 0 else f"pool-{i + 1}.log")
+                log = None if log_dir is None else RunFolder(log_dir).pool_log(i)
                 self.pools.append(SimProcess(cfg, workdir, speedup, extra, sim_table, log, agents))
         except BaseException:
             self.stop()

@@ -15,32 +15,25 @@ from __future__ import annotations
 import logging
 import math
 import time
-from collections import deque
 from collections.abc import Callable
-from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from gcs.addressing import vehicle_sysid
 from gcs.config import ScenarioConfig
 from gcs.errors import LinkError
 from gcs.formation.gains import GainDesign
 from gcs.link.frames import ned_to_planar, yaw_rate_to_omega
-from gcs.link.ids import GUIDED, LOITER, RTL, vehicle_sysid
+from gcs.link.ids import GUIDED, LOITER, RTL
 from gcs.link.linkset import LinkSet
 from gcs.link.telemetry import FleetTelemetry, LinkHealth
 from gcs.link.vehicle import VehicleLink
-from gcs.live.loop import (
-    RENDEZVOUS_LEAD_REAL_S,
-    RENDEZVOUS_LEAD_S,
-    Stepper,
-    SupervisorLoop,
-    VehicleRow,
-)
-from gcs.mission import Mission
-from gcs.model import Trajectory
-from gcs.predict import MAX_PREDICT_S, replay
+from gcs.live.loop import RENDEZVOUS_LEAD_REAL_S, RENDEZVOUS_LEAD_S, Stepper, SupervisorLoop
+from gcs.live.records import HealthRow, Observation, VehicleRow
+from gcs.mission import Command
+from gcs.predict import MAX_PREDICT_S, CommandHistory, replay
 from gcs.stats import median, nanmedian
 
 log = logging.getLogger("gcs.live.supervisor")
@@ -70,35 +63,24 @@ class Supervisor(SupervisorLoop):
             links.clock = clock
             links.pump = self._step_pool
             self._own_addrs = {lk.transport.sock.getsockname()[:2] for lk in links.links}
-        self.stepper = stepper
-        self.cfg = cfg
+        n = cfg.formation.n
+        if len(links.links) != n:
+            raise LinkError(f"vehicles: expected {n} links (one per agent), got {len(links.links)}")
+        super().__init__(cfg, design, speedup, clock, stepper)
         self.links = links
-        self.n = cfg.formation.n
-        if len(links.links) != self.n:
-            raise LinkError(f"vehicles: expected {self.n} links (one per agent), got {len(links.links)}")
         self.by_agent: list[VehicleLink] = links.links
-        self.speedup = speedup
-        self.clock = clock
-        self.mission = Mission(cfg, design)
         if stepper is None:  # real time: the rendezvous is planned ahead, in a worker process
             self.mission.plan_lead_s = max(RENDEZVOUS_LEAD_S, RENDEZVOUS_LEAD_REAL_S * speedup)
             self.mission.lead_manoeuvres = True
-        self._planner: Any = None  # (future, t0, tic) while a rendezvous is being planned
-        self._waited_for: list[int] = []  # vehicles the rendezvous plan waits for (said once)
-        self.traj = Trajectory()
-        self._init_loop()
         self._last_cmd_t = np.full(self.n, np.nan)  # local time of each vehicle's last command
         # commands sent (local time, v, omega; NaN where not sent), replayed by the prediction
-        self._cmd_hist: deque[tuple[float, NDArray[np.float64], NDArray[np.float64]]] = deque()
-        self.state = "idle"  # idle, flying, paused, aborted, done
-        self._t0_real: float | None = None
+        self._cmd_hist: CommandHistory[NDArray[np.float64]] = CommandHistory()
         self._paused_real = 0.0
         self._pause_started: float | None = None
         self._paused_vehicle = 0.0
         self._pause_vt: float | None = None
         self._last_hb = -math.inf
         self._rejoin_at: dict[int, float] = {}
-        self._active = np.zeros(self.n, dtype=bool)
         self._rx_seen = 0.0
         self._shed_seen = self._spent_seen = self._drops_seen = 0
         self.vehicle_t0_s: float | None = None  # vehicles' boot time when the mission clock started
@@ -230,8 +212,8 @@ class Supervisor(SupervisorLoop):
         self.state = "flying"
         self.event("resumed")
 
-    def abort(self) -> list[str]:
-        """All vehicles RTL; disarm where the vehicle allows it. Returns what each vehicle refused."""
+    def _abort_vehicles(self) -> list[str]:
+        """All vehicles RTL; disarm where the vehicle allows it."""
         self._mode_all(RTL)
         for lk in self.by_agent:
             lk.arm(False)
@@ -247,10 +229,6 @@ class Supervisor(SupervisorLoop):
             r = lk.pending[mavlink.MAV_CMD_COMPONENT_ARM_DISARM].result
             if r != mavlink.MAV_RESULT_ACCEPTED:
                 refused.append(f"vehicle {k + 1}: disarm refused ({reasons.get(lk.url) or r}); RTL")
-        self.state = "aborted"
-        self.event(
-            "aborted: RTL, " + (f"{len(refused)} vehicles still flying" if refused else "all disarmed")
-        )
         return refused
 
     def hold(self) -> None:
@@ -401,18 +379,19 @@ class Supervisor(SupervisorLoop):
             }
         return out
 
-    def health(self) -> dict[int, LinkHealth]:
-        return {k + 1: lk.health() for k, lk in enumerate(self.by_agent)}
+    def health(self) -> dict[int, HealthRow]:
+        """Each vehicle's link health."""
+        now = self.clock()
+        return {k + 1: _row(k + 1, lk.health(now)) for k, lk in enumerate(self.by_agent)}
 
     def link_losses(self) -> list[float]:
         """MAVLink sequence loss per vehicle, as this process received it."""
         return [lk.seq.loss for lk in self.by_agent]
 
-    def tick(self) -> str:
-        """One control step; returns the mission phase. Every state is carried to one instant,
-        when this tick's commands take effect (its start plus the measured loop delay), and
-        the mission time is the vehicles' clock at that instant."""
-        t0 = time.perf_counter()
+    def _observe_tick(self) -> Observation:
+        """Every state is carried to one instant, when this tick's commands take effect (its
+        start plus the measured loop delay), and the mission time is the vehicles' clock at
+        that instant."""
         links = self.links
         if self.stepper is None:  # real time: a poll reads at most its budget
             links.poll(0.0)
@@ -425,8 +404,8 @@ class Supervisor(SupervisorLoop):
             )
             self._shed_seen, self._spent_seen = links.shed_datagrams, links.budget_spent_polls
             self._drops_seen = drops
-        rx_between = self.links.rx_busy_s - self._rx_seen  # parsing done while waiting for this tick
-        self._rx_seen = self.links.rx_busy_s
+        rx_between = links.rx_busy_s - self._rx_seen  # parsing done while waiting for this tick
+        self._rx_seen = links.rx_busy_s
         now = self.clock()
         self._heartbeat(now)
         fleet = FleetTelemetry.of(self.by_agent)  # one read of every link's telemetry
@@ -436,22 +415,20 @@ class Supervisor(SupervisorLoop):
         lead = median(leads)
         age += float(np.max(delays - leads)) * self.speedup  # the states' true age, said either way
         self._rejoin(active)
-        t1 = time.perf_counter()
-        t_m = self.mission_time(now + lead)
-        if not active.any():
-            self.stats.receive_s += t1 - t0 + rx_between
-            return self.mission.phase
-        self.note_state_age(age)
-        flying = active & np.isfinite(self._last_cmd_t)
+        return Observation(now, self.mission_time(now + lead), q, psi, active, age, rx_between)
+
+    def _before_step(self, obs: Observation) -> None:
+        flying = obs.active & np.isfinite(self._last_cmd_t)
         if flying.any():
-            gaps = (now - self._last_cmd_t[flying]) * self.speedup
+            gaps = (obs.now_s - self._last_cmd_t[flying]) * self.speedup
             worst = int(np.argmax(gaps))
             self.note_command_gap(float(gaps[worst]), f"vehicle {int(np.flatnonzero(flying)[worst]) + 1}")
-        qq = np.where(active[:, None], q, 0.0)
-        pp = np.where(active, psi, 0.0)
-        cmd = self.mission.step(t_m, qq, pp, active)
-        self._plan_off_loop()
-        t2 = time.perf_counter()
+
+    def _act(
+        self, obs: Observation, cmd: Command, phase_before: str
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Send each active vehicle its command; remember what was sent for the prediction."""
+        active, now = obs.active, obs.now_s
         links = self.by_agent
         for k, v_mps, omega_radps in zip(
             np.flatnonzero(active).tolist(),
@@ -462,19 +439,9 @@ class Supervisor(SupervisorLoop):
             links[k].velocity(v_mps, omega_radps)
         self._last_cmd_t = np.where(active, now, np.nan)
         sent_v = np.where(active, cmd.v_mps, np.nan)
-        self._cmd_hist.append((now, sent_v, np.where(active, cmd.omega_radps, np.nan)))
-        while self._cmd_hist and self._cmd_hist[0][0] < now - 2.0 * MAX_PREDICT_S / self.speedup - 1.0:
-            self._cmd_hist.popleft()
-        t3 = time.perf_counter()
+        self._cmd_hist.add(now, sent_v, np.where(active, cmd.omega_radps, np.nan), self.speedup)
         self.last_command = (cmd.v_mps, cmd.omega_radps)
-        qa = np.where(active[:, None], q, np.nan)
-        pa = np.where(active, psi, np.nan)
-        self.traj.append(t_m, qa, pa, cmd.v_mps, cmd.omega_radps, cmd.phase, cmd.ref_pose)
-        st = self.stats
-        st.receive_s += t1 - t0 + rx_between
-        st.law_s += t2 - t1
-        st.send_s += t3 - t2
-        return cmd.phase
+        return cmd.v_mps, cmd.omega_radps
 
     def _due(self) -> bool:
         """Lockstep: one control period of pool physics, after which every datagram it sent is
@@ -501,3 +468,9 @@ class Supervisor(SupervisorLoop):
                 f"lockstep: expected {expected} datagrams from the pool after a step, got {got}",
                 self.mission_time(),
             )
+
+
+def _row(agent: int, h: LinkHealth) -> HealthRow:
+    return HealthRow(
+        agent, h.up, h.mode, h.armed, h.loss, h.last_heard_age_s, h.telemetry_hz, h.command_age_s
+    )

@@ -1,6 +1,6 @@
 """Reports of a run (paper Figs. 9, 11-13, 15, 17; Tables 3-4), model or live: ``metrics``
 (numbers), ``figures`` (PNGs), ``markdown`` (report.md) and ``runs`` (the run folder: write it
-whole, read it back, rebuild it from tlogs). Works from a :class:`gcs.model.RunResult`'s
+whole, read it back, rebuild it from the vehicles' telemetry). Works from a :class:`gcs.model.RunResult`'s
 arrays, so model runs and live runs recorded from telemetry share one report."""
 
 from gcs.report.figures import figures
@@ -13,12 +13,12 @@ from gcs.report.metrics import (
     to_json,
     waypoint_errors_m,
 )
-from gcs.report.runs import from_tlog, load_run, save_mission, save_run, write
+from gcs.report.runs import from_states, load_run, save_mission, save_run, vehicle_time_at_start_s, write
 
 __all__ = [
     "desired_heading_rad",
     "figures",
-    "from_tlog",
+    "from_states",
     "live_markdown",
     "load_run",
     "markdown",
@@ -28,6 +28,7 @@ __all__ = [
     "save_mission",
     "save_run",
     "to_json",
+    "vehicle_time_at_start_s",
     "waypoint_errors_m",
     "write",
 ]

@@ -1,22 +1,29 @@
-"""Run folders: ``run.npz``, ``mission.json``, ``scenario.toml``, the report written whole, a
-run rebuilt from its folder or from the vehicles' own telemetry in its tlogs."""
+"""A run's report written into its folder (:mod:`gcs.runfolder` names the files), read back,
+or rebuilt from the vehicles' own telemetry (the states :func:`gcs.link.tlog.read_states`
+reads from the tlogs)."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
-import re
 import shutil
 from collections.abc import Callable
 from pathlib import Path as FsPath
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
+from gcs.errors import ConfigError
 from gcs.model import RunResult, slot_ordered
 from gcs.planning.dubins import Path
+from gcs.predict import MAX_PREDICT_S
 from gcs.report.figures import figures
 from gcs.report.markdown import markdown
 from gcs.report.metrics import metrics, to_json
+from gcs.runfolder import METRICS as METRICS_FILE
+from gcs.runfolder import MISSION, RUN_DATA, SCENARIO, RunFolder
+from gcs.runfolder import REPORT as REPORT_FILE
 
 
 def save_run(result: RunResult, out: FsPath) -> None:
@@ -24,82 +31,48 @@ def save_run(result: RunResult, out: FsPath) -> None:
     arrays = dict(result.data)
     if result.offsets_m is not None:
         arrays["offsets_m"] = result.offsets_m
-    np.savez_compressed(out / "run.npz", **arrays)
+    dest = RunFolder(out).file(RUN_DATA)
+    tmp = dest.with_name(f".{dest.name}.tmp.npz")
+    np.savez_compressed(tmp, **arrays)
+    tmp.replace(dest)
 
 
-def _agents_by_sysid(tlog: FsPath, n: int) -> dict[int, int]:
-    """Which agent each system id in ``tlog`` is: the tlog's name says whose links wrote it
-    (``flight.tlog`` agents 1-250, ``flight-G.tlog`` group G of 250, ``agents-A-B.tlog`` a
-    distributed process's agents A..B); system ids repeat across groups
-    (:func:`gcs.link.ids.vehicle_sysid`)."""
-    from gcs.link.ids import POOL_MAX_VEHICLES, vehicle_sysid
-
-    first, last = 1, min(n, POOL_MAX_VEHICLES)
-    if (m := re.fullmatch(r"flight-(\d+)\.tlog", tlog.name)) is not None:
-        first = (int(m.group(1)) - 1) * POOL_MAX_VEHICLES + 1
-        last = min(n, first + POOL_MAX_VEHICLES - 1)
-    elif (m := re.fullmatch(r"agents-(\d+)-(\d+)\.tlog", tlog.name)) is not None:
-        first, last = int(m.group(1)), min(n, int(m.group(2)))
-    return {vehicle_sysid(k): k for k in range(first, last + 1)}
-
-
-def from_tlog(result: RunResult, tlog_path: str | FsPath | list[FsPath]) -> RunResult:
-    """The same run with positions and headings rebuilt from the vehicles' own telemetry in the
-    tlog (or the tlogs of a distributed run's agent processes: ``LOCAL_POSITION_NED`` and
-    ``ATTITUDE`` by ``time_boot_ms``), on the recorded tick times."""
-    from pymavlink.dialects.v20 import ardupilotmega as mavlink
-
-    from gcs.link.frames import ned_to_planar
-    from gcs.link.tlog import read
-    from gcs.predict import MAX_PREDICT_S
-
+def from_states(
+    result: RunResult,
+    positions: dict[int, NDArray[np.float64]],
+    headings: dict[int, NDArray[np.float64]],
+    vehicle_t0_s: float,
+) -> RunResult:
+    """The same run with positions and headings rebuilt from the vehicles' own telemetry
+    (:func:`gcs.link.tlog.read_states`: per agent, rows ``(t_boot_s, x_m, y_m)`` and
+    ``(t_boot_s, psi_rad)``) on the recorded tick times; ``vehicle_t0_s`` is the vehicles'
+    clock at mission time 0 (``mission.json``'s ``vehicle_time_at_start_s``)."""
     n = result.cfg.formation.n
-    paths = [FsPath(p) for p in tlog_path] if isinstance(tlog_path, list) else [FsPath(tlog_path)]
-    run_dir = paths[0].parent.parent if paths[0].parent.name == "agents" else paths[0].parent
-    mission = json.loads((run_dir / "mission.json").read_text(encoding="utf-8"))
-    t0 = mission.get("vehicle_time_at_start_s")
-    if t0 is None:
-        from gcs.errors import ConfigError
-
-        raise ConfigError("mission.json: expected vehicle_time_at_start_s (a live run), got none")
-    pos: dict[int, list[tuple[float, float, float]]] = {k: [] for k in range(1, n + 1)}
-    att: dict[int, list[tuple[float, float]]] = {k: [] for k in range(1, n + 1)}
-    parser = mavlink.MAVLink(None)
-    parser.robust_parsing = True
-    for p in paths:
-        agent_of = _agents_by_sysid(p, n)
-        for _, frame in read(p):
-            for m in parser.parse_buffer(frame) or []:
-                src = m.get_srcSystem() if hasattr(m, "get_srcSystem") else 0
-                k = agent_of.get(src)
-                if k is None or m.get_srcComponent() != 1:
-                    continue
-                if m.get_msgId() == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
-                    pos[k].append((m.time_boot_ms / 1e3, m.x, m.y))
-                elif m.get_msgId() == mavlink.MAVLINK_MSG_ID_ATTITUDE:
-                    att[k].append((m.time_boot_ms / 1e3, m.yaw))
-    grid = result.data["t_s"] + t0
+    grid = result.data["t_s"] + vehicle_t0_s
     q = np.full((len(grid), n, 2), np.nan)
     psi = np.full((len(grid), n), np.nan)
     for k in range(1, n + 1):
-        if len(pos[k]) < 2 or len(att[k]) < 2:
+        p, a = positions.get(k), headings.get(k)
+        if p is None or a is None or len(p) < 2 or len(a) < 2:
             continue
-        p = np.array(sorted(pos[k]))
-        a = np.array(sorted(att[k]))
         # the ticks are stamped when their commands act (up to the loop delay after the last
         # sample): hold the last sample that long, no longer
-        north = np.interp(grid, p[:, 0], p[:, 1], left=np.nan)
-        east = np.interp(grid, p[:, 0], p[:, 2], left=np.nan)
-        yaw = np.interp(grid, a[:, 0], np.unwrap(a[:, 1]), left=np.nan)
+        x = np.interp(grid, p[:, 0], p[:, 1], left=np.nan)
+        y = np.interp(grid, p[:, 0], p[:, 2], left=np.nan)
+        ps = np.interp(grid, a[:, 0], a[:, 1], left=np.nan)
         stale = (grid > p[-1, 0] + MAX_PREDICT_S) | (grid > a[-1, 0] + MAX_PREDICT_S)
-        north, east, yaw = (np.where(stale, np.nan, v) for v in (north, east, yaw))
-        x, y, ps = ned_to_planar(north, east, yaw)
-        q[:, k - 1, 0], q[:, k - 1, 1], psi[:, k - 1] = x, y, ps
+        q[:, k - 1, 0], q[:, k - 1, 1], psi[:, k - 1] = (np.where(stale, np.nan, v) for v in (x, y, ps))
     data = dict(result.data)
     data["q_m"], data["psi_rad"] = q, psi
-    import dataclasses
-
     return dataclasses.replace(result, data=data)
+
+
+def vehicle_time_at_start_s(run_dir: str | FsPath) -> float:
+    """The vehicles' clock at mission time 0 of a live run, from its ``mission.json``."""
+    t0 = json.loads(RunFolder(FsPath(run_dir)).read_text(MISSION)).get("vehicle_time_at_start_s")
+    if t0 is None:
+        raise ConfigError("mission.json: expected vehicle_time_at_start_s (a live run), got none")
+    return float(t0)
 
 
 def save_mission(result: RunResult, out: FsPath, extra: dict[str, Any] | None = None) -> None:
@@ -121,22 +94,21 @@ def save_mission(result: RunResult, out: FsPath, extra: dict[str, Any] | None = 
         "path": None if path is None else path.to_dict(),
         **(extra or {}),
     }
-    (out / "mission.json").write_text(to_json(doc) + "\n", encoding="utf-8")
+    RunFolder(out).write_text(MISSION, to_json(doc) + "\n")
 
 
 def load_run(run_dir: str | FsPath) -> RunResult:
     """Rebuild a :class:`RunResult` from a run folder (``scenario.toml``, ``mission.json``, ``run.npz``)."""
     from gcs import config
-    from gcs.errors import ConfigError
     from gcs.formation.cache import cached_design
 
-    d = FsPath(run_dir)
-    for name in ("scenario.toml", "mission.json", "run.npz"):
-        if not (d / name).exists():
-            raise ConfigError(f"run folder: expected {name} in {str(d)!r}, got no such file")
-    cfg = config.load(d / "scenario.toml")
-    doc = json.loads((d / "mission.json").read_text(encoding="utf-8"))
-    arrays = dict(np.load(d / "run.npz"))
+    d = RunFolder(FsPath(run_dir))
+    for name in (SCENARIO, MISSION, RUN_DATA):
+        if not d.file(name).exists():
+            raise ConfigError(f"run folder: expected {name} in {str(d.path)!r}, got no such file")
+    cfg = config.load(d.file(SCENARIO))
+    doc = json.loads(d.read_text(MISSION))
+    arrays = dict(np.load(d.file(RUN_DATA)))
     offsets = arrays.pop("offsets_m", None)
     g = doc["gains"]
     design = cached_design(
@@ -178,10 +150,11 @@ def write(
         figures(slot_ordered(result), out)
     save_run(result, out)
     save_mission(result, out, mission_extra)
+    folder = RunFolder(out)
     if result.cfg.source:
         src = FsPath(result.cfg.source)
-        if src.resolve() != (out / "scenario.toml").resolve():
-            shutil.copy(src, out / "scenario.toml")
-    (out / "metrics.json").write_text(to_json(m) + "\n", encoding="utf-8")
-    (out / "report.md").write_text(markdown(m, result) + section, encoding="utf-8")
+        if src.resolve() != folder.file(SCENARIO).resolve():
+            shutil.copy(src, folder.file(SCENARIO))
+    folder.write_text(METRICS_FILE, to_json(m) + "\n")
+    folder.write_text(REPORT_FILE, markdown(m, result) + section)
     return m

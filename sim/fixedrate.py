@@ -5,7 +5,9 @@ It owns the schedule (the next tick's due time on a monotonic clock), measures e
 lateness and cost the same way everywhere, and says when the process is overloaded: more
 than ``overload_fraction`` of the ticks of the last ``window`` were late (a tick is late when
 it starts more than one period after its due time). No MAVLink, no Zenoh: ``sim`` and
-``gcs`` both use it without sharing any protocol convention.
+``gcs`` both use it without sharing any protocol convention. It lives in ``sim`` because the
+vehicles may not import ``gcs``; this module is the one part of ``sim`` that ``gcs`` imports
+(tests/test_layering.py holds both rules).
 
 The loop never sleeps by itself: the caller passes a ``wait(timeout_s)`` that does useful
 work while it waits (reading sockets), so the loop adds no thread and no timer.
@@ -23,7 +25,7 @@ RESYNC_BEHIND_S = 1.0  # further behind than this: drop the backlog (the late co
 
 
 @dataclass
-class LoopStats:
+class TickStats:
     """What a loop measured; times in seconds of the loop's clock (real time)."""
 
     ticks: int = 0
@@ -118,13 +120,13 @@ class FixedRateLoop:
         clock: Callable[[], float] = time.monotonic,
         window: int = 200,
         overload_fraction: float = 0.01,
-        on_overload: Callable[[bool, LoopStats], None] | None = None,
+        on_overload: Callable[[bool, TickStats], None] | None = None,
     ) -> None:
         if not (math.isfinite(period_s) and period_s > 0):
             raise ValueError(f"period_s: expected a positive number of seconds, got {period_s!r}")
         self.period_s = period_s
         self.clock = clock
-        self.stats = LoopStats()
+        self.stats = TickStats()
         self.on_overload = on_overload
         self._late = WindowedFlag(window, overload_fraction)
         self._next: float | None = None
@@ -214,7 +216,7 @@ class FixedRateLoop:
         """``with loop.tick(): ...`` measures the block as this tick's cost."""
         return _TickScope(self)
 
-    def finish(self) -> LoopStats:
+    def finish(self) -> TickStats:
         """Close a running overload episode into the totals (at the end of a run)."""
         st = self.stats
         if st.overloaded_since_s is not None:  # count the running episode up to now, once
@@ -236,4 +238,4 @@ class _TickScope:
         self.loop.end()
 
 
-__all__ = ["RESYNC_BEHIND_S", "FixedRateLoop", "LoopStats", "WindowedFlag"]
+__all__ = ["RESYNC_BEHIND_S", "FixedRateLoop", "TickStats", "WindowedFlag"]
