@@ -415,14 +415,20 @@ class Fleet:
             m.update(sup.neighbour_metrics())
         return m
 
-    def write_report(self, compare_model: bool = True, figures_png: bool = True) -> dict[str, Any]:
+    def write_report(
+        self, compare_model: bool = True, figures_png: bool = True, interrupted: str | None = None
+    ) -> dict[str, Any]:
         """metrics.json (model keys + live keys + the model run's difference), report.md, figures,
         run.npz, mission.json and a copy of the scenario, in the run folder (each written once).
         ``figures_png=False``: no PNG figures (a script's or a test's run that only reads the
-        metrics; ``gcs report RUN_DIR`` draws them later)."""
+        metrics; ``gcs report RUN_DIR`` draws them later). ``interrupted``: the signal that
+        ended the run early (``"SIGINT"``, ``"SIGTERM"``); metrics.json then says
+        ``"interrupted": true`` and which."""
 
         def live(m: dict[str, Any]) -> str:
             m.update(self.live_metrics())
+            m["interrupted"] = interrupted is not None
+            m["interrupted_by"] = interrupted
             if compare_model:
                 mr = report.metrics(model.run(self.cfg, self.design))
                 keys = (
@@ -450,6 +456,7 @@ class Fleet:
             mission_extra={
                 "vehicle_time_at_start_s": self.supervisor.vehicle_t0_s,
                 "speedup": self.supervisor.speedup,
+                "interrupted_by": interrupted,
             },
             figures_png=figures_png,
         )

@@ -28,15 +28,10 @@ from typing import TYPE_CHECKING, Any
 import pytest
 
 from gcs.errors import GcsError, ProcessError
+from sim.procs import parent_watch
 
 if TYPE_CHECKING:  # the stack is imported inside the fixtures: loading the plugin costs nothing
     from gcs.fleet import Fleet
-
-
-def _die_with_parent() -> None:
-    from gcs.live.procs import die_with_parent
-
-    die_with_parent()
 
 
 @contextmanager
@@ -50,7 +45,7 @@ def pool_process(
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
-        preexec_fn=_die_with_parent,
+        preexec_fn=parent_watch(),
     )
     try:
         line = proc.stdout.readline() if proc.stdout else ""

@@ -15,7 +15,6 @@ import signal
 import subprocess
 import sys
 import tomllib
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -23,6 +22,7 @@ import numpy as np
 
 from sim import signing
 from sim.pool import Pool, PoolConfig, VehicleSpec
+from sim.procs import parent_watch, stop_on_signals
 from sim.vehicle import VehicleParams
 
 NONNEGATIVE_KEYS = (
@@ -232,6 +232,7 @@ def _run_workers(args: argparse.Namespace, argv: list[str]) -> int:
         subprocess.Popen(
             [sys.executable, "-m", "sim.cli", *base, "--ids", f"{c[0]}-{c[-1]}"],
             stdout=subprocess.PIPE,
+            preexec_fn=parent_watch(),
         )
         for c in chunks
     ]
@@ -254,23 +255,6 @@ def _run_workers(args: argparse.Namespace, argv: list[str]) -> int:
 
     codes = [ch.wait() for ch in children]
     return max(codes)
-
-
-def stop_on_signals(
-    stop: Callable[[], None], signals: tuple[int, ...] = (signal.SIGTERM, signal.SIGINT)
-) -> None:
-    """Call ``stop`` on the first of ``signals``; later ones are ignored (the pool is already
-    stopping). ``stop`` sets a ``threading.Event``, which takes a lock: a second signal handled
-    while the first handler held it (handlers nest, in the main thread) would wait for it
-    forever, and the pool would keep flying. The handlers are switched off before ``stop``."""
-
-    def handler(_signum: int, _frame: object) -> None:
-        for s in signals:
-            signal.signal(s, signal.SIG_IGN)
-        stop()
-
-    for s in signals:
-        signal.signal(s, handler)
 
 
 def main(argv: list[str] | None = None) -> int:

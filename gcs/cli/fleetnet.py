@@ -22,7 +22,7 @@ def cmd_agent(args: argparse.Namespace, out: Console, err: Console) -> int:
     from gcs import config as config_mod
     from gcs.distributed.main import run_agents
     from gcs.link import signing
-    from gcs.live.procs import stop_on_signals
+    from sim.procs import stop_on_signals
 
     if args.resolved:  # started by a supervisor: its configuration, overrides and all
         from gcs.distributed.processes import read_resolved
@@ -72,7 +72,7 @@ def cmd_router(args: argparse.Namespace, out: Console, err: Console) -> int:
     from gcs import config as config_mod
     from gcs.bus.endpoints import bound_endpoints, ephemeral
     from gcs.bus.security import open_router
-    from gcs.live.procs import stop_on_signals
+    from sim.procs import stop_on_signals
 
     cfg = config_mod.load(args.config)
     stop = threading.Event()

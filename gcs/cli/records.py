@@ -77,7 +77,14 @@ def cmd_report(args: argparse.Namespace, out: Console, err: Console) -> int:
         positions, headings = read_states(RunFolder(FsPath(args.run_dir)).tlogs(), result.cfg.formation.n)
         result = report.from_states(result, positions, headings, report.vehicle_time_at_start_s(args.run_dir))
     dest = FsPath(args.out or args.run_dir)
-    m = report.write(result, dest)
+    extra = report.run_extras(args.run_dir)
+
+    def interrupted(m: dict[str, Any]) -> str:
+        m["interrupted"] = extra.get("interrupted_by") is not None
+        m["interrupted_by"] = extra.get("interrupted_by")
+        return f"\n**Interrupted by {m['interrupted_by']}**\n" if m["interrupted"] else ""
+
+    m = report.write(result, dest, extend=interrupted, mission_extra=extra)
     if args.json:
         print(report.to_json(m))
     else:

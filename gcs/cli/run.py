@@ -52,6 +52,18 @@ def cmd_run(args: argparse.Namespace, out: Console, err: Console) -> int:
             config.bus, inject_delay_ms=args.bus_delay_ms, inject_jitter_ms=args.bus_jitter_ms
         )
         config = dataclasses.replace(config, bus=bus)
+    # Ctrl-C or a SIGTERM (systemd, a CI timeout, kill) ends the flight the same way: every
+    # vehicle RTL, then the run folder of what flew, marked interrupted; exit 128 + the signal
+    got: list[int] = []
+
+    def interrupt(signum: int, _frame: object) -> None:
+        if got:
+            return  # the folder is being written: a second Ctrl-C must not leave half of it
+        got.append(signum)
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGINT, interrupt)
+    signal.signal(signal.SIGTERM, interrupt)
     with spinner(err, "starting: gains, vehicle pool, links"):
         fleet = Fleet.connect(
             config,
@@ -67,10 +79,9 @@ def cmd_run(args: argparse.Namespace, out: Console, err: Console) -> int:
             link_faults=faults,
         )
     refused: list[str] = []
+    final = "idle"
     with fleet:
         sup = fleet.supervisor
-        # a SIGTERM (systemd, a CI timeout, kill) ends the flight as Ctrl-C does: RTL, report
-        signal.signal(signal.SIGTERM, signal.default_int_handler)
         signal.signal(signal.SIGUSR1, lambda *_: sup.pause())
         signal.signal(signal.SIGUSR2, lambda *_: sup.resume())
         # the table is drawn by its own low-priority process from snapshots (gcs/live/console.py):
@@ -82,30 +93,40 @@ def cmd_run(args: argparse.Namespace, out: Console, err: Console) -> int:
                 console.offer(s.snapshot)
 
         try:
-            fleet.arm()
             try:
+                fleet.arm()
                 final = fleet.fly(on_tick=draw)
             finally:
                 if console is not None:
                     console.close(sup.snapshot())
         except KeyboardInterrupt:
+            got[:] = got or [signal.SIGINT]
+            err.print(f"gcs: {signal.Signals(got[0]).name}: every vehicle RTL, writing the run folder")
             refused = fleet.abort()
-            final = "aborted"
+            final = "interrupted"
         except LinkError:
             fleet.hold()
             raise
-        m = fleet.write_report(compare_model=not args.no_compare)
+        interrupted = signal.Signals(got[0]).name if got else None
+        if interrupted is not None and not sup.traj.t_s:
+            m = None  # nothing flew: no report to write
+        else:
+            m = fleet.write_report(compare_model=not args.no_compare and not got, interrupted=interrupted)
     for r in refused:
         err.print(f"gcs: {r}")
-    if args.json:
+    if m is None:
+        err.print(f"gcs: interrupted before the first control tick; run folder {fleet.out_dir}")
+    elif args.json:
         from gcs.report import to_json
 
         print(to_json(m))
     else:
         print(RunFolder(fleet.out_dir).read_text(REPORT))
         out.print(f"run folder: [bold]{fleet.out_dir}[/bold] (state {final})")
-    for r in m.get("degraded_reasons", []):
+    for r in (m or {}).get("degraded_reasons", []):
         err.print(f"gcs: degraded: {r['reason']}")
+    if got:
+        return 128 + got[0]
     return 0 if final == "done" else 1
 
 

@@ -21,8 +21,8 @@ from gcs.bus.zenoh import (
 )
 from gcs.config import LiveConfig, ScenarioConfig
 from gcs.errors import GcsError, ProcessError, WaitTimeoutError
-from gcs.live.procs import die_with_parent
 from gcs.runfolder import RunFolder
+from sim.procs import parent_watch
 
 log = logging.getLogger("gcs.distributed.processes")
 
@@ -90,7 +90,7 @@ class AgentProcesses:
         err = log_path.open("a", encoding="utf-8")
         try:
             return subprocess.Popen(
-                args, stdout=subprocess.PIPE, stderr=err, text=True, preexec_fn=die_with_parent
+                args, stdout=subprocess.PIPE, stderr=err, text=True, preexec_fn=parent_watch()
             )
         finally:
             err.close()

@@ -20,7 +20,7 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-from gcs.live.procs import die_with_parent
+from sim.procs import parent_watch
 
 log = logging.getLogger("gcs.live.console")
 
@@ -40,7 +40,7 @@ class ConsoleProcess:
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "gcs.live.console"],
             stdin=subprocess.PIPE,
-            preexec_fn=_lower_priority,
+            preexec_fn=_child_setup(),
         )
         assert self.proc.stdin is not None
         self._fd = self.proc.stdin.fileno()
@@ -98,12 +98,19 @@ class ConsoleProcess:
             self.proc.wait()
 
 
-def _lower_priority() -> None:
-    die_with_parent()
-    try:
-        os.nice(NICE)
-    except OSError:
-        return  # not allowed here: the console still runs off the control loop
+def _child_setup() -> Callable[[], None]:
+    """The console child's ``preexec_fn``: it dies with its parent and runs at a lower
+    priority than the loop it draws."""
+    watch = parent_watch()
+
+    def setup() -> None:
+        watch()
+        try:
+            os.nice(NICE)
+        except OSError:
+            return  # not allowed here: the console still runs off the control loop
+
+    return setup
 
 
 def _plain(x: Any) -> Any:

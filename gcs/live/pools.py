@@ -23,8 +23,8 @@ from gcs.config import ScenarioConfig
 from gcs.errors import InputError, LinkError, ProcessError
 from gcs.link.frames import planar_to_ned
 from gcs.live.loop import VirtualClock
-from gcs.live.procs import die_with_parent
 from gcs.runfolder import RunFolder
+from sim.procs import parent_watch
 
 log = logging.getLogger("gcs.fleet")
 log = logging.getLogger("gcs.live.pools")
@@ -191,7 +191,7 @@ class SimProcess:
         self.log_path = log_path if log_path is not None else RunFolder(workdir).pool_log()
         with self.log_path.open("a", encoding="utf-8") as err:
             self.proc = subprocess.Popen(
-                args, stdout=subprocess.PIPE, stderr=err, text=True, preexec_fn=die_with_parent
+                args, stdout=subprocess.PIPE, stderr=err, text=True, preexec_fn=parent_watch()
             )
         line = self.proc.stdout.readline() if self.proc.stdout else ""
         if not line:

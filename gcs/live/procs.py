@@ -1,54 +1,18 @@
-"""Child processes that never outlive the bridge (pool, agents, console, planning workers).
-
-A ``gcs run`` killed hard (SIGKILL, a CI timeout) cannot run its clean-up; without this its
-vehicle pool and agent processes would keep flying. Linux's ``PR_SET_PDEATHSIG`` makes the
-kernel send each child SIGTERM when the process that started it dies; elsewhere it is a no-op.
-"""
+"""Work done in a fresh interpreter off the loop (:func:`call_in_subprocess`: the rendezvous
+planner). Like every child the project starts, it dies with its parent
+(:func:`sim.procs.parent_watch`)."""
 
 from __future__ import annotations
 
 import concurrent.futures
-import ctypes
 import importlib
 import pickle
-import signal
 import subprocess
 import sys
-from collections.abc import Callable
 from typing import Any
 
 from gcs.errors import GcsError
-
-_PR_SET_PDEATHSIG = 1
-
-
-def stop_on_signals(
-    stop: Callable[[], None], signals: tuple[signal.Signals, ...] = (signal.SIGTERM, signal.SIGINT)
-) -> None:
-    """Call ``stop`` on the first of ``signals``; later ones are ignored, the process being
-    already on its way out. ``threading.Event.set`` takes a lock, and a second signal handled
-    while the first handler held it (handlers nest, in the main thread) waited for that lock
-    forever: a ``gcs agent`` process sent a burst of SIGTERMs at shutdown was found an hour
-    later, its main thread four handlers deep. The handlers are switched off before ``stop``
-    runs, so none can nest inside it."""
-
-    def handler(_signum: int, _frame: object) -> None:
-        for s in signals:
-            signal.signal(s, signal.SIG_IGN)
-        stop()
-
-    for s in signals:
-        signal.signal(s, handler)
-
-
-def die_with_parent() -> None:
-    """``preexec_fn`` for :class:`subprocess.Popen`: SIGTERM this child when its parent dies."""
-    if not sys.platform.startswith("linux"):
-        return
-    try:
-        ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, int(signal.SIGTERM))
-    except (OSError, AttributeError):
-        return
+from sim.procs import parent_watch
 
 
 def call_in_subprocess(module: str, function: str, *args: Any) -> concurrent.futures.Future[Any]:
@@ -66,7 +30,7 @@ def call_in_subprocess(module: str, function: str, *args: Any) -> concurrent.fut
             [sys.executable, "-m", "gcs.live.procs"],
             input=payload,
             capture_output=True,
-            preexec_fn=die_with_parent,
+            preexec_fn=parent_watch(),
             check=False,
         )
         if proc.returncode != 0:

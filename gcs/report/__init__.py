@@ -13,7 +13,15 @@ from gcs.report.metrics import (
     to_json,
     waypoint_errors_m,
 )
-from gcs.report.runs import from_states, load_run, save_mission, save_run, vehicle_time_at_start_s, write
+from gcs.report.runs import (
+    from_states,
+    load_run,
+    run_extras,
+    save_mission,
+    save_run,
+    vehicle_time_at_start_s,
+    write,
+)
 
 __all__ = [
     "desired_heading_rad",
@@ -25,6 +33,7 @@ __all__ = [
     "metrics",
     "min_pair_distance_m",
     "point_to_polyline_m",
+    "run_extras",
     "save_mission",
     "save_run",
     "to_json",

@@ -57,6 +57,11 @@ def markdown(m: dict[str, Any], result: RunResult) -> str:
 def live_markdown(m: dict[str, Any]) -> str:
     """The live run's section of report.md: loop, links, events and the difference to the model run."""
     lines = ["", "## Live run", ""]
+    if m.get("interrupted"):
+        lines += [
+            f"**Interrupted by {m.get('interrupted_by')}**: every vehicle was sent RTL; what flew is below.",
+            "",
+        ]
     for key in (
         "vehicles",
         "control_rate_hz",

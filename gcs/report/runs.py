@@ -67,6 +67,19 @@ def from_states(
     return dataclasses.replace(result, data=data)
 
 
+_MISSION_KEYS = {
+    "scenario", "seed", "assembly_time_s", "plan_method", "plan_time_s", "anchor_offset_m",
+    "completed", "gains", "path",
+}  # fmt: skip
+
+
+def run_extras(run_dir: str | FsPath) -> dict[str, Any]:
+    """What a live run added to its ``mission.json`` (the vehicles' clock at the start, the
+    speed-up, the signal that interrupted it), for a rebuilt report to keep."""
+    doc = json.loads(RunFolder(FsPath(run_dir)).read_text(MISSION))
+    return {k: v for k, v in doc.items() if k not in _MISSION_KEYS}
+
+
 def vehicle_time_at_start_s(run_dir: str | FsPath) -> float:
     """The vehicles' clock at mission time 0 of a live run, from its ``mission.json``."""
     t0 = json.loads(RunFolder(FsPath(run_dir)).read_text(MISSION)).get("vehicle_time_at_start_s")
