@@ -1,5 +1,5 @@
 """How much the turn-rate commands chatter on Example 1's first arc, from run folders
-(docs/results.md, session 6): per run, the mean commanded turn rate on the arc, the share of
+(docs/results.md): per run, the mean commanded turn rate on the arc, the share of
 samples at the turn-rate limit, the std of each vehicle's turn rate about its own mean, and the
 mean heading error against the path reference.
 

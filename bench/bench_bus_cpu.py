@@ -13,8 +13,8 @@ loopback, this process and a child, with the send queue as every session has it
   Zenoh's thread (as :class:`gcs.bus.zenoh.NeighbourTable` does) against a FIFO it drains every
   50 ms itself. CPU a sample, all threads.
 
-The ratios say what a change of either kind would save; docs/results.md, session 19, has
-what it did to the agents when tried.
+The ratios say what a change of either kind would save; docs/results.md has what it did
+to the agents when tried.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""The telemetry codec against pymavlink, in this process (issue 11): cost per message of
+"""The telemetry codec against pymavlink, in this process: cost per message of
 decoding the streamed telemetry (what one tick of a fleet receives) and of packing the guided
 command, and of reading the datagram of position and attitude a vehicle streams each tick
 (pymavlink, the codec's decoder, and ``codec.state_frames``, which makes no messages).

@@ -24,7 +24,7 @@ from gcs.planning import dubins as D
 
 def bench_dubins() -> None:
     """Single queries and batches against a straightforward pure-Python six-word solver
-    (bench/dubins_baseline.py), in this process; the issue 11 targets are 7x and 35x."""
+    (bench/dubins_baseline.py), in this process; the targets are 7x and 35x."""
     rng = np.random.default_rng(0)
     n = 100_000
     S = np.column_stack([rng.uniform(-1000, 1000, (n, 2)), rng.uniform(-np.pi, np.pi, n)])

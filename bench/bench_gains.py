@@ -1,4 +1,4 @@
-"""SDP gain design time against the number of agents (issue 11, item 5), same process.
+"""SDP gain design time against the number of agents same process.
 
 The ``sparse`` formulation (the default above 24 agents) against the ``anchored`` one it replaced
 (same LMI, same optimum, over a dense basis of the kernel equations), on parallelogram lattices.
@@ -8,8 +8,8 @@ Every design is verified (``GainDesign.verification``); the figure is written to
     .venv/bin/python bench/bench_gains.py [--sizes 4x4,5x5,...] [--baseline-max 100] [--plot PATH]
         [--previous]
 
-``--previous`` also times the sparse formulation with its solver settings before session 17
-(Clarabel's default clique merging, every Newton step refined), in the same process.
+``--previous`` also times the sparse formulation with its earlier solver settings (Clarabel's
+default clique merging, every Newton step refined), in the same process.
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ SIZES = "4x4,5x5,6x6,7x7,8x8,10x10,12x12,10x20"
 PLOT = Path(__file__).resolve().parent.parent / "docs" / "img" / "sdp_design_time.png"
 
 
-# the sparse formulation's solver settings before session 17: Clarabel's default clique merging,
+# the sparse formulation's earlier solver settings: Clarabel's default clique merging,
 # every Newton step refined (the baseline of --previous)
 PREVIOUS = {"tol_gap_abs": G.SPARSE_TOL, "tol_gap_rel": G.SPARSE_TOL, "tol_feas": G.SPARSE_TOL}
 
@@ -48,7 +48,7 @@ def main() -> None:
     ap.add_argument("--baseline-max", type=int, default=100, help="time 'anchored' up to this many agents")
     ap.add_argument("--plot", default=str(PLOT), help="where to write the log-log figure ('' for none)")
     ap.add_argument(
-        "--previous", action="store_true", help="also time the sparse solver settings before session 17"
+        "--previous", action="store_true", help="also time the earlier sparse solver settings"
     )
     args = ap.parse_args()
     timed(parallelogram_lattice(3, 3, 10.0), "sparse")  # import cvxpy and the solver once
@@ -87,7 +87,7 @@ def main() -> None:
             ax.loglog([n for n, _ in base], [t for _, t in base], "s--", label="anchored (dense basis)")
         for target_s, n_target in ((5.0, 100), (30.0, 200)):
             ax.axhline(target_s, color="grey", lw=0.8, ls=":")
-            label = f"issue 11: {n_target} agents <= {target_s:g} s"
+            label = f"target: {n_target} agents <= {target_s:g} s"
             ax.annotate(label, (rows[0][0], target_s * 1.08), fontsize=8)
         ticks = [n for n, _, _ in rows]
         ax.set_xticks(ticks, [str(n) for n in ticks])

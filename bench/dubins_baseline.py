@@ -1,5 +1,5 @@
 """A straightforward pure-Python Dubins solver of all six words: the baseline the benchmarks
-time ours against (issue 11). Written from the textbook formulas in normalised coordinates
+time ours against. Written from the textbook formulas in normalised coordinates
 (distance over radius, both headings measured from the line between the two poses), one
 function per word, each computing its own trigonometry, as a first implementation would.
 Independent of gcs.planning.dubins; bench_core checks that the two agree on random queries.

@@ -5,7 +5,7 @@ paper's law alone (docs/results.md). One JSON line per run.
     .venv/bin/python bench/rendezvous_cases.py [--only NAME] [--no-law] [--seeds N]
 
 ``--seeds N`` flies each case from the chaotic starts of seeds 0..N-1 instead of its own seed
-(issue 10: Example 1's formation, 10 seeds, each assembled within 150 s).
+(Example 1's formation, 10 seeds, each assembled within 150 s).
 """
 
 from __future__ import annotations

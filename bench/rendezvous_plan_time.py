@@ -1,4 +1,4 @@
-"""Rendezvous planning time (issue 10): lattices of 100 and 1,000 vehicles from chaotic starts at
+"""Rendezvous planning time: lattices of 100 and 1,000 vehicles from chaotic starts at
 the sweep's density (``bench/rendezvous_sweep.py``: 100 vehicles in +-10 spacings), planned
 without separation (assignment + paths + the every-pair closest-approach check) and with it
 (re-planning, stages). Median of ``--repeats`` seeds; the issue asks for < 0.2 s at 100 and

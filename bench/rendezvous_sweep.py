@@ -1,4 +1,4 @@
-"""Assembly from anywhere, swept (issue 10): lattices of 6 to 100 vehicles from chaotic starts
+"""Assembly from anywhere, swept: lattices of 6 to 100 vehicles from chaotic starts
 (a box of +-10 spacings, any headings), flown in the model with the rendezvous, many seeds each.
 Every run must be assembled within its planned time + 60 s with every pair at least the safety
 distance apart throughout. One JSON line per run, then a table (docs/results.md).

@@ -58,7 +58,7 @@ def default_agents_per_process(n: int, cores: int | None = None) -> int:
     cores (more processes than that only waste context switches on a shared machine), at most
     :data:`MAX_AGENTS_PER_PROCESS`: a process ticks its agents one after the other, and 250
     agents at 20 Hz in two processes of 125 were 90 % late where ten of 25 were 3-5 % late
-    (``bench/bench_distributed.py``, docs/results.md, "Session 16")."""
+    (``bench/bench_distributed.py``, docs/results.md)."""
     if cores is None:
         cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     c = cores or 1

@@ -122,8 +122,8 @@ def test_example1_holds_the_paper_under_300ms_telemetry_delay_with_jitter(tmp_pa
     """Compensated (the default). Without compensation the same run never assembles (distance
     error chatters around 0.7 m): `make delays` measures that cell, too long for this suite.
     Started within 1 m and 3 deg of the shape, so the suite flies the fine assembly under the
-    delay and the whole path, not the law's 160 s approach from the paper's 10 m. Measured
-    (session 10): 1.52 m, assembled at 11.1 s; uncompensated from the same start it is not
+    delay and the whole path, not the law's 160 s approach from the paper's 10 m. Measured:
+    1.52 m, assembled at 11.1 s; uncompensated from the same start it is not
     assembled after 120 s (distance error 0.57 m)."""
     import dataclasses
 

@@ -127,14 +127,15 @@ def test_link_errors_come_from_the_errors_module() -> None:
     assert not bad, bad
 
 
-def test_the_ground_station_takes_only_the_loop_from_the_vehicles() -> None:
-    """gcs may use sim.fixedrate (a clocked loop with no protocol in it) and nothing else of sim."""
+def test_the_ground_station_takes_only_the_loop_and_process_lifetimes_from_the_vehicles() -> None:
+    """gcs may use sim.fixedrate (a clocked loop) and sim.procs (process lifetimes), neither with
+    any protocol in it, and nothing else of sim."""
     files = sorted((ROOT / "gcs").rglob("*.py"))
     bad = [
         (str(f.relative_to(ROOT)), n, m)
         for f in files
         for n, m in _imports(f)
-        if (m == "sim" or m.startswith("sim.")) and m != "sim.fixedrate"
+        if (m == "sim" or m.startswith("sim.")) and m not in ("sim.fixedrate", "sim.procs")
     ]
     assert not bad, bad
 

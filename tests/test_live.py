@@ -411,7 +411,7 @@ def test_distributed_example1_16_flies_its_path(tmp_path: Path) -> None:
     assert d["excluded_events"] == d["rejoin_events"] and d["neighbour_drops"] == 0, summary
     assert len(d["neighbours_per_agent"]) == 16
     # coarse: a start within 1 m of the shape assembles in well under a minute on a quiet machine;
-    # under --load (one core busy) session 11 measured 66.5 s, so the bound only catches a
+    # under load (one core busy) it took 66.5 s, so the bound only catches a
     # formation that does not assemble in twice that (the law's quality is asserted in lockstep)
     assert d["path_word"] == "LSL" and d["assembly_time_s"] < 120.0, summary
     assert d["path_length_m"] == pytest.approx(200.0 + math.pi * 90.0, abs=0.01)

@@ -482,8 +482,8 @@ def test_live_lockstep_rendezvous_flies_like_the_model(tmp_path) -> None:
         plan = fleet.supervisor.mission.rendezvous
     assert final == "done" and m["converged"], m.get("events")
     assert plan is not None and sorted(plan.assignment.tolist()) == list(range(16))
-    # measured (483 m path, session 10): live 81.6 s / 1.99 m against the model's 80.9 s / 2.04 m
-    # (the 945 m path, session 4: 115.4 s / 1.04 m against 114.6 s / 1.04 m)
+    # measured (483 m path): live 81.6 s / 1.99 m against the model's 80.9 s / 2.04 m
+    # (the 945 m path: 115.4 s / 1.04 m against 114.6 s / 1.04 m)
     assert abs(m["assembly_time_s"] - ref["assembly_time_s"]) < 0.2 * ref["assembly_time_s"]
     assert m["waypoint_error_max_m"] <= 2.98
     assert m["path_length_m"] == pytest.approx(483.0, abs=1.0)

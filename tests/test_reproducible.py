@@ -133,8 +133,8 @@ def test_a_controller_stall_pushes_the_formation_off_its_path_and_is_said_and_re
     it back. Measured with the supervisor's recovery off: waypoint error 14.2 m after twelve
     1 s stalls. With it (guidance engaged after the first gap), three stalls 40 s apart:
     7.3 m and 5.0 m at the waypoints just after a stall, 0.07-0.74 m at the others; and the run
-    says it was degraded and why. Started near the shape (session 10, so the suite does not
-    fly the 160 s assembly): 6.87 m and 4.85 m, at most 0.55 m elsewhere."""
+    says it was degraded and why. Started near the shape (so the suite does not fly the 160 s
+    assembly): 6.87 m and 4.85 m, at most 0.55 m elsewhere."""
     hook, st = _stall_every(40.0, 1.0)
     m, fleet = _fly(_near("configs/paper-example1-16.toml"), tmp_path / "run", hook)
     assert st["count"] >= 3

@@ -427,7 +427,7 @@ class FleetLiveliness:
     A table of its own would subscribe to every token of the fleet and take the history of
     all of them: with 25 agents a process and 250 in all, 6,250 callbacks a process when the
     tables are made as the flight starts, which held the agents' neighbour states for up to a
-    second (docs/results.md, session 18). A table added later is told the tokens known so far,
+    second (docs/results.md). A table added later is told the tokens known so far,
     with the time each last changed."""
 
     def __init__(self, session: Any, bus: BusConfig, clock: Callable[[], float] = time.time) -> None:

@@ -140,7 +140,7 @@ class Agent:
         self._cmd_hist: CommandHistory[float] = CommandHistory()  # (local time, v, omega) sent
         # once-a-second work (heartbeat, health report) at a phase of its own: all the agents of a
         # process tick in one loop pass, so in step they made every twentieth tick of every process
-        # several times a usual one, and on a loaded machine late (issue 11)
+        # several times a usual one, and on a loaded machine late
         self._phase = (sysid * GOLDEN) % 1.0
         self._last_hb = -math.inf
         self._last_health = -math.inf
