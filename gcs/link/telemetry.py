@@ -5,8 +5,9 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -14,7 +15,17 @@ from numpy.typing import NDArray
 from gcs.link.ids import GUIDED
 
 if TYPE_CHECKING:
-    from gcs.link.vehicle import VehicleLink
+    from gcs.link.estimators import LoopDelay, VehicleClock
+
+
+class _Link(Protocol):
+    """What :meth:`FleetTelemetry.of` reads of a link (a :class:`gcs.link.vehicle.VehicleLink`)."""
+
+    tel: Telemetry
+    vclock: VehicleClock
+    loop_delay: LoopDelay
+    last_heard_s: float
+    down_after_s: float
 
 
 @dataclass
@@ -50,7 +61,7 @@ class Telemetry:
 class FleetTelemetry:
     """Every link's latest telemetry as arrays (one row a link, in the order given), read in
     one pass: what a control tick needs of hundreds of vehicles without a call a vehicle.
-    Stamps are mapped as :meth:`VehicleLink.stamps` maps them; NaN where a link has none."""
+    Stamps are mapped as :meth:`gcs.link.vehicle.VehicleLink.stamps` maps them; NaN where a link has none."""
 
     north_m: NDArray[np.float64]
     east_m: NDArray[np.float64]
@@ -70,7 +81,7 @@ class FleetTelemetry:
     guided: NDArray[np.bool_]
 
     @classmethod
-    def of(cls, links: list[VehicleLink]) -> FleetTelemetry:
+    def of(cls, links: Sequence[_Link]) -> FleetTelemetry:
         rows = [
             (
                 t.north_m, t.east_m, t.yaw_rad, t.vn_mps, t.ve_mps, t.yaw_rate_radps, t.t_pos_s,
@@ -98,7 +109,7 @@ class FleetTelemetry:
         return np.isfinite(self.north_m) & np.isfinite(self.yaw_rad)
 
     def up(self, now: float) -> NDArray[np.bool_]:
-        """Heard within each link's ``down_after_s`` (as :meth:`VehicleLink.is_up`)."""
+        """Heard within each link's ``down_after_s`` (as :meth:`gcs.link.vehicle.VehicleLink.is_up`)."""
         return now - self.last_heard_s <= self.down_after_s
 
 
