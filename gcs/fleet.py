@@ -43,7 +43,7 @@ from gcs.live.loop import SupervisorLoop
 from gcs.live.pools import PoolStepper, SimPools, SimProcess, lockstep_physics_hz
 from gcs.live.records import HealthRow
 from gcs.live.supervisor import Supervisor
-from gcs.mission import ASSEMBLE, DONE, RENDEZVOUS
+from gcs.mission import ASSEMBLE, RENDEZVOUS
 from gcs.planning.dubins import Path
 from gcs.planning.reference import Reference
 from gcs.runfolder import RunFolder
@@ -377,8 +377,9 @@ class Fleet:
             plan_method=m.plan.method if m.plan else None,
             plan_time_s=m.plan_time_s,
             anchor_offset_m=m.anchor_offset_m,
-            completed=m.phase == DONE,
+            completed=m.arrived_in_shape,
             seed=self.cfg.initial.seed,
+            arrival_error_m=m.arrival_error_m,
         )
 
     def live_metrics(self) -> dict[str, Any]:

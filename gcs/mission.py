@@ -105,6 +105,14 @@ class Command:
     ref_pose: NDArray[np.float64] | None  # formation-centre reference (x, y, psi) in the path phase
 
 
+def arrival_tol_m(cfg: ScenarioConfig) -> float:
+    """How close to its slot every vehicle must be when the formation arrives, for it to arrive
+    in shape: ``[path] arrival_tol_m``, by default a quarter of the smallest desired neighbour
+    distance (a formation whose vehicles are off by less is plainly the shape it should be)."""
+    tol = cfg.path.arrival_tol_m if cfg.path is not None else None
+    return 0.25 * float(cfg.formation.distances_m.min()) if tol is None else tol
+
+
 class Mission:
     """Phase logic around the formation law (centralised form: all agents in one step)."""
 
@@ -157,6 +165,9 @@ class Mission:
         self.tracking = cfg.tracking.enabled  # path-tracking guidance (config, or engaged on a fault)
         self.guidance_engaged_s: float | None = None
         self.retimed_s = 0.0  # total shift of the path reference's start (s)
+        # the formation's shape error when it arrived (the largest vehicle's distance from its slot)
+        self.arrival_error_m: float | None = None
+        self.arrival_tol_m = arrival_tol_m(cfg)
 
     @property
     def nominal_plan(self) -> Plan | None:
@@ -212,6 +223,31 @@ class Mission:
             nominal = cfg.formation.positions_m[self.role_of]  # each vehicle's own slot
             self.offsets_m[~active] = fit_nominal(nominal, q, active)[~active] - centre
         self.phase = PATH
+
+    def shape_error_m(self, q: NDArray[np.float64], active: NDArray[np.bool_] | None = None) -> float:
+        """On the path: the largest distance of a vehicle from its slot in the rigid formation
+        where the formation is now (its centre the mean of the vehicles' own centre estimates,
+        ``q - offsets``), so a formation late or early along its path has no shape error."""
+        assert self.offsets_m is not None
+        sel = slice(None) if active is None else np.asarray(active, dtype=bool)
+        own = (q - self.offsets_m)[sel]
+        return float(np.max(np.linalg.norm(own - own.mean(axis=0), axis=1))) if len(own) else 0.0
+
+    @property
+    def arrived_in_shape(self) -> bool:
+        """Done, and every vehicle within ``arrival_tol_m`` of its slot when the formation arrived."""
+        err = self.arrival_error_m
+        return self.phase == DONE and (err is None or err <= self.arrival_tol_m)
+
+    def arrival_text(self) -> str:
+        """How the mission ended, in words (``arrived in formation`` or ``arrived out of formation``)."""
+        if self.arrival_error_m is None:
+            return "arrived" if self.phase == DONE else "not arrived"
+        how = "in formation" if self.arrived_in_shape else "out of formation"
+        return (
+            f"arrived {how}: every vehicle within {self.arrival_error_m:.2f} m of its slot "
+            f"(tolerance {self.arrival_tol_m:g} m)"
+        )
 
     def along_track_m(
         self, t_s: float, q: NDArray[np.float64], active: NDArray[np.bool_] | None = None
@@ -293,6 +329,7 @@ class Mission:
             self._retime(t_s, q, active)
             if self.reference.finished(t_s) and self._arrived(t_s):
                 self.phase, self.done_time_s = DONE, t_s
+                self.arrival_error_m = self.shape_error_m(q, active)
         ref_pose = None
         if self.phase == PATH or (self.phase == DONE and self.reference is not None):
             assert self.reference is not None and self.offsets_m is not None
@@ -308,7 +345,8 @@ class Mission:
             return self._uncommanded(self.phase, p, ref_pose)
         order = self.vehicle_of  # the law's agents are the slots
         ar = None if active is None else active[order]
-        v_r, w_r = formation_step(q[order], psi[order], self.graph, cfg.law, p, None, ar)
+        p_r = p[order] if p.ndim == 2 else p  # per-vehicle guidance directions follow their vehicles
+        v_r, w_r = formation_step(q[order], psi[order], self.graph, cfg.law, p_r, None, ar)
         v, omega = np.empty_like(v_r), np.empty_like(w_r)
         v[order], omega[order] = v_r, w_r
         v, omega = self._separate(q, psi, v, omega, active)

@@ -160,8 +160,9 @@ class RunResult:
     plan_method: str | None
     plan_time_s: float | None
     anchor_offset_m: float | None
-    completed: bool
+    completed: bool  # done, and arrived in formation (gcs.mission.Mission.arrived_in_shape)
     seed: int
+    arrival_error_m: float | None = None  # the largest vehicle's distance from its slot on arrival
 
 
 RENDEZVOUS_FIELDS = ("start_s", "planned_t_s", "planned_closest_m", "stage_stretch", "plan_time_s")
@@ -232,7 +233,7 @@ def run(
         if k % record_every == 0 or cmd.phase == DONE:
             traj.append(t, q, psi, cmd.v_mps, cmd.omega_radps, cmd.phase, cmd.ref_pose)
         if cmd.phase == DONE:
-            completed = True
+            completed = mission.arrived_in_shape
             break
         if mission.assembly_time_s is None and k >= timeout_steps:
             break
@@ -250,4 +251,5 @@ def run(
         anchor_offset_m=mission.anchor_offset_m,
         completed=completed,
         seed=(initial or cfg.initial).seed if seed is None else seed,
+        arrival_error_m=mission.arrival_error_m,
     )

@@ -41,6 +41,16 @@ def preflight(cfg: ScenarioConfig, design: GainDesign) -> list[Finding]:
     """Every finding for ``cfg`` flown with ``design``, in a fixed order."""
     law = cfg.law
     out: list[Finding] = []
+    f = cfg.formation
+    out.append(
+        Finding(
+            "formation_graph_edges",
+            float(len(f.edges)),
+            f"informative: {f.graph} graph, {len(f.triangles())} triangles",
+            True,
+            "",
+        )
+    )
     rate = design.rate_per_s
     out.append(
         Finding(

@@ -127,6 +127,9 @@ def cmd_run(args: argparse.Namespace, out: Console, err: Console) -> int:
         err.print(f"gcs: degraded: {r['reason']}")
     if got:
         return 128 + got[0]
+    if m is not None and final == "done" and not m.get("completed"):
+        err.print(f"gcs: {m.get('arrival')}: arrival error {m.get('arrival_error_m'):.2f} m")
+        return 1
     return 0 if final == "done" else 1
 
 

@@ -22,17 +22,23 @@ from gcs.errors import ConfigError, GcsError, describe
 from gcs.formation.law import LawParams
 from gcs.formation.shapes import (
     Formation,
+    circle,
     densified,
+    echelon,
+    generated,
+    line_abreast,
     make_formation,
     parallelogram_lattice,
     rotated,
     square_triangle,
     triangle_lattice,
+    v_shape,
 )
 from gcs.planning.dubins import WORDS
 from gcs.planning.obstacles import Obstacle
 
 _MISSING = object()
+SHAPES = ("triangle", "square-triangle", "lattice", "v", "echelon", "line", "circle", "explicit")
 
 
 class _Section:
@@ -174,6 +180,9 @@ class PathConfig:
     anchor: str = "replan"  # "replan" from the formation's pose, or "translate" the planned path
     margin_m: float = 5.0
     retime_ahead_m: float = 2.0  # re-time the reference when the formation is this far ahead; 0: never
+    # the formation arrived in shape when every agent is this close to its slot as it arrives
+    # (None: a quarter of the smallest desired neighbour distance)
+    arrival_tol_m: float | None = None
 
 
 @dataclass(frozen=True)
@@ -257,12 +266,20 @@ class ScenarioConfig:
 
 
 def _formation(sec: _Section) -> Formation:
-    shape = sec.string("shape", choices=("triangle", "square-triangle", "lattice", "explicit"))
+    shape = sec.string("shape", choices=SHAPES)
     name = sec.string("name", shape)
     try:
         if shape == "explicit":
             pos = sec._get("positions_m", _MISSING)
-            edges = sec._get("edges", _MISSING)
+            edges = sec._get("edges", None)
+            dist = sec._get("distances_m", None)
+            if edges is None:  # the generated rigid graph, as the built-in shapes have
+                if dist is not None:
+                    raise ConfigError(
+                        f"{sec.key('distances_m')}: expected edges to go with it (one distance per edge), "
+                        "got distances without edges"
+                    )
+                return generated(pos, name)
             if not isinstance(edges, list) or not all(
                 isinstance(e, list)
                 and len(e) == 2
@@ -273,9 +290,18 @@ def _formation(sec: _Section) -> Formation:
                     f"{sec.key('edges')}: expected a list of [agent, agent] id pairs (1-based), "
                     f"got {describe(edges)}"
                 )
-            dist = sec._get("distances_m", None)
             e0 = np.array(edges, dtype=np.int64) - 1
             return make_formation(pos, e0, dist, name=name)
+        if shape in ("v", "echelon", "line", "circle"):
+            n = sec.integer("agents", lo=3, hi=2000)
+            if shape == "circle":
+                return circle(n, sec.number("radius_m", lo=0.0, lo_open=True), name)
+            spacing = sec.number("spacing_m", lo=0.0, lo_open=True)
+            if shape == "line":
+                return line_abreast(n, spacing, name)
+            if shape == "v":
+                return v_shape(n, spacing, sec.number("angle_deg", 45.0, lo=1.0, hi=89.0), name)
+            return echelon(n, spacing, sec.number("angle_deg", 45.0, lo=-89.0, hi=89.0), name)
         spacing = sec.number("spacing_m", lo=0.0, lo_open=True)
         rows = sec.integer("rows", lo=2, hi=2000)
         if shape == "triangle":
@@ -374,6 +400,7 @@ def parse(data: Mapping[str, Any], source: str = "") -> ScenarioConfig:
             psec.string("anchor", "replan", choices=("replan", "translate")),
             psec.number("margin_m", 5.0, lo=0.0),
             psec.number("retime_ahead_m", 2.0, lo=0.0),
+            psec.number("arrival_tol_m", lo=0.0, lo_open=True) if "arrival_tol_m" in psec.data else None,
         )
         psec.check_unknown()
         if path.radius_m * omega_max < c * (1 - 1e-9):

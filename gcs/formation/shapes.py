@@ -16,6 +16,7 @@ import numpy as np
 import scipy.sparse as sp
 from numpy.typing import ArrayLike, NDArray
 from scipy.sparse.csgraph import connected_components
+from scipy.spatial import Delaunay, QhullError
 
 from gcs.errors import InputError, Shown, expected
 
@@ -28,6 +29,7 @@ class Formation:
     positions_m: NDArray[np.float64]  # (n, 2) nominal q*
     edges: NDArray[np.int64]  # (E, 2), i < j, sorted, unique
     distances_m: NDArray[np.float64]  # (E,) desired d*_ij
+    graph: str = "given"  # where the edges came from: "given", or how they were generated
 
     @property
     def n(self) -> int:
@@ -220,9 +222,97 @@ def rotated(formation: Formation, heading_rad: float) -> Formation:
     """The same formation with its front (+x of its frame) turned to ``heading_rad``."""
     c, s = math.cos(heading_rad), math.sin(heading_rad)
     q = formation.positions_m @ np.array([[c, s], [-s, c]])
-    return Formation(formation.name, q, formation.edges, formation.distances_m)
+    return Formation(formation.name, q, formation.edges, formation.distances_m, formation.graph)
 
 
-def _check_count(value: object, field: str) -> None:
-    if not isinstance(value, int) or isinstance(value, bool) or value < 2:
-        raise InputError(expected(field, "an integer >= 2", value))
+COLLINEAR_TOL = 1e-6  # a formation narrower than this share of its length is a line
+
+
+def rigid_edges(positions_m: ArrayLike) -> NDArray[np.int64]:
+    """The generated neighbour graph of a shape given only by its positions: the Delaunay
+    triangulation's edges, a rigid triangulation in which every triangle shares an edge with
+    another (what both gain designers need; docs/architecture.md, "Gain design"). A collinear
+    shape (a line abreast or in trail) has no triangulation: its agents, in order along the
+    line, are joined to the next two, so every three consecutive agents form a (degenerate)
+    triangle, whose block still annihilates ``1`` and ``z*``. Raises :class:`InputError` for
+    fewer than 3 agents or two agents at one point."""
+    q = np.array(positions_m, dtype=float)
+    if q.ndim != 2 or q.shape[1] != 2 or q.shape[0] < 3 or not np.all(np.isfinite(q)):
+        raise InputError(expected("positions_m", "an (n, 2) array of finite numbers, n >= 3", Shown(q.shape)))
+    if _collinear(q):
+        centred = q - q.mean(axis=0)
+        order = np.argsort(centred @ np.linalg.svd(centred, full_matrices=False)[2][0], kind="stable")
+        pairs = [(order[k], order[k + d]) for d in (1, 2) for k in range(len(order) - d)]
+    else:
+        try:
+            simplices = Delaunay(q).simplices
+        except QhullError as exc:
+            got = Shown(exc)
+            raise InputError(expected("positions_m", "a shape that can be triangulated", got)) from None
+        pairs = [(t[a], t[b]) for t in simplices for a, b in ((0, 1), (1, 2), (0, 2))]
+    e = np.sort(np.array(pairs, dtype=np.int64), axis=1)
+    return np.unique(e, axis=0)
+
+
+def _collinear(q: NDArray[np.float64]) -> bool:
+    sv = np.linalg.svd(q - q.mean(axis=0), compute_uv=False)
+    return bool(sv[1] <= COLLINEAR_TOL * max(sv[0], 1e-12))
+
+
+def generated(positions_m: ArrayLike, name: str) -> Formation:
+    """A formation of ``positions_m`` with its generated rigid graph (:func:`rigid_edges`)."""
+    f = make_formation(positions_m, rigid_edges(positions_m), name=name)
+    how = "a chain along the line" if _collinear(f.positions_m) else "Delaunay"
+    return Formation(f.name, f.positions_m, f.edges, f.distances_m, f"generated ({how})")
+
+
+def v_shape(n: int, spacing_m: float, angle_deg: float = 45.0, name: str | None = None) -> Formation:
+    """A V of ``n`` agents: the leader at the front (+x), then agents alternately on the left
+    and right wing, each ``spacing_m`` behind and outboard of the one before it on its wing,
+    the wings ``angle_deg`` from the direction of flight (half the V's opening)."""
+    _check_count(n, "agents", low=3)
+    a = math.radians(_angle(angle_deg, "angle_deg"))
+    q = [(0.0, 0.0)]
+    for k in range(1, n):
+        step = (k + 1) // 2
+        side = 1.0 if k % 2 else -1.0
+        q.append((-step * spacing_m * math.cos(a), side * step * spacing_m * math.sin(a)))
+    return generated(q, name or f"v-{n}")
+
+
+def echelon(n: int, spacing_m: float, angle_deg: float = 45.0, name: str | None = None) -> Formation:
+    """An echelon of ``n`` agents: each ``spacing_m`` behind and to the right of the one before
+    it, on a line ``angle_deg`` from the direction of flight (negative: to the left)."""
+    _check_count(n, "agents", low=3)
+    a = math.radians(_angle(angle_deg, "angle_deg", signed=True))
+    q = [(-k * spacing_m * math.cos(a), -k * spacing_m * math.sin(a)) for k in range(n)]
+    return generated(q, name or f"echelon-{n}")
+
+
+def line_abreast(n: int, spacing_m: float, name: str | None = None) -> Formation:
+    """``n`` agents side by side, ``spacing_m`` apart, across the direction of flight."""
+    _check_count(n, "agents", low=3)
+    q = [(0.0, (k - (n - 1) / 2.0) * spacing_m) for k in range(n)]
+    return generated(q, name or f"line-{n}")
+
+
+def circle(n: int, radius_m: float, name: str | None = None) -> Formation:
+    """``n`` agents evenly on a circle of ``radius_m``, the first at the front (+x)."""
+    _check_count(n, "agents", low=3)
+    if not (math.isfinite(radius_m) and radius_m > 0):
+        raise InputError(expected("radius_m", "a positive radius", radius_m))
+    t = 2.0 * math.pi * np.arange(n) / n
+    q = np.stack([radius_m * np.cos(t), radius_m * np.sin(t)], axis=1)
+    return generated(q, name or f"circle-{n}")
+
+
+def _angle(value: float, field: str, signed: bool = False) -> float:
+    lo = -89.0 if signed else 1.0
+    if not (math.isfinite(value) and lo <= value <= 89.0 and (not signed or abs(value) >= 1.0)):
+        raise InputError(expected(field, f"an angle in {'+-' if signed else ''}1..89 degrees", value))
+    return value
+
+
+def _check_count(value: object, field: str, low: int = 2) -> None:
+    if not isinstance(value, int) or isinstance(value, bool) or value < low:
+        raise InputError(expected(field, f"an integer >= {low}", value))

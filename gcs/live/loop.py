@@ -424,7 +424,7 @@ class SupervisorLoop(ABC):
             if phase == DONE:
                 self.state = "done"
                 self.hold()
-                self.event("mission done: all vehicles LOITER")
+                self.event(f"mission done, {self.mission.arrival_text()}; all vehicles LOITER")
                 break
             if until is not None and until(self):
                 break

@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from gcs.mission import ASSEMBLE, DONE, PATH, PHASES, RENDEZVOUS, distance_errors_m, wrap_rad
+from gcs.mission import ASSEMBLE, DONE, PATH, PHASES, RENDEZVOUS, arrival_tol_m, distance_errors_m, wrap_rad
 from gcs.model import RENDEZVOUS_FIELDS, RunResult, slot_ordered
 from gcs.planning.reference import waypoints
 
@@ -113,6 +113,9 @@ def metrics(result: RunResult, out_dir: str | None = None) -> dict[str, Any]:
         "seed": result.seed,
         "converged": result.assembly_time_s is not None,
         "completed": result.completed,
+        "arrival_error_m": result.arrival_error_m,
+        "arrival_tol_m": arrival_tol_m(cfg) if cfg.path is not None else None,
+        "arrival": _arrival(result),
         "final_distance_error_max_m": e_final_max,
         "final_heading_error_max_deg": (lambda h: None if h is None else math.degrees(h))(_nanmax(h_err[-1])),
         "assembly_time_s": result.assembly_time_s,
@@ -141,6 +144,14 @@ def metrics(result: RunResult, out_dir: str | None = None) -> dict[str, Any]:
         "out_dir": out_dir,
     }
     return out
+
+
+def _arrival(result: RunResult) -> str:
+    """``in formation``, ``out of formation`` (done, but a vehicle missed its slot at the goal by
+    more than the tolerance) or ``not arrived``."""
+    if result.arrival_error_m is None:
+        return "in formation" if result.completed else "not arrived"
+    return "in formation" if result.completed else "out of formation"
 
 
 def desired_heading_rad(result: RunResult) -> NDArray[np.float64]:

@@ -69,7 +69,7 @@ def from_states(
 
 _MISSION_KEYS = {
     "scenario", "seed", "assembly_time_s", "plan_method", "plan_time_s", "anchor_offset_m",
-    "completed", "gains", "path",
+    "completed", "arrival_error_m", "gains", "path",
 }  # fmt: skip
 
 
@@ -99,6 +99,7 @@ def save_mission(result: RunResult, out: FsPath, extra: dict[str, Any] | None = 
         "plan_time_s": result.plan_time_s,
         "anchor_offset_m": result.anchor_offset_m,
         "completed": result.completed,
+        "arrival_error_m": result.arrival_error_m,
         "gains": {
             "method": result.design.method,
             "formulation": result.design.formulation,
@@ -139,6 +140,7 @@ def load_run(run_dir: str | FsPath) -> RunResult:
         plan_time_s=doc["plan_time_s"],
         anchor_offset_m=doc["anchor_offset_m"],
         completed=doc["completed"],
+        arrival_error_m=doc.get("arrival_error_m"),
         seed=doc["seed"],
     )
 
