@@ -90,7 +90,7 @@ def run_agents(
         gc.freeze()  # what exists now lives as long as the process: keep it out of collections
         if on_ready is not None:
             on_ready(agents)
-        loop = FixedRateLoop(1.0 / (live.rate_hz * agents[0].speedup))
+        loop = FixedRateLoop(1.0 / (live.rate_hz * agents[0].speedup), clock)
         cpu0_s, cpu, cpu_next_s = cpu_clock(), 0.0, -math.inf
 
         def wait(timeout_s: float) -> None:
