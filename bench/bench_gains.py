@@ -47,9 +47,7 @@ def main() -> None:
     ap.add_argument("--sizes", default=SIZES, help="lattices ROWSxCOLS, comma-separated")
     ap.add_argument("--baseline-max", type=int, default=100, help="time 'anchored' up to this many agents")
     ap.add_argument("--plot", default=str(PLOT), help="where to write the log-log figure ('' for none)")
-    ap.add_argument(
-        "--previous", action="store_true", help="also time the earlier sparse solver settings"
-    )
+    ap.add_argument("--previous", action="store_true", help="also time the earlier sparse solver settings")
     args = ap.parse_args()
     timed(parallelogram_lattice(3, 3, 10.0), "sparse")  # import cvxpy and the solver once
     rows = []

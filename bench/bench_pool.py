@@ -121,16 +121,22 @@ def per_message() -> None:
     )
 
 
-def step_cost(count: int = 250, steps: int = 200) -> dict:
+def step_cost(
+    count: int = 250, steps: int = 200, vehicle: str = "unicycle", autopilot: str = "velocity"
+) -> dict:
     """The pool's own cost per vehicle and physics step, in this process: ``count`` vehicles in
     a lockstep pool on loopback, each streaming position and attitude at 50 Hz and sent one
-    guided command a step; the reading of the commands and the step (physics, telemetry,
-    sends) are timed apart. A baseline is this function run from another checkout."""
+    guided command a step (a velocity set-point, or for ``arduplane`` a
+    ``GUIDED_CHANGE_HEADING``, which is acknowledged); the reading of the commands and the step
+    (physics, telemetry, sends) are timed apart. A baseline is this function run with the
+    unicycle and the velocity autopilot, or from another checkout."""
     from sim.pool import Pool, PoolConfig, VehicleSpec
     from sim.vehicle import VehicleParams
 
     specs = [VehicleSpec(k, 30.0 * k, 0.0, 0.0, VehicleParams(), seed=k) for k in range(1, count + 1)]
-    pool = Pool(PoolConfig(base_port=0, control_port=0, lockstep=True), specs)
+    pool = Pool(
+        PoolConfig(base_port=0, control_port=0, lockstep=True, vehicle=vehicle, autopilot=autopilot), specs
+    )
     pool.open()
     gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     gcs.bind(("127.0.0.1", 0))
@@ -160,12 +166,18 @@ def step_cost(count: int = 250, steps: int = 200) -> dict:
             )
         pool.drain_all()
         drain()
-        cmd = [
-            mav2.MAVLink_set_position_target_local_ned_message(
-                0, k, 1, 8, 1511, 0, 0, 0, 12, 0, 0, 0, 0, 0, 0, 0.01
-            )
-            for k in range(count + 1)
-        ]
+        if autopilot == "arduplane":
+            cmd = [
+                mav2.MAVLink_command_int_message(k, 1, 6, 43002, 0, 0, 0, 30.0 + k % 90, 5.0, 0, 0, 0, 0)
+                for k in range(count + 1)
+            ]
+        else:
+            cmd = [
+                mav2.MAVLink_set_position_target_local_ned_message(
+                    0, k, 1, 8, 1511, 0, 0, 0, 12, 0, 0, 0, 0, 0, 0, 0.01
+                )
+                for k in range(count + 1)
+            ]
         read_s = step_s = 0.0
         for n in range(steps + 20):
             to_all(lambda k: cmd[k])
@@ -187,11 +199,22 @@ def step_cost(count: int = 250, steps: int = 200) -> dict:
 
 if __name__ == "__main__":
     per_message()
-    c = step_cost()
+    base = step_cost()
     print(
-        f"pool step cost, 250 vehicles in lockstep: reading a guided command {c['read_us']:.1f} us, "
-        f"a physics step with telemetry {c['step_us']:.1f} us, per vehicle"
+        f"pool step cost, 250 vehicles in lockstep: reading a guided command {base['read_us']:.1f} us, "
+        f"a physics step with telemetry {base['step_us']:.1f} us, per vehicle (unicycle, velocity)"
     )
+    for vehicle, autopilot in (
+        ("fixed-wing", "velocity"),
+        ("fixed-wing", "arduplane"),
+        ("unicycle", "arduplane"),
+    ):
+        c = step_cost(vehicle=vehicle, autopilot=autopilot)
+        print(
+            f"pool step cost, {vehicle} + {autopilot}: command {c['read_us']:.1f} us "
+            f"({c['read_us'] / base['read_us']:.2f}x the unicycle's), step {c['step_us']:.1f} us "
+            f"({c['step_us'] / base['step_us']:.2f}x), per vehicle"
+        )
     for n in (16, 64, 128, 250):
         r = capacity(n)
         held = r["ticks"] >= 0.99 * r["expected_ticks"] and r["late_ticks"] <= 0.01 * r["ticks"]

@@ -166,7 +166,7 @@ class Fleet:
             # the pool's guided-command timeout: the config's, but never shorter in real time than
             # a desktop OS may deschedule a process; the bridge and the agents reason with it too
             ttl = max(live.command_ttl_s, live.min_command_ttl_real_s * run_speedup)
-            sim_table = {"cmd_ttl_s": ttl, **(sim_table or {})}
+            sim_table = {"cmd_ttl_s": ttl, **cfg.sim.table(), **(sim_table or {})}
             ttl = float(sim_table["cmd_ttl_s"])
             if ttl != live.command_ttl_s:
                 live = dataclasses.replace(live, command_ttl_s=ttl)

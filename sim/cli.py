@@ -21,9 +21,10 @@ from typing import Any
 import numpy as np
 
 from sim import signing
+from sim.dynamics import MODELS
 from sim.pool import Pool, PoolConfig, VehicleSpec
 from sim.procs import parent_watch, stop_on_signals
-from sim.vehicle import VehicleParams
+from sim.vehicle import AUTOPILOTS, VehicleParams
 
 NONNEGATIVE_KEYS = (
     "cmd_ttl_s",
@@ -35,10 +36,18 @@ NONNEGATIVE_KEYS = (
     "lag_omega_s",
     "pos_noise_m",
     "yaw_noise_rad",
+    "gust_mps",
+    "roll_tau_s",
+    "roll_limit_deg",
+    "accel_max_mps2",
+    "climb_max_mps",
+    "sink_max_mps",
+    "guided_timeout_s",
 )
 SIGNED_KEYS = ("wind_n_mps", "wind_e_mps")
 POOL_KEYS = ("home_lat_deg", "home_lon_deg", "home_alt_m", "altitude_m")
-SIM_KEYS = {*NONNEGATIVE_KEYS, *SIGNED_KEYS, *POOL_KEYS, "mav_type", "arm_deny_ids"}
+CHOICE_KEYS = {"vehicle": MODELS, "autopilot": AUTOPILOTS}
+SIM_KEYS = {*NONNEGATIVE_KEYS, *SIGNED_KEYS, *POOL_KEYS, *CHOICE_KEYS, "mav_type", "arm_deny_ids", "seed"}
 
 
 class UsageError(ValueError):
@@ -99,6 +108,17 @@ def load_config(path: str) -> tuple[VehicleParams, dict[str, Any], list[int]]:
             pool_kw[key] = v
     if "mav_type" in sim:
         pool_kw["mav_type"] = int(_num(sim, "mav_type", "sim", lo=0.0) or 0)
+    if "seed" in sim:
+        pool_kw["seed"] = int(_num(sim, "seed", "sim", lo=0.0) or 0)
+    for key, choices in CHOICE_KEYS.items():
+        if key in sim:
+            if sim[key] not in choices:
+                raise UsageError(f"sim.{key}: expected one of {', '.join(choices)}, got {sim[key]!r}")
+            pool_kw[key] = sim[key]
+    if not 5.0 <= p.roll_limit_deg <= 89.0:
+        raise UsageError(
+            f"sim.roll_limit_deg: expected a bank limit in [5, 89] degrees, got {p.roll_limit_deg:g}"
+        )
     deny = sim.get("arm_deny_ids", [])
     if not isinstance(deny, list) or not all(isinstance(k, int) for k in deny):
         raise UsageError(f"sim.arm_deny_ids: expected a list of vehicle ids, got {deny!r}")
@@ -157,6 +177,10 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--spread-m", type=float, default=100.0, help="random starts: half-width of the box")
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--mav-type", type=int, default=None, help="MAV_TYPE (1 fixed wing)")
+    p.add_argument("--vehicle", choices=MODELS, default=None, help="airframe model (default: unicycle)")
+    p.add_argument(
+        "--autopilot", choices=AUTOPILOTS, default=None, help="guided interface (default: velocity)"
+    )
     key = p.add_mutually_exclusive_group()
     key.add_argument("--sign-passphrase", help="sign with SHA-256(passphrase) as MAVProxy does")
     key.add_argument("--sign-key-file", help="32-byte key (raw or 64 hex digits)")
@@ -203,6 +227,10 @@ def build(args: argparse.Namespace) -> Pool:
             raise UsageError(f"--sign-key-file: {exc}") from None
     if args.mav_type is not None:
         pool_kw["mav_type"] = args.mav_type
+    for name in CHOICE_KEYS:
+        if getattr(args, name) is not None:
+            pool_kw[name] = getattr(args, name)
+    pool_kw.setdefault("seed", args.seed)
     cfg = PoolConfig(
         host=args.host,
         base_port=args.base_port,

@@ -22,7 +22,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from sim import signing, wire
 from sim.linkstats import LinkStats, SeqTracker
-from sim.vehicle import PARAMS, Mode, Telemetry, Vehicle, param_value, set_param
+from sim.vehicle import Mode, Telemetry, Vehicle
 
 log = logging.getLogger("gcs_sim")
 
@@ -51,6 +51,8 @@ STREAMABLE = frozenset(DEFAULT_RATES_HZ) | {
     mavlink.MAVLINK_MSG_ID_HOME_POSITION,
 }
 ON_REQUEST_ONLY = frozenset({mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION, mavlink.MAVLINK_MSG_ID_HOME_POSITION})
+WIND_RATE_HZ = 2.0  # ardupilotmega WIND, streamed by an ArduPlane autopilot (its EXTRA3 group)
+GUIDED_SLEW_COMMANDS = (43000, 43001, 43002)  # MAV_CMD_GUIDED_CHANGE_SPEED / _ALTITUDE / _HEADING
 # REQUEST_DATA_STREAM stream ids -> messages (ArduPilot's grouping)
 DATA_STREAMS: dict[int, tuple[int, ...]] = {
     mavlink.MAV_DATA_STREAM_EXTENDED_STATUS: (mavlink.MAVLINK_MSG_ID_SYS_STATUS,),
@@ -60,6 +62,7 @@ DATA_STREAMS: dict[int, tuple[int, ...]] = {
     ),
     mavlink.MAV_DATA_STREAM_EXTRA1: (mavlink.MAVLINK_MSG_ID_ATTITUDE,),
     mavlink.MAV_DATA_STREAM_EXTRA2: (mavlink.MAVLINK_MSG_ID_VFR_HUD,),
+    mavlink.MAV_DATA_STREAM_EXTRA3: (mavlink.MAVLINK_MSG_ID_WIND,),
 }
 MAX_DATAGRAM_BYTES = 1400  # frames packed per datagram: below an Ethernet MTU's UDP payload
 UNSIGNED_OK = frozenset({mavlink.MAVLINK_MSG_ID_RADIO_STATUS})
@@ -85,14 +88,12 @@ class Endpoint:
         home_lat_deg: float = -35.363261,
         home_lon_deg: float = 149.165230,
         home_alt_m: float = 584.0,
-        altitude_m: float = 100.0,
         wall_clock: Callable[[], float] = time.time,
     ) -> None:
         self.vehicle = vehicle
         self.sysid = vehicle.sysid
         self.mav_type = mav_type
         self.home = (home_lat_deg, home_lon_deg, home_alt_m)
-        self.altitude_m = altitude_m
         self.wall_clock = wall_clock
         self.out = _Collector()
         self.mav = mavlink.MAVLink(self.out, srcSystem=self.sysid, srcComponent=1)
@@ -108,6 +109,9 @@ class Endpoint:
         self.senders: OrderedDict[tuple[int, int], SeqTracker] = OrderedDict()
         self.stats = LinkStats()
         self.periods_s: dict[int, float] = {m: 1.0 / hz for m, hz in DEFAULT_RATES_HZ.items()}
+        self.arduplane = vehicle.autopilot == "arduplane"
+        if self.arduplane:
+            self.periods_s[mavlink.MAVLINK_MSG_ID_WIND] = 1.0 / WIND_RATE_HZ
         self.next_due_s: dict[int, float] = dict.fromkeys(self.periods_s, 0.0)
         self._soonest_due_s = 0.0  # the earliest of next_due_s (-inf: to be found again)
         self._measured: Telemetry | None = None
@@ -213,11 +217,19 @@ class Endpoint:
                 0,
             )
         elif msg_id == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
-            fields = (self._boot_ms(), tel.north_m, tel.east_m, -self.altitude_m, tel.vn_mps, tel.ve_mps, 0.0)
+            fields = (
+                self._boot_ms(),
+                tel.north_m,
+                tel.east_m,
+                -tel.alt_m,
+                tel.vn_mps,
+                tel.ve_mps,
+                -tel.climb_mps,
+            )
             self._emit(wire.LOCAL_POSITION_NED, fields)
         elif msg_id == mavlink.MAVLINK_MSG_ID_ATTITUDE:
-            roll = math.atan2(tel.v_mps * tel.yaw_rate_radps, 9.80665)  # coordinated turn
-            fields = (self._boot_ms(), roll, 0.0, tel.yaw_rad, 0.0, 0.0, tel.yaw_rate_radps)
+            pitch = math.asin(max(-1.0, min(1.0, tel.climb_mps / tel.v_mps))) if tel.v_mps > 0.1 else 0.0
+            fields = (self._boot_ms(), tel.roll_rad, pitch, tel.yaw_rad, 0.0, 0.0, tel.yaw_rate_radps)
             self._emit(wire.ATTITUDE, fields)
         elif msg_id == mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
             lat0, lon0, alt0 = self.home
@@ -228,25 +240,34 @@ class Endpoint:
                 self._boot_ms(),
                 round(lat * 1e7),
                 round(lon * 1e7),
-                int((alt0 + self.altitude_m) * 1000),
-                int(self.altitude_m * 1000),
+                round((alt0 + tel.alt_m) * 1000),
+                round(tel.alt_m * 1000),
                 round(tel.vn_mps * 100),
                 round(tel.ve_mps * 100),
-                0,
+                round(-tel.climb_mps * 100),
                 hdg,
             )
             self._emit(wire.GLOBAL_POSITION_INT, fields)
         elif msg_id == mavlink.MAVLINK_MSG_ID_VFR_HUD:
             gs = math.hypot(tel.vn_mps, tel.ve_mps)
             heading = round(math.degrees(tel.yaw_rad)) % 360
-            fields = (tel.v_mps, gs, heading, 50 if st.armed else 0, self.altitude_m, 0.0)
+            alt = self.home[2] + tel.alt_m if self.arduplane else tel.alt_m  # ArduPilot: AMSL
+            fields = (tel.v_mps, gs, heading, 50 if st.armed else 0, alt, tel.climb_mps)
             self._emit(wire.VFR_HUD, fields)
+        elif msg_id == mavlink.MAVLINK_MSG_ID_WIND:
+            # ArduPlane's send_wind: the direction the wind comes from, horizontal speed, vertical
+            direction = math.degrees(math.atan2(-tel.wind_e_mps, -tel.wind_n_mps))
+            self.mav.wind_send(direction, math.hypot(tel.wind_n_mps, tel.wind_e_mps), 0.0)
         elif msg_id == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
             caps = (
                 mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
                 | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
                 | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
-                | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+                | (
+                    mavlink.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
+                    if self.arduplane
+                    else mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+                )
             )
             self.mav.autopilot_version_send(
                 caps, (4 << 24) | (5 << 16), 0, 0, 0, b"\0" * 8, b"\0" * 8, b"\0" * 8, 0, 0, self.sysid
@@ -273,10 +294,10 @@ class Endpoint:
         return True
 
     def _param_value(self, name: str) -> None:
-        names = list(PARAMS)
+        names = list(self.vehicle.param_table)
         self.mav.param_value_send(
             name.encode(),
-            param_value(self.vehicle.params, name),
+            self.vehicle.param_value(name),
             mavlink.MAV_PARAM_TYPE_REAL32,
             len(names),
             names.index(name),
@@ -383,9 +404,17 @@ class Endpoint:
                 )
         elif mid == mavlink.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED:
             if self._for_me(m):
-                ok, why = v.command(m.coordinate_frame, m.type_mask, m.vx, m.vy, m.vz, m.yaw_rate)
-                if not ok:
+                ok, why = v.command(m.coordinate_frame, m.type_mask, m.vx, m.vy, m.vz, m.yaw_rate, m.z)
+                if self.arduplane:  # ArduPlane ignores it silently, or says the altitude change
+                    if ok:
+                        self._statustext(
+                            mavlink.MAV_SEVERITY_INFO, f"Change alt to {v.guided.alt_target_m:.1f}"
+                        )
+                elif not ok:
                     self._statustext(mavlink.MAV_SEVERITY_WARNING, f"guided cmd {why}", why)
+        elif mid == mavlink.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET:
+            if self._for_me(m):
+                v.attitude_target(m.type_mask, tuple(m.q), m.thrust)
         elif mid == mavlink.MAVLINK_MSG_ID_MISSION_REQUEST_LIST:
             # no mission storage: answer as an empty mission (QGroundControl and MAVProxy's
             # wp module ask at connect), per the mission protocol
@@ -405,27 +434,27 @@ class Endpoint:
                 self.stats.count("mission_acks")  # the end of the ground station's transaction
         elif mid == mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_LIST:
             if self._for_me(m):
-                for name in PARAMS:
+                for name in v.param_table:
                     self._param_value(name)
         elif mid == mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_READ:
             if self._for_me(m):
-                names = list(PARAMS)
+                names = list(v.param_table)
                 name = (
                     m.param_id
                     if m.param_index < 0
                     else (names[m.param_index] if m.param_index < len(names) else "")
                 )
-                if name in PARAMS:
+                if name in v.param_table:
                     self._param_value(name)
                 else:
                     self.stats.count("param_unknown")
         elif mid == mavlink.MAVLINK_MSG_ID_PARAM_SET:
             if self._for_me(m):
-                if m.param_id not in PARAMS:
+                if m.param_id not in v.param_table:
                     self.stats.count("param_unknown")
                     self._statustext(mavlink.MAV_SEVERITY_WARNING, f"unknown param {m.param_id}")
                     return
-                why = set_param(v.params, m.param_id, float(m.param_value))
+                why = v.set_param(m.param_id, float(m.param_value))
                 if why is not None:
                     self.stats.count("param_refused")
                     self._statustext(mavlink.MAV_SEVERITY_WARNING, why)
@@ -496,6 +525,12 @@ class Endpoint:
             after = R.MAVLINK_MSG_ID_AUTOPILOT_VERSION
         elif cmd == R.MAV_CMD_GET_HOME_POSITION:
             after = R.MAVLINK_MSG_ID_HOME_POSITION
+        elif cmd in GUIDED_SLEW_COMMANDS and self.arduplane:
+            if m.get_msgId() == R.MAVLINK_MSG_ID_COMMAND_INT:
+                frame, z = m.frame, float(m.z)
+            else:  # COMMAND_LONG: param7 as z, in the relative frame
+                frame, z = R.MAV_FRAME_GLOBAL_RELATIVE_ALT, float(m.param7)
+            result, why = v.guided_command(cmd, frame, m.param1, m.param2, m.param3, z)
         elif cmd == R.MAV_CMD_NAV_RETURN_TO_LAUNCH:
             v.set_mode(Mode.RTL)
         elif cmd == R.MAV_CMD_NAV_LOITER_UNLIM:

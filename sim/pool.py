@@ -22,10 +22,13 @@ import threading
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
+
+from sim.dynamics import MODELS, Airframes
 from sim.endpoint import Endpoint
 from sim.faults import FaultChannel, FaultSpec
 from sim.fixedrate import FixedRateLoop
-from sim.vehicle import Mode, Vehicle, VehicleParams, set_param
+from sim.vehicle import AUTOPILOTS, Mode, Vehicle, VehicleParams
 
 log = logging.getLogger("gcs_sim")
 
@@ -60,14 +63,19 @@ class PoolConfig:
     home_lon_deg: float = 149.165230
     home_alt_m: float = 584.0
     altitude_m: float = 100.0
+    vehicle: str = "unicycle"  # the airframe model (sim.dynamics.MODELS)
+    autopilot: str = "velocity"  # the guided interface (sim.vehicle.AUTOPILOTS)
+    seed: int = 0  # turbulence
 
 
 class Slot:
-    """One vehicle with its endpoint, socket and fault channels."""
+    """One vehicle with its endpoint, socket and fault channels; its motion is row ``row`` of
+    the pool's airframes."""
 
-    def __init__(self, spec: VehicleSpec, cfg: PoolConfig) -> None:
+    def __init__(self, spec: VehicleSpec, cfg: PoolConfig, airframes: Airframes, row: int) -> None:
         self.spec = spec
         self.cfg = cfg
+        self.airframes, self.row = airframes, row
         self.sock: socket.socket | None = None
         self.port = 0
         self.alive = False
@@ -79,9 +87,21 @@ class Slot:
     def boot(self, t_s: float) -> None:
         sp = self.spec
         params = dataclasses.replace(sp.params)
-        self.vehicle = Vehicle(sp.sysid, params, sp.north_m, sp.east_m, sp.yaw_rad, seed=sp.seed)
-        self.vehicle.state.t_s = t_s
         c = self.cfg
+        self.vehicle = Vehicle(
+            sp.sysid,
+            params,
+            sp.north_m,
+            sp.east_m,
+            sp.yaw_rad,
+            seed=sp.seed,
+            autopilot=c.autopilot,
+            alt_m=c.altitude_m,
+            home_alt_m=c.home_alt_m,
+            airframes=self.airframes,
+            row=self.row,
+        )
+        self.vehicle.state.t_s = t_s
         self.endpoint = Endpoint(
             self.vehicle,
             c.mav_type,
@@ -89,7 +109,6 @@ class Slot:
             c.home_lat_deg,
             c.home_lon_deg,
             c.home_alt_m,
-            c.altitude_m,
         )
         self.boot_time_s = t_s
 
@@ -114,8 +133,12 @@ class Slot:
             "north_m": st.north_m,
             "east_m": st.east_m,
             "yaw_rad": st.yaw_rad,
+            "alt_m": st.alt_m,
             "v_mps": st.v_mps,
             "yaw_rate_radps": st.yaw_rate_radps,
+            "bank_rad": st.bank_rad,
+            "climb_mps": st.climb_mps,
+            "ground_velocity_mps": list(self.vehicle.af.ground_velocity(self.row)),
             "armed": st.armed,
             "mode": Mode(st.mode).name,
             "failsafe": st.failsafe,
@@ -152,9 +175,17 @@ class Pool:
             raise ValueError(f"rate_hz: expected a physics rate in (0, 2000] Hz, got {cfg.rate_hz!r}")
         if not (math.isfinite(cfg.speedup) and 0 < cfg.speedup <= 1000):
             raise ValueError(f"speedup: expected a factor in (0, 1000], got {cfg.speedup!r}")
+        if cfg.vehicle not in MODELS:
+            raise ValueError(f"vehicle: expected one of {', '.join(MODELS)}, got {cfg.vehicle!r}")
+        if cfg.autopilot not in AUTOPILOTS:
+            raise ValueError(f"autopilot: expected one of {', '.join(AUTOPILOTS)}, got {cfg.autopilot!r}")
         self.cfg = cfg
         self.dt_s = 1.0 / cfg.rate_hz
-        self.slots: dict[int, Slot] = {s.sysid: Slot(s, cfg) for s in specs}
+        self.airframes = Airframes(len(specs), cfg.vehicle, seed=cfg.seed)
+        self.slots: dict[int, Slot] = {
+            s.sysid: Slot(s, cfg, self.airframes, row) for row, s in enumerate(specs)
+        }
+        self._flying = np.zeros(len(specs), dtype=bool)
         self.sel = selectors.DefaultSelector()
         self.control: socket.socket | None = None
         self.control_port = 0
@@ -293,16 +324,24 @@ class Pool:
         self._read_ready(0.0, control=False)
 
     def tick(self) -> None:
-        """One physics step of every live vehicle, then its due telemetry."""
+        """One physics step of every live vehicle (their autopilots set targets, one airframe
+        step moves them all), then each one's due telemetry."""
         self.t_s += self.dt_s
         self.ticks += 1
-        for slot in self.slots.values():
-            if not slot.alive:
-                continue
+        dt, flying = self.dt_s, self._flying
+        flying[:] = False
+        live = [slot for slot in self.slots.values() if slot.alive]
+        for slot in live:
             if slot.up is not None:
                 for data, addr in slot.up.pop_ready(self.t_s):
                     self._send(slot, self._guard(slot, "receive", slot.endpoint.receive, data, addr))
-            self._guard(slot, "step", slot.vehicle.step, self.dt_s)
+        stepped = [(slot, slot.vehicle) for slot in live]  # a vehicle rebooted now starts at t_s
+        for slot, vehicle in stepped:
+            flying[slot.row] = bool(self._guard(slot, "step", vehicle.prepare, dt))
+        self.airframes.step(dt, flying)
+        for slot, vehicle in stepped:
+            if slot.vehicle is vehicle:
+                vehicle.advance(dt)
             self._send(slot, self._guard(slot, "tick", slot.endpoint.tick))
 
     # ------------------------------------------------------------------ control
@@ -415,7 +454,7 @@ class Pool:
         if cmd == "set_params":
             slot = self._slot(req)
             for name, value in dict(req.get("params", {})).items():
-                why = set_param(slot.vehicle.params, name, float(value))
+                why = slot.vehicle.set_param(name, float(value))
                 if why is not None:
                     raise ValueError(why)
             return {"ok": True}

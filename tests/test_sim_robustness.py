@@ -213,26 +213,31 @@ def test_faults_loss_and_duplication_are_counted_apart() -> None:
 def test_crashed_vehicle_is_rebooted_alone() -> None:
     with running_pool([VehicleSpec(1), VehicleSpec(2, 50.0, 0.0, 0.0)], lockstep=True) as (pool, ctl):
         g1, g2 = Gcs(pool.ports[1]), Gcs(pool.ports[2])
-        arm_guided(g1, ctl)
-        g2.heartbeat()
-        ctl.step(5)
-        calls = {"n": 0}
-        slot = pool.slots[1]
+        try:
+            arm_guided(g1, ctl)
+            g2.heartbeat()
+            g2.command(400, 1, target=2)
+            g2.command(176, 1, 15, target=2)
+            ctl.step(5)
+            calls = {"n": 0}
+            slot = pool.slots[1]
 
-        def broken(dt_s: float) -> None:
-            calls["n"] += 1
-            raise RuntimeError("injected fault in the physics")
+            def broken(dt_s: float) -> bool:
+                calls["n"] += 1
+                raise RuntimeError("injected fault in the autopilot's step")
 
-        slot.vehicle.step = broken  # the crash the pool must contain
-        ctl.step(3)
-        s1, s2 = ctl.state(1), ctl.state(2)
-        assert calls["n"] == 1 and s1["restarts"] == 1 and not s1["armed"] and s1["north_m"] == 0.0
-        assert s2["t_s"] == pytest.approx(s1["t_s"])
-        g1.heartbeat()
-        ctl.step(60)
-        assert any(m.get_type() == "HEARTBEAT" for m in g1.drain())
-        g1.close()
-        g2.close()
+            slot.vehicle.prepare = broken  # the crash the pool must contain
+            before = ctl.state(2)["north_m"]
+            ctl.step(3)
+            s1, s2 = ctl.state(1), ctl.state(2)
+            assert calls["n"] == 1 and s1["restarts"] == 1 and not s1["armed"] and s1["north_m"] == 0.0
+            assert s2["t_s"] == pytest.approx(s1["t_s"]) and s2["armed"] and s2["north_m"] > before
+            g1.heartbeat()
+            ctl.step(60)
+            assert any(m.get_type() == "HEARTBEAT" for m in g1.drain())
+        finally:
+            g1.close()
+            g2.close()
 
 
 def test_kill_and_restart_a_vehicle() -> None:

@@ -82,6 +82,8 @@ def cmd_run(args: argparse.Namespace, out: Console, err: Console) -> int:
     final = "idle"
     with fleet:
         sup = fleet.supervisor
+        if args.sim:
+            err.print(f"gcs: simulated fleet: {fleet.cfg.sim.said()}")
         signal.signal(signal.SIGUSR1, lambda *_: sup.pause())
         signal.signal(signal.SIGUSR2, lambda *_: sup.resume())
         # the table is drawn by its own low-priority process from snapshots (gcs/live/console.py):

@@ -17,6 +17,7 @@ from gcs.config.scenario import (
     load,
     parse,
 )
+from gcs.config.sim import SimConfig
 
 __all__ = [
     "AssemblyConfig",
@@ -29,6 +30,7 @@ __all__ = [
     "RouterConfig",
     "ScenarioConfig",
     "SecurityConfig",
+    "SimConfig",
     "TrackingConfig",
     "load",
     "parse",

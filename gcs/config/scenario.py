@@ -18,6 +18,7 @@ import numpy as np
 
 from gcs.config.bus import BusConfig, parse_bus
 from gcs.config.links import parse_url
+from gcs.config.sim import SimConfig, parse_sim
 from gcs.errors import ConfigError, GcsError, describe
 from gcs.formation.law import LawParams
 from gcs.formation.shapes import (
@@ -263,6 +264,7 @@ class ScenarioConfig:
     live: LiveConfig = field(default_factory=LiveConfig)
     source: str = ""
     bus: BusConfig = field(default_factory=BusConfig)
+    sim: SimConfig = field(default_factory=SimConfig)
 
 
 def _formation(sec: _Section) -> Formation:
@@ -448,6 +450,8 @@ def parse(data: Mapping[str, Any], source: str = "") -> ScenarioConfig:
     report = ReportConfig(agents, repsec.number("safety_distance_m", 1.0, lo=0.0), paper)
     repsec.check_unknown()
     live = _live(root.table("live"), formation.n)
+    ssec = root.table("sim")
+    sim = parse_sim(ssec.data, ssec.number, v_min, v_max)
     bus = parse_bus(root.table("bus").data, base_dir=str(FsPath(source).parent) if source else ".")
     root._get("description", "")
     root.check_unknown()
@@ -468,6 +472,7 @@ def parse(data: Mapping[str, Any], source: str = "") -> ScenarioConfig:
         live,
         source,
         bus,
+        sim,
     )
 
 

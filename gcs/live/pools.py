@@ -38,7 +38,6 @@ def lockstep_physics_hz(rate_hz: float) -> float:
     return rate_hz * max(1, math.ceil(LOCKSTEP_PHYSICS_HZ / rate_hz - 1e-9))
 
 
-
 class PoolClient:
     """Requests to a ``gcs-sim`` control port (JSON over loopback UDP), each answered or a
     :class:`LinkError` after ``timeout_s``."""
@@ -327,4 +326,3 @@ class SimPools:
     def stop(self) -> None:
         for p in self.pools:
             p.stop()
-
