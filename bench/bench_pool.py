@@ -133,7 +133,10 @@ def step_cost(
     from sim.pool import Pool, PoolConfig, VehicleSpec
     from sim.vehicle import VehicleParams
 
-    specs = [VehicleSpec(k, 30.0 * k, 0.0, 0.0, VehicleParams(), seed=k) for k in range(1, count + 1)]
+    params = VehicleParams(v_min_mps=20.0, v_max_mps=28.0, cruise_mps=24.0) if vehicle == "jsbsim" else None
+    specs = [
+        VehicleSpec(k, 30.0 * k, 0.0, 0.0, params or VehicleParams(), seed=k) for k in range(1, count + 1)
+    ]
     pool = Pool(
         PoolConfig(base_port=0, control_port=0, lockstep=True, vehicle=vehicle, autopilot=autopilot), specs
     )
@@ -204,16 +207,18 @@ if __name__ == "__main__":
         f"pool step cost, 250 vehicles in lockstep: reading a guided command {base['read_us']:.1f} us, "
         f"a physics step with telemetry {base['step_us']:.1f} us, per vehicle (unicycle, velocity)"
     )
-    for vehicle, autopilot in (
-        ("fixed-wing", "velocity"),
-        ("fixed-wing", "arduplane"),
-        ("unicycle", "arduplane"),
-    ):
-        c = step_cost(vehicle=vehicle, autopilot=autopilot)
+    rows = (
+        ("fixed-wing", "velocity", 250),
+        ("fixed-wing", "arduplane", 250),
+        ("unicycle", "arduplane", 250),
+        ("jsbsim", "arduplane", 50),  # one J3Cub flight model per vehicle at 120 Hz
+    )
+    for vehicle, autopilot, n in rows:
+        c = step_cost(count=n, vehicle=vehicle, autopilot=autopilot)
         print(
             f"pool step cost, {vehicle} + {autopilot}: command {c['read_us']:.1f} us "
             f"({c['read_us'] / base['read_us']:.2f}x the unicycle's), step {c['step_us']:.1f} us "
-            f"({c['step_us'] / base['step_us']:.2f}x), per vehicle"
+            f"({c['step_us'] / base['step_us']:.2f}x), per vehicle, {n} vehicles"
         )
     for n in (16, 64, 128, 250):
         r = capacity(n)

@@ -47,7 +47,17 @@ NONNEGATIVE_KEYS = (
 SIGNED_KEYS = ("wind_n_mps", "wind_e_mps")
 POOL_KEYS = ("home_lat_deg", "home_lon_deg", "home_alt_m", "altitude_m")
 CHOICE_KEYS = {"vehicle": MODELS, "autopilot": AUTOPILOTS}
-SIM_KEYS = {*NONNEGATIVE_KEYS, *SIGNED_KEYS, *POOL_KEYS, *CHOICE_KEYS, "mav_type", "arm_deny_ids", "seed"}
+SIM_KEYS = {
+    *NONNEGATIVE_KEYS,
+    *SIGNED_KEYS,
+    *POOL_KEYS,
+    *CHOICE_KEYS,
+    "mav_type",
+    "arm_deny_ids",
+    "seed",
+    "aircraft",
+    "fdm_hz",
+}
 
 
 class UsageError(ValueError):
@@ -110,6 +120,12 @@ def load_config(path: str) -> tuple[VehicleParams, dict[str, Any], list[int]]:
         pool_kw["mav_type"] = int(_num(sim, "mav_type", "sim", lo=0.0) or 0)
     if "seed" in sim:
         pool_kw["seed"] = int(_num(sim, "seed", "sim", lo=0.0) or 0)
+    if "aircraft" in sim:
+        if not isinstance(sim["aircraft"], str) or not sim["aircraft"]:
+            raise UsageError(f"sim.aircraft: expected an aircraft name or folder, got {sim['aircraft']!r}")
+        pool_kw["aircraft"] = sim["aircraft"]
+    if "fdm_hz" in sim:
+        pool_kw["fdm_hz"] = _num(sim, "fdm_hz", "sim", lo=10.0)
     for key, choices in CHOICE_KEYS.items():
         if key in sim:
             if sim[key] not in choices:
@@ -181,6 +197,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--autopilot", choices=AUTOPILOTS, default=None, help="guided interface (default: velocity)"
     )
+    p.add_argument(
+        "--aircraft", default=None, help="--vehicle jsbsim: a shipped aircraft or a folder (J3Cub)"
+    )
     key = p.add_mutually_exclusive_group()
     key.add_argument("--sign-passphrase", help="sign with SHA-256(passphrase) as MAVProxy does")
     key.add_argument("--sign-key-file", help="32-byte key (raw or 64 hex digits)")
@@ -227,7 +246,7 @@ def build(args: argparse.Namespace) -> Pool:
             raise UsageError(f"--sign-key-file: {exc}") from None
     if args.mav_type is not None:
         pool_kw["mav_type"] = args.mav_type
-    for name in CHOICE_KEYS:
+    for name in (*CHOICE_KEYS, "aircraft"):
         if getattr(args, name) is not None:
             pool_kw[name] = getattr(args, name)
     pool_kw.setdefault("seed", args.seed)

@@ -28,7 +28,7 @@ import math
 import numpy as np
 
 G_MPS2 = 9.80665
-MODELS = ("unicycle", "fixed-wing")
+MODELS = ("unicycle", "fixed-wing", "jsbsim")  # jsbsim: sim.jsbsim_model.JSBSimAirframes
 ALT_TAU_S = 2.0  # altitude error -> climb-rate demand (a TECS-like height loop)
 CLIMB_TAU_S = 1.0  # climb rate follows its demand
 GUST_TAU_S = 2.0
@@ -74,7 +74,7 @@ class Airframes:
     """``n`` airframes of one model; every state, target and limit is an array of length ``n``."""
 
     def __init__(self, n: int, model: str = "unicycle", seed: int = 0) -> None:
-        if model not in MODELS:
+        if model not in MODELS or (model == "jsbsim" and type(self) is Airframes):
             raise ValueError(f"vehicle: expected one of {', '.join(MODELS)}, got {model!r}")
         self.n = n
         self.model = model
@@ -96,16 +96,20 @@ class Airframes:
         """Every row's state as Python floats, in :data:`ROW_FIELDS` order, computed once per
         change (a vehicle's telemetry reads a dozen values: one array pass for all of them)."""
         if self._rows is None:
-            v_h = np.sqrt(np.maximum(self.v_mps * self.v_mps - self.climb_mps * self.climb_mps, 0.0))
             wn = self.wind_n_mps + self.gust_n_mps
             we = self.wind_e_mps + self.gust_e_mps
             cols = [getattr(self, k) for k in _STATE]
-            cols += [v_h * np.cos(self.yaw_rad) + wn, v_h * np.sin(self.yaw_rad) + we, wn, we]
+            cols += [*self._ground_velocities(wn, we), wn, we]
             self._rows = np.stack(cols, axis=1).tolist()
         return self._rows
 
-    def changed(self) -> None:
-        """Say that a state or the wind was written outside :meth:`step`."""
+    def _ground_velocities(self, wn: np.ndarray, we: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Velocity over the ground: air velocity along the heading plus the air's."""
+        v_h = np.sqrt(np.maximum(self.v_mps * self.v_mps - self.climb_mps * self.climb_mps, 0.0))
+        return v_h * np.cos(self.yaw_rad) + wn, v_h * np.sin(self.yaw_rad) + we
+
+    def changed(self, row: int | None = None) -> None:
+        """Say that a state (of ``row``) or the wind was written outside :meth:`step`."""
         self._rows = None
 
     # ------------------------------------------------------------------ rows
@@ -172,6 +176,15 @@ class Airframes:
         self.yaw_rad[a] = wrap_pi(self.yaw_rad + dyaw)[a]
         self.bank_rad[a] = np.arctan(v_new * w_new / G_MPS2)[a]
 
+    def _gusts(self, dt_s: float, a: np.ndarray) -> None:
+        """The air: steady wind plus a first-order Gauss-Markov gust per axis."""
+        g = self.gust_mps
+        if np.any(g[a] > 0):
+            phi = math.exp(-dt_s / GUST_TAU_S)
+            kick = np.sqrt(1.0 - phi * phi) * g
+            self.gust_n_mps[a] = (phi * self.gust_n_mps + kick * self.rng.standard_normal(self.n))[a]
+            self.gust_e_mps[a] = (phi * self.gust_e_mps + kick * self.rng.standard_normal(self.n))[a]
+
     def _step_fixed_wing(self, dt_s: float, a: np.ndarray) -> None:
         v = self.v_mps
         # airspeed: toward its target inside the envelope, at most the acceleration limit
@@ -196,13 +209,7 @@ class Airframes:
         demand = np.clip((self.alt_target_m - self.alt_m) / ALT_TAU_S, -down, up)
         climb = self.climb_mps + self._lag(dt_s, np.full(self.n, CLIMB_TAU_S)) * (demand - self.climb_mps)
         climb = np.clip(climb, -0.9 * v_new, 0.9 * v_new)
-        # air: steady wind plus a Gauss-Markov gust per axis
-        g = self.gust_mps
-        if np.any(g[a] > 0):
-            phi = math.exp(-dt_s / GUST_TAU_S)
-            kick = np.sqrt(1.0 - phi * phi) * g
-            self.gust_n_mps[a] = (phi * self.gust_n_mps + kick * self.rng.standard_normal(self.n))[a]
-            self.gust_e_mps[a] = (phi * self.gust_e_mps + kick * self.rng.standard_normal(self.n))[a]
+        self._gusts(dt_s, a)
         # position: the air path at the mid-step heading, plus the air's motion
         dyaw = w * dt_s
         mid = self.yaw_rad + dyaw / 2.0

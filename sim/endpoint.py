@@ -505,7 +505,9 @@ class Endpoint:
                 result, why = R.MAV_RESULT_DENIED, "DO_SET_MODE needs MAV_MODE_FLAG_CUSTOM_MODE_ENABLED"
         elif cmd == R.MAV_CMD_SET_MESSAGE_INTERVAL:
             msg_id, interval_us = int(m.param1), m.param2
-            if msg_id not in STREAMABLE - ON_REQUEST_ONLY:
+            if msg_id not in (STREAMABLE - ON_REQUEST_ONLY) | (
+                {mavlink.MAVLINK_MSG_ID_WIND} if self.arduplane else set()
+            ):
                 result, why = R.MAV_RESULT_DENIED, f"message {msg_id} cannot be streamed"
             elif not math.isfinite(interval_us):
                 result, why = R.MAV_RESULT_DENIED, "interval is not finite"

@@ -66,6 +66,8 @@ class PoolConfig:
     vehicle: str = "unicycle"  # the airframe model (sim.dynamics.MODELS)
     autopilot: str = "velocity"  # the guided interface (sim.vehicle.AUTOPILOTS)
     seed: int = 0  # turbulence
+    aircraft: str = "J3Cub"  # vehicle "jsbsim": an aircraft the jsbsim package ships, or a folder
+    fdm_hz: float = 120.0  # vehicle "jsbsim": the flight model's rate
 
 
 class Slot:
@@ -181,7 +183,13 @@ class Pool:
             raise ValueError(f"autopilot: expected one of {', '.join(AUTOPILOTS)}, got {cfg.autopilot!r}")
         self.cfg = cfg
         self.dt_s = 1.0 / cfg.rate_hz
-        self.airframes = Airframes(len(specs), cfg.vehicle, seed=cfg.seed)
+        if cfg.vehicle == "jsbsim":
+            from sim.jsbsim_model import JSBSimAirframes
+
+            home = (cfg.home_lat_deg, cfg.home_lon_deg, cfg.home_alt_m)
+            self.airframes: Airframes = JSBSimAirframes(len(specs), cfg.aircraft, cfg.seed, cfg.fdm_hz, home)
+        else:
+            self.airframes = Airframes(len(specs), cfg.vehicle, seed=cfg.seed)
         self.slots: dict[int, Slot] = {
             s.sysid: Slot(s, cfg, self.airframes, row) for row, s in enumerate(specs)
         }

@@ -175,7 +175,7 @@ def _row_field(name: str) -> property:
 
     def put(self: VehicleState, value: float) -> None:
         getattr(self.af, name)[self.row] = value
-        self.af.changed()
+        self.af.changed(self.row)
 
     return property(get, put)
 

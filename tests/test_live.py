@@ -71,9 +71,12 @@ def test_tlog_parses_with_pymavlink_and_has_both_directions(live6) -> None:
     mlog = mavutil.mavlink_connection(str(out / "flight.tlog"))
     sources: dict[int, set[str]] = {}
     n = 0
-    while (msg := mlog.recv_match()) is not None:
-        n += 1
-        sources.setdefault(msg.get_srcSystem(), set()).add(msg.get_type())
+    try:
+        while (msg := mlog.recv_match()) is not None:
+            n += 1
+            sources.setdefault(msg.get_srcSystem(), set()).add(msg.get_type())
+    finally:
+        mlog.close()
     assert n > 1000
     assert {"HEARTBEAT", "SET_POSITION_TARGET_LOCAL_NED", "COMMAND_LONG"} <= sources[
         255

@@ -25,7 +25,7 @@ def _with_sim(table: str) -> dict:
 @pytest.mark.parametrize(
     ("table", "message"),
     [
-        ('vehicle = "jet"', "sim.vehicle: expected one of 'unicycle', 'fixed-wing', got 'jet'"),
+        ('vehicle = "jet"', "sim.vehicle: expected one of 'unicycle', 'fixed-wing', 'jsbsim', got 'jet'"),
         ('autopilot = "px4"', "sim.autopilot: expected one of 'velocity', 'arduplane', got 'px4'"),
         ("roll_limit_deg = 95.0", "sim.roll_limit_deg: expected a number <= 89, got 95"),
         ("gust_mps = -1.0", "sim.gust_mps: expected a number >= 0, got -1"),

@@ -37,6 +37,7 @@ from gcs.formation.shapes import (
 )
 from gcs.planning.dubins import WORDS
 from gcs.planning.obstacles import Obstacle
+from gcs.profiles import PROFILES
 
 _MISSING = object()
 SHAPES = ("triangle", "square-triangle", "lattice", "v", "echelon", "line", "circle", "explicit")
@@ -238,6 +239,9 @@ class LiveConfig:
     # "shared": udpout links share a few sockets, demultiplexed by the vehicle's address (fewer
     # open files and system calls); "per-vehicle": each link has a socket of its own
     sockets: str = "shared"
+    # the command profile (gcs.profiles): "auto" follows the vehicles (ArduPlane's GUIDED
+    # interface for an ArduPlane, body velocity + yaw rate otherwise)
+    command: str = "auto"
 
     def vehicle_url(self, k: int) -> str:
         """Vehicle ``k``'s address: ``urls[k - 1]``, else ``udpout:host:(base_port + k)``."""
@@ -528,6 +532,7 @@ def _live(sec: _Section, n: int) -> LiveConfig:
         pace=sec.string("pace", "adaptive", choices=("adaptive", "fixed")),
         min_speedup=sec.number("min_speedup", 1.0, lo=0.0, lo_open=True, hi=100.0),
         sockets=sec.string("sockets", "shared", choices=("shared", "per-vehicle")),
+        command=sec.string("command", "auto", choices=("auto", *PROFILES)),
     )
     sec.check_unknown()
     return live

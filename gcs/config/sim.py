@@ -11,7 +11,7 @@ from typing import Any
 
 from gcs.errors import ConfigError
 
-VEHICLES = ("unicycle", "fixed-wing")
+VEHICLES = ("unicycle", "fixed-wing", "jsbsim")
 AUTOPILOTS = ("velocity", "arduplane")
 
 
@@ -40,6 +40,8 @@ class SimConfig:
     gcs_timeout_s: float | None = None
     altitude_m: float | None = None
     seed: int | None = None  # turbulence
+    aircraft: str | None = None  # jsbsim: an aircraft the jsbsim package ships, or a folder
+    fdm_hz: float | None = None  # jsbsim: the flight model's rate
 
     def table(self) -> dict[str, Any]:
         """The keys the pool reads (``gcs-sim --config``'s ``[sim]``), unset ones left out."""
@@ -48,7 +50,8 @@ class SimConfig:
     def said(self) -> str:
         """One line for the start of a run."""
         wind = math.hypot(self.wind_n_mps, self.wind_e_mps)
-        text = f"{self.vehicle} vehicles, {self.autopilot} autopilot"
+        kind = f"jsbsim {self.aircraft or 'J3Cub'}" if self.vehicle == "jsbsim" else self.vehicle
+        text = f"{kind} vehicles, {self.autopilot} autopilot"
         if wind > 0:
             frm = math.degrees(math.atan2(-self.wind_e_mps, -self.wind_n_mps)) % 360
             text += f", wind {wind:g} m/s from {frm:.0f} deg"
@@ -77,6 +80,7 @@ _RANGES: dict[str, tuple[float, float]] = {
     "fs_hold_s": (0.0, 3600.0),
     "gcs_timeout_s": (0.5, 3600.0),
     "altitude_m": (1.0, 10000.0),
+    "fdm_hz": (10.0, 1000.0),
 }
 
 
@@ -120,6 +124,17 @@ def parse_sim(
             f"sim.cruise_mps: expected a speed within limits [{v_min_mps:g}, {v_max_mps:g}] m/s, "
             f"got {kw['cruise_mps']:g}"
         )
+    if "aircraft" in data:
+        a = data["aircraft"]
+        if not isinstance(a, str) or not a.strip():
+            raise ConfigError(
+                f"sim.aircraft: expected an aircraft name (J3Cub, c172p, ...) or a folder, got {a!r}"
+            )
+        if kw.get("vehicle") != "jsbsim":
+            raise ConfigError(
+                f"sim.aircraft: expected vehicle = 'jsbsim' with an aircraft, got {a!r} without it"
+            )
+        kw["aircraft"] = a
     if "seed" in data:
         s = data["seed"]
         if isinstance(s, bool) or not isinstance(s, int) or s < 0:

@@ -51,6 +51,12 @@ class Telemetry:
     t_heartbeat_s: float = -math.inf
     lat_deg: float = math.nan
     lon_deg: float = math.nan
+    airspeed_mps: float = math.nan  # VFR_HUD
+    alt_m: float = math.nan  # above home (GLOBAL_POSITION_INT relative_alt)
+    wind_n_mps: float = math.nan  # the air's velocity (ardupilotmega WIND, or estimated)
+    wind_e_mps: float = math.nan
+    t_wind_s: float = -math.inf
+    capabilities: int | None = None  # AUTOPILOT_VERSION
 
     @property
     def valid(self) -> bool:

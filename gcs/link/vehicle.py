@@ -27,6 +27,7 @@ from gcs.link.ids import (
     MODE_NAMES,
     TYPE_MASK_VELOCITY_YAW_RATE,
 )
+from gcs.link.setpoints import CHANGE_HEADING, CHANGE_SPEED, GUIDED_SLEW, SetpointSender
 from gcs.link.telemetry import LinkHealth, Telemetry
 from gcs.link.tlog import TlogWriter
 from gcs.link.transport import UdpHubs, make_transport
@@ -79,6 +80,8 @@ class VehicleLink:
         self.vclock = VehicleClock()
         self.seq = SeqWindow()
         self.pending: dict[int, _Pending] = {}
+        self.setpoints = SetpointSender()  # ArduPlane GUIDED set-points: what was sent, what came back
+        self.params: dict[str, float] = {}  # PARAM_VALUEs heard
         self.texts: deque[str] = deque(maxlen=20)
         self.texts_received = 0
         self.counters: dict[str, int] = {}
@@ -163,6 +166,10 @@ class VehicleLink:
             del self._timesync_sent[next(iter(self._timesync_sent))]
         self.send(mavlink.MAVLink_timesync_message(0, ts1))
 
+    def request_params(self, names: tuple[str, ...]) -> None:
+        for name in names:
+            self.send(mavlink.MAVLink_param_request_read_message(self.sysid or 0, 1, name.encode(), -1))
+
     def set_message_interval(self, msg_id: int, hz: float) -> None:
         self.command_long(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / hz if hz > 0 else -1)
 
@@ -196,6 +203,40 @@ class VehicleLink:
                 )
             )  # fmt: skip
         self.last_command_s = self.clock()
+
+    def plane_setpoints(
+        self, airspeed_mps: float | None, course_rad: float | None, accel_mps2: float, roll_rad: float | None
+    ) -> None:
+        """ArduPlane's GUIDED set-points: ``GUIDED_CHANGE_SPEED`` and ``GUIDED_CHANGE_HEADING``
+        (course over ground) when changed beyond their deadbands or due again (ArduPlane keeps
+        them: a repeat only covers a lost one), ``SET_ATTITUDE_TARGET`` roll every call; a
+        command the vehicle keeps refusing is no longer sent (:class:`SetpointSender`)."""
+        now = self.clock()
+        sp = self.setpoints
+        if airspeed_mps is not None and sp.due(CHANGE_SPEED, airspeed_mps, now):
+            self._command_int(CHANGE_SPEED, 0.0, airspeed_mps, 0.0)
+        if course_rad is not None:
+            deg = math.degrees(course_rad) % 360.0
+            if sp.due(CHANGE_HEADING, deg, now):
+                self._command_int(CHANGE_HEADING, 0.0, deg, accel_mps2)  # 0: course over ground
+        if roll_rad is not None:
+            half = roll_rad / 2.0
+            q = [math.cos(half), math.sin(half), 0.0, 0.0]
+            # ignore the pitch and yaw rates, throttle and the full attitude: ArduPlane takes the
+            # roll (its roll-rate bit is clear) and leaves pitch and throttle to TECS
+            self.send(
+                mavlink.MAVLink_set_attitude_target_message(0, self.sysid or 0, 1, 0b11000110, q, 0, 0, 0, 0)
+            )
+        self.last_command_s = now
+
+    def _command_int(self, command: int, p1: float, p2: float, p3: float) -> None:
+        self.send(
+            mavlink.MAVLink_command_int_message(
+                self.sysid or 0, 1, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, command, 0, 0,
+                p1, p2, p3, 0.0, 0, 0, 0.0,
+            )
+        )  # fmt: skip
+        self.setpoints.sent(command, p2, self.clock())
 
     # ------------------------------------------------------------------ receiving
 
@@ -293,9 +334,10 @@ class VehicleLink:
                 self._position(x[0], x[1], x[2], x[4], x[5])
             elif mid == mavlink.MAVLINK_MSG_ID_ATTITUDE:  # time_boot_ms, roll, pitch, yaw, rates
                 self._attitude(x[0], x[3], x[6])
-            elif mid == mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:  # time_boot_ms, lat, lon, ...
-                self.tel.lat_deg, self.tel.lon_deg = x[1] / 1e7, x[2] / 1e7
-            # VFR_HUD: heard, nothing the formation uses (as in _handle)
+            elif mid == mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:  # time_boot_ms, lat, lon, alt, rel
+                self.tel.lat_deg, self.tel.lon_deg, self.tel.alt_m = x[1] / 1e7, x[2] / 1e7, x[4] / 1e3
+            elif mid == mavlink.MAVLINK_MSG_ID_VFR_HUD:  # airspeed, groundspeed, heading, ...
+                self.tel.airspeed_mps = x[0]
 
     def _position(self, boot_ms: int, north_m: float, east_m: float, vn_mps: float, ve_mps: float) -> None:
         """A ``LOCAL_POSITION_NED`` sample, heard at :attr:`last_heard_s`."""
@@ -342,8 +384,21 @@ class VehicleLink:
             t.armed = bool(m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
             t.t_heartbeat_s = now
         elif mid == mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
-            t.lat_deg, t.lon_deg = m.lat / 1e7, m.lon / 1e7
+            t.lat_deg, t.lon_deg, t.alt_m = m.lat / 1e7, m.lon / 1e7, m.relative_alt / 1e3
+        elif mid == mavlink.MAVLINK_MSG_ID_VFR_HUD:
+            t.airspeed_mps = m.airspeed
+        elif mid == mavlink.MAVLINK_MSG_ID_WIND:
+            # ArduPilot: the direction the wind comes from, and its horizontal speed
+            frm = math.radians(m.direction)
+            t.wind_n_mps, t.wind_e_mps = -m.speed * math.cos(frm), -m.speed * math.sin(frm)
+            t.t_wind_s = now
+        elif mid == mavlink.MAVLINK_MSG_ID_PARAM_VALUE:
+            self.params[m.param_id] = float(m.param_value)
+        elif mid == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+            t.capabilities = int(m.capabilities)
         elif mid == mavlink.MAVLINK_MSG_ID_COMMAND_ACK:
+            if m.command in GUIDED_SLEW:
+                self.setpoints.acked(m.command, m.result, now)
             p = self.pending.get(m.command)
             if p is not None and p.result is None:
                 p.result, p.texts_at_ack = m.result, self.texts_received

@@ -25,6 +25,7 @@ from gcs.addressing import vehicle_sysid
 from gcs.config import ScenarioConfig
 from gcs.errors import LinkError
 from gcs.formation.gains import GainDesign
+from gcs.link.commanding import PLANE_PARAMS, Commander, check_plane_limits, resolve
 from gcs.link.frames import ned_to_planar, yaw_rate_to_omega
 from gcs.link.ids import GUIDED, LOITER, RTL
 from gcs.link.linkset import LinkSet
@@ -85,6 +86,8 @@ class Supervisor(SupervisorLoop):
         self._shed_seen = self._spent_seen = self._drops_seen = 0
         self.vehicle_t0_s: float | None = None  # vehicles' boot time when the mission clock started
         self.last_command: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
+        self.commander = Commander("velocity", cfg.law.omega_max_radps)  # until prepare() resolves it
+        self.profile_note = ""
         self._real_time_follows(speedup)
 
     def _real_time_follows(self, speedup: float) -> None:
@@ -126,15 +129,20 @@ class Supervisor(SupervisorLoop):
             )
 
     def prepare(self) -> None:
-        """Telemetry rates, GUIDED, arm: every vehicle must ACCEPT (else :class:`LinkError` naming it)."""
+        """The command profile and the limits the vehicles hold, telemetry rates, GUIDED, arm:
+        every vehicle must ACCEPT (else :class:`LinkError` naming it)."""
         live = self.cfg.live
         lks = self.by_agent
         hz = live.telemetry_hz
-        for msg_id in (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mavlink.MAVLINK_MSG_ID_ATTITUDE):
+        self.commander = self._commander()
+        streams = [mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mavlink.MAVLINK_MSG_ID_ATTITUDE]
+        if self.commander.profile != "velocity":  # airspeed and wind, for the wind-aware set-points
+            streams += [mavlink.MAVLINK_MSG_ID_VFR_HUD, mavlink.MAVLINK_MSG_ID_WIND]
+        for msg_id in streams:
             self.links.command(  # sends it once to each vehicle and retries only the silent
                 lks,
                 mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
-                (msg_id, 1e6 / hz),
+                (msg_id, 1e6 / (hz if msg_id in streams[:2] else min(hz, 4.0))),
                 live.ack_timeout_s / self.speedup + 0.2,
                 live.ack_retries,
                 "telemetry rate",
@@ -267,6 +275,10 @@ class Supervisor(SupervisorLoop):
         # the heading at the position's stamp, then both carried through the commands in flight
         skew = np.clip(np.nan_to_num((t_pos - t_att) * self.speedup, posinf=0.0, neginf=0.0), -1.0, 1.0)
         psi0 = psi_att + omega * skew
+        if self.commander.profile != "velocity":
+            # an aircraft in wind: the law's unicycle moves along its course, not its heading
+            moving = np.hypot(vx, vy) > 1.0
+            psi0 = np.where(moving, np.arctan2(vy, vx), psi0)
         speedup = self.speedup
         since = now - MAX_PREDICT_S / speedup - float(np.max(t_at - now))
         hist = [h for h in self._cmd_hist if h[0] >= since]
@@ -417,6 +429,33 @@ class Supervisor(SupervisorLoop):
         self._rejoin(active)
         return Observation(now, self.mission_time(now + lead), q, psi, active, age, rx_between)
 
+    def _commander(self) -> Commander:
+        """The profile ``[live] command`` asks for, or (``auto``) the one the vehicles' own
+        ``AUTOPILOT_VERSION`` says they take; an ArduPlane profile reads each vehicle's
+        airspeed envelope and bank limit first. Said at start."""
+        live, lks = self.cfg.live, self.by_agent
+        if live.command == "auto":
+            self.links.command(
+                lks,
+                mavlink.MAV_CMD_REQUEST_MESSAGE,
+                (mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION,),
+                live.ack_timeout_s / self.speedup + 0.2,
+                live.ack_retries,
+                "autopilot version",
+            )
+            self.links.wait(lambda: all(lk.tel.capabilities is not None for lk in lks), 2.0)
+        profile, why = resolve(live.command, lks)
+        law = self.cfg.law
+        limits = None
+        if profile != "velocity":
+            for lk in lks:
+                lk.request_params(PLANE_PARAMS)
+            self.links.wait(lambda: all(all(n in lk.params for n in PLANE_PARAMS) for lk in lks), 3.0)
+            limits, _ = check_plane_limits(lks, law.v_min_mps, law.v_max_mps)
+        log.info("command profile: %s (%s)", profile, why)
+        self.profile_note = f"{profile} ({why})"
+        return Commander(profile, law.omega_max_radps, limits)
+
     def _before_step(self, obs: Observation) -> None:
         flying = obs.active & np.isfinite(self._last_cmd_t)
         if flying.any():
@@ -430,13 +469,10 @@ class Supervisor(SupervisorLoop):
         """Send each active vehicle its command; remember what was sent for the prediction."""
         active, now = obs.active, obs.now_s
         links = self.by_agent
-        for k, v_mps, omega_radps in zip(
-            np.flatnonzero(active).tolist(),
-            cmd.v_mps[active].tolist(),
-            cmd.omega_radps[active].tolist(),
-            strict=True,
-        ):
-            links[k].velocity(v_mps, omega_radps)
+        idx = np.flatnonzero(active).tolist()
+        self.commander.send(
+            [links[k] for k in idx], cmd.v_mps[active], cmd.omega_radps[active], now, self.speedup
+        )
         self._last_cmd_t = np.where(active, now, np.nan)
         sent_v = np.where(active, cmd.v_mps, np.nan)
         self._cmd_hist.add(now, sent_v, np.where(active, cmd.omega_radps, np.nan), self.speedup)

@@ -1,0 +1,149 @@
+"""The law's (v, omega) out to each vehicle through its command profile (``[live] command``):
+the profile resolved from what the vehicles are, the limits they hold read from their
+parameters, and the set-points sent. One class for both modes: the centralised supervisor
+sends for every link, a distributed agent for its own.
+
+``auto`` picks ArduPlane's GUIDED interface (``arduplane-heading``) for a fixed-wing ArduPilot
+whose ``AUTOPILOT_VERSION`` offers ``SET_ATTITUDE_TARGET`` and not
+``SET_POSITION_TARGET_LOCAL_NED`` (stock ArduPlane), and the body velocity + yaw rate stream
+otherwise (ArduCopter, PX4 offboard, this project's ``velocity`` pool)."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+from numpy.typing import NDArray
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from gcs.errors import LinkError
+from gcs.link.frames import body_command
+from gcs.link.vehicle import VehicleLink
+from gcs.profiles import PlaneLimits, arduplane_setpoints
+
+PLANE_PARAMS = ("AIRSPEED_MIN", "AIRSPEED_MAX", "ROLL_LIMIT_DEG")
+WIND_FRESH_S = 5.0  # vehicle seconds: an older WIND message gives way to the estimate
+CAP_LOCAL_NED = mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+CAP_ATTITUDE = mavlink.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
+
+
+def is_arduplane(lk: VehicleLink) -> bool:
+    """A fixed-wing ArduPilot that takes attitude targets and not local velocity set-points."""
+    t = lk.tel
+    caps = t.capabilities
+    return (
+        t.mav_type == mavlink.MAV_TYPE_FIXED_WING
+        and t.autopilot == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
+        and caps is not None
+        and bool(caps & CAP_ATTITUDE)
+        and not caps & CAP_LOCAL_NED
+    )
+
+
+def resolve(requested: str, links: Sequence[VehicleLink]) -> tuple[str, str]:
+    """(profile, why) for ``requested`` (``auto`` or a profile name). A mixed fleet under
+    ``auto`` is refused, naming the vehicles of each kind."""
+    if requested != "auto":
+        return requested, "set by [live] command"
+    kinds = [is_arduplane(lk) for lk in links]
+    if all(kinds):
+        return (
+            "arduplane-heading",
+            "the vehicles are ArduPlane (fixed-wing ArduPilot without velocity set-points)",
+        )
+    if not any(kinds):
+        return "velocity", "the vehicles take body velocity + yaw rate"
+    planes = [lk.name for lk, k in zip(links, kinds, strict=True) if k]
+    others = [lk.name for lk, k in zip(links, kinds, strict=True) if not k]
+    raise LinkError(
+        f"live.command: expected one kind of autopilot for 'auto', got ArduPlane {planes[:8]} and "
+        f"velocity autopilots {others[:8]}; set [live] command"
+    )
+
+
+def check_plane_limits(
+    links: Sequence[VehicleLink], v_min_mps: float, v_max_mps: float
+) -> tuple[PlaneLimits, list[str]]:
+    """The fleet's common airspeed envelope and bank limit from each vehicle's parameters, and
+    what does not fit the scenario's limits (said, and refused when the law's speeds fall
+    outside what a vehicle accepts)."""
+    lo, hi, roll = -math.inf, math.inf, math.inf
+    notes: list[str] = []
+    for lk in links:
+        p = lk.params
+        missing = [n for n in PLANE_PARAMS if n not in p]
+        if missing:
+            raise LinkError(f"connect: expected {', '.join(missing)} from vehicle {lk.name}, got no answer")
+        lo, hi = max(lo, p["AIRSPEED_MIN"]), min(hi, p["AIRSPEED_MAX"])
+        roll = min(roll, math.radians(p["ROLL_LIMIT_DEG"]))
+        if v_min_mps < p["AIRSPEED_MIN"] - 1e-6 or v_max_mps > p["AIRSPEED_MAX"] + 1e-6:
+            notes.append(
+                f"vehicle {lk.name}: AIRSPEED_MIN..MAX {p['AIRSPEED_MIN']:g}..{p['AIRSPEED_MAX']:g} m/s "
+                f"does not hold limits {v_min_mps:g}..{v_max_mps:g} m/s"
+            )
+    if notes:
+        raise LinkError(
+            "limits: expected each vehicle's AIRSPEED_MIN..AIRSPEED_MAX to hold the scenario's speeds "
+            "(it refuses airspeeds outside them), got " + "; ".join(notes[:5])
+        )
+    return PlaneLimits(lo, hi, roll), notes
+
+
+def wind_of(lk: VehicleLink, now_s: float, speedup: float) -> tuple[float, float]:
+    """The vehicle's wind: its ``WIND`` message while fresh, else ground velocity minus air
+    velocity (``VFR_HUD`` airspeed along the attitude's heading), else still air."""
+    t = lk.tel
+    if math.isfinite(t.wind_n_mps) and (now_s - t.t_wind_s) * speedup <= WIND_FRESH_S:
+        return t.wind_n_mps, t.wind_e_mps
+    if math.isfinite(t.airspeed_mps) and math.isfinite(t.vn_mps) and math.isfinite(t.yaw_rad):
+        return t.vn_mps - t.airspeed_mps * math.cos(t.yaw_rad), t.ve_mps - t.airspeed_mps * math.sin(
+            t.yaw_rad
+        )
+    return 0.0, 0.0
+
+
+class Commander:
+    """Sends each vehicle its command in the resolved profile."""
+
+    def __init__(self, profile: str, omega_max_radps: float, limits: PlaneLimits | None = None) -> None:
+        if profile != "velocity" and limits is None:
+            raise ValueError(f"profile {profile!r}: expected the vehicles' limits")
+        self.profile = profile
+        self.omega_max_radps = omega_max_radps
+        self.limits = limits
+        self.airspeed_clamped = 0  # set-points the wind pushed outside the envelope
+
+    def send(
+        self,
+        links: Sequence[VehicleLink],
+        v_mps: NDArray[np.float64],
+        omega_radps: NDArray[np.float64],
+        now_s: float,
+        speedup: float,
+    ) -> None:
+        """``links[i]`` gets ``(v_mps[i], omega_radps[i])`` (the paper's frame)."""
+        if self.profile == "velocity":
+            for lk, v, w in zip(links, v_mps.tolist(), omega_radps.tolist(), strict=True):
+                lk.velocity(v, w)
+            return
+        assert self.limits is not None
+        n = len(links)
+        course, air, wn, we, rate = (np.empty(n) for _ in range(5))
+        for i, lk in enumerate(links):
+            t = lk.tel
+            gs = math.hypot(t.vn_mps, t.ve_mps)
+            course[i] = math.atan2(t.ve_mps, t.vn_mps) if gs > 1.0 else t.yaw_rad
+            air[i] = t.airspeed_mps if math.isfinite(t.airspeed_mps) else v_mps[i]
+            wn[i], we[i] = wind_of(lk, now_s, speedup)
+            rate[i] = body_command(0.0, omega_radps[i])[2]  # NED yaw rate, clockwise positive
+        sp = arduplane_setpoints(v_mps, rate, course, air, wn, we, self.limits, self.omega_max_radps)
+        self.airspeed_clamped += int(np.count_nonzero(sp.airspeed_clamped))
+        attitude = self.profile == "arduplane-attitude"
+        for i, lk in enumerate(links):
+            lk.plane_setpoints(
+                float(sp.airspeed_mps[i]),
+                None if attitude else float(sp.course_rad[i]),
+                float(sp.accel_limit_mps2[i]),
+                float(sp.roll_rad[i]) if attitude else None,
+            )
