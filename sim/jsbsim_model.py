@@ -51,6 +51,8 @@ K_BETA = -3.0  # rudder per rad of sideslip (JSBSim's positive rudder yaws left)
 K_THR_P = 0.15  # throttle per m/s of airspeed error
 K_THR_I = 0.01  # throttle per m of integrated airspeed error
 PITCH_LIMIT_RAD = math.radians(20.0)
+K_TRADE = 2.0  # m/s of climb demand per m/s of airspeed excess (a deficit dives)
+ALT_BAND_M = 10.0  # the altitude the energy trade may spend or store
 
 
 def aircraft_names(root: str | None = None) -> list[str]:
@@ -222,7 +224,15 @@ class JSBSimAirframes(Airframes):
         h = fdm["position/h-sl-ft"] * FT - self.home[2]
         up = min(self.climb_max_mps[i], self.climb_target_max_mps[i])
         down = min(self.sink_max_mps[i], self.climb_target_max_mps[i])
-        climb_t = min(max((self.alt_target_m[i] - h) / 2.0, -down), up)
+        v_t = min(max(self.v_target_mps[i], self.v_min_mps[i]), self.v_max_mps[i])
+        e_v = v_t - v
+        h_err = self.alt_target_m[i] - h
+        # energy trade (TECS-like): dive to gain airspeed and climb to shed it, inside a band
+        # of altitude, since the engine alone changes this aircraft's speed slowly
+        trade = -K_TRADE * e_v
+        if (trade < 0 and h_err > ALT_BAND_M) or (trade > 0 and h_err < -ALT_BAND_M):
+            trade = 0.0
+        climb_t = min(max(h_err / 2.0 + trade, -down), up)
         climb = fdm["velocities/h-dot-fps"] * FT
         err = climb_t - climb
         self.climb_i[i] = min(max(self.climb_i[i] + err * dt_s, -10.0), 10.0)
@@ -238,8 +248,7 @@ class JSBSimAirframes(Airframes):
         # coordination
         fdm["fcs/rudder-cmd-norm"] = min(max(K_BETA * fdm["aero/beta-rad"], -1.0), 1.0)
         # airspeed
-        v_t = min(max(self.v_target_mps[i], self.v_min_mps[i]), self.v_max_mps[i])
-        e_v = v_t - v
-        self.speed_i[i] = min(max(self.speed_i[i] + e_v * dt_s, -20.0), 20.0)
         thr = self.trim_throttle[i] + K_THR_P * e_v + K_THR_I * self.speed_i[i]
+        if (thr < 1.0 or e_v < 0) and (thr > 0.0 or e_v > 0):  # no wind-up against a stop
+            self.speed_i[i] = min(max(self.speed_i[i] + e_v * dt_s, -5.0), 5.0)
         fdm["fcs/throttle-cmd-norm"] = min(max(thr, 0.0), 1.0)

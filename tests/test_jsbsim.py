@@ -12,7 +12,7 @@ from simtools import Gcs, arm_guided, pool_process
 from test_arduplane import ACCEPTED, DENIED, FAILED, HEADING, SPEED, Plane
 
 from sim.control import PoolControl
-from sim.jsbsim_model import JSBSimAirframes, aircraft_names
+from sim.jsbsim_model import ALT_BAND_M, JSBSimAirframes, aircraft_names
 
 pytestmark = pytest.mark.deterministic
 
@@ -70,7 +70,8 @@ def test_a_steady_turn_is_coordinated_and_the_climb_and_speed_follow_their_targe
     af.alt_target_m[:] = 130.0
     af.climb_target_max_mps[:] = 2.0
     trace = _fly(af, 30.0)
-    assert max(t[0] for t in trace) < 131.5 and trace[-1][0] == pytest.approx(130.0, abs=1.0)
+    # settles at the target; the energy trade may overshoot inside its altitude band
+    assert max(t[0] for t in trace) < 130.0 + ALT_BAND_M and trace[-1][0] == pytest.approx(130.0, abs=1.0)
     climbs = [(b[0] - a[0]) / DT for a, b in itertools.pairwise(trace[:501])]
     assert max(climbs) < 2.0 * 1.35  # the commanded climb rate, with the pitch loop's overshoot
     af.v_target_mps[:] = 28.0
@@ -129,7 +130,9 @@ def test_gcs_sim_jsbsim_j3cub_answers_and_flies_arduplanes_guided_commands(tmp_p
             vn, ve = st["ground_velocity_mps"]
             assert math.degrees(math.atan2(ve, vn)) == pytest.approx(90.0, abs=2.0)
             assert st["v_mps"] == pytest.approx(27.0, abs=0.5)
-            assert max(abs(a - 100.0) for a in alts) < 3.0
+            # the speed change is paid partly in altitude, inside the trade's band; then held
+            assert max(abs(a - 100.0) for a in alts) < ALT_BAND_M
+            assert abs(p.fly(20)["alt_m"] - 100.0) < 3.0
             for _ in range(100):  # ignored, as ArduPlane ignores it
                 gcs.velocity(30.0, 0.3)
                 ctl.step(2)

@@ -25,6 +25,8 @@ CORE = [
         )
     ),
     ROOT / "gcs" / "link" / "estimators.py",
+    ROOT / "gcs" / "link" / "setpoints.py",
+    ROOT / "gcs" / "profiles.py",
     ROOT / "gcs" / "distributed" / "law.py",
 ]  # fmt: skip
 NETWORK_OR_THREADS = {"socket", "selectors", "zenoh", "pymavlink", "subprocess", "threading", "asyncio"}
