@@ -42,7 +42,7 @@ WGS84_E2 = 6.69437999014e-3
 # inner-loop gains, tuned once on the J3Cub (docs/sim.md): per unit of normalised surface
 K_P_AIL = 5.0  # aileron per rad/s of roll-rate error
 K_ROLL_I = 0.5  # roll-rate demand per rad s of integrated bank error
-ROLL_RATE_MAX = 0.6  # rad/s
+ROLL_RATE_MAX = 1.5  # rad/s
 K_THETA = 2.0  # elevator per rad of pitch error
 K_Q = 0.6  # elevator per rad/s of pitch rate
 K_CLIMB_P = 0.04  # rad of pitch per m/s of climb error
