@@ -13,6 +13,7 @@ import numpy as np
 
 from gcs.config import ScenarioConfig
 from gcs.formation.gains import GainDesign
+from gcs.profiles import ground_speed_range
 
 MIN_RATE_PER_S = 0.01  # slower than this (a time constant above 100 s) the formation barely converges
 
@@ -70,6 +71,32 @@ def preflight(cfg: ScenarioConfig, design: GainDesign) -> list[Finding]:
     out.append(Finding("max_heading_offset_deg", offset, "asin(omega_max / c), informative", True, ""))
     lateral = law.c_mps * math.sin(math.radians(offset))
     out.append(Finding("lateral_correction_mps", lateral, "informative", True, ""))
+    wind = math.hypot(cfg.sim.wind_n_mps, cfg.sim.wind_e_mps)
+    if wind > 0:  # the simulated wind: can cruise be flown over the ground on every course?
+        course = np.radians(np.arange(360.0))
+        lo, hi = ground_speed_range(
+            course,
+            np.full(360, cfg.sim.wind_n_mps),
+            np.full(360, cfg.sim.wind_e_mps),
+            law.v_min_mps,
+            law.v_max_mps,
+        )
+        with np.errstate(invalid="ignore"):
+            margin = np.minimum(hi - law.c_mps, law.c_mps - lo)
+        worst = int(np.nanargmin(margin)) if np.isfinite(margin).any() else 0
+        bad = np.flatnonzero(~(margin >= 0.0))
+        out.append(
+            Finding(
+                "wind_speed_margin_mps",
+                float(np.nanmin(margin)) if np.isfinite(margin).any() else None,
+                f">= 0 m/s: c over the ground on every course in {wind:g} m/s of wind "
+                f"(least on course {worst} deg)",
+                bad.size == 0,
+                f"in the [sim] wind of {wind:g} m/s, c = {law.c_mps:g} m/s over the ground needs an "
+                f"airspeed outside [{law.v_min_mps:g}, {law.v_max_mps:g}] m/s on courses {_ranges(bad)} deg "
+                "(NED): widen the limits or change c",
+            )
+        )
     if cfg.path is not None:  # the formation translates along the path: every agent flies radius R
         r = cfg.path.radius_m
         margin = r * law.omega_max_radps / law.c_mps
@@ -131,3 +158,20 @@ def preflight(cfg: ScenarioConfig, design: GainDesign) -> list[Finding]:
             )
         )
     return out
+
+
+def _ranges(degrees: np.ndarray) -> str:
+    """``[3, 4, 5, 9]`` as ``"3-5, 9"``."""
+    out: list[str] = []
+    start = prev = None
+    for d in map(int, degrees):
+        if start is None:
+            start = prev = d
+        elif d == prev + 1:
+            prev = d
+        else:
+            out.append(f"{start}-{prev}" if start != prev else f"{start}")
+            start = prev = d
+    if start is not None:
+        out.append(f"{start}-{prev}" if start != prev else f"{start}")
+    return ", ".join(out)

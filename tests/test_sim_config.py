@@ -92,3 +92,21 @@ def test_distributed_agents_refuse_arduplane_vehicles_clearly(tmp_path: Path) ->
     cfg.write_text(ASSEMBLY.read_text() + '\n[sim]\nvehicle = "fixed-wing"\nautopilot = "arduplane"\n')
     with pytest.raises(InputError, match="distributed: expected vehicles that take body velocity"):
         Fleet.connect(cfg, sim=True, distributed=True, out_dir=tmp_path / "run")
+
+
+@pytest.mark.deterministic
+def test_gcs_check_says_on_which_courses_the_wind_leaves_no_speed_for_cruise() -> None:
+    from gcs.formation.cache import cached_design
+    from gcs.preflight import preflight
+
+    # limits 3..5 m/s, c = 4 m/s: 1.5 m/s from the north leaves cruise reachable everywhere
+    ok = config.parse(_with_sim("wind_speed_mps = 0.9\nwind_from_deg = 0.0"))
+    d = cached_design(ok.formation, ok.gains.method, ok.gains.gain_max_per_s, ok.gains.formulation)
+    f = {x.key: x for x in preflight(ok, d)}["wind_speed_margin_mps"]
+    assert f.ok and f.value == pytest.approx(0.1)  # downwind: 4 m/s needs 3.1 m/s of air, 0.1 spare
+    bad = config.parse(_with_sim("wind_speed_mps = 1.5\nwind_from_deg = 0.0"))
+    f = {x.key: x for x in preflight(bad, d)}["wind_speed_margin_mps"]
+    assert not f.ok and "on courses" in f.problem
+    # blowing south at 1.5: course c needs sqrt(18.25 + 12 cos c) m/s of air, above 5 upwind
+    # (cos c > 0.5625: within 55.8 deg of north) and below 3 downwind (within 39.6 deg of south)
+    assert "on courses 0-55, 141-219, 305-359 deg" in f.problem and f.value == pytest.approx(-0.5)
