@@ -91,28 +91,40 @@ def check_plane_limits(
 
 
 def wind_of(lk: VehicleLink, now_s: float, speedup: float) -> tuple[float, float]:
-    """The vehicle's wind: its ``WIND`` message while fresh, else ground velocity minus air
-    velocity (``VFR_HUD`` airspeed along the attitude's heading), else still air."""
+    """The vehicle's wind: its ``WIND`` message while fresh, else the link's smoothed estimate
+    (ground velocity minus ``VFR_HUD`` airspeed along the attitude's heading, from samples of
+    one measurement), else still air."""
     t = lk.tel
     if math.isfinite(t.wind_n_mps) and (now_s - t.t_wind_s) * speedup <= WIND_FRESH_S:
         return t.wind_n_mps, t.wind_e_mps
-    if math.isfinite(t.airspeed_mps) and math.isfinite(t.vn_mps) and math.isfinite(t.yaw_rad):
-        return t.vn_mps - t.airspeed_mps * math.cos(t.yaw_rad), t.ve_mps - t.airspeed_mps * math.sin(
-            t.yaw_rad
-        )
+    if math.isfinite(t.wind_est_n_mps) and (now_s - t.t_wind_est_s) * speedup <= WIND_FRESH_S:
+        return t.wind_est_n_mps, t.wind_est_e_mps
     return 0.0, 0.0
 
 
 class Commander:
-    """Sends each vehicle its command in the resolved profile."""
+    """Sends each vehicle its command in the resolved profile. The velocity profile sends the
+    law's numbers unchanged, as the paper's vehicles take them (its wind compensation waits for
+    the law's saturation to use each course's reachable ground speeds: clipping the airspeed
+    per course alone broke the shape, docs/results.md)."""
 
-    def __init__(self, profile: str, omega_max_radps: float, limits: PlaneLimits | None = None) -> None:
+    def __init__(
+        self,
+        profile: str,
+        omega_max_radps: float,
+        limits: PlaneLimits | None = None,
+    ) -> None:
         if profile != "velocity" and limits is None:
             raise ValueError(f"profile {profile!r}: expected the vehicles' limits")
         self.profile = profile
         self.omega_max_radps = omega_max_radps
         self.limits = limits
         self.airspeed_clamped = 0  # set-points the wind pushed outside the envelope
+
+    def by_course(self, links: Sequence[VehicleLink]) -> NDArray[np.bool_]:
+        """Per link: the law reads its course over ground as its heading (an ArduPlane profile:
+        an aircraft in wind moves along its course, not its heading)."""
+        return np.full(len(links), self.profile != "velocity", dtype=bool)
 
     def send(
         self,

@@ -56,6 +56,9 @@ class Telemetry:
     wind_n_mps: float = math.nan  # the air's velocity (ardupilotmega WIND, or estimated)
     wind_e_mps: float = math.nan
     t_wind_s: float = -math.inf
+    wind_est_n_mps: float = math.nan  # estimated: ground velocity minus air velocity, smoothed
+    wind_est_e_mps: float = math.nan
+    t_wind_est_s: float = -math.inf
     capabilities: int | None = None  # AUTOPILOT_VERSION
 
     @property

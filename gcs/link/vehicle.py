@@ -32,6 +32,8 @@ from gcs.link.telemetry import LinkHealth, Telemetry
 from gcs.link.tlog import TlogWriter
 from gcs.link.transport import UdpHubs, make_transport
 
+WIND_SMOOTH_S = 5.0  # the wind estimate's time constant (vehicle s)
+
 
 @dataclass
 class _Pending:
@@ -337,7 +339,7 @@ class VehicleLink:
             elif mid == mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:  # time_boot_ms, lat, lon, alt, rel
                 self.tel.lat_deg, self.tel.lon_deg, self.tel.alt_m = x[1] / 1e7, x[2] / 1e7, x[4] / 1e3
             elif mid == mavlink.MAVLINK_MSG_ID_VFR_HUD:  # airspeed, groundspeed, heading, ...
-                self.tel.airspeed_mps = x[0]
+                self._airspeed(x[0])
 
     def _position(self, boot_ms: int, north_m: float, east_m: float, vn_mps: float, ve_mps: float) -> None:
         """A ``LOCAL_POSITION_NED`` sample, heard at :attr:`last_heard_s`."""
@@ -356,6 +358,27 @@ class VehicleLink:
             self._pos_times.append(now)
         else:
             self.count("non_finite_telemetry")
+
+    def _airspeed(self, airspeed_mps: float) -> None:
+        """A ``VFR_HUD`` airspeed. Heard in the datagram of a position and an attitude (one
+        measurement of the vehicle), it is a sample of the wind, ground velocity minus air
+        velocity, smoothed over ``WIND_SMOOTH_S`` vehicle seconds into ``tel.wind_est_*``."""
+        t = self.tel
+        if not math.isfinite(airspeed_mps):
+            return
+        t.airspeed_mps = airspeed_mps
+        now = self.last_heard_s
+        if t.t_pos_s != now or t.t_att_s != now:
+            return
+        wn = t.vn_mps - airspeed_mps * math.cos(t.yaw_rad)
+        we = t.ve_mps - airspeed_mps * math.sin(t.yaw_rad)
+        if not math.isfinite(t.t_wind_est_s):
+            t.wind_est_n_mps, t.wind_est_e_mps = wn, we
+        else:
+            a = -math.expm1(-max(now - t.t_wind_est_s, 0.0) * self.speedup / WIND_SMOOTH_S)
+            t.wind_est_n_mps += a * (wn - t.wind_est_n_mps)
+            t.wind_est_e_mps += a * (we - t.wind_est_e_mps)
+        t.t_wind_est_s = now
 
     def _attitude(self, boot_ms: int, yaw_rad: float, yaw_rate_radps: float) -> None:
         """An ``ATTITUDE`` sample, heard at :attr:`last_heard_s`."""
@@ -386,7 +409,7 @@ class VehicleLink:
         elif mid == mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
             t.lat_deg, t.lon_deg, t.alt_m = m.lat / 1e7, m.lon / 1e7, m.relative_alt / 1e3
         elif mid == mavlink.MAVLINK_MSG_ID_VFR_HUD:
-            t.airspeed_mps = m.airspeed
+            self._airspeed(m.airspeed)
         elif mid == mavlink.MAVLINK_MSG_ID_WIND:
             # ArduPilot: the direction the wind comes from, and its horizontal speed
             frm = math.radians(m.direction)

@@ -275,9 +275,10 @@ class Supervisor(SupervisorLoop):
         # the heading at the position's stamp, then both carried through the commands in flight
         skew = np.clip(np.nan_to_num((t_pos - t_att) * self.speedup, posinf=0.0, neginf=0.0), -1.0, 1.0)
         psi0 = psi_att + omega * skew
-        if self.commander.profile != "velocity":
-            # an aircraft in wind: the law's unicycle moves along its course, not its heading
-            moving = np.hypot(vx, vy) > 1.0
+        course = self.commander.by_course(self.by_agent)
+        if course.any():
+            # a vehicle in wind: the law's unicycle moves along its course, not its heading
+            moving = course & (np.hypot(vx, vy) > 1.0)
             psi0 = np.where(moving, np.arctan2(vy, vx), psi0)
         speedup = self.speedup
         since = now - MAX_PREDICT_S / speedup - float(np.max(t_at - now))
