@@ -250,6 +250,9 @@ def build(args: argparse.Namespace) -> Pool:
         if getattr(args, name) is not None:
             pool_kw[name] = getattr(args, name)
     pool_kw.setdefault("seed", args.seed)
+    if "aircraft" in pool_kw and pool_kw.get("vehicle") != "jsbsim":
+        vehicle = pool_kw.get("vehicle", "unicycle")
+        raise UsageError(f"--aircraft: expected --vehicle jsbsim with an aircraft, got vehicle {vehicle!r}")
     cfg = PoolConfig(
         host=args.host,
         base_port=args.base_port,

@@ -28,6 +28,7 @@ rows report.
 from __future__ import annotations
 
 import math
+import os
 from pathlib import Path
 
 import numpy as np
@@ -75,6 +76,9 @@ class JSBSimAirframes(Airframes):
         fdm_hz: float = 120.0,
         home: tuple[float, float, float] = (-35.363261, 149.165230, 584.0),
     ) -> None:
+        # JSBSim's banner would go to stdout, after the pool's ready line (JSBSIM_DEBUG=0 keeps
+        # it quiet; a user's own JSBSIM_DEBUG is left as set)
+        os.environ.setdefault("JSBSIM_DEBUG", "0")
         import jsbsim
 
         super().__init__(n, "jsbsim", seed)

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import math
+import subprocess
+import sys
 import tomllib
 from pathlib import Path
 
@@ -110,3 +112,25 @@ def test_gcs_check_says_on_which_courses_the_wind_leaves_no_speed_for_cruise() -
     # blowing south at 1.5: course c needs sqrt(18.25 + 12 cos c) m/s of air, above 5 upwind
     # (cos c > 0.5625: within 55.8 deg of north) and below 3 downwind (within 39.6 deg of south)
     assert "on courses 0-55, 141-219, 305-359 deg" in f.problem and f.value == pytest.approx(-0.5)
+
+
+@pytest.mark.deterministic
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (
+            ["--aircraft", "J3Cub"],
+            "--aircraft: expected --vehicle jsbsim with an aircraft, got vehicle 'unicycle'",
+        ),
+        (["--vehicle", "jsbsim", "--aircraft", "Spitfire"], "aircraft: expected one of the jsbsim package's"),
+        (["--vehicle", "glider"], "argument --vehicle: invalid choice"),
+    ],
+)
+def test_gcs_sim_refuses_a_bad_airframe_in_one_line(args: list[str], message: str) -> None:
+    out = subprocess.run(
+        [sys.executable, "-m", "sim.cli", "--count", "1", "--base-port", "0", *args],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert out.returncode == 2 and message in out.stderr and "Traceback" not in out.stderr
