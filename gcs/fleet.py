@@ -252,17 +252,6 @@ class Fleet:
         from gcs.distributed.processes import AgentProcesses, supervisor_session, write_resolved
         from gcs.distributed.supervisor import DistributedSupervisor
 
-        plane = cfg.live.command.startswith("arduplane") or (
-            proc is not None and cfg.sim.autopilot == "arduplane"
-        )
-        if plane:
-            if proc is not None:
-                proc.stop()
-            raise InputError(
-                "distributed: expected vehicles that take body velocity + yaw rate (the agents send "
-                "only that profile yet), got ArduPlane vehicles ([live] command "
-                f"{cfg.live.command!r}, [sim] autopilot {cfg.sim.autopilot!r}); fly them centralised"
-            )
         if cfg.formation.n > POOL_MAX_VEHICLES:
             if proc is not None:
                 proc.stop()

@@ -161,3 +161,21 @@ def _steady_of(log: mavutil.mavfile) -> list[tuple[float, float, float]]:
         if abs(m.roll - prev_att[0]) < math.radians(0.05) and abs(a[0] - a[1]) < 0.02:
             out.append((m.roll, m.yawspeed, a[0]))
     return out
+
+
+def test_distributed_agents_fly_arduplanes_with_their_profile(tmp_path: Path) -> None:
+    """Each agent resolves its own vehicle's profile (auto: ArduPlane from AUTOPILOT_VERSION),
+    reads its limits, and flies the assembly through ArduPlane's GUIDED interface (real time)."""
+    cfg = _scenario(tmp_path, "auto", "wind_speed_mps = 2.0\nwind_from_deg = 45.0")
+    cfg.write_text(cfg.read_text().replace('command = "auto"', 'command = "auto"\nspeedup = 4.0'))
+    with Fleet.connect(
+        cfg, sim=True, distributed=True, agents_per_process=3, out_dir=tmp_path / "run"
+    ) as fleet:
+        fleet.arm()
+        t_s = fleet.assemble(timeout_s=400.0)
+        m = fleet.write_report(compare_model=False)
+        rows = fleet.health()
+    profiles = {(r.report or {}).get("loop", {}).get("command_profile") for r in rows.values()}
+    assert profiles == {"arduplane-heading"}, profiles
+    assert t_s < 400.0 and m["final_distance_error_max_m"] < 1.0, m
+    assert m["min_interagent_distance_m"] >= 10.0

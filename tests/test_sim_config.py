@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 from gcs import config
-from gcs.errors import ConfigError, InputError
+from gcs.errors import ConfigError
 from gcs.fleet import Fleet
 from sim.control import PoolControl
 
@@ -86,14 +86,6 @@ def test_the_sim_table_reaches_the_pool(tmp_path: Path) -> None:
         assert (
             st["mode"] == "GUIDED" and abs(st["bank_rad"]) > 0.01
         )  # an ArduPlane in GUIDED without a target circles
-
-
-@pytest.mark.deterministic
-def test_distributed_agents_refuse_arduplane_vehicles_clearly(tmp_path: Path) -> None:
-    cfg = tmp_path / "fw.toml"
-    cfg.write_text(ASSEMBLY.read_text() + '\n[sim]\nvehicle = "fixed-wing"\nautopilot = "arduplane"\n')
-    with pytest.raises(InputError, match="distributed: expected vehicles that take body velocity"):
-        Fleet.connect(cfg, sim=True, distributed=True, out_dir=tmp_path / "run")
 
 
 @pytest.mark.deterministic

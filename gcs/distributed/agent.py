@@ -51,12 +51,14 @@ from gcs.distributed.law import (
     predicted_position,
 )
 from gcs.errors import InputError
+from gcs.link.commanding import Commander, ProfileResolver
 from gcs.link.frames import ned_to_planar, yaw_rate_to_omega
 from gcs.link.ids import GUIDED, LOITER, RTL
 from gcs.link.vehicle import VehicleLink
 from gcs.predict import MAX_PREDICT_S, CommandHistory, replay_one
 
 log = logging.getLogger("gcs.distributed.agent")
+PROFILE_ASK_S = 0.3  # vehicle s between steps of resolving the command profile (caps, params)
 
 RETRY_S = 1.0  # mode / arm requests to the own vehicle, at most once per this (real seconds)
 HEALTH_PERIOD_S = 1.0
@@ -138,6 +140,9 @@ class Agent:
         self._retry_at = -math.inf
         self._last_cmd_s: float | None = None
         self._cmd_hist: CommandHistory[float] = CommandHistory()  # (local time, v, omega) sent
+        self.commander: Commander | None = None  # the command profile, once resolved
+        self._profile_at = -math.inf
+        self._resolver = ProfileResolver(live.command)
         # once-a-second work (heartbeat, health report) at a phase of its own: all the agents of a
         # process tick in one loop pass, so in step they made every twentieth tick of every process
         # several times a usual one, and on a loaded machine late
@@ -241,11 +246,14 @@ class Agent:
         if hist and (t_local_s - lead - hist[-1][0]) * speedup > self.live.command_ttl_s:
             hist = []  # not commanding: the vehicle flies what it measured
         speed = math.hypot(vn, ve)
+        psi0 = psi_att + omega * skew
+        if self.commander is not None and self.commander.by_course([self.link])[0] and speed > 1.0:
+            psi0 = math.atan2(vn, ve)  # an aircraft in wind moves along its course (planar frame)
         x, y, psi = replay_one(
             x0,
             y0,
             math.atan2(vn, ve),
-            psi_att + omega * skew,
+            psi0,
             speed,
             omega,
             (t_pos - t_local_s) * speedup,
@@ -270,7 +278,16 @@ class Agent:
 
     def _request(self, now: float, phase: str) -> None:
         """Bring the vehicle to what the phase wants (GUIDED and armed, LOITER, or RTL)."""
-        if now < self._retry_at or not self.link.is_up(now):
+        if not self.link.is_up(now):
+            return
+        mission = self.mission
+        unresolved = self.commander is None and not self._resolver.refused
+        if unresolved and mission is not None and phase in ("ready", *FLYING) and now >= self._profile_at:
+            self.commander = self._resolver.step(self.link, mission.law)  # as soon as answered
+            self._profile_at = now + PROFILE_ASK_S / self.speedup
+            if self.commander is not None:
+                log.info("agent %d: %s (%s)", self.sysid, self.commander.profile, self._resolver.why)
+        if now < self._retry_at:
             return
         t, lk = self.link.tel, self.link
         if phase in ("ready", *FLYING):
@@ -309,7 +326,7 @@ class Agent:
         flags = (
             (FLAG_ACTIVE if active and phase in FLYING else 0)
             | (FLAG_LINK_UP if self.link.is_up(now) else 0)
-            | (FLAG_READY if active else 0)
+            | (FLAG_READY if active and self.commander is not None else 0)  # ready: it can be commanded
         )
         t_m = 0.0 if mission is None or vt_now is None else self.mclock.now(mission, wall, vt_now)
         if mission is not None and vt_now is not None:
@@ -406,7 +423,12 @@ class Agent:
         t_end = time.perf_counter()
         st, s, now = self.stats, tk.s, tk.s.now_s
         if cmd is not None and tk.table is not None and tk.present is not None:
-            self.link.velocity(cmd.v_mps, cmd.omega_radps)
+            if self.commander is None:  # not resolved yet: a velocity set-point (an ArduPlane ignores it)
+                self.link.velocity(cmd.v_mps, cmd.omega_radps)
+            else:
+                self.commander.send(
+                    [self.link], np.array([cmd.v_mps]), np.array([cmd.omega_radps]), now, self.speedup
+                )
             self._cmd_hist.add(now, cmd.v_mps, cmd.omega_radps, self.speedup)
             if self._last_cmd_s is not None:
                 gap = (now - self._last_cmd_s) * self.speedup
@@ -454,6 +476,8 @@ class Agent:
                 "ticks": st.ticks,
                 "late_ticks": st.late_ticks,
                 "commands": st.commands,
+                "command_profile": self.commander.profile if self.commander is not None else "",
+                "profile_refused": self._resolver.refused,  # why no profile: then nothing is sent
                 "published": st.published,
                 "absent_ticks": st.absent_ticks,
                 "max_used_age_ms": st.max_used_age_ms,

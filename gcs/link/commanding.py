@@ -18,11 +18,13 @@ from numpy.typing import NDArray
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs.errors import LinkError
+from gcs.formation.law import LawParams
 from gcs.link.frames import body_command
 from gcs.link.vehicle import VehicleLink
 from gcs.profiles import PlaneLimits, arduplane_setpoints
 
 PLANE_PARAMS = ("AIRSPEED_MIN", "AIRSPEED_MAX", "ROLL_LIMIT_DEG")
+CAPS_ASKS = 5  # AUTOPILOT_VERSION requests before an unanswering vehicle is taken as velocity
 WIND_FRESH_S = 5.0  # vehicle seconds: an older WIND message gives way to the estimate
 CAP_LOCAL_NED = mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
 CAP_ATTITUDE = mavlink.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
@@ -159,3 +161,40 @@ class Commander:
                 float(sp.accel_limit_mps2[i]),
                 float(sp.roll_rad[i]) if attitude else None,
             )
+
+
+class ProfileResolver:
+    """One link's profile, resolved a step at a time without waiting (a distributed agent's,
+    called each tick until it returns a :class:`Commander`): ``AUTOPILOT_VERSION`` asked up
+    to ``CAPS_ASKS`` times (a vehicle that never answers is taken as a velocity autopilot),
+    then, for an ArduPlane profile, the limits' parameters. ``refused`` says why a vehicle
+    whose limits do not hold the mission's speeds gets no commander."""
+
+    def __init__(self, requested: str) -> None:
+        self.requested = requested
+        self.caps_asked = 0
+        self.refused = ""
+        self.why = ""
+
+    def step(self, lk: VehicleLink, law: LawParams) -> Commander | None:
+        if self.requested == "velocity":
+            self.why = "set by [live] command"
+            return Commander("velocity", law.omega_max_radps)
+        if self.requested == "auto" and lk.tel.capabilities is None and self.caps_asked < CAPS_ASKS:
+            self.caps_asked += 1
+            lk.command_long(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+            return None
+        profile, self.why = resolve(self.requested, [lk])
+        if profile == "velocity":
+            return Commander(profile, law.omega_max_radps)
+        if not all(n in lk.params for n in PLANE_PARAMS):
+            lk.request_params(PLANE_PARAMS)
+            return None
+        try:
+            limits, _ = check_plane_limits([lk], law.v_min_mps, law.v_max_mps)
+        except LinkError as exc:
+            self.refused = str(exc)
+            return None
+        for msg_id in (mavlink.MAVLINK_MSG_ID_VFR_HUD, mavlink.MAVLINK_MSG_ID_WIND):
+            lk.set_message_interval(msg_id, 4.0)
+        return Commander(profile, law.omega_max_radps, limits)
