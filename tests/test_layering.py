@@ -25,7 +25,6 @@ CORE = [
         )
     ),
     ROOT / "gcs" / "link" / "estimators.py",
-    ROOT / "gcs" / "link" / "setpoints.py",
     ROOT / "gcs" / "profiles.py",
     ROOT / "gcs" / "distributed" / "law.py",
 ]  # fmt: skip

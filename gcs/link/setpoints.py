@@ -11,20 +11,14 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from gcs.link.ids import RESULT_NAMES
+
 CHANGE_SPEED, CHANGE_ALTITUDE, CHANGE_HEADING = 43000, 43001, 43002
 GUIDED_SLEW = (CHANGE_SPEED, CHANGE_ALTITUDE, CHANGE_HEADING)
 NAMES = {
     CHANGE_SPEED: "GUIDED_CHANGE_SPEED",
     CHANGE_ALTITUDE: "GUIDED_CHANGE_ALTITUDE",
     CHANGE_HEADING: "GUIDED_CHANGE_HEADING",
-}
-RESULTS = {
-    0: "ACCEPTED",
-    1: "TEMPORARILY_REJECTED",
-    2: "DENIED",
-    3: "UNSUPPORTED",
-    4: "FAILED",
-    5: "IN_PROGRESS",
 }
 DEADBAND = {CHANGE_SPEED: 0.05, CHANGE_ALTITUDE: 0.2, CHANGE_HEADING: 0.2}  # m/s, m, degrees
 REFRESH_S = 1.0
@@ -57,7 +51,7 @@ class SetpointSender:
         self.last[command] = (value, now_s)
 
     def acked(self, command: int, result: int, now_s: float) -> None:
-        name = f"{NAMES.get(command, command)} {RESULTS.get(result, result)}"
+        name = f"{NAMES.get(command, command)} {RESULT_NAMES.get(result, result)}"
         self.acks[name] = self.acks.get(name, 0) + 1
         if result in (0, 5):
             self.refused_in_row[command] = 0
@@ -65,7 +59,7 @@ class SetpointSender:
         n = self.refused_in_row.get(command, 0) + 1
         self.refused_in_row[command] = n
         if n >= GIVE_UP_AFTER and command not in self.gave_up:
-            self.gave_up[command] = RESULTS.get(result, str(result))
+            self.gave_up[command] = RESULT_NAMES.get(result, str(result))
 
     @property
     def refusals(self) -> int:
