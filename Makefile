@@ -35,5 +35,8 @@ spread: $(STAMP)  # the headline run 5 times per cell: terminal or not, centrali
 sweep-rendezvous: $(STAMP)  # 6-100 vehicles from chaotic starts in the model, 100 seeds each (20 at 100), ~2 h
 	$(BIN)/python bench/rendezvous_sweep.py --jobs 2
 
+sweep-j3cub: $(STAMP)  # the JSBSim J3Cub formation on 13 variants it was not tuned on (docs/results.md), ~3 min
+	$(BIN)/python bench/j3cub_sweep.py --jobs 2
+
 clean:
 	rm -rf $(VENV) runs .pytest_cache .ruff_cache

@@ -63,21 +63,53 @@ def plan_for(cfg: ScenarioConfig, start: tuple[float, float, float]) -> Plan:
     )
 
 
-def rendezvous_for(cfg: ScenarioConfig, heading_rad: float, starts: NDArray[np.float64]) -> RendezvousPlan:
-    """The rendezvous of ``cfg``'s formation from ``starts`` (n, 3) along ``heading_rad`` (a
-    module-level function of picklable arguments, so a live supervisor can run it in a worker
-    process)."""
+WINDOW_KEPT = 0.25  # in a strong wind the legs still keep this share of the still-air speed window
+
+
+def ground_speed_window(
+    v_min_mps: float, v_max_mps: float, c_mps: float, wind_mps: float
+) -> tuple[float, float]:
+    """The ground speeds a vehicle whose speed limits are airspeeds reaches on every course in a
+    wind of ``wind_mps``: ``[v_min + w, v_max - w]``, holding ``c``. A wind that would leave
+    less than ``WINDOW_KEPT`` of the window is taken as that much less (the legs need a speed
+    window to be timed at all; a vehicle then meets its schedule only on its better courses).
+    The turns need no change: a steady wind adds no acceleration, so a path within
+    ``v_max - w`` and ``omega_max`` asks no more bank than ``v_max`` and ``omega_max`` do."""
+    width = v_max_mps - v_min_mps
+    w = min(max(0.0, float(wind_mps)), 0.5 * (1.0 - WINDOW_KEPT) * width)
+    lo, hi = v_min_mps + w, v_max_mps - w
+    if c_mps < lo:
+        return c_mps, c_mps + hi - lo
+    if c_mps > hi:
+        return c_mps - (hi - lo), c_mps
+    return lo, hi
+
+
+def rendezvous_for(
+    cfg: ScenarioConfig,
+    heading_rad: float,
+    starts: NDArray[np.float64],
+    wind_mps: float = 0.0,
+    turn_fraction: float | None = None,
+) -> RendezvousPlan:
+    """The rendezvous of ``cfg``'s formation from ``starts`` (n, 3) along ``heading_rad``, its
+    legs timed at ground speeds every vehicle reaches in a wind of ``wind_mps`` and turning at
+    ``turn_fraction`` of the turn-rate limit (``[assembly] turn_fraction`` wins; default
+    ``TURN_HEADROOM``). A module-level function of picklable arguments, so a live supervisor
+    can run it in a worker process."""
     law = cfg.law
+    lo, hi = ground_speed_window(law.v_min_mps, law.v_max_mps, law.c_mps, wind_mps)
     return plan_rendezvous(
         starts,
         cfg.formation.positions_m,
         heading_rad,
-        law.v_min_mps,
-        law.v_max_mps,
+        lo,
+        hi,
         law.omega_max_radps,
         law.c_mps,
         safety_m=cfg.report.safety_distance_m,
         objective=cfg.assembly.objective,
+        turn_fraction=cfg.assembly.turn_fraction or turn_fraction or TURN_HEADROOM,
     )
 
 
@@ -149,6 +181,8 @@ class Mission:
         # whole fleet took a third of its main thread at 250 agents, for nothing)
         self.commands = True
         self.rendezvous_waiting_for: list[int] = []  # vehicles (1-based) not reporting yet
+        self.wind_mps = 0.0  # the strongest wind the vehicles report: the rendezvous is timed for it
+        self.turn_fraction: float | None = None  # of omega_max the legs turn at (None: TURN_HEADROOM)
         psi0 = cfg.path.start[2] if cfg.path is not None else cfg.heading_rad
         self.p0 = np.array([math.cos(psi0), math.sin(psi0)])
         self._ok_since: float | None = None
@@ -427,7 +461,8 @@ class Mission:
 
     def compute_rendezvous(self, starts: NDArray[np.float64]) -> RendezvousPlan:
         """The rendezvous plan from ``starts`` (n, 3) (pure; may run off the control loop)."""
-        return rendezvous_for(self.cfg, math.atan2(self.p0[1], self.p0[0]), starts)
+        heading = math.atan2(self.p0[1], self.p0[0])
+        return rendezvous_for(self.cfg, heading, starts, self.wind_mps, self.turn_fraction)
 
     def set_rendezvous(self, plan: RendezvousPlan, t0_s: float, plan_time_s: float | None = None) -> None:
         """Fly ``plan`` from mission time ``t0_s``: the law's agents become the slots."""

@@ -66,9 +66,9 @@ def preflight(cfg: ScenarioConfig, design: GainDesign) -> list[Finding]:
     )
     out.append(Finding("time_constant_s", 1.0 / rate if rate > 0 else None, "1 / rate", True, ""))
     # steady lateral authority of the saturated law (eqs. 21-22): the heading leaves p by at
-    # most asin(omega_max / c), so a lateral error closes at most at omega_max numerically
-    offset = math.degrees(math.asin(min(1.0, law.omega_max_radps / law.c_mps)))
-    out.append(Finding("max_heading_offset_deg", offset, "asin(omega_max / c), informative", True, ""))
+    # most asin(omega_max L / c), so a lateral error closes at most at omega_max L
+    offset = math.degrees(math.asin(min(1.0, law.omega_max_radps * law.turn_length_m / law.c_mps)))
+    out.append(Finding("max_heading_offset_deg", offset, "asin(omega_max L / c), informative", True, ""))
     lateral = law.c_mps * math.sin(math.radians(offset))
     out.append(Finding("lateral_correction_mps", lateral, "informative", True, ""))
     wind = math.hypot(cfg.sim.wind_n_mps, cfg.sim.wind_e_mps)

@@ -29,6 +29,7 @@ import numpy as np
 G_MPS2 = 9.80665
 PROFILES = ("velocity", "arduplane-heading", "arduplane-attitude")
 GUIDED_P_RAD_PER_RAD = math.radians(5000 / 100)  # ArduPlane's GUIDED_P default, as a bank per error
+ACCEL_HEADROOM = 1.2  # the heading command's acceleration limit over V omega_max
 
 
 @dataclass(frozen=True)
@@ -52,9 +53,10 @@ class PlaneSetpoints:
     airspeed_clamped: np.ndarray  # bool: the wind asked for more (or less) than the envelope
 
 
-def lookahead_s(airspeed_mps: np.ndarray) -> np.ndarray:
-    """The course look-ahead that makes ArduPlane's heading loop bank like the turn asked."""
-    return np.asarray(airspeed_mps) / (G_MPS2 * GUIDED_P_RAD_PER_RAD)
+def lookahead_s(speed_mps: np.ndarray) -> np.ndarray:
+    """The course look-ahead that makes ArduPlane's heading loop (``GUIDED_P`` degrees of bank
+    per radian of course error) bank ``atan(V omega / g)`` to first order."""
+    return np.asarray(speed_mps) / (G_MPS2 * GUIDED_P_RAD_PER_RAD)
 
 
 def airspeed_for(
@@ -92,7 +94,6 @@ def arduplane_setpoints(
     v_mps: np.ndarray,
     yaw_rate_radps: np.ndarray,
     course_rad: np.ndarray,
-    airspeed_mps: np.ndarray,
     wind_n_mps: np.ndarray,
     wind_e_mps: np.ndarray,
     limits: PlaneLimits,
@@ -101,16 +102,20 @@ def arduplane_setpoints(
     """ArduPlane set-points for the law's ground speed and turn rate per vehicle, all in NED
     (``yaw_rate_radps`` clockwise positive: ``gcs.link.frames`` converts the law's omega).
 
-    ``course_rad``: the present course over ground; ``airspeed_mps``: the present airspeed (for
-    the look-ahead and the bank); the wind is the air's velocity."""
+    ``course_rad``: the present course over ground; the wind is the air's velocity. The law's
+    turn rate is a rate of the course over ground: a steady wind adds no acceleration, so it
+    needs the lateral acceleration ``V_ground omega`` whatever the airspeed. The look-ahead,
+    the bank and the heading command's acceleration limit are all sized at the ground speed
+    asked (sized at the airspeed, a turn downwind falls short by ``V_air / V_ground``)."""
     v = np.asarray(v_mps, dtype=float)
     w_ned = np.asarray(yaw_rate_radps, dtype=float)
-    air_now = np.maximum(np.asarray(airspeed_mps, dtype=float), limits.airspeed_min_mps)
-    ahead = np.mod(course_rad + w_ned * lookahead_s(air_now), 2 * math.pi)
+    gs = np.maximum(v, 1.0)
+    ahead = np.mod(course_rad + w_ned * lookahead_s(gs), 2 * math.pi)
     want = airspeed_for(v, ahead, wind_n_mps, wind_e_mps)
     air = np.clip(want, limits.airspeed_min_mps, limits.airspeed_max_mps)
-    roll = np.clip(np.arctan(air_now * w_ned / G_MPS2), -limits.roll_limit_rad, limits.roll_limit_rad)
-    accel = np.maximum(air * omega_max_radps, 0.05)
+    roll = np.clip(np.arctan(gs * w_ned / G_MPS2), -limits.roll_limit_rad, limits.roll_limit_rad)
+    # the limit leaves headroom over the fastest turn the law asks, so it never clips one
+    accel = np.maximum(ACCEL_HEADROOM * gs * omega_max_radps, 0.05)
     return PlaneSetpoints(
         air, ahead, accel, roll, (want < limits.airspeed_min_mps) | (want > limits.airspeed_max_mps)
     )

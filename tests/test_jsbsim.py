@@ -142,3 +142,31 @@ def test_gcs_sim_jsbsim_j3cub_answers_and_flies_arduplanes_guided_commands(tmp_p
         finally:
             gcs.close()
             ctl.close()
+
+
+def test_the_shipped_j3cub_formation_assembles_and_flies_its_path_in_wind(tmp_path) -> None:
+    """``configs/jsbsim-j3cub-6.toml``, lockstep: six J3Cubs through ArduPlane's heading
+    interface, from a scattered start in 2 m/s of wind, assemble by rendezvous and fly the
+    Dubins path in shape, never closer than the safety distance."""
+    from pathlib import Path
+
+    from gcs.fleet import Fleet
+    from gcs.link.commanding import wind_of
+
+    cfg = Path(__file__).resolve().parents[1] / "configs" / "jsbsim-j3cub-6.toml"
+    with Fleet.connect(cfg, sim=True, lockstep=True, out_dir=tmp_path / "run") as fleet:
+        fleet.arm()
+        sup = fleet.supervisor
+        assert sup.commander.profile == "arduplane-heading"
+        t_s = fleet.assemble()
+        m = sup.mission
+        # the legs were timed for the wind the vehicles report and turn with room to bank
+        assert m.wind_mps == pytest.approx(2.0, abs=0.3)
+        assert math.hypot(*wind_of(sup.by_agent[0], sup.clock(), sup.speedup)) == pytest.approx(2.0, abs=0.3)
+        assert m.rendezvous is not None and m.turn_fraction == 0.75
+        assert fleet.fly() == "done"
+        got = fleet.write_report(compare_model=False)
+    assert t_s < 200.0, got
+    assert got["distance_error_path_max_m"] < 1.5, got  # the shape held along the whole path
+    assert got["waypoint_error_max_m"] < 6.0, got
+    assert got["min_interagent_distance_m"] >= 15.0, got  # the scenario's safety distance

@@ -20,6 +20,7 @@ pytestmark = pytest.mark.deterministic  # no wall clock: make test runs these on
 F16 = square_triangle(4, 40.0)
 D16 = G.design_sdp(F16, 1.0)
 GRAPH = LawGraph.build(F16, D16)
+F6 = triangle_lattice(3, 10.0)
 PARAMS = LawParams(8.0, 3.0, 8.0, 15.0, math.pi / 35)
 
 
@@ -141,3 +142,33 @@ def test_unicycle_step_is_exact_on_a_circle() -> None:
     t = 50.0
     expect = np.array([100 * math.sin(0.1 * t), 100 * (1 - math.cos(0.1 * t))])
     np.testing.assert_allclose(q[0], expect, atol=1e-9)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.floats(1.5, 40.0))
+def test_the_turn_length_divides_the_turn_rate_and_leaves_the_speed(seed: int, length_m: float) -> None:
+    """``omega = r(r(h_perp^T u / L) + c h_perp^T p / L)``: where no limit binds, ``L`` divides
+    the paper's turn rate (``L = 1``) and the speed is unchanged; every output stays saturated."""
+    rng = np.random.default_rng(seed)
+    q = F6.positions_m + rng.normal(0.0, 3.0, F6.positions_m.shape)
+    psi = rng.uniform(-math.pi, math.pi, F6.n)
+    p = np.array([math.cos(0.3), math.sin(0.3)])
+    g6 = LawGraph.build(F6, G.design_closed_form(F6, 1.0))
+    paper = LawParams(8.0, 3.0, 0.1, 100.0, 1e6)  # no turn-rate limit binds
+    slow = LawParams(8.0, 3.0, 0.1, 100.0, 1e6, turn_length_m=length_m)
+    v1, w1 = formation_step(q, psi, g6, paper, p)
+    vl, wl = formation_step(q, psi, g6, slow, p)
+    np.testing.assert_array_equal(vl, v1)
+    np.testing.assert_allclose(wl, w1 / length_m, rtol=1e-12, atol=1e-15)
+    tight = LawParams(8.0, 3.0, 6.0, 10.0, 0.2, turn_length_m=length_m)
+    vt, wt = formation_step(q, psi, g6, tight, p)
+    assert np.all(np.abs(wt) <= 0.2) and np.all((vt >= 6.0) & (vt <= 10.0))
+    one, _ = agent_step(psi[0], (q[g6.row(0)[0]] - q[0]), *g6.row(0)[1:], slow, p)
+    assert one == pytest.approx(vl[0], rel=1e-12)
+
+
+def test_the_paper_law_is_a_turn_length_of_one_metre() -> None:
+    assert WIDE.turn_length_m == 1.0
+    for bad in (0.0, -3.0, math.nan):
+        with pytest.raises(InputError, match="turn_length_m: expected a positive finite number"):
+            LawParams(8.0, 3.0, 0.1, 100.0, 10.0, turn_length_m=bad)

@@ -54,7 +54,7 @@ def test_the_heading_look_ahead_makes_arduplanes_bank_the_coordinated_one() -> N
     aims: its bank is atan(V * rate / g) to first order."""
     v, rate = 15.0, 0.08
     sp = arduplane_setpoints(
-        np.array([v]), np.array([rate]), np.array([0.0]), np.array([v]), np.zeros(1), np.zeros(1), LIM, 0.3
+        np.array([v]), np.array([rate]), np.array([0.0]), np.zeros(1), np.zeros(1), LIM, 0.3
     )
     assert sp.course_rad[0] == pytest.approx(rate * lookahead_s(np.array([v]))[0])
     plane = GuidedPlane(584.0)
@@ -68,9 +68,7 @@ def test_the_heading_look_ahead_makes_arduplanes_bank_the_coordinated_one() -> N
     assert pytest.approx(math.radians(50.0)) == GUIDED_P_RAD_PER_RAD
     # the attitude profile's roll is that bank, inside ROLL_LIMIT_DEG
     assert sp.roll_rad[0] == pytest.approx(math.atan(v * rate / G_MPS2))
-    big = arduplane_setpoints(
-        np.array([v]), np.array([5.0]), np.zeros(1), np.array([v]), np.zeros(1), np.zeros(1), LIM, 0.3
-    )
+    big = arduplane_setpoints(np.array([v]), np.array([5.0]), np.zeros(1), np.zeros(1), np.zeros(1), LIM, 0.3)
     assert big.roll_rad[0] == pytest.approx(LIM.roll_limit_rad)
 
 

@@ -12,6 +12,7 @@ import pytest
 
 from gcs.errors import ConfigError, InputError
 from gcs.formation.shapes import square_triangle, triangle_lattice
+from gcs.mission import ground_speed_window
 from gcs.planning.dubins import batch, shortest
 from gcs.planning.rendezvous import (
     TURN_HEADROOM,
@@ -40,7 +41,9 @@ CASES = [  # formation, v_min, v_max, omega_max, c, box: none of them tuned for
 ]
 
 
-def _check_legs(p, starts, f, vmin: float, vmax: float, wmax: float, c: float, heading: float) -> None:
+def _check_legs(
+    p, starts, f, vmin: float, vmax: float, wmax: float, c: float, heading: float, frac: float = TURN_HEADROOM
+) -> None:
     n = len(starts)
     assert sorted(p.assignment.tolist()) == list(range(n))
     for i, vp in enumerate(p.vehicles):
@@ -56,7 +59,7 @@ def _check_legs(p, starts, f, vmin: float, vmax: float, wmax: float, c: float, h
         assert np.all(speeds >= vmin - 1e-9) and np.all(speeds <= vmax + 1e-9), speeds
         assert vp.progress(p.t_s)[0][0] == pytest.approx(vp.path.length_m)
         assert all(seg.radius_m >= p.radius_m - 1e-9 for seg in vp.path.segments if seg.kind != "S")
-        assert speeds.max() / p.radius_m <= wmax * TURN_HEADROOM + 1e-12  # turn rate within the limit
+        assert speeds.max() / p.radius_m <= wmax * frac + 1e-12  # turn rate within the limit
     # the slots at T are the formation: leader pose plus the nominal offsets, same heading
     off = f.positions_m - f.positions_m.mean(axis=0)
     assert np.allclose(p.slot_poses[np.argsort(p.assignment), :2], np.array(p.leader[:2]) + off, atol=1e-9)
@@ -86,6 +89,27 @@ def test_every_vehicle_reaches_its_slot_pose_at_t_within_the_limits(case: int, s
     assert d.t_min_s == pytest.approx(lb) and lb - 1e-6 <= d.t_s and d.stage_t_s == pytest.approx(d.t_s)
     free = plan_rendezvous(starts, f.positions_m, 0.4, vmin, vmax, wmax, c, stretches=(1.0,))  # no separation
     assert free.t_min_s - 1e-6 <= free.t_s <= d.t_s + 1e-6
+
+
+@pytest.mark.deterministic
+def test_legs_for_aircraft_in_wind_keep_room_to_bank_and_speeds_each_reaches() -> None:
+    """A wind of w narrows the ground speeds an aircraft holds on every course to
+    [v_min + w, v_max - w] (c kept inside); legs turning at a fraction of omega_max leave the
+    rest to the tracking law, and a fraction outside (0, 1] is refused by name."""
+    assert ground_speed_window(20.0, 28.0, 24.0, 2.0) == (22.0, 26.0)
+    assert ground_speed_window(20.0, 28.0, 24.0, 0.0) == (20.0, 28.0)
+    # a wind that would close the window leaves a quarter of it, around c
+    assert ground_speed_window(20.0, 28.0, 24.0, 6.0) == (23.0, 25.0)
+    assert ground_speed_window(20.0, 28.0, 21.0, 2.0) == (21.0, 25.0)  # c stays inside
+    f, vmin, vmax, wmax, c, box = CASES[0]
+    starts = spaced_starts(len(f.positions_m), box, 30.0, 3)
+    lo, hi = ground_speed_window(vmin, vmax, c, 0.5)
+    p = plan_rendezvous(starts, f.positions_m, 0.4, lo, hi, wmax, c, safety_m=10.0, turn_fraction=0.75)
+    _check_legs(p, starts, f, lo, hi, wmax, c, 0.4, frac=0.75)
+    assert p.radius_m == pytest.approx(hi / (0.75 * wmax))
+    for bad in (0.0, 1.5):
+        with pytest.raises(InputError, match="turn_fraction: expected a fraction in"):
+            plan_rendezvous(starts, f.positions_m, 0.4, lo, hi, wmax, c, turn_fraction=bad)
 
 
 @pytest.mark.deterministic

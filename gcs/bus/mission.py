@@ -91,6 +91,7 @@ class MissionMessage:
                 "v_min_mps": self.law.v_min_mps,
                 "v_max_mps": self.law.v_max_mps,
                 "omega_max_radps": self.law.omega_max_radps,
+                "turn_length_m": self.law.turn_length_m,
             },
             "p0": list(self.p0),
             "rows": {

@@ -170,6 +170,8 @@ class AssemblyConfig:
     method: str = "rendezvous"
     objective: str = "max"  # slot assignment: "max" (earliest T, then total) or "sum" (total)
     repel: bool = True  # last-resort separation below [report] safety_distance_m (paper: false)
+    # of omega_max the rendezvous legs turn at; None: 0.9, or 0.75 for vehicles that bank to turn
+    turn_fraction: float | None = None
 
 
 @dataclass(frozen=True)
@@ -361,7 +363,14 @@ def parse(data: Mapping[str, Any], source: str = "") -> ScenarioConfig:
     c = lsec.number("c_mps", lo=0.0, lo_open=True)
     if not v_min <= c <= v_max:
         raise ConfigError(f"law.c_mps: expected a speed within limits [{v_min:g}, {v_max:g}] m/s, got {c:g}")
-    law = LawParams(c, lsec.number("m", 3.0, lo=0.0, lo_open=True), v_min, v_max, omega_max)
+    law = LawParams(
+        c,
+        lsec.number("m", 3.0, lo=0.0, lo_open=True),
+        v_min,
+        v_max,
+        omega_max,
+        lsec.number("turn_length_m", 1.0, lo=0.0, lo_open=True),
+    )
     tracking = TrackingConfig(
         lsec.boolean("path_tracking", False), lsec.number("tracking_lookahead_m", 20.0, lo=0.0, lo_open=True)
     )
@@ -388,6 +397,7 @@ def parse(data: Mapping[str, Any], source: str = "") -> ScenarioConfig:
         asec.string("method", "rendezvous", choices=("rendezvous", "law")),
         asec.string("objective", "max", choices=("max", "sum")),
         asec.boolean("repel", True),
+        asec.number("turn_fraction", lo=0.0, lo_open=True, hi=1.0) if "turn_fraction" in asec.data else None,
     )
     asec.check_unknown()
 

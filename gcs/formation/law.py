@@ -5,10 +5,14 @@ its normal ``h_i^p = (-sin psi_i, cos psi_i)``:
 
 ``u_i = sum_j A_ij (q_j - q_i) + sum_j f(d_ij - d*_ij) (q_j - q_i)``, ``f(x) = arctan(x) / m``
 
-``v_i = sbar( s(h_i^T u_i) + c h_i^T p_i )``, ``omega_i = r( r(h_i^pT u_i) + c h_i^pT p_i )``
+``v_i = sbar( s(h_i^T u_i) + c h_i^T p_i )``, ``omega_i = r( r(h_i^pT u_i / L) + c h_i^pT p_i / L )``
 
 with ``s`` clipping to ``+-u_max = (v_max - v_min)/2``, ``sbar`` clipping to
-``[v_min, v_max]`` and ``r`` clipping to ``+-omega_max`` (eq. 22). An optional extra velocity
+``[v_min, v_max]`` and ``r`` clipping to ``+-omega_max`` (eq. 22). ``L`` (``turn_length_m``)
+is the distance over which a vehicle turns onto its desired velocity ``u_i + c p_i``; the
+paper's law is ``L = 1 m``, a heading loop of gain ``c / L``. A vehicle whose turn rate follows
+its command through a lag ``tau`` (an aircraft's bank) needs ``c / L`` below about ``1 / tau``,
+or the saturated turn rate chatters between its limits. An optional extra velocity
 (the path-tracking term, beyond the paper) is added to ``u_i`` before projection.
 
 Three forms with identical outputs: :func:`formation_step` for all agents at once (O(edges),
@@ -41,9 +45,10 @@ class LawParams:
     v_min_mps: float
     v_max_mps: float
     omega_max_radps: float
+    turn_length_m: float = 1.0  # L: omega = normal part of u + c p over L (the paper: 1 m)
 
     def __post_init__(self) -> None:
-        for name in ("c_mps", "m", "v_min_mps", "v_max_mps", "omega_max_radps"):
+        for name in ("c_mps", "m", "v_min_mps", "v_max_mps", "omega_max_radps", "turn_length_m"):
             v = getattr(self, name)
             if not isinstance(v, int | float) or not math.isfinite(v) or v <= 0:
                 raise InputError(expected(name, "a positive finite number", v))
@@ -100,6 +105,9 @@ def saturate(
     p_normal = -sh * p[..., 0] + ch * p[..., 1]
     umax, wmax = params.u_max_mps, params.omega_max_radps
     v = np.clip(np.clip(along, -umax, umax) + params.c_mps * p_along, params.v_min_mps, params.v_max_mps)
+    if params.turn_length_m != 1.0:  # the paper's law divides by nothing
+        normal = normal / params.turn_length_m
+        p_normal = p_normal / params.turn_length_m
     omega = np.clip(np.clip(normal, -wmax, wmax) + params.c_mps * p_normal, -wmax, wmax)
     return v, omega
 

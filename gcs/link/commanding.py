@@ -143,15 +143,14 @@ class Commander:
             return
         assert self.limits is not None
         n = len(links)
-        course, air, wn, we, rate = (np.empty(n) for _ in range(5))
+        course, wn, we, rate = (np.empty(n) for _ in range(4))
         for i, lk in enumerate(links):
             t = lk.tel
             gs = math.hypot(t.vn_mps, t.ve_mps)
             course[i] = math.atan2(t.ve_mps, t.vn_mps) if gs > 1.0 else t.yaw_rad
-            air[i] = t.airspeed_mps if math.isfinite(t.airspeed_mps) else v_mps[i]
             wn[i], we[i] = wind_of(lk, now_s, speedup)
             rate[i] = body_command(0.0, omega_radps[i])[2]  # NED yaw rate, clockwise positive
-        sp = arduplane_setpoints(v_mps, rate, course, air, wn, we, self.limits, self.omega_max_radps)
+        sp = arduplane_setpoints(v_mps, rate, course, wn, we, self.limits, self.omega_max_radps)
         self.airspeed_clamped += int(np.count_nonzero(sp.airspeed_clamped))
         attitude = self.profile == "arduplane-attitude"
         for i, lk in enumerate(links):

@@ -372,9 +372,14 @@ class SupervisorLoop(ABC):
         if self._planner is None and m.pending_rendezvous is not None:
             t0, starts = m.pending_rendezvous
             heading = math.atan2(m.p0[1], m.p0[0])
-            fut = call_in_subprocess("gcs.mission", "rendezvous_for", self.cfg, heading, starts)
+            fut = call_in_subprocess(
+                "gcs.mission", "rendezvous_for", self.cfg, heading, starts, m.wind_mps, m.turn_fraction
+            )
             self._planner = (fut, t0, time.perf_counter())
-            self.event(f"rendezvous: planning for mission time {t0:.1f} s in a worker process")
+            self.event(
+                f"rendezvous: planning for mission time {t0:.1f} s in a worker process"
+                + (f", legs timed for a {m.wind_mps:.1f} m/s wind" if m.wind_mps > 0 else "")
+            )
         elif self._planner is not None and self._planner[0].done():
             fut, t0, tic = self._planner
             self._planner = None

@@ -25,7 +25,7 @@ from gcs.addressing import vehicle_sysid
 from gcs.config import ScenarioConfig
 from gcs.errors import LinkError
 from gcs.formation.gains import GainDesign
-from gcs.link.commanding import PLANE_PARAMS, Commander, check_plane_limits, resolve
+from gcs.link.commanding import PLANE_PARAMS, Commander, check_plane_limits, resolve, wind_of
 from gcs.link.frames import ned_to_planar, yaw_rate_to_omega
 from gcs.link.ids import GUIDED, LOITER, RTL
 from gcs.link.linkset import LinkSet
@@ -33,7 +33,8 @@ from gcs.link.telemetry import FleetTelemetry, LinkHealth
 from gcs.link.vehicle import VehicleLink
 from gcs.live.loop import RENDEZVOUS_LEAD_REAL_S, RENDEZVOUS_LEAD_S, Stepper, SupervisorLoop
 from gcs.live.records import HealthRow, Observation, VehicleRow
-from gcs.mission import Command
+from gcs.mission import RENDEZVOUS, Command
+from gcs.planning.rendezvous import BANK_TURN_HEADROOM
 from gcs.predict import MAX_PREDICT_S, CommandHistory, replay
 from gcs.stats import median, nanmedian
 
@@ -458,6 +459,14 @@ class Supervisor(SupervisorLoop):
         return Commander(profile, law.omega_max_radps, limits)
 
     def _before_step(self, obs: Observation) -> None:
+        m = self.mission
+        if m.phase == RENDEZVOUS and m.rendezvous is None and m.pending_rendezvous is None:
+            # aircraft hold airspeed and bank to turn: the legs are timed at ground speeds each
+            # reaches on any course, and turn with room for the bank reversals
+            plane = self.commander.by_course(self.by_agent) & obs.active
+            links = [lk for lk, p in zip(self.by_agent, plane, strict=True) if p]
+            m.wind_mps = max((math.hypot(*wind_of(lk, obs.now_s, self.speedup)) for lk in links), default=0.0)
+            m.turn_fraction = BANK_TURN_HEADROOM if links else None
         flying = obs.active & np.isfinite(self._last_cmd_t)
         if flying.any():
             gaps = (obs.now_s - self._last_cmd_t[flying]) * self.speedup

@@ -62,6 +62,9 @@ from gcs.planning.separation import (
 )
 
 TURN_HEADROOM = 0.9  # plan arcs at 90 % of the turn-rate limit: the tracking law keeps the rest
+# vehicles that bank to turn: each reversal between arcs takes a roll time the tracking law
+# must make up (at 0.9 a J3Cub fell 40 m off its leg)
+BANK_TURN_HEADROOM = 0.75
 STRETCHES = (0.0, 0.2, 0.4, 0.6, 0.8, 0.95)  # where in its speed window a vehicle's length may lie
 SEPARATION_DT_S = 0.5  # planned trajectories are sampled at this step (exact between samples)
 SEPARATION_MARGIN = 0.1  # plan 10 % above the safety distance: what tracking may lose
@@ -571,12 +574,14 @@ def plan_rendezvous(
     objective: str = "max",
     max_iterations: int = 40,
     stretches: tuple[float, ...] | None = None,
+    turn_fraction: float = TURN_HEADROOM,
 ) -> RendezvousPlan:
     """Plan the rendezvous of ``starts`` (n, 3) into the shape ``offsets_m`` (n, 2, relative to
     the formation centre, already at ``heading_rad``). The rendezvous point lies ahead of the
     starts' centroid along ``heading_rad``, at the distance that gives the earliest ``T``; the
     legs keep ``safety_m (1 + SEPARATION_MARGIN)`` between every pair where they can
-    (``min_separation_m`` says what they keep)."""
+    (``min_separation_m`` says what they keep). Arcs turn at ``turn_fraction`` of the
+    turn-rate limit at ``v_max``: the tracking law keeps the rest to correct with."""
     s = np.asarray(starts, dtype=float)
     off = np.asarray(offsets_m, dtype=float)
     n = len(s)
@@ -586,16 +591,16 @@ def plan_rendezvous(
         )
     if not (np.isfinite(s).all() and np.isfinite(off).all()):
         raise InputError(expected("starts/offsets_m", "finite numbers", "non-finite values"))
-    if not 0.0 < v_min_mps <= v_max_mps or omega_max_radps <= 0.0:
+    if not 0.0 < v_min_mps < v_max_mps or omega_max_radps <= 0.0:
         raise InputError(
-            expected(
-                "limits", "0 < v_min <= v_max and omega_max > 0", (v_min_mps, v_max_mps, omega_max_radps)
-            )
+            expected("limits", "0 < v_min < v_max and omega_max > 0", (v_min_mps, v_max_mps, omega_max_radps))
         )
     stretches = STAGE_STRETCHES if stretches is None else stretches
     if not stretches or any(not (math.isfinite(x) and x >= 1.0) for x in stretches):
         raise InputError(expected("stretches", "stage stretches >= 1", stretches))
-    r = v_max_mps / (TURN_HEADROOM * omega_max_radps)
+    if not 0.0 < turn_fraction <= 1.0:
+        raise InputError(expected("turn_fraction", "a fraction in (0, 1]", turn_fraction))
+    r = v_max_mps / (turn_fraction * omega_max_radps)
     u = np.array([math.cos(heading_rad), math.sin(heading_rad)])
     nrm = np.array([-u[1], u[0]])
     off = off - off.mean(axis=0)
