@@ -129,11 +129,15 @@ def preflight(cfg: ScenarioConfig, design: GainDesign) -> list[Finding]:
     if cfg.assembly.method == "rendezvous":
         from gcs import model
         from gcs.mission import rendezvous_for
+        from gcs.planning.rendezvous import BANK_TURN_HEADROOM
 
         q, psi = model.initial_states(cfg)
         starts = np.column_stack([q, psi])
         psi0 = cfg.path.start[2] if cfg.path is not None else cfg.heading_rad
-        rv = rendezvous_for(cfg, psi0, starts)  # the plan the mission would fly
+        # the plan the mission would fly: simulated ArduPlanes get legs timed for the [sim] wind
+        plane = cfg.sim.autopilot == "arduplane" and cfg.live.command != "velocity"
+        wind = math.hypot(cfg.sim.wind_n_mps, cfg.sim.wind_e_mps) if plane else 0.0
+        rv = rendezvous_for(cfg, psi0, starts, wind, BANK_TURN_HEADROOM if plane else None)
         out.append(
             Finding(
                 "rendezvous_time_s",
