@@ -52,7 +52,11 @@ STREAMABLE = frozenset(DEFAULT_RATES_HZ) | {
 }
 ON_REQUEST_ONLY = frozenset({mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION, mavlink.MAVLINK_MSG_ID_HOME_POSITION})
 WIND_RATE_HZ = 2.0  # ardupilotmega WIND, streamed by an ArduPlane autopilot (its EXTRA3 group)
-GUIDED_SLEW_COMMANDS = (43000, 43001, 43002)  # MAV_CMD_GUIDED_CHANGE_SPEED / _ALTITUDE / _HEADING
+GUIDED_SLEW_COMMANDS = (
+    mavlink.MAV_CMD_GUIDED_CHANGE_SPEED,
+    mavlink.MAV_CMD_GUIDED_CHANGE_ALTITUDE,
+    mavlink.MAV_CMD_GUIDED_CHANGE_HEADING,
+)
 # REQUEST_DATA_STREAM stream ids -> messages (ArduPilot's grouping)
 DATA_STREAMS: dict[int, tuple[int, ...]] = {
     mavlink.MAV_DATA_STREAM_EXTENDED_STATUS: (mavlink.MAVLINK_MSG_ID_SYS_STATUS,),

@@ -33,6 +33,7 @@ from dataclasses import dataclass, fields
 from enum import IntEnum
 
 import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from sim.arduplane import GuidedPlane, PlaneLimits, Pose
 from sim.dynamics import G_MPS2, ROW, Airframes
@@ -420,9 +421,9 @@ class Vehicle:
         g = self.guided
         assert g is not None
         guided = self.state.mode == Mode.GUIDED
-        if command == 43000:
+        if command == mavlink.MAV_CMD_GUIDED_CHANGE_SPEED:
             res = g.change_speed(guided, self.plane_limits(), p1, p2, p3)
-        elif command == 43001:
+        elif command == mavlink.MAV_CMD_GUIDED_CHANGE_ALTITUDE:
             res = g.change_altitude(guided, frame, z, p3)
         else:
             res = g.change_heading(guided, p1, p2, p3)

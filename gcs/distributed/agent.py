@@ -52,7 +52,7 @@ from gcs.distributed.law import (
 )
 from gcs.errors import InputError
 from gcs.link.commanding import Commander, ProfileResolver
-from gcs.link.frames import ned_to_planar, yaw_rate_to_omega
+from gcs.link.frames import COURSE_MIN_SPEED_MPS, ned_to_planar, yaw_rate_to_omega
 from gcs.link.ids import GUIDED, LOITER, RTL
 from gcs.link.vehicle import VehicleLink
 from gcs.predict import MAX_PREDICT_S, CommandHistory, replay_one
@@ -247,7 +247,7 @@ class Agent:
             hist = []  # not commanding: the vehicle flies what it measured
         speed = math.hypot(vn, ve)
         psi0 = psi_att + omega * skew
-        if self.commander is not None and self.commander.by_course([self.link])[0] and speed > 1.0:
+        if self.commander is not None and self.commander.reads_course and speed > COURSE_MIN_SPEED_MPS:
             psi0 = math.atan2(vn, ve)  # an aircraft in wind moves along its course (planar frame)
         x, y, psi = replay_one(
             x0,

@@ -105,10 +105,8 @@ def saturate(
     p_normal = -sh * p[..., 0] + ch * p[..., 1]
     umax, wmax = params.u_max_mps, params.omega_max_radps
     v = np.clip(np.clip(along, -umax, umax) + params.c_mps * p_along, params.v_min_mps, params.v_max_mps)
-    if params.turn_length_m != 1.0:  # the paper's law divides by nothing
-        normal = normal / params.turn_length_m
-        p_normal = p_normal / params.turn_length_m
-    omega = np.clip(np.clip(normal, -wmax, wmax) + params.c_mps * p_normal, -wmax, wmax)
+    length = params.turn_length_m  # 1.0, the paper's law, divides exactly (x / 1.0 == x)
+    omega = np.clip(np.clip(normal / length, -wmax, wmax) + params.c_mps * (p_normal / length), -wmax, wmax)
     return v, omega
 
 

@@ -19,13 +19,16 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs.errors import LinkError
 from gcs.formation.law import LawParams
-from gcs.link.frames import body_command
+from gcs.link.frames import COURSE_MIN_SPEED_MPS, body_command
 from gcs.link.vehicle import VehicleLink
 from gcs.profiles import PlaneLimits, arduplane_setpoints
 
 PLANE_PARAMS = ("AIRSPEED_MIN", "AIRSPEED_MAX", "ROLL_LIMIT_DEG")
 CAPS_ASKS = 5  # AUTOPILOT_VERSION requests before an unanswering vehicle is taken as velocity
 WIND_FRESH_S = 5.0  # vehicle seconds: an older WIND message gives way to the estimate
+# what an ArduPlane profile reads besides the states (airspeed, wind), and how often
+PLANE_STREAMS = (mavlink.MAVLINK_MSG_ID_VFR_HUD, mavlink.MAVLINK_MSG_ID_WIND)
+PLANE_STREAM_HZ = 4.0
 CAP_LOCAL_NED = mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
 CAP_ATTITUDE = mavlink.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
 
@@ -64,12 +67,10 @@ def resolve(requested: str, links: Sequence[VehicleLink]) -> tuple[str, str]:
     )
 
 
-def check_plane_limits(
-    links: Sequence[VehicleLink], v_min_mps: float, v_max_mps: float
-) -> tuple[PlaneLimits, list[str]]:
-    """The fleet's common airspeed envelope and bank limit from each vehicle's parameters, and
-    what does not fit the scenario's limits (said, and refused when the law's speeds fall
-    outside what a vehicle accepts)."""
+def check_plane_limits(links: Sequence[VehicleLink], v_min_mps: float, v_max_mps: float) -> PlaneLimits:
+    """The fleet's common airspeed envelope and bank limit from each vehicle's parameters;
+    :class:`LinkError` naming each vehicle whose envelope does not hold the law's speeds (it
+    would refuse them)."""
     lo, hi, roll = -math.inf, math.inf, math.inf
     notes: list[str] = []
     for lk in links:
@@ -89,7 +90,7 @@ def check_plane_limits(
             "limits: expected each vehicle's AIRSPEED_MIN..AIRSPEED_MAX to hold the scenario's speeds "
             "(it refuses airspeeds outside them), got " + "; ".join(notes[:5])
         )
-    return PlaneLimits(lo, hi, roll), notes
+    return PlaneLimits(lo, hi, roll)
 
 
 def wind_of(lk: VehicleLink, now_s: float, speedup: float) -> tuple[float, float]:
@@ -123,10 +124,15 @@ class Commander:
         self.limits = limits
         self.airspeed_clamped = 0  # set-points the wind pushed outside the envelope
 
-    def by_course(self, links: Sequence[VehicleLink]) -> NDArray[np.bool_]:
-        """Per link: the law reads its course over ground as its heading (an ArduPlane profile:
+    @property
+    def reads_course(self) -> bool:
+        """The law reads the vehicle's course over ground as its heading (an ArduPlane profile:
         an aircraft in wind moves along its course, not its heading)."""
-        return np.full(len(links), self.profile != "velocity", dtype=bool)
+        return self.profile != "velocity"
+
+    def by_course(self, links: Sequence[VehicleLink]) -> NDArray[np.bool_]:
+        """:attr:`reads_course` per link."""
+        return np.full(len(links), self.reads_course, dtype=bool)
 
     def send(
         self,
@@ -147,7 +153,7 @@ class Commander:
         for i, lk in enumerate(links):
             t = lk.tel
             gs = math.hypot(t.vn_mps, t.ve_mps)
-            course[i] = math.atan2(t.ve_mps, t.vn_mps) if gs > 1.0 else t.yaw_rad
+            course[i] = math.atan2(t.ve_mps, t.vn_mps) if gs > COURSE_MIN_SPEED_MPS else t.yaw_rad
             wn[i], we[i] = wind_of(lk, now_s, speedup)
             rate[i] = body_command(0.0, omega_radps[i])[2]  # NED yaw rate, clockwise positive
         sp = arduplane_setpoints(v_mps, rate, course, wn, we, self.limits, self.omega_max_radps)
@@ -190,10 +196,10 @@ class ProfileResolver:
             lk.request_params(PLANE_PARAMS)
             return None
         try:
-            limits, _ = check_plane_limits([lk], law.v_min_mps, law.v_max_mps)
+            limits = check_plane_limits([lk], law.v_min_mps, law.v_max_mps)
         except LinkError as exc:
             self.refused = str(exc)
             return None
-        for msg_id in (mavlink.MAVLINK_MSG_ID_VFR_HUD, mavlink.MAVLINK_MSG_ID_WIND):
-            lk.set_message_interval(msg_id, 4.0)
+        for msg_id in PLANE_STREAMS:
+            lk.set_message_interval(msg_id, PLANE_STREAM_HZ)
         return Commander(profile, law.omega_max_radps, limits)

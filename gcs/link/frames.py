@@ -12,6 +12,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 HALF_PI = np.pi / 2.0
+COURSE_MIN_SPEED_MPS = 1.0  # below this ground speed the course is noise: the heading stands in
 
 
 def ned_to_planar(

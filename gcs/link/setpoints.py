@@ -11,9 +11,15 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from gcs.link.ids import RESULT_NAMES
+from gcs.link.ids import (
+    CHANGE_ALTITUDE,
+    CHANGE_HEADING,
+    CHANGE_SPEED,
+    RESULT_ACCEPTED,
+    RESULT_IN_PROGRESS,
+    RESULT_NAMES,
+)
 
-CHANGE_SPEED, CHANGE_ALTITUDE, CHANGE_HEADING = 43000, 43001, 43002
 GUIDED_SLEW = (CHANGE_SPEED, CHANGE_ALTITUDE, CHANGE_HEADING)
 NAMES = {
     CHANGE_SPEED: "GUIDED_CHANGE_SPEED",
@@ -53,7 +59,7 @@ class SetpointSender:
     def acked(self, command: int, result: int, now_s: float) -> None:
         name = f"{NAMES.get(command, command)} {RESULT_NAMES.get(result, result)}"
         self.acks[name] = self.acks.get(name, 0) + 1
-        if result in (0, 5):
+        if result in (RESULT_ACCEPTED, RESULT_IN_PROGRESS):
             self.refused_in_row[command] = 0
             return
         n = self.refused_in_row.get(command, 0) + 1

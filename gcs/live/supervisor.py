@@ -25,8 +25,16 @@ from gcs.addressing import vehicle_sysid
 from gcs.config import ScenarioConfig
 from gcs.errors import LinkError
 from gcs.formation.gains import GainDesign
-from gcs.link.commanding import PLANE_PARAMS, Commander, check_plane_limits, resolve, wind_of
-from gcs.link.frames import ned_to_planar, yaw_rate_to_omega
+from gcs.link.commanding import (
+    PLANE_PARAMS,
+    PLANE_STREAM_HZ,
+    PLANE_STREAMS,
+    Commander,
+    check_plane_limits,
+    resolve,
+    wind_of,
+)
+from gcs.link.frames import COURSE_MIN_SPEED_MPS, ned_to_planar, yaw_rate_to_omega
 from gcs.link.ids import GUIDED, LOITER, RTL
 from gcs.link.linkset import LinkSet
 from gcs.link.telemetry import FleetTelemetry, LinkHealth
@@ -136,14 +144,14 @@ class Supervisor(SupervisorLoop):
         lks = self.by_agent
         hz = live.telemetry_hz
         self.commander = self._commander()
-        streams = [mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mavlink.MAVLINK_MSG_ID_ATTITUDE]
+        streams = [(mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, hz), (mavlink.MAVLINK_MSG_ID_ATTITUDE, hz)]
         if self.commander.profile != "velocity":  # airspeed and wind, for the wind-aware set-points
-            streams += [mavlink.MAVLINK_MSG_ID_VFR_HUD, mavlink.MAVLINK_MSG_ID_WIND]
-        for msg_id in streams:
+            streams += [(msg_id, min(hz, PLANE_STREAM_HZ)) for msg_id in PLANE_STREAMS]
+        for msg_id, rate_hz in streams:
             self.links.command(  # sends it once to each vehicle and retries only the silent
                 lks,
                 mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
-                (msg_id, 1e6 / (hz if msg_id in streams[:2] else min(hz, 4.0))),
+                (msg_id, 1e6 / rate_hz),
                 live.ack_timeout_s / self.speedup + 0.2,
                 live.ack_retries,
                 "telemetry rate",
@@ -279,7 +287,7 @@ class Supervisor(SupervisorLoop):
         course = self.commander.by_course(self.by_agent)
         if course.any():
             # a vehicle in wind: the law's unicycle moves along its course, not its heading
-            moving = course & (np.hypot(vx, vy) > 1.0)
+            moving = course & (np.hypot(vx, vy) > COURSE_MIN_SPEED_MPS)
             psi0 = np.where(moving, np.arctan2(vy, vx), psi0)
         speedup = self.speedup
         since = now - MAX_PREDICT_S / speedup - float(np.max(t_at - now))
@@ -453,7 +461,7 @@ class Supervisor(SupervisorLoop):
             for lk in lks:
                 lk.request_params(PLANE_PARAMS)
             self.links.wait(lambda: all(all(n in lk.params for n in PLANE_PARAMS) for lk in lks), 3.0)
-            limits, _ = check_plane_limits(lks, law.v_min_mps, law.v_max_mps)
+            limits = check_plane_limits(lks, law.v_min_mps, law.v_max_mps)
         log.info("command profile: %s (%s)", profile, why)
         self.profile_note = f"{profile} ({why})"
         return Commander(profile, law.omega_max_radps, limits)
