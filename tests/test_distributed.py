@@ -337,12 +337,11 @@ def test_agent_processes_survive_kill_stop_and_restart(tmp_path: Path) -> None:
         assert len(gone) == len(nb5)  # the lease ran out: its token is gone for every neighbour
         fleet.agents.signal(5, signal.SIGCONT)
         sup.run(max_time_s=sup.mission_time() + 2.0)
-        # no agent ever computed with a stale neighbour (or a NaN: decoding refuses them). Not a
-        # speed figure: the table's filter and the agent's age use the same clock reading, and
-        # the filter's age is never the smaller, so this holds on any machine however loaded
-        window_ms = 1e3 * cfg_bus_window(fleet)
+        # no agent ever computed with a stale neighbour (or a NaN: decoding refuses them): each
+        # counts the samples it used that were older than its own table's stale window, judged
+        # at the same clock reading as the table's filter - a count, not a speed figure
         for k, h in fleet.health().items():
-            assert h.report["loop"]["max_used_age_ms"] <= window_ms, (k, h.report["loop"])
+            assert h.report["loop"]["stale_used"] == 0, (k, h.report["loop"])
         m = fleet.write_report(compare_model=False, figures_png=False)
     assert m["mode"] == "live-distributed" and m["excluded_events"] >= 2 and m["rejoin_events"] >= 1
     assert m["neighbour_age_p99_ms"] is not None and "neighbours_per_agent" in m
@@ -369,10 +368,6 @@ def test_agent_processes_survive_kill_stop_and_restart(tmp_path: Path) -> None:
     a, b = np.load(tmp_path / "run" / "run.npz")["q_m"], np.load(tmp_path / "re" / "run.npz")["q_m"]
     both = np.isfinite(a) & np.isfinite(b)
     assert both.mean() > 0.8 and np.median(np.abs(a[both] - b[both])) < 0.5
-
-
-def cfg_bus_window(fleet: Fleet) -> float:
-    return fleet.cfg.bus.stale_window_s(fleet.supervisor.speedup)
 
 
 def test_distributed_pause_resume_speedup_abort(tmp_path: Path) -> None:

@@ -89,6 +89,7 @@ class AgentStats:
     published: int = 0
     missions: int = 0
     max_used_age_ms: float = 0.0  # the oldest neighbour sample that entered a command
+    stale_used: int = 0  # neighbour samples that entered a command older than the stale window
     absent_ticks: int = 0  # ticks that flew with at least one row neighbour absent
     busy_s: float = 0.0  # time spent in ticks (observe, publish, law, send)
     max_command_gap_s: float = 0.0  # longest time (vehicle s) the flying vehicle went without a command
@@ -435,9 +436,10 @@ class Agent:
                 st.max_command_gap_s = max(st.max_command_gap_s, gap)
             self._last_cmd_s = now
             st.commands += 1
-            ages = [1e3 * (s.wall_s - tk.present[j].t_send_s) for j in cmd.used]
+            ages = [s.wall_s - tk.present[j].t_send_s for j in cmd.used]
             if ages:
-                st.max_used_age_ms = max(st.max_used_age_ms, max(ages))
+                st.max_used_age_ms = max(st.max_used_age_ms, 1e3 * max(ages))
+                st.stale_used += sum(a > tk.table.stale_after_s for a in ages)
             if cmd.law and len(cmd.used) < len(tk.table.ids):
                 st.absent_ticks += 1
         self.last_command = cmd
@@ -481,6 +483,7 @@ class Agent:
                 "published": st.published,
                 "absent_ticks": st.absent_ticks,
                 "max_used_age_ms": st.max_used_age_ms,
+                "stale_used": st.stale_used,
                 "tick_cost_ms": 1e3 * st.busy_s / max(st.ticks, 1),
                 "max_command_gap_s": st.max_command_gap_s,
                 "recent_late_fraction": st.recent_late_fraction,
