@@ -12,6 +12,7 @@ commands for the same states.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections.abc import Callable
@@ -29,6 +30,7 @@ from gcs.planning.obstacles import Plan, plan
 from gcs.planning.reference import PathFollower, Reference
 from gcs.planning.rendezvous import SEPARATION_MARGIN, TURN_HEADROOM, RendezvousPlan, plan_rendezvous
 from gcs.planning.separation import lead_poses, lead_turns
+from gcs.planning.wind import cruise_in_wind, ground_speed_window, wind_radius_m
 from gcs.stats import median
 
 ASSEMBLE, PATH, DONE, RENDEZVOUS = "assemble", "path", "done", "rendezvous"
@@ -48,41 +50,20 @@ def distance_errors_m(
     return np.linalg.norm(q[formation_edges[:, 1]] - q[formation_edges[:, 0]], axis=1) - d_star_m
 
 
-def plan_for(cfg: ScenarioConfig, start: tuple[float, float, float]) -> Plan:
+def plan_for(cfg: ScenarioConfig, start: tuple[float, float, float], wind_mps: float = 0.0) -> Plan:
     """Formation-aware plan from ``start`` to the goal: obstacles grown by the formation's
-    radius plus the path margin, so every agent (not only the centre) clears them."""
+    radius plus the path margin, so every agent (not only the centre) clears them; in a wind of
+    ``wind_mps``, turns of :func:`wind_radius_m`."""
     assert cfg.path is not None
     return plan(
         start,
         cfg.path.goal,
-        cfg.path.radius_m,
+        wind_radius_m(cfg.path.radius_m, cfg.law.c_mps, cfg.law.v_min_mps, wind_mps),
         cfg.obstacles,
         inflate_m=cfg.formation.radius_m + cfg.path.margin_m,
         word=cfg.path.word,
         margin_m=cfg.path.margin_m,
     )
-
-
-WINDOW_KEPT = 0.25  # in a strong wind the legs still keep this share of the still-air speed window
-
-
-def ground_speed_window(
-    v_min_mps: float, v_max_mps: float, c_mps: float, wind_mps: float
-) -> tuple[float, float]:
-    """The ground speeds a vehicle whose speed limits are airspeeds reaches on every course in a
-    wind of ``wind_mps``: ``[v_min + w, v_max - w]``, holding ``c``. A wind that would leave
-    less than ``WINDOW_KEPT`` of the window is taken as that much less (the legs need a speed
-    window to be timed at all; a vehicle then meets its schedule only on its better courses).
-    The turns need no change: a steady wind adds no acceleration, so a path within
-    ``v_max - w`` and ``omega_max`` asks no more bank than ``v_max`` and ``omega_max`` do."""
-    width = v_max_mps - v_min_mps
-    w = min(max(0.0, float(wind_mps)), 0.5 * (1.0 - WINDOW_KEPT) * width)
-    lo, hi = v_min_mps + w, v_max_mps - w
-    if c_mps < lo:
-        return c_mps, c_mps + hi - lo
-    if c_mps > hi:
-        return c_mps - (hi - lo), c_mps
-    return lo, hi
 
 
 def rendezvous_for(
@@ -182,6 +163,10 @@ class Mission:
         self.commands = True
         self.rendezvous_waiting_for: list[int] = []  # vehicles (1-based) not reporting yet
         self.wind_mps = 0.0  # the strongest wind the vehicles report: the rendezvous is timed for it
+        # the fleet's wind (planar, m/s) where the law's speeds are airspeeds (None: still air,
+        # or vehicles that reach the law's speeds over the ground): the assembly cruises at
+        # cruise_in_wind
+        self.wind_xy_mps: NDArray[np.float64] | None = None
         self.turn_fraction: float | None = None  # of omega_max the legs turn at (None: TURN_HEADROOM)
         psi0 = cfg.path.start[2] if cfg.path is not None else cfg.heading_rad
         self.p0 = np.array([math.cos(psi0), math.sin(psi0)])
@@ -202,6 +187,15 @@ class Mission:
         # the formation's shape error when it arrived (the largest vehicle's distance from its slot)
         self.arrival_error_m: float | None = None
         self.arrival_tol_m = arrival_tol_m(cfg)
+        # the states' uncertainty (standard deviations per vehicle; None: exact states), set by
+        # whoever filters them: the assembly's tolerances are at least cfg.filter.sigmas of it
+        self.pos_sigma_m: NDArray[np.float64] | None = None
+        self.heading_sigma_rad: NDArray[np.float64] | None = None
+        self.notes: list[str] = []  # what the mission has to say (drained by the live loop)
+        self.unreachable: str | None = None  # why the phase cannot be reached (the run stops)
+        self.assembled_tol_m: float | None = None  # the distance tolerance the assembly ended on
+        self._tols = (cfg.assembly.distance_tol_m, math.radians(cfg.assembly.heading_tol_deg))
+        self._assemble_t0_s: float | None = None
 
     @property
     def nominal_plan(self) -> Plan | None:
@@ -226,9 +220,44 @@ class Mission:
             herr = herr[active]
         return (float(err.max()) if err.size else 0.0, float(herr.max()) if herr.size else 0.0)
 
+    def assembly_tolerances(self, active: NDArray[np.bool_] | None = None) -> tuple[float, float]:
+        """The distance (m) and heading (rad) tolerances the assembly is judged by: the
+        configured ones, widened to ``cfg.filter.sigmas`` standard deviations of the estimates
+        they compare (of a relative position, ``sqrt(s_i^2 + s_j^2)`` over the live edges), so
+        sensors that cannot show the configured tolerance do not stall the mission (a widened
+        tolerance the assembly ends on is said in :attr:`notes`)."""
+        a, k = self.cfg.assembly, self.cfg.filter.sigmas
+        tol_d, tol_h = a.distance_tol_m, math.radians(a.heading_tol_deg)
+        live = np.ones(self.cfg.formation.n, dtype=bool) if active is None else active
+        if self.pos_sigma_m is not None:
+            e = self.cfg.formation.edges
+            sig = np.nan_to_num(self.pos_sigma_m, nan=0.0)[self.vehicle_of]
+            lv = live[self.vehicle_of]
+            on = lv[e[:, 0]] & lv[e[:, 1]]
+            rel = np.sqrt(sig[e[on, 0]] ** 2 + sig[e[on, 1]] ** 2)
+            if rel.size:
+                tol_d = max(tol_d, k * float(rel.max()))
+        if self.heading_sigma_rad is not None and live.any():
+            tol_h = max(tol_h, k * float(np.nan_to_num(self.heading_sigma_rad, nan=0.0)[live].max()))
+        self._tols = (tol_d, tol_h)
+        return tol_d, tol_h
+
+    def _uncertainty_text(self, active: NDArray[np.bool_] | None) -> str:
+        if self.pos_sigma_m is None:
+            return ""
+        live = np.ones(self.cfg.formation.n, dtype=bool) if active is None else active
+        sig = np.nan_to_num(self.pos_sigma_m, nan=0.0)[live]
+        return f"; position estimates' sigma up to {float(sig.max()) if sig.size else 0.0:.2f} m"
+
     def _switch(self, t_s: float, q: NDArray[np.float64], active: NDArray[np.bool_] | None) -> None:
         self.assembly_time_s = t_s
         cfg = self.cfg
+        self.assembled_tol_m = tol = self._tols[0]
+        if tol > cfg.assembly.distance_tol_m:
+            self.notes.append(
+                f"assembly: judged within {tol:.2f} m, not {cfg.assembly.distance_tol_m:g} m: "
+                f"{cfg.filter.sigmas:g} standard deviations of the estimated relative positions"
+            )
         if cfg.path is None:
             self.phase, self.done_time_s = DONE, t_s
             return
@@ -239,13 +268,24 @@ class Mission:
         lead = max(0.0, self.switch_lead_s)
         start = centre + cfg.law.c_mps * lead * self.p0
         t0 = self.timer()
+        radius = wind_radius_m(cfg.path.radius_m, cfg.law.c_mps, cfg.law.v_min_mps, self.wind_mps)
+        if radius > cfg.path.radius_m:
+            self.notes.append(
+                f"path: turns of radius {radius:.0f} m, not {cfg.path.radius_m:g} m: the vehicles cannot "
+                f"fly those downwind in {self.wind_mps:.1f} m/s of wind"
+            )
         if cfg.path.anchor == "translate":
-            assert self._nominal_plan is not None
             sx, sy, _ = cfg.path.start
-            path: Path = self._nominal_plan.path.translated(start[0] - sx, start[1] - sy)
-            self.plan = self._nominal_plan
+            nominal = (
+                self._nominal_plan
+                if radius == cfg.path.radius_m
+                else plan_for(cfg, cfg.path.start, self.wind_mps)
+            )
+            assert nominal is not None
+            path: Path = nominal.path.translated(start[0] - sx, start[1] - sy)
+            self.plan = nominal
         else:
-            self.plan = plan_for(cfg, (float(start[0]), float(start[1]), psi))
+            self.plan = plan_for(cfg, (float(start[0]), float(start[1]), psi), self.wind_mps)
             path = self.plan.path
         self.plan_time_s = self.timer() - t0
         self.anchor_offset_m = float(math.hypot(start[0] - cfg.path.start[0], start[1] - cfg.path.start[1]))
@@ -350,8 +390,17 @@ class Mission:
             if cmd is not None:
                 return cmd if self.commands else self._uncommanded(cmd.phase, cmd.p, cmd.ref_pose)
         if self.phase == ASSEMBLE:
+            if self._assemble_t0_s is None:
+                self._assemble_t0_s = t_s
             d_err, h_err = self.errors(q, psi, self.p0, active)
-            ok = d_err < cfg.assembly.distance_tol_m and h_err < math.radians(cfg.assembly.heading_tol_deg)
+            tol_d, tol_h = self.assembly_tolerances(active)
+            ok = d_err < tol_d and h_err < tol_h
+            if not ok and t_s - self._assemble_t0_s > cfg.assembly.timeout_s and self.unreachable is None:
+                self.unreachable = (
+                    f"assembly not reached in {cfg.assembly.timeout_s:g} s: distance error {d_err:.2f} m "
+                    f"(tolerance {tol_d:.2f} m), heading error {math.degrees(h_err):.1f} deg "
+                    f"(tolerance {math.degrees(tol_h):.1f} deg){self._uncertainty_text(active)}"
+                )
             if not ok:
                 self._ok_since = None
             elif self._ok_since is None:
@@ -380,7 +429,10 @@ class Mission:
         order = self.vehicle_of  # the law's agents are the slots
         ar = None if active is None else active[order]
         p_r = p[order] if p.ndim == 2 else p  # per-vehicle guidance directions follow their vehicles
-        v_r, w_r = formation_step(q[order], psi[order], self.graph, cfg.law, p_r, None, ar)
+        law = cfg.law
+        if self.wind_xy_mps is not None and self.phase == ASSEMBLE:
+            law = dataclasses.replace(law, c_mps=cruise_in_wind(law, self.p0, self.wind_xy_mps))
+        v_r, w_r = formation_step(q[order], psi[order], self.graph, law, p_r, None, ar)
         v, omega = np.empty_like(v_r), np.empty_like(w_r)
         v[order], omega[order] = v_r, w_r
         v, omega = self._separate(q, psi, v, omega, active)

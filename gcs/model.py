@@ -225,7 +225,6 @@ def run(
     traj = Trajectory()
     dt = cfg.dt_s
     steps = math.ceil(cfg.max_time_s / dt)
-    timeout_steps = math.ceil(cfg.assembly.timeout_s / dt)
     completed = False
     for k in range(steps + 1):
         t = k * dt
@@ -235,7 +234,7 @@ def run(
         if cmd.phase == DONE:
             completed = mission.arrived_in_shape
             break
-        if mission.assembly_time_s is None and k >= timeout_steps:
+        if mission.unreachable is not None:
             break
         q, psi = unicycle_step(q, psi, cmd.v_mps, cmd.omega_radps, dt)
     ref = mission.reference

@@ -12,7 +12,6 @@ import pytest
 
 from gcs.errors import ConfigError, InputError
 from gcs.formation.shapes import square_triangle, triangle_lattice
-from gcs.mission import ground_speed_window
 from gcs.planning.dubins import batch, shortest
 from gcs.planning.rendezvous import (
     TURN_HEADROOM,
@@ -21,6 +20,7 @@ from gcs.planning.rendezvous import (
     closest_approach,
     plan_rendezvous,
 )
+from gcs.planning.wind import ground_speed_window
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -4,6 +4,7 @@ takes whole. It depends on the pure core's types only, never on an adapter (``gc
 ``gcs.bus``); those take their settings from here."""
 
 from gcs.config.bus import BusConfig, RouterConfig, SecurityConfig, parse_bus
+from gcs.config.estimation import FilterConfig, parse_filter
 from gcs.config.links import parse_url
 from gcs.config.scenario import (
     AssemblyConfig,
@@ -22,6 +23,7 @@ from gcs.config.sim import SimConfig
 __all__ = [
     "AssemblyConfig",
     "BusConfig",
+    "FilterConfig",
     "GainsConfig",
     "InitialConfig",
     "LiveConfig",
@@ -35,5 +37,6 @@ __all__ = [
     "load",
     "parse",
     "parse_bus",
+    "parse_filter",
     "parse_url",
 ]

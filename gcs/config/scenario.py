@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from gcs.config.bus import BusConfig, parse_bus
+from gcs.config.estimation import FilterConfig, parse_filter
 from gcs.config.links import parse_url
 from gcs.config.sim import SimConfig, parse_sim
 from gcs.errors import ConfigError, GcsError, describe
@@ -244,6 +245,9 @@ class LiveConfig:
     # the command profile (gcs.profiles): "auto" follows the vehicles (ArduPlane's GUIDED
     # interface for an ArduPlane, body velocity + yaw rate otherwise)
     command: str = "auto"
+    # the velocity profile's speeds as airspeeds, the wind added by the law's course
+    # ("auto": for fixed-wing vehicles, which fly through the air; a multirotor holds ground velocity)
+    wind_compensation: str = "auto"
 
     def vehicle_url(self, k: int) -> str:
         """Vehicle ``k``'s address: ``urls[k - 1]``, else ``udpout:host:(base_port + k)``."""
@@ -271,6 +275,7 @@ class ScenarioConfig:
     source: str = ""
     bus: BusConfig = field(default_factory=BusConfig)
     sim: SimConfig = field(default_factory=SimConfig)
+    filter: FilterConfig = field(default_factory=FilterConfig)
 
 
 def _formation(sec: _Section) -> Formation:
@@ -466,6 +471,8 @@ def parse(data: Mapping[str, Any], source: str = "") -> ScenarioConfig:
     live = _live(root.table("live"), formation.n)
     ssec = root.table("sim")
     sim = parse_sim(ssec.data, ssec.number, v_min, v_max)
+    fisec = root.table("filter")
+    filt = parse_filter(fisec.data, fisec.number)
     bus = parse_bus(root.table("bus").data, base_dir=str(FsPath(source).parent) if source else ".")
     root._get("description", "")
     root.check_unknown()
@@ -487,6 +494,7 @@ def parse(data: Mapping[str, Any], source: str = "") -> ScenarioConfig:
         source,
         bus,
         sim,
+        filt,
     )
 
 
@@ -543,6 +551,7 @@ def _live(sec: _Section, n: int) -> LiveConfig:
         min_speedup=sec.number("min_speedup", 1.0, lo=0.0, lo_open=True, hi=100.0),
         sockets=sec.string("sockets", "shared", choices=("shared", "per-vehicle")),
         command=sec.string("command", "auto", choices=("auto", *PROFILES)),
+        wind_compensation=sec.string("wind_compensation", "auto", choices=("auto", "on", "off")),
     )
     sec.check_unknown()
     return live

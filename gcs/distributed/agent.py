@@ -143,7 +143,7 @@ class Agent:
         self._cmd_hist: CommandHistory[float] = CommandHistory()  # (local time, v, omega) sent
         self.commander: Commander | None = None  # the command profile, once resolved
         self._profile_at = -math.inf
-        self._resolver = ProfileResolver(live.command)
+        self._resolver = ProfileResolver(live.command, live.wind_compensation)
         # once-a-second work (heartbeat, health report) at a phase of its own: all the agents of a
         # process tick in one loop pass, so in step they made every twentieth tick of every process
         # several times a usual one, and on a loaded machine late

@@ -21,7 +21,7 @@ from gcs.errors import LinkError
 from gcs.formation.law import LawParams
 from gcs.link.frames import COURSE_MIN_SPEED_MPS, body_command
 from gcs.link.vehicle import VehicleLink
-from gcs.profiles import PlaneLimits, arduplane_setpoints
+from gcs.profiles import PlaneLimits, airspeed_for, arduplane_setpoints
 
 PLANE_PARAMS = ("AIRSPEED_MIN", "AIRSPEED_MAX", "ROLL_LIMIT_DEG")
 CAPS_ASKS = 5  # AUTOPILOT_VERSION requests before an unanswering vehicle is taken as velocity
@@ -29,6 +29,7 @@ WIND_FRESH_S = 5.0  # vehicle seconds: an older WIND message gives way to the es
 # what an ArduPlane profile reads besides the states (airspeed, wind), and how often
 PLANE_STREAMS = (mavlink.MAVLINK_MSG_ID_VFR_HUD, mavlink.MAVLINK_MSG_ID_WIND)
 PLANE_STREAM_HZ = 4.0
+AIR_STREAMS = (mavlink.MAVLINK_MSG_ID_VFR_HUD,)  # a velocity autopilot flying through the air: its airspeed
 CAP_LOCAL_NED = mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
 CAP_ATTITUDE = mavlink.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
 
@@ -105,30 +106,42 @@ def wind_of(lk: VehicleLink, now_s: float, speedup: float) -> tuple[float, float
     return 0.0, 0.0
 
 
+def air_relative(requested: str, links: Sequence[VehicleLink]) -> bool:
+    """Whether velocity set-points move the vehicles through the air (``[live]
+    wind_compensation``; ``auto``: every vehicle says it is a fixed wing, which cannot hold a
+    ground velocity as a multirotor's autopilot does)."""
+    if requested != "auto":
+        return requested == "on"
+    return bool(links) and all(lk.tel.mav_type == mavlink.MAV_TYPE_FIXED_WING for lk in links)
+
+
 class Commander:
     """Sends each vehicle its command in the resolved profile. The velocity profile sends the
-    law's numbers unchanged, as the paper's vehicles take them (its wind compensation waits for
-    the law's saturation to use each course's reachable ground speeds: clipping the airspeed
-    per course alone broke the shape, docs/results.md)."""
+    law's numbers unchanged, as the paper's vehicles take them, unless ``air_speeds_mps`` (the
+    vehicles' speed limits) says its speeds are airspeeds: then the law steers the course over
+    ground and each speed is the airspeed that flies the law's ground speed along the present
+    course in the vehicle's wind, inside those limits."""
 
     def __init__(
         self,
         profile: str,
         omega_max_radps: float,
         limits: PlaneLimits | None = None,
+        air_speeds_mps: tuple[float, float] | None = None,
     ) -> None:
         if profile != "velocity" and limits is None:
             raise ValueError(f"profile {profile!r}: expected the vehicles' limits")
         self.profile = profile
         self.omega_max_radps = omega_max_radps
         self.limits = limits
+        self.air_speeds_mps = air_speeds_mps if profile == "velocity" else None
         self.airspeed_clamped = 0  # set-points the wind pushed outside the envelope
 
     @property
     def reads_course(self) -> bool:
-        """The law reads the vehicle's course over ground as its heading (an ArduPlane profile:
-        an aircraft in wind moves along its course, not its heading)."""
-        return self.profile != "velocity"
+        """The law reads the vehicle's course over ground as its heading (an aircraft in wind
+        moves along its course, not its heading)."""
+        return self.profile != "velocity" or self.air_speeds_mps is not None
 
     def by_course(self, links: Sequence[VehicleLink]) -> NDArray[np.bool_]:
         """:attr:`reads_course` per link."""
@@ -143,11 +156,10 @@ class Commander:
         speedup: float,
     ) -> None:
         """``links[i]`` gets ``(v_mps[i], omega_radps[i])`` (the paper's frame)."""
-        if self.profile == "velocity":
+        if self.profile == "velocity" and self.air_speeds_mps is None:
             for lk, v, w in zip(links, v_mps.tolist(), omega_radps.tolist(), strict=True):
                 lk.velocity(v, w)
             return
-        assert self.limits is not None
         n = len(links)
         course, wn, we, rate = (np.empty(n) for _ in range(4))
         for i, lk in enumerate(links):
@@ -156,6 +168,15 @@ class Commander:
             course[i] = math.atan2(t.ve_mps, t.vn_mps) if gs > COURSE_MIN_SPEED_MPS else t.yaw_rad
             wn[i], we[i] = wind_of(lk, now_s, speedup)
             rate[i] = body_command(0.0, omega_radps[i])[2]  # NED yaw rate, clockwise positive
+        if self.air_speeds_mps is not None:
+            lo, hi = self.air_speeds_mps
+            want = airspeed_for(np.asarray(v_mps, dtype=float), course, wn, we)
+            air = np.clip(want, lo, hi)
+            self.airspeed_clamped += int(np.count_nonzero((want < lo - 1e-9) | (want > hi + 1e-9)))
+            for lk, a, w in zip(links, air.tolist(), omega_radps.tolist(), strict=True):
+                lk.velocity(a, w)
+            return
+        assert self.limits is not None
         sp = arduplane_setpoints(v_mps, rate, course, wn, we, self.limits, self.omega_max_radps)
         self.airspeed_clamped += int(np.count_nonzero(sp.airspeed_clamped))
         attitude = self.profile == "arduplane-attitude"
@@ -175,8 +196,9 @@ class ProfileResolver:
     then, for an ArduPlane profile, the limits' parameters. ``refused`` says why a vehicle
     whose limits do not hold the mission's speeds gets no commander."""
 
-    def __init__(self, requested: str) -> None:
+    def __init__(self, requested: str, wind_compensation: str = "auto") -> None:
         self.requested = requested
+        self.wind_compensation = wind_compensation
         self.caps_asked = 0
         self.refused = ""
         self.why = ""
@@ -184,14 +206,14 @@ class ProfileResolver:
     def step(self, lk: VehicleLink, law: LawParams) -> Commander | None:
         if self.requested == "velocity":
             self.why = "set by [live] command"
-            return Commander("velocity", law.omega_max_radps)
+            return self._velocity(lk, law)
         if self.requested == "auto" and lk.tel.capabilities is None and self.caps_asked < CAPS_ASKS:
             self.caps_asked += 1
             lk.command_long(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
             return None
         profile, self.why = resolve(self.requested, [lk])
         if profile == "velocity":
-            return Commander(profile, law.omega_max_radps)
+            return self._velocity(lk, law)
         if not all(n in lk.params for n in PLANE_PARAMS):
             lk.request_params(PLANE_PARAMS)
             return None
@@ -203,3 +225,12 @@ class ProfileResolver:
         for msg_id in PLANE_STREAMS:
             lk.set_message_interval(msg_id, PLANE_STREAM_HZ)
         return Commander(profile, law.omega_max_radps, limits)
+
+    def _velocity(self, lk: VehicleLink, law: LawParams) -> Commander:
+        air = air_relative(self.wind_compensation, [lk])
+        if air:
+            for msg_id in AIR_STREAMS:
+                lk.set_message_interval(msg_id, PLANE_STREAM_HZ)
+        return Commander(
+            "velocity", law.omega_max_radps, None, (law.v_min_mps, law.v_max_mps) if air else None
+        )

@@ -88,6 +88,8 @@ class FleetTelemetry:
     loop_least_s: NDArray[np.float64]  # the least TIMESYNC answer kept (NaN: none)
     armed: NDArray[np.bool_]
     guided: NDArray[np.bool_]
+    pos_boot_s: NDArray[np.float64]  # the position sample's time_boot_ms, in seconds (NaN: none)
+    att_boot_s: NDArray[np.float64]
 
     @classmethod
     def of(cls, links: Sequence[_Link]) -> FleetTelemetry:
@@ -107,9 +109,11 @@ class FleetTelemetry:
         with np.errstate(invalid="ignore"):
             pos = np.where(mapped, off + (boot_ms / 1e3) / sp, pos_raw)
             att = np.where(mapped & np.isfinite(att_raw), off + (att_boot_ms / 1e3) / sp, att_raw)
+        heard_pos = np.isfinite(pos_raw)
         return cls(
             north, east, yaw, vn, ve, yaw_rate, t_pos, pos, att, heard, down, off, sp, least,
-            armed != 0.0, guided != 0.0,
+            armed != 0.0, guided != 0.0, np.where(heard_pos, boot_ms / 1e3, np.nan),
+            np.where(np.isfinite(att_raw), att_boot_ms / 1e3, np.nan),
         )  # fmt: skip
 
     @property

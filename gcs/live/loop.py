@@ -314,6 +314,8 @@ class SupervisorLoop(ABC):
         cmd = self.mission.step(
             obs.t_m, np.where(active[:, None], obs.q_m, 0.0), np.where(active, obs.psi_rad, 0.0), active
         )
+        while self.mission.notes:
+            self.event(self.mission.notes.pop(0), obs.t_m)
         self._plan_off_loop()
         t2 = time.perf_counter()
         v_mps, omega_radps = self._act(obs, cmd, before)
@@ -430,6 +432,11 @@ class SupervisorLoop(ABC):
                 self.state = "done"
                 self.hold()
                 self.event(f"mission done, {self.mission.arrival_text()}; all vehicles LOITER")
+                break
+            if self.mission.unreachable is not None:
+                self.state = "stalled"
+                self.hold()
+                self.event(f"{self.mission.unreachable}; all vehicles LOITER")
                 break
             if until is not None and until(self):
                 break

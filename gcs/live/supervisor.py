@@ -26,10 +26,12 @@ from gcs.config import ScenarioConfig
 from gcs.errors import LinkError
 from gcs.formation.gains import GainDesign
 from gcs.link.commanding import (
+    AIR_STREAMS,
     PLANE_PARAMS,
     PLANE_STREAM_HZ,
     PLANE_STREAMS,
     Commander,
+    air_relative,
     check_plane_limits,
     resolve,
     wind_of,
@@ -41,9 +43,11 @@ from gcs.link.telemetry import FleetTelemetry, LinkHealth
 from gcs.link.vehicle import VehicleLink
 from gcs.live.loop import RENDEZVOUS_LEAD_REAL_S, RENDEZVOUS_LEAD_S, Stepper, SupervisorLoop
 from gcs.live.records import HealthRow, Observation, VehicleRow
-from gcs.mission import RENDEZVOUS, Command
+from gcs.mission import ASSEMBLE, RENDEZVOUS, Command
 from gcs.planning.rendezvous import BANK_TURN_HEADROOM
+from gcs.planning.wind import WIND_CALM_MPS
 from gcs.predict import MAX_PREDICT_S, CommandHistory, replay
+from gcs.statefilter import Estimate, SampleFilter
 from gcs.stats import median, nanmedian
 
 log = logging.getLogger("gcs.live.supervisor")
@@ -96,6 +100,9 @@ class Supervisor(SupervisorLoop):
         self.vehicle_t0_s: float | None = None  # vehicles' boot time when the mission clock started
         self.last_command: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
         self.commander = Commander("velocity", cfg.law.omega_max_radps)  # until prepare() resolves it
+        # between the links and the law: each vehicle's samples fused (None: the samples as they came)
+        self.filter = SampleFilter(n, cfg.filter.noise) if cfg.filter.kind == "ctrv" else None
+        self.estimate: Estimate | None = None
         self.profile_note = ""
         self._real_time_follows(speedup)
 
@@ -145,8 +152,9 @@ class Supervisor(SupervisorLoop):
         hz = live.telemetry_hz
         self.commander = self._commander()
         streams = [(mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, hz), (mavlink.MAVLINK_MSG_ID_ATTITUDE, hz)]
-        if self.commander.profile != "velocity":  # airspeed and wind, for the wind-aware set-points
-            streams += [(msg_id, min(hz, PLANE_STREAM_HZ)) for msg_id in PLANE_STREAMS]
+        if self.commander.reads_course:  # airspeed and wind, for the wind-aware set-points
+            wanted = PLANE_STREAMS if self.commander.profile != "velocity" else AIR_STREAMS
+            streams += [(msg_id, min(hz, PLANE_STREAM_HZ)) for msg_id in wanted]
         for msg_id, rate_hz in streams:
             self.links.command(  # sends it once to each vehicle and retries only the silent
                 lks,
@@ -284,6 +292,14 @@ class Supervisor(SupervisorLoop):
         # the heading at the position's stamp, then both carried through the commands in flight
         skew = np.clip(np.nan_to_num((t_pos - t_att) * self.speedup, posinf=0.0, neginf=0.0), -1.0, 1.0)
         psi0 = psi_att + omega * skew
+        if self.filter is not None:
+            est = self.filter.observe(x0, y0, vx, vy, psi0, omega, ft.pos_boot_s)
+            self.estimate = est
+            ok = np.isfinite(est.x_m)
+            x0, y0 = np.where(ok, est.x_m, x0), np.where(ok, est.y_m, y0)
+            vx = np.where(ok, est.speed_mps * np.cos(est.course_rad), vx)
+            vy = np.where(ok, est.speed_mps * np.sin(est.course_rad), vy)
+            omega, psi0 = np.where(ok, est.omega_radps, omega), np.where(ok, est.heading_rad, psi0)
         course = self.commander.by_course(self.by_agent)
         if course.any():
             # a vehicle in wind: the law's unicycle moves along its course, not its heading
@@ -462,19 +478,36 @@ class Supervisor(SupervisorLoop):
                 lk.request_params(PLANE_PARAMS)
             self.links.wait(lambda: all(all(n in lk.params for n in PLANE_PARAMS) for lk in lks), 3.0)
             limits = check_plane_limits(lks, law.v_min_mps, law.v_max_mps)
+        air = None
+        if profile == "velocity" and air_relative(live.wind_compensation, lks):
+            air = (law.v_min_mps, law.v_max_mps)
+            why += "; its speeds are airspeeds, the wind compensated along each course"
         log.info("command profile: %s (%s)", profile, why)
         self.profile_note = f"{profile} ({why})"
-        return Commander(profile, law.omega_max_radps, limits)
+        return Commander(profile, law.omega_max_radps, limits, air)
 
     def _before_step(self, obs: Observation) -> None:
         m = self.mission
-        if m.phase == RENDEZVOUS and m.rendezvous is None and m.pending_rendezvous is None:
-            # aircraft hold airspeed and bank to turn: the legs are timed at ground speeds each
-            # reaches on any course, and turn with room for the bank reversals
-            plane = self.commander.by_course(self.by_agent) & obs.active
-            links = [lk for lk, p in zip(self.by_agent, plane, strict=True) if p]
-            m.wind_mps = max((math.hypot(*wind_of(lk, obs.now_s, self.speedup)) for lk in links), default=0.0)
-            m.turn_fraction = BANK_TURN_HEADROOM if links else None
+        if self.estimate is not None:
+            est = self.estimate
+            m.pos_sigma_m = est.pos_sigma_m
+            reads_course = self.commander.by_course(self.by_agent)
+            m.heading_sigma_rad = np.where(reads_course, est.course_sigma_rad, est.heading_sigma_rad)
+        planning = m.phase == RENDEZVOUS and m.rendezvous is None and m.pending_rendezvous is None
+        if planning or m.phase == ASSEMBLE:
+            # vehicles that fly through the air: the legs are timed at ground speeds each reaches
+            # on any course, and the path turns at radii each flies downwind; aircraft that bank
+            # to turn leave room for the bank reversals
+            air = self.commander.by_course(self.by_agent) & obs.active
+            links = [lk for lk, p in zip(self.by_agent, air, strict=True) if p]
+            wind = max((math.hypot(*wind_of(lk, obs.now_s, self.speedup)) for lk in links), default=0.0)
+            m.wind_mps = wind if wind >= WIND_CALM_MPS else 0.0
+            banks = self.commander.profile != "velocity"
+            m.turn_fraction = BANK_TURN_HEADROOM if links and banks else None
+            if self.commander.air_speeds_mps is not None and links:  # the law's speeds are airspeeds
+                wn, we = np.mean(np.array([wind_of(lk, obs.now_s, self.speedup) for lk in links]), axis=0)
+                calm = math.hypot(wn, we) < WIND_CALM_MPS
+                m.wind_xy_mps = None if calm else np.array([we, wn])  # planar: x east, y north
         flying = obs.active & np.isfinite(self._last_cmd_t)
         if flying.any():
             gaps = (obs.now_s - self._last_cmd_t[flying]) * self.speedup

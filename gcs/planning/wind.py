@@ -1,0 +1,69 @@
+"""Flying through a steady wind, for vehicles whose speed limits are airspeeds (pure): the
+ground speeds they reach on a course, the turn radius they fly on every course, and the cruise
+that keeps them speed authority.
+
+The planar frame is the paper's; a wind is the air's velocity over the ground.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import NDArray
+
+from gcs.formation.law import LawParams
+
+WIND_CALM_MPS = 0.5  # a wind estimate below this is still air (the planner does not chase noise)
+
+
+def wind_radius_m(radius_m: float, c_mps: float, v_min_mps: float, wind_mps: float) -> float:
+    """The turn radius over the ground that a formation at ``c`` can fly on every course in a
+    steady wind, from the radius ``radius_m`` it flies in still air. Downwind a vehicle goes
+    at least ``V = max(c, v_min + wind)`` over the ground with the airspeed ``V - wind``, and a
+    circle of radius R there turns its heading at ``V^2 / (R (V - wind))``; that rate may be at
+    most the still-air one, ``c / radius_m``. (A turn at the heading-rate limit in wind is a
+    trochoid over the ground; this is the circle every such turn contains.)"""
+    if wind_mps <= 0:
+        return radius_m
+    v = max(c_mps, v_min_mps + wind_mps)
+    return max(radius_m, radius_m * v * v / ((v - wind_mps) * c_mps))
+
+
+def cruise_in_wind(law: LawParams, p: NDArray[np.float64], wind_xy_mps: NDArray[np.float64]) -> float:
+    """The cruise ground speed for vehicles whose speed limits are airspeeds, flying along the
+    unit direction ``p`` in a steady wind (planar, m/s): ``c``, moved inside the ground speeds
+    reachable along ``p`` by the smaller of ``u_max`` and a quarter of their width, so the
+    formation keeps speed authority both ways (downwind an airspeed of ``v_min`` can be faster
+    than ``c`` over the ground, and every vehicle would sit at its lower limit)."""
+    w = np.asarray(wind_xy_mps, dtype=float)
+    along = float(w @ np.asarray(p, dtype=float))
+    cross2 = max(float(w @ w) - along * along, 0.0)
+    if cross2 >= law.v_max_mps**2:
+        return law.c_mps
+    lo = along + math.sqrt(max(law.v_min_mps**2 - cross2, 0.0))
+    hi = along + math.sqrt(law.v_max_mps**2 - cross2)
+    keep = min(law.u_max_mps, 0.25 * (hi - lo))
+    return min(max(law.c_mps, lo + keep), hi - keep)
+
+
+WINDOW_KEPT = 0.25  # in a strong wind the legs still keep this share of the still-air speed window
+
+
+def ground_speed_window(
+    v_min_mps: float, v_max_mps: float, c_mps: float, wind_mps: float
+) -> tuple[float, float]:
+    """The ground speeds a vehicle whose speed limits are airspeeds reaches on every course in a
+    wind of ``wind_mps``: ``[v_min + w, v_max - w]``, holding ``c``. A wind that would leave
+    less than ``WINDOW_KEPT`` of the window is taken as that much less (the legs need a speed
+    window to be timed at all; a vehicle then meets its schedule only on its better courses).
+    The turns need no change: a steady wind adds no acceleration, so a path within
+    ``v_max - w`` and ``omega_max`` asks no more bank than ``v_max`` and ``omega_max`` do."""
+    width = v_max_mps - v_min_mps
+    w = min(max(0.0, float(wind_mps)), 0.5 * (1.0 - WINDOW_KEPT) * width)
+    lo, hi = v_min_mps + w, v_max_mps - w
+    if c_mps < lo:
+        return c_mps, c_mps + hi - lo
+    if c_mps > hi:
+        return c_mps - (hi - lo), c_mps
+    return lo, hi
