@@ -217,7 +217,8 @@ class Fleet:
             if lockstep:
                 assert proc is not None
                 stepper = PoolStepper(proc.control_ports, physics_hz)
-            sup = Supervisor(cfg, d, links, speedup=run_speedup, stepper=stepper)
+            truth = proc.true_states if lockstep and proc is not None else None
+            sup = Supervisor(cfg, d, links, speedup=run_speedup, stepper=stepper, truth=truth)
             fleet = cls(cfg, d, links, sup, out, proc)
             fleet.stepper = stepper
             sup.connect()
@@ -408,6 +409,16 @@ class Fleet:
             **sup.loop_metrics(),
             "events": [{"t_s": t, "event": e} for t, e in st.events],
             "tlog": str(RunFolder(self.out_dir).flight_tlog()),
+        }
+        m["phase_unreachable"] = sup.mission.unreachable
+        m["assembled_tolerance_m"] = sup.mission.assembled_tol_m
+        filt = getattr(sup, "filter", None)
+        check = getattr(sup, "truth_check", None)
+        m["state_filter"] = {
+            "kind": self.cfg.filter.kind,
+            "samples": filt.samples if filt is not None else None,
+            "restarts": int(filt.f.restarts.sum()) if filt is not None else None,
+            "error_against_truth": check.metrics() if check is not None else None,
         }
         if self.distributed:
             m["mode"] = "live-distributed"

@@ -11,11 +11,13 @@ import socket
 import subprocess
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path as FsPath
 from typing import Any
 
 import numpy as np
 import tomli_w
+from numpy.typing import NDArray
 
 from gcs import model
 from gcs.addressing import POOL_MAX_VEHICLES, vehicle_sysid
@@ -81,6 +83,16 @@ class PoolClient:
 
     def close(self) -> None:
         self.sock.close()
+
+
+@dataclass(frozen=True)
+class TrueStates:
+    """The pools' own states of their vehicles (vehicle seconds, NED), one row per agent."""
+
+    t_s: NDArray[np.float64]
+    north_m: NDArray[np.float64]
+    east_m: NDArray[np.float64]
+    yaw_rad: NDArray[np.float64]
 
 
 class PoolStepper:
@@ -308,6 +320,21 @@ class SimPools:
     def urls(self) -> list[str]:
         """One link URL per agent, in agent order."""
         return [u for p in self.pools for u in p.urls()]
+
+    def true_states(self) -> TrueStates:
+        """Every vehicle's true state now (the pools' control port ``stats``: what the vehicle
+        is, not what it sends), in agent order; a lockstep run asks between steps."""
+        rows: list[dict[str, Any]] = []
+        for p in self.pools:
+            ctl = PoolClient(p.control_port)
+            try:
+                ids = [vehicle_sysid(a) for a in p.agents]
+                rows += ctl.request({"cmd": "stats", "ids": ids})["vehicles"]
+            finally:
+                ctl.close()
+        return TrueStates(
+            *(np.array([r[k] for r in rows], dtype=float) for k in ("t_s", "north_m", "east_m", "yaw_rad"))
+        )
 
     def set_faults(self, faults: dict[str, dict[str, Any]]) -> None:
         try:

@@ -42,7 +42,9 @@ from gcs.link.linkset import LinkSet
 from gcs.link.telemetry import FleetTelemetry, LinkHealth
 from gcs.link.vehicle import VehicleLink
 from gcs.live.loop import RENDEZVOUS_LEAD_REAL_S, RENDEZVOUS_LEAD_S, Stepper, SupervisorLoop
+from gcs.live.pools import TrueStates
 from gcs.live.records import HealthRow, Observation, VehicleRow
+from gcs.live.truth import TruthCheck
 from gcs.mission import ASSEMBLE, RENDEZVOUS, Command
 from gcs.planning.rendezvous import BANK_TURN_HEADROOM
 from gcs.planning.wind import WIND_CALM_MPS
@@ -67,9 +69,11 @@ class Supervisor(SupervisorLoop):
         speedup: float = 1.0,
         clock: Callable[[], float] = time.monotonic,
         stepper: Stepper | None = None,
+        truth: Callable[[], TrueStates] | None = None,
     ) -> None:
         """``stepper``: a lockstep pool; the supervisor then runs on its virtual clock (speed-up
-        1) and steps it one control period per tick, so every number is exact."""
+        1) and steps it one control period per tick, so every number is exact. ``truth``: the
+        pool's own states, for the run's report of the state errors."""
         if stepper is not None:
             clock, speedup = stepper.clock, 1.0
             for lk in links.links:
@@ -103,6 +107,8 @@ class Supervisor(SupervisorLoop):
         # between the links and the law: each vehicle's samples fused (None: the samples as they came)
         self.filter = SampleFilter(n, cfg.filter.noise) if cfg.filter.kind == "ctrv" else None
         self.estimate: Estimate | None = None
+        self.truth_check = TruthCheck(truth) if truth is not None else None
+        self._raw: tuple[NDArray[np.float64], ...] = ()  # the latest samples, planar (x, y, vx, vy, t)
         self.profile_note = ""
         self._real_time_follows(speedup)
 
@@ -292,6 +298,7 @@ class Supervisor(SupervisorLoop):
         # the heading at the position's stamp, then both carried through the commands in flight
         skew = np.clip(np.nan_to_num((t_pos - t_att) * self.speedup, posinf=0.0, neginf=0.0), -1.0, 1.0)
         psi0 = psi_att + omega * skew
+        self._raw = (x0, y0, vx, vy, ft.pos_boot_s)
         if self.filter is not None:
             est = self.filter.observe(x0, y0, vx, vy, psi0, omega, ft.pos_boot_s)
             self.estimate = est
@@ -488,6 +495,8 @@ class Supervisor(SupervisorLoop):
 
     def _before_step(self, obs: Observation) -> None:
         m = self.mission
+        if self.truth_check is not None and self._raw:
+            self.truth_check.sample(obs.t_m, obs.active, self.filter, self._raw)
         if self.estimate is not None:
             est = self.estimate
             m.pos_sigma_m = est.pos_sigma_m
