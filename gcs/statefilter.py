@@ -82,23 +82,27 @@ def ctrv_move(s: NDArray[np.float64], dt_s: NDArray[np.float64]) -> NDArray[np.f
     return out
 
 
-def _differences(fn, s: NDArray[np.float64], m: int) -> NDArray[np.float64]:  # type: ignore[no-untyped-def]
-    """d fn / d s, (n, m, 7), by central differences."""
-    n = s.shape[0]
-    jac = np.empty((n, m, N_STATE))
-    for k in range(N_STATE):
-        h = 1e-6 * np.maximum(1.0, np.abs(s[:, k]))
-        sp, sm = s.copy(), s.copy()
-        sp[:, k] += h
-        sm[:, k] -= h
-        jac[:, :, k] = (fn(sp) - fn(sm)) / (2.0 * h)[:, None]
-    return jac
-
-
 def ctrv_jacobian(s: NDArray[np.float64], dt_s: NDArray[np.float64]) -> NDArray[np.float64]:
-    """d ctrv_move / d s, (n, 7, 7), by central differences (the arc's closed form has a
-    removable singularity at zero turn rate; the differences do not)."""
-    return _differences(lambda x: ctrv_move(x, dt_s), s, N_STATE)
+    """d ctrv_move / d s, (n, 7, 7), in closed form (the arc's chord through ``sinc``, smooth
+    through zero turn rate)."""
+    n = s.shape[0]
+    c, v, w = s[:, 2], s[:, 3], s[:, 4]
+    half = 0.5 * w * dt_s
+    small = np.abs(half) < 1e-4
+    hs = np.where(small, 1.0, half)
+    sinc = np.where(small, 1.0 - half * half / 6.0, np.sin(half) / hs)
+    dsinc = np.where(small, -half / 3.0, (half * np.cos(half) - np.sin(half)) / (hs * hs))
+    chord = v * dt_s * sinc
+    ca, sa = np.cos(c + half), np.sin(c + half)
+    dchord_dw = v * dt_s * dsinc * 0.5 * dt_s
+    jac = np.zeros((n, N_STATE, N_STATE))
+    jac[:, np.arange(N_STATE), np.arange(N_STATE)] = 1.0
+    jac[:, 0, 2], jac[:, 1, 2] = -chord * sa, chord * ca
+    jac[:, 0, 3], jac[:, 1, 3] = dt_s * sinc * ca, dt_s * sinc * sa
+    jac[:, 0, 4] = dchord_dw * ca - chord * sa * 0.5 * dt_s
+    jac[:, 1, 4] = dchord_dw * sa + chord * ca * 0.5 * dt_s
+    jac[:, 2, 4] = dt_s
+    return jac
 
 
 def process_noise(
@@ -125,26 +129,34 @@ def air_velocity(s: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[n
     return s[:, 3] * np.cos(s[:, 2]) - s[:, 5], s[:, 3] * np.sin(s[:, 2]) - s[:, 6]
 
 
-def expected_measurements(s: NDArray[np.float64]) -> NDArray[np.float64]:
-    """``h(s)`` (n, 7): position, ground velocity, heading, yaw rate (steady wind), airspeed."""
-    c, v, w = s[:, 2], s[:, 3], s[:, 4]
-    cc, sc = np.cos(c), np.sin(c)
-    ax, ay = air_velocity(s)
-    a2 = np.maximum(ax * ax + ay * ay, 1e-6)
-    rate = v * w * (ax * cc + ay * sc) / a2
-    return np.stack([s[:, 0], s[:, 1], v * cc, v * sc, np.arctan2(ay, ax), rate, np.sqrt(a2)], axis=1)
-
-
 def measure(s: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """``h(s)`` (n, 7) and its Jacobian (n, 7, 7) (the heading's differences wrapped)."""
-
-    def h(x: NDArray[np.float64]) -> NDArray[np.float64]:
-        z = expected_measurements(x)
-        z[:, 4] = z0[:, 4] + wrap_pi(z[:, 4] - z0[:, 4])
-        return z
-
-    z0 = expected_measurements(s)
-    return z0, _differences(h, s, N_MEAS)
+    """``h(s)`` (n, 7) and its Jacobian (n, 7, 7), in closed form."""
+    n = s.shape[0]
+    c, v, w, wx, wy = s[:, 2], s[:, 3], s[:, 4], s[:, 5], s[:, 6]
+    cc, sc = np.cos(c), np.sin(c)
+    ax, ay = v * cc - wx, v * sc - wy
+    a2 = np.maximum(ax * ax + ay * ay, 1e-6)
+    a1 = np.sqrt(a2)
+    d = ax * cc + ay * sc  # the air velocity along the course: v - wind along it
+    rate = v * w * d / a2
+    z = np.stack([s[:, 0], s[:, 1], v * cc, v * sc, np.arctan2(ay, ax), rate, a1], axis=1)
+    jac = np.zeros((n, N_MEAS, N_STATE))
+    jac[:, 0, 0] = jac[:, 1, 1] = 1.0
+    jac[:, 2, 2], jac[:, 2, 3] = -v * sc, cc
+    jac[:, 3, 2], jac[:, 3, 3] = v * cc, sc
+    # d(ax, ay) / d(c, v, wx, wy)
+    dax = (-v * sc, cc, -1.0, 0.0)
+    day = (v * cc, sc, 0.0, -1.0)
+    cols = (2, 3, 5, 6)
+    dd = (wx * sc - wy * cc, 1.0, -cc, -sc)  # d(d) / d(c, v, wx, wy)
+    for k, col in enumerate(cols):
+        da2 = 2.0 * (ax * dax[k] + ay * day[k])
+        jac[:, 4, col] = (ax * day[k] - ay * dax[k]) / a2
+        jac[:, 6, col] = 0.5 * da2 / a1
+        dv = 1.0 if col == 3 else 0.0
+        jac[:, 5, col] = w * (dv * d + v * dd[k]) / a2 - rate * da2 / a2
+    jac[:, 5, 4] = v * d / a2
+    return z, jac
 
 
 def predict(
@@ -282,8 +294,17 @@ class CtrvFilter:
 
     @property
     def heading_sigma_rad(self) -> NDArray[np.float64]:
-        j = measure(self.s)[1][:, 4, :]
-        return np.sqrt(np.maximum(np.einsum("ni,nij,nj->n", j, self.p, j), 0.0))
+        """The heading's standard deviation, through its gradient in (course, speed, wind)."""
+        st = self.s
+        c, v = st[:, 2], st[:, 3]
+        cc, sc = np.cos(c), np.sin(c)
+        ax, ay = air_velocity(st)
+        a2 = np.maximum(ax * ax + ay * ay, 1e-6)
+        g = np.zeros((self.n, N_STATE))
+        g[:, 2] = v * (ax * cc + ay * sc) / a2
+        g[:, 3] = (ax * sc - ay * cc) / a2
+        g[:, 5], g[:, 6] = ay / a2, -ax / a2
+        return np.sqrt(np.maximum(np.einsum("ni,nij,nj->n", g, self.p, g), 0.0))
 
 
 @dataclass(frozen=True)

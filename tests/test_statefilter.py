@@ -16,6 +16,7 @@ from gcs.statefilter import (
     SampleFilter,
     ctrv_jacobian,
     ctrv_move,
+    measure,
     wrap_pi,
 )
 
@@ -118,20 +119,27 @@ def test_exact_samples_are_followed_closely() -> None:
     assert np.allclose(wrap_pi(f.heading_rad - truth[-1][:, 2]), 0.0, atol=1e-3)
 
 
-def test_the_arc_and_its_jacobian() -> None:
-    """The move is the exact constant-turn arc (a quarter circle of radius v / omega here) and
-    the Jacobian matches central differences of it, also at zero turn rate."""
+def test_the_arc_the_measurements_and_their_jacobians() -> None:
+    """The move is the exact constant-turn arc (a quarter circle of radius v / omega here); the
+    closed-form Jacobians of the move and of the measurements match central differences, also
+    at zero turn rate and in wind."""
     s = np.array([[0.0, 0.0, 0.0, 10.0, 0.1, 0.0, 0.0], [1.0, 2.0, 1.0, 5.0, 0.0, 0.2, -1.0]])
     dt = np.array([math.pi / 2 / 0.1, 2.0])
     out = ctrv_move(s, dt)
     assert out[0, :3] == pytest.approx([100.0, 100.0, math.pi / 2])
     assert out[1, :2] == pytest.approx([1.0 + 10.0 * math.cos(1.0), 2.0 + 10.0 * math.sin(1.0)])
     jac = ctrv_jacobian(s, dt)
+    _, hj = measure(s)
+    z0 = measure(s)[0]
     for k in range(7):
         h = np.zeros(7)
-        h[k] = 1e-4
-        num = (ctrv_move(s + h, dt) - ctrv_move(s - h, dt)) / 2e-4
-        assert np.allclose(jac[:, :, k], num, atol=1e-4)
+        h[k] = 1e-5
+        num = (ctrv_move(s + h, dt) - ctrv_move(s - h, dt)) / 2e-5
+        assert np.allclose(jac[:, :, k], num, atol=1e-5)
+        dz = measure(s + h)[0] - measure(s - h)[0]
+        dz[:, 4] = wrap_pi(dz[:, 4])
+        assert np.allclose(hj[:, :, k], dz / 2e-5, atol=1e-5), (k, hj[:, :, k], dz / 2e-5)
+    assert np.all(np.isfinite(z0))
 
 
 def test_a_gap_a_reboot_and_a_jump_start_the_row_again() -> None:

@@ -14,6 +14,7 @@ from numpy.typing import NDArray
 
 from gcs.formation.law import LawParams
 
+KEEP_FULL_WIND_MPS = 2.0  # the cruise's speed authority is kept in full from this wind up
 WIND_CALM_MPS = 0.5  # a wind estimate below this is still air (the planner does not chase noise)
 
 
@@ -32,18 +33,20 @@ def wind_radius_m(radius_m: float, c_mps: float, v_min_mps: float, wind_mps: flo
 
 def cruise_in_wind(law: LawParams, p: NDArray[np.float64], wind_xy_mps: NDArray[np.float64]) -> float:
     """The cruise ground speed for vehicles whose speed limits are airspeeds, flying along the
-    unit direction ``p`` in a steady wind (planar, m/s): ``c``, moved inside the ground speeds
-    reachable along ``p`` by the smaller of ``u_max`` and a quarter of their width, so the
-    formation keeps speed authority both ways (downwind an airspeed of ``v_min`` can be faster
-    than ``c`` over the ground, and every vehicle would sit at its lower limit)."""
+    unit direction ``p`` in a steady wind (planar, m/s): at least ``keep`` above the slowest
+    ground speed reachable along ``p`` and below the fastest, where ``keep`` is the smaller of
+    ``u_max`` and a quarter of their width, scaled in from zero at still air to full at
+    ``KEEP_FULL_WIND_MPS``. Downwind an airspeed of ``v_min`` can be faster than ``c`` over the
+    ground: every vehicle would sit at its lower limit, and the law could slow none."""
     w = np.asarray(wind_xy_mps, dtype=float)
+    speed = math.hypot(w[0], w[1])
     along = float(w @ np.asarray(p, dtype=float))
-    cross2 = max(float(w @ w) - along * along, 0.0)
-    if cross2 >= law.v_max_mps**2:
+    cross2 = max(speed * speed - along * along, 0.0)
+    if speed == 0.0 or cross2 >= law.v_max_mps**2:
         return law.c_mps
     lo = along + math.sqrt(max(law.v_min_mps**2 - cross2, 0.0))
     hi = along + math.sqrt(law.v_max_mps**2 - cross2)
-    keep = min(law.u_max_mps, 0.25 * (hi - lo))
+    keep = min(law.u_max_mps, 0.25 * (hi - lo)) * min(1.0, speed / KEEP_FULL_WIND_MPS)
     return min(max(law.c_mps, lo + keep), hi - keep)
 
 
