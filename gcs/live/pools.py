@@ -85,6 +85,9 @@ class PoolClient:
         self.sock.close()
 
 
+TRUTH_BATCH = 40  # vehicles per stats request: their summaries fit one datagram
+
+
 @dataclass(frozen=True)
 class TrueStates:
     """The pools' own states of their vehicles (vehicle seconds, NED), one row per agent."""
@@ -329,7 +332,8 @@ class SimPools:
             ctl = PoolClient(p.control_port)
             try:
                 ids = [vehicle_sysid(a) for a in p.agents]
-                rows += ctl.request({"cmd": "stats", "ids": ids})["vehicles"]
+                for k in range(0, len(ids), TRUTH_BATCH):  # a reply is one datagram
+                    rows += ctl.request({"cmd": "stats", "ids": ids[k : k + TRUTH_BATCH]})["vehicles"]
             finally:
                 ctl.close()
         return TrueStates(
