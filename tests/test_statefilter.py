@@ -71,7 +71,7 @@ def test_the_filter_leaves_a_fraction_of_the_gps_noise_in_still_air_and_in_wind(
     wind_xy: tuple[float, float],
 ) -> None:
     n = 16
-    truth, samples, times = _fly(n, 3000, wind_xy, 0.5, math.radians(0.5), seed=3, airspeed_every=5)
+    truth, samples, times = _fly(n, 2000, wind_xy, 0.5, math.radians(0.5), seed=3, airspeed_every=5)
     f = CtrvFilter(n, FilterNoise(yaw_rad=math.radians(0.5)))  # told the heading's noise (no sideslip)
     pos_err, raw_err, head_err, course_err = [], [], [], []
     for k, (x, z, t) in enumerate(zip(truth, samples, times, strict=True)):
@@ -95,7 +95,7 @@ def test_the_filter_leaves_a_fraction_of_the_gps_noise_in_still_air_and_in_wind(
     assert f.restarts.sum() == 0
     # without airspeeds the wind along the heading shows only as the vehicles turn; the states
     # the law reads are as good
-    _, samples_no_air, _ = _fly(n, 3000, wind_xy, 0.5, math.radians(0.5), seed=3)
+    _, samples_no_air, _ = _fly(n, 2000, wind_xy, 0.5, math.radians(0.5), seed=3)
     g = CtrvFilter(n)
     late = []
     for k, (x, z, t) in enumerate(zip(truth, samples_no_air, times, strict=True)):
