@@ -73,7 +73,7 @@ def test_the_filter_leaves_a_fraction_of_the_gps_noise_in_still_air_and_in_wind(
     n = 16
     truth, samples, times = _fly(n, 2000, wind_xy, 0.5, math.radians(0.5), seed=3, airspeed_every=5)
     f = CtrvFilter(n, FilterNoise(yaw_rad=math.radians(0.5)))  # told the heading's noise (no sideslip)
-    pos_err, raw_err, head_err, course_err = [], [], [], []
+    pos_err, raw_err, head_err, course_err, wind_err = [], [], [], [], []
     for k, (x, z, t) in enumerate(zip(truth, samples, times, strict=True)):
         f.step(z, t)
         if k < 200:  # settling
@@ -82,6 +82,7 @@ def test_the_filter_leaves_a_fraction_of_the_gps_noise_in_still_air_and_in_wind(
         raw_err.append(np.hypot(*(z[:, :2] - x[:, :2]).T))
         head_err.append(np.abs(wrap_pi(f.heading_rad - x[:, 2])))
         course_err.append(np.abs(wrap_pi(f.s[:, 2] - x[:, 3])))
+        wind_err.append(np.hypot(*(f.s[:, 5:7] - np.array(wind_xy)).T))
     pos, raw = np.array(pos_err), np.array(raw_err)
     assert np.percentile(raw, 95) > 1.0  # 0.5 m per axis
     assert np.percentile(pos, 95) < 0.25 * np.percentile(raw, 95)
@@ -91,7 +92,8 @@ def test_the_filter_leaves_a_fraction_of_the_gps_noise_in_still_air_and_in_wind(
     # the course, from the ground velocity: in a strong wind it turns at no constant rate
     assert math.degrees(np.percentile(course_err, 95)) < (0.1 if wind_xy == (0.0, 0.0) else 0.5)
     # the wind: ground velocity minus the air velocity (airspeed along the heading)
-    assert np.allclose(f.s[:, 5:7], np.array(wind_xy), atol=0.5)
+    # (within the 1 m/s the filter allows VFR_HUD's airspeed; 5 m/s of wind is 0.23 / 0.74 m/s off)
+    assert np.percentile(wind_err, 50) < 0.3 and np.percentile(wind_err, 95) < 1.0
     assert f.restarts.sum() == 0
     # without airspeeds the wind along the heading shows only as the vehicles turn; the states
     # the law reads are as good
