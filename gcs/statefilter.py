@@ -173,7 +173,6 @@ def update(
     """The posterior ``(s, P)`` after measurements ``z`` (n, 7) with variances ``r_diag`` (7,);
     NaN entries are not taken. Also returns each row's normalised position innovation
     (its Mahalanobis distance, NaN where no position was measured)."""
-    n = s.shape[0]
     zh, hj = measure(s)
     taken = np.isfinite(z)
     y = np.where(taken, z - zh, 0.0)
@@ -182,16 +181,14 @@ def update(
     hj = hj * taken[:, :, None]
     sm = hj @ p @ hj.transpose(0, 2, 1)
     sm[:, np.arange(N_MEAS), np.arange(N_MEAS)] += rr
-    k = p @ hj.transpose(0, 2, 1) @ np.linalg.inv(sm)
+    pht = p @ hj.transpose(0, 2, 1)
+    k = pht @ np.linalg.inv(sm)
     s_new = s + (k @ y[:, :, None])[:, :, 0]
-    ikh = np.eye(N_STATE)[None] - k @ hj
-    # Joseph form: stays symmetric positive definite under round-off
-    r_mat = np.zeros((n, N_MEAS, N_MEAS))
-    r_mat[:, np.arange(N_MEAS), np.arange(N_MEAS)] = rr
-    p_new = ikh @ p @ ikh.transpose(0, 2, 1) + k @ r_mat @ k.transpose(0, 2, 1)
-    pos = sm[:, :2, :2]
-    with np.errstate(invalid="ignore"):
-        d2 = np.einsum("ni,nij,nj->n", y[:, :2], np.linalg.inv(pos), y[:, :2])
+    p_new = p - k @ pht.transpose(0, 2, 1)
+    # the position innovation's Mahalanobis distance, through the 2 x 2 inverse in closed form
+    a, b, d = sm[:, 0, 0], sm[:, 0, 1], sm[:, 1, 1]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        d2 = (d * y[:, 0] ** 2 - 2.0 * b * y[:, 0] * y[:, 1] + a * y[:, 1] ** 2) / (a * d - b * b)
     return s_new, 0.5 * (p_new + p_new.transpose(0, 2, 1)), np.where(taken[:, 0], np.sqrt(d2), np.nan)
 
 

@@ -36,7 +36,12 @@ lag_v_s = 1.0
 
 
 def _example1(tmp_path: Path, extra: str = "", tracking: bool = True) -> Path:
+    """Example 1 with the issue's conditions; its path ends 200 m short, after one half turn
+    (the suite's time goes to the assembly, where the noise and the wind bite)."""
     text = (ROOT / "configs" / "paper-example1-16.toml").read_text()
+    text = text.replace("goal = [380.0, 0.0, 180.0]", "goal = [-200.0, -180.0, 0.0]").replace(
+        '"RSR"', '"LSL"'
+    )
     if tracking:
         text = text.replace("path_tracking = false", "path_tracking = true")
     p = tmp_path / "example1-all-at-once.toml"
@@ -53,8 +58,7 @@ def _fly(cfg: Path, out: Path) -> dict:
 
 def test_example1_in_wind_with_noise_and_lags_completes_on_its_path(tmp_path: Path) -> None:
     """Velocity profile on the paper's unicycles (fixed-wing MAV_TYPE: their speeds are
-    airspeeds), path tracking on. Measured: assembly 211 s, waypoint error 0.66 m, closest
-    17.2 m; the filter leaves 0.09 m (95th percentile) of the raw samples' 1.22 m."""
+    airspeeds), path tracking on."""
     m = _fly(_example1(tmp_path), tmp_path / "run")
     events = [e["event"] for e in m["events"]]
     assert m["completed"], events
@@ -65,7 +69,12 @@ def test_example1_in_wind_with_noise_and_lags_completes_on_its_path(tmp_path: Pa
     assert err["raw_p95_m"] > 1.0 and err["filtered_p95_m"] < 0.2 * err["raw_p95_m"]
     # the paper's 90 m arcs cannot be flown downwind at v_min = c: the path turns wider, and says so
     assert any(e.startswith("path: turns of radius 15") for e in events), events
-    assert m["path_length_m"] > 945.4867
+    assert m["path_length_m"] > 483.0  # the 90 m arcs' length
+    print(
+        f"all at once: assembly {m['assembly_time_s']:.1f} s, waypoint {m['waypoint_error_max_m']} m, "
+        f"closest {m['min_interagent_distance_m']:.2f} m, filter {err['filtered_p95_m']} m, "
+        f"raw {err['raw_p95_m']} m"
+    )
 
 
 def test_without_the_filter_the_assembly_stops_at_its_timeout_and_says_why(tmp_path: Path) -> None:
