@@ -167,6 +167,7 @@ class Mission:
         # or vehicles that reach the law's speeds over the ground): the assembly cruises at
         # cruise_in_wind
         self.wind_xy_mps: NDArray[np.float64] | None = None
+        self.air_speeds_mps: tuple[float, float] | None = None  # their airspeed envelope (None: the limits)
         self.turn_fraction: float | None = None  # of omega_max the legs turn at (None: TURN_HEADROOM)
         psi0 = cfg.path.start[2] if cfg.path is not None else cfg.heading_rad
         self.p0 = np.array([math.cos(psi0), math.sin(psi0)])
@@ -431,7 +432,9 @@ class Mission:
         p_r = p[order] if p.ndim == 2 else p  # per-vehicle guidance directions follow their vehicles
         law = cfg.law
         if self.wind_xy_mps is not None and self.phase == ASSEMBLE:
-            law = dataclasses.replace(law, c_mps=cruise_in_wind(law, self.p0, self.wind_xy_mps))
+            law = dataclasses.replace(
+                law, c_mps=cruise_in_wind(law, self.p0, self.wind_xy_mps, self.air_speeds_mps)
+            )
         v_r, w_r = formation_step(q[order], psi[order], self.graph, law, p_r, None, ar)
         v, omega = np.empty_like(v_r), np.empty_like(w_r)
         v[order], omega[order] = v_r, w_r

@@ -513,10 +513,15 @@ class Supervisor(SupervisorLoop):
             m.wind_mps = wind if wind >= WIND_CALM_MPS else 0.0
             banks = self.commander.profile != "velocity"
             m.turn_fraction = BANK_TURN_HEADROOM if links and banks else None
-            if self.commander.air_speeds_mps is not None and links:  # the law's speeds are airspeeds
+            lim = self.commander.limits
+            envelope = self.commander.air_speeds_mps or (lim and (lim.airspeed_min_mps, lim.airspeed_max_mps))
+            if (
+                envelope and links
+            ):  # vehicles flying airspeeds: the assembly cruises where they keep authority
                 wn, we = np.mean(np.array([wind_of(lk, obs.now_s, self.speedup) for lk in links]), axis=0)
                 calm = math.hypot(wn, we) < WIND_CALM_MPS
                 m.wind_xy_mps = None if calm else np.array([we, wn])  # planar: x east, y north
+                m.air_speeds_mps = envelope
         flying = obs.active & np.isfinite(self._last_cmd_t)
         if flying.any():
             gaps = (obs.now_s - self._last_cmd_t[flying]) * self.speedup

@@ -31,9 +31,15 @@ def wind_radius_m(radius_m: float, c_mps: float, v_min_mps: float, wind_mps: flo
     return max(radius_m, radius_m * v * v / ((v - wind_mps) * c_mps))
 
 
-def cruise_in_wind(law: LawParams, p: NDArray[np.float64], wind_xy_mps: NDArray[np.float64]) -> float:
-    """The cruise ground speed for vehicles whose speed limits are airspeeds, flying along the
-    unit direction ``p`` in a steady wind (planar, m/s): at least ``keep`` above the slowest
+def cruise_in_wind(
+    law: LawParams,
+    p: NDArray[np.float64],
+    wind_xy_mps: NDArray[np.float64],
+    airspeeds_mps: tuple[float, float] | None = None,
+) -> float:
+    """The cruise ground speed for vehicles flying airspeeds in ``airspeeds_mps`` (default the
+    law's limits; an ArduPlane's ``AIRSPEED_MIN..MAX``), along the unit direction ``p`` in a
+    steady wind (planar, m/s): at least ``keep`` above the slowest
     ground speed reachable along ``p`` and below the fastest, where ``keep`` is the smaller of
     ``u_max`` and a quarter of their width, scaled in from zero at still air to full at
     ``KEEP_FULL_WIND_MPS``. Downwind an airspeed of ``v_min`` can be faster than ``c`` over the
@@ -42,10 +48,11 @@ def cruise_in_wind(law: LawParams, p: NDArray[np.float64], wind_xy_mps: NDArray[
     speed = math.hypot(w[0], w[1])
     along = float(w @ np.asarray(p, dtype=float))
     cross2 = max(speed * speed - along * along, 0.0)
-    if speed == 0.0 or cross2 >= law.v_max_mps**2:
+    a_lo, a_hi = (law.v_min_mps, law.v_max_mps) if airspeeds_mps is None else airspeeds_mps
+    if speed == 0.0 or cross2 >= a_hi**2:
         return law.c_mps
-    lo = along + math.sqrt(max(law.v_min_mps**2 - cross2, 0.0))
-    hi = along + math.sqrt(law.v_max_mps**2 - cross2)
+    lo = along + math.sqrt(max(a_lo**2 - cross2, 0.0))
+    hi = along + math.sqrt(a_hi**2 - cross2)
     keep = min(law.u_max_mps, 0.25 * (hi - lo)) * min(1.0, speed / KEEP_FULL_WIND_MPS)
     return min(max(law.c_mps, lo + keep), hi - keep)
 
