@@ -5,6 +5,7 @@ from __future__ import annotations
 import statistics
 import time
 from collections.abc import Callable
+from typing import Any
 
 
 def median_s(fn: Callable[[], object], repeat: int = 7, number: int = 1) -> float:
@@ -24,3 +25,22 @@ def fmt_s(seconds: float) -> str:
         if seconds >= scale:
             return f"{seconds / scale:8.2f} {unit}"
     return f"{seconds * 1e9:8.1f} ns"
+
+
+def fly_lockstep(data: dict[str, Any]) -> tuple[str, dict[str, Any]]:
+    """Fly the scenario ``data`` (a parsed TOML table) centralised in lockstep on the simulated
+    pool, in a temporary folder: the final state and the run's metrics."""
+    import tempfile
+    from pathlib import Path
+
+    import tomli_w
+
+    from gcs.fleet import Fleet
+
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "scenario.toml"
+        path.write_text(tomli_w.dumps(data))
+        with Fleet.connect(path, sim=True, lockstep=True, out_dir=Path(tmp) / "run") as fleet:
+            fleet.arm()
+            final = fleet.fly()
+            return final, fleet.write_report(compare_model=False, figures_png=False)

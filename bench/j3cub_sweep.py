@@ -11,15 +11,12 @@ from __future__ import annotations
 import argparse
 import copy
 import json
-import tempfile
 import tomllib
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
-import tomli_w
-
-from gcs.fleet import Fleet
+from bench.common import fly_lockstep
 
 CONFIG = Path(__file__).resolve().parents[1] / "configs" / "jsbsim-j3cub-6.toml"
 
@@ -50,13 +47,7 @@ def fly(label: str, overrides: dict[str, dict[str, Any]]) -> dict[str, Any]:
     data = copy.deepcopy(data)
     for table, kv in overrides.items():
         data.setdefault(table, {}).update(kv)
-    with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / "scenario.toml"
-        path.write_text(tomli_w.dumps(data))
-        with Fleet.connect(path, sim=True, lockstep=True, out_dir=Path(tmp) / "run") as fleet:
-            fleet.arm()
-            final = fleet.fly()
-            m = fleet.write_report(compare_model=False)
+    final, m = fly_lockstep(data)
     return {
         "case": label,
         "final_state": final,

@@ -16,15 +16,12 @@ import argparse
 import copy
 import json
 import math
-import tempfile
 import tomllib
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
-import tomli_w
-
-from gcs.fleet import Fleet
+from bench.common import fly_lockstep
 
 CONFIG = Path(__file__).resolve().parents[1] / "configs" / "paper-example1-16.toml"
 DIRECTIONS_DEG = (0, 45, 90, 135, 180, 225, 270, 315)
@@ -68,13 +65,7 @@ def fly(label: str, sim: dict[str, Any], seed: int, vehicle: str) -> dict[str, A
         data["sim"].update({"vehicle": "fixed-wing", "autopilot": "arduplane"})
         for k in LAGS:  # the airframe's own roll and speed dynamics stand for the lags
             data["sim"].pop(k)
-    with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / "scenario.toml"
-        path.write_text(tomli_w.dumps(data))
-        with Fleet.connect(path, sim=True, lockstep=True, out_dir=Path(tmp) / "run") as fleet:
-            fleet.arm()
-            final = fleet.fly()
-            m = fleet.write_report(compare_model=False, figures_png=False)
+    final, m = fly_lockstep(data)
     err = m["state_filter"]["error_against_truth"] or {}
     return {
         "cell": label,

@@ -99,12 +99,12 @@ def test_the_filter_leaves_a_fraction_of_the_gps_noise_in_still_air_and_in_wind(
     # the law reads are as good
     _, samples_no_air, _ = _fly(n, 2000, wind_xy, 0.5, math.radians(0.5), seed=3)
     g = CtrvFilter(n)
-    late = []
+    settled_err = []  # position errors once settled (samples, not seconds of wall clock)
     for k, (x, z, t) in enumerate(zip(truth, samples_no_air, times, strict=True)):
         g.step(z, t)
         if k >= 200:
-            late.append(np.hypot(*(g.s[:, :2] - x[:, :2]).T))
-    assert np.percentile(late, 95) < 0.25 * np.percentile(raw, 95)
+            settled_err.append(np.hypot(*(g.s[:, :2] - x[:, :2]).T))
+    assert np.percentile(settled_err, 95) < 0.25 * np.percentile(raw, 95)
     # its own standard deviations are of the size of the errors it leaves
     assert 0.2 < np.percentile(pos, 50) / np.median(f.pos_sigma_m) < 5.0
 

@@ -497,28 +497,29 @@ class Supervisor(SupervisorLoop):
         m = self.mission
         if self.truth_check is not None and self._raw:
             self.truth_check.sample(obs.t_m, obs.active, self.filter, self._raw)
+        reads_course = self.commander.by_course(self.by_agent)
         if self.estimate is not None:
             est = self.estimate
             m.pos_sigma_m = est.pos_sigma_m
-            reads_course = self.commander.by_course(self.by_agent)
             m.heading_sigma_rad = np.where(reads_course, est.course_sigma_rad, est.heading_sigma_rad)
         planning = m.phase == RENDEZVOUS and m.rendezvous is None and m.pending_rendezvous is None
         if planning or m.phase == ASSEMBLE:
             # vehicles that fly through the air: the legs are timed at ground speeds each reaches
             # on any course, and the path turns at radii each flies downwind; aircraft that bank
             # to turn leave room for the bank reversals
-            air = self.commander.by_course(self.by_agent) & obs.active
-            links = [lk for lk, p in zip(self.by_agent, air, strict=True) if p]
-            wind = max((math.hypot(*wind_of(lk, obs.now_s, self.speedup)) for lk in links), default=0.0)
+            air = reads_course & obs.active
+            winds = np.array(
+                [wind_of(lk, obs.now_s, self.speedup) for lk, p in zip(self.by_agent, air, strict=True) if p]
+            ).reshape(-1, 2)  # (north, east) per vehicle flying through the air
+            wind = float(np.max(np.hypot(winds[:, 0], winds[:, 1]))) if len(winds) else 0.0
             m.wind_mps = wind if wind >= WIND_CALM_MPS else 0.0
             banks = self.commander.profile != "velocity"
-            m.turn_fraction = BANK_TURN_HEADROOM if links and banks else None
+            m.turn_fraction = BANK_TURN_HEADROOM if len(winds) and banks else None
             lim = self.commander.limits
             envelope = self.commander.air_speeds_mps or (lim and (lim.airspeed_min_mps, lim.airspeed_max_mps))
-            if (
-                envelope and links
-            ):  # vehicles flying airspeeds: the assembly cruises where they keep authority
-                wn, we = np.mean(np.array([wind_of(lk, obs.now_s, self.speedup) for lk in links]), axis=0)
+            # vehicles flying airspeeds: the assembly cruises where they keep speed authority
+            if envelope and len(winds):
+                wn, we = winds.mean(axis=0)
                 calm = math.hypot(wn, we) < WIND_CALM_MPS
                 m.wind_xy_mps = None if calm else np.array([we, wn])  # planar: x east, y north
                 m.air_speeds_mps = envelope
