@@ -5,10 +5,15 @@ it starts, restarts and skips what was not measured."""
 from __future__ import annotations
 
 import math
+import tomllib
+from pathlib import Path
 
 import numpy as np
 import pytest
 
+from gcs import config as config_mod
+from gcs.config.estimation import _NOISE
+from gcs.errors import ConfigError
 from gcs.statefilter import (
     RESTART_GAP_S,
     CtrvFilter,
@@ -22,6 +27,7 @@ from gcs.statefilter import (
 
 pytestmark = pytest.mark.deterministic
 
+ROOT = Path(__file__).resolve().parents[1]
 DT_S = 0.05
 
 
@@ -197,3 +203,18 @@ def test_a_sample_is_fused_once() -> None:
 def test_noise_settings_are_checked() -> None:
     with pytest.raises(ValueError, match="pos_m: expected a standard deviation > 0, got 0"):
         FilterNoise(pos_m=0.0)
+
+
+def test_every_filter_key_reaches_the_filter_noise() -> None:
+    """Each ``[filter]`` key of docs/commands.md sets its FilterNoise field, in the file's unit."""
+    data = tomllib.loads((ROOT / "configs/paper-example1-16.toml").read_text())
+    values = {key: 0.5 * hi for key, (_name, _deg, hi) in _NOISE.items()}
+    data["filter"] = {"kind": "ctrv", "sigmas": 2.0, **values}
+    cfg = config_mod.parse(data)
+    for key, (name, degrees, hi) in _NOISE.items():
+        want = math.radians(0.5 * hi) if degrees else 0.5 * hi
+        assert getattr(cfg.filter.noise, name) == pytest.approx(want), key
+    assert cfg.filter.sigmas == 2.0
+    data["filter"] = {"airspeed_sigma_mps": -1.0}
+    with pytest.raises(ConfigError, match=r"filter\.airspeed_sigma_mps"):
+        config_mod.parse(data)

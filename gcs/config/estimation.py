@@ -21,7 +21,8 @@ _NOISE: dict[str, tuple[str, bool, float]] = {
     "yaw_rate_sigma_degps": ("yaw_rate_radps", True, 45.0),
     "accel_sigma_mps2": ("accel_mps2", False, 50.0),
     "turn_accel_sigma_degps2": ("turn_accel_radps2", True, 90.0),
-    "crab_sigma_deg_per_rts": ("crab_radps", True, 45.0),
+    "airspeed_sigma_mps": ("airspeed_mps", False, 20.0),
+    "wind_drift_sigma_mps": ("wind_mps", False, 5.0),
 }
 
 
