@@ -419,6 +419,9 @@ class Fleet:
             "samples": filt.samples if filt is not None else None,
             "restarts": int(filt.f.restarts.sum()) if filt is not None else None,
             "error_against_truth": check.metrics() if check is not None else None,
+            # the largest position sigma the phase criteria last judged by (the agents' own
+            # filters in distributed mode, from their health reports)
+            "pos_sigma_max_m": _nanmax(sup.mission.pos_sigma_m),
         }
         if self.distributed:
             m["mode"] = "live-distributed"
@@ -505,3 +508,10 @@ class Fleet:
 
 
 __all__ = ["Fleet", "LinkError", "SimPools", "SimProcess"]
+
+
+def _nanmax(a: np.ndarray | None) -> float | None:
+    """The largest finite entry of ``a``, rounded (None: none)."""
+    if a is None or not np.isfinite(a).any():
+        return None
+    return round(float(np.nanmax(a)), 4)

@@ -564,3 +564,63 @@ def test_an_in_memory_override_reaches_the_distributed_agents(tmp_path: Path) ->
         c.get("rejected_unsigned", 0) == 0 and c.get("rejected_bad_signature", 0) == 0 for c in counters
     ), counters
     assert all(c.get("commands", 0) > 0 for c in counters), counters
+
+
+NOISY_SIX = """
+name = "noisy-6"
+[formation]
+shape = "triangle"
+rows = 3
+spacing_m = 30.0
+[limits]
+v_min_mps = 10.0
+v_max_mps = 16.0
+omega_max_radps = 0.25
+[law]
+c_mps = 13.0
+[initial]
+mode = "chaotic"
+spread_m = 150.0
+seed = 4
+min_spacing_m = 40.0
+[assembly]
+distance_tol_m = 0.5
+heading_tol_deg = 3.0
+timeout_s = 300.0
+[run]
+max_time_s = 400.0
+[report]
+safety_distance_m = 10.0
+[live]
+speedup = 4.0
+[sim]
+pos_noise_m = 0.5
+yaw_noise_rad = 0.008726646259971648
+"""
+
+
+def test_distributed_agents_fly_their_filtered_state_through_gps_noise(tmp_path: Path) -> None:
+    """Each agent process filters its own vehicles' noisy telemetry (one batched filter per
+    process), says the estimate's sigma in its health, and the supervisor judges the assembly
+    with that uncertainty: 0.5 m of noise on every sample against a 0.5 m tolerance, which the
+    raw samples never show (the centralised case is tests/test_noise.py)."""
+    cfg = tmp_path / "noisy.toml"
+    cfg.write_text(NOISY_SIX)
+    with Fleet.connect(
+        cfg, sim=True, distributed=True, agents_per_process=3, out_dir=tmp_path / "run"
+    ) as fleet:
+        fleet.arm()
+        t_s = fleet.assemble(timeout_s=300.0)
+        m = fleet.write_report(compare_model=False, figures_png=False)
+        rows = fleet.health()
+    sigmas = [(r.report or {}).get("filter") or {} for r in rows.values()]
+    pos = [s.get("pos_sigma_m", math.nan) for s in sigmas]
+    assert len(pos) == 6 and all(0.0 < p < 0.5 for p in pos), pos  # below the samples' own noise
+    assert all(0.0 < s["heading_sigma_deg"] < 0.5 for s in sigmas), sigmas
+    assert t_s < 300.0 and m["completed"] is not False, m["events"]
+    assert 0.0 < m["state_filter"]["pos_sigma_max_m"] < 0.5
+    assert m["min_interagent_distance_m"] >= 10.0
+    print(
+        f"distributed, 0.5 m noise: assembly {t_s:.1f} s, sigma {max(pos):.3f} m, "
+        f"tolerance {m['assembled_tolerance_m']}"
+    )

@@ -27,10 +27,10 @@ def cmd_agent(args: argparse.Namespace, out: Console, err: Console) -> int:
     if args.resolved:  # started by a supervisor: its configuration, overrides and all
         from gcs.distributed.processes import read_resolved
 
-        n, live, bus = read_resolved(FsPath(args.resolved))
+        n, live, bus, filt = read_resolved(FsPath(args.resolved))
     else:
         cfg = config_mod.load(args.config)
-        n, live, bus = cfg.formation.n, cfg.live, cfg.bus
+        n, live, bus, filt = cfg.formation.n, cfg.live, cfg.bus, cfg.filter
     ids: list[int] = args.id
     bad = [k for k in ids if not 1 <= k <= n]
     if bad or len(set(ids)) != len(ids):
@@ -59,6 +59,7 @@ def cmd_agent(args: argparse.Namespace, out: Console, err: Console) -> int:
         stop=stop,
         on_ready=ready,
         signing_key=key,
+        filt=filt,
     )
     print(json.dumps({"final": final}), flush=True)
     return 0

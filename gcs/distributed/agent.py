@@ -6,8 +6,9 @@ fresh state of each neighbour in its gain row, and computes its own ``(v, omega)
 Everything it needs of the design arrives in the supervisor's mission message
 (:mod:`gcs.bus.mission`): its gain row, the law's parameters, the phase, the desired direction
 and, on the path, the path, its start time and its own offset in the rigid formation.
-:func:`tick_agents` ticks the agents of one process together; the process loop of ``gcs agent``
-is :func:`gcs.distributed.main.run_agents`."""
+:func:`gcs.distributed.ticks.tick_agents` ticks the agents of one process together; the process
+loop of ``gcs agent`` is :func:`gcs.distributed.main.run_agents`. Its own state is the
+process's :class:`gcs.distributed.ownfilter.OwnFilter` estimate where one is given."""
 
 from __future__ import annotations
 
@@ -17,12 +18,11 @@ import math
 import os
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
 from gcs.bus.mission import MissionFollower, MissionMessage, decode_mission
 from gcs.bus.zenoh import (
@@ -30,7 +30,6 @@ from gcs.bus.zenoh import (
     FLAG_ACTIVE,
     FLAG_LINK_UP,
     FLAG_READY,
-    AgentState,
     BusConfig,
     FleetLiveliness,
     LocalStates,
@@ -45,12 +44,11 @@ from gcs.distributed.law import (
     FLYING,
     AgentCommand,
     AgentLaw,
-    LawTerms,
     MissionClock,
-    law_commands,
     predicted_position,
 )
-from gcs.errors import InputError
+from gcs.distributed.ownfilter import OwnFilter
+from gcs.distributed.ticks import Tick, tick_agents
 from gcs.link.commanding import Commander, ProfileResolver
 from gcs.link.frames import COURSE_MIN_SPEED_MPS, ned_to_planar, yaw_rate_to_omega
 from gcs.link.ids import GUIDED, LOITER, RTL
@@ -114,15 +112,18 @@ class Agent:
         local: LocalStates | None = None,
         decode: Callable[[bytes], MissionMessage | str] = decode_mission,
         liveliness: FleetLiveliness | None = None,
+        own_filter: OwnFilter | None = None,
     ) -> None:
         """``local``, ``liveliness``: the :class:`LocalStates` and :class:`FleetLiveliness` of
         ``session`` when other agents share it; ``decode``: the process's
         :class:`gcs.bus.mission.MissionDecoder` (one decode of each mission payload for all its
-        agents)."""
+        agents); ``own_filter``: the process's filter of its vehicles' states (one holding
+        ``link``), None to fly each sample as it came."""
         self.sysid = sysid
         self.local = local
         self.liveliness = liveliness
         self.link = link
+        self.own_filter = own_filter
         self.session = session
         self.bus = bus
         self.live = live
@@ -227,12 +228,18 @@ class Agent:
             return None
         speedup, lead = self.speedup, self.lead_s()
         t_pos, t_att = self.link.stamps()
-        wr = t.yaw_rate_radps if math.isfinite(t.yaw_rate_radps) else 0.0
-        vn = t.vn_mps if math.isfinite(t.vn_mps) else 0.0
-        ve = t.ve_mps if math.isfinite(t.ve_mps) else 0.0
-        x0, y0, psi_att = (float(a) for a in ned_to_planar(t.north_m, t.east_m, t.yaw_rad))
-        omega = float(yaw_rate_to_omega(wr))
-        skew = min(max((t_pos - t_att) * speedup, -1.0), 1.0) if math.isfinite(t_att) else 0.0
+        e = None if self.own_filter is None else self.own_filter.of(self.link, speedup)
+        if e is not None:  # the estimate at the newest position sample
+            x0, y0, course, psi0 = e.x_m, e.y_m, e.course_rad, e.heading_rad
+            speed, omega = e.speed_mps, e.omega_radps
+        else:
+            wr = t.yaw_rate_radps if math.isfinite(t.yaw_rate_radps) else 0.0
+            vn = t.vn_mps if math.isfinite(t.vn_mps) else 0.0
+            ve = t.ve_mps if math.isfinite(t.ve_mps) else 0.0
+            x0, y0, psi_att = (float(a) for a in ned_to_planar(t.north_m, t.east_m, t.yaw_rad))
+            omega = float(yaw_rate_to_omega(wr))
+            skew = min(max((t_pos - t_att) * speedup, -1.0), 1.0) if math.isfinite(t_att) else 0.0
+            speed, course, psi0 = math.hypot(vn, ve), math.atan2(vn, ve), psi_att + omega * skew
         # the commands acting by then, from the last one acting when the replay starts (the
         # measurement, at most MAX_PREDICT_S back): the replay skips the older ones anyway
         start = max(t_pos, t_local_s - MAX_PREDICT_S / speedup)
@@ -246,14 +253,12 @@ class Agent:
         hist.reverse()
         if hist and (t_local_s - lead - hist[-1][0]) * speedup > self.live.command_ttl_s:
             hist = []  # not commanding: the vehicle flies what it measured
-        speed = math.hypot(vn, ve)
-        psi0 = psi_att + omega * skew
         if self.commander is not None and self.commander.reads_course and speed > COURSE_MIN_SPEED_MPS:
-            psi0 = math.atan2(vn, ve)  # an aircraft in wind moves along its course (planar frame)
+            psi0 = course  # an aircraft in wind moves along its course
         x, y, psi = replay_one(
             x0,
             y0,
-            math.atan2(vn, ve),
+            course,
             psi0,
             speed,
             omega,
@@ -374,7 +379,7 @@ class Agent:
         The agents of one process tick together, in :func:`tick_agents`."""
         return tick_agents([self])[0]
 
-    def _tick_begin(self) -> _Tick:
+    def _tick_begin(self) -> Tick:
         """A tick up to the law: heartbeat, sense, mode requests, publish, the present neighbours
         and the mission times their samples refer to."""
         t_busy = time.perf_counter()
@@ -387,7 +392,7 @@ class Agent:
         s = self._sense(now, wall)
         self._request(now, s.phase)
         self.publish_state(s)
-        tk = _Tick(self, s, self.follower.version, t_busy)
+        tk = Tick(self, s, self.follower.version, t_busy)
         mission = s.mission
         if mission is None or s.phase not in FLYING or s.own is None or not s.active:
             return tk
@@ -402,7 +407,7 @@ class Agent:
             ]
         return tk
 
-    def _tick_terms(self, tk: _Tick) -> None:
+    def _tick_terms(self, tk: Tick) -> None:
         """The neighbours where the command will act (``tk.moved``: carried by the reference),
         then the law's terms, or a command that needs none."""
         if tk.table is None or tk.t_to is None or tk.present is None:
@@ -419,7 +424,7 @@ class Agent:
         # the reference, own state and neighbours where the command will act
         tk.terms = self.law.terms(s.mission, tk.t_to, own[0], own[1], own[2], nb)
 
-    def _tick_end(self, tk: _Tick, cmd: AgentCommand | None, shared_s: float) -> AgentCommand | None:
+    def _tick_end(self, tk: Tick, cmd: AgentCommand | None, shared_s: float) -> AgentCommand | None:
         """Send ``cmd`` and keep the counts; ``shared_s``: this agent's part of the batched work."""
         t_end = time.perf_counter()
         st, s, now = self.stats, tk.s, tk.s.now_s
@@ -457,6 +462,18 @@ class Agent:
         st.busy_s += tk.busy_s + shared_s + (time.perf_counter() - t_end)
         return cmd
 
+    def filtered(self) -> dict[str, float] | None:
+        """The own estimate's standard deviations (position, and the angle the law flies: the
+        course for a vehicle that reads it, else the heading); None unfiltered."""
+        e = None if self.own_filter is None else self.own_filter.of(self.link, self.speedup)
+        if e is None:
+            return None
+        course = self.commander is not None and self.commander.reads_course
+        return {
+            "pos_sigma_m": e.pos_sigma_m,
+            "heading_sigma_deg": math.degrees(e.course_sigma_rad if course else e.heading_sigma_rad),
+        }
+
     def health(self, now: float) -> dict[str, Any]:
         t, st = self.link.tel, self.stats
         h = self.link.health(now)
@@ -491,6 +508,7 @@ class Agent:
                 "law_refusals": st.law_refusals,
                 "pid": os.getpid(),
             },
+            "filter": self.filtered(),
             "neighbours": None if self.table is None else self.table.summary(),
             "absent_since": {}
             if self.table is None
@@ -524,76 +542,3 @@ class Agent:
                 x.close()
         self._mission_sub.undeclare()
         self._health.undeclare()
-
-
-@dataclass
-class _Tick:
-    """One agent's tick between its phases (:func:`tick_agents`)."""
-
-    agent: Agent
-    s: Sensed
-    version: int
-    t0_s: float  # perf_counter at its start
-    table: NeighbourTable | None = None
-    present: dict[int, AgentState] | None = None
-    lead_s: float = 0.0
-    t_to: float | None = None  # the mission time the command acts at
-    t_from: list[float] | None = None  # the mission times the neighbours' samples refer to
-    moved: NDArray[np.float64] | None = None  # how far the formation moved since each sample
-    terms: LawTerms | AgentCommand | None = None
-    busy_s: float = 0.0  # time in this agent's own phases so far
-
-
-def tick_agents(agents: Sequence[Agent]) -> list[AgentCommand | None]:
-    """One tick of every agent in ``agents`` (the agents of one process), their commands.
-
-    Each agent senses, publishes and sends on its own, as :meth:`Agent.tick` alone would; what
-    the agents share is done once for all of them: the neighbours of agents flying the same
-    mission are carried by its reference in one call, and the law runs vectorised over every
-    agent (:func:`law_commands`). Each agent's command is what it would compute alone.
-    """
-    ticks = []
-    for a in agents:
-        tk = a._tick_begin()
-        tk.busy_s = time.perf_counter() - tk.t0_s
-        ticks.append(tk)
-    t_shared = time.perf_counter()
-    groups: dict[int, list[_Tick]] = {}  # agents of one process share the decoded mission
-    for tk in ticks:
-        if tk.t_from is not None:
-            groups.setdefault(id(tk.s.mission), []).append(tk)
-    for group in groups.values():
-        mission = group[0].s.mission
-        assert mission is not None
-        moved = group[0].agent.law.formation_motion_m(
-            mission,
-            [t for tk in group for t in tk.t_from or ()],
-            [tk.t_to for tk in group for _ in tk.t_from or ()],
-        )
-        k = 0
-        for tk in group:
-            n = len(tk.t_from or ())
-            tk.moved, k = moved[k : k + n], k + n
-    flying: list[_Tick] = []
-    terms: list[LawTerms] = []
-    for tk in ticks:
-        tk.agent._tick_terms(tk)
-        if isinstance(tk.terms, LawTerms):
-            flying.append(tk)
-            terms.append(tk.terms)
-
-    def refused(i: int, exc: InputError) -> None:  # said, counted; that agent sends nothing
-        st = flying[i].agent.stats
-        st.law_refusals += 1
-        if st.law_refusals == 1 or st.law_refusals % 1000 == 0:
-            log.warning(
-                "agent %d: the law refused its input (%d times): %s",
-                flying[i].agent.sysid,
-                st.law_refusals,
-                exc,
-            )
-
-    done = iter(law_commands(terms, refused))
-    cmds = [next(done) if isinstance(tk.terms, LawTerms) else tk.terms for tk in ticks]
-    shared_s = (time.perf_counter() - t_shared) / max(len(ticks), 1)
-    return [tk.agent._tick_end(tk, c, shared_s) for tk, c in zip(ticks, cmds, strict=True)]

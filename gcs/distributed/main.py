@@ -20,8 +20,10 @@ from gcs.bus.zenoh import (
     LocalStates,
     open_session,
 )
-from gcs.config import LiveConfig
-from gcs.distributed.agent import Agent, tick_agents
+from gcs.config import FilterConfig, LiveConfig
+from gcs.distributed.agent import Agent
+from gcs.distributed.ownfilter import OwnFilter
+from gcs.distributed.ticks import tick_agents
 from gcs.errors import GcsError, LinkError
 from gcs.link.linkset import LinkSet
 from gcs.link.tlog import TlogWriter
@@ -44,12 +46,14 @@ def run_agents(
     signing_key: bytes | None = None,
     clock: Callable[[], float] = time.monotonic,
     cpu_clock: Callable[[], float] = time.process_time,
+    filt: FilterConfig | None = None,
 ) -> dict[int, dict[str, Any]]:
     """The ``gcs agent`` process: one :class:`Agent` per id (all on one Zenoh session, or each on
     its own when ``[bus.security]`` credentials name the agent), one loop at ``live.rate_hz`` of
     vehicle time until ``stop`` is set that ticks them together (:func:`tick_agents`). Returns
     each agent's final health report. ``clock`` is the monotonic clock of the health reports,
-    ``cpu_clock`` the process CPU clock they quote."""
+    ``cpu_clock`` the process CPU clock they quote; ``filt``: the scenario's ``[filter]`` (by
+    default its defaults), one :class:`OwnFilter` over all the process's vehicles."""
     if len(ids) != len(urls):
         raise GcsError(f"agent: expected one --vehicle URL per --id, got {len(urls)} for {len(ids)} ids")
     stop = stop or threading.Event()
@@ -77,6 +81,8 @@ def run_agents(
             sessions.append(shared)
             local = LocalStates()  # and its agents' states to each other without Zenoh
             tokens = FleetLiveliness(shared, bus)  # and one subscriber to the fleet's tokens
+        filt = FilterConfig() if filt is None else filt
+        own = OwnFilter(links, filt.noise) if filt.kind == "ctrv" else None
         for k, lk in zip(ids, links, strict=True):
             s = shared
             if s is None:
@@ -84,9 +90,10 @@ def run_agents(
                 sessions.append(s)
             agents.append(
                 Agent(
-                    k, lk, s, bus, live, speedup, clock=clock, local=local, decode=decode, liveliness=tokens
+                    k, lk, s, bus, live, speedup, clock=clock, local=local, decode=decode, liveliness=tokens,
+                    own_filter=own,
                 )
-            )
+            )  # fmt: skip
         gc.freeze()  # what exists now lives as long as the process: keep it out of collections
         if on_ready is not None:
             on_ready(agents)

@@ -19,7 +19,7 @@ from gcs.bus.zenoh import (
     BusConfig,
     open_session,
 )
-from gcs.config import LiveConfig, ScenarioConfig
+from gcs.config import FilterConfig, LiveConfig, ScenarioConfig
 from gcs.errors import GcsError, ProcessError, WaitTimeoutError
 from gcs.runfolder import RunFolder
 from sim.procs import parent_watch
@@ -28,24 +28,28 @@ log = logging.getLogger("gcs.distributed.processes")
 
 
 def write_resolved(path: FsPath, cfg: ScenarioConfig) -> None:
-    """What local agents need of the resolved configuration (fleet size, ``[live]``, ``[bus]``),
-    overrides included, for ``gcs agent --resolved``: a pickle in the run folder."""
+    """What local agents need of the resolved configuration (fleet size, ``[live]``, ``[bus]``,
+    ``[filter]``), overrides included, for ``gcs agent --resolved``: a pickle in the run folder."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_bytes(pickle.dumps({"n": cfg.formation.n, "live": cfg.live, "bus": cfg.bus}))
+    d = {"n": cfg.formation.n, "live": cfg.live, "bus": cfg.bus, "filter": cfg.filter}
+    path.write_bytes(pickle.dumps(d))
 
 
-def read_resolved(path: FsPath) -> tuple[int, LiveConfig, BusConfig]:
+def read_resolved(path: FsPath) -> tuple[int, LiveConfig, BusConfig, FilterConfig]:
     """The configuration :func:`write_resolved` wrote (a file of this run, from this user)."""
     try:
         d = pickle.loads(path.read_bytes())
-        n, live, bus = int(d["n"]), d["live"], d["bus"]
+        n, live, bus, filt = int(d["n"]), d["live"], d["bus"], d["filter"]
     except (OSError, pickle.UnpicklingError, KeyError, TypeError, ValueError, EOFError) as exc:
         raise GcsError(
             f"--resolved: expected a configuration written by the supervisor, got {path} ({exc})"
         ) from None
-    if not isinstance(live, LiveConfig) or not isinstance(bus, BusConfig):
-        raise GcsError(f"--resolved: expected [live] and [bus] configurations in {path}, got something else")
-    return n, live, bus
+    kinds = ((live, LiveConfig), (bus, BusConfig), (filt, FilterConfig))
+    if not all(isinstance(x, t) for x, t in kinds):
+        raise GcsError(
+            f"--resolved: expected [live], [bus] and [filter] configurations in {path}, got something else"
+        )
+    return n, live, bus, filt
 
 
 class AgentProcesses:

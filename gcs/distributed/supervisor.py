@@ -90,6 +90,9 @@ class DistributedSupervisor(SupervisorLoop):
         self._checked_reports: dict[int, float] = {}
         self._late_at_pace: dict[int, tuple[float, float]] = {}
         self._gap_seen: dict[int, float] = {}  # each agent's largest reported command gap so far
+        # each agent's filter sigmas from its health reports: the phase criteria's uncertainty
+        self._pos_sigma_m = np.full(self.n, np.nan)
+        self._heading_sigma_rad = np.full(self.n, np.nan)
         self.version = 0
         self.published_phase = "standby"
         self.message: MissionMessage | None = None
@@ -378,8 +381,21 @@ class DistributedSupervisor(SupervisorLoop):
         ages = [(wall - s.t_send_s) * self.speedup for k, s in p.items() if active[k - 1]]
         return Observation(self.clock(), t_m, q, psi, active, max(ages, default=0.0), present=p)
 
+    def _take_sigmas(self, k: int, f: object) -> None:
+        """Agent ``k``'s reported filter sigmas (NaN: none, or not numbers)."""
+        pos = head = math.nan
+        if isinstance(f, dict):
+            p, h = f.get("pos_sigma_m"), f.get("heading_sigma_deg")
+            pos = float(p) if isinstance(p, int | float) else math.nan
+            head = math.radians(h) if isinstance(h, int | float) else math.nan
+        if 1 <= k <= self.n:
+            self._pos_sigma_m[k - 1], self._heading_sigma_rad[k - 1] = pos, head
+
     def _before_step(self, obs: Observation) -> None:
         self._check_agents(obs.t_m)
+        if np.isfinite(self._pos_sigma_m).any():  # the agents filter: judge with their uncertainty
+            self.mission.pos_sigma_m = self._pos_sigma_m.copy()
+            self.mission.heading_sigma_rad = self._heading_sigma_rad.copy()
         if self.mission.phase == ASSEMBLE:  # only the switch to the path needs it
             self.mission.switch_lead_s = self.switch_lead_s(obs.present)
 
@@ -436,6 +452,7 @@ class DistributedSupervisor(SupervisorLoop):
         for k, h in reports:
             self._checked_reports[k] = h.get("wall_s")
             loop = h.get("loop") or {}
+            self._take_sigmas(k, h.get("filter"))
             t, late = h.get("wall_s"), float(loop.get("recent_late_fraction", 0.0) or 0.0)
             if h.get("speedup") == self.speedup and isinstance(t, int | float):
                 self._late_at_pace[k] = (float(t), late)

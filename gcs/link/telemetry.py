@@ -12,10 +12,15 @@ from typing import TYPE_CHECKING, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
+from gcs.link.frames import ned_to_planar, yaw_rate_to_omega
 from gcs.link.ids import GUIDED
 
 if TYPE_CHECKING:
     from gcs.link.estimators import LoopDelay, VehicleClock
+
+
+# an airspeed is fused with the position sample that arrived this close to it (local s)
+AIR_WITH_POSITION_S = 0.05
 
 
 class _Link(Protocol):
@@ -52,6 +57,7 @@ class Telemetry:
     lat_deg: float = math.nan
     lon_deg: float = math.nan
     airspeed_mps: float = math.nan  # VFR_HUD
+    t_air_s: float = -math.inf  # when it arrived (local clock)
     alt_m: float = math.nan  # above home (GLOBAL_POSITION_INT relative_alt)
     wind_n_mps: float = math.nan  # the air's velocity (ardupilotmega WIND, or estimated)
     wind_e_mps: float = math.nan
@@ -90,6 +96,7 @@ class FleetTelemetry:
     guided: NDArray[np.bool_]
     pos_boot_s: NDArray[np.float64]  # the position sample's time_boot_ms, in seconds (NaN: none)
     att_boot_s: NDArray[np.float64]
+    airspeed_mps: NDArray[np.float64]  # a VFR_HUD airspeed that came with the position (else NaN)
 
     @classmethod
     def of(cls, links: Sequence[_Link]) -> FleetTelemetry:
@@ -99,12 +106,13 @@ class FleetTelemetry:
                 t.t_pos_meas_s, t.t_att_meas_s, t.boot_ms, t.att_boot_ms, lk.last_heard_s,
                 lk.down_after_s, math.nan if c.offset_s is None else c.offset_s, c.speedup,
                 lk.loop_delay.least_s, t.armed, t.mode == GUIDED,
+                t.airspeed_mps if abs(t.t_air_s - t.t_pos_s) <= AIR_WITH_POSITION_S else math.nan,
             )
             for lk in links
             for t, c in ((lk.tel, lk.vclock),)
         ]  # fmt: skip
         (north, east, yaw, vn, ve, yaw_rate, t_pos, pos_raw, att_raw, boot_ms, att_boot_ms, heard, down,
-         off, sp, least, armed, guided) = np.array(rows, dtype=float).reshape(-1, 18).T  # fmt: skip
+         off, sp, least, armed, guided, air) = np.array(rows, dtype=float).reshape(-1, 19).T  # fmt: skip
         mapped = np.isfinite(off) & np.isfinite(pos_raw)
         with np.errstate(invalid="ignore"):
             pos = np.where(mapped, off + (boot_ms / 1e3) / sp, pos_raw)
@@ -113,8 +121,19 @@ class FleetTelemetry:
         return cls(
             north, east, yaw, vn, ve, yaw_rate, t_pos, pos, att, heard, down, off, sp, least,
             armed != 0.0, guided != 0.0, np.where(heard_pos, boot_ms / 1e3, np.nan),
-            np.where(np.isfinite(att_raw), att_boot_ms / 1e3, np.nan),
+            np.where(np.isfinite(att_raw), att_boot_ms / 1e3, np.nan), air,
         )  # fmt: skip
+
+    def planar(self, speedup: float) -> tuple[NDArray[np.float64], ...]:
+        """Each row's sample in the planar frame, as the state filter takes it: ``(x, y, vx,
+        vy, heading, omega)``, the heading carried to the position's stamp by the yaw rate
+        (``speedup``: vehicle seconds per local second; at most 1 s), omega 0 where none came."""
+        x, y, psi_att = ned_to_planar(self.north_m, self.east_m, self.yaw_rad)
+        vx, vy, _ = ned_to_planar(self.vn_mps, self.ve_mps, 0.0)
+        omega = np.nan_to_num(yaw_rate_to_omega(self.yaw_rate_radps))
+        skew = (self.t_pos_meas_s - self.t_att_meas_s) * speedup
+        skew = np.clip(np.nan_to_num(skew, posinf=0.0, neginf=0.0), -1.0, 1.0)
+        return x, y, vx, vy, psi_att + omega * skew, omega
 
     @property
     def valid(self) -> NDArray[np.bool_]:

@@ -36,7 +36,7 @@ from gcs.link.commanding import (
     resolve,
     wind_of,
 )
-from gcs.link.frames import COURSE_MIN_SPEED_MPS, ned_to_planar, yaw_rate_to_omega
+from gcs.link.frames import COURSE_MIN_SPEED_MPS, yaw_rate_to_omega
 from gcs.link.ids import GUIDED, LOITER, RTL
 from gcs.link.linkset import LinkSet
 from gcs.link.telemetry import FleetTelemetry, LinkHealth
@@ -292,15 +292,11 @@ class Supervisor(SupervisorLoop):
         t_pos, t_att = ft.t_pos_meas_s, ft.t_att_meas_s
         age_p = (t_at - t_pos) * self.speedup
         age_a = (t_at - t_att) * self.speedup
-        x0, y0, psi_att = ned_to_planar(ft.north_m, ft.east_m, ft.yaw_rad)
-        vx, vy, _ = ned_to_planar(ft.vn_mps, ft.ve_mps, 0.0)
-        omega = np.nan_to_num(yaw_rate_to_omega(ft.yaw_rate_radps))
         # the heading at the position's stamp, then both carried through the commands in flight
-        skew = np.clip(np.nan_to_num((t_pos - t_att) * self.speedup, posinf=0.0, neginf=0.0), -1.0, 1.0)
-        psi0 = psi_att + omega * skew
+        x0, y0, vx, vy, psi0, omega = ft.planar(self.speedup)
         self._raw = (x0, y0, vx, vy, ft.pos_boot_s)
         if self.filter is not None:
-            est = self.filter.observe(x0, y0, vx, vy, psi0, omega, ft.pos_boot_s)
+            est = self.filter.observe(x0, y0, vx, vy, psi0, omega, ft.pos_boot_s, ft.airspeed_mps)
             self.estimate = est
             ok = np.isfinite(est.x_m)
             x0, y0 = np.where(ok, est.x_m, x0), np.where(ok, est.y_m, y0)

@@ -1,0 +1,70 @@
+"""The state filter of one ``gcs agent`` process's own vehicles (distributed mode): one batched
+:class:`gcs.statefilter.SampleFilter` over the links of all its agents, fed every link's newest
+telemetry sample once, so each agent flies its vehicle's estimate as the centralised supervisor
+flies every vehicle's, and a process of many agents pays for one filter step, not one each."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from gcs.link.telemetry import FleetTelemetry
+from gcs.link.vehicle import VehicleLink
+from gcs.statefilter import Estimate, FilterNoise, SampleFilter
+
+
+@dataclass(frozen=True)
+class OwnEstimate:
+    """One vehicle's estimate at its newest position sample (planar frame, radians)."""
+
+    x_m: float
+    y_m: float
+    course_rad: float
+    heading_rad: float
+    speed_mps: float
+    omega_radps: float  # the course's turn rate
+    pos_sigma_m: float
+    course_sigma_rad: float
+    heading_sigma_rad: float
+
+
+class OwnFilter:
+    """The estimates of ``links`` (one row a link), brought up to each link's newest sample
+    when any agent asks for one whose sample is not fused yet: all rows in one call."""
+
+    def __init__(self, links: Sequence[VehicleLink], noise: FilterNoise | None = None) -> None:
+        self.links = list(links)
+        self.filter = SampleFilter(len(self.links), noise)
+        self._row = {id(lk): k for k, lk in enumerate(self.links)}
+        self._boot_ms = [-1] * len(self.links)  # the position sample each row's estimate is at
+        self.est: Estimate | None = None
+        self.updates = 0
+
+    def update(self, speedup: float) -> None:
+        """Fuse every link's newest sample (``speedup``: vehicle seconds per local second)."""
+        ft = FleetTelemetry.of(self.links)
+        x0, y0, vx, vy, psi0, omega = ft.planar(speedup)
+        t = np.where(ft.valid, ft.pos_boot_s, np.nan)
+        self.est = self.filter.observe(x0, y0, vx, vy, psi0, omega, t, ft.airspeed_mps)
+        self._boot_ms = [lk.tel.boot_ms if lk.tel.valid else -1 for lk in self.links]
+        self.updates += 1
+
+    def of(self, link: VehicleLink, speedup: float) -> OwnEstimate | None:
+        """``link``'s estimate at its newest position sample; None before its first sample."""
+        k = self._row[id(link)]
+        if not link.tel.valid:
+            return None
+        if self.est is None or self._boot_ms[k] != link.tel.boot_ms:
+            self.update(speedup)
+        e = self.est
+        assert e is not None
+        if not math.isfinite(float(e.x_m[k])):
+            return None
+        return OwnEstimate(
+            float(e.x_m[k]), float(e.y_m[k]), float(e.course_rad[k]), float(e.heading_rad[k]),
+            float(e.speed_mps[k]), float(e.omega_radps[k]), float(e.pos_sigma_m[k]),
+            float(e.course_sigma_rad[k]), float(e.heading_sigma_rad[k]),
+        )  # fmt: skip
