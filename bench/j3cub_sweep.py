@@ -11,10 +11,13 @@ from __future__ import annotations
 import argparse
 import copy
 import json
+import sys
 import tomllib
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run as a script from the root
 
 from bench.common import fly_lockstep
 

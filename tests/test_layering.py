@@ -187,3 +187,20 @@ def test_no_module_outside_the_pure_planning_and_formation_code_is_over_600_line
         if n > 600
     ]
     assert not big, big
+
+
+def test_every_bench_script_a_make_target_runs_starts_from_the_root() -> None:
+    """``make sweep-wind`` and the other long targets run ``python bench/X.py`` from the
+    project's root: each script imports (``--help`` answers), so a target cannot die on an
+    import after the setup."""
+    import re
+    import subprocess
+    import sys
+
+    scripts = sorted(set(re.findall(r"\$\(BIN\)/python (bench/\w+\.py)", (ROOT / "Makefile").read_text())))
+    assert len(scripts) >= 5, scripts
+    for s in scripts:
+        r = subprocess.run(
+            [sys.executable, s, "--help"], cwd=ROOT, capture_output=True, text=True, timeout=60
+        )
+        assert r.returncode == 0 and "usage" in r.stdout, (s, r.stderr[-400:])
