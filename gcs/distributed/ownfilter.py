@@ -48,7 +48,7 @@ class OwnFilter:
         ft = FleetTelemetry.of(self.links)
         x0, y0, vx, vy, psi0, omega = ft.planar(speedup)
         t = np.where(ft.valid, ft.pos_boot_s, np.nan)
-        self.est = self.filter.observe(x0, y0, vx, vy, psi0, omega, t, ft.airspeed_mps)
+        self.est = self.filter.observe(x0, y0, vx, vy, psi0, omega, t)
         self._boot_ms = [lk.tel.boot_ms if lk.tel.valid else -1 for lk in self.links]
         self.updates += 1
 

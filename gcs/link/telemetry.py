@@ -19,9 +19,6 @@ if TYPE_CHECKING:
     from gcs.link.estimators import LoopDelay, VehicleClock
 
 
-# an airspeed is fused with the position sample that arrived this close to it (local s)
-AIR_WITH_POSITION_S = 0.05
-
 
 class _Link(Protocol):
     """What :meth:`FleetTelemetry.of` reads of a link (a :class:`gcs.link.vehicle.VehicleLink`)."""
@@ -57,7 +54,6 @@ class Telemetry:
     lat_deg: float = math.nan
     lon_deg: float = math.nan
     airspeed_mps: float = math.nan  # VFR_HUD
-    t_air_s: float = -math.inf  # when it arrived (local clock)
     alt_m: float = math.nan  # above home (GLOBAL_POSITION_INT relative_alt)
     wind_n_mps: float = math.nan  # the air's velocity (ardupilotmega WIND, or estimated)
     wind_e_mps: float = math.nan
@@ -96,7 +92,6 @@ class FleetTelemetry:
     guided: NDArray[np.bool_]
     pos_boot_s: NDArray[np.float64]  # the position sample's time_boot_ms, in seconds (NaN: none)
     att_boot_s: NDArray[np.float64]
-    airspeed_mps: NDArray[np.float64]  # a VFR_HUD airspeed that came with the position (else NaN)
 
     @classmethod
     def of(cls, links: Sequence[_Link]) -> FleetTelemetry:
@@ -106,13 +101,12 @@ class FleetTelemetry:
                 t.t_pos_meas_s, t.t_att_meas_s, t.boot_ms, t.att_boot_ms, lk.last_heard_s,
                 lk.down_after_s, math.nan if c.offset_s is None else c.offset_s, c.speedup,
                 lk.loop_delay.least_s, t.armed, t.mode == GUIDED,
-                t.airspeed_mps if abs(t.t_air_s - t.t_pos_s) <= AIR_WITH_POSITION_S else math.nan,
             )
             for lk in links
             for t, c in ((lk.tel, lk.vclock),)
         ]  # fmt: skip
         (north, east, yaw, vn, ve, yaw_rate, t_pos, pos_raw, att_raw, boot_ms, att_boot_ms, heard, down,
-         off, sp, least, armed, guided, air) = np.array(rows, dtype=float).reshape(-1, 19).T  # fmt: skip
+         off, sp, least, armed, guided) = np.array(rows, dtype=float).reshape(-1, 18).T  # fmt: skip
         mapped = np.isfinite(off) & np.isfinite(pos_raw)
         with np.errstate(invalid="ignore"):
             pos = np.where(mapped, off + (boot_ms / 1e3) / sp, pos_raw)
@@ -121,7 +115,7 @@ class FleetTelemetry:
         return cls(
             north, east, yaw, vn, ve, yaw_rate, t_pos, pos, att, heard, down, off, sp, least,
             armed != 0.0, guided != 0.0, np.where(heard_pos, boot_ms / 1e3, np.nan),
-            np.where(np.isfinite(att_raw), att_boot_ms / 1e3, np.nan), air,
+            np.where(np.isfinite(att_raw), att_boot_ms / 1e3, np.nan),
         )  # fmt: skip
 
     def planar(self, speedup: float) -> tuple[NDArray[np.float64], ...]:

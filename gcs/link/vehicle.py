@@ -366,8 +366,8 @@ class VehicleLink:
         t = self.tel
         if not math.isfinite(airspeed_mps):
             return
-        now = t.t_air_s = self.last_heard_s
         t.airspeed_mps = airspeed_mps
+        now = self.last_heard_s
         if t.t_pos_s != now or t.t_att_s != now:
             return
         wn = t.vn_mps - airspeed_mps * math.cos(t.yaw_rad)
