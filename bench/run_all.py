@@ -1,6 +1,6 @@
 """Run every benchmark in this folder (``bench_*.py``), one after another.
 
-    .venv/bin/python bench/run_all.py
+.venv/bin/python bench/run_all.py
 """
 
 from __future__ import annotations

@@ -329,7 +329,7 @@ class Fleet:
             m = sup.mission
             if m.offsets_m is None:
                 raise GcsError("fly: expected an assembled formation before a path is given, got none yet")
-            m.reference = Reference(path, self.cfg.law.c_mps, sup.mission_time())
+            m.reference = Reference(path, m.path_speed_mps(), sup.mission_time())
             m.phase = "path"
             sup.publish_path()
         return sup.run(**kw)

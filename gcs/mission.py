@@ -26,11 +26,12 @@ from gcs.formation.gains import GainDesign
 from gcs.formation.law import LawGraph, formation_step
 from gcs.formation.tracking import GUARD_STEP_S, avoid, guard_times, track
 from gcs.planning.dubins import Path
-from gcs.planning.obstacles import Plan, plan
+from gcs.planning.fleetplans import plan_for, rendezvous_for
+from gcs.planning.obstacles import Plan
 from gcs.planning.reference import PathFollower, Reference
-from gcs.planning.rendezvous import SEPARATION_MARGIN, TURN_HEADROOM, RendezvousPlan, plan_rendezvous
+from gcs.planning.rendezvous import SEPARATION_MARGIN, TURN_HEADROOM, RendezvousPlan
 from gcs.planning.separation import lead_poses, lead_turns
-from gcs.planning.wind import cruise_in_wind, ground_speed_window, wind_radius_m
+from gcs.planning.wind import cruise_in_wind, path_speed_in_wind, wind_radius_m
 from gcs.stats import median
 
 ASSEMBLE, PATH, DONE, RENDEZVOUS = "assemble", "path", "done", "rendezvous"
@@ -48,50 +49,6 @@ def distance_errors_m(
 ) -> NDArray[np.float64]:
     """``e_ij = |q_j - q_i| - d*_ij`` per edge (paper Fig. 12a)."""
     return np.linalg.norm(q[formation_edges[:, 1]] - q[formation_edges[:, 0]], axis=1) - d_star_m
-
-
-def plan_for(cfg: ScenarioConfig, start: tuple[float, float, float], wind_mps: float = 0.0) -> Plan:
-    """Formation-aware plan from ``start`` to the goal: obstacles grown by the formation's
-    radius plus the path margin, so every agent (not only the centre) clears them; in a wind of
-    ``wind_mps``, turns of :func:`wind_radius_m`."""
-    assert cfg.path is not None
-    return plan(
-        start,
-        cfg.path.goal,
-        wind_radius_m(cfg.path.radius_m, cfg.law.c_mps, cfg.law.v_min_mps, wind_mps),
-        cfg.obstacles,
-        inflate_m=cfg.formation.radius_m + cfg.path.margin_m,
-        word=cfg.path.word,
-        margin_m=cfg.path.margin_m,
-    )
-
-
-def rendezvous_for(
-    cfg: ScenarioConfig,
-    heading_rad: float,
-    starts: NDArray[np.float64],
-    wind_mps: float = 0.0,
-    turn_fraction: float | None = None,
-) -> RendezvousPlan:
-    """The rendezvous of ``cfg``'s formation from ``starts`` (n, 3) along ``heading_rad``, its
-    legs timed at ground speeds every vehicle reaches in a wind of ``wind_mps`` and turning at
-    ``turn_fraction`` of the turn-rate limit (``[assembly] turn_fraction`` wins; default
-    ``TURN_HEADROOM``). A module-level function of picklable arguments, so a live supervisor
-    can run it in a worker process."""
-    law = cfg.law
-    lo, hi = ground_speed_window(law.v_min_mps, law.v_max_mps, law.c_mps, wind_mps)
-    return plan_rendezvous(
-        starts,
-        cfg.formation.positions_m,
-        heading_rad,
-        lo,
-        hi,
-        law.omega_max_radps,
-        law.c_mps,
-        safety_m=cfg.report.safety_distance_m,
-        objective=cfg.assembly.objective,
-        turn_fraction=cfg.assembly.turn_fraction or turn_fraction or TURN_HEADROOM,
-    )
 
 
 def fit_nominal(
@@ -269,7 +226,13 @@ class Mission:
         lead = max(0.0, self.switch_lead_s)
         start = centre + cfg.law.c_mps * lead * self.p0
         t0 = self.timer()
-        radius = wind_radius_m(cfg.path.radius_m, cfg.law.c_mps, cfg.law.v_min_mps, self.wind_mps)
+        speed = self.path_speed_mps()
+        if speed != cfg.law.c_mps:
+            self.notes.append(
+                f"path: flown at {speed:.2f} m/s over the ground, not c = {cfg.law.c_mps:g} m/s: the "
+                f"ground speed every vehicle reaches on every course in {self.wind_mps:.1f} m/s of wind"
+            )
+        radius = wind_radius_m(cfg.path.radius_m, cfg.law.c_mps, cfg.law.v_min_mps, self.wind_mps, speed)
         if radius > cfg.path.radius_m:
             self.notes.append(
                 f"path: turns of radius {radius:.0f} m, not {cfg.path.radius_m:g} m: the vehicles cannot "
@@ -280,19 +243,19 @@ class Mission:
             nominal = (
                 self._nominal_plan
                 if radius == cfg.path.radius_m
-                else plan_for(cfg, cfg.path.start, self.wind_mps)
+                else plan_for(cfg, cfg.path.start, self.wind_mps, speed)
             )
             assert nominal is not None
             path: Path = nominal.path.translated(start[0] - sx, start[1] - sy)
             self.plan = nominal
         else:
-            self.plan = plan_for(cfg, (float(start[0]), float(start[1]), psi), self.wind_mps)
+            self.plan = plan_for(cfg, (float(start[0]), float(start[1]), psi), self.wind_mps, speed)
             path = self.plan.path
         self.plan_time_s = self.timer() - t0
         self.anchor_offset_m = float(math.hypot(start[0] - cfg.path.start[0], start[1] - cfg.path.start[1]))
         # before its start the reference points along p0 (the assembly's direction), so agents
         # that hear of the switch late still all begin the path at the same instant t_s + lead
-        self.reference = Reference(path, cfg.law.c_mps, t_s + lead)
+        self.reference = Reference(path, speed, t_s + lead)
         self.offsets_m = q - centre
         if active is not None and not active.all():  # absent agents: their place in the fitted shape
             nominal = cfg.formation.positions_m[self.role_of]  # each vehicle's own slot
@@ -333,6 +296,13 @@ class Mission:
         centre = (q[sel] - self.offsets_m[sel]).mean(axis=0)
         x, y, psi = self.reference.pose(t_s)
         return float((centre[0] - x) * math.cos(psi) + (centre[1] - y) * math.sin(psi))
+
+    def path_speed_mps(self) -> float:
+        """The formation's ground speed along the path: ``c``, or where the law's speeds are
+        airspeeds and a wind blows, :func:`path_speed_in_wind` (reachable on every course)."""
+        if self.wind_xy_mps is None:
+            return self.cfg.law.c_mps
+        return path_speed_in_wind(self.cfg.law, self.wind_mps, self.air_speeds_mps)
 
     def _retime(self, t_s: float, q: NDArray[np.float64], active: NDArray[np.bool_] | None) -> None:
         """Beyond the paper: the law has no along-track feedback, and with ``v_min = c`` it
@@ -421,7 +391,11 @@ class Mission:
             p = np.array([math.cos(ref_pose[2]), math.sin(ref_pose[2])])
             if self.tracking and self.phase == PATH:
                 p = self._follower.directions(
-                    self.reference, t_s, q - self.offsets_m, cfg.law.c_mps, cfg.tracking.lookahead_m
+                    self.reference,
+                    t_s,
+                    q - self.offsets_m,
+                    self.reference.speed_mps,
+                    cfg.tracking.lookahead_m,
                 )
         else:
             p = self.p0
@@ -435,6 +409,8 @@ class Mission:
             law = dataclasses.replace(
                 law, c_mps=cruise_in_wind(law, self.p0, self.wind_xy_mps, self.air_speeds_mps)
             )
+        elif self.phase == PATH and self.reference is not None and self.reference.speed_mps != law.c_mps:
+            law = dataclasses.replace(law, c_mps=self.reference.speed_mps)  # the path's ground speed
         v_r, w_r = formation_step(q[order], psi[order], self.graph, law, p_r, None, ar)
         v, omega = np.empty_like(v_r), np.empty_like(w_r)
         v[order], omega[order] = v_r, w_r

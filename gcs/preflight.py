@@ -111,7 +111,7 @@ def preflight(cfg: ScenarioConfig, design: GainDesign) -> list[Finding]:
                 f"{law.c_mps / law.omega_max_radps:.1f} m or lower c",
             )
         )
-        from gcs.mission import plan_for
+        from gcs.planning.fleetplans import plan_for
 
         plan = plan_for(cfg, cfg.path.start)
         if cfg.obstacles:
@@ -128,7 +128,7 @@ def preflight(cfg: ScenarioConfig, design: GainDesign) -> list[Finding]:
             )
     if cfg.assembly.method == "rendezvous":
         from gcs import model
-        from gcs.mission import rendezvous_for
+        from gcs.planning.fleetplans import rendezvous_for
         from gcs.planning.rendezvous import BANK_TURN_HEADROOM
 
         q, psi = model.initial_states(cfg)

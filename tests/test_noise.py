@@ -17,7 +17,7 @@ from gcs import model
 from gcs.fleet import Fleet
 from gcs.formation.cache import cached_design
 from gcs.mission import Mission
-from gcs.planning.wind import cruise_in_wind, wind_radius_m
+from gcs.planning.wind import cruise_in_wind, path_speed_in_wind, wind_radius_m
 
 pytestmark = pytest.mark.deterministic
 
@@ -67,8 +67,10 @@ def test_example1_in_wind_with_noise_and_lags_completes_on_its_path(tmp_path: Pa
     err = m["state_filter"]["error_against_truth"]
     assert err["comparisons"] > 100
     assert err["raw_p95_m"] > 1.0 and err["filtered_p95_m"] < 0.2 * err["raw_p95_m"]
-    # the paper's 90 m arcs cannot be flown downwind at v_min = c: the path turns wider, and says so
-    assert any(e.startswith("path: turns of radius 15") for e in events), events
+    # c = v_min = 8 m/s is too slow over the ground downwind: the path is flown at the ground
+    # speed every course reaches (11 m/s in 2.5 m/s), its arcs wider for it, and both are said
+    assert any(e.startswith("path: flown at 11.0") for e in events), events
+    assert any(e.startswith("path: turns of radius 16") for e in events), events
     assert m["path_length_m"] > 483.0  # the 90 m arcs' length
     print(
         f"all at once: assembly {m['assembly_time_s']:.1f} s, waypoint {m['waypoint_error_max_m']} m, "
@@ -170,3 +172,26 @@ def test_the_assembly_cruises_where_the_wind_leaves_it_speed_authority() -> None
     light = [cruise_in_wind(law, west, np.array([-x, 0.0])) for x in (0.0, 0.1, 1.0, 2.0)]
     assert light[0] == 8.0 and all(b > a for a, b in itertools.pairwise(light))
     assert light[1] < 8.2
+
+
+@pytest.mark.parametrize("wind", [0.5, 2.5, 3.4])
+def test_the_path_speed_is_a_ground_speed_every_course_reaches(wind: float) -> None:
+    """Example 1's limits (airspeeds 8..15 m/s, c = 8): on every course of the path, the
+    airspeed that flies the path speed over the ground is inside the limits with the speed
+    authority kept on both sides; a path timed at c = 8 is not (downwind it needs 8 - wind)."""
+    cfg = config_mod.load(ROOT / "configs" / "paper-example1-16.toml")
+    law = cfg.law
+    v = path_speed_in_wind(law, wind)
+    course = np.radians(np.arange(0.0, 360.0, 1.0))
+    w = np.array([wind, 0.0])  # towards +x: the direction does not matter for a constant speed
+
+    def airspeed(ground: float) -> np.ndarray:
+        return np.hypot(ground * np.cos(course) - w[0], ground * np.sin(course) - w[1])
+
+    keep = min(law.u_max_mps, 0.25 * (law.v_max_mps - law.v_min_mps - 2 * wind)) * min(1.0, wind / 2.0)
+    a = airspeed(v)
+    assert a.min() >= law.v_min_mps + keep - 1e-9 and a.max() <= law.v_max_mps - keep + 1e-9
+    assert airspeed(law.c_mps).min() < law.v_min_mps  # c itself is too slow downwind
+    assert path_speed_in_wind(law, 0.0) == law.c_mps
+    # a wind above half the window leaves no speed every course reaches: the middle of it
+    assert path_speed_in_wind(law, 5.0) == pytest.approx(0.5 * (law.v_min_mps + law.v_max_mps))

@@ -664,7 +664,7 @@ def test_starts_just_short_of_their_slots_get_a_plan() -> None:
     small, and a vehicle just ahead of its slot needs T to grow until a loop fits its speed
     window. A fixed 40 steps of 2 % raised 'none within the iterations' here."""
     from gcs import config, model
-    from gcs.mission import rendezvous_for
+    from gcs.planning.fleetplans import rendezvous_for
 
     cfg = config.parse(
         {

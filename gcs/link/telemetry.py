@@ -19,7 +19,6 @@ if TYPE_CHECKING:
     from gcs.link.estimators import LoopDelay, VehicleClock
 
 
-
 class _Link(Protocol):
     """What :meth:`FleetTelemetry.of` reads of a link (a :class:`gcs.link.vehicle.VehicleLink`)."""
 

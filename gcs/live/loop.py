@@ -375,7 +375,13 @@ class SupervisorLoop(ABC):
             t0, starts = m.pending_rendezvous
             heading = math.atan2(m.p0[1], m.p0[0])
             fut = call_in_subprocess(
-                "gcs.mission", "rendezvous_for", self.cfg, heading, starts, m.wind_mps, m.turn_fraction
+                "gcs.planning.fleetplans",
+                "rendezvous_for",
+                self.cfg,
+                heading,
+                starts,
+                m.wind_mps,
+                m.turn_fraction,
             )
             self._planner = (fut, t0, time.perf_counter())
             self.event(

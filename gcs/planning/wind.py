@@ -18,17 +18,40 @@ KEEP_FULL_WIND_MPS = 2.0  # the cruise's speed authority is kept in full from th
 WIND_CALM_MPS = 0.5  # a wind estimate below this is still air (the planner does not chase noise)
 
 
-def wind_radius_m(radius_m: float, c_mps: float, v_min_mps: float, wind_mps: float) -> float:
+def wind_radius_m(
+    radius_m: float, c_mps: float, v_min_mps: float, wind_mps: float, speed_mps: float | None = None
+) -> float:
     """The turn radius over the ground that a formation at ``c`` can fly on every course in a
     steady wind, from the radius ``radius_m`` it flies in still air. Downwind a vehicle goes
-    at least ``V = max(c, v_min + wind)`` over the ground with the airspeed ``V - wind``, and a
-    circle of radius R there turns its heading at ``V^2 / (R (V - wind))``; that rate may be at
-    most the still-air one, ``c / radius_m``. (A turn at the heading-rate limit in wind is a
-    trochoid over the ground; this is the circle every such turn contains.)"""
+    at least ``V = max(speed, v_min + wind)`` over the ground (``speed``: the formation's ground
+    speed on the path, default ``c``) with the airspeed ``V - wind``, and a circle of radius R
+    there turns its heading at ``V^2 / (R (V - wind))``; that rate may be at most the still-air
+    one, ``c / radius_m``. (A turn at the heading-rate limit in wind is a trochoid over the
+    ground; this is the circle every such turn contains.)"""
     if wind_mps <= 0:
         return radius_m
-    v = max(c_mps, v_min_mps + wind_mps)
+    v = max(c_mps if speed_mps is None else speed_mps, v_min_mps + wind_mps)
     return max(radius_m, radius_m * v * v / ((v - wind_mps) * c_mps))
+
+
+def path_speed_in_wind(
+    law: LawParams, wind_mps: float, airspeeds_mps: tuple[float, float] | None = None
+) -> float:
+    """The ground speed a formation of vehicles flying airspeeds in ``airspeeds_mps`` (default
+    the law's limits) holds on every course of a path in a steady wind of ``wind_mps``: ``c``,
+    moved inside ``[a_lo + wind, a_hi - wind]`` (the ground speeds reachable on every course)
+    by the speed authority ``keep`` of :func:`cruise_in_wind`; the middle of a window the wind
+    closes. Downwind an airspeed of ``a_lo`` is ``a_lo + wind`` over the ground: a path timed at
+    a slower ``c`` is one the vehicles run ahead of on every downwind leg."""
+    a_lo, a_hi = (law.v_min_mps, law.v_max_mps) if airspeeds_mps is None else airspeeds_mps
+    w = max(0.0, float(wind_mps))
+    if w == 0.0:
+        return law.c_mps
+    lo, hi = a_lo + w, a_hi - w
+    if lo >= hi:
+        return 0.5 * (lo + hi)
+    keep = min(law.u_max_mps, 0.25 * (hi - lo)) * min(1.0, w / KEEP_FULL_WIND_MPS)
+    return min(max(law.c_mps, lo + keep), hi - keep)
 
 
 def cruise_in_wind(
