@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test lint bench delays spread sweep-rendezvous sweep-j3cub sweep-wind clean
+.PHONY: demo j3cub test lint bench delays spread sweep-rendezvous sweep-j3cub sweep-wind clean
 
 $(STAMP): pyproject.toml setup.py gcs/planning/_dubins_c.c constraints.txt
 	$(PY) -m venv $(VENV)
@@ -14,6 +14,9 @@ $(STAMP): pyproject.toml setup.py gcs/planning/_dubins_c.c constraints.txt
 
 demo: $(STAMP)
 	$(BIN)/gcs run configs/paper-example1-16.toml --sim --distributed --out runs/demo-example1
+
+j3cub: $(STAMP)  # six JSBSim J3Cubs through ArduPlane's GUIDED interface, in wind (lockstep, ~2 min)
+	$(BIN)/gcs run configs/jsbsim-j3cub-6.toml --sim --lockstep --out runs/j3cub
 
 test: $(STAMP)  # the deterministic tests on every core, then the real-time ones alone (docs/testing.md)
 	$(BIN)/python -m pytest -m deterministic -n auto --dist loadgroup

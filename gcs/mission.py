@@ -23,15 +23,15 @@ from numpy.typing import NDArray
 
 from gcs.config import ScenarioConfig
 from gcs.formation.gains import GainDesign
-from gcs.formation.law import LawGraph, formation_step
+from gcs.formation.law import LawGraph, LawParams, formation_step
 from gcs.formation.tracking import GUARD_STEP_S, avoid, guard_times, track
 from gcs.planning.dubins import Path
 from gcs.planning.fleetplans import plan_for, rendezvous_for
 from gcs.planning.obstacles import Plan
 from gcs.planning.reference import PathFollower, Reference
-from gcs.planning.rendezvous import SEPARATION_MARGIN, TURN_HEADROOM, RendezvousPlan
+from gcs.planning.rendezvous import BANK_TURN_HEADROOM, SEPARATION_MARGIN, TURN_HEADROOM, RendezvousPlan
 from gcs.planning.separation import lead_poses, lead_turns
-from gcs.planning.wind import cruise_in_wind, path_speed_in_wind, wind_radius_m
+from gcs.planning.wind import WIND_CALM_MPS, cruise_in_wind, path_speed_in_wind, wind_radius_m
 from gcs.stats import median
 
 ASSEMBLE, PATH, DONE, RENDEZVOUS = "assemble", "path", "done", "rendezvous"
@@ -297,6 +297,35 @@ class Mission:
         x, y, psi = self.reference.pose(t_s)
         return float((centre[0] - x) * math.cos(psi) + (centre[1] - y) * math.sin(psi))
 
+    def take_wind(
+        self, winds_ne_mps: NDArray[np.float64], banks: bool, envelope_mps: tuple[float, float] | None
+    ) -> None:
+        """The fleet's wind from the vehicles that fly through the air (rows of (north, east),
+        m/s): the strongest times the rendezvous legs and sizes the path's turns; the mean,
+        where the vehicles' speeds are airspeeds in ``envelope_mps``, sets the assembly's cruise
+        and the path's speed; aircraft that bank to turn (``banks``) turn their legs at
+        ``BANK_TURN_HEADROOM``. A wind below ``WIND_CALM_MPS`` is still air."""
+        w = np.asarray(winds_ne_mps, dtype=float).reshape(-1, 2)
+        wind = float(np.max(np.hypot(w[:, 0], w[:, 1]))) if len(w) else 0.0
+        self.wind_mps = wind if wind >= WIND_CALM_MPS else 0.0
+        self.turn_fraction = BANK_TURN_HEADROOM if len(w) and banks else None
+        if envelope_mps and len(w):
+            wn, we = w.mean(axis=0)
+            self.wind_xy_mps = None if math.hypot(wn, we) < WIND_CALM_MPS else np.array([we, wn])
+            self.air_speeds_mps = envelope_mps
+
+    def law_now(self) -> LawParams:
+        """The law's parameters as the present phase flies them: ``c`` is the assembly's cruise
+        in wind (:func:`cruise_in_wind`) or the path's speed (the reference's)."""
+        law = self.cfg.law
+        if self.wind_xy_mps is not None and self.phase == ASSEMBLE:
+            return dataclasses.replace(
+                law, c_mps=cruise_in_wind(law, self.p0, self.wind_xy_mps, self.air_speeds_mps)
+            )
+        if self.phase == PATH and self.reference is not None and self.reference.speed_mps != law.c_mps:
+            return dataclasses.replace(law, c_mps=self.reference.speed_mps)
+        return law
+
     def path_speed_mps(self) -> float:
         """The formation's ground speed along the path: ``c``, or where the law's speeds are
         airspeeds and a wind blows, :func:`path_speed_in_wind` (reachable on every course)."""
@@ -404,13 +433,7 @@ class Mission:
         order = self.vehicle_of  # the law's agents are the slots
         ar = None if active is None else active[order]
         p_r = p[order] if p.ndim == 2 else p  # per-vehicle guidance directions follow their vehicles
-        law = cfg.law
-        if self.wind_xy_mps is not None and self.phase == ASSEMBLE:
-            law = dataclasses.replace(
-                law, c_mps=cruise_in_wind(law, self.p0, self.wind_xy_mps, self.air_speeds_mps)
-            )
-        elif self.phase == PATH and self.reference is not None and self.reference.speed_mps != law.c_mps:
-            law = dataclasses.replace(law, c_mps=self.reference.speed_mps)  # the path's ground speed
+        law = self.law_now()
         v_r, w_r = formation_step(q[order], psi[order], self.graph, law, p_r, None, ar)
         v, omega = np.empty_like(v_r), np.empty_like(w_r)
         v[order], omega[order] = v_r, w_r

@@ -49,7 +49,7 @@ from gcs.distributed.law import (
 )
 from gcs.distributed.ownfilter import OwnFilter
 from gcs.distributed.ticks import Tick, tick_agents
-from gcs.link.commanding import Commander, ProfileResolver
+from gcs.link.commanding import Commander, ProfileResolver, wind_of
 from gcs.link.frames import COURSE_MIN_SPEED_MPS, ned_to_planar, yaw_rate_to_omega
 from gcs.link.ids import GUIDED, LOITER, RTL
 from gcs.link.vehicle import VehicleLink
@@ -474,6 +474,20 @@ class Agent:
             "heading_sigma_deg": math.degrees(e.course_sigma_rad if course else e.heading_sigma_rad),
         }
 
+    def wind(self, now: float) -> dict[str, Any] | None:
+        """The own vehicle's wind and airspeed envelope where it flies through the air (its
+        command profile reads the course), for the supervisor's planning; None otherwise."""
+        c = self.commander
+        if c is None or not c.reads_course or c.envelope_mps is None or not self.link.tel.valid:
+            return None
+        wn, we = wind_of(self.link, now, self.speedup)
+        return {
+            "n_mps": wn,
+            "e_mps": we,
+            "envelope_mps": list(c.envelope_mps),
+            "banks": c.profile != "velocity",
+        }
+
     def health(self, now: float) -> dict[str, Any]:
         t, st = self.link.tel, self.stats
         h = self.link.health(now)
@@ -509,6 +523,7 @@ class Agent:
                 "pid": os.getpid(),
             },
             "filter": self.filtered(),
+            "wind": self.wind(now),
             "neighbours": None if self.table is None else self.table.summary(),
             "absent_since": {}
             if self.table is None

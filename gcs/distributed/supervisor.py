@@ -93,6 +93,7 @@ class DistributedSupervisor(SupervisorLoop):
         # each agent's filter sigmas from its health reports: the phase criteria's uncertainty
         self._pos_sigma_m = np.full(self.n, np.nan)
         self._heading_sigma_rad = np.full(self.n, np.nan)
+        self._winds: dict[int, dict[str, Any]] = {}  # each agent's reported wind (flying through air)
         self.version = 0
         self.published_phase = "standby"
         self.message: MissionMessage | None = None
@@ -148,7 +149,7 @@ class DistributedSupervisor(SupervisorLoop):
             self.version,
             self.bus.fleet,
             phase,
-            self.cfg.law,
+            m.law_now() if phase == m.phase else self.cfg.law,  # c: the cruise in wind, the path's speed
             (float(m.p0[0]), float(m.p0[1])),
             self.rows,
             ref.path if ref is not None else None,
@@ -391,8 +392,29 @@ class DistributedSupervisor(SupervisorLoop):
         if 1 <= k <= self.n:
             self._pos_sigma_m[k - 1], self._heading_sigma_rad[k - 1] = pos, head
 
+    def _take_wind(self, k: int, w: object) -> None:
+        """Agent ``k``'s reported wind, kept when it is numbers (else dropped)."""
+        ok = isinstance(w, dict) and all(
+            isinstance(w.get(f), int | float) and math.isfinite(w[f]) for f in ("n_mps", "e_mps")
+        )
+        env = w.get("envelope_mps") if isinstance(w, dict) else None
+        if ok and isinstance(env, list) and len(env) == 2 and all(isinstance(x, int | float) for x in env):
+            assert isinstance(w, dict)
+            self._winds[k] = w
+        else:
+            self._winds.pop(k, None)
+
     def _before_step(self, obs: Observation) -> None:
         self._check_agents(obs.t_m)
+        m = self.mission
+        planning = m.phase == RENDEZVOUS and m.rendezvous is None and m.pending_rendezvous is None
+        if self._winds and (planning or m.phase == ASSEMBLE):  # as the centralised supervisor
+            ws = [w for k, w in self._winds.items() if 1 <= k <= self.n and obs.active[k - 1]]
+            if ws:
+                lo = max(float(w["envelope_mps"][0]) for w in ws)  # what every vehicle flies
+                hi = min(float(w["envelope_mps"][1]) for w in ws)
+                winds = np.array([(float(w["n_mps"]), float(w["e_mps"])) for w in ws])
+                m.take_wind(winds, any(bool(w.get("banks")) for w in ws), (lo, hi))
         if np.isfinite(self._pos_sigma_m).any():  # the agents filter: judge with their uncertainty
             self.mission.pos_sigma_m = self._pos_sigma_m.copy()
             self.mission.heading_sigma_rad = self._heading_sigma_rad.copy()
@@ -453,6 +475,7 @@ class DistributedSupervisor(SupervisorLoop):
             self._checked_reports[k] = h.get("wall_s")
             loop = h.get("loop") or {}
             self._take_sigmas(k, h.get("filter"))
+            self._take_wind(k, h.get("wind"))
             t, late = h.get("wall_s"), float(loop.get("recent_late_fraction", 0.0) or 0.0)
             if h.get("speedup") == self.speedup and isinstance(t, int | float):
                 self._late_at_pace[k] = (float(t), late)

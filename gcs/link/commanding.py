@@ -143,6 +143,15 @@ class Commander:
         moves along its course, not its heading)."""
         return self.profile != "velocity" or self.air_speeds_mps is not None
 
+    @property
+    def envelope_mps(self) -> tuple[float, float] | None:
+        """The airspeeds the vehicles fly (the velocity profile's limits as airspeeds, or the
+        ArduPlanes' ``AIRSPEED_MIN..MAX``); None where the speeds are ground speeds."""
+        if self.air_speeds_mps is not None:
+            return self.air_speeds_mps
+        lim = self.limits
+        return None if lim is None else (lim.airspeed_min_mps, lim.airspeed_max_mps)
+
     def by_course(self, links: Sequence[VehicleLink]) -> NDArray[np.bool_]:
         """:attr:`reads_course` per link."""
         return np.full(len(links), self.reads_course, dtype=bool)

@@ -46,8 +46,6 @@ from gcs.live.pools import TrueStates
 from gcs.live.records import HealthRow, Observation, VehicleRow
 from gcs.live.truth import TruthCheck
 from gcs.mission import ASSEMBLE, RENDEZVOUS, Command
-from gcs.planning.rendezvous import BANK_TURN_HEADROOM
-from gcs.planning.wind import WIND_CALM_MPS
 from gcs.predict import MAX_PREDICT_S, CommandHistory, replay
 from gcs.statefilter import Estimate, SampleFilter
 from gcs.stats import median, nanmedian
@@ -507,18 +505,7 @@ class Supervisor(SupervisorLoop):
             winds = np.array(
                 [wind_of(lk, obs.now_s, self.speedup) for lk, p in zip(self.by_agent, air, strict=True) if p]
             ).reshape(-1, 2)  # (north, east) per vehicle flying through the air
-            wind = float(np.max(np.hypot(winds[:, 0], winds[:, 1]))) if len(winds) else 0.0
-            m.wind_mps = wind if wind >= WIND_CALM_MPS else 0.0
-            banks = self.commander.profile != "velocity"
-            m.turn_fraction = BANK_TURN_HEADROOM if len(winds) and banks else None
-            lim = self.commander.limits
-            envelope = self.commander.air_speeds_mps or (lim and (lim.airspeed_min_mps, lim.airspeed_max_mps))
-            # vehicles flying airspeeds: the assembly cruises where they keep speed authority
-            if envelope and len(winds):
-                wn, we = winds.mean(axis=0)
-                calm = math.hypot(wn, we) < WIND_CALM_MPS
-                m.wind_xy_mps = None if calm else np.array([we, wn])  # planar: x east, y north
-                m.air_speeds_mps = envelope
+            m.take_wind(winds, self.commander.profile != "velocity", self.commander.envelope_mps)
         flying = obs.active & np.isfinite(self._last_cmd_t)
         if flying.any():
             gaps = (obs.now_s - self._last_cmd_t[flying]) * self.speedup
