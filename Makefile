@@ -38,7 +38,7 @@ spread: $(STAMP)  # the headline run 5 times per cell: terminal or not, centrali
 sweep-rendezvous: $(STAMP)  # 6-100 vehicles from chaotic starts in the model, 100 seeds each (20 at 100), ~2 h
 	$(BIN)/python bench/rendezvous_sweep.py --jobs 2
 
-sweep-wind: $(STAMP)  # Example 1 in wind from 8 directions and with noise, 3 seeds a cell (docs/results.md), ~45 min
+sweep-wind: $(STAMP)  # Example 1 in wind from 8 directions and with noise, 3 seeds a cell (docs/results.md), ~20 min
 	$(BIN)/python bench/wind_noise_sweep.py --jobs 2
 
 sweep-j3cub: $(STAMP)  # the JSBSim J3Cub formation on 13 variants it was not tuned on (docs/results.md), ~3 min

@@ -228,8 +228,12 @@ class Agent:
             return None
         speedup, lead = self.speedup, self.lead_s()
         t_pos, t_att = self.link.stamps()
-        e = None if self.own_filter is None else self.own_filter.of(self.link, speedup)
-        if e is not None:  # the estimate at the newest position sample
+        e = None if self.own_filter is None else self.own_filter.of(self.link)
+        if e is not None and e.boot_ms != t.boot_ms:  # fused at an earlier sample: from its stamp
+            vc = self.link.vclock
+            e = None if vc.offset_s is None else e
+            t_pos = t_pos if e is None else vc.local_time(e.boot_ms / 1e3)
+        if e is not None:  # the estimate at the last sample fused
             x0, y0, course, psi0 = e.x_m, e.y_m, e.course_rad, e.heading_rad
             speed, omega = e.speed_mps, e.omega_radps
         else:
@@ -465,7 +469,7 @@ class Agent:
     def filtered(self) -> dict[str, float] | None:
         """The own estimate's standard deviations (position, and the angle the law flies: the
         course for a vehicle that reads it, else the heading); None unfiltered."""
-        e = None if self.own_filter is None else self.own_filter.of(self.link, self.speedup)
+        e = None if self.own_filter is None else self.own_filter.of(self.link)
         if e is None:
             return None
         course = self.commander is not None and self.commander.reads_course

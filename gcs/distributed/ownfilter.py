@@ -1,7 +1,9 @@
 """The state filter of one ``gcs agent`` process's own vehicles (distributed mode): one batched
 :class:`gcs.statefilter.SampleFilter` over the links of all its agents, fed every link's newest
 telemetry sample once, so each agent flies its vehicle's estimate as the centralised supervisor
-flies every vehicle's, and a process of many agents pays for one filter step, not one each."""
+flies every vehicle's, and a process of many agents pays for one filter step a tick, not one
+each (:func:`gcs.distributed.ticks.tick_agents` fuses; a state published between ticks carries
+the last estimate forward)."""
 
 from __future__ import annotations
 
@@ -29,11 +31,11 @@ class OwnEstimate:
     pos_sigma_m: float
     course_sigma_rad: float
     heading_sigma_rad: float
+    boot_ms: int  # the position sample (its time_boot_ms) the estimate is at
 
 
 class OwnFilter:
-    """The estimates of ``links`` (one row a link), brought up to each link's newest sample
-    when any agent asks for one whose sample is not fused yet: all rows in one call."""
+    """The estimates of ``links`` (one row a link), all rows fused in one call."""
 
     def __init__(self, links: Sequence[VehicleLink], noise: FilterNoise | None = None) -> None:
         self.links = list(links)
@@ -42,6 +44,11 @@ class OwnFilter:
         self._boot_ms = [-1] * len(self.links)  # the position sample each row's estimate is at
         self.est: Estimate | None = None
         self.updates = 0
+
+    def stale(self) -> bool:
+        """Whether some link has a sample not fused yet."""
+        pairs = zip(self.links, self._boot_ms, strict=True)
+        return any(lk.tel.valid and lk.tel.boot_ms != b for lk, b in pairs)
 
     def update(self, speedup: float) -> None:
         """Fuse every link's newest sample (``speedup``: vehicle seconds per local second)."""
@@ -52,19 +59,14 @@ class OwnFilter:
         self._boot_ms = [lk.tel.boot_ms if lk.tel.valid else -1 for lk in self.links]
         self.updates += 1
 
-    def of(self, link: VehicleLink, speedup: float) -> OwnEstimate | None:
-        """``link``'s estimate at its newest position sample; None before its first sample."""
+    def of(self, link: VehicleLink) -> OwnEstimate | None:
+        """``link``'s estimate at the last sample fused; None before its first."""
         k = self._row[id(link)]
-        if not link.tel.valid:
-            return None
-        if self.est is None or self._boot_ms[k] != link.tel.boot_ms:
-            self.update(speedup)
         e = self.est
-        assert e is not None
-        if not math.isfinite(float(e.x_m[k])):
+        if e is None or self._boot_ms[k] < 0 or not math.isfinite(float(e.x_m[k])):
             return None
         return OwnEstimate(
             float(e.x_m[k]), float(e.y_m[k]), float(e.course_rad[k]), float(e.heading_rad[k]),
             float(e.speed_mps[k]), float(e.omega_radps[k]), float(e.pos_sigma_m[k]),
-            float(e.course_sigma_rad[k]), float(e.heading_sigma_rad[k]),
+            float(e.course_sigma_rad[k]), float(e.heading_sigma_rad[k]), self._boot_ms[k],
         )  # fmt: skip

@@ -49,6 +49,14 @@ def tick_agents(agents: Sequence[Agent]) -> list[AgentCommand | None]:
     mission are carried by its reference in one call, and the law runs vectorised over every
     agent (:func:`law_commands`). Each agent's command is what it would compute alone.
     """
+    t_fuse, fused = time.perf_counter(), set()
+    for a in agents:  # each process filter fuses its vehicles' new samples once (ownfilter)
+        f = a.own_filter
+        if f is not None and id(f) not in fused:
+            fused.add(id(f))
+            if f.stale():
+                f.update(a.speedup)
+    fuse_s = time.perf_counter() - t_fuse
     ticks = []
     for a in agents:
         tk = a._tick_begin()
@@ -92,5 +100,5 @@ def tick_agents(agents: Sequence[Agent]) -> list[AgentCommand | None]:
 
     done = iter(law_commands(terms, refused))
     cmds = [next(done) if isinstance(tk.terms, LawTerms) else tk.terms for tk in ticks]
-    shared_s = (time.perf_counter() - t_shared) / max(len(ticks), 1)
+    shared_s = (time.perf_counter() - t_shared + fuse_s) / max(len(ticks), 1)
     return [tk.agent._tick_end(tk, c, shared_s) for tk, c in zip(ticks, cmds, strict=True)]
