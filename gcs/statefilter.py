@@ -144,17 +144,18 @@ def measure(s: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.flo
     jac[:, 0, 0] = jac[:, 1, 1] = 1.0
     jac[:, 2, 2], jac[:, 2, 3] = -v * sc, cc
     jac[:, 3, 2], jac[:, 3, 3] = v * cc, sc
-    # d(ax, ay) / d(c, v, wx, wy)
-    dax = (-v * sc, cc, -1.0, 0.0)
-    day = (v * cc, sc, 0.0, -1.0)
-    cols = (2, 3, 5, 6)
-    dd = (wx * sc - wy * cc, 1.0, -cc, -sc)  # d(d) / d(c, v, wx, wy)
-    for k, col in enumerate(cols):
-        da2 = 2.0 * (ax * dax[k] + ay * day[k])
-        jac[:, 4, col] = (ax * day[k] - ay * dax[k]) / a2
-        jac[:, 6, col] = 0.5 * da2 / a1
-        dv = 1.0 if col == 3 else 0.0
-        jac[:, 5, col] = w * (dv * d + v * dd[k]) / a2 - rate * da2 / a2
+    # d(ax, ay) and d(d) by (c, v, wx, wy), one column each, all rows at once
+    one, zero = np.ones(n), np.zeros(n)
+    dax = np.stack([-v * sc, cc, -one, zero], axis=1)
+    day = np.stack([v * cc, sc, zero, -one], axis=1)
+    dd = np.stack([wx * sc - wy * cc, one, -cc, -sc], axis=1)
+    ax1, ay1, a21 = ax[:, None], ay[:, None], a2[:, None]
+    da2 = 2.0 * (ax1 * dax + ay1 * day)
+    cols = [2, 3, 5, 6]
+    jac[:, 4, cols] = (ax1 * day - ay1 * dax) / a21
+    jac[:, 6, cols] = 0.5 * da2 / a1[:, None]
+    dv = np.array([0.0, 1.0, 0.0, 0.0])
+    jac[:, 5, cols] = (w[:, None] * (dv * d[:, None] + v[:, None] * dd) - rate[:, None] * da2) / a21
     jac[:, 5, 4] = v * d / a2
     return z, jac
 
@@ -345,6 +346,21 @@ class SampleFilter:
     ) -> Estimate:
         """The estimate after fusing each row's sample measured at ``sample_t_s`` (vehicle s);
         ``omega_radps`` is the yaw rate, ``airspeed_mps`` NaN (or None) where none came with it."""
+        self.fuse(x_m, y_m, vx_mps, vy_mps, heading_rad, omega_radps, sample_t_s, airspeed_mps)
+        return self.estimate()
+
+    def fuse(
+        self,
+        x_m: ArrayLike,
+        y_m: ArrayLike,
+        vx_mps: ArrayLike,
+        vy_mps: ArrayLike,
+        heading_rad: ArrayLike,
+        omega_radps: ArrayLike,
+        sample_t_s: ArrayLike,
+        airspeed_mps: ArrayLike | None = None,
+    ) -> None:
+        """:meth:`observe` without building the estimate (the filter's rows are in ``self.f``)."""
         t = np.asarray(sample_t_s, dtype=float)
         air = np.full(t.shape, np.nan) if airspeed_mps is None else airspeed_mps
         z = np.column_stack(
@@ -355,6 +371,9 @@ class SampleFilter:
             self.f.step(z, t, new)
             self._fused_s = np.where(new, t, self._fused_s)
             self.samples += int(np.count_nonzero(new))
+
+    def estimate(self) -> Estimate:
+        """Every row's estimate at its last fused sample (NaN rows never sampled)."""
         f, ok = self.f, np.isfinite(self.f.t_s)
         s = np.where(ok[:, None], f.s, np.nan)
         return Estimate(

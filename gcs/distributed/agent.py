@@ -469,14 +469,11 @@ class Agent:
     def filtered(self) -> dict[str, float] | None:
         """The own estimate's standard deviations (position, and the angle the law flies: the
         course for a vehicle that reads it, else the heading); None unfiltered."""
-        e = None if self.own_filter is None else self.own_filter.of(self.link)
-        if e is None:
+        sig = None if self.own_filter is None else self.own_filter.sigmas(self.link)
+        if sig is None:
             return None
         course = self.commander is not None and self.commander.reads_course
-        return {
-            "pos_sigma_m": e.pos_sigma_m,
-            "heading_sigma_deg": math.degrees(e.course_sigma_rad if course else e.heading_sigma_rad),
-        }
+        return {"pos_sigma_m": sig[0], "heading_sigma_deg": math.degrees(sig[1] if course else sig[2])}
 
     def wind(self, now: float) -> dict[str, Any] | None:
         """The own vehicle's wind and airspeed envelope where it flies through the air (its

@@ -15,7 +15,7 @@ import numpy as np
 
 from gcs.link.telemetry import FleetTelemetry
 from gcs.link.vehicle import VehicleLink
-from gcs.statefilter import Estimate, FilterNoise, SampleFilter
+from gcs.statefilter import FilterNoise, SampleFilter
 
 
 @dataclass(frozen=True)
@@ -28,9 +28,6 @@ class OwnEstimate:
     heading_rad: float
     speed_mps: float
     omega_radps: float  # the course's turn rate
-    pos_sigma_m: float
-    course_sigma_rad: float
-    heading_sigma_rad: float
     boot_ms: int  # the position sample (its time_boot_ms) the estimate is at
 
 
@@ -42,7 +39,7 @@ class OwnFilter:
         self.filter = SampleFilter(len(self.links), noise)
         self._row = {id(lk): k for k, lk in enumerate(self.links)}
         self._boot_ms = [-1] * len(self.links)  # the position sample each row's estimate is at
-        self.est: Estimate | None = None
+        self._heading = np.full(len(self.links), np.nan)
         self.updates = 0
 
     def stale(self) -> bool:
@@ -55,18 +52,25 @@ class OwnFilter:
         ft = FleetTelemetry.of(self.links)
         x0, y0, vx, vy, psi0, omega = ft.planar(speedup)
         t = np.where(ft.valid, ft.pos_boot_s, np.nan)
-        self.est = self.filter.observe(x0, y0, vx, vy, psi0, omega, t)
+        self.filter.fuse(x0, y0, vx, vy, psi0, omega, t)
         self._boot_ms = [lk.tel.boot_ms if lk.tel.valid else -1 for lk in self.links]
+        self._heading = self.filter.f.heading_rad
         self.updates += 1
 
     def of(self, link: VehicleLink) -> OwnEstimate | None:
         """``link``'s estimate at the last sample fused; None before its first."""
         k = self._row[id(link)]
-        e = self.est
-        if e is None or self._boot_ms[k] < 0 or not math.isfinite(float(e.x_m[k])):
+        f = self.filter.f
+        if self._boot_ms[k] < 0 or not math.isfinite(float(f.t_s[k])):
             return None
-        return OwnEstimate(
-            float(e.x_m[k]), float(e.y_m[k]), float(e.course_rad[k]), float(e.heading_rad[k]),
-            float(e.speed_mps[k]), float(e.omega_radps[k]), float(e.pos_sigma_m[k]),
-            float(e.course_sigma_rad[k]), float(e.heading_sigma_rad[k]), self._boot_ms[k],
-        )  # fmt: skip
+        x, y, course, speed, omega = (float(v) for v in f.s[k, :5])
+        return OwnEstimate(x, y, course, float(self._heading[k]), speed, omega, self._boot_ms[k])
+
+    def sigmas(self, link: VehicleLink) -> tuple[float, float, float] | None:
+        """``link``'s estimate's standard deviations: position (its worst axis), course and
+        heading (rad); None before its first sample."""
+        k = self._row[id(link)]
+        if self._boot_ms[k] < 0 or not math.isfinite(float(self.filter.f.t_s[k])):
+            return None
+        e = self.filter.estimate()
+        return float(e.pos_sigma_m[k]), float(e.course_sigma_rad[k]), float(e.heading_sigma_rad[k])
