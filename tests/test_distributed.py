@@ -596,6 +596,8 @@ speedup = 4.0
 [sim]
 pos_noise_m = 0.5
 yaw_noise_rad = 0.008726646259971648
+[filter]
+agents = true
 """
 
 

@@ -214,7 +214,12 @@ def test_every_filter_key_reaches_the_filter_noise() -> None:
     for key, (name, degrees, hi) in _NOISE.items():
         want = math.radians(0.5 * hi) if degrees else 0.5 * hi
         assert getattr(cfg.filter.noise, name) == pytest.approx(want), key
-    assert cfg.filter.sigmas == 2.0
+    assert cfg.filter.sigmas == 2.0 and cfg.filter.agents is False
+    data["filter"] = {"agents": True}
+    assert config_mod.parse(data).filter.agents is True
+    data["filter"] = {"agents": "yes"}
+    with pytest.raises(ConfigError, match=r"filter\.agents: expected true or false, got 'yes'"):
+        config_mod.parse(data)
     data["filter"] = {"airspeed_sigma_mps": -1.0}
     with pytest.raises(ConfigError, match=r"filter\.airspeed_sigma_mps"):
         config_mod.parse(data)

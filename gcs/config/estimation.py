@@ -31,11 +31,14 @@ class FilterConfig:
     """``[filter]``: ``ctrv`` (the default) fuses each vehicle's telemetry in
     :class:`gcs.statefilter.CtrvFilter`; ``none`` hands the law the latest sample as it came
     (the paper's exact states). ``sigmas``: the phase criteria's tolerances are at least this
-    many standard deviations of the estimates they judge."""
+    many standard deviations of the estimates they judge. ``agents``: distributed agents filter
+    their own vehicles too (off by default: on noise-free telemetry it widened the distributed
+    Example 1's waypoint error from 1.69-1.74 m to 1.62-3.06 m, docs/results.md)."""
 
     kind: str = "ctrv"
     noise: FilterNoise = field(default_factory=FilterNoise)
     sigmas: float = 3.0
+    agents: bool = False
 
 
 def parse_filter(data: Mapping[str, Any], number: Callable[..., float]) -> FilterConfig:
@@ -49,11 +52,14 @@ def parse_filter(data: Mapping[str, Any], number: Callable[..., float]) -> Filte
             x = number(key, lo=0.0, lo_open=True, hi=hi)
             kw[name] = math.radians(x) if degrees else x
     sigmas = number("sigmas", 3.0, lo=0.0, hi=10.0) if "sigmas" in data else 3.0
-    known = {"kind", "sigmas", *_NOISE}
+    agents = data.get("agents", False)
+    if not isinstance(agents, bool):
+        raise ConfigError(f"filter.agents: expected true or false, got {agents!r}")
+    known = {"kind", "sigmas", "agents", *_NOISE}
     extra = sorted(set(data) - known)
     if extra:
         raise ConfigError(
             f"filter.{extra[0]}: expected one of the known keys ({', '.join(sorted(known))}), "
             "got an unknown key"
         )
-    return FilterConfig(kind, FilterNoise(**kw), sigmas)
+    return FilterConfig(kind, FilterNoise(**kw), sigmas, agents)

@@ -6,7 +6,8 @@ fresh state of each neighbour in its gain row, and computes its own ``(v, omega)
 Everything it needs of the design arrives in the supervisor's mission message
 (:mod:`gcs.bus.mission`): its gain row, the law's parameters, the phase, the desired direction
 and, on the path, the path, its start time and its own offset in the rigid formation.
-:func:`gcs.distributed.ticks.tick_agents` ticks the agents of one process together; the process
+:func:`gcs.distributed.ticks.tick_agents` ticks the agents of one process together (one
+:class:`Tick` each); the process
 loop of ``gcs agent`` is :func:`gcs.distributed.main.run_agents`. Its own state is the
 process's :class:`gcs.distributed.ownfilter.OwnFilter` estimate where one is given."""
 
@@ -23,6 +24,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from gcs.bus.mission import MissionFollower, MissionMessage, decode_mission
 from gcs.bus.zenoh import (
@@ -30,6 +32,7 @@ from gcs.bus.zenoh import (
     FLAG_ACTIVE,
     FLAG_LINK_UP,
     FLAG_READY,
+    AgentState,
     BusConfig,
     FleetLiveliness,
     LocalStates,
@@ -44,11 +47,11 @@ from gcs.distributed.law import (
     FLYING,
     AgentCommand,
     AgentLaw,
+    LawTerms,
     MissionClock,
     predicted_position,
 )
 from gcs.distributed.ownfilter import OwnFilter
-from gcs.distributed.ticks import Tick, tick_agents
 from gcs.link.commanding import Commander, ProfileResolver, wind_of
 from gcs.link.frames import COURSE_MIN_SPEED_MPS, ned_to_planar, yaw_rate_to_omega
 from gcs.link.ids import GUIDED, LOITER, RTL
@@ -378,11 +381,6 @@ class Agent:
         self.stats.published += 1
         return True
 
-    def tick(self) -> AgentCommand | None:
-        """Observe, compute, send (and publish if not yet done); returns the command sent.
-        The agents of one process tick together, in :func:`tick_agents`."""
-        return tick_agents([self])[0]
-
     def _tick_begin(self) -> Tick:
         """A tick up to the law: heartbeat, sense, mode requests, publish, the present neighbours
         and the mission times their samples refer to."""
@@ -558,3 +556,21 @@ class Agent:
                 x.close()
         self._mission_sub.undeclare()
         self._health.undeclare()
+
+
+@dataclass
+class Tick:
+    """One agent's tick between its phases (:func:`gcs.distributed.ticks.tick_agents`)."""
+
+    agent: Agent
+    s: Sensed
+    version: int
+    t0_s: float  # perf_counter at its start
+    table: NeighbourTable | None = None
+    present: dict[int, AgentState] | None = None
+    lead_s: float = 0.0
+    t_to: float | None = None  # the mission time the command acts at
+    t_from: list[float] | None = None  # the mission times the neighbours' samples refer to
+    moved: NDArray[np.float64] | None = None  # how far the formation moved since each sample
+    terms: LawTerms | AgentCommand | None = None
+    busy_s: float = 0.0  # time in this agent's own phases so far

@@ -53,7 +53,8 @@ def run_agents(
     vehicle time until ``stop`` is set that ticks them together (:func:`tick_agents`). Returns
     each agent's final health report. ``clock`` is the monotonic clock of the health reports,
     ``cpu_clock`` the process CPU clock they quote; ``filt``: the scenario's ``[filter]`` (by
-    default its defaults), one :class:`OwnFilter` over all the process's vehicles."""
+    default its defaults): with ``agents = true``, one :class:`OwnFilter` over all the process's
+    vehicles."""
     if len(ids) != len(urls):
         raise GcsError(f"agent: expected one --vehicle URL per --id, got {len(urls)} for {len(ids)} ids")
     stop = stop or threading.Event()
@@ -82,7 +83,7 @@ def run_agents(
             local = LocalStates()  # and its agents' states to each other without Zenoh
             tokens = FleetLiveliness(shared, bus)  # and one subscriber to the fleet's tokens
         filt = FilterConfig() if filt is None else filt
-        own = OwnFilter(links, filt.noise) if filt.kind == "ctrv" else None
+        own = OwnFilter(links, filt.noise) if filt.kind == "ctrv" and filt.agents else None
         for k, lk in zip(ids, links, strict=True):
             s = shared
             if s is None:

@@ -7,44 +7,18 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
-import numpy as np
-from numpy.typing import NDArray
-
-from gcs.bus.zenoh import AgentState, NeighbourTable
+from gcs.distributed.agent import Agent, Tick
 from gcs.distributed.law import AgentCommand, LawTerms, law_commands
 from gcs.errors import InputError
 
-if TYPE_CHECKING:
-    from gcs.distributed.agent import Agent, Sensed
-
 log = logging.getLogger("gcs.distributed.agent")
-
-
-@dataclass
-class Tick:
-    """One agent's tick between its phases (:func:`tick_agents`)."""
-
-    agent: Agent
-    s: Sensed
-    version: int
-    t0_s: float  # perf_counter at its start
-    table: NeighbourTable | None = None
-    present: dict[int, AgentState] | None = None
-    lead_s: float = 0.0
-    t_to: float | None = None  # the mission time the command acts at
-    t_from: list[float] | None = None  # the mission times the neighbours' samples refer to
-    moved: NDArray[np.float64] | None = None  # how far the formation moved since each sample
-    terms: LawTerms | AgentCommand | None = None
-    busy_s: float = 0.0  # time in this agent's own phases so far
 
 
 def tick_agents(agents: Sequence[Agent]) -> list[AgentCommand | None]:
     """One tick of every agent in ``agents`` (the agents of one process), their commands.
 
-    Each agent senses, publishes and sends on its own, as :meth:`Agent.tick` alone would; what
+    Each agent senses, publishes and sends on its own, as it would ticked alone; what
     the agents share is done once for all of them: the neighbours of agents flying the same
     mission are carried by its reference in one call, and the law runs vectorised over every
     agent (:func:`law_commands`). Each agent's command is what it would compute alone.
