@@ -95,7 +95,7 @@ def test_without_the_filter_the_assembly_stops_at_its_timeout_and_says_why(tmp_p
     assert sf["kind"] == "none" and sf["samples"] is None
     assert sf["error_against_truth"]["filtered_p95_m"] is None  # only the raw samples' error
     assert sf["error_against_truth"]["raw_p95_m"] > 1.0
-    assert m["duration_s"] < 90.0  # mission seconds of the lockstep run (the pool's clock), not wall clock
+    assert m["ticks"] < 90.0 * 20  # the run ended soon after its 60 s timeout: under 90 s of 20 Hz ticks
 
 
 def test_the_assembly_tolerance_widens_to_three_sigma_of_the_estimates() -> None:

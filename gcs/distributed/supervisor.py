@@ -394,12 +394,12 @@ class DistributedSupervisor(SupervisorLoop):
 
     def _take_wind(self, k: int, w: object) -> None:
         """Agent ``k``'s reported wind, kept when it is numbers (else dropped)."""
-        ok = isinstance(w, dict) and all(
-            isinstance(w.get(f), int | float) and math.isfinite(w[f]) for f in ("n_mps", "e_mps")
-        )
-        env = w.get("envelope_mps") if isinstance(w, dict) else None
-        if ok and isinstance(env, list) and len(env) == 2 and all(isinstance(x, int | float) for x in env):
-            assert isinstance(w, dict)
+        if not isinstance(w, dict):
+            self._winds.pop(k, None)
+            return
+        env = w.get("envelope_mps")
+        nums = [w.get("n_mps"), w.get("e_mps"), *(env if isinstance(env, list) and len(env) == 2 else [None])]
+        if all(isinstance(x, int | float) and math.isfinite(x) for x in nums):
             self._winds[k] = w
         else:
             self._winds.pop(k, None)
