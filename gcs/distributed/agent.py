@@ -7,9 +7,9 @@ Everything it needs of the design arrives in the supervisor's mission message
 (:mod:`gcs.bus.mission`): its gain row, the law's parameters, the phase, the desired direction
 and, on the path, the path, its start time and its own offset in the rigid formation.
 :func:`gcs.distributed.ticks.tick_agents` ticks the agents of one process together (one
-:class:`Tick` each); the process
-loop of ``gcs agent`` is :func:`gcs.distributed.main.run_agents`. Its own state is the
-process's :class:`gcs.distributed.ownfilter.OwnFilter` estimate where one is given."""
+:class:`Tick` each); the process loop of ``gcs agent`` is
+:func:`gcs.distributed.main.run_agents`. Its own state is the process's
+:class:`gcs.distributed.ownfilter.OwnFilter` estimate where one is given."""
 
 from __future__ import annotations
 
