@@ -119,6 +119,9 @@ class Mission:
         # whole fleet took a third of its main thread at 250 agents, for nothing)
         self.commands = True
         self.rendezvous_waiting_for: list[int] = []  # vehicles (1-based) not reporting yet
+        # vehicles (1-based) whose planning inputs (a distributed agent's wind) are not in yet:
+        # the plan waits for them as for a vehicle not reporting
+        self.plan_hold: list[int] = []
         self.wind_mps = 0.0  # the strongest wind the vehicles report: the rendezvous is timed for it
         # the fleet's wind (planar, m/s) where the law's speeds are airspeeds (None: still air,
         # or vehicles that reach the law's speeds over the ground): the assembly cruises at
@@ -551,6 +554,7 @@ class Mission:
         which is where the plan starts them from."""
         if self.rendezvous is None:
             missing = [] if active is None else [int(k) + 1 for k in np.flatnonzero(~np.asarray(active))]
+            missing = sorted({*missing, *self.plan_hold})
             self.rendezvous_waiting_for = missing
             if missing and self.pending_rendezvous is None:
                 # the plan starts every vehicle from where it is: wait (straight at c) until all

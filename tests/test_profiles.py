@@ -178,7 +178,8 @@ def test_distributed_agents_fly_arduplanes_with_their_profile(tmp_path: Path) ->
     # each agent says its vehicle's wind (ArduPlane's WIND): the supervisor plans with it
     winds = [(r.report or {}).get("wind") or {} for r in rows.values()]
     assert all(math.hypot(w["n_mps"], w["e_mps"]) == pytest.approx(2.0, abs=0.3) for w in winds), winds
-    # (the legs are timed for it only when a report came before the plan: on a loaded machine
-    # the plan went first, so the event is not asserted here)
+    # the plan waited for those reports (PlanInputs): the legs are timed for the wind
+    events = [e["event"] for e in m["events"]]
+    assert any("legs timed for a 2.0 m/s wind" in e for e in events), events
     assert t_s < 400.0 and m["final_distance_error_max_m"] < 1.0, m
     assert m["min_interagent_distance_m"] >= 10.0

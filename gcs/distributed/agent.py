@@ -52,7 +52,7 @@ from gcs.distributed.law import (
     predicted_position,
 )
 from gcs.distributed.ownfilter import OwnFilter
-from gcs.link.commanding import Commander, ProfileResolver, wind_of
+from gcs.link.commanding import Commander, ProfileResolver, wind_known, wind_of
 from gcs.link.frames import COURSE_MIN_SPEED_MPS, ned_to_planar, yaw_rate_to_omega
 from gcs.link.ids import GUIDED, LOITER, RTL
 from gcs.link.vehicle import VehicleLink
@@ -156,6 +156,7 @@ class Agent:
         self._last_health = -math.inf
         self._next_pub = -math.inf
         self._health_version = -1
+        self._ready_said = False  # the plan_ready of the last health report
         self.pub = StatePublisher(session, bus, sysid, clock=wall, local=local)
         self._health = session.declare_publisher(health_key(bus.fleet, sysid))
         self._mission_sub = session.declare_subscriber(mission_key(bus.fleet), direct(self._on_mission))
@@ -456,8 +457,9 @@ class Agent:
             # is too old for a command keeps counting: after a stall that is the gap itself)
             self._last_cmd_s = None
         due = now - self._last_health >= HEALTH_PERIOD_S
-        if due or tk.version != self._health_version:  # a new mission is answered at once
-            self._health_version = tk.version
+        ready = self.plan_ready(now)  # said at once: the rendezvous plan waits for it
+        if due or tk.version != self._health_version or ready != self._ready_said:
+            self._health_version, self._ready_said = tk.version, ready
             self.publish_health(now)
             if due:
                 self._last_health = self._phased(self._last_health, now, HEALTH_PERIOD_S)
@@ -477,15 +479,26 @@ class Agent:
         """The own vehicle's wind and airspeed envelope where it flies through the air (its
         command profile reads the course), for the supervisor's planning; None otherwise."""
         c = self.commander
-        if c is None or not c.reads_course or c.envelope_mps is None or not self.link.tel.valid:
+        if c is None or not c.reads_course or c.envelope_mps is None:
             return None
         wn, we = wind_of(self.link, now, self.speedup)
         return {
             "n_mps": wn,
             "e_mps": we,
+            "measured": self.link.tel.valid and wind_known(self.link, now, self.speedup),
             "envelope_mps": list(c.envelope_mps),
             "banks": c.profile != "velocity",
         }
+
+    def plan_ready(self, now: float) -> bool:
+        """Whether the supervisor has what it plans this vehicle with: its command profile
+        (or the reason there is none) and, where it flies through the air, a measured wind."""
+        c = self.commander
+        if c is None:
+            return bool(self._resolver.refused)
+        if not c.reads_course or c.envelope_mps is None:
+            return True
+        return self.link.tel.valid and wind_known(self.link, now, self.speedup)
 
     def health(self, now: float) -> dict[str, Any]:
         t, st = self.link.tel, self.stats
@@ -523,6 +536,7 @@ class Agent:
             },
             "filter": self.filtered(),
             "wind": self.wind(now),
+            "plan_ready": self.plan_ready(now),
             "neighbours": None if self.table is None else self.table.summary(),
             "absent_since": {}
             if self.table is None

@@ -47,6 +47,7 @@ from gcs.bus.zenoh import (
     mission_key,
 )
 from gcs.config import ScenarioConfig
+from gcs.distributed.planinputs import PlanInputs
 from gcs.errors import GcsError
 from gcs.formation.gains import GainDesign
 from gcs.live.loop import RENDEZVOUS_LEAD_REAL_S, RENDEZVOUS_LEAD_S, SupervisorLoop
@@ -90,10 +91,7 @@ class DistributedSupervisor(SupervisorLoop):
         self._checked_reports: dict[int, float] = {}
         self._late_at_pace: dict[int, tuple[float, float]] = {}
         self._gap_seen: dict[int, float] = {}  # each agent's largest reported command gap so far
-        # each agent's filter sigmas from its health reports: the phase criteria's uncertainty
-        self._pos_sigma_m = np.full(self.n, np.nan)
-        self._heading_sigma_rad = np.full(self.n, np.nan)
-        self._winds: dict[int, dict[str, Any]] = {}  # each agent's reported wind (flying through air)
+        self.inputs = PlanInputs(self.n)  # the sigmas and winds the agents report, for the plan
         self.version = 0
         self.published_phase = "standby"
         self.message: MissionMessage | None = None
@@ -382,42 +380,11 @@ class DistributedSupervisor(SupervisorLoop):
         ages = [(wall - s.t_send_s) * self.speedup for k, s in p.items() if active[k - 1]]
         return Observation(self.clock(), t_m, q, psi, active, max(ages, default=0.0), present=p)
 
-    def _take_sigmas(self, k: int, f: object) -> None:
-        """Agent ``k``'s reported filter sigmas (NaN: none, or not numbers)."""
-        pos = head = math.nan
-        if isinstance(f, dict):
-            p, h = f.get("pos_sigma_m"), f.get("heading_sigma_deg")
-            pos = float(p) if isinstance(p, int | float) else math.nan
-            head = math.radians(h) if isinstance(h, int | float) else math.nan
-        if 1 <= k <= self.n:
-            self._pos_sigma_m[k - 1], self._heading_sigma_rad[k - 1] = pos, head
-
-    def _take_wind(self, k: int, w: object) -> None:
-        """Agent ``k``'s reported wind, kept when it is numbers (else dropped)."""
-        if not isinstance(w, dict):
-            self._winds.pop(k, None)
-            return
-        env = w.get("envelope_mps")
-        nums = [w.get("n_mps"), w.get("e_mps"), *(env if isinstance(env, list) and len(env) == 2 else [None])]
-        if all(isinstance(x, int | float) and math.isfinite(x) for x in nums):
-            self._winds[k] = w
-        else:
-            self._winds.pop(k, None)
-
     def _before_step(self, obs: Observation) -> None:
         self._check_agents(obs.t_m)
-        m = self.mission
-        planning = m.phase == RENDEZVOUS and m.rendezvous is None and m.pending_rendezvous is None
-        if self._winds and (planning or m.phase == ASSEMBLE):  # as the centralised supervisor
-            ws = [w for k, w in self._winds.items() if 1 <= k <= self.n and obs.active[k - 1]]
-            if ws:
-                lo = max(float(w["envelope_mps"][0]) for w in ws)  # what every vehicle flies
-                hi = min(float(w["envelope_mps"][1]) for w in ws)
-                winds = np.array([(float(w["n_mps"]), float(w["e_mps"])) for w in ws])
-                m.take_wind(winds, any(bool(w.get("banks")) for w in ws), (lo, hi))
-        if np.isfinite(self._pos_sigma_m).any():  # the agents filter: judge with their uncertainty
-            self.mission.pos_sigma_m = self._pos_sigma_m.copy()
-            self.mission.heading_sigma_rad = self._heading_sigma_rad.copy()
+        said = self.inputs.apply(self.mission, obs.active, obs.now_s)
+        if said:
+            self.event(said)
         if self.mission.phase == ASSEMBLE:  # only the switch to the path needs it
             self.mission.switch_lead_s = self.switch_lead_s(obs.present)
 
@@ -474,8 +441,7 @@ class DistributedSupervisor(SupervisorLoop):
         for k, h in reports:
             self._checked_reports[k] = h.get("wall_s")
             loop = h.get("loop") or {}
-            self._take_sigmas(k, h.get("filter"))
-            self._take_wind(k, h.get("wind"))
+            self.inputs.take(k, h)
             t, late = h.get("wall_s"), float(loop.get("recent_late_fraction", 0.0) or 0.0)
             if h.get("speedup") == self.speedup and isinstance(t, int | float):
                 self._late_at_pace[k] = (float(t), late)

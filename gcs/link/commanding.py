@@ -106,6 +106,15 @@ def wind_of(lk: VehicleLink, now_s: float, speedup: float) -> tuple[float, float
     return 0.0, 0.0
 
 
+def wind_known(lk: VehicleLink, now_s: float, speedup: float) -> bool:
+    """Whether :func:`wind_of` has a measurement (a fresh ``WIND`` or estimate), not still air
+    by default."""
+    t = lk.tel
+    return (math.isfinite(t.wind_n_mps) and (now_s - t.t_wind_s) * speedup <= WIND_FRESH_S) or (
+        math.isfinite(t.wind_est_n_mps) and (now_s - t.t_wind_est_s) * speedup <= WIND_FRESH_S
+    )
+
+
 def air_relative(requested: str, links: Sequence[VehicleLink]) -> bool:
     """Whether velocity set-points move the vehicles through the air (``[live]
     wind_compensation``; ``auto``: every vehicle says it is a fixed wing, which cannot hold a
