@@ -411,6 +411,7 @@ class Fleet:
             "tlog": str(RunFolder(self.out_dir).flight_tlog()),
         }
         m["phase_unreachable"] = sup.mission.unreachable
+        m["safety_interventions"] = sup.safety_interventions()  # ticks the filter changed, per vehicle
         m["assembled_tolerance_m"] = sup.mission.assembled_tol_m
         filt = getattr(sup, "filter", None)
         check = getattr(sup, "truth_check", None)

@@ -24,7 +24,8 @@ from numpy.typing import NDArray
 from gcs.config import ScenarioConfig
 from gcs.formation.gains import GainDesign
 from gcs.formation.law import LawGraph, LawParams, formation_step
-from gcs.formation.tracking import GUARD_STEP_S, avoid, guard_times, track
+from gcs.formation.safety import GUARD_STEP_S, SAFETY_SIGMAS, Traffic, guard_times, safety_filter
+from gcs.formation.tracking import track
 from gcs.planning.dubins import Path
 from gcs.planning.fleetplans import plan_for, rendezvous_for
 from gcs.planning.obstacles import Plan
@@ -102,7 +103,9 @@ class Mission:
         self._plan_samples = (np.zeros(0), np.zeros((0, 0, 2)))  # the plan every GUARD_STEP_S
         self.role_of = np.arange(n)  # vehicle i flies nominal slot role_of[i] (the law's agent)
         self.vehicle_of = np.arange(n)  # and slot j is flown by vehicle vehicle_of[j]
-        self.repel_ticks = 0  # ticks on which the separation term changed a command
+        self.repel_ticks = 0  # ticks on which the safety filter changed a command
+        self.safety_interventions = np.zeros(n, dtype=np.int64)  # ticks it changed each vehicle's
+        self.traffic: Traffic | None = None  # what the filter keeps clear of: lost vehicles, intruders
         self.rendezvous_plan_time_s: float | None = None
         self.plan_lead_s = 0.0  # live runs: plan this far ahead, off the control loop
         # live runs whose decisions act later than they are made (distributed agents hear the
@@ -458,16 +461,28 @@ class Mission:
         active: NDArray[np.bool_] | None,
         predicted: NDArray[np.float64] | None = None,
     ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """The last-resort separation term (``[assembly] repel``, :func:`avoid`) for pairs
-        predicted to come within the safety distance (plus a margin) of each other; the
-        commands unchanged when nobody is (or when no commands are wanted)."""
+        """The safety filter (``[assembly] repel``, :func:`safety_filter`), last on every
+        command: pairs predicted within the safety distance (plus a margin and 3 sigma of each
+        estimate) of each other or of ``traffic``; the commands unchanged when nobody is (or
+        when no commands are wanted). Each vehicle it changes is counted."""
         if not self.cfg.assembly.repel or not self.commands:
             return v, omega
-        v2, w2, changed = avoid(
-            q, psi, v, omega, self.cfg.report.safety_distance_m, self.cfg.law, active, predicted_m=predicted
+        sig = np.zeros(len(q)) if self.pos_sigma_m is None else np.nan_to_num(self.pos_sigma_m)
+        v2, w2, changed = safety_filter(
+            q,
+            psi,
+            v,
+            omega,
+            self.cfg.report.safety_distance_m,
+            self.cfg.law,
+            active,
+            predicted_m=predicted,
+            traffic=self.traffic,
+            margin_m=SAFETY_SIGMAS * sig,
         )
         if changed.any():
             self.repel_ticks += 1
+            self.safety_interventions += changed
         return v2, w2
 
     def _planned_ahead(self, t_rel_s: float, q: NDArray[np.float64]) -> NDArray[np.float64]:

@@ -358,6 +358,11 @@ class SupervisorLoop(ABC):
 
     # ------------------------------------------------------------------ setup
 
+    def safety_interventions(self) -> dict[str, int]:
+        """Per vehicle (1-based), the control ticks on which the safety filter changed its
+        command (the distributed supervisor: as its agents report them)."""
+        return {str(k + 1): int(c) for k, c in enumerate(self.mission.safety_interventions)}
+
     def event(self, text: str, t_s: float | None = None) -> None:
         """Record ``text`` at mission time ``t_s`` (default: now)."""
         self.stats.events.append((self.mission_time() if t_s is None else t_s, text))

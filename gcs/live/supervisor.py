@@ -25,6 +25,7 @@ from gcs.addressing import vehicle_sysid
 from gcs.config import ScenarioConfig
 from gcs.errors import LinkError
 from gcs.formation.gains import GainDesign
+from gcs.formation.safety import AGE_CAP_S, SAFETY_SIGMAS, Traffic, age_margin_m, arcs
 from gcs.link.commanding import (
     AIR_STREAMS,
     PLANE_PARAMS,
@@ -107,6 +108,8 @@ class Supervisor(SupervisorLoop):
         self.estimate: Estimate | None = None
         self.truth_check = TruthCheck(truth) if truth is not None else None
         self._raw: tuple[NDArray[np.float64], ...] = ()  # the latest samples, planar (x, y, vx, vy, t)
+        self._motion: tuple[NDArray[np.float64], ...] = ()  # as measured: x, y, course, speed, omega, age
+        self._flew = np.zeros(self.n, dtype=bool)  # vehicles that have flown the formation
         self.profile_note = ""
         self._real_time_follows(speedup)
 
@@ -306,6 +309,9 @@ class Supervisor(SupervisorLoop):
             # a vehicle in wind: the law's unicycle moves along its course, not its heading
             moving = course & (np.hypot(vx, vy) > COURSE_MIN_SPEED_MPS)
             psi0 = np.where(moving, np.arctan2(vy, vx), psi0)
+        # each vehicle's motion as measured: a vehicle that stops cooperating is carried on
+        # from it as traffic (_lost_traffic), past the replay's one-second reach
+        self._motion = (x0, y0, np.arctan2(vy, vx), np.hypot(vx, vy), omega, age_p)
         speedup = self.speedup
         since = now - MAX_PREDICT_S / speedup - float(np.max(t_at - now))
         hist = [h for h in self._cmd_hist if h[0] >= since]
@@ -353,7 +359,7 @@ class Supervisor(SupervisorLoop):
                 why = (
                     "link DOWN" if not lk.is_up(now) else f"mode {lk.health(now).mode}, armed={lk.tel.armed}"
                 )
-                self.event(f"vehicle {k + 1} excluded from the formation ({why})")
+                self.event(f"vehicle {k + 1} excluded from the formation ({why}); the others keep clear")
             elif active[k] and not was and self.traj.t_s:  # not the first activation
                 self.stats.rejoins += 1
                 self.event(f"vehicle {k + 1} rejoined the formation")
@@ -487,8 +493,27 @@ class Supervisor(SupervisorLoop):
         self.profile_note = f"{profile} ({why})"
         return Commander(profile, law.omega_max_radps, limits, air)
 
+    def _lost_traffic(self, active: NDArray[np.bool_]) -> Traffic | None:
+        """The vehicles that flew the formation and stopped (link down, failsafe, another
+        mode), each carried from its last measured state holding its speed and turn rate (a
+        failsafe loiter or a straight line), with the margin of its state's age and, filtered,
+        3 sigma of its estimate: traffic every other vehicle keeps clear of."""
+        lost = self._flew & ~active & np.isfinite(self._motion[0]) if self._motion else np.zeros_like(active)
+        if not lost.any():
+            return None
+        x, y, crs, spd, w, age = (np.asarray(a, dtype=float)[lost] for a in self._motion)
+        age = np.clip(np.nan_to_num(age, nan=AGE_CAP_S), 0.0, None)
+        q = arcs(np.column_stack([x, y]), crs, spd, w, age[:, None])[:, 0]
+        margin = age_margin_m(age, self.cfg.law.v_max_mps, self.cfg.law.omega_max_radps)
+        if self.estimate is not None:
+            margin = margin + SAFETY_SIGMAS * np.nan_to_num(np.asarray(self.estimate.pos_sigma_m)[lost])
+        ids = tuple(f"vehicle {k + 1}" for k in np.flatnonzero(lost))
+        return Traffic(q, crs + w * age, spd, w, margin, ids)
+
     def _before_step(self, obs: Observation) -> None:
         m = self.mission
+        self._flew |= obs.active
+        m.traffic = self._lost_traffic(obs.active)
         if self.truth_check is not None and self._raw:
             self.truth_check.sample(obs.t_m, obs.active, self.filter, self._raw)
         reads_course = self.commander.by_course(self.by_agent)

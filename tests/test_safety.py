@@ -1,5 +1,5 @@
-"""The last-resort separation term (pure): every pair, predicted a few seconds ahead, the
-commands unchanged when nobody is predicted close."""
+"""The safety filter (pure): every pair and every vehicle it does not command, predicted a
+few seconds ahead; the commands unchanged when nobody is predicted close."""
 
 from __future__ import annotations
 
@@ -11,7 +11,8 @@ import pytest
 
 from gcs.errors import InputError
 from gcs.formation.law import LawParams
-from gcs.formation.tracking import GUARD_MARGIN, arcs, avoid, guard_times
+from gcs.formation.safety import AGE_CAP_S, GUARD_MARGIN, Traffic, age_margin_m, arcs, guard_times
+from gcs.formation.safety import safety_filter as avoid
 
 pytestmark = pytest.mark.deterministic  # no wall clock: make test runs these on every core
 
@@ -183,3 +184,64 @@ def test_the_mission_reads_the_plan_ahead_with_each_vehicles_tracking_error() ->
         assert np.abs(m._planned_ahead(t_rel, on_plan) - want).max() < 0.1  # sampled every 0.25 s
         off = on_plan + np.array([3.0, -2.0])
         assert np.allclose(m._planned_ahead(t_rel, off), m._planned_ahead(t_rel, on_plan) + [3.0, -2.0])
+
+
+def _fly_with_traffic(
+    q: np.ndarray, psi: np.ndarray, v: np.ndarray, tr: Traffic, on: bool, seconds: float = 30.0
+) -> float:
+    """Closest approach of any commanded vehicle to the traffic (which flies its own held
+    speed and turn rate, as predicted) over ``seconds``."""
+    best = math.inf
+    w = np.zeros(len(q))
+    for _ in range(round(seconds / DT_S)):
+        vc, wc = avoid(q, psi, v, w, SAFETY_M, LAW, traffic=tr)[:2] if on else (v, w)
+        q, psi = arcs(q, psi, vc, wc, np.array([DT_S]))[:, 0], psi + wc * DT_S
+        tq = tr.paths(np.array([DT_S]))[:, 0]
+        tr = Traffic(tq, tr.psi_rad + tr.omega_radps * DT_S, tr.v_mps, tr.omega_radps, tr.margin_m)
+        best = min(best, float(np.linalg.norm(q[:, None] - tr.q_m[None], axis=-1).min()))
+    return best
+
+
+def test_traffic_is_kept_clear_and_never_commanded() -> None:
+    """One vehicle (a distributed agent's own) head-on with an aircraft that does not
+    cooperate, a loitering one crossing a pair, and a faster intruder overtaking: without the
+    filter they meet; with it every commanded vehicle keeps the safety distance plus the
+    traffic's margin."""
+    one = Traffic(np.array([[200.0, 0.0]]), np.array([math.pi]), np.array([14.0]), np.zeros(1), np.zeros(1))
+    q, psi, v = np.array([[0.0, 0.0]]), np.zeros(1), np.array([14.0])
+    assert _fly_with_traffic(q, psi, v, one, on=False) < 1.0
+    assert _fly_with_traffic(q, psi, v, one, on=True) >= SAFETY_M
+    # loitering at 0.1 rad/s through the path of two side by side, with a 2 m margin
+    loiter = Traffic(
+        np.array([[49.9, -159.6]]), np.array([0.071]), np.array([14.0]), np.array([0.1]), np.array([2.0])
+    )
+    q2, psi2, v2 = np.array([[0.0, -20.0], [0.0, 20.0]]), np.zeros(2), np.full(2, 12.0)
+    assert _fly_with_traffic(q2, psi2, v2, loiter, on=False, seconds=40.0) < SAFETY_M
+    assert _fly_with_traffic(q2, psi2, v2, loiter, on=True, seconds=40.0) >= SAFETY_M + 2.0
+    fast = Traffic(np.array([[-150.0, 0.5]]), np.zeros(1), np.array([30.0]), np.zeros(1), np.zeros(1))
+    assert _fly_with_traffic(q, psi, np.array([10.0]), fast, on=False) < 1.0
+    assert _fly_with_traffic(q, psi, np.array([10.0]), fast, on=True) >= SAFETY_M
+
+
+def test_far_traffic_and_small_margins_change_nothing_and_margins_widen_the_guard() -> None:
+    xy = np.array([[0.0, 0.0], [0.0, 14.0]])
+    psi, v, w = np.zeros(2), np.full(2, 12.0), np.zeros(2)
+    far = Traffic(np.array([[0.0, 500.0]]), np.zeros(1), np.array([14.0]), np.zeros(1), np.zeros(1))
+    v2, w2, changed = avoid(xy, psi, v, w, SAFETY_M, LAW, traffic=far)
+    assert not changed.any() and np.array_equal(v2, v) and np.array_equal(w2, w)
+    # 14 m apart on parallel courses: outside the 11 m guard, inside it with 2 m margins each
+    assert not avoid(xy, psi, v, w, SAFETY_M, LAW, margin_m=1.0)[2].any()
+    assert avoid(xy, psi, v, w, SAFETY_M, LAW, margin_m=np.array([2.0, 2.0]))[2].any()
+    # a NaN margin (no estimate) counts as none
+    assert not avoid(xy, psi, v, w, SAFETY_M, LAW, margin_m=np.array([np.nan, np.nan]))[2].any()
+    # the filter's output stays within the limits with traffic too
+    tr = Traffic(np.array([[30.0, 7.0]]), np.array([math.pi]), np.array([14.0]), np.zeros(1), np.zeros(1))
+    v3, w3, ch = avoid(xy, psi, v, w, SAFETY_M, LAW, traffic=tr)
+    assert ch.any() and ((v3 >= LAW.v_min_mps) & (v3 <= LAW.v_max_mps)).all()
+    assert (np.abs(w3) <= LAW.omega_max_radps + 1e-12).all()
+
+
+def test_the_age_margin_is_a_full_rate_turn_since_the_state_capped() -> None:
+    assert age_margin_m(2.0, 14.0, 0.15) == pytest.approx(0.5 * 14.0 * 0.15 * 4.0)
+    assert age_margin_m(AGE_CAP_S + 50.0, 14.0, 0.15) == pytest.approx(age_margin_m(AGE_CAP_S, 14.0, 0.15))
+    assert age_margin_m(-1.0, 14.0, 0.15) == 0.0

@@ -1,0 +1,230 @@
+"""The safety filter (pure; beyond the paper): applied last to every vehicle's (v, omega).
+
+:func:`safety_filter` keeps every pair of vehicles it commands, and each of them from the
+things it does not command (:class:`Traffic`: a vehicle that stopped cooperating, an intruder
+from ``ADSB_VEHICLE``), at least the safety distance apart. A vehicle predicted to come within
+the guard (the safety distance, plus the planning's margin, plus both sides' uncertainty:
+their position noise and how far an aircraft could have turned away from its last state
+since it was measured) takes the speed and turn, within ``v_min..v_max`` and ``|omega| <=
+omega_max`` (a fixed wing cannot stop: it turns), that keeps it farthest from them; nobody
+predicted that close, nothing changes. The centralised supervisor filters the whole fleet in
+one call; a distributed agent filters its own vehicle with every vehicle near it as
+:class:`Traffic`: the same function.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.spatial import cKDTree
+
+from gcs.errors import InputError, expected
+from gcs.formation.law import LawParams
+from gcs.planning.separation import interval_min
+
+GUARD_STEP_S = 0.25  # prediction samples over the horizon (at most; at least 8 samples)
+GUARD_MARGIN = 0.1  # act when a pair is predicted within safety (1 + this): the planning's margin
+AGE_CAP_S = 10.0  # a state older than this widens its margin no further
+SAFETY_SIGMAS = 3.0  # a filtered position counts this many standard deviations of margin
+_KEEP = 7  # the manoeuvre (its own speed, its own turn rate) in the filter's grid of 3 x 5
+
+
+def arcs(
+    q: NDArray[np.float64],
+    psi: NDArray[np.float64],
+    v_mps: NDArray[np.float64],
+    omega_radps: NDArray[np.float64],
+    tau_s: NDArray[np.float64],
+) -> NDArray[np.float64]:
+    """Positions after flying ``v``, ``omega`` (held) for ``tau_s`` (K,) from ``q``, ``psi``:
+    ``q`` (..., 2) and the rest (...,) broadcast, shape (..., K, 2) (exact arcs: the chord is
+    ``v tau sinc(omega tau / 2)`` along the mean heading)."""
+    tau = np.asarray(tau_s, dtype=float)
+    v, w, p = (np.asarray(a, dtype=float)[..., None] for a in (v_mps, omega_radps, psi))
+    half = 0.5 * w * tau
+    chord = v * tau * np.sinc(half / np.pi)
+    mid = p + half
+    step = np.stack([chord * np.cos(mid), chord * np.sin(mid)], axis=-1)
+    return np.asarray(q, dtype=float)[..., None, :] + step
+
+
+def guard_horizon_s(safety_m: float, law: LawParams) -> float:
+    """How far ahead the filter looks: the time a turn at ``omega_max`` and ``v_min`` takes to
+    move a vehicle ``safety (1 + GUARD_MARGIN)`` sideways, ``sqrt(2 guard / (v_min omega_max))``
+    (3.8 s at 10 m safety, 10 m/s, 0.15 rad/s; 2.2 s for the paper's six agents at 5 m)."""
+    guard = safety_m * (1.0 + GUARD_MARGIN)
+    return math.sqrt(2.0 * guard / (law.v_min_mps * law.omega_max_radps))
+
+
+def guard_times(safety_m: float, law: LawParams, horizon_s: float | None = None) -> NDArray[np.float64]:
+    """The times (K,) from now at which the filter predicts positions (0 first)."""
+    h = guard_horizon_s(safety_m, law) if horizon_s is None else horizon_s
+    return np.linspace(0.0, h, max(8, math.ceil(h / GUARD_STEP_S)) + 1)
+
+
+def age_margin_m(
+    age_s: NDArray[np.float64] | float, v_mps: float, omega_max_radps: float
+) -> NDArray[np.float64]:
+    """How far an aircraft at ``v`` could be from where its state of ``age_s`` ago predicts:
+    it may have turned at ``omega_max`` since, ``v omega_max age^2 / 2`` sideways (age capped
+    at ``AGE_CAP_S``)."""
+    a = np.clip(np.asarray(age_s, dtype=float), 0.0, AGE_CAP_S)
+    return 0.5 * v_mps * omega_max_radps * a * a
+
+
+@dataclass(frozen=True)
+class Traffic:
+    """What the filter keeps clear of but does not command, carried to the instant the
+    commands act: positions (m, 2), courses, speeds and turn rates (m,), each predicted holding
+    its speed and turn rate (a failsafe loiter, or a straight line), and each one's margin
+    (m,): its position uncertainty plus :func:`age_margin_m` of its state's age."""
+
+    q_m: NDArray[np.float64]
+    psi_rad: NDArray[np.float64]
+    v_mps: NDArray[np.float64]
+    omega_radps: NDArray[np.float64]
+    margin_m: NDArray[np.float64]
+    ids: tuple[str, ...] = ()  # who each is ("vehicle 7", "ICAO 0xA1B2C3"), for the report
+
+    @staticmethod
+    def none() -> Traffic:
+        z = np.zeros(0)
+        return Traffic(np.zeros((0, 2)), z, z, z, z)
+
+    def __len__(self) -> int:
+        return len(self.q_m)
+
+    def paths(self, tau_s: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Their predicted positions (m, K, 2) at ``tau_s``."""
+        return arcs(self.q_m, self.psi_rad, self.v_mps, self.omega_radps, tau_s)
+
+    def plus(self, other: Traffic) -> Traffic:
+        """Both sets as one."""
+        cat = np.concatenate
+        return Traffic(
+            cat([self.q_m.reshape(-1, 2), other.q_m.reshape(-1, 2)]),
+            cat([self.psi_rad, other.psi_rad]),
+            cat([self.v_mps, other.v_mps]),
+            cat([self.omega_radps, other.omega_radps]),
+            cat([self.margin_m, other.margin_m]),
+            self.ids + other.ids,
+        )
+
+
+def safety_filter(
+    q: NDArray[np.float64],
+    psi: NDArray[np.float64],
+    v_mps: NDArray[np.float64],
+    omega_radps: NDArray[np.float64],
+    safety_m: float,
+    law: LawParams,
+    active: NDArray[np.bool_] | None = None,
+    horizon_s: float | None = None,
+    predicted_m: NDArray[np.float64] | None = None,
+    traffic: Traffic | None = None,
+    margin_m: NDArray[np.float64] | float = 0.0,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]:
+    """Commands changed only for the active vehicles that, flying their commands for
+    ``horizon_s``, would come within their guard of another active vehicle or of ``traffic``:
+    ``safety (1 + GUARD_MARGIN)`` plus both sides' margins (``margin_m``, scalar or (n,): each
+    vehicle's position uncertainty; inactive vehicles are not commanded and count only as the
+    caller's ``traffic``).
+
+    Each such vehicle takes, of the manoeuvres ``v`` in ``{v_min, v, v_max}`` x ``omega`` in
+    ``{-omega_max, -omega_max / 2, omega, omega_max / 2, omega_max}`` held over the horizon, the
+    one whose closest predicted approach (less the margins) to those near it is largest, up to
+    the guard; among those reaching it, the least change. The vehicles decide in index order,
+    each against the choices already made (deciding at once from the same predictions, two
+    mirror-image vehicles crossing would both slow down and still meet). Decided again every
+    tick: as soon as the commands alone keep the guard over the horizon, they are flown
+    unchanged. The horizon (None: :func:`guard_horizon_s`) is as long as a full-rate turn takes
+    to move a vehicle sideways by the guard.
+
+    ``predicted_m`` (n, K, 2) at :func:`guard_times`: where the vehicles will be without the
+    filter, when the caller knows better than held commands (a planned rendezvous: each
+    vehicle's reference ahead, plus its tracking error now).
+    Returns the speed, turn rate and which vehicles it changed."""
+    n = len(q)
+    changed = np.zeros(n, dtype=bool)
+    sel = np.arange(n) if active is None else np.flatnonzero(active)
+    tr = Traffic.none() if traffic is None else traffic
+    if safety_m <= 0.0 or len(sel) == 0 or (len(sel) < 2 and len(tr) == 0):
+        return v_mps, omega_radps, changed
+    guard = safety_m * (1.0 + GUARD_MARGIN)
+    marg = np.broadcast_to(np.nan_to_num(np.asarray(margin_m, dtype=float)), (n,))
+    tm = np.nan_to_num(np.asarray(tr.margin_m, dtype=float))
+    tau = guard_times(safety_m, law, horizon_s)
+    if predicted_m is None:
+        path = arcs(q, psi, v_mps, omega_radps, tau)  # (n, K, 2): everyone flying its commands
+    else:
+        path = np.array(predicted_m, dtype=float)
+        if path.shape != (n, len(tau), 2):
+            raise InputError(expected("predicted_m", f"positions of shape {(n, len(tau), 2)}", path.shape))
+    tpath = tr.paths(tau)  # (m, K, 2)
+    reach = guard + law.v_max_mps * float(tau[1] - tau[0])
+    who = _conflicts(q, path, sel, marg, guard, reach)
+    if len(tr):  # who the traffic comes near: every active vehicle against every one of them
+        d, _ = interval_min(path[sel][:, None] - tpath[None])  # (s, m)
+        near_t = (d - marg[sel][:, None] - tm[None] < guard).any(axis=1)
+        who = np.union1d(who, sel[near_t])
+    if len(who) == 0:
+        return v_mps, omega_radps, changed
+    v_opts = np.array([law.v_min_mps, math.nan, law.v_max_mps])
+    w_opts = np.array([-1.0, -0.5, math.nan, 0.5, 1.0]) * law.omega_max_radps
+    v_out, w_out = v_mps.copy(), omega_radps.copy()
+    for i in who:  # in index order, each against the choices already made
+        vs = np.where(np.isnan(v_opts), v_mps[i], v_opts)
+        ws = np.where(np.isnan(w_opts), omega_radps[i], w_opts)
+        vv, ww = (x.ravel() for x in np.meshgrid(vs, ws, indexing="ij"))  # (O,)
+        mine = arcs(np.broadcast_to(q[i], (len(vv), 2)), np.full(len(vv), psi[i]), vv, ww, tau)  # (O, K, 2)
+        if predicted_m is not None:  # its own commands: where the caller says they take it
+            mine[_KEEP] = path[i]
+        # who could come within guard of some manoeuvre: nearer than guard + its largest change
+        dev = float(np.linalg.norm(mine - path[i], axis=-1).max())
+        near = np.linalg.norm(path[sel] - path[i], axis=-1).min(axis=1) < reach + dev + marg[i] + marg[sel]
+        others = sel[near & (sel != i)]
+        gap = np.full(len(vv), math.inf)
+        if len(others):  # from the next sample on
+            g, _ = interval_min(mine[:, None, 1:] - path[others][None, :, 1:])
+            gap = np.minimum(gap, (g - marg[others][None]).min(axis=1))
+        if len(tr):
+            g, _ = interval_min(mine[:, None, 1:] - tpath[None, :, 1:])
+            gap = np.minimum(gap, (g - tm[None]).min(axis=1))
+        gap = gap - marg[i]
+        change = np.abs(vv - v_mps[i]) / max(law.v_max_mps - law.v_min_mps, 1e-9) + np.abs(
+            ww - omega_radps[i]
+        ) / (2.0 * law.omega_max_radps)
+        k = int(np.lexsort((change, -np.minimum(gap, guard)))[0])
+        v_out[i], w_out[i] = vv[k], ww[k]
+        path[i] = mine[k]  # who decides later sees this choice
+        changed[i] = change[k] > 0.0
+    return v_out, w_out, changed
+
+
+def _conflicts(
+    q: NDArray[np.float64],
+    path: NDArray[np.float64],
+    sel: NDArray[np.int64],
+    marg: NDArray[np.float64],
+    guard: float,
+    reach: float,
+) -> NDArray[np.int64]:
+    """The active vehicles (indices into ``path``) of some pair predicted within its guard.
+    A pair can come within it only if its start distance is within guard plus how far both
+    stray from the common motion (at the samples), plus half the most a relative position
+    moves between two samples: one k-d tree on the current positions."""
+    if len(sel) < 2:
+        return np.zeros(0, dtype=np.int64)
+    common = np.median(path[sel] - path[sel, :1], axis=0)  # (K, 2)
+    stray = np.linalg.norm(path - path[:, :1] - common, axis=-1).max(axis=1) + marg  # (n,)
+    pairs = sel[cKDTree(q[sel]).query_pairs(reach + 2.0 * float(stray[sel].max()), output_type="ndarray")]
+    if len(pairs):
+        a, b = pairs[:, 0], pairs[:, 1]
+        pairs = pairs[np.linalg.norm(q[a] - q[b], axis=1) < reach + stray[a] + stray[b]]
+    if len(pairs) == 0:
+        return np.zeros(0, dtype=np.int64)
+    d, _ = interval_min(path[pairs[:, 1]] - path[pairs[:, 0]])
+    return np.unique(pairs[d - marg[pairs[:, 0]] - marg[pairs[:, 1]] < guard])
