@@ -23,8 +23,9 @@ from numpy.typing import NDArray
 
 from gcs.config import ScenarioConfig
 from gcs.formation.gains import GainDesign
-from gcs.formation.law import LawGraph, LawParams, formation_step
+from gcs.formation.law import LawGraph, LawParams, formation_step, keep_gaps
 from gcs.formation.safety import GUARD_STEP_S, SAFETY_SIGMAS, Traffic, guard_times, safety_filter
+from gcs.formation.shapes import fit_nominal
 from gcs.formation.tracking import track
 from gcs.planning.dubins import Path
 from gcs.planning.fleetplans import plan_for, rendezvous_for
@@ -50,19 +51,6 @@ def distance_errors_m(
 ) -> NDArray[np.float64]:
     """``e_ij = |q_j - q_i| - d*_ij`` per edge (paper Fig. 12a)."""
     return np.linalg.norm(q[formation_edges[:, 1]] - q[formation_edges[:, 0]], axis=1) - d_star_m
-
-
-def fit_nominal(
-    nominal_m: NDArray[np.float64], q: NDArray[np.float64], active: NDArray[np.bool_]
-) -> NDArray[np.float64]:
-    """The nominal shape rotated and translated (no reflection, no scaling) onto the active agents
-    in the least-squares sense (Kabsch); positions for every agent, shape (n, 2)."""
-    a = nominal_m[active] - nominal_m[active].mean(axis=0)
-    b = q[active] - q[active].mean(axis=0)
-    u, _, vt = np.linalg.svd(a.T @ b)
-    d = np.sign(np.linalg.det(vt.T @ u.T)) or 1.0
-    rot = vt.T @ np.diag([1.0, d]) @ u.T
-    return (nominal_m - nominal_m[active].mean(axis=0)) @ rot.T + q[active].mean(axis=0)
 
 
 @dataclass(frozen=True)
@@ -440,7 +428,11 @@ class Mission:
         ar = None if active is None else active[order]
         p_r = p[order] if p.ndim == 2 else p  # per-vehicle guidance directions follow their vehicles
         law = self.law_now()
-        v_r, w_r = formation_step(q[order], psi[order], self.graph, law, p_r, None, ar)
+        if ar is not None and not ar.all():  # the gap kept, as a distributed agent keeps it
+            slots = self.cfg.formation.positions_m[self.role_of] if self.offsets_m is None else self.offsets_m
+            v_r, w_r = keep_gaps(self.graph, q[order], psi[order], ar, p_r, law, slots[order])
+        else:
+            v_r, w_r = formation_step(q[order], psi[order], self.graph, law, p_r, None, ar)
         v, omega = np.empty_like(v_r), np.empty_like(w_r)
         v[order], omega[order] = v_r, w_r
         v, omega = self._separate(q, psi, v, omega, active)

@@ -22,6 +22,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from sim import signing, wire
 from sim.linkstats import LinkStats, SeqTracker
+from sim.traffic import ADSB_RATE_HZ, EARTH_RADIUS_M, Intruder, send_adsb
 from sim.vehicle import Mode, Telemetry, Vehicle
 
 log = logging.getLogger("gcs_sim")
@@ -70,7 +71,6 @@ DATA_STREAMS: dict[int, tuple[int, ...]] = {
 }
 MAX_DATAGRAM_BYTES = 1400  # frames packed per datagram: below an Ethernet MTU's UDP payload
 UNSIGNED_OK = frozenset({mavlink.MAVLINK_MSG_ID_RADIO_STATUS})
-EARTH_RADIUS_M = 6378137.0
 
 
 class _Collector:
@@ -116,11 +116,13 @@ class Endpoint:
         self.arduplane = vehicle.autopilot == "arduplane"
         if self.arduplane:
             self.periods_s[mavlink.MAVLINK_MSG_ID_WIND] = 1.0 / WIND_RATE_HZ
+        self.periods_s[mavlink.MAVLINK_MSG_ID_ADSB_VEHICLE] = 1.0 / ADSB_RATE_HZ  # with any traffic
         self.next_due_s: dict[int, float] = dict.fromkeys(self.periods_s, 0.0)
         self._soonest_due_s = 0.0  # the earliest of next_due_s (-inf: to be found again)
         self._measured: Telemetry | None = None
         self._measured_at = math.nan
         self._last_text_s: dict[str, float] = {}
+        self.traffic: list[Intruder] = []  # the pool's traffic fault: reported as ADSB_VEHICLE
 
     @staticmethod
     def _new_parser() -> mavlink.MAVLink:
@@ -258,6 +260,8 @@ class Endpoint:
             alt = self.home[2] + tel.alt_m if self.arduplane else tel.alt_m  # ArduPilot: AMSL
             fields = (tel.v_mps, gs, heading, 50 if st.armed else 0, alt, tel.climb_mps)
             self._emit(wire.VFR_HUD, fields)
+        elif msg_id == mavlink.MAVLINK_MSG_ID_ADSB_VEHICLE:
+            send_adsb(self.mav, self.traffic, self.now_s, self.home)
         elif msg_id == mavlink.MAVLINK_MSG_ID_WIND:
             # ArduPlane's send_wind: the direction the wind comes from, horizontal speed, vertical
             direction = math.degrees(math.atan2(-tel.wind_e_mps, -tel.wind_n_mps))

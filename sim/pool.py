@@ -6,7 +6,7 @@ runs at ``rate_hz`` of simulated time; ``speedup`` runs simulated time faster th
 ``lockstep`` advances only on a ``step`` request on the control port.
 
 The control port (UDP, one JSON object per datagram, on loopback) answers ``ping``,
-``ports``, ``step``, ``state``, ``stats``, ``kill``, ``restart``, ``faults``, ``set_params``
+``ports``, ``step``, ``state``, ``stats``, ``kill``, ``restart``, ``faults``, ``traffic``, ``set_params``
 and ``shutdown``; see ``docs/sim.md``.
 """
 
@@ -28,6 +28,7 @@ from sim.dynamics import MODELS, Airframes
 from sim.endpoint import Endpoint
 from sim.faults import FaultChannel, FaultSpec
 from sim.fixedrate import FixedRateLoop
+from sim.traffic import Intruder
 from sim.vehicle import AUTOPILOTS, Mode, Vehicle, VehicleParams
 
 log = logging.getLogger("gcs_sim")
@@ -459,6 +460,15 @@ class Pool:
             slot.up = FaultChannel(FaultSpec.from_dict(up, "up"), seed) if up else None
             slot.down = FaultChannel(FaultSpec.from_dict(down, "down"), seed + 1000) if down else None
             return {"ok": True}
+        if cmd == "traffic":
+            slot = self._slot(req)
+            raw = req.get("intruders", [])
+            if not isinstance(raw, list):
+                raise ValueError(f"intruders: expected a list of aircraft, got {raw!r}")
+            slot.endpoint.traffic = [
+                Intruder.from_dict(d, self.t_s, f"intruders[{i}]") for i, d in enumerate(raw)
+            ]
+            return {"ok": True, "id": slot.spec.sysid, "intruders": len(raw)}
         if cmd == "set_params":
             slot = self._slot(req)
             for name, value in dict(req.get("params", {})).items():
@@ -471,7 +481,7 @@ class Pool:
             return {"ok": True}
         raise ValueError(
             "cmd: expected ping, ports, step, set_speedup, state, stats, kill, restart, faults, "
-            f"set_params or shutdown, got {cmd!r}"
+            f"traffic, set_params or shutdown, got {cmd!r}"
         )
 
     # ------------------------------------------------------------------ loop

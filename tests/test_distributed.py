@@ -26,6 +26,7 @@ from gcs.distributed.law import AgentLaw, LawTerms, MissionClock, law_commands, 
 from gcs.errors import GcsError, InputError
 from gcs.fleet import Fleet
 from gcs.formation.gains import design
+from gcs.formation.shapes import slot_shift_m
 from gcs.link.estimators import VehicleClock
 from gcs.mission import PATH, Mission
 from gcs.planning.reference import Reference
@@ -96,10 +97,16 @@ def _commands_over_zenoh(msg, laws, q, psi, t, absent):
 
         assert wait_for(all_there, 10.0, 0.02)
         out = {}
+        # where the formation is (an absent neighbour's slot), as a process finds it from its
+        # fleet table: every present vehicle against its slot
+        here = [k for k in msg.rows if k not in absent]
+        slots = np.array([msg.offsets_m[k] for k in here]) if msg.offsets_m else np.zeros((0, 2))
+        sx, sy = slot_shift_m(slots, q[np.array(here) - 1], np.ones(len(here), dtype=bool))
         for k, _ in pubs:
             # every sample refers to the moment its publisher took it: carried 0 s forward
             nb = {j: predicted_position(s, s.t_send_s, 1.0) for j, s in tables[k].present().items()}
-            c = laws[k].command(msg, t, float(q[k - 1, 0]), float(q[k - 1, 1]), float(psi[k - 1]), nb)
+            own = (float(q[k - 1, 0]), float(q[k - 1, 1]), float(psi[k - 1]))
+            c = laws[k].command(msg, t, *own, nb, (float(sx), float(sy)))
             assert c is not None and sorted(c.used) == want[k]
             out[k] = c
         return out

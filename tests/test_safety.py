@@ -11,7 +11,16 @@ import pytest
 
 from gcs.errors import InputError
 from gcs.formation.law import LawParams
-from gcs.formation.safety import AGE_CAP_S, GUARD_MARGIN, Traffic, age_margin_m, arcs, guard_times
+from gcs.formation.safety import (
+    AGE_CAP_S,
+    DRIFT_MPS,
+    GUARD_MARGIN,
+    Traffic,
+    arcs,
+    drift_margin_m,
+    guard_times,
+    lost_traffic,
+)
 from gcs.formation.safety import safety_filter as avoid
 
 pytestmark = pytest.mark.deterministic  # no wall clock: make test runs these on every core
@@ -241,7 +250,58 @@ def test_far_traffic_and_small_margins_change_nothing_and_margins_widen_the_guar
     assert (np.abs(w3) <= LAW.omega_max_radps + 1e-12).all()
 
 
-def test_the_age_margin_is_a_full_rate_turn_since_the_state_capped() -> None:
-    assert age_margin_m(2.0, 14.0, 0.15) == pytest.approx(0.5 * 14.0 * 0.15 * 4.0)
-    assert age_margin_m(AGE_CAP_S + 50.0, 14.0, 0.15) == pytest.approx(age_margin_m(AGE_CAP_S, 14.0, 0.15))
-    assert age_margin_m(-1.0, 14.0, 0.15) == 0.0
+def test_the_drift_margin_grows_with_age_and_is_capped() -> None:
+    assert drift_margin_m(2.0) == pytest.approx(2.0 * DRIFT_MPS)
+    assert drift_margin_m(AGE_CAP_S + 50.0) == pytest.approx(drift_margin_m(AGE_CAP_S))
+    assert drift_margin_m(-1.0) == 0.0
+
+
+def _integrate(x, y, p, phases, wind, t_s, dt=1e-3):
+    """A phase schedule ``[(until_s, v, omega), ...]`` integrated by small steps, the wind
+    added after the first phase (independent of the closed form)."""
+    t = 0.0
+    while t < t_s - 1e-12:
+        k = next(i for i, ph in enumerate(phases) if t < ph[0])
+        until, v, w = phases[k]
+        h = min(dt, t_s - t, until - t)
+        drift = wind if k >= 1 else (0.0, 0.0)
+        x, y = x + h * (v * math.cos(p) + drift[0]), y + h * (v * math.sin(p) + drift[1])
+        p += h * w
+        t += h
+    return x, y
+
+
+def test_a_lost_vehicle_flies_its_last_command_holds_then_loiters_in_the_wind() -> None:
+    """Two vehicles that stopped hearing the ground station (``lost_traffic``): the first flies
+    its last command (turning) for 0.8 s, holds its heading at c for 2 s more, then loiters
+    clockwise at v_min; the second (ArduPlane) flies on straight after its command."""
+    law = LAW
+    wind = np.array([[1.5, -2.0], [1.5, -2.0]])
+    tr = lost_traffic(
+        np.array([[0.0, 0.0], [50.0, 20.0]]),
+        np.array([0.3, -1.0]),
+        np.array([14.0, 16.0]),
+        np.array([0.05, -0.1]),
+        np.zeros(2),
+        np.array([0.8, 0.5]),
+        np.array([2.8, math.inf]),
+        law,
+        wind_xy_mps=wind,
+    )
+    tau = np.array([0.0, 0.5, 1.0, 2.8, 4.0, 9.0])
+    got = tr.paths(tau)
+    rate = min(law.v_min_mps / (law.v_min_mps / law.omega_max_radps), law.omega_max_radps)
+    schedules = [
+        [(0.8, 14.0, 0.05), (2.8, law.c_mps, 0.0), (math.inf, law.v_min_mps, -rate)],
+        [(0.5, 16.0, -0.1), (math.inf, law.c_mps, 0.0)],
+    ]
+    for i in range(2):
+        want = [_integrate(*tr.q_m[i], tr.psi_rad[i], schedules[i], wind[i], t) for t in tau]
+        assert np.allclose(got[i], want, atol=0.02), (i, got[i], want)
+    # carried on by 3 s (two phases ended meanwhile), then predicted: the same positions
+    later = tr.advanced(np.array([3.0, 3.0]))
+    assert np.allclose(later.paths(tau), tr.paths(tau + 3.0), atol=1e-9)
+    both = tr.plus(Traffic.none()).plus(
+        Traffic(np.array([[9.0, 9.0]]), np.zeros(1), np.array([12.0]), np.zeros(1), np.zeros(1))
+    )
+    assert np.allclose(both.paths(tau)[:2], got) and np.allclose(both.paths(tau)[2, :, 0], 9.0 + 12.0 * tau)

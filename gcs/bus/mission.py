@@ -73,6 +73,8 @@ class MissionMessage:
     # while the legs are being planned: each vehicle's lead turn (+1 left, -1 right, 0 straight)
     # at c, radius c / (0.9 omega_max), flown from when it is heard (None: straight on)
     lead_turns: dict[int, int] | None = None
+    # the safety filter's distance (0: off): every agent keeps clear of every vehicle near it
+    safety_m: float = 0.0
 
     def mission_time(self, wall_s: float) -> float:
         """Mission time (s of vehicle time) at wall clock ``wall_s``, from the publication
@@ -126,6 +128,7 @@ class MissionMessage:
             },
             "rendezvous_t0_s": self.rendezvous_t0_s,
             "rendezvous_t_s": self.rendezvous_t_s,
+            "safety_m": self.safety_m,
             "lead_turns": None
             if self.lead_turns is None
             else {str(k): int(v) for k, v in sorted(self.lead_turns.items())},
@@ -212,6 +215,9 @@ def decode_mission(payload: bytes) -> MissionMessage | str:
         clock = (d["t_pub_s"], d["wall_pub_s"], d["speedup"])
         if not (all(_finite(x) for x in clock) and d["speedup"] > 0):
             return "bad_clock"
+        safety = d.get("safety_m", 0.0)
+        if isinstance(safety, bool) or not isinstance(safety, int | float) or not (0.0 <= safety < 1e4):
+            return "bad_safety"
         return MissionMessage(
             int(d["version"]),
             str(d["fleet"]),
@@ -231,6 +237,7 @@ def decode_mission(payload: bytes) -> MissionMessage | str:
             None if legs is None else float(d["rendezvous_t0_s"]),
             None if legs is None else float(d["rendezvous_t_s"]),
             lead,
+            float(safety),
         )
     except (KeyError, TypeError, ValueError, IndexError):
         return "malformed"

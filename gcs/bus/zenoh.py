@@ -268,6 +268,9 @@ class NeighbourTable:
         self._held_order = 0
         self._rng = random.Random(own_id)
         self.latest: dict[int, tuple[AgentState, float]] = {}
+        # the newest state of each agent whose token went, with when it went: a vehicle whose
+        # agent died still flies (the safety filter keeps clear of it)
+        self.gone: dict[int, tuple[AgentState, float]] = {}
         self.alive: set[int] = set()
         self.alive_changed_s: dict[int, float] = {}
         self.stats = NeighbourStats()
@@ -345,12 +348,16 @@ class NeighbourTable:
         None); a neighbour's gone token forgets its stream, so a restarted agent's new sequence
         numbers count."""
         with self.lock:
+            t = self.clock() if t_s is None else t_s
             if alive:
                 self.alive.add(sysid)
+                self.gone.pop(sysid, None)
             else:
                 self.alive.discard(sysid)
-                self.latest.pop(sysid, None)
-            self.alive_changed_s[sysid] = self.clock() if t_s is None else t_s
+                last = self.latest.pop(sysid, None)
+                if last is not None:
+                    self.gone[sysid] = (last[0], t)
+            self.alive_changed_s[sysid] = t
 
     def present(self, now: float | None = None, active_only: bool = True) -> dict[int, AgentState]:
         """Neighbours whose token lives and whose newest sample is fresh (younger than the
@@ -364,6 +371,21 @@ class NeighbourTable:
                 # age from the sample's own time (a sender clock ahead of ours counts from arrival)
                 age = now - min(st.t_send_s, t_recv)
                 if j in self.alive and age <= self.stale_after_s and (st.active or not active_only):
+                    out[j] = st
+        return out
+
+    def lost(self, now: float | None = None) -> dict[int, AgentState]:
+        """The agents that were flying the formation and stopped publishing: their token went
+        or their newest sample is older than the stale window; each one's newest state."""
+        now = self.clock() if now is None else now
+        out = {}
+        with self.lock:
+            self._release(now)
+            for j, (st, _) in self.gone.items():
+                if st.active:
+                    out[j] = st
+            for j, (st, t_recv) in self.latest.items():
+                if st.active and now - min(st.t_send_s, t_recv) > self.stale_after_s:
                     out[j] = st
         return out
 

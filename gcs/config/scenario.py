@@ -230,6 +230,14 @@ class LiveConfig:
     # (vehicle s); 0 (default): on any gap past command_ttl_s (the evidence is mixed: one run
     # lost 6.5 m to guidance on a blip, one lost 10.3 m to a 0.35 s failsafe without it)
     guidance_after_failsafe_s: float = 0.0
+    # how the others predict a vehicle that stops hearing the ground station (the safety
+    # filter keeps clear of it): "auto" as its autopilot does (ArduPlane keeps its last guided
+    # targets: straight on; a velocity autopilot holds its heading for command_ttl_s plus
+    # failsafe_hold_s, then loiters at v_min clockwise on failsafe_loiter_radius_m, 0 the
+    # tightest circle), or "straight" / "loiter" for every vehicle
+    lost_model: str = "auto"
+    failsafe_hold_s: float = 2.0
+    failsafe_loiter_radius_m: float = 0.0
     agents_per_process: int | None = None  # distributed: None = the fleet spread over the cores
     delay_compensation: bool = True  # predict states over the TIMESYNC-measured loop delay
     # distributed agents: carry a neighbour's sample over its age by the formation reference's
@@ -542,6 +550,9 @@ def _live(sec: _Section, n: int) -> LiveConfig:
         command_ttl_s=sec.number("command_ttl_s", 0.5, lo=0.0, lo_open=True, hi=3600.0),
         min_command_ttl_real_s=sec.number("min_command_ttl_real_s", 0.4, lo=0.0, hi=60.0),
         guidance_after_failsafe_s=sec.number("guidance_after_failsafe_s", 0.0, lo=0.0, hi=3600.0),
+        lost_model=sec.string("lost_model", "auto", choices=("auto", "straight", "loiter")),
+        failsafe_hold_s=sec.number("failsafe_hold_s", 2.0, lo=0.0, hi=3600.0),
+        failsafe_loiter_radius_m=sec.number("failsafe_loiter_radius_m", 0.0, lo=0.0, hi=10000.0),
         agents_per_process=(
             sec.integer("agents_per_process", 1, lo=1, hi=n) if "agents_per_process" in sec.data else None
         ),

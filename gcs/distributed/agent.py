@@ -97,6 +97,7 @@ class AgentStats:
     recent_late_fraction: float = 0.0  # of the loop's last window of ticks
     process_cpu_s: float = 0.0  # CPU time of the whole agent process (all its agents, all threads)
     law_refusals: int = 0  # ticks whose law input was refused (non-finite): no command sent
+    safety_interventions: int = 0  # ticks on which the safety filter changed its command
 
 
 class Agent:
@@ -425,7 +426,7 @@ class Agent:
         else:
             nb = {j: predicted_position(p, s.wall_s + tk.lead_s, self.speedup) for j, p in tk.present.items()}
         # the reference, own state and neighbours where the command will act
-        tk.terms = self.law.terms(s.mission, tk.t_to, own[0], own[1], own[2], nb)
+        tk.terms = self.law.terms(s.mission, tk.t_to, own[0], own[1], own[2], nb, tk.slot_shift)
 
     def _tick_end(self, tk: Tick, cmd: AgentCommand | None, shared_s: float) -> AgentCommand | None:
         """Send ``cmd`` and keep the counts; ``shared_s``: this agent's part of the batched work."""
@@ -532,6 +533,7 @@ class Agent:
                 "recent_late_fraction": st.recent_late_fraction,
                 "process_cpu_s": st.process_cpu_s,
                 "law_refusals": st.law_refusals,
+                "safety_interventions": st.safety_interventions,
                 "pid": os.getpid(),
             },
             "filter": self.filtered(),
@@ -587,4 +589,5 @@ class Tick:
     t_from: list[float] | None = None  # the mission times the neighbours' samples refer to
     moved: NDArray[np.float64] | None = None  # how far the formation moved since each sample
     terms: LawTerms | AgentCommand | None = None
+    slot_shift: tuple[float, float] | None = None  # where the formation is (the gap kept)
     busy_s: float = 0.0  # time in this agent's own phases so far

@@ -133,11 +133,12 @@ class AgentLaw:
         y_m: float,
         psi_rad: float,
         neighbours_m: Mapping[int, tuple[float, float]],
+        slot_shift: tuple[float, float] | None = None,
     ) -> LawTerms | AgentCommand | None:
         """What the law needs at mission time ``t_s`` (:class:`LawTerms`), a command that needs
         no law (a rendezvous leg), or None when the mission does not fly (or has no row for this
         agent). ``neighbours_m`` maps present neighbours to planar positions; an absent
-        neighbour's terms are dropped, as the centralised step drops them."""
+        neighbour's terms come from its slot (``offsets_m``; dropped without them)."""
         row = mission.rows.get(self.sysid)
         if mission.phase not in FLYING or row is None:
             return None
@@ -145,6 +146,15 @@ class AgentLaw:
             cmd = self.rendezvous_command(mission, t_s, x_m, y_m, psi_rad)
             if cmd is not None:
                 return cmd
+        present = neighbours_m
+        off = mission.offsets_m
+        absent = [j for j in row.neighbours if j not in present]
+        if absent and off is not None and self.sysid in off and all(j in off for j in absent):
+            # the gap kept: an absent neighbour's terms from its slot where the formation is
+            # (``slot_shift``: the process's estimate over the fleet; else this agent's own)
+            mine = off[self.sysid]
+            sx, sy = slot_shift if slot_shift is not None else (x_m - mine[0], y_m - mine[1])
+            neighbours_m = {**present, **{j: (off[j][0] + sx, off[j][1] + sy) for j in absent}}
         sel = [k for k, j in enumerate(row.neighbours) if j in neighbours_m]
         rel = []
         for k in sel:
@@ -159,7 +169,7 @@ class AgentLaw:
             [row.b[k] for k in sel],
             [row.d_star_m[k] for k in sel],
             (float(p[0]), float(p[1])),
-            tuple(row.neighbours[k] for k in sel),
+            tuple(row.neighbours[k] for k in sel if row.neighbours[k] in present),
         )
 
     def command(
@@ -170,9 +180,10 @@ class AgentLaw:
         y_m: float,
         psi_rad: float,
         neighbours_m: Mapping[int, tuple[float, float]],
+        slot_shift: tuple[float, float] | None = None,
     ) -> AgentCommand | None:
         """The command at mission time ``t_s`` (:meth:`terms`, then the law), or None."""
-        t = self.terms(mission, t_s, x_m, y_m, psi_rad, neighbours_m)
+        t = self.terms(mission, t_s, x_m, y_m, psi_rad, neighbours_m, slot_shift)
         return law_commands([t])[0] if isinstance(t, LawTerms) else t  # raises on refused input
 
 

@@ -22,6 +22,7 @@ from gcs.bus.zenoh import (
 )
 from gcs.config import FilterConfig, LiveConfig
 from gcs.distributed.agent import Agent
+from gcs.distributed.keepclear import KeepClear
 from gcs.distributed.ownfilter import OwnFilter
 from gcs.distributed.ticks import tick_agents
 from gcs.errors import GcsError, LinkError
@@ -68,6 +69,7 @@ def run_agents(
     agents: list[Agent] = []
     sessions: list[Any] = []
     tokens: FleetLiveliness | None = None
+    keep = KeepClear()  # the safety filter against every vehicle of the fleet
     try:
         if not linkset.wait(lambda: all(lk.tel.mode is not None for lk in links), live.connect_timeout_s):
             missing = [lk.sysid for lk in links if lk.tel.mode is None]
@@ -123,7 +125,7 @@ def run_agents(
                     a.stats.late_ticks += late
                     a.stats.recent_late_fraction = recent
                     a.stats.process_cpu_s = cpu
-                tick_agents(agents)
+                tick_agents(agents, keep)
         return {a.sysid: a.health(clock()) for a in agents}
     finally:
         for a in agents:
@@ -131,6 +133,7 @@ def run_agents(
                 a.stop()
             except (OSError, GcsError) as exc:
                 log.warning("agent %d: clean stop incomplete: %s", a.sysid, exc)
+        keep.close()
         linkset.poll(0.0)
         linkset.close()
         if tokens is not None:

@@ -152,7 +152,9 @@ class DistributedSupervisor(SupervisorLoop):
             self.rows,
             ref.path if ref is not None else None,
             ref.t0_s if ref is not None else None,
-            offsets_dict(m.offsets_m),
+            # each vehicle's slot: where it is in the formation (on the path), else its nominal
+            # place (an agent keeps an absent neighbour's terms from its slot)
+            offsets_dict(self.cfg.formation.positions_m[m.role_of] if m.offsets_m is None else m.offsets_m),
             self.mission.tracking,  # the config's, or engaged after a command gap
             self.cfg.tracking.lookahead_m,
             self.mission_time(),
@@ -162,6 +164,7 @@ class DistributedSupervisor(SupervisorLoop):
             m.rendezvous_t0_s if plan is not None else None,
             plan.t_s if plan is not None else None,
             lead,
+            self.cfg.report.safety_distance_m if self.cfg.assembly.repel else 0.0,
         )
         self.message, self.published_phase = msg, phase
         self._payload = msg.encode()  # once: served to queries and republished as is
@@ -442,6 +445,8 @@ class DistributedSupervisor(SupervisorLoop):
             self._checked_reports[k] = h.get("wall_s")
             loop = h.get("loop") or {}
             self.inputs.take(k, h)
+            if 1 <= k <= self.n and isinstance(loop.get("safety_interventions"), int):
+                self.mission.safety_interventions[k - 1] = loop["safety_interventions"]
             t, late = h.get("wall_s"), float(loop.get("recent_late_fraction", 0.0) or 0.0)
             if h.get("speedup") == self.speedup and isinstance(t, int | float):
                 self._late_at_pace[k] = (float(t), late)

@@ -9,19 +9,21 @@ import time
 from collections.abc import Sequence
 
 from gcs.distributed.agent import Agent, Tick
+from gcs.distributed.keepclear import KeepClear
 from gcs.distributed.law import AgentCommand, LawTerms, law_commands
 from gcs.errors import InputError
 
 log = logging.getLogger("gcs.distributed.agent")
 
 
-def tick_agents(agents: Sequence[Agent]) -> list[AgentCommand | None]:
+def tick_agents(agents: Sequence[Agent], keep: KeepClear | None = None) -> list[AgentCommand | None]:
     """One tick of every agent in ``agents`` (the agents of one process), their commands.
 
     Each agent senses, publishes and sends on its own, as it would ticked alone; what
     the agents share is done once for all of them: the neighbours of agents flying the same
     mission are carried by its reference in one call, and the law runs vectorised over every
-    agent (:func:`law_commands`). Each agent's command is what it would compute alone.
+    agent (:func:`law_commands`). Each agent's command is what it would compute alone;
+    ``keep`` then applies the safety filter over them, against every other vehicle.
     """
     t_fuse, fused = time.perf_counter(), set()
     for a in agents:  # each process filter fuses its vehicles' new samples once (ownfilter)
@@ -53,6 +55,8 @@ def tick_agents(agents: Sequence[Agent]) -> list[AgentCommand | None]:
         for tk in group:
             n = len(tk.t_from or ())
             tk.moved, k = moved[k : k + n], k + n
+    if keep is not None:  # where the formation is, for an absent neighbour's slot
+        keep.slot_shifts(ticks)
     flying: list[Tick] = []
     terms: list[LawTerms] = []
     for tk in ticks:
@@ -74,5 +78,7 @@ def tick_agents(agents: Sequence[Agent]) -> list[AgentCommand | None]:
 
     done = iter(law_commands(terms, refused))
     cmds = [next(done) if isinstance(tk.terms, LawTerms) else tk.terms for tk in ticks]
+    if keep is not None:
+        cmds = keep.apply(ticks, cmds)
     shared_s = (time.perf_counter() - t_shared + fuse_s) / max(len(ticks), 1)
     return [tk.agent._tick_end(tk, c, shared_s) for tk, c in zip(ticks, cmds, strict=True)]

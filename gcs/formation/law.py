@@ -33,7 +33,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from gcs.errors import InputError, Shown, expected
 from gcs.formation.gains import GainDesign
-from gcs.formation.shapes import Formation
+from gcs.formation.shapes import Formation, slot_shift_m
 
 
 @dataclass(frozen=True)
@@ -251,3 +251,23 @@ def agents_step(
     uy = (av + f) * dy - bv * dx
     u = np.stack([np.bincount(own, ux, k), np.bincount(own, uy, k)], axis=1)
     return saturate(psi, u, pv, params)
+
+
+def keep_gaps(
+    graph: LawGraph,
+    q_m: NDArray[np.float64],
+    psi_rad: NDArray[np.float64],
+    active: NDArray[np.bool_],
+    p: ArrayLike,
+    params: LawParams,
+    slots_m: NDArray[np.float64],
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """:func:`formation_step` with the gaps kept: an inactive agent's terms come from its slot
+    where the formation is (``slots_m`` (n, 2), the agents' places; shifted by
+    :func:`gcs.formation.shapes.slot_shift_m`), and it gets ``(nan, nan)``. Dropped, the
+    others' terms do not balance at the shape: a vehicle cut off on the path left the other
+    five some 5 m further behind their reference at every waypoint."""
+    shift = slot_shift_m(slots_m, q_m, active)
+    q = np.where(active[:, None], q_m, np.asarray(slots_m, dtype=float) + shift)
+    v, w = formation_step(q, np.where(active, psi_rad, 0.0), graph, params, p)
+    return np.where(active, v, np.nan), np.where(active, w, np.nan)

@@ -14,6 +14,7 @@ one call; a distributed agent filters its own vehicle with every vehicle near it
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -28,6 +29,7 @@ from gcs.planning.separation import interval_min
 GUARD_STEP_S = 0.25  # prediction samples over the horizon (at most; at least 8 samples)
 GUARD_MARGIN = 0.1  # act when a pair is predicted within safety (1 + this): the planning's margin
 AGE_CAP_S = 10.0  # a state older than this widens its margin no further
+DRIFT_MPS = 0.5  # how fast a prediction of a vehicle not commanded drifts from the truth
 SAFETY_SIGMAS = 3.0  # a filtered position counts this many standard deviations of margin
 _KEEP = 7  # the manoeuvre (its own speed, its own turn rate) in the filter's grid of 3 x 5
 
@@ -65,29 +67,32 @@ def guard_times(safety_m: float, law: LawParams, horizon_s: float | None = None)
     return np.linspace(0.0, h, max(8, math.ceil(h / GUARD_STEP_S)) + 1)
 
 
-def age_margin_m(
-    age_s: NDArray[np.float64] | float, v_mps: float, omega_max_radps: float
-) -> NDArray[np.float64]:
-    """How far an aircraft at ``v`` could be from where its state of ``age_s`` ago predicts:
-    it may have turned at ``omega_max`` since, ``v omega_max age^2 / 2`` sideways (age capped
-    at ``AGE_CAP_S``)."""
-    a = np.clip(np.asarray(age_s, dtype=float), 0.0, AGE_CAP_S)
-    return 0.5 * v_mps * omega_max_radps * a * a
+def drift_margin_m(age_s: NDArray[np.float64] | float) -> NDArray[np.float64]:
+    """How far a vehicle can be from where its model of ``age_s`` ago predicts it:
+    ``DRIFT_MPS`` per second of age (a model's speed and wind errors), age capped at
+    ``AGE_CAP_S``."""
+    return DRIFT_MPS * np.clip(np.asarray(age_s, dtype=float), 0.0, AGE_CAP_S)
 
 
 @dataclass(frozen=True)
 class Traffic:
     """What the filter keeps clear of but does not command, carried to the instant the
-    commands act: positions (m, 2), courses, speeds and turn rates (m,), each predicted holding
-    its speed and turn rate (a failsafe loiter, or a straight line), and each one's margin
-    (m,): its position uncertainty plus :func:`age_margin_m` of its state's age."""
+    commands act: positions (m, 2), courses (m,), each one's margin (m,), and how each is
+    predicted, a schedule of phases flown one after the other: speeds and turn rates (m, P)
+    held until ``until_s`` (m, P; seconds from now, the last inf; None: one phase for good),
+    the phases from ``drift_from`` on flown through the air, drifting with ``wind_xy_mps``
+    (m, 2). A vehicle that stopped hearing its ground station flies its last command until
+    its autopilot's timeout, holds its heading, then loiters (:func:`lost_traffic`)."""
 
     q_m: NDArray[np.float64]
     psi_rad: NDArray[np.float64]
     v_mps: NDArray[np.float64]
     omega_radps: NDArray[np.float64]
     margin_m: NDArray[np.float64]
-    ids: tuple[str, ...] = ()  # who each is ("vehicle 7", "ICAO 0xA1B2C3"), for the report
+    ids: tuple[str, ...] = ()  # who each is ("vehicle 7", "ICAO A1B2C3"), for the report
+    until_s: NDArray[np.float64] | None = None
+    wind_xy_mps: NDArray[np.float64] | None = None
+    drift_from: int = 1
 
     @staticmethod
     def none() -> Traffic:
@@ -97,21 +102,142 @@ class Traffic:
     def __len__(self) -> int:
         return len(self.q_m)
 
+    def schedule(self) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        """Speeds, turn rates and phase ends, each (m, P)."""
+        m = len(self)
+        v, w = np.asarray(self.v_mps, dtype=float), np.asarray(self.omega_radps, dtype=float)
+        p = 1 if v.ndim < 2 else v.shape[1]
+        end = np.full((m, 1), np.inf) if self.until_s is None else np.asarray(self.until_s, dtype=float)
+        return v.reshape(m, p), w.reshape(m, p), end.reshape(m, p)
+
+    def positions(self, t_s: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Each one's predicted position (m, K, 2) and course (m, K) ``t_s`` from now: (K,)
+        shared, or (m, K) each its own."""
+        v, w, end = self.schedule()
+        m = len(self)
+        t = np.broadcast_to(np.asarray(t_s, dtype=float), (m, np.shape(t_s)[-1]))
+        wind = np.zeros((m, 2)) if self.wind_xy_mps is None else np.asarray(self.wind_xy_mps, dtype=float)
+        pos = np.broadcast_to(np.asarray(self.q_m, dtype=float).reshape(m, 1, 2), (m, t.shape[1], 2)).copy()
+        course = np.broadcast_to(np.asarray(self.psi_rad, dtype=float)[:, None], t.shape).copy()
+        psi0, start = np.asarray(self.psi_rad, dtype=float), np.zeros(m)
+        for k in range(v.shape[1]):
+            stop = np.maximum(end[:, k], start)  # a phase that ended before now lasts nothing
+            reached = np.isfinite(start)  # after a phase held for good, nothing follows
+            s0 = np.where(reached, start, 0.0)
+            span = np.where(reached, stop - s0, 0.0)
+            tk = np.clip(t - s0[:, None], 0.0, span[:, None])  # (m, K) spent in phase k
+            drift = wind if k >= self.drift_from else np.zeros((m, 2))
+            pos += (
+                _arcs_each(np.zeros((m, 2)), psi0, v[:, k], w[:, k], tk) + drift[:, None, :] * tk[..., None]
+            )
+            inside = reached[:, None] & (t >= s0[:, None]) & (t <= stop[:, None])
+            course = np.where(inside, psi0[:, None] + w[:, k, None] * tk, course)
+            psi0 = psi0 + w[:, k] * np.where(np.isfinite(span), span, 0.0)
+            start = stop
+        return pos, course
+
     def paths(self, tau_s: NDArray[np.float64]) -> NDArray[np.float64]:
-        """Their predicted positions (m, K, 2) at ``tau_s``."""
-        return arcs(self.q_m, self.psi_rad, self.v_mps, self.omega_radps, tau_s)
+        """Their predicted positions (m, K, 2) at ``tau_s`` (K,)."""
+        return self.positions(tau_s)[0]
+
+    def advanced(self, dt_s: NDArray[np.float64]) -> Traffic:
+        """Each carried ``dt_s`` (m,) on along its prediction (a state measured that long
+        ago, brought to now): the phases that ended meanwhile are flown."""
+        dt = np.asarray(dt_s, dtype=float).reshape(-1)
+        pos, course = self.positions(dt[:, None])
+        end = self.schedule()[2]
+        return dataclasses.replace(self, q_m=pos[:, 0], psi_rad=course[:, 0], until_s=end - dt[:, None])
 
     def plus(self, other: Traffic) -> Traffic:
-        """Both sets as one."""
+        """Both sets as one (phases padded with the last one held)."""
+        if not len(other):
+            return self
+        if not len(self):
+            return other
+        a, b = self.schedule(), other.schedule()
+        p = max(a[0].shape[1], b[0].shape[1])
+
+        def pad(x: NDArray[np.float64], last: float | None = None) -> NDArray[np.float64]:
+            extra = np.repeat(x[:, -1:], p - x.shape[1], axis=1)
+            if last is not None and p > x.shape[1]:
+                x = np.concatenate([x[:, :-1], np.full((len(x), 1), last)], axis=1)
+                extra = np.full((len(x), p - x.shape[1]), np.inf)
+            return np.concatenate([x, extra], axis=1)
+
+        if self.drift_from != other.drift_from:
+            raise InputError(
+                expected(
+                    "traffic.drift_from", "one phase for the air in both", (self.drift_from, other.drift_from)
+                )
+            )
         cat = np.concatenate
+        wa = np.zeros((len(self), 2)) if self.wind_xy_mps is None else self.wind_xy_mps
+        wb = np.zeros((len(other), 2)) if other.wind_xy_mps is None else other.wind_xy_mps
         return Traffic(
             cat([self.q_m.reshape(-1, 2), other.q_m.reshape(-1, 2)]),
             cat([self.psi_rad, other.psi_rad]),
-            cat([self.v_mps, other.v_mps]),
-            cat([self.omega_radps, other.omega_radps]),
+            cat([pad(a[0]), pad(b[0])]),
+            cat([pad(a[1]), pad(b[1])]),
             cat([self.margin_m, other.margin_m]),
             self.ids + other.ids,
+            cat([pad(a[2], np.inf), pad(b[2], np.inf)]),
+            cat([np.asarray(wa, dtype=float).reshape(-1, 2), np.asarray(wb, dtype=float).reshape(-1, 2)]),
+            self.drift_from,
         )
+
+
+def lost_traffic(
+    q: NDArray[np.float64],
+    course_rad: NDArray[np.float64],
+    v_mps: NDArray[np.float64],
+    omega_radps: NDArray[np.float64],
+    margin_m: NDArray[np.float64],
+    command_s: NDArray[np.float64],
+    hold_s: NDArray[np.float64],
+    law: LawParams,
+    hold_mps: float | None = None,
+    loiter_radius_m: float = 0.0,
+    wind_xy_mps: NDArray[np.float64] | None = None,
+    ids: tuple[str, ...] = (),
+) -> Traffic:
+    """Vehicles that stopped hearing the ground station, from their last measured states: each
+    flies its last command (its measured speed and turn rate) for ``command_s`` (m,), then
+    holds its heading at ``hold_mps`` (None: the law's ``c``) until ``hold_s`` (m,; inf: for
+    good, as ArduPlane keeps its last guided course), then loiters clockwise at ``v_min`` on
+    ``loiter_radius_m`` (0: the tightest circle, ``v_min / omega_max``); after its last
+    command it flies through the air, drifting with the wind."""
+    m = len(q)
+    r = loiter_radius_m if loiter_radius_m > 0.0 else law.v_min_mps / law.omega_max_radps
+    rate = min(law.v_min_mps / r, law.omega_max_radps)
+    cruise = law.c_mps if hold_mps is None else hold_mps
+    cmd = np.asarray(command_s, dtype=float)
+    hold = np.maximum(np.asarray(hold_s, dtype=float), cmd)
+    return Traffic(
+        np.asarray(q, dtype=float).reshape(-1, 2),
+        np.asarray(course_rad, dtype=float),
+        np.column_stack([np.asarray(v_mps, dtype=float), np.full(m, cruise), np.full(m, law.v_min_mps)]),
+        np.column_stack([np.asarray(omega_radps, dtype=float), np.zeros(m), np.full(m, -rate)]),
+        np.asarray(margin_m, dtype=float),
+        ids,
+        np.column_stack([cmd, hold, np.full(m, np.inf)]),  # clockwise: negative in the planar frame
+        wind_xy_mps,
+    )
+
+
+def _arcs_each(
+    q: NDArray[np.float64],
+    psi: NDArray[np.float64],
+    v: NDArray[np.float64],
+    w: NDArray[np.float64],
+    t: NDArray[np.float64],
+) -> NDArray[np.float64]:
+    """:func:`arcs` with each of the m its own times ``t`` (m, K): positions (m, K, 2)."""
+    half = 0.5 * np.asarray(w, dtype=float)[:, None] * t
+    chord = np.asarray(v, dtype=float)[:, None] * t * np.sinc(half / np.pi)
+    mid = np.asarray(psi, dtype=float)[:, None] + half
+    return np.asarray(q, dtype=float).reshape(-1, 2)[:, None, :] + np.stack(
+        [chord * np.cos(mid), chord * np.sin(mid)], axis=-1
+    )
 
 
 def safety_filter(

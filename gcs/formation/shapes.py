@@ -316,3 +316,31 @@ def _angle(value: float, field: str, signed: bool = False) -> float:
 def _check_count(value: object, field: str, low: int = 2) -> None:
     if not isinstance(value, int) or isinstance(value, bool) or value < low:
         raise InputError(expected(field, f"an integer >= {low}", value))
+
+
+def fit_nominal(
+    nominal_m: NDArray[np.float64], q: NDArray[np.float64], active: NDArray[np.bool_]
+) -> NDArray[np.float64]:
+    """The nominal shape rotated and translated (no reflection, no scaling) onto the active agents
+    in the least-squares sense (Kabsch); positions for every agent, shape (n, 2)."""
+    a = nominal_m[active] - nominal_m[active].mean(axis=0)
+    b = q[active] - q[active].mean(axis=0)
+    u, _, vt = np.linalg.svd(a.T @ b)
+    d = np.sign(np.linalg.det(vt.T @ u.T)) or 1.0
+    rot = vt.T @ np.diag([1.0, d]) @ u.T
+    return (nominal_m - nominal_m[active].mean(axis=0)) @ rot.T + q[active].mean(axis=0)
+
+
+def slot_shift_m(
+    slots_m: NDArray[np.float64], q_m: NDArray[np.float64], present: NDArray[np.bool_]
+) -> NDArray[np.float64]:
+    """Where the formation is: the translation (2,) that best puts the slots ``slots_m`` (n, 2)
+    on the present vehicles ``q_m`` (n, 2) (least squares: their mean offset from their
+    slots; zero when none is present). An absent vehicle's slot is ``slots_m + shift``: the
+    law keeps its terms from there, the same place for every agent in both modes."""
+    sel = np.asarray(present, dtype=bool)
+    if not sel.any():
+        return np.zeros(2)
+    return np.asarray(
+        (np.asarray(q_m, dtype=float)[sel] - np.asarray(slots_m, dtype=float)[sel]).mean(axis=0)
+    )

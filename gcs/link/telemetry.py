@@ -52,6 +52,10 @@ class Telemetry:
     t_heartbeat_s: float = -math.inf
     lat_deg: float = math.nan
     lon_deg: float = math.nan
+    # the lat/lon of the planar frame's origin (LOCAL_POSITION_NED's), from a GLOBAL_POSITION_INT
+    # and a LOCAL_POSITION_NED of the same time_boot_ms: where ADSB_VEHICLE traffic is placed
+    origin_lat_deg: float = math.nan
+    origin_lon_deg: float = math.nan
     airspeed_mps: float = math.nan  # VFR_HUD
     alt_m: float = math.nan  # above home (GLOBAL_POSITION_INT relative_alt)
     wind_n_mps: float = math.nan  # the air's velocity (ardupilotmega WIND, or estimated)

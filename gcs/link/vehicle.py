@@ -16,6 +16,7 @@ from dataclasses import dataclass
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs.link import codec, signing
+from gcs.link.adsb import EARTH_RADIUS_M, AdsbTable
 from gcs.link.estimators import LoopDelay, SeqWindow, VehicleClock, older
 from gcs.link.frames import body_command
 from gcs.link.ids import (
@@ -84,6 +85,8 @@ class VehicleLink:
         self.pending: dict[int, _Pending] = {}
         self.setpoints = SetpointSender()  # ArduPlane GUIDED set-points: what was sent, what came back
         self.params: dict[str, float] = {}  # PARAM_VALUEs heard
+        self.adsb = AdsbTable()  # the traffic its ADS-B receiver reports (ADSB_VEHICLE)
+        self._global_ms = -1  # time_boot_ms of the last GLOBAL_POSITION_INT
         self.texts: deque[str] = deque(maxlen=20)
         self.texts_received = 0
         self.counters: dict[str, int] = {}
@@ -337,7 +340,7 @@ class VehicleLink:
             elif mid == mavlink.MAVLINK_MSG_ID_ATTITUDE:  # time_boot_ms, roll, pitch, yaw, rates
                 self._attitude(x[0], x[3], x[6])
             elif mid == mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:  # time_boot_ms, lat, lon, alt, rel
-                self.tel.lat_deg, self.tel.lon_deg, self.tel.alt_m = x[1] / 1e7, x[2] / 1e7, x[4] / 1e3
+                self._global(x[0], x[1], x[2], x[4])
             elif mid == mavlink.MAVLINK_MSG_ID_VFR_HUD:  # airspeed, groundspeed, heading, ...
                 self._airspeed(x[0])
 
@@ -356,8 +359,25 @@ class VehicleLink:
                 self.loop_delay.clear()
             t.t_pos_meas_s = self.vclock.local_time(boot_ms / 1e3)
             self._pos_times.append(now)
+            self._origin()
         else:
             self.count("non_finite_telemetry")
+
+    def _global(self, boot_ms: int, lat_e7: int, lon_e7: int, rel_alt_mm: int) -> None:
+        """A ``GLOBAL_POSITION_INT``; with the local position of the same instant, the planar
+        origin's lat/lon (flat earth about the vehicle)."""
+        t = self.tel
+        t.lat_deg, t.lon_deg, t.alt_m = lat_e7 / 1e7, lon_e7 / 1e7, rel_alt_mm / 1e3
+        self._global_ms = boot_ms
+        self._origin()
+
+    def _origin(self) -> None:
+        """The planar origin from the global and local positions of one instant (either first)."""
+        t = self.tel
+        if self._global_ms == t.boot_ms and math.isfinite(t.north_m) and math.isfinite(t.lat_deg):
+            t.origin_lat_deg = t.lat_deg - math.degrees(t.north_m / EARTH_RADIUS_M)
+            cos = math.cos(math.radians(t.lat_deg))
+            t.origin_lon_deg = t.lon_deg - math.degrees(t.east_m / (EARTH_RADIUS_M * max(cos, 1e-6)))
 
     def _airspeed(self, airspeed_mps: float) -> None:
         """A ``VFR_HUD`` airspeed. Heard in the datagram of a position and an attitude (one
@@ -407,7 +427,9 @@ class VehicleLink:
             t.armed = bool(m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
             t.t_heartbeat_s = now
         elif mid == mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
-            t.lat_deg, t.lon_deg, t.alt_m = m.lat / 1e7, m.lon / 1e7, m.relative_alt / 1e3
+            self._global(m.time_boot_ms, m.lat, m.lon, m.relative_alt)
+        elif mid == mavlink.MAVLINK_MSG_ID_ADSB_VEHICLE:
+            self.adsb.take(m, now)
         elif mid == mavlink.MAVLINK_MSG_ID_VFR_HUD:
             self._airspeed(m.airspeed)
         elif mid == mavlink.MAVLINK_MSG_ID_WIND:

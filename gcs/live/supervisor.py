@@ -25,7 +25,6 @@ from gcs.addressing import vehicle_sysid
 from gcs.config import ScenarioConfig
 from gcs.errors import LinkError
 from gcs.formation.gains import GainDesign
-from gcs.formation.safety import AGE_CAP_S, SAFETY_SIGMAS, Traffic, age_margin_m, arcs
 from gcs.link.commanding import (
     AIR_STREAMS,
     PLANE_PARAMS,
@@ -45,6 +44,7 @@ from gcs.link.vehicle import VehicleLink
 from gcs.live.loop import RENDEZVOUS_LEAD_REAL_S, RENDEZVOUS_LEAD_S, Stepper, SupervisorLoop
 from gcs.live.pools import TrueStates
 from gcs.live.records import HealthRow, Observation, VehicleRow
+from gcs.live.traffic import fleet_traffic
 from gcs.live.truth import TruthCheck
 from gcs.mission import ASSEMBLE, RENDEZVOUS, Command
 from gcs.predict import MAX_PREDICT_S, CommandHistory, replay
@@ -110,6 +110,8 @@ class Supervisor(SupervisorLoop):
         self._raw: tuple[NDArray[np.float64], ...] = ()  # the latest samples, planar (x, y, vx, vy, t)
         self._motion: tuple[NDArray[np.float64], ...] = ()  # as measured: x, y, course, speed, omega, age
         self._flew = np.zeros(self.n, dtype=bool)  # vehicles that have flown the formation
+        self._sent_t = np.full(self.n, -np.inf)  # local time of each vehicle's last command ever
+        self._heard: set[str] = set()  # the ADS-B traffic said so far
         self.profile_note = ""
         self._real_time_follows(speedup)
 
@@ -493,27 +495,27 @@ class Supervisor(SupervisorLoop):
         self.profile_note = f"{profile} ({why})"
         return Commander(profile, law.omega_max_radps, limits, air)
 
-    def _lost_traffic(self, active: NDArray[np.bool_]) -> Traffic | None:
-        """The vehicles that flew the formation and stopped (link down, failsafe, another
-        mode), each carried from its last measured state holding its speed and turn rate (a
-        failsafe loiter or a straight line), with the margin of its state's age and, filtered,
-        3 sigma of its estimate: traffic every other vehicle keeps clear of."""
-        lost = self._flew & ~active & np.isfinite(self._motion[0]) if self._motion else np.zeros_like(active)
-        if not lost.any():
-            return None
-        x, y, crs, spd, w, age = (np.asarray(a, dtype=float)[lost] for a in self._motion)
-        age = np.clip(np.nan_to_num(age, nan=AGE_CAP_S), 0.0, None)
-        q = arcs(np.column_stack([x, y]), crs, spd, w, age[:, None])[:, 0]
-        margin = age_margin_m(age, self.cfg.law.v_max_mps, self.cfg.law.omega_max_radps)
-        if self.estimate is not None:
-            margin = margin + SAFETY_SIGMAS * np.nan_to_num(np.asarray(self.estimate.pos_sigma_m)[lost])
-        ids = tuple(f"vehicle {k + 1}" for k in np.flatnonzero(lost))
-        return Traffic(q, crs + w * age, spd, w, margin, ids)
-
     def _before_step(self, obs: Observation) -> None:
         m = self.mission
         self._flew |= obs.active
-        m.traffic = self._lost_traffic(obs.active)
+        lost = self._flew & ~obs.active & np.isfinite(self._motion[0]) if self._motion else self._flew & False
+        sigma = None if self.estimate is None else self.estimate.pos_sigma_m
+        since = (obs.now_s - self._sent_t) * self.speedup
+        m.traffic = fleet_traffic(
+            self.cfg,
+            self.commander.profile,
+            self.by_agent,
+            lost,
+            self._motion,
+            since,
+            sigma,
+            obs.now_s,
+            self.speedup,
+        )  # the others keep clear of a vehicle that stopped cooperating, and of other aircraft
+        for who in () if m.traffic is None else m.traffic.ids:
+            if who.startswith("ICAO") and who not in self._heard:
+                self._heard.add(who)
+                self.event(f"traffic {who} reported (ADSB_VEHICLE): kept clear of")
         if self.truth_check is not None and self._raw:
             self.truth_check.sample(obs.t_m, obs.active, self.filter, self._raw)
         reads_course = self.commander.by_course(self.by_agent)
@@ -548,6 +550,7 @@ class Supervisor(SupervisorLoop):
             [links[k] for k in idx], cmd.v_mps[active], cmd.omega_radps[active], now, self.speedup
         )
         self._last_cmd_t = np.where(active, now, np.nan)
+        self._sent_t = np.where(active, now, self._sent_t)  # each vehicle's last command, kept
         sent_v = np.where(active, cmd.v_mps, np.nan)
         self._cmd_hist.add(now, sent_v, np.where(active, cmd.omega_radps, np.nan), self.speedup)
         self.last_command = (cmd.v_mps, cmd.omega_radps)

@@ -1,0 +1,64 @@
+"""The vehicles that stopped flying the formation, as traffic the others keep clear of (pure).
+
+A vehicle drops out of the formation when its link goes down, its autopilot goes to a
+failsafe or another mode, or its distributed agent dies. Its last measured state is carried
+on as its autopilot flies without commands (``[live] lost_model``): ArduPlane keeps its last
+guided course (straight on); a velocity autopilot holds its heading for ``command_ttl_s`` plus
+``failsafe_hold_s`` after its last command, then loiters at ``v_min``. Both modes use it: the
+centralised supervisor for its links, each distributed agent for the agents that went quiet.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from gcs.config.scenario import LiveConfig
+from gcs.formation.law import LawParams
+from gcs.formation.safety import AGE_CAP_S, SAFETY_SIGMAS, Traffic, drift_margin_m, lost_traffic
+
+
+def lost_vehicles(
+    live: LiveConfig,
+    law: LawParams,
+    profile: str,
+    q_m: NDArray[np.float64],
+    course_rad: NDArray[np.float64],
+    v_mps: NDArray[np.float64],
+    omega_radps: NDArray[np.float64],
+    age_s: NDArray[np.float64],
+    since_command_s: NDArray[np.float64],
+    ids: tuple[str, ...],
+    wind_xy_mps: NDArray[np.float64] | None = None,
+    pos_sigma_m: NDArray[np.float64] | None = None,
+) -> Traffic:
+    """Traffic for vehicles last measured at ``q_m`` (m, 2), ``course_rad``, ``v_mps``,
+    ``omega_radps`` (m,) ``age_s`` ago (vehicle s), each ``since_command_s`` after its last
+    command, carried to now as its autopilot (``profile``: the command profile it was flown
+    with) flies on without commands: its last command until ``command_ttl_s`` after it, then
+    straight on at ``c`` (for ``failsafe_hold_s``, then a loiter; ArduPlane: for good);
+    ``wind_xy_mps`` (m, 2, planar) the wind it drifts with, ``pos_sigma_m`` (m,) a filter's
+    sigmas (3 of them count as margin, with :func:`drift_margin_m` of the age)."""
+    age = np.clip(np.nan_to_num(np.asarray(age_s, dtype=float), nan=AGE_CAP_S), 0.0, None)
+    margin = drift_margin_m(age)
+    if pos_sigma_m is not None:
+        margin = margin + SAFETY_SIGMAS * np.nan_to_num(np.asarray(pos_sigma_m, dtype=float))
+    straight = live.lost_model == "straight" or (live.lost_model == "auto" and profile != "velocity")
+    # from each one's last measured state: its last command's end, then its hold's (vehicle s)
+    command = np.maximum(age - np.asarray(since_command_s, dtype=float) + live.command_ttl_s, 0.0)
+    hold = np.full(len(age), np.inf) if straight else command + live.failsafe_hold_s
+    tr = lost_traffic(
+        q_m,
+        course_rad,
+        v_mps,
+        omega_radps,
+        margin,
+        command,
+        hold,
+        law,
+        None,
+        live.failsafe_loiter_radius_m,
+        wind_xy_mps,
+        ids,
+    )
+    return tr.advanced(age)
