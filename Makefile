@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo j3cub test lint bench delays spread sweep-rendezvous sweep-j3cub sweep-wind clean
+.PHONY: demo j3cub test lint bench delays spread sweep-rendezvous sweep-j3cub sweep-wind sweep-lost clean
 
 $(STAMP): pyproject.toml setup.py gcs/planning/_dubins_c.c constraints.txt
 	$(PY) -m venv $(VENV)
@@ -40,6 +40,9 @@ sweep-rendezvous: $(STAMP)  # 6-100 vehicles from chaotic starts in the model, 1
 
 sweep-wind: $(STAMP)  # Example 1 in wind from 8 directions and with noise, 3 seeds a cell (docs/results.md), ~20 min
 	$(BIN)/python bench/wind_noise_sweep.py --jobs 2
+
+sweep-lost: $(STAMP)  # the 16-vehicle chaotic rendezvous with one vehicle cut off during the assembly, 15 runs (docs/results.md), ~4 min
+	$(BIN)/python bench/lost_sweep.py --jobs 2
 
 sweep-j3cub: $(STAMP)  # the JSBSim J3Cub formation on 13 variants it was not tuned on (docs/results.md), ~3 min
 	$(BIN)/python bench/j3cub_sweep.py --jobs 2
