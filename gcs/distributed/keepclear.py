@@ -22,7 +22,7 @@ import numpy as np
 from gcs.bus.mission import MissionMessage
 from gcs.bus.zenoh import AgentState, NeighbourTable
 from gcs.distributed.law import AgentCommand, predicted_pose, predicted_position
-from gcs.formation.lost import lost_vehicles
+from gcs.formation.lost import flies_straight, lost_vehicles
 from gcs.formation.safety import Traffic, drift_margin_m, safety_filter
 from gcs.formation.shapes import slot_shift_m
 
@@ -163,10 +163,14 @@ def _lost(
         return Traffic.none()
     sts = list(states.values())
     age = np.array([(wall_s - st.t_state_s) * speedup for st in sts])
+    live = agent.live
+    profile = agent.commander.profile if agent.commander is not None else "velocity"
     return lost_vehicles(
-        agent.live,
         mission.law,
-        agent.commander.profile if agent.commander is not None else "velocity",
+        flies_straight(live.lost_model, profile),
+        live.command_ttl_s,
+        live.failsafe_hold_s,
+        live.failsafe_loiter_radius_m,
         np.array([(st.x_m, st.y_m) for st in sts]),
         np.array([st.psi_rad for st in sts]),
         np.array([st.v_mps for st in sts]),

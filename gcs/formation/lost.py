@@ -13,15 +13,22 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from gcs.config.scenario import LiveConfig
 from gcs.formation.law import LawParams
 from gcs.formation.safety import AGE_CAP_S, SAFETY_SIGMAS, Traffic, drift_margin_m, lost_traffic
 
 
+def flies_straight(lost_model: str, profile: str) -> bool:
+    """Whether a vehicle flown with command ``profile`` flies straight on without commands
+    (``[live] lost_model``; ``auto``: the ArduPlane profiles keep their last guided course)."""
+    return lost_model == "straight" or (lost_model == "auto" and profile != "velocity")
+
+
 def lost_vehicles(
-    live: LiveConfig,
     law: LawParams,
-    profile: str,
+    straight: bool,
+    command_ttl_s: float,
+    failsafe_hold_s: float,
+    loiter_radius_m: float,
     q_m: NDArray[np.float64],
     course_rad: NDArray[np.float64],
     v_mps: NDArray[np.float64],
@@ -34,19 +41,18 @@ def lost_vehicles(
 ) -> Traffic:
     """Traffic for vehicles last measured at ``q_m`` (m, 2), ``course_rad``, ``v_mps``,
     ``omega_radps`` (m,) ``age_s`` ago (vehicle s), each ``since_command_s`` after its last
-    command, carried to now as its autopilot (``profile``: the command profile it was flown
-    with) flies on without commands: its last command until ``command_ttl_s`` after it, then
-    straight on at ``c`` (for ``failsafe_hold_s``, then a loiter; ArduPlane: for good);
-    ``wind_xy_mps`` (m, 2, planar) the wind it drifts with, ``pos_sigma_m`` (m,) a filter's
-    sigmas (3 of them count as margin, with :func:`drift_margin_m` of the age)."""
+    command, carried to now as its autopilot flies on without commands: its last command until
+    ``command_ttl_s`` after it, then straight on at ``c`` (``straight``: for good; else for
+    ``failsafe_hold_s``, then a loiter on ``loiter_radius_m``); ``wind_xy_mps`` (m, 2, planar)
+    the wind it drifts with, ``pos_sigma_m`` (m,) a filter's sigmas (3 of them count as
+    margin, with :func:`drift_margin_m` of the age)."""
     age = np.clip(np.nan_to_num(np.asarray(age_s, dtype=float), nan=AGE_CAP_S), 0.0, None)
     margin = drift_margin_m(age)
     if pos_sigma_m is not None:
         margin = margin + SAFETY_SIGMAS * np.nan_to_num(np.asarray(pos_sigma_m, dtype=float))
-    straight = live.lost_model == "straight" or (live.lost_model == "auto" and profile != "velocity")
     # from each one's last measured state: its last command's end, then its hold's (vehicle s)
-    command = np.maximum(age - np.asarray(since_command_s, dtype=float) + live.command_ttl_s, 0.0)
-    hold = np.full(len(age), np.inf) if straight else command + live.failsafe_hold_s
+    command = np.maximum(age - np.asarray(since_command_s, dtype=float) + command_ttl_s, 0.0)
+    hold = np.full(len(age), np.inf) if straight else command + failsafe_hold_s
     tr = lost_traffic(
         q_m,
         course_rad,
@@ -57,7 +63,7 @@ def lost_vehicles(
         hold,
         law,
         None,
-        live.failsafe_loiter_radius_m,
+        loiter_radius_m,
         wind_xy_mps,
         ids,
     )

@@ -10,7 +10,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from gcs.config import ScenarioConfig
-from gcs.formation.lost import lost_vehicles
+from gcs.formation.lost import flies_straight, lost_vehicles
 from gcs.formation.safety import Traffic
 from gcs.link.adsb import adsb_traffic
 from gcs.link.commanding import wind_of
@@ -37,9 +37,11 @@ def fleet_traffic(
         wind = np.array([wind_of(links[k], now_s, speedup) for k in who]).reshape(-1, 2)
         out.append(
             lost_vehicles(
-                cfg.live,
                 cfg.law,
-                profile,
+                flies_straight(cfg.live.lost_model, profile),
+                cfg.live.command_ttl_s,
+                cfg.live.failsafe_hold_s,
+                cfg.live.failsafe_loiter_radius_m,
                 np.column_stack([x, y]),
                 crs,
                 spd,
