@@ -24,7 +24,6 @@ CONFIG = Path(__file__).resolve().parents[1] / "configs" / "rendezvous-16-chaoti
 
 def run(case: tuple[int, float]) -> str:
     """One lockstep run: vehicle ``lost`` cut ``after_s`` into the assembly; its table row."""
-    import numpy as np
 
     from gcs.fleet import Fleet
     from gcs.mission import ASSEMBLE
@@ -46,12 +45,8 @@ def run(case: tuple[int, float]) -> str:
         best = [math.inf, math.inf]
 
         def tick(s: object) -> None:
-            st = sim.true_states()
-            q = np.column_stack([st.north_m, st.east_m])
-            d = np.linalg.norm(q[:, None] - q[None], axis=-1)
-            np.fill_diagonal(d, np.inf)
-            best[0] = min(best[0], float(d[lost - 1].min()))
-            best[1] = min(best[1], float(np.delete(np.delete(d, lost - 1, 0), lost - 1, 1).min()))
+            now = sim.true_states().closest_m(lost)
+            best[:] = [min(best[0], now[0]), min(best[1], now[1])]
 
         sup.run(on_tick=tick)
         m = fleet.write_report(compare_model=False, figures_png=False)

@@ -256,6 +256,11 @@ class Mission:
             self.offsets_m[~active] = fit_nominal(nominal, q, active)[~active] - centre
         self.phase = PATH
 
+    def slots_m(self) -> NDArray[np.float64]:
+        """Each vehicle's slot (n, 2): its offset from the formation's centre on the path,
+        before it its nominal place (where the law keeps an absent vehicle's terms)."""
+        return self.cfg.formation.positions_m[self.role_of] if self.offsets_m is None else self.offsets_m
+
     def shape_error_m(self, q: NDArray[np.float64], active: NDArray[np.bool_] | None = None) -> float:
         """On the path: the largest distance of a vehicle from its slot in the rigid formation
         where the formation is now (its centre the mean of the vehicles' own centre estimates,
@@ -429,8 +434,7 @@ class Mission:
         p_r = p[order] if p.ndim == 2 else p  # per-vehicle guidance directions follow their vehicles
         law = self.law_now()
         if ar is not None and not ar.all():  # the gap kept, as a distributed agent keeps it
-            slots = self.cfg.formation.positions_m[self.role_of] if self.offsets_m is None else self.offsets_m
-            v_r, w_r = keep_gaps(self.graph, q[order], psi[order], ar, p_r, law, slots[order])
+            v_r, w_r = keep_gaps(self.graph, q[order], psi[order], ar, p_r, law, self.slots_m()[order])
         else:
             v_r, w_r = formation_step(q[order], psi[order], self.graph, law, p_r, None, ar)
         v, omega = np.empty_like(v_r), np.empty_like(w_r)

@@ -22,7 +22,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from sim import signing, wire
 from sim.linkstats import LinkStats, SeqTracker
-from sim.traffic import ADSB_RATE_HZ, EARTH_RADIUS_M, Intruder, send_adsb
+from sim.traffic import ADSB_RATE_HZ, Intruder, latlon, send_adsb
 from sim.vehicle import Mode, Telemetry, Vehicle
 
 log = logging.getLogger("gcs_sim")
@@ -116,7 +116,6 @@ class Endpoint:
         self.arduplane = vehicle.autopilot == "arduplane"
         if self.arduplane:
             self.periods_s[mavlink.MAVLINK_MSG_ID_WIND] = 1.0 / WIND_RATE_HZ
-        self.periods_s[mavlink.MAVLINK_MSG_ID_ADSB_VEHICLE] = 1.0 / ADSB_RATE_HZ  # with any traffic
         self.next_due_s: dict[int, float] = dict.fromkeys(self.periods_s, 0.0)
         self._soonest_due_s = 0.0  # the earliest of next_due_s (-inf: to be found again)
         self._measured: Telemetry | None = None
@@ -238,9 +237,8 @@ class Endpoint:
             fields = (self._boot_ms(), tel.roll_rad, pitch, tel.yaw_rad, 0.0, 0.0, tel.yaw_rate_radps)
             self._emit(wire.ATTITUDE, fields)
         elif msg_id == mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
-            lat0, lon0, alt0 = self.home
-            lat = lat0 + math.degrees(tel.north_m / EARTH_RADIUS_M)
-            lon = lon0 + math.degrees(tel.east_m / (EARTH_RADIUS_M * math.cos(math.radians(lat0))))
+            alt0 = self.home[2]
+            lat, lon = latlon(self.home, tel.north_m, tel.east_m)
             hdg = round(math.degrees(tel.yaw_rad) * 100) % 36000
             fields = (
                 self._boot_ms(),
@@ -281,10 +279,8 @@ class Endpoint:
                 caps, (4 << 24) | (5 << 16), 0, 0, 0, b"\0" * 8, b"\0" * 8, b"\0" * 8, 0, 0, self.sysid
             )
         elif msg_id == mavlink.MAVLINK_MSG_ID_HOME_POSITION:
-            lat0, lon0, alt0 = self.home
-            hn, he = self.vehicle.home
-            lat = lat0 + math.degrees(hn / EARTH_RADIUS_M)
-            lon = lon0 + math.degrees(he / (EARTH_RADIUS_M * math.cos(math.radians(lat0))))
+            alt0, (hn, he) = self.home[2], self.vehicle.home
+            lat, lon = latlon(self.home, hn, he)
             self.mav.home_position_send(
                 round(lat * 1e7),
                 round(lon * 1e7),
@@ -581,6 +577,11 @@ class Endpoint:
         if not self.out.frames:
             return []
         return self._flush(list(peers))
+
+    def set_traffic(self, traffic: list[Intruder]) -> None:
+        """Report these aircraft from now on, ``ADSB_RATE_HZ`` each (none: the stream stops)."""
+        self.traffic = list(traffic)
+        self._set_rate(mavlink.MAVLINK_MSG_ID_ADSB_VEHICLE, ADSB_RATE_HZ if self.traffic else 0.0)
 
     def counters(self) -> dict[str, int]:
         """Vehicle counters (rejections, failsafes) and endpoint counters (parsing, signing) merged."""

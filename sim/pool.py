@@ -465,9 +465,9 @@ class Pool:
             raw = req.get("intruders", [])
             if not isinstance(raw, list):
                 raise ValueError(f"intruders: expected a list of aircraft, got {raw!r}")
-            slot.endpoint.traffic = [
-                Intruder.from_dict(d, self.t_s, f"intruders[{i}]") for i, d in enumerate(raw)
-            ]
+            slot.endpoint.set_traffic(
+                [Intruder.from_dict(d, self.t_s, f"intruders[{i}]") for i, d in enumerate(raw)]
+            )
             return {"ok": True, "id": slot.spec.sysid, "intruders": len(raw)}
         if cmd == "set_params":
             slot = self._slot(req)

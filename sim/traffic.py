@@ -83,21 +83,25 @@ class Intruder:
         return Intruder(icao, callsign=sign, **vals)
 
 
+def latlon(home: tuple[float, float, float], north_m: float, east_m: float) -> tuple[float, float]:
+    """Latitude and longitude (deg) of a point north/east of ``home`` (flat earth)."""
+    lat0, lon0, _ = home
+    lat = lat0 + math.degrees(north_m / EARTH_RADIUS_M)
+    return lat, lon0 + math.degrees(east_m / (EARTH_RADIUS_M * math.cos(math.radians(lat0))))
+
+
 def send_adsb(
     mav: mavlink.MAVLink, traffic: list[Intruder], t_s: float, home: tuple[float, float, float]
 ) -> None:
     """One ``ADSB_VEHICLE`` per intruder at simulated time ``t_s`` (home: lat, lon deg, alt m AMSL)."""
-    lat0, lon0, alt0 = home
     for a in traffic:
-        n, e = a.at(t_s)
-        lat = lat0 + math.degrees(n / EARTH_RADIUS_M)
-        lon = lon0 + math.degrees(e / (EARTH_RADIUS_M * math.cos(math.radians(lat0))))
+        lat, lon = latlon(home, *a.at(t_s))
         mav.adsb_vehicle_send(
             a.icao,
             round(lat * 1e7),
             round(lon * 1e7),
             mavlink.ADSB_ALTITUDE_TYPE_GEOMETRIC,
-            round((alt0 + a.alt_m) * 1000),
+            round((home[2] + a.alt_m) * 1000),
             round(a.course_deg * 100) % 36000,
             round(a.speed_mps * 100),
             0,

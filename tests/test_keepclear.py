@@ -8,7 +8,6 @@ import signal
 import tomllib
 from pathlib import Path
 
-import numpy as np
 import tomli_w
 
 from gcs.fleet import Fleet
@@ -46,12 +45,8 @@ def test_agents_keep_clear_of_a_vehicle_whose_agent_was_killed_on_the_path(tmp_p
         closest = [math.inf, math.inf]
 
         def tick(s: object) -> None:
-            st = sim.true_states()
-            q = np.column_stack([st.north_m, st.east_m])
-            d = np.linalg.norm(q[:, None] - q[None], axis=-1)
-            np.fill_diagonal(d, math.inf)
-            closest[0] = min(closest[0], float(d[2].min()))
-            closest[1] = min(closest[1], float(np.delete(np.delete(d, 2, 0), 2, 1).min()))
+            now = sim.true_states().closest_m(3)
+            closest[:] = [min(closest[0], now[0]), min(closest[1], now[1])]
 
         state = sup.run(on_tick=tick, max_time_s=sup.mission_time() + 400.0)
         rows = fleet.health()

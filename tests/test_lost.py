@@ -31,6 +31,15 @@ def _scenario(tmp_path: Path, seed: int) -> Path:
     return p
 
 
+def _into_the_path(fleet: Fleet, after_s: float = 3.0) -> None:
+    """Arm and fly until ``after_s`` of mission time into the path."""
+    sup = fleet.supervisor
+    fleet.arm()
+    sup.run(until=lambda s: s.mission.phase == PATH)
+    t = sup.mission_time() + after_s
+    sup.run(until=lambda s: s.mission_time() > t)
+
+
 def _cut_and_fly(tmp_path: Path, seed: int, lost: int) -> tuple[float, float, dict]:
     """Vehicle ``lost``'s radio cut both ways 3 s into the path (its autopilot holds its
     heading, then loiters at v_min, right inside the formation); the closest approach, in the
@@ -38,22 +47,14 @@ def _cut_and_fly(tmp_path: Path, seed: int, lost: int) -> tuple[float, float, di
     with Fleet.connect(_scenario(tmp_path, seed), sim=True, lockstep=True, out_dir=tmp_path / "run") as fleet:
         sup, sim = fleet.supervisor, fleet.sim
         assert sim is not None
-        fleet.arm()
-        sup.run(until=lambda s: s.mission.phase == PATH)
-        t_cut = sup.mission_time() + 3.0
-        sup.run(until=lambda s: s.mission_time() > t_cut)
+        _into_the_path(fleet)
         with PoolControl("127.0.0.1", sim.control_port) as ctl:
             ctl.request("faults", id=lost, up={"outages": [[0.0, 1e9]]}, down={"outages": [[0.0, 1e9]]})
         closest = [math.inf, math.inf]
 
         def tick(s: object) -> None:
-            ts = sim.true_states()
-            q = np.column_stack([ts.north_m, ts.east_m])
-            d = np.linalg.norm(q[:, None] - q[None], axis=-1)
-            np.fill_diagonal(d, math.inf)
-            closest[0] = min(closest[0], float(d[lost - 1].min()))
-            others = np.delete(np.delete(d, lost - 1, 0), lost - 1, 1)
-            closest[1] = min(closest[1], float(others.min()))
+            now = sim.true_states().closest_m(lost)
+            closest[:] = [min(closest[0], now[0]), min(closest[1], now[1])]
 
         sup.run(on_tick=tick, max_time_s=sup.mission_time() + 400.0)
         m = fleet.write_report(compare_model=False, figures_png=False)
@@ -91,10 +92,7 @@ def _intruder_pass(tmp_path: Path) -> tuple[float, dict]:
     with Fleet.connect(_scenario(tmp_path, 0), sim=True, lockstep=True, out_dir=tmp_path / "run") as fleet:
         sup, sim = fleet.supervisor, fleet.sim
         assert sim is not None
-        fleet.arm()
-        sup.run(until=lambda s: s.mission.phase == PATH)
-        t_in = sup.mission_time() + 3.0
-        sup.run(until=lambda s: s.mission_time() > t_in)
+        _into_the_path(fleet)
         ts = sim.true_states()
         yaw = float(ts.yaw_rad[3])
         n0, e0 = float(ts.north_m[3]) + AHEAD_M * math.cos(yaw), float(ts.east_m[3]) + AHEAD_M * math.sin(yaw)

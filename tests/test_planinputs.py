@@ -15,6 +15,14 @@ from gcs.mission import RENDEZVOUS, Mission
 BASE = Path(__file__).resolve().parent.parent / "configs" / "sweeps" / "lattice-chaotic.toml"
 
 
+def _fleet() -> tuple[Mission, np.ndarray, np.ndarray, np.ndarray, PlanInputs]:
+    """A live mission about to plan its rendezvous, its vehicles' states (all active) and an
+    empty record of the agents' reports."""
+    m = _mission()
+    q, psi = model.initial_states(m.cfg)
+    return m, q, psi, np.ones(len(q), dtype=bool), PlanInputs(len(q))
+
+
 def _mission() -> Mission:
     doc = tomllib.loads(BASE.read_text())
     doc["initial"]["seed"] = 3
@@ -33,11 +41,8 @@ def _report(wind_ne: tuple[float, float] | None, measured: bool = True, ready: b
 
 
 def test_the_plan_waits_for_every_agents_wind_then_times_the_legs_for_it() -> None:
-    m = _mission()
-    q, psi = model.initial_states(m.cfg)
+    m, q, psi, active, inputs = _fleet()
     n = len(q)
-    active = np.ones(n, dtype=bool)
-    inputs = PlanInputs(n)
     assert m.phase == RENDEZVOUS
 
     # nobody has reported: every vehicle is held, the plan is not requested
@@ -64,11 +69,8 @@ def test_the_plan_waits_for_every_agents_wind_then_times_the_legs_for_it() -> No
 
 
 def test_an_agent_that_never_says_is_waited_for_a_bounded_time_and_named() -> None:
-    m = _mission()
-    q, _ = model.initial_states(m.cfg)
+    m, q, _, active, inputs = _fleet()
     n = len(q)
-    active = np.ones(n, dtype=bool)
-    inputs = PlanInputs(n)
     for k in range(2, n + 1):  # unicycles: no wind to report, ready at once
         inputs.take(k, _report(None))
     assert inputs.apply(m, active, 10.0) is None and m.plan_hold == [1]

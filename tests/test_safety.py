@@ -11,6 +11,7 @@ import pytest
 
 from gcs.errors import InputError
 from gcs.formation.law import LawParams
+from gcs.formation.lost import lost_traffic
 from gcs.formation.safety import (
     AGE_CAP_S,
     DRIFT_MPS,
@@ -19,7 +20,6 @@ from gcs.formation.safety import (
     arcs,
     drift_margin_m,
     guard_times,
-    lost_traffic,
 )
 from gcs.formation.safety import safety_filter as avoid
 

@@ -15,19 +15,36 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Sequence
-from typing import TYPE_CHECKING, Any
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
+from numpy.typing import NDArray
 
 from gcs.bus.mission import MissionMessage
 from gcs.bus.zenoh import AgentState, NeighbourTable
-from gcs.distributed.law import AgentCommand, predicted_pose, predicted_position
+from gcs.distributed.law import AgentCommand
 from gcs.formation.lost import flies_straight, lost_vehicles
 from gcs.formation.safety import Traffic, drift_margin_m, safety_filter
 from gcs.formation.shapes import slot_shift_m
+from gcs.predict import carry
 
 if TYPE_CHECKING:
     from gcs.distributed.agent import Agent, Tick
+
+
+@dataclass(frozen=True)
+class _Fleet:
+    """A session's view of the fleet this tick: every vehicle publishing fresh states, carried
+    in one call to where the commands act, and those that went quiet while flying."""
+
+    ids: tuple[int, ...]
+    xy_m: NDArray[np.float64]  # (k, 2)
+    psi_rad: NDArray[np.float64]
+    v_mps: NDArray[np.float64]
+    omega_radps: NDArray[np.float64]
+    age_s: NDArray[np.float64]  # vehicle s from each state to where the commands act
+    lost: dict[int, AgentState]
 
 
 class KeepClear:
@@ -35,12 +52,16 @@ class KeepClear:
 
     def __init__(self) -> None:
         self._tables: dict[int, NeighbourTable] = {}
+        self._missions: dict[int, MissionMessage] = {}  # the mission each table was checked for
+        self._views: dict[int, _Fleet] = {}  # this tick's, per session
 
     def table(self, agent: Agent, mission: MissionMessage) -> NeighbourTable:
         """The table following every agent of ``mission`` on ``agent``'s session."""
         key = id(agent.session)
-        ids = sorted(mission.rows)
         t = self._tables.get(key)
+        if t is not None and self._missions.get(key) is mission:
+            return t
+        ids = sorted(mission.rows)
         if t is None or t.ids != ids:
             if t is not None:
                 t.close()
@@ -57,7 +78,61 @@ class KeepClear:
             self._tables[key] = t
         elif t.speedup != mission.speedup:
             t.set_speedup(mission.speedup)
+        self._missions[key] = mission
         return t
+
+    def begin(self, ticks: Sequence[Tick]) -> None:
+        """This tick's view of the fleet, once per session (the table made from the first
+        mission on, so who goes quiet later is known), then each flying tick's
+        ``slot_shift``: where the formation is, from every present vehicle and the session's
+        own agents (:func:`slot_shift_m` over the mission's slots), so the agents of a fleet
+        keep an absent neighbour's terms from one place, as the centralised mission does."""
+        self._views = {}
+        for tk in ticks:
+            m, key = tk.s.mission, id(tk.agent.session)
+            if m is None or (m.safety_m <= 0.0 and m.offsets_m is None) or key in self._views:
+                continue
+            self._views[key] = self._view(self.table(tk.agent, m), tk)
+        for tk in ticks:
+            m, view = tk.s.mission, self._views.get(id(tk.agent.session))
+            if view is None or m is None or m.offsets_m is None or tk.s.own is None or tk.table is None:
+                continue
+            if tk.present is None or len(tk.present) == len(tk.table.ids):
+                continue  # every neighbour present: no gap
+            xy = dict(zip(view.ids, map(tuple, view.xy_m), strict=True))
+            for t2 in ticks:  # the session's own agents, where their commands act
+                if t2.s.own is not None and t2.agent.session is tk.agent.session:
+                    xy[t2.agent.sysid] = (t2.s.own[0], t2.s.own[1])
+            ids = [j for j in xy if j in m.offsets_m]
+            shift = slot_shift_m(
+                np.array([m.offsets_m[j] for j in ids]).reshape(-1, 2),
+                np.array([xy[j] for j in ids]).reshape(-1, 2),
+                np.ones(len(ids), dtype=bool),
+            )
+            tk.slot_shift = (float(shift[0]), float(shift[1])) if ids else None
+
+    @staticmethod
+    def _view(table: NeighbourTable, tk: Tick) -> _Fleet:
+        wall, at = tk.s.wall_s, tk.s.wall_s + tk.lead_s
+        sts = list(table.present(wall).values())
+        age = np.array([(at - st.t_state_s) * tk.agent.speedup for st in sts])
+        x, y, psi = carry(
+            np.array([st.x_m for st in sts]),
+            np.array([st.y_m for st in sts]),
+            np.array([st.psi_rad for st in sts]),
+            np.array([st.v_mps for st in sts]),
+            np.array([st.omega_radps for st in sts]),
+            age,
+        )
+        return _Fleet(
+            tuple(st.sysid for st in sts),
+            np.column_stack([x, y]).reshape(-1, 2),
+            np.asarray(psi).reshape(-1),
+            np.array([st.v_mps for st in sts]),
+            np.array([st.omega_radps for st in sts]),
+            age,
+            table.lost(wall),
+        )
 
     def apply(self, ticks: Sequence[Tick], cmds: list[AgentCommand | None]) -> list[AgentCommand | None]:
         """``cmds`` with the safety filter applied to every agent that flies one (per session:
@@ -65,31 +140,37 @@ class KeepClear:
         groups: dict[int, list[int]] = {}
         for i, (tk, c) in enumerate(zip(ticks, cmds, strict=True)):
             m = tk.s.mission
-            if m is not None and m.safety_m > 0.0 and id(tk.agent.session) not in groups:
-                self.table(tk.agent, m)  # from the first mission on: who goes quiet later is known
             if c is not None and tk.s.own is not None and m is not None and m.safety_m > 0.0:
                 groups.setdefault(id(tk.agent.session), []).append(i)
         out = list(cmds)
-        for idx in groups.values():
-            self._filter(ticks, out, idx)
+        for key, idx in groups.items():
+            if key in self._views:
+                self._filter(ticks, out, idx, self._views[key])
         return out
 
-    def _filter(self, ticks: Sequence[Tick], out: list[AgentCommand | None], idx: list[int]) -> None:
+    def _filter(
+        self, ticks: Sequence[Tick], out: list[AgentCommand | None], idx: list[int], view: _Fleet
+    ) -> None:
         first = ticks[idx[0]]
         mission = first.s.mission
         assert mission is not None
-        agent = first.agent
-        table = self.table(agent, mission)
-        wall = first.s.wall_s + first.lead_s  # where the commands act
-        speedup = agent.speedup
         mine = {ticks[i].agent.sysid for i in idx}
-        fresh = {j: st for j, st in table.present(first.s.wall_s).items() if j not in mine}
-        lost = {j: st for j, st in table.lost(first.s.wall_s).items() if j not in mine}
-        traffic = _traffic(fresh, wall, speedup).plus(_lost(lost, wall, speedup, agent, mission))
+        keep = np.array([j not in mine for j in view.ids], dtype=bool)
+        fresh = Traffic(
+            view.xy_m[keep],
+            view.psi_rad[keep],
+            view.v_mps[keep],
+            view.omega_radps[keep],
+            drift_margin_m(view.age_s[keep]),
+            tuple(f"vehicle {j}" for j, k in zip(view.ids, keep, strict=True) if k),
+        )
+        lost = {j: st for j, st in view.lost.items() if j not in mine}
+        wall = first.s.wall_s + first.lead_s
+        traffic = fresh.plus(_lost(lost, wall, first.agent.speedup, first.agent, mission))
         own = np.array([ticks[i].s.own[:3] for i in idx], dtype=float)  # type: ignore[index]
         cmd = [out[i] for i in idx]
-        v = np.array([c.v_mps for c in cmd if c is not None])
-        w = np.array([c.omega_radps for c in cmd if c is not None])
+        v = np.array([c.v_mps for c in cmd])  # type: ignore[union-attr]
+        w = np.array([c.omega_radps for c in cmd])  # type: ignore[union-attr]
         v2, w2, changed = safety_filter(
             own[:, :2], own[:, 2], v, w, mission.safety_m, mission.law, traffic=traffic
         )
@@ -99,63 +180,14 @@ class KeepClear:
             out[i] = dataclasses.replace(c, v_mps=float(v2[k]), omega_radps=float(w2[k]))
             ticks[i].agent.stats.safety_interventions += 1
 
-    def slot_shifts(self, ticks: Sequence[Tick]) -> None:
-        """Each flying tick's ``slot_shift``: where the formation is, from every present
-        vehicle of its session's table (:func:`slot_shift_m` over the mission's slots), so the
-        agents of a fleet keep an absent neighbour's terms from one place, as the centralised
-        mission does. Left None where nobody is absent or the mission has no slots."""
-        done: dict[int, tuple[float, float] | None] = {}
-        for tk in ticks:
-            m, own = tk.s.mission, tk.s.own
-            if m is None or own is None or m.offsets_m is None or tk.present is None or tk.table is None:
-                continue
-            if len(tk.present) == len(tk.table.ids):
-                continue  # every neighbour present: no gap
-            key = id(tk.agent.session)
-            if key not in done:
-                table = self.table(tk.agent, m)
-                at = tk.s.wall_s + tk.lead_s
-                xy = {
-                    j: predicted_position(st, at, tk.agent.speedup)
-                    for j, st in table.present(tk.s.wall_s).items()
-                }
-                for t2 in ticks:  # the session's own agents, where their commands act
-                    if t2.s.own is not None and id(t2.agent.session) == key:
-                        xy[t2.agent.sysid] = (t2.s.own[0], t2.s.own[1])
-                ids = [j for j in xy if j in m.offsets_m]
-                shift = slot_shift_m(
-                    np.array([m.offsets_m[j] for j in ids]).reshape(-1, 2),
-                    np.array([xy[j] for j in ids]).reshape(-1, 2),
-                    np.ones(len(ids), dtype=bool),
-                )
-                done[key] = (float(shift[0]), float(shift[1])) if ids else None
-            tk.slot_shift = done[key]
-
     def close(self) -> None:
         for t in self._tables.values():
             t.close()
         self._tables.clear()
 
 
-def _traffic(states: dict[int, AgentState], wall_s: float, speedup: float) -> Traffic:
-    """Vehicles publishing fresh states, carried to ``wall_s`` on their speed and turn rate."""
-    if not states:
-        return Traffic.none()
-    sts = list(states.values())
-    pose = np.array([predicted_pose(st, wall_s, speedup) for st in sts])
-    age = np.array([(wall_s - st.t_state_s) * speedup for st in sts])
-    return Traffic(
-        pose[:, :2],
-        pose[:, 2],
-        np.array([st.v_mps for st in sts]),
-        np.array([st.omega_radps for st in sts]),
-        drift_margin_m(age),
-        tuple(f"vehicle {j}" for j in states),
-    )
-
-
 def _lost(
-    states: dict[int, AgentState], wall_s: float, speedup: float, agent: Any, mission: MissionMessage
+    states: dict[int, AgentState], wall_s: float, speedup: float, agent: Agent, mission: MissionMessage
 ) -> Traffic:
     """Vehicles whose agents stopped publishing while they flew: from each one's last state,
     as its autopilot flies on without commands (its last command taken at that state)."""

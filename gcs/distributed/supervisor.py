@@ -154,7 +154,7 @@ class DistributedSupervisor(SupervisorLoop):
             ref.t0_s if ref is not None else None,
             # each vehicle's slot: where it is in the formation (on the path), else its nominal
             # place (an agent keeps an absent neighbour's terms from its slot)
-            offsets_dict(self.cfg.formation.positions_m[m.role_of] if m.offsets_m is None else m.offsets_m),
+            offsets_dict(m.slots_m()),
             self.mission.tracking,  # the config's, or engaged after a command gap
             self.cfg.tracking.lookahead_m,
             self.mission_time(),

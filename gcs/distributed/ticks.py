@@ -55,8 +55,8 @@ def tick_agents(agents: Sequence[Agent], keep: KeepClear | None = None) -> list[
         for tk in group:
             n = len(tk.t_from or ())
             tk.moved, k = moved[k : k + n], k + n
-    if keep is not None:  # where the formation is, for an absent neighbour's slot
-        keep.slot_shifts(ticks)
+    if keep is not None:  # the fleet seen once a session, and where the formation is (the gap kept)
+        keep.begin(ticks)
     flying: list[Tick] = []
     terms: list[LawTerms] = []
     for tk in ticks:

@@ -14,7 +14,45 @@ import numpy as np
 from numpy.typing import NDArray
 
 from gcs.formation.law import LawParams
-from gcs.formation.safety import AGE_CAP_S, SAFETY_SIGMAS, Traffic, drift_margin_m, lost_traffic
+from gcs.formation.safety import AGE_CAP_S, SAFETY_SIGMAS, Traffic, drift_margin_m
+
+
+def lost_traffic(
+    q: NDArray[np.float64],
+    course_rad: NDArray[np.float64],
+    v_mps: NDArray[np.float64],
+    omega_radps: NDArray[np.float64],
+    margin_m: NDArray[np.float64],
+    command_s: NDArray[np.float64],
+    hold_s: NDArray[np.float64],
+    law: LawParams,
+    hold_mps: float | None = None,
+    loiter_radius_m: float = 0.0,
+    wind_xy_mps: NDArray[np.float64] | None = None,
+    ids: tuple[str, ...] = (),
+) -> Traffic:
+    """Vehicles that stopped hearing the ground station, from their last measured states: each
+    flies its last command (its measured speed and turn rate) for ``command_s`` (m,), then
+    holds its heading at ``hold_mps`` (None: the law's ``c``) until ``hold_s`` (m,; inf: for
+    good, as ArduPlane keeps its last guided course), then loiters clockwise at ``v_min`` on
+    ``loiter_radius_m`` (0: the tightest circle, ``v_min / omega_max``); after its last
+    command it flies through the air, drifting with the wind."""
+    m = len(q)
+    r = loiter_radius_m if loiter_radius_m > 0.0 else law.v_min_mps / law.omega_max_radps
+    rate = min(law.v_min_mps / r, law.omega_max_radps)
+    cruise = law.c_mps if hold_mps is None else hold_mps
+    cmd = np.asarray(command_s, dtype=float)
+    hold = np.maximum(np.asarray(hold_s, dtype=float), cmd)
+    return Traffic(
+        np.asarray(q, dtype=float).reshape(-1, 2),
+        np.asarray(course_rad, dtype=float),
+        np.column_stack([np.asarray(v_mps, dtype=float), np.full(m, cruise), np.full(m, law.v_min_mps)]),
+        np.column_stack([np.asarray(omega_radps, dtype=float), np.zeros(m), np.full(m, -rate)]),
+        np.asarray(margin_m, dtype=float),
+        ids,
+        np.column_stack([cmd, hold, np.full(m, np.inf)]),  # clockwise: negative in the planar frame
+        wind_xy_mps,
+    )
 
 
 def flies_straight(lost_model: str, profile: str) -> bool:

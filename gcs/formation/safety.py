@@ -80,9 +80,10 @@ class Traffic:
     commands act: positions (m, 2), courses (m,), each one's margin (m,), and how each is
     predicted, a schedule of phases flown one after the other: speeds and turn rates (m, P)
     held until ``until_s`` (m, P; seconds from now, the last inf; None: one phase for good),
-    the phases from ``drift_from`` on flown through the air, drifting with ``wind_xy_mps``
-    (m, 2). A vehicle that stopped hearing its ground station flies its last command until
-    its autopilot's timeout, holds its heading, then loiters (:func:`lost_traffic`)."""
+    the phases after the first flown through the air, drifting with ``wind_xy_mps`` (m, 2). A
+    vehicle that stopped hearing its ground station flies its last command until its
+    autopilot's timeout, holds its heading, then loiters
+    (:func:`gcs.formation.lost.lost_traffic`)."""
 
     q_m: NDArray[np.float64]
     psi_rad: NDArray[np.float64]
@@ -92,7 +93,6 @@ class Traffic:
     ids: tuple[str, ...] = ()  # who each is ("vehicle 7", "ICAO A1B2C3"), for the report
     until_s: NDArray[np.float64] | None = None
     wind_xy_mps: NDArray[np.float64] | None = None
-    drift_from: int = 1
 
     @staticmethod
     def none() -> Traffic:
@@ -126,10 +126,8 @@ class Traffic:
             s0 = np.where(reached, start, 0.0)
             span = np.where(reached, stop - s0, 0.0)
             tk = np.clip(t - s0[:, None], 0.0, span[:, None])  # (m, K) spent in phase k
-            drift = wind if k >= self.drift_from else np.zeros((m, 2))
-            pos += (
-                _arcs_each(np.zeros((m, 2)), psi0, v[:, k], w[:, k], tk) + drift[:, None, :] * tk[..., None]
-            )
+            drift = wind if k >= 1 else np.zeros((m, 2))  # the autopilot's own phases: in the air
+            pos += arcs(np.zeros((m, 2)), psi0, v[:, k], w[:, k], tk) + drift[:, None, :] * tk[..., None]
             inside = reached[:, None] & (t >= s0[:, None]) & (t <= stop[:, None])
             course = np.where(inside, psi0[:, None] + w[:, k, None] * tk, course)
             psi0 = psi0 + w[:, k] * np.where(np.isfinite(span), span, 0.0)
@@ -157,19 +155,10 @@ class Traffic:
         a, b = self.schedule(), other.schedule()
         p = max(a[0].shape[1], b[0].shape[1])
 
-        def pad(x: NDArray[np.float64], last: float | None = None) -> NDArray[np.float64]:
-            extra = np.repeat(x[:, -1:], p - x.shape[1], axis=1)
-            if last is not None and p > x.shape[1]:
-                x = np.concatenate([x[:, :-1], np.full((len(x), 1), last)], axis=1)
-                extra = np.full((len(x), p - x.shape[1]), np.inf)
-            return np.concatenate([x, extra], axis=1)
+        def pad(x: NDArray[np.float64]) -> NDArray[np.float64]:
+            """The last phase (held for good: it ends at inf) repeated to ``p`` phases."""
+            return np.concatenate([x, np.repeat(x[:, -1:], p - x.shape[1], axis=1)], axis=1)
 
-        if self.drift_from != other.drift_from:
-            raise InputError(
-                expected(
-                    "traffic.drift_from", "one phase for the air in both", (self.drift_from, other.drift_from)
-                )
-            )
         cat = np.concatenate
         wa = np.zeros((len(self), 2)) if self.wind_xy_mps is None else self.wind_xy_mps
         wb = np.zeros((len(other), 2)) if other.wind_xy_mps is None else other.wind_xy_mps
@@ -180,64 +169,9 @@ class Traffic:
             cat([pad(a[1]), pad(b[1])]),
             cat([self.margin_m, other.margin_m]),
             self.ids + other.ids,
-            cat([pad(a[2], np.inf), pad(b[2], np.inf)]),
+            cat([pad(a[2]), pad(b[2])]),
             cat([np.asarray(wa, dtype=float).reshape(-1, 2), np.asarray(wb, dtype=float).reshape(-1, 2)]),
-            self.drift_from,
         )
-
-
-def lost_traffic(
-    q: NDArray[np.float64],
-    course_rad: NDArray[np.float64],
-    v_mps: NDArray[np.float64],
-    omega_radps: NDArray[np.float64],
-    margin_m: NDArray[np.float64],
-    command_s: NDArray[np.float64],
-    hold_s: NDArray[np.float64],
-    law: LawParams,
-    hold_mps: float | None = None,
-    loiter_radius_m: float = 0.0,
-    wind_xy_mps: NDArray[np.float64] | None = None,
-    ids: tuple[str, ...] = (),
-) -> Traffic:
-    """Vehicles that stopped hearing the ground station, from their last measured states: each
-    flies its last command (its measured speed and turn rate) for ``command_s`` (m,), then
-    holds its heading at ``hold_mps`` (None: the law's ``c``) until ``hold_s`` (m,; inf: for
-    good, as ArduPlane keeps its last guided course), then loiters clockwise at ``v_min`` on
-    ``loiter_radius_m`` (0: the tightest circle, ``v_min / omega_max``); after its last
-    command it flies through the air, drifting with the wind."""
-    m = len(q)
-    r = loiter_radius_m if loiter_radius_m > 0.0 else law.v_min_mps / law.omega_max_radps
-    rate = min(law.v_min_mps / r, law.omega_max_radps)
-    cruise = law.c_mps if hold_mps is None else hold_mps
-    cmd = np.asarray(command_s, dtype=float)
-    hold = np.maximum(np.asarray(hold_s, dtype=float), cmd)
-    return Traffic(
-        np.asarray(q, dtype=float).reshape(-1, 2),
-        np.asarray(course_rad, dtype=float),
-        np.column_stack([np.asarray(v_mps, dtype=float), np.full(m, cruise), np.full(m, law.v_min_mps)]),
-        np.column_stack([np.asarray(omega_radps, dtype=float), np.zeros(m), np.full(m, -rate)]),
-        np.asarray(margin_m, dtype=float),
-        ids,
-        np.column_stack([cmd, hold, np.full(m, np.inf)]),  # clockwise: negative in the planar frame
-        wind_xy_mps,
-    )
-
-
-def _arcs_each(
-    q: NDArray[np.float64],
-    psi: NDArray[np.float64],
-    v: NDArray[np.float64],
-    w: NDArray[np.float64],
-    t: NDArray[np.float64],
-) -> NDArray[np.float64]:
-    """:func:`arcs` with each of the m its own times ``t`` (m, K): positions (m, K, 2)."""
-    half = 0.5 * np.asarray(w, dtype=float)[:, None] * t
-    chord = np.asarray(v, dtype=float)[:, None] * t * np.sinc(half / np.pi)
-    mid = np.asarray(psi, dtype=float)[:, None] + half
-    return np.asarray(q, dtype=float).reshape(-1, 2)[:, None, :] + np.stack(
-        [chord * np.cos(mid), chord * np.sin(mid)], axis=-1
-    )
 
 
 def safety_filter(

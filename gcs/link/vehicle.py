@@ -359,7 +359,8 @@ class VehicleLink:
                 self.loop_delay.clear()
             t.t_pos_meas_s = self.vclock.local_time(boot_ms / 1e3)
             self._pos_times.append(now)
-            self._origin()
+            if boot_ms == self._global_ms:  # the global position of this instant came first
+                self._origin()
         else:
             self.count("non_finite_telemetry")
 

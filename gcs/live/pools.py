@@ -97,6 +97,15 @@ class TrueStates:
     east_m: NDArray[np.float64]
     yaw_rad: NDArray[np.float64]
 
+    def closest_m(self, k: int) -> tuple[float, float]:
+        """How close vehicle ``k`` (1-based, agent order) is to any other now, and the closest
+        pair among the others (inf: nobody)."""
+        q = np.column_stack([self.north_m, self.east_m])
+        d = np.linalg.norm(q[:, None] - q[None], axis=-1)
+        np.fill_diagonal(d, math.inf)
+        rest = np.delete(np.delete(d, k - 1, 0), k - 1, 1)
+        return float(d[k - 1].min(initial=math.inf)), float(rest.min(initial=math.inf))
+
 
 class PoolStepper:
     """Steps lockstep ``gcs-sim`` pools through their control ports, all pools each step (the

@@ -312,7 +312,7 @@ class Supervisor(SupervisorLoop):
             moving = course & (np.hypot(vx, vy) > COURSE_MIN_SPEED_MPS)
             psi0 = np.where(moving, np.arctan2(vy, vx), psi0)
         # each vehicle's motion as measured: a vehicle that stops cooperating is carried on
-        # from it as traffic (_lost_traffic), past the replay's one-second reach
+        # from it as traffic (fleet_traffic), past the replay's one-second reach
         self._motion = (x0, y0, np.arctan2(vy, vx), np.hypot(vx, vy), omega, age_p)
         speedup = self.speedup
         since = now - MAX_PREDICT_S / speedup - float(np.max(t_at - now))
@@ -498,7 +498,11 @@ class Supervisor(SupervisorLoop):
     def _before_step(self, obs: Observation) -> None:
         m = self.mission
         self._flew |= obs.active
-        lost = self._flew & ~obs.active & np.isfinite(self._motion[0]) if self._motion else self._flew & False
+        lost = (
+            self._flew & ~obs.active & np.isfinite(self._motion[0])
+            if self._motion
+            else np.zeros(self.n, dtype=bool)
+        )
         sigma = None if self.estimate is None else self.estimate.pos_sigma_m
         since = (obs.now_s - self._sent_t) * self.speedup
         m.traffic = fleet_traffic(
