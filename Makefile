@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo j3cub test lint bench delays spread sweep-rendezvous sweep-j3cub sweep-wind sweep-lost clean
+.PHONY: demo j3cub test lint bench delays spread sweep-rendezvous sweep-j3cub sweep-wind sweep-lost sweep-encounters clean
 
 $(STAMP): pyproject.toml setup.py gcs/planning/_dubins_c.c constraints.txt
 	$(PY) -m venv $(VENV)
@@ -43,6 +43,9 @@ sweep-wind: $(STAMP)  # Example 1 in wind from 8 directions and with noise, 3 se
 
 sweep-lost: $(STAMP)  # the 16-vehicle chaotic rendezvous with one vehicle cut off during the assembly, 15 runs (docs/results.md), ~4 min
 	$(BIN)/python bench/lost_sweep.py --jobs 2
+
+sweep-encounters: $(STAMP)  # 1,000 seeded encounters on fixed wings: delay, noise, a lost vehicle or an intruder (docs/results.md), ~10 h
+	$(BIN)/python bench/encounter_sweep.py --seeds 0:1000 --jobs 2 --json runs/encounters.jsonl
 
 sweep-j3cub: $(STAMP)  # the JSBSim J3Cub formation on 13 variants it was not tuned on (docs/results.md), ~3 min
 	$(BIN)/python bench/j3cub_sweep.py --jobs 2
