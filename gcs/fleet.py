@@ -131,10 +131,10 @@ class Fleet:
         ``{"down": {...}, "up": {...}}`` with the keys of ``gcs-sim``'s ``faults`` request
         (``latency_s``, ``jitter_s``, ``loss``, ... in vehicle seconds); ``down`` is telemetry,
         ``up`` commands. Seeded per vehicle, so a lockstep run stays exact."""
-        if lockstep and (not sim or distributed or external_agents):
+        if lockstep and (not sim or external_agents):
             raise InputError(
-                "lockstep: expected a centralised run on a simulated pool (sim=True, not distributed), "
-                f"got sim={sim}, distributed={distributed or external_agents}"
+                "lockstep: expected a run on a simulated pool with its agents here (sim=True, no "
+                f"external agents), got sim={sim}, external_agents={external_agents}"
             )
         cfg = config if isinstance(config, ScenarioConfig) else config_mod.load(config)
         live = cfg.live
@@ -181,6 +181,9 @@ class Fleet:
             addrs = proc.urls()
         else:
             addrs = list(urls) if urls else [live.vehicle_url(k) for k in range(1, cfg.formation.n + 1)]
+        if distributed and lockstep:
+            assert proc is not None
+            return cls._distributed_lockstep(cfg, d, out, proc, addrs, physics_hz)
         if distributed:
             return cls._distributed(
                 cfg,
@@ -293,6 +296,47 @@ class Fleet:
                 session.close()
             if proc is not None:
                 proc.stop()
+            raise
+        return fleet
+
+    @classmethod
+    def _distributed_lockstep(
+        cls,
+        cfg: ScenarioConfig,
+        d: GainDesign,
+        out: FsPath,
+        proc: SimPools,
+        addrs: list[str],
+        physics_hz: float,
+    ) -> Fleet:
+        """Every agent in this process on the pool's clock (:mod:`gcs.distributed.lockstep`)."""
+        from gcs.bus.zenoh import open_session
+        from gcs.distributed.lockstep import LockstepSupervisor
+
+        if cfg.formation.n > POOL_MAX_VEHICLES:
+            proc.stop()
+            raise InputError(
+                f"distributed: expected at most {POOL_MAX_VEHICLES} agents, got {cfg.formation.n}"
+            )
+        session = stepper = sup = None
+        try:
+            stepper = PoolStepper(proc.control_ports, physics_hz)
+            session = open_session(cfg.bus, identity="lockstep")
+            tlog = RunFolder(out).agent_tlog(1, cfg.formation.n)
+            tlog.parent.mkdir(parents=True, exist_ok=True)
+            sup = LockstepSupervisor(cfg, d, session, cfg.bus, stepper, addrs, tlog)
+            sup.publish("standby")
+            fleet = cls(cfg, d, None, sup, out, proc)
+            fleet.session, fleet.distributed, fleet.stepper = session, True, stepper
+            sup.connect()
+        except BaseException:
+            if sup is not None:
+                sup.close()
+            if stepper is not None:
+                stepper.close()
+            if session is not None:
+                session.close()
+            proc.stop()
             raise
         return fleet
 
@@ -493,7 +537,8 @@ class Fleet:
             if self.stepper is not None:
                 self.stepper.close()
             if self.distributed:
-                time.sleep(0.2)  # the hold reaches every agent before they stop
+                if self.stepper is None:
+                    time.sleep(0.2)  # the hold reaches every agent before they stop
                 if self.agents is not None:
                     self.agents.stop()
                 self.supervisor.close()

@@ -20,7 +20,7 @@ import os
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -98,6 +98,7 @@ class AgentStats:
     process_cpu_s: float = 0.0  # CPU time of the whole agent process (all its agents, all threads)
     law_refusals: int = 0  # ticks whose law input was refused (non-finite): no command sent
     safety_interventions: int = 0  # ticks on which the safety filter changed its command
+    traffic_heard: set[str] = field(default_factory=set)  # ADS-B aircraft kept clear of
 
 
 class Agent:
@@ -158,6 +159,7 @@ class Agent:
         self._next_pub = -math.inf
         self._health_version = -1
         self._ready_said = False  # the plan_ready of the last health report
+        self.health_wall_s: float | None = None  # the wall time of the last health report put
         self.pub = StatePublisher(session, bus, sysid, clock=wall, local=local)
         self._health = session.declare_publisher(health_key(bus.fleet, sysid))
         self._mission_sub = session.declare_subscriber(mission_key(bus.fleet), direct(self._on_mission))
@@ -534,6 +536,7 @@ class Agent:
                 "process_cpu_s": st.process_cpu_s,
                 "law_refusals": st.law_refusals,
                 "safety_interventions": st.safety_interventions,
+                "traffic": sorted(st.traffic_heard),
                 "pid": os.getpid(),
             },
             "filter": self.filtered(),
@@ -550,7 +553,9 @@ class Agent:
         }
 
     def publish_health(self, now: float) -> None:
-        self._health.put(json.dumps(self.health(now)).encode())
+        h = self.health(now)
+        self._health.put(json.dumps(h).encode())
+        self.health_wall_s = h["wall_s"]
 
     def _phased(self, last_s: float, now: float, period_s: float) -> float:
         """The ``last`` time for periodic work just done at ``now``: the first time it is set

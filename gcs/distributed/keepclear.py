@@ -1,6 +1,7 @@
 """Distributed agents keep clear of every vehicle near them: the safety filter of both modes
 (:func:`gcs.formation.safety.safety_filter`) over the agents of one ``gcs agent`` process,
-with every other vehicle of the fleet as traffic.
+with every other vehicle of the fleet as traffic, and the aircraft their vehicles' ADS-B
+receivers report (:func:`gcs.link.adsb.adsb_traffic`, as centralised).
 
 The law uses only an agent's graph neighbours; the filter sees the whole fleet. Each Zenoh
 session of the process has one more :class:`~gcs.bus.zenoh.NeighbourTable`, following every
@@ -27,6 +28,7 @@ from gcs.distributed.law import AgentCommand
 from gcs.formation.lost import flies_straight, lost_vehicles
 from gcs.formation.safety import Traffic, drift_margin_m, safety_filter
 from gcs.formation.shapes import slot_shift_m
+from gcs.link.adsb import adsb_traffic
 from gcs.predict import carry
 
 if TYPE_CHECKING:
@@ -167,6 +169,17 @@ class KeepClear:
         lost = {j: st for j, st in view.lost.items() if j not in mine}
         wall = first.s.wall_s + first.lead_s
         traffic = fresh.plus(_lost(lost, wall, first.agent.speedup, first.agent, mission))
+        links = [ticks[i].agent.link for i in idx]  # other aircraft their ADS-B receivers heard
+        heard = [
+            (r, (lk.tel.origin_lat_deg, lk.tel.origin_lon_deg))
+            for lk in links
+            for r in lk.adsb.reports.values()
+        ]
+        adsb = adsb_traffic(heard, first.s.now_s + first.lead_s, first.agent.speedup) if heard else None
+        if adsb is not None:
+            traffic = traffic.plus(adsb)
+            for i in idx:
+                ticks[i].agent.stats.traffic_heard.update(adsb.ids)
         own = np.array([ticks[i].s.own[:3] for i in idx], dtype=float)  # type: ignore[index]
         cmd = [out[i] for i in idx]
         v = np.array([c.v_mps for c in cmd])  # type: ignore[union-attr]

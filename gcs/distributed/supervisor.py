@@ -41,6 +41,8 @@ from gcs.bus.zenoh import (
     FLAG_READY,
     AgentState,
     BusConfig,
+    FleetLiveliness,
+    LocalStates,
     NeighbourTable,
     direct,
     health_key,
@@ -76,7 +78,11 @@ class DistributedSupervisor(SupervisorLoop):
         speedup: float = 1.0,
         clock: Callable[[], float] = time.monotonic,
         wall: Callable[[], float] = time.time,
+        local: LocalStates | None = None,
+        liveliness: FleetLiveliness | None = None,
     ) -> None:
+        """``local``, ``liveliness``: the session's :class:`LocalStates` and
+        :class:`FleetLiveliness` where agents share the supervisor's session (lockstep runs)."""
         super().__init__(cfg, design, speedup, clock)
         self.session = session
         self.bus = bus
@@ -90,6 +96,7 @@ class DistributedSupervisor(SupervisorLoop):
         self.rows = gain_rows(self.mission.graph)
         self._checked_reports: dict[int, float] = {}
         self._late_at_pace: dict[int, tuple[float, float]] = {}
+        self._heard: set[str] = set()  # the ADS-B aircraft the agents said they keep clear of
         self._gap_seen: dict[int, float] = {}  # each agent's largest reported command gap so far
         self.inputs = PlanInputs(self.n)  # the sigmas and winds the agents report, for the plan
         self.version = 0
@@ -101,7 +108,16 @@ class DistributedSupervisor(SupervisorLoop):
         self._last_publish = -math.inf
         self._excluded: set[int] = set()
         self._resume_phase = "assemble"
-        self.table = NeighbourTable(session, bus, 0, range(1, self.n + 1), clock=wall, speedup=speedup)
+        self.table = NeighbourTable(
+            session,
+            bus,
+            0,
+            range(1, self.n + 1),
+            clock=wall,
+            speedup=speedup,
+            local=local,
+            liveliness=liveliness,
+        )
         self.reports: dict[int, dict[str, Any]] = {}
         self._lock = threading.Lock()
         self._pub = session.declare_publisher(mission_key(bus.fleet))
@@ -447,6 +463,10 @@ class DistributedSupervisor(SupervisorLoop):
             self.inputs.take(k, h)
             if 1 <= k <= self.n and isinstance(loop.get("safety_interventions"), int):
                 self.mission.safety_interventions[k - 1] = loop["safety_interventions"]
+            for who in loop.get("traffic") or ():
+                if isinstance(who, str) and who not in self._heard:
+                    self._heard.add(who)
+                    self.event(f"traffic {who} reported (ADSB_VEHICLE): kept clear of (agent {k})", t_m)
             t, late = h.get("wall_s"), float(loop.get("recent_late_fraction", 0.0) or 0.0)
             if h.get("speedup") == self.speedup and isinstance(t, int | float):
                 self._late_at_pace[k] = (float(t), late)
