@@ -211,6 +211,8 @@ def main() -> None:
     ap.add_argument("--json", type=Path, help="append each row to this file (JSON lines)")
     a = ap.parse_args()
     lo, hi = (int(x) for x in a.seeds.split(":"))
+    if a.json is not None:
+        a.json.parent.mkdir(parents=True, exist_ok=True)
     rows = []
     with ProcessPoolExecutor(max_workers=a.jobs) as ex:
         for row in ex.map(fly, range(lo, hi)):

@@ -166,7 +166,8 @@ def add(sub: Any) -> None:
     ru.add_argument(
         "--lockstep",
         action="store_true",
-        help="with --sim: the pool advances only when the supervisor steps it (exact, machine-independent)",
+        help="with --sim: the pool advances only when the supervisor steps it (exact, machine-independent); "
+        "with --distributed, every agent runs in this process on the pool's clock",
     )
     ru.add_argument(
         "--external-agents",
