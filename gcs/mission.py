@@ -142,6 +142,7 @@ class Mission:
         # the states' uncertainty (standard deviations per vehicle; None: exact states), set by
         # whoever filters them: the assembly's tolerances are at least cfg.filter.sigmas of it
         self.pos_sigma_m: NDArray[np.float64] | None = None
+        self.v_range_mps: NDArray[np.float64] | None = None  # what each flies (safety_filter's)
         self.heading_sigma_rad: NDArray[np.float64] | None = None
         self.notes: list[str] = []  # what the mission has to say (drained by the live loop)
         self.unreachable: str | None = None  # why the phase cannot be reached (the run stops)
@@ -475,6 +476,7 @@ class Mission:
             predicted_m=predicted,
             traffic=self.traffic,
             margin_m=SAFETY_SIGMAS * sig,
+            v_range_mps=self.v_range_mps,
         )
         if changed.any():
             self.repel_ticks += 1

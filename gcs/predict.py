@@ -47,6 +47,17 @@ class CommandHistory(Generic[C]):
     def __len__(self) -> int:
         return len(self._q)
 
+    def flown_mps(
+        self, now_s: float, v_meas_mps: float, v_min_mps: float, v_max_mps: float, speedup: float
+    ) -> tuple[float, float]:
+        """The speeds one vehicle (float commands) is seen to fly (``speed_range_flown``)."""
+        from gcs.formation.safety import speed_range_flown
+
+        t = np.array([h[0] for h in self._q])
+        v = np.array([h[1] for h in self._q], dtype=float).reshape(-1, 1)
+        lo, hi = speed_range_flown(t, v, now_s, np.array([v_meas_mps]), v_min_mps, v_max_mps, speedup)[0]
+        return float(lo), float(hi)
+
 
 def carry(
     x_m: ArrayLike,

@@ -82,13 +82,10 @@ def _fly_late(tmp_path: Path, mode: str, repel: bool) -> tuple[float, dict]:
 
 
 @pytest.mark.parametrize("mode", MODES)
-@pytest.mark.xfail(
-    strict=True,
-    reason="the filter plans every fleet vehicle's command as if it will be flown; a vehicle that "
-    "cannot fly its command is not yet predicted from what it does (9.63 m centralised, 9.14 m "
-    "distributed, safety 10 m)",
-)
 def test_legs_that_cross_when_one_vehicle_is_late_keep_the_safety_distance(tmp_path: Path, mode: str) -> None:
+    """The filter predicts the late vehicle from the speed it is seen to fly, not from the one it
+    is sent (gcs.formation.safety.speed_range_flown): 11.19 m centralised, 10.40 m distributed.
+    From its commands, 9.63 m and 9.14 m."""
     closest, m = _fly_late(tmp_path, mode, repel=True)
     print(f"closest {closest:.2f} m, interventions {m['safety_interventions']}")
     assert closest >= m["safety_distance_m"], closest

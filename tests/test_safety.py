@@ -15,11 +15,14 @@ from gcs.formation.lost import lost_traffic
 from gcs.formation.safety import (
     AGE_CAP_S,
     DRIFT_MPS,
+    FOLLOW_TOL_MPS,
+    FOLLOW_WINDOW_S,
     GUARD_MARGIN,
     Traffic,
     arcs,
     drift_margin_m,
     guard_times,
+    speed_range_flown,
 )
 from gcs.formation.safety import safety_filter as avoid
 
@@ -305,3 +308,51 @@ def test_a_lost_vehicle_flies_its_last_command_holds_then_loiters_in_the_wind() 
         Traffic(np.array([[9.0, 9.0]]), np.zeros(1), np.array([12.0]), np.zeros(1), np.zeros(1))
     )
     assert np.allclose(both.paths(tau)[:2], got) and np.allclose(both.paths(tau)[2, :, 0], 9.0 + 12.0 * tau)
+
+
+def _flown(cmd_mps: float | list[float], meas_mps: float, seconds: float = 3.0) -> np.ndarray:
+    """speed_range_flown of one vehicle sent ``cmd_mps`` every tick for ``seconds``."""
+    t = np.arange(0.0, seconds, DT_S)
+    v = np.broadcast_to(np.asarray(cmd_mps, dtype=float), t.shape).reshape(-1, 1)
+    return speed_range_flown(t, v, seconds, np.array([meas_mps]), LAW.v_min_mps, LAW.v_max_mps)[0]
+
+
+def test_the_speeds_a_vehicle_is_seen_to_fly() -> None:
+    lim = [LAW.v_min_mps, LAW.v_max_mps]
+    assert list(_flown(15.0, 14.5)) == lim  # it flies what it is sent
+    assert list(_flown(15.0, 10.7)) == [10.0, 10.7 + FOLLOW_TOL_MPS]  # it cannot reach it
+    assert list(_flown(12.0, 8.2)) == [8.2 + FOLLOW_TOL_MPS] * 2  # below v_min: a headwind it cannot beat
+    assert list(_flown(10.0, 14.0)) == [14.0 - FOLLOW_TOL_MPS, 18.0]  # a tailwind it cannot shed
+    assert list(_flown(15.0, 10.7, seconds=FOLLOW_WINDOW_S)) == lim  # not sent anything long enough
+    assert list(_flown([15.0] * 40 + [math.nan] + [15.0] * 19, 10.7)) == lim  # sent nothing once: not judged
+    # a step from 12 to 18 m/s flown through a 1 s speed lag is never taken for a slow vehicle
+    t = np.arange(0.0, 10.0, DT_S)
+    cmd = np.where(t < 3.0, 12.0, 18.0)
+    meas = np.where(t < 3.0, 12.0, 18.0 - 6.0 * np.exp(-(t - 3.0)))
+    for k in range(len(t)):
+        rng = speed_range_flown(t[:k], cmd[:k, None], t[k], meas[k : k + 1], LAW.v_min_mps, LAW.v_max_mps)
+        assert list(rng[0]) == lim, t[k]
+
+
+def _crossing_with_a_slow_vehicle(judge: bool) -> float:
+    """Two vehicles crossing at right angles, both sent 14 m/s; the first flies at most 9 m/s,
+    so it reaches the crossing when the other does, not 2.5 s before it as its commands say.
+    The closest approach flown, with the filter judging who flies what (or not)."""
+    q, psi = np.array([[0.0, -80.0], [-100.0, 0.0]]), np.array([math.pi / 2, 0.0])
+    v, w = np.full(2, 14.0), np.zeros(2)
+    flown, ts, vs, best = v.copy(), [], [], math.inf
+    for k in range(400):
+        t = k * DT_S
+        rng = speed_range_flown(np.array(ts), np.array(vs).reshape(-1, 2), t, flown, 10.0, 18.0)
+        vc, wc, _ = avoid(q, psi, v, w, SAFETY_M, LAW, v_range_mps=rng if judge else None)
+        ts.append(t)
+        vs.append(vc.copy())
+        flown = np.array([min(vc[0], 9.0), vc[1]])
+        q, psi = arcs(q, psi, flown, wc, np.array([DT_S]))[:, 0], psi + wc * DT_S
+        best = min(best, float(np.linalg.norm(q[0] - q[1])))
+    return best
+
+
+def test_a_vehicle_that_cannot_fly_its_command_is_predicted_from_what_it_does() -> None:
+    assert _crossing_with_a_slow_vehicle(judge=True) >= SAFETY_M  # 13.8 m
+    assert _crossing_with_a_slow_vehicle(judge=False) < 0.2 * SAFETY_M  # 0.95 m from its commands

@@ -20,11 +20,9 @@ import os
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
 from gcs.bus.mission import MissionFollower, MissionMessage, decode_mission
 from gcs.bus.zenoh import (
@@ -32,7 +30,6 @@ from gcs.bus.zenoh import (
     FLAG_ACTIVE,
     FLAG_LINK_UP,
     FLAG_READY,
-    AgentState,
     BusConfig,
     FleetLiveliness,
     LocalStates,
@@ -47,11 +44,11 @@ from gcs.distributed.law import (
     FLYING,
     AgentCommand,
     AgentLaw,
-    LawTerms,
     MissionClock,
     predicted_position,
 )
 from gcs.distributed.ownfilter import OwnFilter
+from gcs.distributed.tickdata import AgentStats, Sensed, Tick
 from gcs.link.commanding import Commander, ProfileResolver, wind_known, wind_of
 from gcs.link.frames import COURSE_MIN_SPEED_MPS, ned_to_planar, yaw_rate_to_omega
 from gcs.link.ids import GUIDED, LOITER, RTL
@@ -64,41 +61,6 @@ PROFILE_ASK_S = 0.3  # vehicle s between steps of resolving the command profile 
 RETRY_S = 1.0  # mode / arm requests to the own vehicle, at most once per this (real seconds)
 HEALTH_PERIOD_S = 1.0
 GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0  # spreads the agents' once-a-second work over the second
-
-
-@dataclass(frozen=True)
-class Sensed:
-    """The own vehicle as one tick sees it, on the vehicle's clock."""
-
-    mission: MissionMessage | None
-    phase: str
-    vt_meas: float  # vehicle time of the last position sample
-    vt_now: float | None  # vehicle time now (None without telemetry)
-    own: tuple[float, float, float, float, float] | None  # own_pose at vt_now
-    active: bool
-    flags: int
-    t_m: float  # mission time now
-    now_s: float  # the local clock and the wall clock this was sensed at
-    wall_s: float
-
-
-@dataclass
-class AgentStats:
-    ticks: int = 0
-    late_ticks: int = 0
-    commands: int = 0
-    published: int = 0
-    missions: int = 0
-    max_used_age_ms: float = 0.0  # the oldest neighbour sample that entered a command
-    stale_used: int = 0  # neighbour samples that entered a command older than the stale window
-    absent_ticks: int = 0  # ticks that flew with at least one row neighbour absent
-    busy_s: float = 0.0  # time spent in ticks (observe, publish, law, send)
-    max_command_gap_s: float = 0.0  # longest time (vehicle s) the flying vehicle went without a command
-    recent_late_fraction: float = 0.0  # of the loop's last window of ticks
-    process_cpu_s: float = 0.0  # CPU time of the whole agent process (all its agents, all threads)
-    law_refusals: int = 0  # ticks whose law input was refused (non-finite): no command sent
-    safety_interventions: int = 0  # ticks on which the safety filter changed its command
-    traffic_heard: set[str] = field(default_factory=set)  # ADS-B aircraft kept clear of
 
 
 class Agent:
@@ -160,6 +122,7 @@ class Agent:
         self._health_version = -1
         self._ready_said = False  # the plan_ready of the last health report
         self.health_wall_s: float | None = None  # the wall time of the last health report put
+        self.v_flown = (0.0, math.inf)  # the speeds its vehicle is seen to fly (own_pose)
         self.pub = StatePublisher(session, bus, sysid, clock=wall, local=local)
         self._health = session.declare_publisher(health_key(bus.fleet, sysid))
         self._mission_sub = session.declare_subscriber(mission_key(bus.fleet), direct(self._on_mission))
@@ -264,6 +227,9 @@ class Agent:
         hist.reverse()
         if hist and (t_local_s - lead - hist[-1][0]) * speedup > self.live.command_ttl_s:
             hist = []  # not commanding: the vehicle flies what it measured
+        m = self.follower.current  # a vehicle that misses its speeds is carried at what it flies
+        lo, hi = self.v_flown = (0.0, math.inf) if m is None else self._cmd_hist.flown_mps(
+            self.clock(), speed, m.law.v_min_mps, m.law.v_max_mps, speedup)  # fmt: skip
         if self.commander is not None and self.commander.reads_course and speed > COURSE_MIN_SPEED_MPS:
             psi0 = course  # an aircraft in wind moves along its course
         x, y, psi = replay_one(
@@ -275,10 +241,10 @@ class Agent:
             omega,
             (t_pos - t_local_s) * speedup,
             0.0,
-            [((h[0] + lead - t_local_s) * speedup, h[1], h[2]) for h in hist],
+            [((h[0] + lead - t_local_s) * speedup, min(max(h[1], lo), hi), h[2]) for h in hist],
         )
         if hist and hist[-1][0] + lead >= t_pos:
-            speed, omega = hist[-1][1], hist[-1][2]
+            speed, omega = min(max(hist[-1][1], lo), hi), hist[-1][2]
         return x, y, psi, speed, omega
 
     def vehicle_time(self, now: float) -> float | None:
@@ -577,22 +543,3 @@ class Agent:
                 x.close()
         self._mission_sub.undeclare()
         self._health.undeclare()
-
-
-@dataclass
-class Tick:
-    """One agent's tick between its phases (:func:`gcs.distributed.ticks.tick_agents`)."""
-
-    agent: Agent
-    s: Sensed
-    version: int
-    t0_s: float  # perf_counter at its start
-    table: NeighbourTable | None = None
-    present: dict[int, AgentState] | None = None
-    lead_s: float = 0.0
-    t_to: float | None = None  # the mission time the command acts at
-    t_from: list[float] | None = None  # the mission times the neighbours' samples refer to
-    moved: NDArray[np.float64] | None = None  # how far the formation moved since each sample
-    terms: LawTerms | AgentCommand | None = None
-    slot_shift: tuple[float, float] | None = None  # where the formation is (the gap kept)
-    busy_s: float = 0.0  # time in this agent's own phases so far

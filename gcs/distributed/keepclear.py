@@ -32,7 +32,8 @@ from gcs.link.adsb import adsb_traffic
 from gcs.predict import carry
 
 if TYPE_CHECKING:
-    from gcs.distributed.agent import Agent, Tick
+    from gcs.distributed.agent import Agent
+from gcs.distributed.tickdata import Tick
 
 
 @dataclass(frozen=True)
@@ -184,8 +185,12 @@ class KeepClear:
         cmd = [out[i] for i in idx]
         v = np.array([c.v_mps for c in cmd])  # type: ignore[union-attr]
         w = np.array([c.omega_radps for c in cmd])  # type: ignore[union-attr]
+        lim = mission.law
+        flown = np.array([ticks[i].agent.v_flown for i in idx]).reshape(-1, 2)
+        unseen = ~np.isfinite(flown[:, 1])  # nothing judged yet: the limits
+        flown[unseen] = (lim.v_min_mps, lim.v_max_mps)
         v2, w2, changed = safety_filter(
-            own[:, :2], own[:, 2], v, w, mission.safety_m, mission.law, traffic=traffic
+            own[:, :2], own[:, 2], v, w, mission.safety_m, lim, traffic=traffic, v_range_mps=flown
         )
         for k in np.flatnonzero(changed):
             i, c = idx[k], cmd[k]

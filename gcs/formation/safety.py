@@ -32,6 +32,52 @@ AGE_CAP_S = 10.0  # a state older than this widens its margin no further
 DRIFT_MPS = 0.5  # how fast a prediction of a vehicle not commanded drifts from the truth
 SAFETY_SIGMAS = 3.0  # a filtered position counts this many standard deviations of margin
 _KEEP = 7  # the manoeuvre (its own speed, its own turn rate) in the filter's grid of 3 x 5
+FOLLOW_LAG_S = 0.5  # a vehicle's speed lag: it had this long, ...
+FOLLOW_WINDOW_S = 2.0  # ... plus this, to reach a speed it was sent: missed all, it cannot fly it
+FOLLOW_TOL_MPS = 1.0  # missed: the measured speed off by more than this
+
+
+def speed_range_flown(
+    t_cmd_s: NDArray[np.float64],
+    v_cmd_mps: NDArray[np.float64],
+    now_s: float,
+    v_meas_mps: NDArray[np.float64],
+    v_min_mps: float,
+    v_max_mps: float,
+    speedup: float = 1.0,
+) -> NDArray[np.float64]:
+    """The speeds (n, 2) each vehicle is predicted to fly: ``[v_min, v_max]``, narrowed on the
+    side it fails to follow. A vehicle slower by more than ``FOLLOW_TOL_MPS`` than every speed
+    it was sent over the last ``FOLLOW_LAG_S + FOLLOW_WINDOW_S`` (a speed lag and then some:
+    through a lag, the speed stays between the commands of that long) flies at most its
+    measured speed plus the tolerance (an airframe slower than its limits say, a headwind it
+    cannot beat); one faster than all of them, at least its measured speed less it. ``t_cmd_s`` (K,) local send times, oldest first; ``v_cmd_mps``
+    (K, n), NaN where a vehicle was sent nothing (it is then not judged); ``v_meas_mps`` (n,);
+    the windows are vehicle seconds, ``speedup`` of them per local second."""
+    v_meas = np.asarray(v_meas_mps, dtype=float).reshape(-1)
+    n = len(v_meas)
+    out = np.tile([v_min_mps, v_max_mps], (n, 1)).astype(float)
+    t = np.asarray(t_cmd_s, dtype=float).reshape(-1)
+    to = now_s
+    start = now_s - (FOLLOW_LAG_S + FOLLOW_WINDOW_S) / speedup
+    if len(t) == 0 or t[0] > start:  # not commanded that long: nothing to judge by
+        return out
+    v = np.asarray(v_cmd_mps, dtype=float).reshape(len(t), n)
+    # the command acting at the window's start, and every one sent in the window
+    first = int(np.searchsorted(t, start, side="right")) - 1
+    last = int(np.searchsorted(t, to, side="right"))
+    win = v[max(first, 0) : last]
+    if len(win) == 0:
+        return out
+    judged = np.isfinite(v_meas) & np.isfinite(win).all(axis=0)
+    lo_cmd, hi_cmd = np.where(judged, win.min(axis=0), np.nan), np.where(judged, win.max(axis=0), np.nan)
+    slow = judged & (v_meas + FOLLOW_TOL_MPS < lo_cmd)
+    fast = judged & (v_meas - FOLLOW_TOL_MPS > hi_cmd)
+    out[slow, 1] = v_meas[slow] + FOLLOW_TOL_MPS  # below v_min too: a headwind it cannot beat
+    out[slow, 0] = np.minimum(out[slow, 0], out[slow, 1])
+    out[fast, 0] = v_meas[fast] - FOLLOW_TOL_MPS
+    out[fast, 1] = np.maximum(out[fast, 1], out[fast, 0])
+    return out
 
 
 def arcs(
@@ -186,6 +232,7 @@ def safety_filter(
     predicted_m: NDArray[np.float64] | None = None,
     traffic: Traffic | None = None,
     margin_m: NDArray[np.float64] | float = 0.0,
+    v_range_mps: NDArray[np.float64] | None = None,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]:
     """Commands changed only for the active vehicles that, flying their commands for
     ``horizon_s``, would come within their guard of another active vehicle or of ``traffic``:
@@ -206,6 +253,10 @@ def safety_filter(
     ``predicted_m`` (n, K, 2) at :func:`guard_times`: where the vehicles will be without the
     filter, when the caller knows better than held commands (a planned rendezvous: each
     vehicle's reference ahead, plus its tracking error now).
+
+    ``v_range_mps`` (n, 2): the speeds each vehicle is seen to fly
+    (:func:`speed_range_flown`); one narrower than the limits is predicted, and chooses, within
+    it: a vehicle that cannot fly its command is predicted from what it does.
     Returns the speed, turn rate and which vehicles it changed."""
     n = len(q)
     changed = np.zeros(n, dtype=bool)
@@ -217,12 +268,19 @@ def safety_filter(
     marg = np.broadcast_to(np.nan_to_num(np.asarray(margin_m, dtype=float)), (n,))
     tm = np.nan_to_num(np.asarray(tr.margin_m, dtype=float))
     tau = guard_times(safety_m, law, horizon_s)
+    rng = np.tile([law.v_min_mps, law.v_max_mps], (n, 1)) if v_range_mps is None else np.asarray(v_range_mps)
+    if rng.shape != (n, 2):
+        raise InputError(expected("v_range_mps", f"speed ranges of shape {(n, 2)}", rng.shape))
+    held = (rng[:, 0] != law.v_min_mps) | (rng[:, 1] != law.v_max_mps)  # not what it is asked
+    v_flown = np.clip(v_mps, rng[:, 0], rng[:, 1])
     if predicted_m is None:
-        path = arcs(q, psi, v_mps, omega_radps, tau)  # (n, K, 2): everyone flying its commands
+        path = arcs(q, psi, v_flown, omega_radps, tau)  # (n, K, 2): everyone flying its commands
     else:
         path = np.array(predicted_m, dtype=float)
         if path.shape != (n, len(tau), 2):
             raise InputError(expected("predicted_m", f"positions of shape {(n, len(tau), 2)}", path.shape))
+        if held.any():  # not where its plan says: where its speed takes it
+            path[held] = arcs(q[held], psi[held], v_flown[held], omega_radps[held], tau)
     tpath = tr.paths(tau)  # (m, K, 2)
     reach = guard + law.v_max_mps * float(tau[1] - tau[0])
     who = _conflicts(q, path, sel, marg, guard, reach)
@@ -239,7 +297,10 @@ def safety_filter(
         vs = np.where(np.isnan(v_opts), v_mps[i], v_opts)
         ws = np.where(np.isnan(w_opts), omega_radps[i], w_opts)
         vv, ww = (x.ravel() for x in np.meshgrid(vs, ws, indexing="ij"))  # (O,)
-        mine = arcs(np.broadcast_to(q[i], (len(vv), 2)), np.full(len(vv), psi[i]), vv, ww, tau)  # (O, K, 2)
+        flown = np.clip(vv, rng[i, 0], rng[i, 1])  # what each manoeuvre makes it fly
+        mine = arcs(
+            np.broadcast_to(q[i], (len(vv), 2)), np.full(len(vv), psi[i]), flown, ww, tau
+        )  # (O, K, 2)
         if predicted_m is not None:  # its own commands: where the caller says they take it
             mine[_KEEP] = path[i]
         # who could come within guard of some manoeuvre: nearer than guard + its largest change

@@ -25,6 +25,7 @@ from gcs.addressing import vehicle_sysid
 from gcs.config import ScenarioConfig
 from gcs.errors import LinkError
 from gcs.formation.gains import GainDesign
+from gcs.formation.safety import speed_range_flown
 from gcs.link.commanding import (
     AIR_STREAMS,
     PLANE_PARAMS,
@@ -527,6 +528,12 @@ class Supervisor(SupervisorLoop):
             est = self.estimate
             m.pos_sigma_m = est.pos_sigma_m
             m.heading_sigma_rad = np.where(reads_course, est.course_sigma_rad, est.heading_sigma_rad)
+        if self._motion and len(self._cmd_hist):  # a vehicle that misses its speeds: from what it flies
+            t_h, v_h = np.array([h[0] for h in self._cmd_hist]), np.array([h[1] for h in self._cmd_hist])
+            lim = self.cfg.law
+            m.v_range_mps = speed_range_flown(
+                t_h, v_h, obs.now_s, self._motion[3], lim.v_min_mps, lim.v_max_mps, self.speedup
+            )
         planning = m.phase == RENDEZVOUS and m.rendezvous is None and m.pending_rendezvous is None
         if planning or m.phase == ASSEMBLE:
             # vehicles that fly through the air: the legs are timed at ground speeds each reaches
