@@ -485,8 +485,13 @@ def test_a_stalled_agent_on_the_path_engages_guidance_for_every_agent(tmp_path: 
         sup.run(until=lambda s: s.phase == PATH, max_time_s=120.0)
         assert sup.phase == PATH and not sup.mission.tracking
         sup.run(until=lambda s: s.mission_time() > s.mission.assembly_time_s + 5.0)
+        assert fleet.sim is not None
+        t_stop = float(fleet.sim.true_states().t_s[0])
         fleet.agents.signal(1, signal.SIGSTOP)
-        time.sleep(1.0)  # 4 s of vehicle time without commands for agents 1-5
+        # 4 s of vehicle time without commands for agents 1-5, by the pool's clock (real time
+        # would not do: on a busy machine the pace governor slows the pool down)
+        while float(fleet.sim.true_states().t_s[0]) < t_stop + 4.0:
+            time.sleep(0.05)
         fleet.agents.signal(1, signal.SIGCONT)
         sup.run(until=lambda s: s.mission.tracking, max_time_s=sup.mission_time() + 40.0)
         assert sup.mission.tracking and sup.message is not None and sup.message.tracking
