@@ -16,7 +16,7 @@ import sys
 import numpy as np
 
 from gcs import report
-from gcs.mission import PATH, PHASES
+from gcs.phases import PATH, PHASES
 
 ARC_S = (1.0, 34.0)  # the first 90 m arc at 8 m/s: 283 m, about 35 s
 

@@ -14,7 +14,8 @@ from numpy.typing import NDArray
 
 from gcs.config import InitialConfig, ScenarioConfig
 from gcs.formation.gains import GainDesign
-from gcs.mission import DONE, PHASES, Mission
+from gcs.mission import DONE, Mission
+from gcs.phases import PHASES
 from gcs.planning.dubins import Path
 from gcs.planning.rendezvous import SEPARATION_MARGIN, TURN_HEADROOM
 from gcs.planning.separation import escape_clearance
@@ -106,7 +107,7 @@ def initial_states(
 
 @dataclass
 class Trajectory:
-    """Recorded states and commands; phases as indices into :data:`gcs.mission.PHASES`."""
+    """Recorded states and commands; phases as indices into :data:`gcs.phases.PHASES`."""
 
     t_s: list[float] = field(default_factory=list)
     q_m: list[NDArray[np.float64]] = field(default_factory=list)

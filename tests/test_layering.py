@@ -21,8 +21,8 @@ CORE = [
     *(
         ROOT / "gcs" / name
         for name in (
-            "mission.py", "model.py", "predict.py", "preflight.py", "errors.py", "stats.py", "addressing.py",
-            "statefilter.py",
+            "mission.py", "phases.py", "rendezvousphase.py", "model.py", "predict.py", "preflight.py",
+            "errors.py", "stats.py", "addressing.py", "statefilter.py",
         )
     ),
     ROOT / "gcs" / "link" / "estimators.py",

@@ -51,9 +51,10 @@ def speed_range_flown(
     it was sent over the last ``FOLLOW_LAG_S + FOLLOW_WINDOW_S`` (a speed lag and then some:
     through a lag, the speed stays between the commands of that long) flies at most its
     measured speed plus the tolerance (an airframe slower than its limits say, a headwind it
-    cannot beat); one faster than all of them, at least its measured speed less it. ``t_cmd_s`` (K,) local send times, oldest first; ``v_cmd_mps``
-    (K, n), NaN where a vehicle was sent nothing (it is then not judged); ``v_meas_mps`` (n,);
-    the windows are vehicle seconds, ``speedup`` of them per local second."""
+    cannot beat); one faster than all of them, at least its measured speed less it.
+    ``t_cmd_s`` (K,) local send times, oldest first; ``v_cmd_mps`` (K, n), NaN where a vehicle
+    was sent nothing (it is then not judged); ``v_meas_mps`` (n,); the windows are vehicle
+    seconds, ``speedup`` of them per local second."""
     v_meas = np.asarray(v_meas_mps, dtype=float).reshape(-1)
     n = len(v_meas)
     out = np.tile([v_min_mps, v_max_mps], (n, 1)).astype(float)

@@ -7,8 +7,8 @@ from pathlib import Path as FsPath
 import numpy as np
 from numpy.typing import NDArray
 
-from gcs.mission import PHASES, RENDEZVOUS, distance_errors_m, wrap_rad
 from gcs.model import RunResult
+from gcs.phases import PHASES, RENDEZVOUS, distance_errors_m, wrap_rad
 from gcs.planning.dubins import Path
 from gcs.planning.reference import waypoints
 from gcs.report.metrics import desired_heading_rad

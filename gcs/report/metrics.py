@@ -16,8 +16,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from gcs.mission import ASSEMBLE, DONE, PATH, PHASES, RENDEZVOUS, arrival_tol_m, distance_errors_m, wrap_rad
+from gcs.mission import arrival_tol_m
 from gcs.model import RENDEZVOUS_FIELDS, RunResult, slot_ordered
+from gcs.phases import ASSEMBLE, DONE, PATH, PHASES, RENDEZVOUS, distance_errors_m, wrap_rad
 from gcs.planning.reference import waypoints
 
 
