@@ -109,6 +109,7 @@ class Mission(RendezvousPhase):
         self.retimes = 0
         self.tracking = cfg.tracking.enabled  # path-tracking guidance (config, or engaged on a fault)
         self.guidance_engaged_s: float | None = None
+        self._pushes_seen = 0  # the safety filter's interventions counted by the last tick
         self.retimed_s = 0.0  # total shift of the path reference's start (s)
         # the formation's shape error when it arrived (the largest vehicle's distance from its slot)
         self.arrival_error_m: float | None = None
@@ -349,6 +350,18 @@ class Mission(RendezvousPhase):
         self.tracking, self.guidance_engaged_s = True, t_s
         return True
 
+    def _guide_after_push(self, t_s: float) -> None:
+        """A vehicle the safety filter moved on the path (its interventions, counted here or
+        reported by the agents, grew): path-tracking guidance for the rest of the path
+        (``[assembly] guidance_after_push``). The law alone brought a vehicle pushed 40 m aside
+        back at about 0.25 m/s, its formation flying at v_min behind its reference meanwhile."""
+        pushes = int(np.sum(self.safety_interventions))
+        grew, self._pushes_seen = pushes > self._pushes_seen, pushes
+        if grew and self.cfg.assembly.guidance_after_push and self.engage_guidance(t_s):
+            self.notes.append(
+                "path-tracking guidance engaged for the rest of the path (the safety filter moved a vehicle)"
+            )
+
     def step(
         self,
         t_s: float,
@@ -358,6 +371,7 @@ class Mission(RendezvousPhase):
     ) -> Command:
         """Commands for time ``t_s`` from positions ``q`` (n, 2) and headings ``psi`` (n,); with
         :attr:`commands` False, the same phases and reference and NaN commands."""
+        self._guide_after_push(t_s)
         cfg = self.cfg
         if self.phase == RENDEZVOUS:
             cmd = self._rendezvous_step(t_s, q, psi, active)

@@ -141,3 +141,20 @@ def test_unreadable_and_invalid_toml(tmp_path: Path) -> None:
     broken.write_text("name = \n")
     with pytest.raises(ConfigError, match="expected valid TOML"):
         config.load(broken)
+
+
+def test_every_assembly_key_reaches_its_own_field(tmp_path: Path) -> None:
+    """Each [assembly] key lands in the field of its name (the table is built in order)."""
+    import tomllib
+
+    import tomli_w
+
+    doc = tomllib.loads((ROOT / "configs" / "paper-example1-16.toml").read_text())
+    p = tmp_path / "a.toml"
+    p.write_text(tomli_w.dumps(doc))
+    a = config.load(p).assembly
+    assert a.turn_fraction is None and a.guidance_after_push is True
+    doc["assembly"].update(turn_fraction=0.6, guidance_after_push=False, repel=False, objective="sum")
+    p.write_text(tomli_w.dumps(doc))
+    a = config.load(p).assembly
+    assert (a.turn_fraction, a.guidance_after_push, a.repel, a.objective) == (0.6, False, False, "sum")

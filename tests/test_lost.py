@@ -41,16 +41,6 @@ def _scenario(tmp_path: Path, seed: int, mode: str) -> Path:
     return p
 
 
-def _completed_or_known(m: dict, mode: str, events: list[str]) -> None:
-    """Centralised, the formation arrives in shape. Distributed, the agents that the filter
-    pushed aside come back into shape far slower than centralised (the formation flies at
-    v_min behind its reference meanwhile, cause not yet found): arrival error 10-12 m against
-    the 7.5 m tolerance; said as an expected failure until it is fixed."""
-    if mode == "distributed" and not m["completed"]:
-        pytest.xfail(f"distributed recovery after a safety push: {events[-1]}")
-    assert m["completed"], events[-1]
-
-
 def _connect(tmp_path: Path, seed: int, mode: str) -> Fleet:
     return Fleet.connect(
         _scenario(tmp_path, seed, mode),
@@ -96,7 +86,10 @@ def test_a_vehicle_cut_off_on_the_path_is_kept_clear_of_and_the_others_complete(
     tmp_path: Path, mode: str
 ) -> None:
     lost_to_others, among_others, m = _cut_and_fly(tmp_path, 0, 3, mode)
-    print(f"lost: {lost_to_others:.2f} m from it, {among_others:.2f} m among the others")
+    print(
+        f"lost: {lost_to_others:.2f} m from it, {among_others:.2f} m among the others, "
+        f"arrival {m['arrival_error_m']:.3f} m"
+    )
     safety = m["safety_distance_m"]
     assert lost_to_others >= safety and among_others >= safety, (lost_to_others, among_others)
     events = [e["event"] for e in m["events"]]
@@ -105,7 +98,7 @@ def test_a_vehicle_cut_off_on_the_path_is_kept_clear_of_and_the_others_complete(
         "distributed": "agent 3 excluded from the formation (no fresh active state)",
     }[mode]
     assert any(said in e for e in events), events
-    _completed_or_known(m, mode, events)  # the five fly the path with the gap kept
+    assert m["completed"], events[-1]  # the five fly the path with the gap kept
     assert m["arrival_error_m"] < 2.0
     assert sum(m["safety_interventions"].values()) > 0 and m["safety_interventions"]["3"] == 0
 
@@ -160,11 +153,14 @@ def _intruder_pass(tmp_path: Path, mode: str) -> tuple[float, dict]:
 @pytest.mark.parametrize("mode", MODES)
 def test_an_intruder_reported_by_adsb_is_kept_clear_of(tmp_path: Path, mode: str) -> None:
     closest, m = _intruder_pass(tmp_path, mode)
-    print(f"intruder: closest {closest:.2f} m, interventions {m['safety_interventions']}")
+    print(
+        f"intruder: closest {closest:.2f} m, arrival {m['arrival_error_m']:.3f} m, "
+        f"interventions {m['safety_interventions']}"
+    )
     assert closest >= m["safety_distance_m"], closest
     events = [e["event"] for e in m["events"]]
     assert any("traffic ICAO A1B2C3 INTRUDE reported (ADSB_VEHICLE): kept clear of" in e for e in events)
-    _completed_or_known(m, mode, events)
+    assert m["completed"], events[-1]
     assert m["min_interagent_distance_m"] >= m["safety_distance_m"]
 
 

@@ -173,6 +173,8 @@ class AssemblyConfig:
     repel: bool = True  # last-resort separation below [report] safety_distance_m (paper: false)
     # of omega_max the rendezvous legs turn at; None: 0.9, or 0.75 for vehicles that bank to turn
     turn_fraction: float | None = None
+    # a vehicle the filter moved on the path: path-tracking guidance for the rest of it
+    guidance_after_push: bool = True
 
 
 @dataclass(frozen=True)
@@ -411,6 +413,7 @@ def parse(data: Mapping[str, Any], source: str = "") -> ScenarioConfig:
         asec.string("objective", "max", choices=("max", "sum")),
         asec.boolean("repel", True),
         asec.number("turn_fraction", lo=0.0, lo_open=True, hi=1.0) if "turn_fraction" in asec.data else None,
+        asec.boolean("guidance_after_push", True),
     )
     asec.check_unknown()
 

@@ -423,6 +423,13 @@ class DistributedSupervisor(SupervisorLoop):
                 self.publish("rendezvous")
         if cmd.phase != phase_before:
             self.publish({ASSEMBLE: "assemble", PATH: "path", DONE: "done"}[cmd.phase])
+        elif (
+            cmd.phase == PATH
+            and self.mission.tracking
+            and self.message is not None
+            and not self.message.tracking
+        ):
+            self.publish()  # guidance engaged (the filter moved a vehicle): every agent flies it
         p, active = obs.present, obs.active
         v = np.array([p[k].v_mps if active[k - 1] else np.nan for k in range(1, self.n + 1)])
         w = np.array([p[k].omega_radps if active[k - 1] else np.nan for k in range(1, self.n + 1)])
