@@ -1,6 +1,7 @@
-"""Seeded encounters, centralised in lockstep on fixed-wing ArduPlane-like vehicles (the
-``arduplane-heading`` profile, states through the filter): does any vehicle come within the
-safety distance of another or of an intruder, and does the formation still complete?
+"""Seeded encounters in lockstep on fixed-wing ArduPlane-like vehicles (the
+``arduplane-heading`` profile, states through the filter), each flown centralised and by
+distributed agents (gcs.distributed.lockstep): does any vehicle come within the safety
+distance of another or of an intruder, and does the formation still complete?
 
 Each seed draws, none tuned: a fleet of 6-25 (lattice, V, echelon, line or circle, 30-40 m
 spacing) from a chaotic start with any headings, assembled by rendezvous, then a straight path;
@@ -11,7 +12,8 @@ both ways) at a random time in the first 90 s; seeds ``3k + 2`` get an intruder 
 in the first 90 s. Separation is read every tick from the pool's true states (the lost vehicle
 included); a loss is any pair, or vehicle and intruder, closer than the safety distance.
 
-    .venv/bin/python bench/encounter_sweep.py [--seeds 0:1000] [--jobs 2] [--json FILE]
+    .venv/bin/python bench/encounter_sweep.py [--seeds 0:1000] [--modes centralised,distributed]
+        [--jobs 2] [--json FILE]
 """
 
 from __future__ import annotations
@@ -107,8 +109,8 @@ def draw(seed: int) -> dict[str, Any]:
     }
 
 
-def fly(seed: int) -> dict[str, Any]:
-    """One encounter in lockstep; its row (closest approaches from the true states)."""
+def fly(seed: int, mode: str = "centralised") -> dict[str, Any]:
+    """One encounter in lockstep, in ``mode``; its row (closest approaches from the true states)."""
     import tomli_w
 
     from gcs.errors import GcsError
@@ -117,7 +119,13 @@ def fly(seed: int) -> dict[str, Any]:
 
     enc = draw(seed)
     ev = enc["event"]
-    row = {k: enc[k] for k in ("seed", "n", "shape", "delay_ms", "noise_m")} | {"event": ev["kind"]}
+    row = {k: enc[k] for k in ("seed", "n", "shape", "delay_ms", "noise_m")} | {
+        "event": ev["kind"],
+        "mode": mode,
+    }
+    enc["data"]["bus"] = {"fleet": f"encounter-{seed}-{mode}"}
+    if mode == "distributed":
+        enc["data"]["filter"] = {"agents": True}  # each agent flies its filtered state
     closest = {"pair_m": math.inf, "intruder_m": math.inf}
     intruder: dict[str, float] = {}
     with tempfile.TemporaryDirectory() as tmp:
@@ -125,7 +133,12 @@ def fly(seed: int) -> dict[str, Any]:
         path.write_text(tomli_w.dumps(enc["data"]))
         try:
             with Fleet.connect(
-                path, sim=True, lockstep=True, out_dir=Path(tmp) / "run", link_faults=enc["faults"] or None
+                path,
+                sim=True,
+                lockstep=True,
+                distributed=mode == "distributed",
+                out_dir=Path(tmp) / "run",
+                link_faults=enc["faults"] or None,
             ) as fleet:
                 sup, sim = fleet.supervisor, fleet.sim
                 assert sim is not None
@@ -185,11 +198,14 @@ def fly(seed: int) -> dict[str, Any]:
 
 
 def summary(rows: list[dict[str, Any]]) -> str:
-    """The table of docs/results.md: per event kind, encounters, losses, completion, closest."""
-    out = ["| event | encounters | losses of the safety distance | completed | closest (min / median) |"]
-    out.append("|---|---|---|---|---|")
-    for kind in (*KINDS, "all"):
-        rs = [r for r in rows if kind in ("all", r["event"])]
+    """The table of docs/results.md: per mode and event kind, encounters, losses, completion,
+    closest."""
+    out = [
+        "| mode | event | encounters | losses of the safety distance | completed | closest (min / median) |"
+    ]
+    out.append("|---|---|---|---|---|---|")
+    for mode, kind in [(m, k) for m in sorted({r["mode"] for r in rows}) for k in (*KINDS, "all")]:
+        rs = [r for r in rows if r["mode"] == mode and kind in ("all", r["event"])]
         if not rs:
             continue
         flown = [r for r in rs if r.get("loss") is not None]
@@ -200,13 +216,14 @@ def summary(rows: list[dict[str, Any]]) -> str:
         spread = "-" if not lows else f"{min(lows):.2f} / {float(np.median(lows)):.2f} m"
         extra = f" ({errors} refused)" if errors else ""
         share = f"{done}/{len(rs)} ({100 * done / len(rs):.0f} %)"
-        out.append(f"| {kind} | {len(rs)}{extra} | {losses} | {share} | {spread} |")
+        out.append(f"| {mode} | {kind} | {len(rs)}{extra} | {losses} | {share} | {spread} |")
     return "\n".join(out)
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seeds", default="0:1000", help="a range A:B of seeds (B excluded)")
+    ap.add_argument("--modes", default="centralised,distributed", help="each seed flown in these modes")
     ap.add_argument("--jobs", type=int, default=2, help="runs side by side")
     ap.add_argument("--json", type=Path, help="append each row to this file (JSON lines)")
     a = ap.parse_args()
@@ -215,7 +232,8 @@ def main() -> None:
         a.json.parent.mkdir(parents=True, exist_ok=True)
     rows = []
     with ProcessPoolExecutor(max_workers=a.jobs) as ex:
-        for row in ex.map(fly, range(lo, hi)):
+        todo = [(s, m) for s in range(lo, hi) for m in a.modes.split(",")]
+        for row in ex.map(fly, [t[0] for t in todo], [t[1] for t in todo]):
             rows.append(row)
             print(json.dumps(row), flush=True)
             if a.json is not None:

@@ -60,7 +60,9 @@ def _into_the_path(fleet: Fleet, after_s: float = 3.0) -> None:
     sup.run(until=lambda s: s.mission_time() > t)
 
 
-def _cut_and_fly(tmp_path: Path, seed: int, lost: int, mode: str) -> tuple[float, float, dict]:
+def _cut_and_fly(
+    tmp_path: Path, seed: int, lost: int, mode: str, flown_s: float = 400.0
+) -> tuple[float, float, dict]:
     """Vehicle ``lost``'s radio cut both ways 3 s into the path (its autopilot holds its
     heading, then loiters at v_min, right inside the formation); the closest approach, in the
     pool's true states, of it to any other and among the others, and the run's metrics."""
@@ -76,7 +78,7 @@ def _cut_and_fly(tmp_path: Path, seed: int, lost: int, mode: str) -> tuple[float
             now = sim.true_states().closest_m(lost)
             closest[:] = [min(closest[0], now[0]), min(closest[1], now[1])]
 
-        sup.run(on_tick=tick, max_time_s=sup.mission_time() + 400.0)
+        sup.run(on_tick=tick, max_time_s=sup.mission_time() + flown_s)
         m = fleet.write_report(compare_model=False, figures_png=False)
     return closest[0], closest[1], m
 
@@ -109,12 +111,12 @@ def test_without_the_lost_vehicle_as_traffic_a_neighbour_comes_within_the_safety
 ) -> None:
     """The same cut, the lost vehicle kept out of the filter (as before)."""
     monkeypatch.setattr(LOST[mode], lambda *a, **k: Traffic.none())
-    lost_to_others, _, m = _cut_and_fly(tmp_path, 0, 3, mode)
+    lost_to_others, _, m = _cut_and_fly(tmp_path, 0, 3, mode, flown_s=60.0)  # the encounter only
     print(f"lost, not avoided: {lost_to_others:.2f} m from it")
     assert lost_to_others < m["safety_distance_m"]
 
 
-def _intruder_pass(tmp_path: Path, mode: str) -> tuple[float, dict]:
+def _intruder_pass(tmp_path: Path, mode: str, to_the_end: bool = True) -> tuple[float, dict]:
     """3 s into the path, vehicle 1's ADS-B receiver reports an aircraft 300 m ahead of
     vehicle 4 flying straight at it at 20 m/s (the pool's ``traffic`` fault); the closest any
     vehicle comes to it, in the pool's true states, and the run's metrics."""
@@ -145,7 +147,8 @@ def _intruder_pass(tmp_path: Path, mode: str) -> tuple[float, dict]:
             closest[0] = min(closest[0], float(np.hypot(st.north_m - n, st.east_m - e).min()))
 
         sup.run(on_tick=tick, max_time_s=sup.mission_time() + 60.0)
-        sup.run()
+        if to_the_end:
+            sup.run()
         m = fleet.write_report(compare_model=False, figures_png=False)
     return closest[0], m
 
@@ -169,6 +172,6 @@ def test_without_the_adsb_traffic_the_intruder_flies_through_the_formation(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch, mode: str
 ) -> None:
     monkeypatch.setattr(ADSB[mode], lambda *a, **k: None)
-    closest, m = _intruder_pass(tmp_path, mode)
+    closest, m = _intruder_pass(tmp_path, mode, to_the_end=False)
     print(f"intruder not avoided: closest {closest:.2f} m")
     assert closest < m["safety_distance_m"]
