@@ -356,3 +356,36 @@ def _crossing_with_a_slow_vehicle(judge: bool) -> float:
 def test_a_vehicle_that_cannot_fly_its_command_is_predicted_from_what_it_does() -> None:
     assert _crossing_with_a_slow_vehicle(judge=True) >= SAFETY_M  # 13.8 m
     assert _crossing_with_a_slow_vehicle(judge=False) < 0.2 * SAFETY_M  # 0.95 m from its commands
+
+
+def test_a_lost_arduplane_turns_onto_its_course_target_then_flies_it_at_its_speed() -> None:
+    """ArduPlane keeps its last guided course and airspeed: its last turn lasts the course
+    target's look-ahead, then it flies that course at its speed, not at c (13 m/s below)."""
+    from gcs.formation.lost import lost_vehicles
+    from gcs.profiles import lookahead_s
+
+    v, w = 15.0, 0.1
+    tr = lost_vehicles(
+        LAW, True, 0.5, 2.0, 0.0, np.zeros((1, 2)), np.zeros(1), np.array([v]), np.array([w]),
+        np.zeros(1), np.zeros(1), ("vehicle 1",),
+    )  # fmt: skip
+    pos, course = tr.positions(np.array([0.0, 60.0]))
+    turned = w * float(lookahead_s(np.array([v]))[0])
+    assert course[0, 1] == pytest.approx(turned)
+    # 60 s on: the arc, then straight on at 15 m/s along the turned course
+    t_turn = float(lookahead_s(np.array([v]))[0])
+    arc = arcs(np.zeros((1, 2)), np.zeros(1), np.array([v]), np.array([w]), np.array([t_turn]))[0, 0]
+    want = arc + v * (60.0 - t_turn) * np.array([math.cos(turned), math.sin(turned)])
+    assert np.allclose(pos[0, 1], want, atol=1e-6)
+
+
+def test_the_course_targets_a_vehicle_may_hold_after_its_link_went() -> None:
+    from gcs.link.setpoints import CHANGE_HEADING, CHANGE_SPEED, SetpointSender
+
+    sp = SetpointSender()
+    for t, deg in ((0.0, 10.0), (1.0, 20.0), (2.0, 30.0), (2.1, 40.0)):
+        sp.sent(CHANGE_HEADING, deg, t)
+        sp.sent(CHANGE_SPEED, 14.0, t)
+    assert sp.held_since(CHANGE_HEADING, 1.5) == [20.0, 30.0, 40.0]  # the last before, then all after
+    assert sp.held_since(CHANGE_HEADING, 5.0) == [40.0]
+    assert sp.held_since(CHANGE_HEADING, -1.0) == [10.0, 20.0, 30.0, 40.0]

@@ -15,6 +15,7 @@ from numpy.typing import NDArray
 
 from gcs.formation.law import LawParams
 from gcs.formation.safety import AGE_CAP_S, SAFETY_SIGMAS, Traffic, drift_margin_m
+from gcs.profiles import lookahead_s
 
 
 def lost_traffic(
@@ -26,27 +27,27 @@ def lost_traffic(
     command_s: NDArray[np.float64],
     hold_s: NDArray[np.float64],
     law: LawParams,
-    hold_mps: float | None = None,
+    hold_mps: float | NDArray[np.float64] | None = None,
     loiter_radius_m: float = 0.0,
     wind_xy_mps: NDArray[np.float64] | None = None,
     ids: tuple[str, ...] = (),
 ) -> Traffic:
     """Vehicles that stopped hearing the ground station, from their last measured states: each
     flies its last command (its measured speed and turn rate) for ``command_s`` (m,), then
-    holds its heading at ``hold_mps`` (None: the law's ``c``) until ``hold_s`` (m,; inf: for
+    holds its heading at ``hold_mps`` (None: the law's ``c``; or one each) until ``hold_s`` (m,; inf: for
     good, as ArduPlane keeps its last guided course), then loiters clockwise at ``v_min`` on
     ``loiter_radius_m`` (0: the tightest circle, ``v_min / omega_max``); after its last
     command it flies through the air, drifting with the wind."""
     m = len(q)
     r = loiter_radius_m if loiter_radius_m > 0.0 else law.v_min_mps / law.omega_max_radps
     rate = min(law.v_min_mps / r, law.omega_max_radps)
-    cruise = law.c_mps if hold_mps is None else hold_mps
+    cruise = np.broadcast_to(np.asarray(law.c_mps if hold_mps is None else hold_mps, dtype=float), (m,))
     cmd = np.asarray(command_s, dtype=float)
     hold = np.maximum(np.asarray(hold_s, dtype=float), cmd)
     return Traffic(
         np.asarray(q, dtype=float).reshape(-1, 2),
         np.asarray(course_rad, dtype=float),
-        np.column_stack([np.asarray(v_mps, dtype=float), np.full(m, cruise), np.full(m, law.v_min_mps)]),
+        np.column_stack([np.asarray(v_mps, dtype=float), cruise, np.full(m, law.v_min_mps)]),
         np.column_stack([np.asarray(omega_radps, dtype=float), np.zeros(m), np.full(m, -rate)]),
         np.asarray(margin_m, dtype=float),
         ids,
@@ -88,19 +89,23 @@ def lost_vehicles(
     margin = drift_margin_m(age)
     if pos_sigma_m is not None:
         margin = margin + SAFETY_SIGMAS * np.nan_to_num(np.asarray(pos_sigma_m, dtype=float))
-    # from each one's last measured state: its last command's end, then its hold's (vehicle s)
-    command = np.maximum(age - np.asarray(since_command_s, dtype=float) + command_ttl_s, 0.0)
+    # from each one's last measured state: its last command's end, then its hold's (vehicle s).
+    # ArduPlane keeps its last guided course and airspeed: it turns on for the course target's
+    # look-ahead (lookahead_s), then flies that course at its speed for good
+    v = np.asarray(v_mps, dtype=float)
+    acts_s = lookahead_s(v) if straight else command_ttl_s
+    command = np.maximum(age - np.asarray(since_command_s, dtype=float) + acts_s, 0.0)
     hold = np.full(len(age), np.inf) if straight else command + failsafe_hold_s
     tr = lost_traffic(
         q_m,
         course_rad,
-        v_mps,
+        v,
         omega_radps,
         margin,
         command,
         hold,
         law,
-        None,
+        v if straight else None,
         loiter_radius_m,
         wind_xy_mps,
         ids,

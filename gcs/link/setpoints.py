@@ -9,6 +9,7 @@ refusal is kept for the supervisor to say. Pure: time enters as arguments."""
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass, field
 
 from gcs.link.ids import (
@@ -29,6 +30,7 @@ NAMES = {
 DEADBAND = {CHANGE_SPEED: 0.05, CHANGE_ALTITUDE: 0.2, CHANGE_HEADING: 0.2}  # m/s, m, degrees
 REFRESH_S = 1.0
 GIVE_UP_AFTER = 5
+HISTORY = 64  # set-points kept with their send times (which one a vehicle holds, if its link went)
 
 
 @dataclass
@@ -39,6 +41,7 @@ class SetpointSender:
     acks: dict[str, int] = field(default_factory=dict)  # "GUIDED_CHANGE_SPEED DENIED" -> count
     refused_in_row: dict[int, int] = field(default_factory=dict)
     gave_up: dict[int, str] = field(default_factory=dict)  # command -> the last refusal's result
+    history: deque[tuple[int, float, float]] = field(default_factory=lambda: deque(maxlen=HISTORY))
 
     def due(self, command: int, value: float, now_s: float) -> bool:
         """Whether ``value`` should go out now."""
@@ -55,6 +58,14 @@ class SetpointSender:
 
     def sent(self, command: int, value: float, now_s: float) -> None:
         self.last[command] = (value, now_s)
+        self.history.append((command, value, now_s))
+
+    def held_since(self, command: int, since_s: float) -> list[float]:
+        """The values of ``command`` the vehicle may hold if nothing sent after ``since_s`` is
+        known to have arrived: each one sent since then, and the last one before."""
+        sent = [(v, t) for c, v, t in self.history if c == command]
+        before = [v for v, t in sent if t < since_s][-1:]
+        return before + [v for v, t in sent if t >= since_s]
 
     def acked(self, command: int, result: int, now_s: float) -> None:
         name = f"{NAMES.get(command, command)} {RESULT_NAMES.get(result, result)}"
