@@ -4,13 +4,14 @@ distributed agents (gcs.distributed.lockstep): does any vehicle come within the 
 distance of another or of an intruder, and does the formation still complete?
 
 Each seed draws, none tuned: a fleet of 6-25 (lattice, V, echelon, line or circle, 30-40 m
-spacing) from a chaotic start with any headings, assembled by rendezvous, then a straight path;
-a loop delay of 0-300 ms split at random between telemetry and commands; GPS-grade position
-noise of 0-1.5 m (yaw noise 1 deg per metre). Seeds ``3k + 1`` lose one vehicle (its radio cut
-both ways) at a random time in the first 90 s; seeds ``3k + 2`` get an intruder reported by
-``ADSB_VEHICLE``, 400 m out and flying at 20 m/s through where the fleet is, at a random time
-in the first 90 s. Separation is read every tick from the pool's true states (the lost vehicle
-included); a loss is any pair, or vehicle and intruder, closer than the safety distance.
+spacing) from a chaotic start with any headings, assembled by rendezvous, then a straight
+path; a loop delay of 0-300 ms split at random between telemetry and commands; GPS-grade
+position noise of 0-1.5 m (yaw noise 1 deg per metre; the filter is told it, at least 0.5 m).
+Seeds ``3k + 1`` lose one vehicle (its radio cut both ways) at a random time in the first
+90 s; seeds ``3k + 2`` get an intruder reported by ``ADSB_VEHICLE``, 400 m out and flying at
+20 m/s through where the fleet is, at a random time in the first 90 s. Separation is read
+every tick from the pool's true states (the lost vehicle included); a loss is any pair, or
+vehicle and intruder, closer than the safety distance.
 
     .venv/bin/python bench/encounter_sweep.py [--seeds 0:1000] [--modes centralised,distributed]
         [--jobs 2] [--json FILE]
@@ -80,6 +81,7 @@ def draw(seed: int) -> dict[str, Any]:
         "path": {"start": [*start, heading], "goal": [*goal, heading], "radius_m": 150.0},
         "run": {"max_time_s": 900.0},
         "report": {"safety_distance_m": SAFETY_M},
+        "filter": {"pos_sigma_m": max(0.5, noise_m)},  # told the GPS grade, as a user would
         "sim": {
             "vehicle": "fixed-wing",
             "autopilot": "arduplane",
@@ -125,7 +127,7 @@ def fly(seed: int, mode: str = "centralised") -> dict[str, Any]:
     }
     enc["data"]["bus"] = {"fleet": f"encounter-{seed}-{mode}"}
     if mode == "distributed":
-        enc["data"]["filter"] = {"agents": True}  # each agent flies its filtered state
+        enc["data"]["filter"]["agents"] = True  # each agent flies its filtered state
     closest = {"pair_m": math.inf, "intruder_m": math.inf}
     intruder: dict[str, float] = {}
     with tempfile.TemporaryDirectory() as tmp:
