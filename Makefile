@@ -44,7 +44,7 @@ sweep-wind: $(STAMP)  # Example 1 in wind from 8 directions and with noise, 3 se
 sweep-lost: $(STAMP)  # the 16-vehicle chaotic rendezvous with one vehicle cut off during the assembly, 15 runs (docs/results.md), ~4 min
 	$(BIN)/python bench/lost_sweep.py --jobs 2
 
-sweep-encounters: $(STAMP)  # 1,000 seeded encounters on fixed wings: delay, noise, a lost vehicle or an intruder (docs/results.md), ~10 h
+sweep-encounters: $(STAMP)  # 1,000 seeded encounters on fixed wings, each in both modes: delay, noise, a lost vehicle or an intruder (docs/results.md), ~30 h on 2 cores
 	$(BIN)/python bench/encounter_sweep.py --seeds 0:1000 --jobs 2 --json runs/encounters.jsonl
 
 sweep-j3cub: $(STAMP)  # the JSBSim J3Cub formation on 13 variants it was not tuned on (docs/results.md), ~3 min
