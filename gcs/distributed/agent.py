@@ -20,9 +20,11 @@ import os
 import threading
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from gcs.bus.mission import MissionFollower, MissionMessage, decode_mission
 from gcs.bus.zenoh import (
@@ -30,6 +32,7 @@ from gcs.bus.zenoh import (
     FLAG_ACTIVE,
     FLAG_LINK_UP,
     FLAG_READY,
+    AgentState,
     BusConfig,
     FleetLiveliness,
     LocalStates,
@@ -44,11 +47,12 @@ from gcs.distributed.law import (
     FLYING,
     AgentCommand,
     AgentLaw,
+    LawTerms,
     MissionClock,
     predicted_position,
 )
 from gcs.distributed.ownfilter import OwnFilter
-from gcs.distributed.tickdata import AgentStats, Sensed, Tick
+from gcs.distributed.tickdata import AgentStats, Sensed
 from gcs.link.commanding import Commander, ProfileResolver, wind_known, wind_of
 from gcs.link.frames import COURSE_MIN_SPEED_MPS, ned_to_planar, yaw_rate_to_omega
 from gcs.link.ids import GUIDED, LOITER, RTL
@@ -543,3 +547,22 @@ class Agent:
                 x.close()
         self._mission_sub.undeclare()
         self._health.undeclare()
+
+
+@dataclass
+class Tick:
+    """One agent's tick between its phases (:func:`gcs.distributed.ticks.tick_agents`)."""
+
+    agent: Agent
+    s: Sensed
+    version: int
+    t0_s: float  # perf_counter at its start
+    table: NeighbourTable | None = None
+    present: dict[int, AgentState] | None = None
+    lead_s: float = 0.0
+    t_to: float | None = None  # the mission time the command acts at
+    t_from: list[float] | None = None  # the mission times the neighbours' samples refer to
+    moved: NDArray[np.float64] | None = None  # how far the formation moved since each sample
+    terms: LawTerms | AgentCommand | None = None
+    slot_shift: tuple[float, float] | None = None  # where the formation is (the gap kept)
+    busy_s: float = 0.0  # time in this agent's own phases so far

@@ -32,8 +32,7 @@ from gcs.link.adsb import adsb_traffic
 from gcs.predict import carry
 
 if TYPE_CHECKING:
-    from gcs.distributed.agent import Agent
-from gcs.distributed.tickdata import Tick
+    from gcs.distributed.agent import Agent, Tick
 
 
 @dataclass(frozen=True)

@@ -1,21 +1,11 @@
-"""What one agent's tick sees (:class:`Sensed`), carries between its phases (:class:`Tick`)
-and counts (:class:`AgentStats`); :mod:`gcs.distributed.agent` fills them."""
+"""What one agent's tick sees (:class:`Sensed`) and counts (:class:`AgentStats`);
+:mod:`gcs.distributed.agent` fills them."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
-
-from numpy.typing import NDArray
 
 from gcs.bus.mission import MissionMessage
-from gcs.bus.zenoh import AgentState, NeighbourTable
-from gcs.distributed.law import AgentCommand, LawTerms
-
-if TYPE_CHECKING:
-    import numpy as np
-
-    from gcs.distributed.agent import Agent
 
 
 @dataclass(frozen=True)
@@ -51,22 +41,3 @@ class AgentStats:
     law_refusals: int = 0  # ticks whose law input was refused (non-finite): no command sent
     safety_interventions: int = 0  # ticks on which the safety filter changed its command
     traffic_heard: set[str] = field(default_factory=set)  # ADS-B aircraft kept clear of
-
-
-@dataclass
-class Tick:
-    """One agent's tick between its phases (:func:`gcs.distributed.ticks.tick_agents`)."""
-
-    agent: Agent
-    s: Sensed
-    version: int
-    t0_s: float  # perf_counter at its start
-    table: NeighbourTable | None = None
-    present: dict[int, AgentState] | None = None
-    lead_s: float = 0.0
-    t_to: float | None = None  # the mission time the command acts at
-    t_from: list[float] | None = None  # the mission times the neighbours' samples refer to
-    moved: NDArray[np.float64] | None = None  # how far the formation moved since each sample
-    terms: LawTerms | AgentCommand | None = None
-    slot_shift: tuple[float, float] | None = None  # where the formation is (the gap kept)
-    busy_s: float = 0.0  # time in this agent's own phases so far

@@ -8,10 +8,9 @@ import logging
 import time
 from collections.abc import Sequence
 
-from gcs.distributed.agent import Agent
+from gcs.distributed.agent import Agent, Tick
 from gcs.distributed.keepclear import KeepClear
 from gcs.distributed.law import AgentCommand, LawTerms, law_commands
-from gcs.distributed.tickdata import Tick
 from gcs.errors import InputError
 
 log = logging.getLogger("gcs.distributed.agent")
