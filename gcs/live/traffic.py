@@ -14,10 +14,11 @@ from gcs.formation.lost import flies_straight, lost_vehicles
 from gcs.formation.safety import Traffic
 from gcs.link.adsb import adsb_traffic
 from gcs.link.commanding import wind_of
-from gcs.link.setpoints import CHANGE_HEADING
+from gcs.link.setpoints import CHANGE_HEADING, CHANGE_SPEED
 from gcs.link.vehicle import VehicleLink
 
 HELD_SLACK_S = 0.2  # vehicle s: commands sent this long before the loop delay's start may be held
+HELD_COURSES, HELD_SPEEDS = 7, 3  # a lost ArduPlane's candidate set-points, at most
 
 
 def fleet_traffic(
@@ -42,14 +43,16 @@ def fleet_traffic(
         wind = np.array([wind_of(links[k], now_s, speedup) for k in who]).reshape(-1, 2)
         straight = flies_straight(cfg.live.lost_model, profile)
         rep = np.ones(len(who), dtype=np.int64)
-        if straight:  # ArduPlane flies on along a course target it was sent: a row for each it may hold
-            held = [_held_courses(links[k], speedup) for k in who]
-            rep = np.array([max(len(h), 1) for h in held])
-            crs = np.concatenate([h if len(h) else crs[i : i + 1] for i, h in enumerate(held)])
-            w = np.where(np.repeat([len(h) > 0 for h in held], rep), 0.0, np.repeat(w, rep))
-        x, y, spd, age, since, sigma, wind = (
-            np.repeat(a, rep, axis=0) for a in (x, y, spd, age, since, sigma, wind)
-        )
+        held_v = spd
+        if straight:  # ArduPlane flies on along a course and airspeed it was sent: a row each it may hold
+            held = [
+                _held_setpoints(links[k], speedup, float(crs[i]), float(spd[i])) for i, k in enumerate(who)
+            ]
+            rep = np.array([len(h[0]) for h in held])
+            crs, held_v = np.concatenate([h[0] for h in held]), np.concatenate([h[1] for h in held])
+            w = np.where(np.repeat([h[2] for h in held], rep), 0.0, np.repeat(w, rep))
+        x, y, age, since, sigma, wind = (np.repeat(a, rep, axis=0) for a in (x, y, age, since, sigma, wind))
+        spd = held_v if straight else spd
         out.append(
             lost_vehicles(
                 cfg.law,
@@ -79,11 +82,25 @@ def fleet_traffic(
     return out[0] if len(out) == 1 else out[0].plus(out[1])
 
 
-def _held_courses(link: VehicleLink, speedup: float) -> NDArray[np.float64]:
-    """The planar courses an ArduPlane whose link went may hold: each course target sent to it
-    since its last telemetry less the loop delay and a control period or two (what was in flight
-    may or may not have arrived), and the one before; empty when none was sent."""
+def _held_setpoints(
+    link: VehicleLink, speedup: float, course_rad: float, speed_mps: float
+) -> tuple[NDArray[np.float64], NDArray[np.float64], bool]:
+    """The planar courses and airspeeds an ArduPlane whose link went may hold, as rows: each
+    course and airspeed target sent to it since its last telemetry less the loop delay and a
+    little more (what was in flight may or may not have arrived) and the one before each, at
+    most ``HELD_COURSES`` courses by ``HELD_SPEEDS`` speeds spread over their range; its measured
+    course and speed where none was sent. The flag: a course target was known."""
     delay = link.loop_delay_s or 0.0
     since = link.tel.t_pos_s - delay - HELD_SLACK_S / speedup
     deg = link.setpoints.held_since(CHANGE_HEADING, since)
-    return np.unique(np.round(np.pi / 2 - np.radians(deg), 3))  # distinct to the milliradian
+    crs = _spread(np.pi / 2 - np.radians(deg), HELD_COURSES) if deg else np.array([course_rad])
+    air = link.setpoints.held_since(CHANGE_SPEED, since)
+    spd = _spread(np.asarray(air, dtype=float), HELD_SPEEDS) if air else np.array([speed_mps])
+    c, v = np.meshgrid(crs, spd, indexing="ij")
+    return c.ravel(), v.ravel(), bool(deg)
+
+
+def _spread(values: NDArray[np.float64], k: int) -> NDArray[np.float64]:
+    """At most ``k`` of the distinct ``values`` (to 1e-3), their least and greatest included."""
+    u = np.unique(np.round(values, 3))
+    return u if len(u) <= k else u[np.round(np.linspace(0, len(u) - 1, k)).astype(int)]
