@@ -18,7 +18,8 @@ from gcs.link.setpoints import CHANGE_HEADING, CHANGE_SPEED
 from gcs.link.vehicle import VehicleLink
 
 HELD_SLACK_S = 0.2  # vehicle s: commands sent this long before the loop delay's start may be held
-HELD_COURSES, HELD_SPEEDS = 7, 3  # a lost ArduPlane's candidate set-points, at most
+HELD_COURSES, HELD_SPEEDS = 24, 4  # a lost ArduPlane's candidate set-points, at most ...
+COURSE_STEP_RAD, SPEED_STEP_MPS = 0.01, 0.25  # ... told apart this finely
 
 
 def fleet_traffic(
@@ -93,14 +94,16 @@ def _held_setpoints(
     delay = link.loop_delay_s or 0.0
     since = link.tel.t_pos_s - delay - HELD_SLACK_S / speedup
     deg = link.setpoints.held_since(CHANGE_HEADING, since)
-    crs = _spread(np.pi / 2 - np.radians(deg), HELD_COURSES) if deg else np.array([course_rad])
+    crs = (
+        _spread(np.pi / 2 - np.radians(deg), COURSE_STEP_RAD, HELD_COURSES) if deg else np.array([course_rad])
+    )
     air = link.setpoints.held_since(CHANGE_SPEED, since)
-    spd = _spread(np.asarray(air, dtype=float), HELD_SPEEDS) if air else np.array([speed_mps])
+    spd = _spread(np.asarray(air, dtype=float), SPEED_STEP_MPS, HELD_SPEEDS) if air else np.array([speed_mps])
     c, v = np.meshgrid(crs, spd, indexing="ij")
     return c.ravel(), v.ravel(), bool(deg)
 
 
-def _spread(values: NDArray[np.float64], k: int) -> NDArray[np.float64]:
-    """At most ``k`` of the distinct ``values`` (to 1e-3), their least and greatest included."""
-    u = np.unique(np.round(values, 3))
+def _spread(values: NDArray[np.float64], step: float, k: int) -> NDArray[np.float64]:
+    """At most ``k`` of the distinct ``values`` (to ``step``), their least and greatest included."""
+    u = np.unique(np.round(np.asarray(values, dtype=float) / step) * step)
     return u if len(u) <= k else u[np.round(np.linspace(0, len(u) - 1, k)).astype(int)]
