@@ -78,6 +78,17 @@ def waypoint_errors_m(result: RunResult, agents: list[int]) -> dict[int, list[fl
     }
 
 
+def _left_the_path(result: RunResult) -> set[int]:
+    """Slots (1-based) whose vehicle was not flying at the end of the path: excluded on it (a
+    lost vehicle) and never back."""
+    data = result.data
+    on_path = np.flatnonzero(np.isin(data["phase"], [PHASES.index(PATH), PHASES.index(DONE)]))
+    if len(on_path) == 0:
+        return set()
+    last = data["q_m"][on_path[-1]]
+    return {int(k) + 1 for k in np.flatnonzero(~np.isfinite(last).all(axis=1))}
+
+
 def metrics(result: RunResult, out_dir: str | None = None) -> dict[str, Any]:
     """The headline metrics object (``gcs model --json``); agents counted as slots."""
     result = slot_ordered(result)
@@ -90,6 +101,9 @@ def metrics(result: RunResult, out_dir: str | None = None) -> dict[str, Any]:
     agents = list(cfg.report.agents) or list(range(1, f.n + 1))
     wp = waypoint_errors_m(result, agents)
     wp_all = waypoint_errors_m(result, list(range(1, f.n + 1)))
+    gone = _left_the_path(result)  # excluded on the path, never back: no waypoint of theirs counts
+    flew = {k: v for k, v in (wp or {}).items() if k not in gone}
+    flew_all = {k: v for k, v in (wp_all or {}).items() if k not in gone}
     on_path = data["phase"] == PHASES.index(PATH)
     e_path = (
         _nanmax(np.abs(np.stack([distance_errors_m(f.edges, f.distances_m, x) for x in q[on_path]])))
@@ -120,8 +134,9 @@ def metrics(result: RunResult, out_dir: str | None = None) -> dict[str, Any]:
         "final_distance_error_max_m": e_final_max,
         "final_heading_error_max_deg": (lambda h: None if h is None else math.degrees(h))(_nanmax(h_err[-1])),
         "assembly_time_s": result.assembly_time_s,
-        "waypoint_error_max_m": max(max(v) for v in wp.values()) if wp else None,
-        "waypoint_error_max_all_agents_m": max(max(v) for v in wp_all.values()) if wp_all else None,
+        "waypoint_error_max_m": max(max(v) for v in flew.values()) if flew else None,
+        "waypoint_error_max_all_agents_m": max(max(v) for v in flew_all.values()) if flew_all else None,
+        "waypoint_error_left_out": sorted(gone) if wp_all else [],
         "waypoint_errors_m": {str(k): v for k, v in wp.items()} if wp else None,
         "distance_error_path_max_m": float(e_path) if e_path is not None else None,
         "heading_error_path_max_deg": (
