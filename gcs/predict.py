@@ -16,6 +16,8 @@ from typing import Generic, TypeVar
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from gcs.formation.safety import speed_range_flown
+
 MAX_PREDICT_S = 1.0  # never carry a state further than this (vehicle seconds)
 
 C = TypeVar("C")
@@ -51,8 +53,6 @@ class CommandHistory(Generic[C]):
         self, now_s: float, v_meas_mps: float, v_min_mps: float, v_max_mps: float, speedup: float
     ) -> tuple[float, float]:
         """The speeds one vehicle (float commands) is seen to fly (``speed_range_flown``)."""
-        from gcs.formation.safety import speed_range_flown
-
         t = np.array([h[0] for h in self._q])
         v = np.array([h[1] for h in self._q], dtype=float).reshape(-1, 1)
         lo, hi = speed_range_flown(t, v, now_s, np.array([v_meas_mps]), v_min_mps, v_max_mps, speedup)[0]

@@ -5,6 +5,7 @@ loop, in live runs), flown by leg tracking with the safety filter until ``T``.""
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -40,17 +41,7 @@ class RendezvousPhase:
     wind_mps: float
     turn_fraction: float | None
     timer: Any
-
-    def _separate(
-        self,
-        q: NDArray[np.float64],
-        psi: NDArray[np.float64],
-        v: NDArray[np.float64],
-        omega: NDArray[np.float64],
-        active: NDArray[np.bool_] | None,
-        predicted: NDArray[np.float64] | None = None,
-    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        raise NotImplementedError  # the mission's safety filter
+    _separate: Callable[..., tuple[NDArray[np.float64], NDArray[np.float64]]]  # Mission's safety filter
 
     def _planned_ahead(self, t_rel_s: float, q: NDArray[np.float64]) -> NDArray[np.float64]:
         """Where each vehicle will be over the separation term's horizon if it keeps its
