@@ -4,7 +4,8 @@ distributed agents (gcs.distributed.lockstep): does any vehicle come within the 
 distance of another or of an intruder, and does the formation still complete?
 
 Each seed draws, none tuned: a fleet of 6-25 (lattice, V, echelon, line or circle, 30-40 m
-spacing) from a chaotic start with any headings, assembled by rendezvous, then a straight
+spacing) from a chaotic start with any headings (at least 104 m apart: ``START_REACTION_S``),
+assembled by rendezvous, then a straight
 path; a loop delay of 0-300 ms split at random between telemetry and commands; GPS-grade
 position noise of 0-1.5 m (yaw noise 1 deg per metre; the filter is told it, at least 0.5 m).
 Seeds ``3k + 1`` lose one vehicle (its radio cut both ways) at a random time in the first
@@ -36,6 +37,12 @@ SAFETY_M = 10.0
 INTRUDER_MPS = 20.0
 INTRUDER_OUT_M = 400.0
 EVENT_BY_S = 90.0
+# a start from which no command keeps two vehicles apart is not an encounter: a fixed wing
+# answers its first command only after the bridge connects and arms (about a second in
+# lockstep) and rolls into its turn (RLL2SRV_TCONST 0.5 s), so two vehicles head-on at v_max
+# close 2 v_max START_REACTION_S before either turns; starts are that much farther apart than
+# the 40 m the planner's escape check asks for
+START_REACTION_S = 2.0
 KINDS = ("none", "lost", "intruder")
 
 
@@ -75,7 +82,7 @@ def draw(seed: int) -> dict[str, Any]:
             "spread_m": spread,
             "heading_spread_deg": 180.0,
             "seed": seed,
-            "min_spacing_m": 40.0,
+            "min_spacing_m": 40.0 + 2.0 * 16.0 * START_REACTION_S,
         },
         "assembly": {"distance_tol_m": 1.0, "heading_tol_deg": 3.0, "timeout_s": 500.0},
         "path": {"start": [*start, heading], "goal": [*goal, heading], "radius_m": 150.0},

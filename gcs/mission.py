@@ -23,7 +23,7 @@ from numpy.typing import NDArray
 from gcs.config import ScenarioConfig
 from gcs.formation.gains import GainDesign
 from gcs.formation.law import LawGraph, LawParams, formation_step, keep_gaps
-from gcs.formation.safety import SAFETY_SIGMAS, Traffic, safety_filter
+from gcs.formation.safety import SAFETY_SIGMAS, Response, Traffic, safety_filter
 from gcs.formation.shapes import fit_nominal
 from gcs.phases import ASSEMBLE, DONE, PATH, RENDEZVOUS, Command, distance_errors_m, wrap_rad
 from gcs.planning.dubins import Path
@@ -118,6 +118,7 @@ class Mission(RendezvousPhase):
         # whoever filters them: the assembly's tolerances are at least cfg.filter.sigmas of it
         self.pos_sigma_m: NDArray[np.float64] | None = None
         self.v_range_mps: NDArray[np.float64] | None = None  # what each flies (safety_filter's)
+        self.response: Response | None = None  # how each answers a new command (safety_filter's)
         self.heading_sigma_rad: NDArray[np.float64] | None = None
         self.notes: list[str] = []  # what the mission has to say (drained by the live loop)
         self.unreachable: str | None = None  # why the phase cannot be reached (the run stops)
@@ -465,6 +466,7 @@ class Mission(RendezvousPhase):
             traffic=self.traffic,
             margin_m=SAFETY_SIGMAS * sig,
             v_range_mps=self.v_range_mps,
+            response=self.response,
         )
         if changed.any():
             self.repel_ticks += 1

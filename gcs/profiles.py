@@ -39,6 +39,18 @@ class PlaneLimits:
     airspeed_min_mps: float
     airspeed_max_mps: float
     roll_limit_rad: float
+    roll_tau_s: float = 0.5  # RLL2SRV_TCONST: how long the bank takes to follow its demand
+    climb_max_mps: float = 5.0  # TECS_CLMB_MAX: TECS lets the speed demand rise g CLMB_MAX / 2V
+    sink_min_mps: float = 2.0  # TECS_SINK_MIN: and fall g SINK_MIN / 2V
+
+    def accel_mps2(self, v_mps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """TECS's rate limits on the speed demand at airspeeds ``v_mps`` (``AP_TECS``
+        ``_update_speed_demand``: half the energy rates, ``0.5 g CLMB_MAX / V`` up and
+        ``0.5 g SINK_MIN / V`` down, ``V`` at least ``AIRSPEED_MIN``)."""
+        v = np.maximum(
+            np.nan_to_num(np.asarray(v_mps, dtype=float), nan=self.airspeed_min_mps), self.airspeed_min_mps
+        )
+        return 0.5 * G_MPS2 * self.climb_max_mps / v, 0.5 * G_MPS2 * self.sink_min_mps / v
 
 
 @dataclass(frozen=True)

@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from gcs.formation.safety import GUARD_STEP_S, guard_times
+from gcs.formation.safety import GUARD_STEP_S, Response, guard_times
 from gcs.formation.tracking import track
 from gcs.phases import ASSEMBLE, RENDEZVOUS, Command
 from gcs.planning.fleetplans import rendezvous_for
@@ -41,6 +41,7 @@ class RendezvousPhase:
     wind_mps: float
     turn_fraction: float | None
     timer: Any
+    response: Response | None
     _separate: Callable[..., tuple[NDArray[np.float64], NDArray[np.float64]]]  # Mission's safety filter
 
     def _planned_ahead(self, t_rel_s: float, q: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -50,7 +51,8 @@ class RendezvousPhase:
         plan = self.rendezvous
         assert plan is not None
         t, pos = self._plan_samples
-        when = t_rel_s + guard_times(self.cfg.report.safety_distance_m, self.cfg.law)
+        lag = 0.0 if self.response is None else self.response.lag_s
+        when = t_rel_s + guard_times(self.cfg.report.safety_distance_m, self.cfg.law, lag_s=lag)
         inside = np.minimum(when, t[-1])
         k = np.clip(np.searchsorted(t, inside, side="right") - 1, 0, len(t) - 2)
         lam = ((inside - t[k]) / np.maximum(t[k + 1] - t[k], 1e-12))[None, :, None]

@@ -78,6 +78,8 @@ class PlaneLimits:
     roll_limit_rad: float
     guided_timeout_s: float
     loiter_radius_m: float  # signed: negative loiters counter-clockwise
+    climb_max_mps: float = 5.0  # TECS_CLMB_MAX
+    sink_min_mps: float = 2.0  # TECS_SINK_MIN
 
 
 def wrap_pi(a: float) -> float:
@@ -241,7 +243,7 @@ class GuidedPlane:
         cruise = min(max(lim.airspeed_cruise_mps, lim.airspeed_min_mps), lim.airspeed_max_mps)
         hold = self.hold_alt_m if self.hold_alt_m is not None else pose.alt_m
         if mode == "GUIDED":
-            v = self._airspeed(dt_s, cruise, lim)
+            v = self._airspeed(dt_s, cruise, lim, pose.v_mps)
             if t_s - self.roll_time_s < lim.guided_timeout_s:
                 bank = max(-lim.roll_limit_rad, min(lim.roll_limit_rad, self.roll_rad))
             elif self.heading_type is not None:
@@ -282,15 +284,21 @@ class GuidedPlane:
             )
         return cruise, 0.0, hold, math.inf  # MANUAL with the sticks centred: wings level
 
-    def _airspeed(self, dt_s: float, cruise: float, lim: PlaneLimits) -> float:
-        """``calc_airspeed_errors``: the target slews toward the guided airspeed at its rate."""
-        now = self.target_airspeed_mps if math.isfinite(self.target_airspeed_mps) else cruise
+    def _airspeed(self, dt_s: float, cruise: float, lim: PlaneLimits, v_mps: float) -> float:
+        """``calc_airspeed_errors``: the target slews toward the guided airspeed at its rate;
+        TECS then rate-limits its speed demand to half the energy rates
+        (``AP_TECS::_update_speed_demand``): ``0.5 g TECS_CLMB_MAX / V`` up and
+        ``0.5 g TECS_SINK_MIN / V`` down, ``V`` the airspeed (at least ``AIRSPEED_MIN``)."""
+        was = self.target_airspeed_mps if math.isfinite(self.target_airspeed_mps) else cruise
         goal = self.speed_target_mps
         if goal is None:
             now = cruise
         else:
             step = self.speed_accel_mps2 * dt_s
-            now = min(goal, now + step) if goal >= now else max(goal, now - step)
+            now = min(goal, was + step) if goal >= was else max(goal, was - step)
+        tas = max(v_mps, lim.airspeed_min_mps, 1.0)
+        up, down = 0.5 * G_MPS2 * lim.climb_max_mps / tas, 0.5 * G_MPS2 * lim.sink_min_mps / tas
+        now = min(max(now, was - down * dt_s), was + up * dt_s)
         now = min(max(now, lim.airspeed_min_mps), lim.airspeed_max_mps)
         self.target_airspeed_mps = now
         return now

@@ -72,6 +72,7 @@ class VehicleParams:
     accel_max_mps2: float = 2.0  # fixed wing: airspeed change limit
     climb_max_mps: float = 5.0  # TECS_CLMB_MAX
     sink_max_mps: float = 5.0  # TECS_SINK_MAX
+    sink_min_mps: float = 2.0  # TECS_SINK_MIN (the speed demand's deceleration limit)
     guided_timeout_s: float = 3.0  # GUIDED_TIMEOUT: SET_ATTITUDE_TARGET's life
     pos_noise_m: float = 0.0  # telemetry noise (standard deviations; 0: off)
     yaw_noise_rad: float = 0.0
@@ -122,6 +123,7 @@ ARDUPLANE_PARAMS: dict[str, tuple[str, float, float]] = {
     "RLL2SRV_TCONST": ("roll_tau_s", 0.4, 1.0),
     "TECS_CLMB_MAX": ("climb_max_mps", 0.1, 20.0),
     "TECS_SINK_MAX": ("sink_max_mps", 0.0, 20.0),
+    "TECS_SINK_MIN": ("sink_min_mps", 0.1, 10.0),
     "GUIDED_TIMEOUT": ("guided_timeout_s", 0.0, 10.0),
     "WP_LOITER_RAD": ("loiter_radius_m", -32767.0, 32767.0),
     "FS_GCS_ENABL": ("fs_gcs_enable", 0.0, 1.0),
@@ -307,6 +309,8 @@ class Vehicle:
             math.radians(p.roll_limit_deg),
             p.guided_timeout_s,
             p.loiter_radius_m or 60.0,
+            p.climb_max_mps,
+            p.sink_min_mps,
         )
 
     def pose(self) -> Pose:

@@ -125,9 +125,28 @@ def test_airspeed_reaches_the_target_at_the_commanded_rate(plane) -> None:
     assert 16.0 < st["v_mps"] < 17.5, st["v_mps"]  # two seconds in: about 17 (airframe lag behind)
     st = p.fly(8)
     assert st["v_mps"] == pytest.approx(20.0, abs=0.05)
-    assert p.cmd_int(SPEED, 0, 10.0, 0.0) == ACCEPTED  # 0: as fast as the airframe goes
-    st = p.fly(10)
+    assert p.cmd_int(SPEED, 0, 10.0, 0.0) == ACCEPTED  # 0: as fast as TECS lets the demand fall
+    st = p.fly(25)
     assert st["v_mps"] == pytest.approx(10.0, abs=0.05)
+
+
+def test_tecs_rate_limits_the_speed_demand(plane) -> None:
+    """AP_TECS ``_update_speed_demand``: the speed demand rises at most ``0.5 g TECS_CLMB_MAX / V``
+    and falls at most ``0.5 g TECS_SINK_MIN / V`` (half the energy rates), so from ``V0`` the
+    demand's ``V^2`` moves by ``g CLMB_MAX t`` up and ``g SINK_MIN t`` down."""
+    p, _model = plane
+    arm_guided(p.gcs, p.ctl)
+    st = p.fly(5)
+    v0 = st["v_mps"]
+    assert v0 == pytest.approx(15.0, abs=0.05)
+    assert p.param_set("TECS_CLMB_MAX", 5.0) == 5.0 and p.param_set("TECS_SINK_MIN", 4.0) == 4.0
+    assert p.cmd_int(SPEED, 0, 22.0, 0.0) == ACCEPTED  # 0: no slew of its own
+    st = p.fly(2)
+    assert st["v_mps"] == pytest.approx(math.sqrt(v0**2 + G * 5.0 * 2.0), abs=0.3), st["v_mps"]
+    v1 = st["v_mps"]
+    assert p.cmd_int(SPEED, 0, 9.0, 0.0) == ACCEPTED
+    st = p.fly(2)
+    assert st["v_mps"] == pytest.approx(math.sqrt(v1**2 - G * 4.0 * 2.0), abs=0.3), st["v_mps"]
 
 
 def test_a_course_change_is_flown_banked_inside_the_acceleration_limit(plane) -> None:

@@ -18,6 +18,7 @@ from gcs.formation.safety import (
     FOLLOW_TOL_MPS,
     FOLLOW_WINDOW_S,
     GUARD_MARGIN,
+    Response,
     Traffic,
     arcs,
     drift_margin_m,
@@ -389,3 +390,105 @@ def test_the_course_targets_a_vehicle_may_hold_after_its_link_went() -> None:
     assert sp.held_since(CHANGE_HEADING, 1.5) == [20.0, 30.0, 40.0]  # the last before, then all after
     assert sp.held_since(CHANGE_HEADING, 5.0) == [40.0]
     assert sp.held_since(CHANGE_HEADING, -1.0) == [10.0, 20.0, 30.0, 40.0]
+
+
+LAG_S, ACCEL_MPS2 = 0.5, 1.0  # a fixed wing's turn lag (RLL2SRV_TCONST) and its speed rate
+
+
+def _lagged_truth(
+    v0: float, w0: float, v1: float, w1: float, tau: np.ndarray, dt_s: float = 1e-4
+) -> np.ndarray:
+    """Positions at ``tau`` of a vehicle whose turn rate follows ``w1`` through a first-order
+    lag of ``LAG_S`` and whose speed ramps to ``v1`` at ``ACCEL_MPS2``, integrated finely."""
+    x = np.zeros(2)
+    p, v, w = 0.0, v0, w0
+    out, k = [], 0
+    for step in range(round(tau[-1] / dt_s) + 1):
+        if k < len(tau) and step * dt_s >= tau[k] - 1e-12:
+            out.append(x.copy())
+            k += 1
+        w += (w1 - w) * dt_s / LAG_S
+        v += float(np.clip(v1 - v, -ACCEL_MPS2 * dt_s, ACCEL_MPS2 * dt_s))
+        x += dt_s * v * np.array([math.cos(p), math.sin(p)])
+        p += w * dt_s
+    return np.array(out)
+
+
+def test_the_response_is_flown_by_its_equivalent_dead_times() -> None:
+    """A first-order turn lag falls behind by ``(omega_now - omega) lag`` of heading: the turn
+    now held that long; a speed ramp at ``a`` as a staircase of the same distance. The
+    prediction keeps within 1 m of the lagged vehicle over 4 s (1.5 m while its speed ramps),
+    where the manoeuvre flown from now is 9-15 m off. With no lag and no speed change it is
+    :func:`arcs` exactly."""
+    tau = np.linspace(0.0, 4.0, 17)
+    q, psi = np.array([[0.0, 0.0], [10.0, 5.0]]), np.array([0.3, -1.0])
+    v, w = np.array([12.0, 14.0]), np.array([0.2, -0.1])
+    still = Response(v, w, np.zeros(2), np.ones(2), np.ones(2))
+    assert np.array_equal(still.arcs(q, psi, v, w, tau), arcs(q, psi, v, w, tau))
+    for v0, w0, v1, w1, within in [
+        (10.0, 0.38, 10.0, -0.25, 1.0),
+        (10.0, 0.0, 16.0, 0.25, 2.5),
+        (16.0, 0.25, 10.0, -0.25, 2.5),
+    ]:
+        truth = _lagged_truth(v0, w0, v1, w1, tau)
+        r = Response(
+            np.array([v0]), np.array([w0]), np.array([LAG_S]), np.array([ACCEL_MPS2]), np.array([ACCEL_MPS2])
+        )
+        got = r.arcs(np.zeros((1, 2)), np.zeros(1), np.array([v1]), np.array([w1]), tau)[0]
+        naive = arcs(np.zeros((1, 2)), np.zeros(1), np.array([v1]), np.array([w1]), tau)[0]
+        assert np.linalg.norm(got - truth, axis=1).max() < within
+        assert np.linalg.norm(naive - truth, axis=1).max() > 9.0
+    with pytest.raises(InputError, match=r"Response\.turn_lag_s"):
+        Response(v, w, np.array([0.5, -0.1]), np.ones(2), np.ones(2))
+    with pytest.raises(InputError, match=r"Response\.accel_up_mps2"):
+        Response(v, w, np.zeros(2), np.zeros(2), np.ones(2))
+
+
+def _fly_lagged(q: np.ndarray, psi: np.ndarray, v: np.ndarray, w: np.ndarray, told: bool) -> float:
+    """Closest approach of two vehicles asked to fly straight at 12 m/s through the filter
+    for 8 s, each answering through ``LAG_S`` and ``ACCEL_MPS2`` (the filter ``told`` so)."""
+    best, dt = math.inf, 0.05
+    for _ in range(160):
+        r = Response(v.copy(), w.copy(), np.full(2, LAG_S), np.full(2, ACCEL_MPS2), np.full(2, ACCEL_MPS2))
+        vc, wc, _ = avoid(q, psi, np.full(2, 12.0), np.zeros(2), SAFETY_M, LAW, response=r if told else None)
+        for _sub in range(5):
+            h = dt / 5
+            w = w + (wc - w) * (1.0 - math.exp(-h / LAG_S))
+            v = v + np.clip(vc - v, -ACCEL_MPS2 * h, ACCEL_MPS2 * h)
+            q, psi = arcs(q, psi, v, w, np.array([h]))[:, 0], psi + w * h
+        best = min(best, float(np.linalg.norm(q[0] - q[1])))
+    return best
+
+
+def test_vehicles_that_roll_into_their_turns_are_kept_apart_when_the_filter_knows_it() -> None:
+    """24 seeded encounters of two fixed wings 70-110 m apart, pointed roughly at each other,
+    each in a turn of its own and at a speed of its own when the filter takes over: told how
+    they answer (a 0.5 s turn lag, 1 m/s/s), it keeps every pair the safety distance apart;
+    predicting every manoeuvre flown from now, it loses it in some."""
+    rng = np.random.default_rng(1)
+    told, untold = [], []
+    for _ in range(24):
+        d, b = rng.uniform(70.0, 110.0), rng.uniform(-math.pi, math.pi)
+        q = np.array([[0.0, 0.0], [d * math.cos(b), d * math.sin(b)]])
+        psi = np.array([b + rng.uniform(-0.6, 0.6), b + math.pi + rng.uniform(-0.6, 0.6)])
+        w, v = rng.uniform(-0.3, 0.3, 2), rng.uniform(10.0, 18.0, 2)
+        told.append(_fly_lagged(q, psi, v, w, True))
+        untold.append(_fly_lagged(q, psi, v, w, False))
+    assert min(told) >= SAFETY_M, min(told)
+    assert sum(x < SAFETY_M for x in untold) >= 3, sorted(untold)[:5]
+
+
+def test_a_vehicle_off_its_plan_is_judged_by_its_commands() -> None:
+    """A plan that keeps two vehicles 30 m apart on parallel lines, while they fly at each other
+    (a start, a turn they are late into): their velocities are not the plan's, so the filter
+    predicts them by their commands and acts."""
+    q = np.array([[0.0, 0.0], [60.0, 30.0]])
+    psi = np.array([math.atan2(30.0, 60.0), math.atan2(-30.0, -60.0)])
+    v, w = np.full(2, 14.0), np.zeros(2)
+    tau = guard_times(SAFETY_M, LAW)
+    parallel = (
+        q[:, None, :]
+        + np.stack([14.0 * tau, np.zeros_like(tau)], axis=-1)[None] * np.array([1.0, -1.0])[:, None, None]
+    )
+    parallel[1] = q[1] + np.stack([-14.0 * tau, np.zeros_like(tau)], axis=-1)
+    assert avoid(q, psi, v, w, SAFETY_M, LAW, predicted_m=parallel)[2].any()

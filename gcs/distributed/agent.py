@@ -127,6 +127,7 @@ class Agent:
         self._ready_said = False  # the plan_ready of the last health report
         self.health_wall_s: float | None = None  # the wall time of the last health report put
         self.v_flown = (0.0, math.inf)  # the speeds its vehicle is seen to fly (own_pose)
+        self.measured = (math.nan, 0.0)  # its speed and turn rate when last measured (own_pose)
         self.pub = StatePublisher(session, bus, sysid, clock=wall, local=local)
         self._health = session.declare_publisher(health_key(bus.fleet, sysid))
         self._mission_sub = session.declare_subscriber(mission_key(bus.fleet), direct(self._on_mission))
@@ -247,6 +248,7 @@ class Agent:
             0.0,
             [((h[0] + lead - t_local_s) * speedup, min(max(h[1], lo), hi), h[2]) for h in hist],
         )
+        self.measured = (speed, omega)  # what it flew when measured (the safety filter's Response)
         if hist and hist[-1][0] + lead >= t_pos:
             speed, omega = min(max(hist[-1][1], lo), hi), hist[-1][2]
         return x, y, psi, speed, omega

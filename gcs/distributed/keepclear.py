@@ -26,7 +26,7 @@ from gcs.bus.mission import MissionMessage
 from gcs.bus.zenoh import AgentState, NeighbourTable
 from gcs.distributed.law import AgentCommand
 from gcs.formation.lost import flies_straight, lost_vehicles
-from gcs.formation.safety import Traffic, drift_margin_m, safety_filter
+from gcs.formation.safety import Response, Traffic, drift_margin_m, safety_filter
 from gcs.formation.shapes import slot_shift_m
 from gcs.link.adsb import adsb_traffic
 from gcs.predict import carry
@@ -189,7 +189,15 @@ class KeepClear:
         unseen = ~np.isfinite(flown[:, 1])  # nothing judged yet: the limits
         flown[unseen] = (lim.v_min_mps, lim.v_max_mps)
         v2, w2, changed = safety_filter(
-            own[:, :2], own[:, 2], v, w, mission.safety_m, lim, traffic=traffic, v_range_mps=flown
+            own[:, :2],
+            own[:, 2],
+            v,
+            w,
+            mission.safety_m,
+            lim,
+            traffic=traffic,
+            v_range_mps=flown,
+            response=_response([ticks[i].agent for i in idx]),
         )
         for k in np.flatnonzero(changed):
             i, c = idx[k], cmd[k]
@@ -201,6 +209,30 @@ class KeepClear:
         for t in self._tables.values():
             t.close()
         self._tables.clear()
+
+
+def _response(agents: Sequence[Agent]) -> Response | None:
+    """How the agents' vehicles answer a new command (:meth:`Commander.response` of each, from
+    what it flew when measured); one that takes its commands at once (the velocity profile)
+    answers with no lag. None when none of them lags."""
+    parts = []
+    for a in agents:
+        v, w = a.measured
+        r = None if a.commander is None else a.commander.response(np.array([v]), np.array([w]))
+        parts.append(
+            r
+            if r is not None
+            else Response(np.array([v]), np.array([w]), np.zeros(1), np.full(1, 1e6), np.full(1, 1e6))
+        )
+    if all(a.commander is None or a.commander.limits is None for a in agents):
+        return None
+    cat = np.concatenate
+    return Response(
+        *(
+            cat([getattr(p, f) for p in parts])
+            for f in ("v_now_mps", "omega_now_radps", "turn_lag_s", "accel_up_mps2", "accel_down_mps2")
+        )
+    )
 
 
 def _lost(

@@ -100,17 +100,135 @@ def arcs(
     return np.asarray(q, dtype=float)[..., None, :] + step
 
 
-def guard_horizon_s(safety_m: float, law: LawParams) -> float:
+@dataclass(frozen=True)
+class Response:
+    """How each commanded vehicle answers a new command, per vehicle (n,): its speed and turn
+    rate now (measured), its turn lag (a fixed wing rolls into a turn: ArduPlane's roll time
+    constant ``RLL2SRV_TCONST``) and how fast its speed may rise and fall (ArduPlane's TECS
+    rate-limits its speed demand to half the energy rates of ``TECS_CLMB_MAX`` and
+    ``TECS_SINK_MIN``: ``g CLMB_MAX / 2V`` up, ``g SINK_MIN / 2V`` down).
+
+    The filter predicts a manoeuvre ``(v, omega)`` by :func:`lagged_arcs`: the turn rate now
+    held for the turn lag, then ``omega`` (a first-order lag falls behind by exactly that much
+    heading); the speed ramping to ``v`` at ``a`` as a staircase that falls behind by the same
+    distance."""
+
+    v_now_mps: NDArray[np.float64]
+    omega_now_radps: NDArray[np.float64]
+    turn_lag_s: NDArray[np.float64]
+    accel_up_mps2: NDArray[np.float64]
+    accel_down_mps2: NDArray[np.float64]
+
+    def __post_init__(self) -> None:
+        n = len(np.asarray(self.v_now_mps).reshape(-1))
+        for name in ("omega_now_radps", "turn_lag_s", "accel_up_mps2", "accel_down_mps2"):
+            a = np.asarray(getattr(self, name), dtype=float)
+            if a.shape != (n,):
+                raise InputError(expected(f"Response.{name}", f"an array of shape {(n,)}", a.shape))
+        for name in ("turn_lag_s", "accel_up_mps2", "accel_down_mps2"):
+            a = np.asarray(getattr(self, name), dtype=float)
+            bad = ~(a >= 0.0) if name == "turn_lag_s" else ~(a > 0.0)
+            if bad.any():
+                what = "lags >= 0" if name == "turn_lag_s" else "accelerations > 0"
+                raise InputError(expected(f"Response.{name}", what, float(a[bad][0])))
+
+    @property
+    def lag_s(self) -> float:
+        """The longest turn lag (0 with no vehicles)."""
+        lag = np.asarray(self.turn_lag_s, dtype=float)
+        return float(lag.max()) if lag.size else 0.0
+
+    def take(self, idx: NDArray[np.int64] | int) -> Response:
+        """The rows ``idx`` (an index or an array of them, kept as arrays)."""
+        k = np.atleast_1d(np.asarray(idx))
+        return Response(
+            *(np.asarray(getattr(self, f.name), dtype=float)[k] for f in dataclasses.fields(self))
+        )
+
+    def arcs(
+        self,
+        q: NDArray[np.float64],
+        psi: NDArray[np.float64],
+        v_mps: NDArray[np.float64],
+        omega_radps: NDArray[np.float64],
+        tau_s: NDArray[np.float64],
+    ) -> NDArray[np.float64]:
+        """:func:`arcs` of the manoeuvres ``v``, ``omega`` (O, n) or (n,) as these vehicles fly
+        them from now: shape (..., n, K, 2)."""
+        v1, w1 = np.asarray(v_mps, dtype=float), np.asarray(omega_radps, dtype=float)
+        v0, w0 = (
+            np.nan_to_num(np.asarray(self.v_now_mps, dtype=float), nan=0.0),
+            np.nan_to_num(np.asarray(self.omega_now_radps, dtype=float)),
+        )
+        v0 = np.where(np.isfinite(np.asarray(self.v_now_mps, dtype=float)), v0, v1)
+        a = np.where(v1 >= v0, self.accel_up_mps2, self.accel_down_mps2)
+        ramp = np.abs(v1 - v0) / a
+        t_w = np.broadcast_to(np.asarray(self.turn_lag_s, dtype=float), np.shape(ramp))
+        return lagged_arcs(q, psi, v0, w0, v1, w1, tau_s, ramp, t_w)
+
+
+def _chord(
+    psi: NDArray[np.float64], v: NDArray[np.float64], w: NDArray[np.float64], d: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """The displacement (..., K, 2) of flying ``v``, ``w`` (...,) from heading ``psi`` (...,)
+    for ``d`` (..., K) seconds: an exact arc."""
+    v, w, p = (np.asarray(x, dtype=float)[..., None] for x in (v, w, psi))
+    half = 0.5 * w * d
+    chord = v * d * np.sinc(half / np.pi)
+    return np.stack([chord * np.cos(p + half), chord * np.sin(p + half)], axis=-1)
+
+
+def lagged_arcs(
+    q: NDArray[np.float64],
+    psi: NDArray[np.float64],
+    v0_mps: NDArray[np.float64],
+    omega0_radps: NDArray[np.float64],
+    v1_mps: NDArray[np.float64],
+    omega1_radps: NDArray[np.float64],
+    tau_s: NDArray[np.float64],
+    ramp_s: NDArray[np.float64],
+    t_w_s: NDArray[np.float64],
+) -> NDArray[np.float64]:
+    """Positions (..., K, 2) at ``tau_s`` (K,) from ``q`` (..., 2), ``psi``: the turn rate
+    ``omega0`` until ``t_w``, then ``omega1``; the speed ramping from ``v0`` to ``v1`` over
+    ``ramp_s`` as a staircase of the same distance (``v0`` for a quarter of it, the mean speed
+    for half, then ``v1``: within ``|v1 - v0| ramp / 16`` of the ramp). All (...,), broadcast;
+    four phases of exact arcs."""
+    xs = (psi, v0_mps, omega0_radps, v1_mps, omega1_radps, ramp_s, t_w_s)
+    shape = np.broadcast_shapes(*(np.shape(x) for x in xs))
+    psi, v0, w0, v1, w1, ramp, tw = (np.broadcast_to(np.asarray(x, dtype=float), shape) for x in xs)
+    s1, s2 = 0.25 * ramp, 0.75 * ramp
+    cuts = np.sort(np.stack([tw, s1, s2], axis=-1), axis=-1)  # (..., 3)
+    starts = np.concatenate([np.zeros((*shape, 1)), cuts], axis=-1)
+    ends = np.concatenate([cuts, np.full((*shape, 1), np.inf)], axis=-1)
+    t = np.asarray(tau_s, dtype=float)
+    step = np.zeros((*shape, len(t), 2))
+    head = psi
+    for k in range(4):
+        a, b = starts[..., k], ends[..., k]
+        mid = np.where(np.isfinite(b), 0.5 * (a + b), a + 1.0)
+        v = np.where(mid < s1, v0, np.where(mid < s2, 0.5 * (v0 + v1), v1))
+        w = np.where(mid < tw, w0, w1)
+        d = np.clip(t - a[..., None], 0.0, (b - a)[..., None])
+        step = step + _chord(head, v, w, d)
+        head = head + w * np.where(np.isfinite(b), b - a, 0.0)
+    return np.asarray(q, dtype=float)[..., None, :] + step
+
+
+def guard_horizon_s(safety_m: float, law: LawParams, lag_s: float = 0.0) -> float:
     """How far ahead the filter looks: the time a turn at ``omega_max`` and ``v_min`` takes to
     move a vehicle ``safety (1 + GUARD_MARGIN)`` sideways, ``sqrt(2 guard / (v_min omega_max))``
-    (3.8 s at 10 m safety, 10 m/s, 0.15 rad/s; 2.2 s for the paper's six agents at 5 m)."""
+    (3.8 s at 10 m safety, 10 m/s, 0.15 rad/s; 2.2 s for the paper's six agents at 5 m), plus
+    the longest turn lag ``lag_s`` before a turn starts (:class:`Response`)."""
     guard = safety_m * (1.0 + GUARD_MARGIN)
-    return math.sqrt(2.0 * guard / (law.v_min_mps * law.omega_max_radps))
+    return math.sqrt(2.0 * guard / (law.v_min_mps * law.omega_max_radps)) + max(lag_s, 0.0)
 
 
-def guard_times(safety_m: float, law: LawParams, horizon_s: float | None = None) -> NDArray[np.float64]:
+def guard_times(
+    safety_m: float, law: LawParams, horizon_s: float | None = None, lag_s: float = 0.0
+) -> NDArray[np.float64]:
     """The times (K,) from now at which the filter predicts positions (0 first)."""
-    h = guard_horizon_s(safety_m, law) if horizon_s is None else horizon_s
+    h = guard_horizon_s(safety_m, law, lag_s) if horizon_s is None else horizon_s
     return np.linspace(0.0, h, max(8, math.ceil(h / GUARD_STEP_S)) + 1)
 
 
@@ -234,6 +352,7 @@ def safety_filter(
     traffic: Traffic | None = None,
     margin_m: NDArray[np.float64] | float = 0.0,
     v_range_mps: NDArray[np.float64] | None = None,
+    response: Response | None = None,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]:
     """Commands changed only for the active vehicles that, flying their commands for
     ``horizon_s``, would come within their guard of another active vehicle or of ``traffic``:
@@ -253,11 +372,17 @@ def safety_filter(
 
     ``predicted_m`` (n, K, 2) at :func:`guard_times`: where the vehicles will be without the
     filter, when the caller knows better than held commands (a planned rendezvous: each
-    vehicle's reference ahead, plus its tracking error now).
+    vehicle's reference ahead, plus its tracking error now); a vehicle whose velocity now is
+    not its prediction's is predicted by its commands instead.
 
     ``v_range_mps`` (n, 2): the speeds each vehicle is seen to fly
     (:func:`speed_range_flown`); one narrower than the limits is predicted, and chooses, within
     it: a vehicle that cannot fly its command is predicted from what it does.
+
+    ``response`` (n vehicles): how each answers a new command (:class:`Response`: it keeps
+    its turn for its turn lag and changes speed at its acceleration limits), and the horizon
+    grows by the longest turn lag; None: every manoeuvre is flown from now, as the paper's
+    unicycle does.
     Returns the speed, turn rate and which vehicles it changed."""
     n = len(q)
     changed = np.zeros(n, dtype=bool)
@@ -268,20 +393,41 @@ def safety_filter(
     guard = safety_m * (1.0 + GUARD_MARGIN)
     marg = np.broadcast_to(np.nan_to_num(np.asarray(margin_m, dtype=float)), (n,))
     tm = np.nan_to_num(np.asarray(tr.margin_m, dtype=float))
-    tau = guard_times(safety_m, law, horizon_s)
+    if response is not None and len(np.asarray(response.v_now_mps).reshape(-1)) != n:
+        raise InputError(
+            expected("response", f"{n} vehicles", len(np.asarray(response.v_now_mps).reshape(-1)))
+        )
+    tau = guard_times(safety_m, law, horizon_s, 0.0 if response is None else response.lag_s)
+
+    def fly(
+        k: NDArray[np.int64] | slice, v: NDArray[np.float64], w: NDArray[np.float64]
+    ) -> NDArray[np.float64]:
+        if response is None:
+            return arcs(q[k], psi[k], v, w, tau)
+        return response.take(np.arange(n)[k]).arcs(q[k], psi[k], v, w, tau)
+
     rng = np.tile([law.v_min_mps, law.v_max_mps], (n, 1)) if v_range_mps is None else np.asarray(v_range_mps)
     if rng.shape != (n, 2):
         raise InputError(expected("v_range_mps", f"speed ranges of shape {(n, 2)}", rng.shape))
     held = (rng[:, 0] != law.v_min_mps) | (rng[:, 1] != law.v_max_mps)  # not what it is asked
     v_flown = np.clip(v_mps, rng[:, 0], rng[:, 1])
     if predicted_m is None:
-        path = arcs(q, psi, v_flown, omega_radps, tau)  # (n, K, 2): everyone flying its commands
+        path = fly(slice(None), v_flown, omega_radps)  # (n, K, 2): everyone flying its commands
     else:
         path = np.array(predicted_m, dtype=float)
         if path.shape != (n, len(tau), 2):
             raise InputError(expected("predicted_m", f"positions of shape {(n, len(tau), 2)}", path.shape))
-        if held.any():  # not where its plan says: where its speed takes it
-            path[held] = arcs(q[held], psi[held], v_flown[held], omega_radps[held], tau)
+        # a vehicle flying off its plan (its velocity now not its prediction's, by enough to
+        # stray GUARD_MARGIN of the safety distance over the horizon: a start, a turn it is
+        # late into) or not at its speeds is predicted by its commands, as it flies them
+        v_now = v_flown if response is None else np.asarray(response.v_now_mps, dtype=float)
+        v_now = np.where(np.isfinite(v_now), v_now, v_flown)
+        vel_now = v_now[:, None] * np.column_stack([np.cos(psi), np.sin(psi)])
+        vel_plan = (path[:, 1] - path[:, 0]) / float(tau[1] - tau[0])
+        astray = np.linalg.norm(vel_now - vel_plan, axis=1) * float(tau[-1]) > GUARD_MARGIN * safety_m
+        astray |= held
+        if astray.any():
+            path[astray] = fly(np.flatnonzero(astray), v_flown[astray], omega_radps[astray])
     tpath = tr.paths(tau)  # (m, K, 2)
     reach = guard + law.v_max_mps * float(tau[1] - tau[0])
     who = _conflicts(q, path, sel, marg, guard, reach)
@@ -299,10 +445,14 @@ def safety_filter(
         ws = np.where(np.isnan(w_opts), omega_radps[i], w_opts)
         vv, ww = (x.ravel() for x in np.meshgrid(vs, ws, indexing="ij"))  # (O,)
         flown = np.clip(vv, rng[i, 0], rng[i, 1])  # what each manoeuvre makes it fly
-        mine = arcs(
-            np.broadcast_to(q[i], (len(vv), 2)), np.full(len(vv), psi[i]), flown, ww, tau
-        )  # (O, K, 2)
-        if predicted_m is not None:  # its own commands: where the caller says they take it
+        if response is None:
+            mine = arcs(np.broadcast_to(q[i], (len(vv), 2)), np.full(len(vv), psi[i]), flown, ww, tau)
+        else:
+            mine = response.take(i).arcs(
+                np.broadcast_to(q[i], (len(vv), 2)), np.full(len(vv), psi[i]), flown, ww, tau
+            )
+        # mine: (O, K, 2)
+        if predicted_m is not None and not astray[i]:  # its own commands: where the caller says
             mine[_KEEP] = path[i]
         # who could come within guard of some manoeuvre: nearer than guard + its largest change
         dev = float(np.linalg.norm(mine - path[i], axis=-1).max())

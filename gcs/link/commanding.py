@@ -19,11 +19,21 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs.errors import LinkError
 from gcs.formation.law import LawParams
+from gcs.formation.safety import Response
 from gcs.link.frames import COURSE_MIN_SPEED_MPS, body_command
 from gcs.link.vehicle import VehicleLink
 from gcs.profiles import PlaneLimits, airspeed_for, arduplane_setpoints
 
-PLANE_PARAMS = ("AIRSPEED_MIN", "AIRSPEED_MAX", "ROLL_LIMIT_DEG")
+# the envelope, then how fast the vehicle answers: its roll time constant and TECS's climb and
+# sink rates (which bound how fast it changes speed); ArduPlane has all of them
+PLANE_PARAMS = (
+    "AIRSPEED_MIN",
+    "AIRSPEED_MAX",
+    "ROLL_LIMIT_DEG",
+    "RLL2SRV_TCONST",
+    "TECS_CLMB_MAX",
+    "TECS_SINK_MIN",
+)
 CAPS_ASKS = 5  # AUTOPILOT_VERSION requests before an unanswering vehicle is taken as velocity
 WIND_FRESH_S = 5.0  # vehicle seconds: an older WIND message gives way to the estimate
 # what an ArduPlane profile reads besides the states (airspeed, wind), and how often
@@ -72,7 +82,7 @@ def check_plane_limits(links: Sequence[VehicleLink], v_min_mps: float, v_max_mps
     """The fleet's common airspeed envelope and bank limit from each vehicle's parameters;
     :class:`LinkError` naming each vehicle whose envelope does not hold the law's speeds (it
     would refuse them)."""
-    lo, hi, roll = -math.inf, math.inf, math.inf
+    lo, hi, roll, tau, climb, sink = -math.inf, math.inf, math.inf, 0.0, math.inf, math.inf
     notes: list[str] = []
     for lk in links:
         p = lk.params
@@ -81,6 +91,9 @@ def check_plane_limits(links: Sequence[VehicleLink], v_min_mps: float, v_max_mps
             raise LinkError(f"connect: expected {', '.join(missing)} from vehicle {lk.name}, got no answer")
         lo, hi = max(lo, p["AIRSPEED_MIN"]), min(hi, p["AIRSPEED_MAX"])
         roll = min(roll, math.radians(p["ROLL_LIMIT_DEG"]))
+        # the slowest to answer sets the fleet's: the filter's predictions hold for all
+        tau = max(tau, p["RLL2SRV_TCONST"])
+        climb, sink = min(climb, p["TECS_CLMB_MAX"]), min(sink, p["TECS_SINK_MIN"])
         if v_min_mps < p["AIRSPEED_MIN"] - 1e-6 or v_max_mps > p["AIRSPEED_MAX"] + 1e-6:
             notes.append(
                 f"vehicle {lk.name}: AIRSPEED_MIN..MAX {p['AIRSPEED_MIN']:g}..{p['AIRSPEED_MAX']:g} m/s "
@@ -91,7 +104,7 @@ def check_plane_limits(links: Sequence[VehicleLink], v_min_mps: float, v_max_mps
             "limits: expected each vehicle's AIRSPEED_MIN..AIRSPEED_MAX to hold the scenario's speeds "
             "(it refuses airspeeds outside them), got " + "; ".join(notes[:5])
         )
-    return PlaneLimits(lo, hi, roll)
+    return PlaneLimits(lo, hi, roll, tau, climb, sink)
 
 
 def wind_of(lk: VehicleLink, now_s: float, speedup: float) -> tuple[float, float]:
@@ -160,6 +173,26 @@ class Commander:
             return self.air_speeds_mps
         lim = self.limits
         return None if lim is None else (lim.airspeed_min_mps, lim.airspeed_max_mps)
+
+    def response(
+        self, v_now_mps: NDArray[np.float64], omega_now_radps: NDArray[np.float64]
+    ) -> Response | None:
+        """How the vehicles answer a new command, for the safety filter: an ArduPlane rolls
+        into a turn through ``RLL2SRV_TCONST`` and changes speed at TECS's rates
+        (:meth:`PlaneLimits.accel_mps2`); None for the velocity profile (its vehicles take
+        their commands at once, as the paper's unicycles do)."""
+        lim = self.limits
+        if lim is None or self.profile == "velocity":
+            return None
+        v = np.asarray(v_now_mps, dtype=float).reshape(-1)
+        up, down = lim.accel_mps2(v)
+        return Response(
+            v,
+            np.asarray(omega_now_radps, dtype=float).reshape(-1),
+            np.full(len(v), max(lim.roll_tau_s, 0.0)),
+            np.maximum(up, 1e-3),
+            np.maximum(down, 1e-3),
+        )
 
     def by_course(self, links: Sequence[VehicleLink]) -> NDArray[np.bool_]:
         """:attr:`reads_course` per link."""

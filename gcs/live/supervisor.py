@@ -499,13 +499,11 @@ class Supervisor(SupervisorLoop):
     def _before_step(self, obs: Observation) -> None:
         m = self.mission
         self._flew |= obs.active
-        lost = (
-            self._flew & ~obs.active & np.isfinite(self._motion[0])
-            if self._motion
-            else np.zeros(self.n, dtype=bool)
-        )
+        mo = self._motion
+        lost = self._flew & ~obs.active & np.isfinite(mo[0]) if mo else np.zeros(self.n, dtype=bool)
         sigma = None if self.estimate is None else self.estimate.pos_sigma_m
         since = (obs.now_s - self._sent_t) * self.speedup
+        m.response = self.commander.response(mo[3], mo[4]) if mo else None
         m.traffic = fleet_traffic(
             self.cfg,
             self.commander.profile,
