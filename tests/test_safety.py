@@ -492,3 +492,18 @@ def test_a_vehicle_off_its_plan_is_judged_by_its_commands() -> None:
     )
     parallel[1] = q[1] + np.stack([-14.0 * tau, np.zeros_like(tau)], axis=-1)
     assert avoid(q, psi, v, w, SAFETY_M, LAW, predicted_m=parallel)[2].any()
+
+
+def test_a_lost_arduplanes_candidate_set_points_are_the_values_sent() -> None:
+    """The rows a lost ArduPlane is predicted along are the course and airspeed targets as they
+    were sent, not rounded to the step that tells them apart: encounter seed 10 rounded them to
+    0.25 m/s, and 160 s on the truth lay 17-24 m from both rows, inside the 5 m margins of
+    neither; a neighbour passed 0.28 m from it."""
+    from gcs.live.traffic import _spread
+
+    sent = np.array([13.37, 13.41, 14.02, 15.99])
+    assert np.array_equal(_spread(sent, 0.25, 4), sent)
+    assert np.array_equal(_spread(np.array([13.31, 13.30, 13.32]), 0.25, 4), [13.30])
+    many = np.linspace(0.0, 1.0, 101)
+    got = _spread(many, 0.01, 5)
+    assert len(got) == 5 and got[0] == 0.0 and got[-1] == pytest.approx(1.0) and set(got) <= set(many)

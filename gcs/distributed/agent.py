@@ -411,7 +411,12 @@ class Agent:
                 self.link.velocity(cmd.v_mps, cmd.omega_radps)
             else:
                 self.commander.send(
-                    [self.link], np.array([cmd.v_mps]), np.array([cmd.omega_radps]), now, self.speedup
+                    [self.link],
+                    np.array([cmd.v_mps]),
+                    np.array([cmd.omega_radps]),
+                    now,
+                    self.speedup,
+                    None if s.own is None else np.array([s.own[2]]),  # the course where it acts
                 )
             self._cmd_hist.add(now, cmd.v_mps, cmd.omega_radps, self.speedup)
             if self._last_cmd_s is not None:

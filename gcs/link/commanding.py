@@ -20,7 +20,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from gcs.errors import LinkError
 from gcs.formation.law import LawParams
 from gcs.formation.safety import Response
-from gcs.link.frames import COURSE_MIN_SPEED_MPS, body_command
+from gcs.link.frames import COURSE_MIN_SPEED_MPS, body_command, planar_to_ned
 from gcs.link.vehicle import VehicleLink
 from gcs.profiles import PlaneLimits, airspeed_for, arduplane_setpoints
 
@@ -205,8 +205,13 @@ class Commander:
         omega_radps: NDArray[np.float64],
         now_s: float,
         speedup: float,
+        psi_rad: NDArray[np.float64] | None = None,
     ) -> None:
-        """``links[i]`` gets ``(v_mps[i], omega_radps[i])`` (the paper's frame)."""
+        """``links[i]`` gets ``(v_mps[i], omega_radps[i])`` (the paper's frame). ``psi_rad``:
+        the course each flies when the command acts (the paper's frame: the state the law
+        read, carried through the loop delay), which the course target turns from; None or
+        NaN: the course of its latest telemetry (one loop delay old: in a turn the target then
+        lags the vehicle by ``omega`` times the delay and the turn comes out short)."""
         if self.profile == "velocity" and self.air_speeds_mps is None:
             for lk, v, w in zip(links, v_mps.tolist(), omega_radps.tolist(), strict=True):
                 lk.velocity(v, w)
@@ -217,6 +222,8 @@ class Commander:
             t = lk.tel
             gs = math.hypot(t.vn_mps, t.ve_mps)
             course[i] = math.atan2(t.ve_mps, t.vn_mps) if gs > COURSE_MIN_SPEED_MPS else t.yaw_rad
+            if psi_rad is not None and math.isfinite(psi_rad[i]):
+                course[i] = float(planar_to_ned(0.0, 0.0, psi_rad[i])[2])
             wn[i], we[i] = wind_of(lk, now_s, speedup)
             rate[i] = body_command(0.0, omega_radps[i])[2]  # NED yaw rate, clockwise positive
         if self.air_speeds_mps is not None:

@@ -553,11 +553,9 @@ class Supervisor(SupervisorLoop):
     ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Send each active vehicle its command; remember what was sent for the prediction."""
         active, now = obs.active, obs.now_s
-        links = self.by_agent
-        idx = np.flatnonzero(active).tolist()
-        self.commander.send(
-            [links[k] for k in idx], cmd.v_mps[active], cmd.omega_radps[active], now, self.speedup
-        )
+        lks = [self.by_agent[k] for k in np.flatnonzero(active).tolist()]
+        a = active  # each turns from its course where the command acts
+        self.commander.send(lks, cmd.v_mps[a], cmd.omega_radps[a], now, self.speedup, obs.psi_rad[a])
         self._last_cmd_t = np.where(active, now, np.nan)
         self._sent_t = np.where(active, now, self._sent_t)  # each vehicle's last command, kept
         sent_v = np.where(active, cmd.v_mps, np.nan)

@@ -104,6 +104,10 @@ def _held_setpoints(
 
 
 def _spread(values: NDArray[np.float64], step: float, k: int) -> NDArray[np.float64]:
-    """At most ``k`` of the distinct ``values`` (to ``step``), their least and greatest included."""
-    u = np.unique(np.round(np.asarray(values, dtype=float) / step) * step)
+    """At most ``k`` of the distinct ``values`` (told apart to ``step``: the least of each
+    group), the least and the greatest group included, each as it was sent (a course rounded to
+    0.01 rad put a vehicle flying it for 160 s at 13 m/s 21 m aside)."""
+    x = np.sort(np.asarray(values, dtype=float))
+    _, first = np.unique(np.round(x / step), return_index=True)
+    u = x[first]
     return u if len(u) <= k else u[np.round(np.linspace(0, len(u) - 1, k)).astype(int)]
