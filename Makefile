@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo j3cub test lint bench delays spread sweep-rendezvous sweep-j3cub sweep-wind sweep-lost sweep-encounters clean
+.PHONY: demo j3cub test lint bench delays spread sweep-rendezvous sweep-j3cub sweep-wind sweep-lost lost-live sweep-encounters clean
 
 $(STAMP): pyproject.toml setup.py gcs/planning/_dubins_c.c constraints.txt
 	$(PY) -m venv $(VENV)
@@ -43,6 +43,10 @@ sweep-wind: $(STAMP)  # Example 1 in wind from 8 directions and with noise, 3 se
 
 sweep-lost: $(STAMP)  # the 16-vehicle chaotic rendezvous with one vehicle cut off during the assembly, 15 runs (docs/results.md), ~4 min
 	$(BIN)/python bench/lost_sweep.py --jobs 2
+
+lost-live: $(STAMP)  # the same live in real time, 5 runs each: an agent process SIGKILLed (distributed), a link cut (centralised) (docs/results.md), ~1.5 h
+	$(BIN)/python bench/lost_live.py --runs 5 --mode distributed
+	$(BIN)/python bench/lost_live.py --runs 5 --mode centralised
 
 sweep-encounters: $(STAMP)  # 1,000 seeded encounters on fixed wings, each in both modes: delay, noise, a lost vehicle or an intruder (docs/results.md), ~30 h on 2 cores
 	$(BIN)/python bench/encounter_sweep.py --seeds 0:1000 --jobs 2 --json runs/encounters.jsonl
