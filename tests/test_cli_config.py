@@ -158,3 +158,31 @@ def test_every_assembly_key_reaches_its_own_field(tmp_path: Path) -> None:
     p.write_text(tomli_w.dumps(doc))
     a = config.load(p).assembly
     assert (a.turn_fraction, a.guidance_after_push, a.repel, a.objective) == (0.6, False, False, "sum")
+
+
+def test_the_failsafe_hold_speed_is_the_vehicles_cruise(tmp_path: Path) -> None:
+    """``[live] failsafe_hold_mps``: the speed a velocity autopilot holds its heading at after
+    its commands time out. Unset, it is ``[sim] cruise_mps``, else the pool's own default
+    ``(v_min + v_max) / 2``; the law's ``c`` (which the prediction took before) put a lost
+    vehicle of the 16-vehicle chaotic rendezvous 7 m from where it loitered, and a neighbour
+    13.5 m from it (safety 15 m)."""
+    import tomllib
+
+    import tomli_w
+
+    doc = tomllib.loads((ROOT / "configs" / "rendezvous-16-chaotic.toml").read_text())
+    p = tmp_path / "a.toml"
+
+    def hold(d: dict) -> float | None:
+        p.write_text(tomli_w.dumps(d))
+        return config.load(p).live.failsafe_hold_mps
+
+    lim = doc["limits"]
+    assert hold(doc) == pytest.approx((lim["v_min_mps"] + lim["v_max_mps"]) / 2.0)
+    doc["sim"] = {"cruise_mps": 9.0}
+    assert hold(doc) == 9.0
+    doc["live"]["failsafe_hold_mps"] = 12.0
+    assert hold(doc) == 12.0
+    doc["live"]["failsafe_hold_mps"] = 40.0
+    with pytest.raises(ConfigError, match=r"live\.failsafe_hold_mps"):
+        hold(doc)

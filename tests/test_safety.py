@@ -507,3 +507,21 @@ def test_a_lost_arduplanes_candidate_set_points_are_the_values_sent() -> None:
     many = np.linspace(0.0, 1.0, 101)
     got = _spread(many, 0.01, 5)
     assert len(got) == 5 and got[0] == 0.0 and got[-1] == pytest.approx(1.0) and set(got) <= set(many)
+
+
+def test_a_lost_velocity_vehicle_holds_its_heading_at_its_cruise() -> None:
+    """A velocity autopilot that stops hearing its ground station flies its last command for
+    ``command_ttl_s``, then holds its heading at its cruise (``hold_mps``) for
+    ``failsafe_hold_s``, then loiters: 2 s at 11.5 m/s, not at c = 12 m/s below (the pool's
+    vehicles cruise at ``(v_min + v_max) / 2`` unless told otherwise)."""
+    from gcs.formation.lost import lost_vehicles
+
+    def at(t: float, hold_mps: float | None) -> np.ndarray:
+        tr = lost_vehicles(
+            LAW, False, 0.5, 2.0, 0.0, np.zeros((1, 2)), np.zeros(1), np.array([14.0]), np.zeros(1),
+            np.zeros(1), np.zeros(1), ("vehicle 1",), hold_mps=hold_mps,
+        )  # fmt: skip
+        return tr.positions(np.array([t]))[0][0, 0]
+
+    assert at(2.5, 11.5) == pytest.approx([0.5 * 14.0 + 2.0 * 11.5, 0.0])
+    assert at(2.5, None) == pytest.approx([0.5 * 14.0 + 2.0 * LAW.c_mps, 0.0])

@@ -7,6 +7,7 @@ files are in degrees (``*_deg``); the dataclasses carry radians.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import tomllib
 from collections.abc import Mapping
@@ -258,6 +259,10 @@ class LiveConfig:
     # the velocity profile's speeds as airspeeds, the wind added by the law's course
     # ("auto": for fixed-wing vehicles, which fly through the air; a multirotor holds ground velocity)
     wind_compensation: str = "auto"
+    # the speed a velocity autopilot holds its heading at once its commands time out (its
+    # cruise: SIM_CRUISE / AIRSPEED_CRUISE); unset: [sim] cruise_mps, else the pool's own
+    # default (v_min + v_max) / 2 (resolved when the scenario is read)
+    failsafe_hold_mps: float | None = None
 
     def vehicle_url(self, k: int) -> str:
         """Vehicle ``k``'s address: ``urls[k - 1]``, else ``udpout:host:(base_port + k)``."""
@@ -479,9 +484,12 @@ def parse(data: Mapping[str, Any], source: str = "") -> ScenarioConfig:
         paper[int(key)] = paper_tab.vector(key, None)
     report = ReportConfig(agents, repsec.number("safety_distance_m", 1.0, lo=0.0), paper)
     repsec.check_unknown()
-    live = _live(root.table("live"), formation.n)
+    live = _live(root.table("live"), formation.n, v_min, v_max)
     ssec = root.table("sim")
     sim = parse_sim(ssec.data, ssec.number, v_min, v_max)
+    if live.failsafe_hold_mps is None:  # as the pool's vehicles cruise (sim/cli.py's default)
+        cruise = sim.cruise_mps if sim.cruise_mps is not None else (v_min + v_max) / 2.0
+        live = dataclasses.replace(live, failsafe_hold_mps=cruise)
     fisec = root.table("filter")
     filt = parse_filter(fisec.data, fisec.number)
     bus = parse_bus(root.table("bus").data, base_dir=str(FsPath(source).parent) if source else ".")
@@ -509,7 +517,7 @@ def parse(data: Mapping[str, Any], source: str = "") -> ScenarioConfig:
     )
 
 
-def _live(sec: _Section, n: int) -> LiveConfig:
+def _live(sec: _Section, n: int, v_min_mps: float, v_max_mps: float) -> LiveConfig:
     urls = sec._get("urls", [])
     if not isinstance(urls, list) or not all(isinstance(u, str) for u in urls):
         raise ConfigError(f"live.urls: expected a list of link URLs, got {describe(urls)}")
@@ -566,6 +574,11 @@ def _live(sec: _Section, n: int) -> LiveConfig:
         sockets=sec.string("sockets", "shared", choices=("shared", "per-vehicle")),
         command=sec.string("command", "auto", choices=("auto", *PROFILES)),
         wind_compensation=sec.string("wind_compensation", "auto", choices=("auto", "on", "off")),
+        failsafe_hold_mps=(
+            sec.number("failsafe_hold_mps", lo=v_min_mps, hi=v_max_mps)
+            if "failsafe_hold_mps" in sec.data
+            else None
+        ),
     )
     sec.check_unknown()
     return live

@@ -259,4 +259,5 @@ def _lost(
         age,
         age,  # its last command went with its last state
         tuple(f"vehicle {j}" for j in states),
+        hold_mps=live.failsafe_hold_mps,
     )

@@ -77,12 +77,14 @@ def lost_vehicles(
     ids: tuple[str, ...],
     wind_xy_mps: NDArray[np.float64] | None = None,
     pos_sigma_m: NDArray[np.float64] | None = None,
+    hold_mps: float | None = None,
 ) -> Traffic:
     """Traffic for vehicles last measured at ``q_m`` (m, 2), ``course_rad``, ``v_mps``,
     ``omega_radps`` (m,) ``age_s`` ago (vehicle s), each ``since_command_s`` after its last
     command, carried to now as its autopilot flies on without commands: its last command until
-    ``command_ttl_s`` after it, then straight on at ``c`` (``straight``: for good; else for
-    ``failsafe_hold_s``, then a loiter on ``loiter_radius_m``); ``wind_xy_mps`` (m, 2, planar)
+    ``command_ttl_s`` after it, then straight on (``straight``: at its speed, for good; else at
+    ``hold_mps``, its autopilot's cruise (None: ``c``), for ``failsafe_hold_s``, then a loiter
+    on ``loiter_radius_m``); ``wind_xy_mps`` (m, 2, planar)
     the wind it drifts with, ``pos_sigma_m`` (m,) a filter's sigmas (3 of them count as
     margin, with :func:`drift_margin_m` of the age)."""
     age = np.clip(np.nan_to_num(np.asarray(age_s, dtype=float), nan=AGE_CAP_S), 0.0, None)
@@ -105,7 +107,7 @@ def lost_vehicles(
         command,
         hold,
         law,
-        v if straight else None,
+        v if straight else hold_mps,
         loiter_radius_m,
         wind_xy_mps,
         ids,

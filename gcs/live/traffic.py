@@ -70,6 +70,7 @@ def fleet_traffic(
                 tuple(f"vehicle {k + 1}" for k in np.repeat(who, rep)),
                 wind[:, ::-1],  # (north, east) -> planar (east, north)
                 sigma,
+                cfg.live.failsafe_hold_mps,
             )
         )
     heard = [
