@@ -29,6 +29,7 @@ from gcs.formation.lost import flies_straight, lost_vehicles
 from gcs.formation.safety import Response, Traffic, drift_margin_m, safety_filter
 from gcs.formation.shapes import slot_shift_m
 from gcs.link.adsb import adsb_traffic
+from gcs.link.commanding import response_of
 from gcs.predict import carry
 
 if TYPE_CHECKING:
@@ -212,27 +213,14 @@ class KeepClear:
 
 
 def _response(agents: Sequence[Agent]) -> Response | None:
-    """How the agents' vehicles answer a new command (:meth:`Commander.response` of each, from
-    what it flew when measured); one that takes its commands at once (the velocity profile)
-    answers with no lag. None when none of them lags."""
-    parts = []
-    for a in agents:
-        v, w = a.measured
-        r = None if a.commander is None else a.commander.response(np.array([v]), np.array([w]))
-        parts.append(
-            r
-            if r is not None
-            else Response(np.array([v]), np.array([w]), np.zeros(1), np.full(1, 1e6), np.full(1, 1e6))
-        )
-    if all(a.commander is None or a.commander.limits is None for a in agents):
-        return None
-    cat = np.concatenate
-    return Response(
-        *(
-            cat([getattr(p, f) for p in parts])
-            for f in ("v_now_mps", "omega_now_radps", "turn_lag_s", "accel_up_mps2", "accel_down_mps2")
-        )
-    )
+    """How the agents' vehicles answer a new command (:func:`response_of`, from what each flew
+    when measured); an agent with no ArduPlane profile yet takes its commands at once."""
+    lims = [
+        None if a.commander is None or a.commander.profile == "velocity" else a.commander.limits
+        for a in agents
+    ]
+    v = np.array([a.measured[0] for a in agents])
+    return response_of(lims, v, np.array([a.measured[1] for a in agents]))
 
 
 def _lost(

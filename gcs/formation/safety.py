@@ -88,9 +88,10 @@ def arcs(
     omega_radps: NDArray[np.float64],
     tau_s: NDArray[np.float64],
 ) -> NDArray[np.float64]:
-    """Positions after flying ``v``, ``omega`` (held) for ``tau_s`` (K,) from ``q``, ``psi``:
-    ``q`` (..., 2) and the rest (...,) broadcast, shape (..., K, 2) (exact arcs: the chord is
-    ``v tau sinc(omega tau / 2)`` along the mean heading)."""
+    """Positions after flying ``v``, ``omega`` (held) for ``tau_s`` (K,), or each its own
+    (..., K), from ``q``, ``psi``: ``q`` (..., 2) and the rest (...,) broadcast, shape
+    (..., K, 2) (exact arcs: the chord is ``v tau sinc(omega tau / 2)`` along the mean
+    heading)."""
     tau = np.asarray(tau_s, dtype=float)
     v, w, p = (np.asarray(a, dtype=float)[..., None] for a in (v_mps, omega_radps, psi))
     half = 0.5 * w * tau
@@ -119,8 +120,11 @@ class Response:
     accel_up_mps2: NDArray[np.float64]
     accel_down_mps2: NDArray[np.float64]
 
+    def __len__(self) -> int:
+        return len(np.asarray(self.v_now_mps).reshape(-1))
+
     def __post_init__(self) -> None:
-        n = len(np.asarray(self.v_now_mps).reshape(-1))
+        n = len(self)
         for name in ("omega_now_radps", "turn_lag_s", "accel_up_mps2", "accel_down_mps2"):
             a = np.asarray(getattr(self, name), dtype=float)
             if a.shape != (n,):
@@ -156,26 +160,13 @@ class Response:
         """:func:`arcs` of the manoeuvres ``v``, ``omega`` (O, n) or (n,) as these vehicles fly
         them from now: shape (..., n, K, 2)."""
         v1, w1 = np.asarray(v_mps, dtype=float), np.asarray(omega_radps, dtype=float)
-        v0, w0 = (
-            np.nan_to_num(np.asarray(self.v_now_mps, dtype=float), nan=0.0),
-            np.nan_to_num(np.asarray(self.omega_now_radps, dtype=float)),
-        )
-        v0 = np.where(np.isfinite(np.asarray(self.v_now_mps, dtype=float)), v0, v1)
+        v_now = np.asarray(self.v_now_mps, dtype=float)
+        v0 = np.where(np.isfinite(v_now), v_now, v1)  # not measured yet: at its command
+        w0 = np.nan_to_num(np.asarray(self.omega_now_radps, dtype=float))
         a = np.where(v1 >= v0, self.accel_up_mps2, self.accel_down_mps2)
         ramp = np.abs(v1 - v0) / a
         t_w = np.broadcast_to(np.asarray(self.turn_lag_s, dtype=float), np.shape(ramp))
         return lagged_arcs(q, psi, v0, w0, v1, w1, tau_s, ramp, t_w)
-
-
-def _chord(
-    psi: NDArray[np.float64], v: NDArray[np.float64], w: NDArray[np.float64], d: NDArray[np.float64]
-) -> NDArray[np.float64]:
-    """The displacement (..., K, 2) of flying ``v``, ``w`` (...,) from heading ``psi`` (...,)
-    for ``d`` (..., K) seconds: an exact arc."""
-    v, w, p = (np.asarray(x, dtype=float)[..., None] for x in (v, w, psi))
-    half = 0.5 * w * d
-    chord = v * d * np.sinc(half / np.pi)
-    return np.stack([chord * np.cos(p + half), chord * np.sin(p + half)], axis=-1)
 
 
 def lagged_arcs(
@@ -210,7 +201,7 @@ def lagged_arcs(
         v = np.where(mid < s1, v0, np.where(mid < s2, 0.5 * (v0 + v1), v1))
         w = np.where(mid < tw, w0, w1)
         d = np.clip(t - a[..., None], 0.0, (b - a)[..., None])
-        step = step + _chord(head, v, w, d)
+        step = step + arcs(np.zeros(2), head, v, w, d)
         head = head + w * np.where(np.isfinite(b), b - a, 0.0)
     return np.asarray(q, dtype=float)[..., None, :] + step
 
@@ -393,10 +384,8 @@ def safety_filter(
     guard = safety_m * (1.0 + GUARD_MARGIN)
     marg = np.broadcast_to(np.nan_to_num(np.asarray(margin_m, dtype=float)), (n,))
     tm = np.nan_to_num(np.asarray(tr.margin_m, dtype=float))
-    if response is not None and len(np.asarray(response.v_now_mps).reshape(-1)) != n:
-        raise InputError(
-            expected("response", f"{n} vehicles", len(np.asarray(response.v_now_mps).reshape(-1)))
-        )
+    if response is not None and len(response) != n:
+        raise InputError(expected("response", f"{n} vehicles", len(response)))
     tau = guard_times(safety_m, law, horizon_s, 0.0 if response is None else response.lag_s)
 
     def fly(
@@ -445,13 +434,7 @@ def safety_filter(
         ws = np.where(np.isnan(w_opts), omega_radps[i], w_opts)
         vv, ww = (x.ravel() for x in np.meshgrid(vs, ws, indexing="ij"))  # (O,)
         flown = np.clip(vv, rng[i, 0], rng[i, 1])  # what each manoeuvre makes it fly
-        if response is None:
-            mine = arcs(np.broadcast_to(q[i], (len(vv), 2)), np.full(len(vv), psi[i]), flown, ww, tau)
-        else:
-            mine = response.take(i).arcs(
-                np.broadcast_to(q[i], (len(vv), 2)), np.full(len(vv), psi[i]), flown, ww, tau
-            )
-        # mine: (O, K, 2)
+        mine = fly(np.full(len(vv), i), flown, ww)  # (O, K, 2): each manoeuvre as it flies it
         if predicted_m is not None and not astray[i]:  # its own commands: where the caller says
             mine[_KEEP] = path[i]
         # who could come within guard of some manoeuvre: nearer than guard + its largest change

@@ -137,6 +137,27 @@ def air_relative(requested: str, links: Sequence[VehicleLink]) -> bool:
     return bool(links) and all(lk.tel.mav_type == mavlink.MAV_TYPE_FIXED_WING for lk in links)
 
 
+AT_ONCE_MPS2 = 1e6  # the speed rate of a vehicle that takes its commands at once
+
+
+def response_of(
+    limits: Sequence[PlaneLimits | None], v_now_mps: NDArray[np.float64], omega_now_radps: NDArray[np.float64]
+) -> Response | None:
+    """How each vehicle answers a new command, for the safety filter: an ArduPlane (its
+    limits) rolls into a turn through ``RLL2SRV_TCONST`` and changes speed at TECS's rates
+    (:meth:`PlaneLimits.accel_mps2`); one flown by the velocity profile (None) takes its
+    commands at once, as the paper's unicycles do. None when none of them lags."""
+    if all(lim is None for lim in limits):
+        return None
+    v = np.asarray(v_now_mps, dtype=float).reshape(-1)
+    lag, up, down = np.zeros(len(v)), np.full(len(v), AT_ONCE_MPS2), np.full(len(v), AT_ONCE_MPS2)
+    for k, lim in enumerate(limits):
+        if lim is not None:
+            a_up, a_down = lim.accel_mps2(v[k : k + 1])
+            lag[k], up[k], down[k] = max(lim.roll_tau_s, 0.0), max(a_up[0], 1e-3), max(a_down[0], 1e-3)
+    return Response(v, np.asarray(omega_now_radps, dtype=float).reshape(-1), lag, up, down)
+
+
 class Commander:
     """Sends each vehicle its command in the resolved profile. The velocity profile sends the
     law's numbers unchanged, as the paper's vehicles take them, unless ``air_speeds_mps`` (the
@@ -177,22 +198,10 @@ class Commander:
     def response(
         self, v_now_mps: NDArray[np.float64], omega_now_radps: NDArray[np.float64]
     ) -> Response | None:
-        """How the vehicles answer a new command, for the safety filter: an ArduPlane rolls
-        into a turn through ``RLL2SRV_TCONST`` and changes speed at TECS's rates
-        (:meth:`PlaneLimits.accel_mps2`); None for the velocity profile (its vehicles take
-        their commands at once, as the paper's unicycles do)."""
-        lim = self.limits
-        if lim is None or self.profile == "velocity":
-            return None
-        v = np.asarray(v_now_mps, dtype=float).reshape(-1)
-        up, down = lim.accel_mps2(v)
-        return Response(
-            v,
-            np.asarray(omega_now_radps, dtype=float).reshape(-1),
-            np.full(len(v), max(lim.roll_tau_s, 0.0)),
-            np.maximum(up, 1e-3),
-            np.maximum(down, 1e-3),
-        )
+        """How the vehicles answer a new command, for the safety filter (:func:`response_of`,
+        every vehicle on this commander's limits)."""
+        lim = None if self.profile == "velocity" else self.limits
+        return response_of([lim] * len(np.asarray(v_now_mps).reshape(-1)), v_now_mps, omega_now_radps)
 
     def by_course(self, links: Sequence[VehicleLink]) -> NDArray[np.bool_]:
         """:attr:`reads_course` per link."""
