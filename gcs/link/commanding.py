@@ -151,10 +151,10 @@ def response_of(
         return None
     v = np.asarray(v_now_mps, dtype=float).reshape(-1)
     lag, up, down = np.zeros(len(v)), np.full(len(v), AT_ONCE_MPS2), np.full(len(v), AT_ONCE_MPS2)
-    for k, lim in enumerate(limits):
-        if lim is not None:
-            a_up, a_down = lim.accel_mps2(v[k : k + 1])
-            lag[k], up[k], down[k] = max(lim.roll_tau_s, 0.0), max(a_up[0], 1e-3), max(a_down[0], 1e-3)
+    for lim in {id(x): x for x in limits if x is not None}.values():  # vehicles of one limits at once
+        on = np.array([x is lim for x in limits])
+        a_up, a_down = lim.accel_mps2(v[on])
+        lag[on], up[on], down[on] = max(lim.roll_tau_s, 0.0), np.maximum(a_up, 1e-3), np.maximum(a_down, 1e-3)
     return Response(v, np.asarray(omega_now_radps, dtype=float).reshape(-1), lag, up, down)
 
 
