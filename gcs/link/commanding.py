@@ -227,12 +227,13 @@ class Commander:
             return
         n = len(links)
         course, wn, we, rate = (np.empty(n) for _ in range(4))
+        acting = np.full(n, np.nan) if psi_rad is None else planar_to_ned(0.0, 0.0, psi_rad)[2]
         for i, lk in enumerate(links):
             t = lk.tel
             gs = math.hypot(t.vn_mps, t.ve_mps)
             course[i] = math.atan2(t.ve_mps, t.vn_mps) if gs > COURSE_MIN_SPEED_MPS else t.yaw_rad
-            if psi_rad is not None and math.isfinite(psi_rad[i]):
-                course[i] = float(planar_to_ned(0.0, 0.0, psi_rad[i])[2])
+            if math.isfinite(acting[i]):
+                course[i] = acting[i]
             wn[i], we[i] = wind_of(lk, now_s, speedup)
             rate[i] = body_command(0.0, omega_radps[i])[2]  # NED yaw rate, clockwise positive
         if self.air_speeds_mps is not None:
