@@ -96,6 +96,7 @@ def draw(seed: int) -> dict[str, Any]:
             "yaw_noise_rad": math.radians(noise_m),
         },
     }
+    data["gains"], data["law"] = tuned(data, total_s)
     faults: dict[str, dict[str, Any]] = {}
     if total_s * share > 0.0:
         faults["down"] = {"latency_s": total_s * share}
@@ -116,6 +117,31 @@ def draw(seed: int) -> dict[str, Any]:
         "faults": faults,
         "event": event,
     }
+
+
+def tuned(data: dict[str, Any], delay_s: float) -> tuple[dict[str, Any], dict[str, Any]]:
+    """The ``[gains]`` and ``[law]`` tables ``gcs check`` suggests for ``data``'s vehicles and a
+    loop ``delay_s`` longer (the paper's law, unchanged where its loop gain already fits), as a
+    user who heeds its ``loop_gain`` finding flies them: fixed wings answer in about half a
+    second, and the paper's gains (``m`` 3, blocks up to 1 /s, ``L`` 1 m) make the formation
+    weave, and the distributed agents never settle (docs/results.md)."""
+    from gcs import config
+    from gcs.formation.cache import cached_design
+    from gcs.formation.law import LawGraph, loop_gains_per_s, tuned_for_response
+    from gcs.preflight import response_time_s
+
+    cfg = config.parse(data)
+    law = cfg.law
+    d = cached_design(cfg.formation, cfg.gains.method, cfg.gains.gain_max_per_s, cfg.gains.formulation)
+    blocks, distance = loop_gains_per_s(LawGraph.build(cfg.formation, d), law)
+    worst = int(np.argmax(blocks + distance))
+    tau = response_time_s(cfg) + delay_s
+    if (blocks[worst] + distance[worst]) * tau < 1.0:
+        return dict(data.get("gains", {})), dict(data["law"])
+    g, m, length = tuned_for_response(
+        float(blocks[worst]), float(distance[worst]), tau, law.c_mps, law.m, cfg.gains.gain_max_per_s
+    )
+    return {"gain_max_per_s": g}, {**data["law"], "m": m, "turn_length_m": length}
 
 
 def fly(seed: int, mode: str = "centralised") -> dict[str, Any]:

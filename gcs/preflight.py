@@ -13,9 +13,23 @@ import numpy as np
 
 from gcs.config import ScenarioConfig
 from gcs.formation.gains import GainDesign
+from gcs.formation.law import LawGraph, loop_gains_per_s, tuned_for_response
 from gcs.profiles import ground_speed_range
 
 MIN_RATE_PER_S = 0.01  # slower than this (a time constant above 100 s) the formation barely converges
+ARDUPLANE_ROLL_TAU_S = 0.5  # ArduPlane's RLL2SRV_TCONST default: the turn lag of a plane not simulated here
+
+
+def response_time_s(cfg: ScenarioConfig) -> float:
+    """How long after a command its vehicle answers it, as the law's loop sees it: half a
+    control period (a held command) plus the vehicle's turn lag (``[sim]`` ``lag_omega_s`` of a
+    unicycle, ``roll_tau_s`` of a fixed wing, else ArduPlane's default ``RLL2SRV_TCONST``)."""
+    s = cfg.sim
+    if s.vehicle == "unicycle" and not cfg.live.command.startswith("arduplane"):
+        lag = s.lag_omega_s or 0.0
+    else:
+        lag = s.roll_tau_s if s.roll_tau_s is not None else ARDUPLANE_ROLL_TAU_S
+    return 0.5 / cfg.live.rate_hz + lag
 
 
 @dataclass(frozen=True)
@@ -65,6 +79,7 @@ def preflight(cfg: ScenarioConfig, design: GainDesign) -> list[Finding]:
         )
     )
     out.append(Finding("time_constant_s", 1.0 / rate if rate > 0 else None, "1 / rate", True, ""))
+    out.append(_loop_gain(cfg, design))
     # steady lateral authority of the saturated law (eqs. 21-22): the heading leaves p by at
     # most asin(omega_max L / c), so a lateral error closes at most at omega_max L
     offset = math.degrees(math.asin(min(1.0, law.omega_max_radps * law.turn_length_m / law.c_mps)))
@@ -162,6 +177,30 @@ def preflight(cfg: ScenarioConfig, design: GainDesign) -> list[Finding]:
             )
         )
     return out
+
+
+def _loop_gain(cfg: ScenarioConfig, design: GainDesign) -> Finding:
+    """The law's loop gain times the vehicles' response time (:func:`tuned_for_response`)."""
+    law = cfg.law
+    blocks, distance = loop_gains_per_s(LawGraph.build(cfg.formation, design), law)
+    k = blocks + distance
+    worst = int(np.argmax(k))
+    tau = response_time_s(cfg)
+    g, m, length = tuned_for_response(
+        float(blocks[worst]), float(distance[worst]), tau, law.c_mps, law.m, cfg.gains.gain_max_per_s
+    )
+    value = float(k[worst]) * tau
+    return Finding(
+        "loop_gain",
+        value,
+        "< 1: K tau, the law's gain from a position error (K, 1/s, its largest: agent "
+        f"{worst + 1}) times the vehicle's response time (tau {tau:.3g} s)",
+        value < 1.0,
+        f"agent {worst + 1}'s law answers a position error at {k[worst]:.3g} /s, and its vehicle "
+        f"answers a command in about {tau:.3g} s: the loop is unstable (K tau = {value:.3g} >= 1), "
+        "the commands chatter between their limits and the shape weaves; for this response try "
+        f"[gains] gain_max_per_s = {g:.3g}, [law] m = {m:.4g}, turn_length_m = {length:.3g}",
+    )
 
 
 def _ranges(degrees: np.ndarray) -> str:

@@ -271,3 +271,42 @@ def keep_gaps(
     q = np.where(active[:, None], q_m, np.asarray(slots_m, dtype=float) + shift)
     v, w = formation_step(q, np.where(active, psi_rad, 0.0), graph, params, p)
     return np.where(active, v, np.nan), np.where(active, w, np.nan)
+
+
+def loop_gains_per_s(graph: LawGraph, params: LawParams) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Per agent, the largest gains (1/s) from a position error to the velocity ``u_i`` the law
+    asks for (eq. 5 linearised at the shape; each edge's part at most this, whatever its
+    direction), summed over its neighbours: its gain blocks' norms, and the distance term's
+    slopes ``f'(0) d* = d* / m``. The loop gain ``K`` is their sum."""
+    blocks = np.bincount(graph.src, np.hypot(graph.a, graph.b), graph.n)
+    return blocks, np.bincount(graph.src, graph.d_star_m / params.m, graph.n)
+
+
+def tuned_for_response(
+    blocks_per_s: float,
+    distance_per_s: float,
+    response_s: float,
+    c_mps: float,
+    m: float,
+    gain_max_per_s: float,
+) -> tuple[float, float, float]:
+    """``(gain_max_per_s, m, turn_length_m)`` that fly a vehicle answering in ``response_s``
+    (half a control period, its turn lag and any loop delay not compensated), from one agent's
+    loop gains (:func:`loop_gains_per_s`).
+
+    Linearised, a lateral error ``y`` flies ``y' = c psi`` and the turn rate follows ``(-K y -
+    c psi) / L`` through a first-order lag ``tau``: ``tau L s^3 + L s^2 + c s + c K = 0``,
+    stable (Routh) only while ``K tau < 1``. Its turn loop ``c / L`` stays below ``1 / tau``
+    for ``L >= c tau``, and its damping ``sqrt(c / (K L)) / 2`` is at least ``1 / sqrt(2)`` for
+    ``L <= c / (2 K)``. At ``K tau = 1/4`` the two leave ``[c tau, 2 c tau]``, and ``L`` is its
+    middle on a log scale. Of that ``K``, the gain blocks (which hold the shape) keep up to half
+    and the distance term (which holds its size) gets the rest; parts already within it are kept."""
+    if not (blocks_per_s >= 0 and distance_per_s > 0 and response_s > 0):
+        raise InputError(
+            expected("blocks_per_s/distance_per_s/response_s", "positive numbers",
+                     (blocks_per_s, distance_per_s, response_s))
+        )  # fmt: skip
+    budget = 0.25 / response_s
+    k_blocks = min(1.0, 0.5 * budget / blocks_per_s) if blocks_per_s > 0 else 1.0
+    k_distance = min(1.0, (budget - k_blocks * blocks_per_s) / distance_per_s)
+    return gain_max_per_s * k_blocks, m / k_distance, math.sqrt(2.0) * c_mps * response_s
