@@ -343,8 +343,18 @@ class Fleet:
     # ------------------------------------------------------------------ operator verbs
 
     def arm(self) -> None:
-        """Telemetry rates, GUIDED and arm on every vehicle (a refusal names the vehicle and why)."""
+        """Telemetry rates, GUIDED and arm on every vehicle (a refusal names the vehicle and why).
+        A law faster than the vehicles answer (``gcs check``'s ``loop_gain``, with an
+        ArduPlane's own ``RLL2SRV_TCONST``) is said as an event."""
         self.supervisor.prepare()
+        from gcs.preflight import loop_gain
+
+        com = getattr(self.supervisor, "commander", None)
+        lim = None if com is None else com.limits
+        f = loop_gain(self.cfg, self.design, None if lim is None else lim.roll_tau_s)
+        if not f.ok:
+            log.warning("law: %s", f.problem)
+            self.supervisor.event(f"law: {f.problem}")
 
     def assemble(self, timeout_s: float | None = None, **kw: Any) -> float:
         """Fly the rendezvous (if configured) and formation control until the formation is

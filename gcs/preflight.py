@@ -20,12 +20,15 @@ MIN_RATE_PER_S = 0.01  # slower than this (a time constant above 100 s) the form
 ARDUPLANE_ROLL_TAU_S = 0.5  # ArduPlane's RLL2SRV_TCONST default: the turn lag of a plane not simulated here
 
 
-def response_time_s(cfg: ScenarioConfig) -> float:
+def response_time_s(cfg: ScenarioConfig, lag_s: float | None = None) -> float:
     """How long after a command its vehicle answers it, as the law's loop sees it: half a
-    control period (a held command) plus the vehicle's turn lag (``[sim]`` ``lag_omega_s`` of a
-    unicycle, ``roll_tau_s`` of a fixed wing, else ArduPlane's default ``RLL2SRV_TCONST``)."""
+    control period (a held command) plus the vehicle's turn lag: ``lag_s`` (the vehicles' own,
+    read at connect), else ``[sim]`` ``lag_omega_s`` of a unicycle or ``roll_tau_s`` of a fixed
+    wing, else ArduPlane's default ``RLL2SRV_TCONST``."""
     s = cfg.sim
-    if s.vehicle == "unicycle" and not cfg.live.command.startswith("arduplane"):
+    if lag_s is not None:
+        lag = lag_s
+    elif s.vehicle == "unicycle" and not cfg.live.command.startswith("arduplane"):
         lag = s.lag_omega_s or 0.0
     else:
         lag = s.roll_tau_s if s.roll_tau_s is not None else ARDUPLANE_ROLL_TAU_S
@@ -79,7 +82,7 @@ def preflight(cfg: ScenarioConfig, design: GainDesign) -> list[Finding]:
         )
     )
     out.append(Finding("time_constant_s", 1.0 / rate if rate > 0 else None, "1 / rate", True, ""))
-    out.append(_loop_gain(cfg, design))
+    out.append(loop_gain(cfg, design))
     # steady lateral authority of the saturated law (eqs. 21-22): the heading leaves p by at
     # most asin(omega_max L / c), so a lateral error closes at most at omega_max L
     offset = math.degrees(math.asin(min(1.0, law.omega_max_radps * law.turn_length_m / law.c_mps)))
@@ -179,13 +182,14 @@ def preflight(cfg: ScenarioConfig, design: GainDesign) -> list[Finding]:
     return out
 
 
-def _loop_gain(cfg: ScenarioConfig, design: GainDesign) -> Finding:
-    """The law's loop gain times the vehicles' response time (:func:`tuned_for_response`)."""
+def loop_gain(cfg: ScenarioConfig, design: GainDesign, lag_s: float | None = None) -> Finding:
+    """The law's loop gain times the vehicles' response time (:func:`response_time_s`; see
+    :func:`gcs.formation.law.tuned_for_response`)."""
     law = cfg.law
     blocks, distance = loop_gains_per_s(LawGraph.build(cfg.formation, design), law)
     k = blocks + distance
     worst = int(np.argmax(k))
-    tau = response_time_s(cfg)
+    tau = response_time_s(cfg, lag_s)
     g, m, length = tuned_for_response(
         float(blocks[worst]), float(distance[worst]), tau, law.c_mps, law.m, cfg.gains.gain_max_per_s
     )

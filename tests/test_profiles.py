@@ -125,6 +125,9 @@ def test_each_profile_assembles_six_fixed_wing_arduplanes_in_wind(tmp_path: Path
     assert m["final_distance_error_max_m"] < 1.0
     assert m["min_interagent_distance_m"] >= 10.0
     assert not refused, refused
+    # the paper's law (m 3, L 1) on aircraft that roll in 0.5 s: said at start, with the remedy
+    said = [e["event"] for e in m["events"] if e["event"].startswith("law: ")]
+    assert said and "in about 0.525 s" in said[0] and "turn_length_m = " in said[0], m["events"][:5]
     steady = _steady_turns(RunFolder(tmp_path / "run").flight_tlog())
     assert len(steady) > 50
     worst = max(abs(w - G_MPS2 * math.tan(roll) / v) / abs(w) for roll, w, v in steady)
