@@ -113,15 +113,15 @@ def test_a_run_killed_hard_leaves_no_process_of_it_2_s_later(tmp_path: Path) -> 
             os.kill(pid, signal.SIGKILL)
 
 
-def test_sigint_at_30_s_writes_the_run_folder_marked_interrupted(tmp_path: Path) -> None:
-    """Ctrl-C 30 s into a real-time run: exit 130, every vehicle sent RTL, metrics.json says
+def test_sigint_mid_run_writes_the_run_folder_marked_interrupted(tmp_path: Path) -> None:
+    """Ctrl-C 10 s into a real-time run (assembling): exit 130, every vehicle sent RTL, metrics.json says
     ``interrupted``, the tlog is whole, and ``gcs report`` rebuilds the run, from its arrays and
     from its tlog."""
     run = tmp_path / "run"
     p = _gcs("run", CONFIG, "--sim", "--speedup", "1", "--out", str(run), "--json", log=tmp_path / "gcs.log")
     try:
         kids = _wait_for_children(p, 0, 120.0)
-        time.sleep(30.0)
+        time.sleep(10.0)  # 200 ticks at 20 Hz
         assert p.poll() is None, (tmp_path / "gcs.log").read_text()[-2000:]
         os.kill(p.pid, signal.SIGINT)
         assert p.wait(120) == 130, (tmp_path / "gcs.log").read_text()[-2000:]

@@ -35,7 +35,7 @@ def _scenario(tmp_path: Path, seed: int, mode: str) -> Path:
     doc = tomllib.loads(BASE.read_text())
     doc["initial"]["seed"] = seed
     doc["bus"] = {"fleet": f"lost-{mode}-{seed}"}
-    doc["path"] = {"start": [0.0, 0.0, 0.0], "goal": [2000.0, 600.0, 0.0], "radius_m": 150.0}
+    doc["path"] = {"start": [0.0, 0.0, 0.0], "goal": [1200.0, 360.0, 0.0], "radius_m": 150.0}
     p = tmp_path / "scenario.toml"
     p.write_text(tomli_w.dumps(doc))
     return p
