@@ -127,21 +127,14 @@ def tuned(data: dict[str, Any], delay_s: float) -> tuple[dict[str, Any], dict[st
     weave, and the distributed agents never settle (docs/results.md)."""
     from gcs import config
     from gcs.formation.cache import cached_design
-    from gcs.formation.law import LawGraph, loop_gains_per_s, tuned_for_response
-    from gcs.preflight import response_time_s
+    from gcs.preflight import loop_fit
 
     cfg = config.parse(data)
-    law = cfg.law
     d = cached_design(cfg.formation, cfg.gains.method, cfg.gains.gain_max_per_s, cfg.gains.formulation)
-    blocks, distance = loop_gains_per_s(LawGraph.build(cfg.formation, d), law)
-    worst = int(np.argmax(blocks + distance))
-    tau = response_time_s(cfg) + delay_s
-    if (blocks[worst] + distance[worst]) * tau < 1.0:
+    f = loop_fit(cfg, d, delay_s=delay_s)
+    if f.k_tau < 1.0:
         return dict(data.get("gains", {})), dict(data["law"])
-    g, m, length = tuned_for_response(
-        float(blocks[worst]), float(distance[worst]), tau, law.c_mps, law.m, cfg.gains.gain_max_per_s
-    )
-    return {"gain_max_per_s": g}, {**data["law"], "m": m, "turn_length_m": length}
+    return {"gain_max_per_s": f.gain_max_per_s}, {**data["law"], "m": f.m, "turn_length_m": f.turn_length_m}
 
 
 def fly(seed: int, mode: str = "centralised") -> dict[str, Any]:

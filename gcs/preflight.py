@@ -182,28 +182,53 @@ def preflight(cfg: ScenarioConfig, design: GainDesign) -> list[Finding]:
     return out
 
 
-def loop_gain(cfg: ScenarioConfig, design: GainDesign, lag_s: float | None = None) -> Finding:
-    """The law's loop gain times the vehicles' response time (:func:`response_time_s`; see
-    :func:`gcs.formation.law.tuned_for_response`)."""
+@dataclass(frozen=True)
+class LoopFit:
+    """The law's loop gain against its vehicles' response (see
+    :func:`gcs.formation.law.tuned_for_response`) and the law suggested for that response."""
+
+    k_per_s: float  # the largest agent's loop gain K
+    agent: int  # which (1-based)
+    response_s: float  # tau
+    gain_max_per_s: float  # suggested
+    m: float
+    turn_length_m: float
+
+    @property
+    def k_tau(self) -> float:
+        return self.k_per_s * self.response_s
+
+
+def loop_fit(
+    cfg: ScenarioConfig, design: GainDesign, lag_s: float | None = None, delay_s: float = 0.0
+) -> LoopFit:
+    """:class:`LoopFit` of ``cfg`` flown with ``design`` by vehicles answering in
+    :func:`response_time_s` plus ``delay_s`` (a loop delay not compensated)."""
     law = cfg.law
     blocks, distance = loop_gains_per_s(LawGraph.build(cfg.formation, design), law)
-    k = blocks + distance
-    worst = int(np.argmax(k))
-    tau = response_time_s(cfg, lag_s)
+    worst = int(np.argmax(blocks + distance))
+    tau = response_time_s(cfg, lag_s) + delay_s
     g, m, length = tuned_for_response(
         float(blocks[worst]), float(distance[worst]), tau, law.c_mps, law.m, cfg.gains.gain_max_per_s
     )
-    value = float(k[worst]) * tau
+    return LoopFit(float(blocks[worst] + distance[worst]), worst + 1, tau, g, m, length)
+
+
+def loop_gain(cfg: ScenarioConfig, design: GainDesign, lag_s: float | None = None) -> Finding:
+    """The finding of :func:`loop_fit`: ``K tau < 1``."""
+    f = loop_fit(cfg, design, lag_s)
+    value = f.k_tau
     return Finding(
         "loop_gain",
         value,
         "< 1: K tau, the law's gain from a position error (K, 1/s, its largest: agent "
-        f"{worst + 1}) times the vehicle's response time (tau {tau:.3g} s)",
+        f"{f.agent}) times the vehicle's response time (tau {f.response_s:.3g} s)",
         value < 1.0,
-        f"agent {worst + 1}'s law answers a position error at {k[worst]:.3g} /s, and its vehicle "
-        f"answers a command in about {tau:.3g} s: the loop is unstable (K tau = {value:.3g} >= 1), "
+        f"agent {f.agent}'s law answers a position error at {f.k_per_s:.3g} /s, and its vehicle "
+        f"answers a command in about {f.response_s:.3g} s: the loop is unstable (K tau = {value:.3g} >= 1), "
         "the commands chatter between their limits and the shape weaves; for this response try "
-        f"[gains] gain_max_per_s = {g:.3g}, [law] m = {m:.4g}, turn_length_m = {length:.3g}",
+        f"[gains] gain_max_per_s = {f.gain_max_per_s:.3g}, [law] m = {f.m:.4g}, "
+        f"turn_length_m = {f.turn_length_m:.3g}",
     )
 
 
