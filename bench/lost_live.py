@@ -6,7 +6,12 @@ among the others (the pool's true states, sampled every ``--sample-ticks`` ticks
 fifteen completed, their arrival error and the late ticks; then min / median / max.
 
     .venv/bin/python bench/lost_live.py --runs 5 [--mode distributed|centralised]
-        [--vehicle 7] [--after-s 5] [--speedup 4]
+        [--vehicle 7] [--after-s 5] [--speedup 4] [--fit-delay-ms MS]
+
+``--fit-delay-ms``: fly the law ``gcs check`` suggests for the config's vehicles answering that
+much later (``gcs.preflight.loop_fit``): the distributed agents carry their neighbours' states
+forward by the formation's reference, so a neighbour's departure from it reaches the law late
+by the state's age, which the check's response time does not count.
 """
 
 from __future__ import annotations
@@ -26,7 +31,30 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run as a script 
 CONFIG = Path(__file__).resolve().parents[1] / "configs" / "rendezvous-16-chaotic.toml"
 
 
-def run(mode: str, lost: int, after_s: float, speedup: float, sample_ticks: int) -> dict[str, Any]:
+def fitted(path: Path, delay_s: float, out: Path) -> Path:
+    """``path`` with the ``[gains]`` cap, ``m`` and ``turn_length_m`` of
+    :func:`gcs.preflight.loop_fit` for ``delay_s`` more of response time, written to ``out``."""
+    import tomllib
+
+    import tomli_w
+
+    from gcs import config
+    from gcs.formation.cache import cached_design
+    from gcs.preflight import loop_fit
+
+    doc = tomllib.loads(path.read_text())
+    cfg = config.parse(doc)
+    d = cached_design(cfg.formation, cfg.gains.method, cfg.gains.gain_max_per_s, cfg.gains.formulation)
+    f = loop_fit(cfg, d, delay_s=delay_s)
+    doc.setdefault("gains", {})["gain_max_per_s"] = f.gain_max_per_s
+    doc["law"].update(m=f.m, turn_length_m=f.turn_length_m)
+    out.write_text(tomli_w.dumps(doc))
+    return out
+
+
+def run(
+    mode: str, lost: int, after_s: float, speedup: float, sample_ticks: int, fit_delay_s: float = 0.0
+) -> dict[str, Any]:
     """One live run; its row."""
     import numpy as np
 
@@ -38,8 +66,9 @@ def run(mode: str, lost: int, after_s: float, speedup: float, sample_ticks: int)
     closest = {"lost_m": math.inf, "others_m": math.inf}
     with tempfile.TemporaryDirectory() as tmp:
         kw: dict[str, Any] = {"agents_per_process": 1} if distributed else {}
+        cfg_path = fitted(CONFIG, fit_delay_s, Path(tmp) / "fitted.toml") if fit_delay_s > 0 else CONFIG
         with Fleet.connect(
-            CONFIG, sim=True, out_dir=Path(tmp) / "run", speedup=speedup, distributed=distributed, **kw
+            cfg_path, sim=True, out_dir=Path(tmp) / "run", speedup=speedup, distributed=distributed, **kw
         ) as fleet:
             sup, sim = fleet.supervisor, fleet.sim
             assert sim is not None
@@ -71,6 +100,7 @@ def run(mode: str, lost: int, after_s: float, speedup: float, sample_ticks: int)
                 ctl.close()
     return {
         "mode": mode,
+        "fit_delay_ms": round(1e3 * fit_delay_s),
         "lost": lost,
         "final": final,
         "completed": bool(m["completed"]),
@@ -90,10 +120,11 @@ def main() -> None:
     ap.add_argument("--after-s", type=float, default=5.0, help="mission seconds into the assembly")
     ap.add_argument("--speedup", type=float, default=4.0)
     ap.add_argument("--sample-ticks", type=int, default=5, help="true states read every this many ticks")
+    ap.add_argument("--fit-delay-ms", type=float, default=0.0, help="fly the law fitted for this much delay")
     a = ap.parse_args()
     rows = []
     for _ in range(a.runs):
-        row = run(a.mode, a.vehicle, a.after_s, a.speedup, a.sample_ticks)
+        row = run(a.mode, a.vehicle, a.after_s, a.speedup, a.sample_ticks, a.fit_delay_ms / 1e3)
         rows.append(row)
         print(json.dumps(row), flush=True)
     for key in ("closest_to_lost_m", "closest_others_m", "arrival_error_m", "late_ticks"):
