@@ -103,7 +103,7 @@ def test_a_vehicle_cut_off_on_the_path_is_kept_clear_of_and_the_others_complete(
     assert m["completed"], events[-1]  # the five fly the path with the gap kept
     print(f"waypoint error {m['waypoint_error_max_m']} m, left out {m['waypoint_error_left_out']}")
     assert len(m["waypoint_error_left_out"]) == 1  # the lost vehicle's slot: it never reached them
-    assert m["waypoint_error_max_m"] < 1.0  # 0.13 m centralised, 0.33 m distributed
+    assert m["waypoint_error_max_m"] < 1.0  # 0.027 m centralised, 0.042 m distributed
     assert m["arrival_error_m"] < 2.0
     assert sum(m["safety_interventions"].values()) > 0 and m["safety_interventions"]["3"] == 0
 
