@@ -1,4 +1,5 @@
-"""Timing helpers: medians of repeated runs, ratios against a baseline timed in the same process."""
+"""Timing helpers: medians of repeated runs, ratios against a baseline timed in the same process;
+and what several benches share: a lockstep flight, the law ``gcs check`` suggests."""
 
 from __future__ import annotations
 
@@ -44,3 +45,21 @@ def fly_lockstep(data: dict[str, Any]) -> tuple[str, dict[str, Any]]:
             fleet.arm()
             final = fleet.fly()
             return final, fleet.write_report(compare_model=False, figures_png=False)
+
+
+def fitted_law(data: dict[str, Any], delay_s: float = 0.0) -> dict[str, Any]:
+    """``data`` (a parsed scenario table) with the ``[gains]`` cap, ``m`` and ``turn_length_m``
+    ``gcs check`` suggests for its vehicles answering ``delay_s`` later
+    (:func:`gcs.preflight.loop_fit`), as a user who heeds its ``loop_gain`` finding flies them;
+    unchanged where the loop gain already fits (``K tau < 1``)."""
+    from gcs import config
+    from gcs.formation.cache import cached_design
+    from gcs.preflight import loop_fit
+
+    cfg = config.parse(data)
+    d = cached_design(cfg.formation, cfg.gains.method, cfg.gains.gain_max_per_s, cfg.gains.formulation)
+    f = loop_fit(cfg, d, delay_s=delay_s)
+    if f.k_tau < 1.0:
+        return data
+    gains = {**data.get("gains", {}), "gain_max_per_s": f.gain_max_per_s}
+    return {**data, "gains": gains, "law": {**data["law"], "m": f.m, "turn_length_m": f.turn_length_m}}

@@ -33,6 +33,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run as a script from the root
 
+from bench.common import fitted_law
+
 SAFETY_M = 10.0
 INTRUDER_MPS = 20.0
 INTRUDER_OUT_M = 400.0
@@ -96,7 +98,9 @@ def draw(seed: int) -> dict[str, Any]:
             "yaw_noise_rad": math.radians(noise_m),
         },
     }
-    data["gains"], data["law"] = tuned(data, total_s)
+    # the law gcs check suggests for these fixed wings and this delay: the paper's gains (m 3,
+    # blocks up to 1 /s, L 1 m) make them weave, and the distributed agents never settle
+    data = fitted_law(data, total_s)
     faults: dict[str, dict[str, Any]] = {}
     if total_s * share > 0.0:
         faults["down"] = {"latency_s": total_s * share}
@@ -117,24 +121,6 @@ def draw(seed: int) -> dict[str, Any]:
         "faults": faults,
         "event": event,
     }
-
-
-def tuned(data: dict[str, Any], delay_s: float) -> tuple[dict[str, Any], dict[str, Any]]:
-    """The ``[gains]`` and ``[law]`` tables ``gcs check`` suggests for ``data``'s vehicles and a
-    loop ``delay_s`` longer (the paper's law, unchanged where its loop gain already fits), as a
-    user who heeds its ``loop_gain`` finding flies them: fixed wings answer in about half a
-    second, and the paper's gains (``m`` 3, blocks up to 1 /s, ``L`` 1 m) make the formation
-    weave, and the distributed agents never settle (docs/results.md)."""
-    from gcs import config
-    from gcs.formation.cache import cached_design
-    from gcs.preflight import loop_fit
-
-    cfg = config.parse(data)
-    d = cached_design(cfg.formation, cfg.gains.method, cfg.gains.gain_max_per_s, cfg.gains.formulation)
-    f = loop_fit(cfg, d, delay_s=delay_s)
-    if f.k_tau < 1.0:
-        return dict(data.get("gains", {})), dict(data["law"])
-    return {"gain_max_per_s": f.gain_max_per_s}, {**data["law"], "m": f.m, "turn_length_m": f.turn_length_m}
 
 
 def fly(seed: int, mode: str = "centralised") -> dict[str, Any]:

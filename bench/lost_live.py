@@ -28,27 +28,19 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run as a script from the root
 
+from bench.common import fitted_law
+
 CONFIG = Path(__file__).resolve().parents[1] / "configs" / "rendezvous-16-chaotic.toml"
 
 
 def fitted(path: Path, delay_s: float, out: Path) -> Path:
-    """``path`` with the ``[gains]`` cap, ``m`` and ``turn_length_m`` of
-    :func:`gcs.preflight.loop_fit` for ``delay_s`` more of response time, written to ``out``."""
+    """``path`` with the law ``gcs check`` suggests for ``delay_s`` more of response time
+    (:func:`bench.common.fitted_law`), written to ``out``."""
     import tomllib
 
     import tomli_w
 
-    from gcs import config
-    from gcs.formation.cache import cached_design
-    from gcs.preflight import loop_fit
-
-    doc = tomllib.loads(path.read_text())
-    cfg = config.parse(doc)
-    d = cached_design(cfg.formation, cfg.gains.method, cfg.gains.gain_max_per_s, cfg.gains.formulation)
-    f = loop_fit(cfg, d, delay_s=delay_s)
-    doc.setdefault("gains", {})["gain_max_per_s"] = f.gain_max_per_s
-    doc["law"].update(m=f.m, turn_length_m=f.turn_length_m)
-    out.write_text(tomli_w.dumps(doc))
+    out.write_text(tomli_w.dumps(fitted_law(tomllib.loads(path.read_text()), delay_s)))
     return out
 
 
