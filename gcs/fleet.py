@@ -472,6 +472,7 @@ class Fleet:
         m["state_filter"] = {
             "kind": self.cfg.filter.kind,
             "samples": filt.samples if filt is not None else None,
+            "airspeeds": filt.airspeeds if filt is not None else None,  # VFR_HUD airspeeds fused
             "restarts": int(filt.f.restarts.sum()) if filt is not None else None,
             "error_against_truth": check.metrics() if check is not None else None,
             # the largest position sigma the phase criteria last judged by (the agents' own

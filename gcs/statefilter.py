@@ -34,6 +34,7 @@ RESTART_GAP_S = 2.0  # a sample this much later than the last (vehicle s) starts
 GATE_SIGMAS = 30.0  # a position innovation beyond this many sigmas starts the row again
 MOVING_MPS = 0.5  # below this ground speed the course is the heading (no velocity direction)
 WIND_START_MPS = 5.0  # the wind's standard deviation per axis when a row starts
+STEP_SIGMAS = 4.0  # a yaw-rate innovation beyond this many sigmas is a step in the turn rate
 
 
 @dataclass(frozen=True)
@@ -168,6 +169,26 @@ def predict(
     return ctrv_move(s, dt_s), f @ p @ f.transpose(0, 2, 1) + process_noise(s, dt_s, noise)
 
 
+def open_turn_steps(
+    s: NDArray[np.float64], p: NDArray[np.float64], z: NDArray[np.float64], r_diag: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """The prior covariance ``p`` with the turn rate's variance widened to cover a yaw-rate
+    innovation of more than ``STEP_SIGMAS``: a commanded turn-rate step (a unicycle's, or a
+    reversal) is a change of the turn rate, not of the wind the yaw rate also depends on."""
+    zh, hj = measure(s)
+    y = z[:, 5] - zh[:, 5]
+    h = hj[:, 5, :]
+    var = np.einsum("ni,nij,nj->n", h, p, h) + r_diag[5]
+    with np.errstate(invalid="ignore"):
+        step = np.isfinite(y) & (y * y > STEP_SIGMAS**2 * var)
+    if not step.any():
+        return p
+    dw = np.where(np.abs(h[:, 4]) > 1e-3, h[:, 4], 1.0)  # d(yaw rate) / d(turn rate)
+    out = p.copy()
+    out[step, 4, 4] += (y[step] / dw[step]) ** 2
+    return out
+
+
 def update(
     s: NDArray[np.float64], p: NDArray[np.float64], z: NDArray[np.float64], r_diag: NDArray[np.float64]
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
@@ -262,7 +283,8 @@ class CtrvFilter:
             return
         idx = np.flatnonzero(go)
         s, p = predict(self.s[idx], self.p[idx], dt[idx], self.noise)
-        s, p, d = update(s, p, zz[idx], self.noise.r_diag())
+        r = self.noise.r_diag()
+        s, p, d = update(s, open_turn_steps(s, p, zz[idx], r), zz[idx], r)
         jump = d > GATE_SIGMAS
         if jump.any():
             bad = np.zeros(self.n, dtype=bool)
@@ -331,7 +353,9 @@ class SampleFilter:
     def __init__(self, n: int, noise: FilterNoise | None = None) -> None:
         self.f = CtrvFilter(n, noise)
         self._fused_s = np.full(n, math.nan)
+        self._air_fused = np.full(n, math.nan)  # the stamp of each row's last airspeed fused
         self.samples = 0
+        self.airspeeds = 0
 
     def observe(
         self,
@@ -343,10 +367,15 @@ class SampleFilter:
         omega_radps: ArrayLike,
         sample_t_s: ArrayLike,
         airspeed_mps: ArrayLike | None = None,
+        airspeed_stamp: ArrayLike | None = None,
     ) -> Estimate:
         """The estimate after fusing each row's sample measured at ``sample_t_s`` (vehicle s);
-        ``omega_radps`` is the yaw rate, ``airspeed_mps`` NaN (or None) where none came with it."""
-        self.fuse(x_m, y_m, vx_mps, vy_mps, heading_rad, omega_radps, sample_t_s, airspeed_mps)
+        ``omega_radps`` is the yaw rate, ``airspeed_mps`` NaN (or None) where none came with it.
+        With ``airspeed_stamp`` (each airspeed's arrival), an airspeed is fused once, with the
+        first new sample it comes with; without, every time it is given."""
+        self.fuse(
+            x_m, y_m, vx_mps, vy_mps, heading_rad, omega_radps, sample_t_s, airspeed_mps, airspeed_stamp
+        )
         return self.estimate()
 
     def fuse(
@@ -359,10 +388,14 @@ class SampleFilter:
         omega_radps: ArrayLike,
         sample_t_s: ArrayLike,
         airspeed_mps: ArrayLike | None = None,
+        airspeed_stamp: ArrayLike | None = None,
     ) -> None:
         """:meth:`observe` without building the estimate (the filter's rows are in ``self.f``)."""
         t = np.asarray(sample_t_s, dtype=float)
-        air = np.full(t.shape, np.nan) if airspeed_mps is None else airspeed_mps
+        air = np.full(t.shape, np.nan) if airspeed_mps is None else np.asarray(airspeed_mps, dtype=float)
+        stamp = None if airspeed_stamp is None else np.asarray(airspeed_stamp, dtype=float)
+        if stamp is not None:
+            air = np.where(stamp != self._air_fused, air, np.nan)  # each airspeed once
         z = np.column_stack(
             [np.asarray(a, dtype=float) for a in (x_m, y_m, vx_mps, vy_mps, heading_rad, omega_radps, air)]
         )
@@ -371,6 +404,10 @@ class SampleFilter:
             self.f.step(z, t, new)
             self._fused_s = np.where(new, t, self._fused_s)
             self.samples += int(np.count_nonzero(new))
+            if stamp is not None:
+                used = new & np.isfinite(air)
+                self._air_fused = np.where(used, stamp, self._air_fused)
+                self.airspeeds += int(np.count_nonzero(used))
 
     def estimate(self) -> Estimate:
         """Every row's estimate at its last fused sample (NaN rows never sampled)."""

@@ -75,7 +75,8 @@ def test_example1_in_wind_with_noise_and_lags_completes_on_its_path(tmp_path: Pa
     print(
         f"all at once: assembly {m['assembly_time_s']:.1f} s, waypoint {m['waypoint_error_max_m']} m, "
         f"closest {m['min_interagent_distance_m']:.2f} m, filter {err['filtered_p95_m']} m, "
-        f"raw {err['raw_p95_m']} m"
+        f"raw {err['raw_p95_m']} m, wind {err['wind_p50_mps']} / {err['wind_p95_mps']} m/s (p50 / p95), "
+        f"{m['state_filter']['airspeeds']} airspeeds fused"
     )
 
 

@@ -223,3 +223,64 @@ def test_every_filter_key_reaches_the_filter_noise() -> None:
     data["filter"] = {"airspeed_sigma_mps": -1.0}
     with pytest.raises(ConfigError, match=r"filter\.airspeed_sigma_mps"):
         config_mod.parse(data)
+
+
+def _bang_bang(n: int, steps: int, flip_p: float, seed: int) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Unicycles at 10 m/s in still air whose turn rate flips between +-0.2 rad/s at random
+    (a saturated law chattering: a 0.4 rad/s step in one 20 Hz sample), exact ground velocity
+    and yaw rate, 0.5 m of position noise: per sample, (truth heading, z with the airspeed)."""
+    rng = np.random.default_rng(seed)
+    q, psi, w = np.zeros((n, 2)), rng.uniform(-math.pi, math.pi, n), np.full(n, 0.2)
+    out = []
+    for _ in range(steps):
+        w = np.where(rng.random(n) < flip_p, -w, w)
+        vel = 10.0 * np.column_stack([np.cos(psi), np.sin(psi)])
+        q, psi = q + vel * DT_S, psi + w * DT_S
+        z = np.column_stack([q + rng.normal(0.0, 0.5, (n, 2)), vel, psi, w, np.full(n, 10.0)])
+        out.append((psi.copy(), z))
+    return out
+
+
+def test_turn_rate_steps_go_into_the_turn_rate_and_each_airspeed_is_fused_once() -> None:
+    """A turn-rate step is not a wind: the yaw rate depends on both, and a filter whose turn
+    rate cannot follow a step explains the innovation with a wind. Still air, so any wind the
+    filter holds is its error. The airspeed (VFR_HUD, 4 Hz beside 20 Hz positions, stamped by
+    its arrival) pins the wind along the heading; a stamp already fused is not fused again."""
+    n = 16
+    data = _bang_bang(n, 1600, 0.3, seed=4)
+    with_air, without = SampleFilter(n), SampleFilter(n)
+    wind_air, wind_none, head_air = [], [], []
+    for k, (psi, z) in enumerate(data):
+        t = np.full(n, k * DT_S)
+        stamp = np.full(n, float(k // 5 * 5) * DT_S)  # the airspeed of every 5th sample, held
+        args = (z[:, 0], z[:, 1], z[:, 2], z[:, 3], z[:, 4], z[:, 5], t)
+        with_air.fuse(*args, z[:, 6], stamp)
+        without.fuse(*args)
+        if k >= 200:
+            wind_air.append(np.hypot(*with_air.f.s[:, 5:7].T))
+            wind_none.append(np.hypot(*without.f.s[:, 5:7].T))
+            head_air.append(np.abs(wrap_pi(with_air.f.heading_rad - psi)))
+    assert with_air.airspeeds == n * 1600 // 5  # each stamp once, though given with five samples
+    assert np.percentile(wind_air, 95) < 0.2
+    assert math.degrees(np.percentile(head_air, 95)) < 1.0
+    # without airspeeds the wind along the heading shows only through the yaw rate: steps still
+    # leak into it, but it stays of the size of the speed the law moves by (it was 6.4 m/s at
+    # p95 and 11 m/s at most before turn-rate steps went into the turn rate)
+    assert np.percentile(wind_none, 50) < 0.5 and np.percentile(wind_none, 95) < 3.0
+
+
+def test_an_airspeed_pairs_with_the_position_it_came_near() -> None:
+    """``FleetTelemetry.airspeed_at_position``: within AIR_PAIR_S vehicle seconds of the
+    position's arrival (here at speed-up 2), else not of that sample."""
+    from dataclasses import fields
+
+    from gcs.link.telemetry import AIR_PAIR_S, FleetTelemetry
+
+    rows = {f.name: np.full(3, np.nan) for f in fields(FleetTelemetry)}
+    rows["t_pos_s"] = np.full(3, 10.0)
+    rows["airspeed_mps"] = np.array([12.0, 13.0, np.nan])
+    rows["t_air_s"] = np.array([10.0 + 0.4 * AIR_PAIR_S, 10.0 + 0.6 * AIR_PAIR_S, 10.0])
+    ft = FleetTelemetry(**rows)
+    air, stamp = ft.airspeed_at_position(2.0)
+    assert air[0] == 12.0 and math.isnan(air[1]) and math.isnan(air[2])
+    assert stamp[0] == 10.0 + 0.4 * AIR_PAIR_S

@@ -52,7 +52,8 @@ class OwnFilter:
         ft = FleetTelemetry.of(self.links)
         x0, y0, vx, vy, psi0, omega = ft.planar(speedup)
         t = np.where(ft.valid, ft.pos_boot_s, np.nan)
-        self.filter.fuse(x0, y0, vx, vy, psi0, omega, t)
+        air, air_t = ft.airspeed_at_position(speedup)
+        self.filter.fuse(x0, y0, vx, vy, psi0, omega, t, air, air_t)
         self._boot_ms = [lk.tel.boot_ms if lk.tel.valid else -1 for lk in self.links]
         self._heading = self.filter.f.heading_rad
         self.updates += 1

@@ -18,6 +18,8 @@ from gcs.link.ids import GUIDED
 if TYPE_CHECKING:
     from gcs.link.estimators import LoopDelay, VehicleClock
 
+AIR_PAIR_S = 0.3  # an airspeed this near a position (vehicle s) is fused with it
+
 
 class _Link(Protocol):
     """What :meth:`FleetTelemetry.of` reads of a link (a :class:`gcs.link.vehicle.VehicleLink`)."""
@@ -57,6 +59,7 @@ class Telemetry:
     origin_lat_deg: float = math.nan
     origin_lon_deg: float = math.nan
     airspeed_mps: float = math.nan  # VFR_HUD
+    t_air_s: float = -math.inf  # when the airspeed arrived (local clock)
     alt_m: float = math.nan  # above home (GLOBAL_POSITION_INT relative_alt)
     wind_n_mps: float = math.nan  # the air's velocity (ardupilotmega WIND, or estimated)
     wind_e_mps: float = math.nan
@@ -95,6 +98,8 @@ class FleetTelemetry:
     guided: NDArray[np.bool_]
     pos_boot_s: NDArray[np.float64]  # the position sample's time_boot_ms, in seconds (NaN: none)
     att_boot_s: NDArray[np.float64]
+    airspeed_mps: NDArray[np.float64]  # VFR_HUD (NaN: none)
+    t_air_s: NDArray[np.float64]  # when it arrived (local clock)
 
     @classmethod
     def of(cls, links: Sequence[_Link]) -> FleetTelemetry:
@@ -103,13 +108,13 @@ class FleetTelemetry:
                 t.north_m, t.east_m, t.yaw_rad, t.vn_mps, t.ve_mps, t.yaw_rate_radps, t.t_pos_s,
                 t.t_pos_meas_s, t.t_att_meas_s, t.boot_ms, t.att_boot_ms, lk.last_heard_s,
                 lk.down_after_s, math.nan if c.offset_s is None else c.offset_s, c.speedup,
-                lk.loop_delay.least_s, t.armed, t.mode == GUIDED,
+                lk.loop_delay.least_s, t.armed, t.mode == GUIDED, t.airspeed_mps, t.t_air_s,
             )
             for lk in links
             for t, c in ((lk.tel, lk.vclock),)
         ]  # fmt: skip
         (north, east, yaw, vn, ve, yaw_rate, t_pos, pos_raw, att_raw, boot_ms, att_boot_ms, heard, down,
-         off, sp, least, armed, guided) = np.array(rows, dtype=float).reshape(-1, 18).T  # fmt: skip
+         off, sp, least, armed, guided, air, t_air) = np.array(rows, float).reshape(-1, 20).T  # fmt: skip
         mapped = np.isfinite(off) & np.isfinite(pos_raw)
         with np.errstate(invalid="ignore"):
             pos = np.where(mapped, off + (boot_ms / 1e3) / sp, pos_raw)
@@ -118,7 +123,7 @@ class FleetTelemetry:
         return cls(
             north, east, yaw, vn, ve, yaw_rate, t_pos, pos, att, heard, down, off, sp, least,
             armed != 0.0, guided != 0.0, np.where(heard_pos, boot_ms / 1e3, np.nan),
-            np.where(np.isfinite(att_raw), att_boot_ms / 1e3, np.nan),
+            np.where(np.isfinite(att_raw), att_boot_ms / 1e3, np.nan), air, t_air,
         )  # fmt: skip
 
     def planar(self, speedup: float) -> tuple[NDArray[np.float64], ...]:
@@ -131,6 +136,14 @@ class FleetTelemetry:
         skew = (self.t_pos_meas_s - self.t_att_meas_s) * speedup
         skew = np.clip(np.nan_to_num(skew, posinf=0.0, neginf=0.0), -1.0, 1.0)
         return x, y, vx, vy, psi_att + omega * skew, omega
+
+    def airspeed_at_position(self, speedup: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Each row's airspeed where it arrived within ``AIR_PAIR_S`` vehicle seconds of the
+        position (NaN elsewhere: too old or too new to be of that sample), and its arrival time,
+        the stamp that lets the filter fuse each ``VFR_HUD`` once."""
+        with np.errstate(invalid="ignore"):
+            near = np.abs(self.t_air_s - self.t_pos_s) * speedup <= AIR_PAIR_S
+        return np.where(near & np.isfinite(self.airspeed_mps), self.airspeed_mps, np.nan), self.t_air_s
 
     @property
     def valid(self) -> NDArray[np.bool_]:

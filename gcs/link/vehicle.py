@@ -389,6 +389,7 @@ class VehicleLink:
             return
         t.airspeed_mps = airspeed_mps
         now = self.last_heard_s
+        t.t_air_s = now
         if t.t_pos_s != now or t.t_att_s != now:
             return
         wn = t.vn_mps - airspeed_mps * math.cos(t.yaw_rad)

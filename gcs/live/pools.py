@@ -96,6 +96,8 @@ class TrueStates:
     north_m: NDArray[np.float64]
     east_m: NDArray[np.float64]
     yaw_rad: NDArray[np.float64]
+    wind_n_mps: NDArray[np.float64]  # ground velocity minus air velocity (gusts included)
+    wind_e_mps: NDArray[np.float64]
 
     def closest_m(self, k: int) -> tuple[float, float]:
         """How close vehicle ``k`` (1-based, agent order) is to any other now, and the closest
@@ -345,9 +347,10 @@ class SimPools:
                     rows += ctl.request({"cmd": "stats", "ids": ids[k : k + TRUTH_BATCH]})["vehicles"]
             finally:
                 ctl.close()
-        return TrueStates(
-            *(np.array([r[k] for r in rows], dtype=float) for k in ("t_s", "north_m", "east_m", "yaw_rad"))
-        )
+        keys = ("t_s", "north_m", "east_m", "yaw_rad", "v_mps")
+        t, north, east, yaw, v = (np.array([r[k] for r in rows], dtype=float) for k in keys)
+        gv = np.array([r["ground_velocity_mps"][:2] for r in rows], dtype=float).reshape(-1, 2)
+        return TrueStates(t, north, east, yaw, gv[:, 0] - v * np.cos(yaw), gv[:, 1] - v * np.sin(yaw))
 
     def set_faults(self, faults: dict[str, dict[str, Any]]) -> None:
         try:

@@ -300,7 +300,8 @@ class Supervisor(SupervisorLoop):
         x0, y0, vx, vy, psi0, omega = ft.planar(self.speedup)
         self._raw = (x0, y0, vx, vy, ft.pos_boot_s)
         if self.filter is not None:
-            est = self.filter.observe(x0, y0, vx, vy, psi0, omega, ft.pos_boot_s)
+            air, air_t = ft.airspeed_at_position(self.speedup)
+            est = self.filter.observe(x0, y0, vx, vy, psi0, omega, ft.pos_boot_s, air, air_t)
             self.estimate = est
             ok = np.isfinite(est.x_m)
             x0, y0 = np.where(ok, est.x_m, x0), np.where(ok, est.y_m, y0)

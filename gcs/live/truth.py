@@ -27,6 +27,7 @@ class TruthCheck:
         self.filtered: list[NDArray[np.float64]] = []  # position errors (m) per comparison
         self.raw: list[NDArray[np.float64]] = []
         self.heading: list[NDArray[np.float64]] = []  # filtered heading errors (rad)
+        self.wind: list[NDArray[np.float64]] = []  # filtered wind errors (m/s)
 
     def sample(
         self,
@@ -52,6 +53,8 @@ class TruthCheck:
             ax, ay = air_velocity(s)
             self.filtered.append(np.hypot(s[:, 0] - x, s[:, 1] - y)[ok])
             self.heading.append(np.abs(wrap_pi(np.arctan2(ay, ax) - psi))[ok])
+            wx, wy, _ = ned_to_planar(tr.wind_n_mps, tr.wind_e_mps, 0.0)
+            self.wind.append(np.hypot(s[:, 5] - wx, s[:, 6] - wy)[ok])
 
     def metrics(self) -> dict[str, Any]:
         """Percentiles over every vehicle and comparison (``None`` where there was none)."""
@@ -68,4 +71,6 @@ class TruthCheck:
             "filtered_max_m": pct(self.filtered, 100),
             "raw_p95_m": pct(self.raw, 95),
             "heading_p95_deg": pct(self.heading, 95, deg),
+            "wind_p50_mps": pct(self.wind, 50),
+            "wind_p95_mps": pct(self.wind, 95),
         }
