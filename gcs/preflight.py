@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from gcs.config import ScenarioConfig
+from gcs.errors import PlanningError
 from gcs.formation.gains import GainDesign
 from gcs.formation.law import LawGraph, loop_gains_per_s, tuned_for_response
 from gcs.profiles import ground_speed_range
@@ -131,8 +132,12 @@ def preflight(cfg: ScenarioConfig, design: GainDesign) -> list[Finding]:
         )
         from gcs.planning.fleetplans import plan_for
 
-        plan = plan_for(cfg, cfg.path.start)
-        if cfg.obstacles:
+        try:
+            plan = plan_for(cfg, cfg.path.start)
+        except PlanningError as e:
+            out.append(_no_path(cfg, e))
+            plan = None
+        if cfg.obstacles and plan is not None:
             ok = plan.clearance_m >= 0.0
             out.append(
                 Finding(
@@ -247,3 +252,28 @@ def _ranges(degrees: np.ndarray) -> str:
     if start is not None:
         out.append(f"{start}-{prev}" if start != prev else f"{start}")
     return ", ".join(out)
+
+
+def _no_path(cfg: ScenarioConfig, error: PlanningError) -> Finding:
+    """The path cannot be planned: the finding names each obstacle without which it could."""
+    import dataclasses
+
+    from gcs.planning.fleetplans import plan_for
+
+    assert cfg.path is not None
+    blame = []
+    for k, ob in enumerate(cfg.obstacles):
+        rest = cfg.obstacles[:k] + cfg.obstacles[k + 1 :]
+        try:
+            plan_for(dataclasses.replace(cfg, obstacles=rest), cfg.path.start)
+        except PlanningError:
+            continue
+        blame.append(f"obstacle {k + 1} ({ob.describe()})")
+    why = (
+        f"; without {' or '.join(blame)} it could be planned: move or remove it"
+        if blame
+        else "; no single obstacle is the cause"
+        if cfg.obstacles
+        else ""
+    )
+    return Finding("path_planned", None, "a safe path from start to goal", False, f"path: {error}{why}")

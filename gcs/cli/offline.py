@@ -18,6 +18,7 @@ from gcs.runfolder import REPORT, RunFolder
 
 def cmd_plan(args: argparse.Namespace, out: Console, err: Console) -> int:
     from gcs.planning.obstacles import Obstacle, plan
+    from gcs.planning.polygons import PolygonObstacle
 
     sx, sy, spsi = triple(args.start, "--start", 3)
     gx, gy, gpsi = triple(args.goal, "--goal", 3)
@@ -25,6 +26,9 @@ def cmd_plan(args: argparse.Namespace, out: Console, err: Console) -> int:
     for k, text in enumerate(args.obstacle or []):
         ox, oy, orad = triple(text, f"--obstacle[{k + 1}]", 3)
         obstacles.append(Obstacle(ox, oy, orad))
+    for k, text in enumerate(args.polygon or []):
+        pts = [triple(p, f"--polygon[{k + 1}] vertex {j + 1}", 2) for j, p in enumerate(text.split(";"))]
+        obstacles.append(PolygonObstacle(tuple((x, y) for x, y in pts)))
     t0 = time.perf_counter()
     result = plan(
         (sx, sy, math.radians(spsi)),
@@ -197,13 +201,19 @@ def cmd_model(args: argparse.Namespace, out: Console, err: Console) -> int:
 
 def add(sub: Any) -> None:
     """Register this module's commands on the ``gcs`` subparsers ``sub``."""
-    pl = sub.add_parser("plan", help="plan a Dubins path for a point, around circular obstacles")
+    pl = sub.add_parser("plan", help="plan a Dubins path for a point, around circles and polygons")
     pl.add_argument(
         "--start", required=True, metavar="X,Y,PSI_DEG", help="start pose (use --start=-1,2,3 for negatives)"
     )
     pl.add_argument("--goal", required=True, metavar="X,Y,PSI_DEG")
     pl.add_argument("--radius", required=True, type=float, metavar="R", help="minimum turning radius (m)")
     pl.add_argument("--obstacle", action="append", metavar="X,Y,R", help="circular obstacle (repeatable)")
+    pl.add_argument(
+        "--polygon",
+        action="append",
+        metavar="X,Y;X,Y;...",
+        help="polygon obstacle, convex or not (repeatable)",
+    )
     pl.add_argument("--inflate", type=float, default=0.0, metavar="M", help="grow every obstacle by M metres")
     pl.add_argument(
         "--word", choices=("LSL", "LSR", "RSR", "RSL", "RLR", "LRL"), help="force one Dubins word"

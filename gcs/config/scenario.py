@@ -20,6 +20,7 @@ import numpy as np
 from gcs.config.bus import BusConfig, parse_bus
 from gcs.config.estimation import FilterConfig, parse_filter
 from gcs.config.links import parse_url
+from gcs.config.obstacles import parse_obstacles
 from gcs.config.sim import SimConfig, parse_sim
 from gcs.errors import ConfigError, GcsError, describe
 from gcs.formation.law import LawParams
@@ -38,7 +39,7 @@ from gcs.formation.shapes import (
     v_shape,
 )
 from gcs.planning.dubins import WORDS
-from gcs.planning.obstacles import Obstacle
+from gcs.planning.obstacles import AnyObstacle
 from gcs.profiles import PROFILES
 
 _MISSING = object()
@@ -282,7 +283,7 @@ class ScenarioConfig:
     initial: InitialConfig
     assembly: AssemblyConfig
     path: PathConfig | None
-    obstacles: tuple[Obstacle, ...]
+    obstacles: tuple[AnyObstacle, ...]
     dt_s: float
     max_time_s: float
     report: ReportConfig
@@ -445,15 +446,7 @@ def parse(data: Mapping[str, Any], source: str = "") -> ScenarioConfig:
                 f"path.radius_m: expected a turning radius >= law.c_mps / limits.omega_max_radps "
                 f"({c / omega_max:.2f} m) so the formation can fly the arcs, got {path.radius_m:g}"
             )
-    raw_obs = root._get("obstacles", [])
-    if not isinstance(raw_obs, list):
-        raise ConfigError(f"obstacles: expected an array of tables ([[obstacles]]), got {describe(raw_obs)}")
-    obstacles = []
-    for k, ob in enumerate(raw_obs):
-        osec = _Section(ob, f"obstacles[{k}]")
-        cx, cy = osec.vector("centre_m", 2)
-        obstacles.append(Obstacle(cx, cy, osec.number("radius_m", lo=0.0, lo_open=True)))
-        osec.check_unknown()
+    obstacles = parse_obstacles(root._get("obstacles", []))
     if obstacles and path is None:
         raise ConfigError(
             "obstacles: expected a [path] table to plan around them, got obstacles without a path"

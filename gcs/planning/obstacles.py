@@ -1,4 +1,4 @@
-"""Circular obstacles: exact segment checks, safe selection and re-planning (paper Sec. 4.4).
+"""Obstacles: exact segment checks, safe selection and re-planning (paper Sec. 4.4, and beyond).
 
 Every check is exact: an arc is tested against a circle through the distance from the
 obstacle centre to the arc (not to a polyline), a straight segment through the distance to
@@ -10,7 +10,9 @@ the segment. When no Dubins word is safe the planner re-plans as the paper does:
 * **enlarged radius** (Fig. 7b): the start or end arc of a CSC word gets a larger turning
   radius so it passes around the obstacle.
 
-The shortest safe result of both is returned.
+The shortest safe result of both is returned. Polygons (:mod:`gcs.planning.polygons`), and
+circles neither re-plan passes, are planned round on a roadmap of their corners
+(:mod:`gcs.planning.roadmap`).
 """
 
 from __future__ import annotations
@@ -37,6 +39,8 @@ from gcs.planning.dubins import (
     csc_lengths,
     word_path,
 )
+from gcs.planning.polygons import PolygonObstacle
+from gcs.planning.roadmap import roadmap_path
 
 
 @dataclass(frozen=True)
@@ -58,6 +62,32 @@ class Obstacle:
     def inflated(self, margin_m: float) -> Obstacle:
         """The same obstacle grown by ``margin_m`` metres (formation radius plus safety margin)."""
         return Obstacle(self.x_m, self.y_m, self.radius_m + margin_m)
+
+    def describe(self) -> str:
+        return f"circle at ({self.x_m:g}, {self.y_m:g}), radius {self.radius_m:.2f} m"
+
+    def segment_clearance_m(self, pose: Pose, kind: str, length_m: float, radius_m: float) -> float:
+        """Clearance of one path segment from ``pose``: its exact distance minus the radius."""
+        return segment_distance_m(pose, Segment(kind, length_m, radius_m), self.x_m, self.y_m) - self.radius_m
+
+    def point_clearance_m(self, p: ArrayLike) -> NDArray[np.float64]:
+        """Signed clearance of each point (n, 2) (negative inside)."""
+        q = np.atleast_2d(np.asarray(p, dtype=float))
+        return np.hypot(q[:, 0] - self.x_m, q[:, 1] - self.y_m) - self.radius_m
+
+    def corner_poses(self, offsets_m: tuple[float, ...], n_around: int = 8) -> NDArray[np.float64]:
+        """Roadmap poses round the circle: ``n_around`` directions at each of ``offsets_m``
+        beyond it, heading along it either way round (m, 3)."""
+        out = []
+        for off in offsets_m:
+            rho = self.radius_m + off
+            for a in np.linspace(0.0, 2.0 * math.pi, n_around, endpoint=False):
+                x, y = self.x_m + rho * math.cos(a), self.y_m + rho * math.sin(a)
+                out += [(x, y, a + math.pi / 2.0), (x, y, a - math.pi / 2.0)]
+        return np.array(out, dtype=float)
+
+
+AnyObstacle = Obstacle | PolygonObstacle
 
 
 def segment_distance_m(pose: Pose, segment: Segment, x_m: float, y_m: float) -> float:
@@ -82,20 +112,18 @@ def segment_distance_m(pose: Pose, segment: Segment, x_m: float, y_m: float) -> 
     return min(math.hypot(x_m - x0, y_m - y0), math.hypot(x_m - ex, y_m - ey))
 
 
-def clearances_m(path: Path, obstacles: Sequence[Obstacle]) -> NDArray[np.float64]:
-    """Clearance (distance minus radius; negative = inside) of each segment from each obstacle.
-
-    Shape (n_segments, n_obstacles).
-    """
+def clearances_m(path: Path, obstacles: Sequence[AnyObstacle]) -> NDArray[np.float64]:
+    """Clearance (exact distance minus the obstacle's radius or growth; negative or zero where
+    it crosses) of each segment from each obstacle. Shape (n_segments, n_obstacles)."""
     starts = path.segment_starts()
     out = np.empty((len(path.segments), len(obstacles)))
     for i, seg in enumerate(path.segments):
         for j, ob in enumerate(obstacles):
-            out[i, j] = segment_distance_m(starts[i], seg, ob.x_m, ob.y_m) - ob.radius_m
+            out[i, j] = ob.segment_clearance_m(starts[i], seg.kind, seg.length_m, seg.radius_m)
     return out
 
 
-def min_clearance_m(path: Path, obstacles: Sequence[Obstacle]) -> float:
+def min_clearance_m(path: Path, obstacles: Sequence[AnyObstacle]) -> float:
     """Smallest clearance of the whole path from any obstacle (+inf without obstacles)."""
     if not obstacles or not path.segments:
         return math.inf
@@ -121,7 +149,7 @@ class Plan:
 
     candidates: tuple[CheckedCandidate, ...]
     path: Path
-    method: str  # "direct", "via-point" or "enlarged-radius"
+    method: str  # "direct", "via-point", "enlarged-radius" or "roadmap"
     clearance_m: float
     obstacles: tuple[Obstacle, ...] = field(default=())
 
@@ -130,7 +158,7 @@ class Plan:
         return self.path.word
 
 
-def check(cand: Candidate, obstacles: Sequence[Obstacle]) -> CheckedCandidate:
+def check(cand: Candidate, obstacles: Sequence[AnyObstacle]) -> CheckedCandidate:
     """Collision verdict of one candidate."""
     if cand.path is None:
         return CheckedCandidate(cand, -math.inf, ())
@@ -141,7 +169,7 @@ def check(cand: Candidate, obstacles: Sequence[Obstacle]) -> CheckedCandidate:
     return CheckedCandidate(cand, float(per_seg.min()), tuple(int(i) for i in np.flatnonzero(per_seg < 0)))
 
 
-def _safe_shortest(start: Pose, goal: Pose, r_m: float, obstacles: Sequence[Obstacle]) -> Path | None:
+def _safe_shortest(start: Pose, goal: Pose, r_m: float, obstacles: Sequence[AnyObstacle]) -> Path | None:
     paths = [p for w in WORDS if (p := word_path(start, goal, w, r_m)) is not None]
     for p in sorted(paths, key=lambda q: q.length_m):
         if min_clearance_m(p, obstacles) >= 0.0:
@@ -150,7 +178,7 @@ def _safe_shortest(start: Pose, goal: Pose, r_m: float, obstacles: Sequence[Obst
 
 
 def _via_point(
-    start: Pose, goal: Pose, r_m: float, obstacles: Sequence[Obstacle], margin_m: float, n_angles: int
+    start: Pose, goal: Pose, r_m: float, obstacles: Sequence[AnyObstacle], margin_m: float, n_angles: int
 ) -> Path | None:
     """Paper Fig. 7a: two Dubins paths joined at a pose tangent to a circle around an obstacle."""
     best: Path | None = None
@@ -184,7 +212,7 @@ def _via_point(
 
 
 def _enlarged_radius(
-    start: Pose, goal: Pose, r_m: float, obstacles: Sequence[Obstacle], max_factor: float, steps: int
+    start: Pose, goal: Pose, r_m: float, obstacles: Sequence[AnyObstacle], max_factor: float, steps: int
 ) -> Path | None:
     """Paper Fig. 7b: CSC words whose start and/or end arc uses a larger turning radius."""
     best: Path | None = None
@@ -210,7 +238,7 @@ def plan(
     start: ArrayLike,
     goal: ArrayLike,
     radius_m: float,
-    obstacles: Sequence[Obstacle] = (),
+    obstacles: Sequence[AnyObstacle] = (),
     inflate_m: float = 0.0,
     word: str | None = None,
     margin_m: float = 5.0,
@@ -243,10 +271,10 @@ def plan(
     obs = tuple(ob.inflated(inflate_m) for ob in obstacles)
     for k, ob in enumerate(obs):
         for name, pose in (("start", s), ("goal", g)):
-            if math.hypot(pose[0] - ob.x_m, pose[1] - ob.y_m) < ob.radius_m:
+            if float(ob.point_clearance_m(pose[:2])[0]) < 0.0:
                 raise PlanningError(
-                    f"{name}: expected a pose outside obstacle {k + 1} (centre ({ob.x_m:g}, {ob.y_m:g}), "
-                    f"inflated radius {ob.radius_m:.2f} m), got ({pose[0]:g}, {pose[1]:g})"
+                    f"{name}: expected a pose outside obstacle {k + 1} ({ob.describe()}), "
+                    f"got ({pose[0]:g}, {pose[1]:g})"
                 )
     checked = tuple(check(c, obs) for c in candidates(s, g, r))
     if word is not None:
@@ -269,18 +297,29 @@ def plan(
         best = safe[0]
         assert best.candidate.path is not None
         return Plan(checked, best.candidate.path, "direct", best.clearance_m, obs)
-    options = [
-        (p, m)
-        for p, m in (
-            (_via_point(s, g, r, obs, margin_m, via_angles), "via-point"),
-            (_enlarged_radius(s, g, r, obs, max_radius_factor, radius_steps), "enlarged-radius"),
-        )
-        if p is not None
-    ]
+    circles = all(isinstance(ob, Obstacle) for ob in obs)
+    options = (
+        [
+            (p, m)
+            for p, m in (
+                (_via_point(s, g, r, obs, margin_m, via_angles), "via-point"),
+                (_enlarged_radius(s, g, r, obs, max_radius_factor, radius_steps), "enlarged-radius"),
+            )
+            if p is not None
+        ]
+        if circles
+        else []
+    )
+    if not options:  # polygons, or circles the paper's two re-plans do not pass
+        found = roadmap_path(s, g, r, obs, margin_m)
+        if found is not None:
+            options = [(found[0], "roadmap")]
     if not options:
         raise PlanningError(
             "obstacles: expected at least one safe path around the inflated obstacles, got none "
-            f"(all {len(WORDS)} Dubins words, via points and radii up to {max_radius_factor:g} R collide)"
+            f"(all {len(WORDS)} Dubins words"
+            + (f", via points, radii up to {max_radius_factor:g} R" if circles else "")
+            + " and the roadmap round every corner collide)"
         )
     path, method = min(options, key=lambda pm: pm[0].length_m)
     return Plan(checked, path, method, min_clearance_m(path, obs), obs)

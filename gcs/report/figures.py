@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path as FsPath
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -46,27 +47,9 @@ def figures(result: RunResult, out: FsPath) -> list[FsPath]:
         if cfg.path is not None:
             wp = waypoints(result.path, cfg.path.waypoints)
             ax.plot(wp[:, 0], wp[:, 1], "ks", ms=5, label="waypoints")
+    grow = f.radius_m + cfg.path.margin_m if cfg.path is not None else None
     for k, ob in enumerate(cfg.obstacles):
-        ax.add_patch(
-            plt.Circle(
-                (ob.x_m, ob.y_m),
-                ob.radius_m,
-                color="tab:red",
-                alpha=0.3,
-                label="obstacle" if k == 0 else None,
-            )
-        )
-        if cfg.path is not None:
-            ax.add_patch(
-                plt.Circle(
-                    (ob.x_m, ob.y_m),
-                    ob.radius_m + f.radius_m + cfg.path.margin_m,
-                    fill=False,
-                    ls=":",
-                    color="tab:red",
-                    label="inflated by formation radius" if k == 0 else None,
-                )
-            )
+        _obstacle(ax, ob, grow, first=k == 0)
     snaps = np.unique(np.linspace(0, len(t) - 1, 6).astype(int))
     rv = np.flatnonzero(data["phase"] == PHASES.index(RENDEZVOUS))
     if rv.size:  # the rendezvous: each start labelled with its assigned slot, and the slots at T
@@ -140,3 +123,32 @@ def figures(result: RunResult, out: FsPath) -> list[FsPath]:
     fig.savefig(written[-1], dpi=110)
     plt.close(fig)
     return written
+
+
+def _obstacle(ax: Any, ob: Any, grow_m: float | None, first: bool) -> None:
+    """An obstacle, filled, and (``grow_m``) the outline it is planned round."""
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Polygon as PolygonPatch
+
+    label = "obstacle" if first else None
+    grown = "inflated by formation radius" if first else None
+    if hasattr(ob, "vertices"):
+        ax.add_patch(PolygonPatch(ob.vertices, closed=True, color="tab:red", alpha=0.3, label=label))
+        if grow_m is not None:
+            v = ob.vertices
+            pad = max(float(np.ptp(v[:, 0])), float(np.ptp(v[:, 1]))) + 2.0 * grow_m
+            xs = np.linspace(v[:, 0].min() - grow_m - 0.05 * pad, v[:, 0].max() + grow_m + 0.05 * pad, 160)
+            ys = np.linspace(v[:, 1].min() - grow_m - 0.05 * pad, v[:, 1].max() + grow_m + 0.05 * pad, 160)
+            gx, gy = np.meshgrid(xs, ys)
+            d = ob.point_clearance_m(np.column_stack([gx.ravel(), gy.ravel()])).reshape(gx.shape)
+            ax.contour(gx, gy, d, levels=[grow_m], colors="tab:red", linestyles=":")
+            if grown:
+                ax.plot([], [], ":", color="tab:red", label=grown)
+        return
+    ax.add_patch(plt.Circle((ob.x_m, ob.y_m), ob.radius_m, color="tab:red", alpha=0.3, label=label))
+    if grow_m is not None:
+        ax.add_patch(
+            plt.Circle(
+                (ob.x_m, ob.y_m), ob.radius_m + grow_m, fill=False, ls=":", color="tab:red", label=grown
+            )
+        )

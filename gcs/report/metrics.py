@@ -112,10 +112,9 @@ def metrics(result: RunResult, out_dir: str | None = None) -> dict[str, Any]:
     )
     clearance = None
     if cfg.obstacles:
-        clearance = min(
-            float(np.nanmin(np.linalg.norm(q - [ob.x_m, ob.y_m], axis=2) - ob.radius_m))
-            for ob in cfg.obstacles
-        )
+        pts = q.reshape(-1, 2)
+        pts = pts[np.isfinite(pts).all(axis=1)]
+        clearance = min(float(ob.point_clearance_m(pts).min()) for ob in cfg.obstacles) if len(pts) else None
     min_pair = min_pair_distance_m(q)
     by_phase = {
         ph: min_pair_distance_m(q[data["phase"] == PHASES.index(ph)])
