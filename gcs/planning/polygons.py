@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -112,15 +113,24 @@ class PolygonObstacle:
             v = v[::-1]
         object.__setattr__(self, "vertices_m", tuple((float(x), float(y)) for x, y in v))
 
-    @property
+    @cached_property
     def vertices(self) -> NDArray[np.float64]:
-        return np.array(self.vertices_m, dtype=float)
+        v = np.array(self.vertices_m, dtype=float)
+        v.flags.writeable = False
+        return v
 
-    @property
+    @cached_property
+    def box(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """The polygon's own bounding box (lower and upper corner)."""
+        return self.vertices.min(axis=0), self.vertices.max(axis=0)
+
+    @cached_property
     def edges(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Each edge's start and end (k, 2), counter-clockwise."""
         v = self.vertices
-        return v, np.roll(v, -1, axis=0)
+        b = np.roll(v, -1, axis=0)
+        b.flags.writeable = False
+        return v, b
 
     def inflated(self, margin_m: float) -> PolygonObstacle:
         """The same polygon grown by ``margin_m`` more."""
@@ -137,6 +147,9 @@ class PolygonObstacle:
     def contains(self, p: ArrayLike) -> NDArray[np.bool_]:
         """Whether each point (n, 2) is inside the polygon itself (even-odd rule)."""
         q = np.atleast_2d(np.asarray(p, dtype=float))
+        lo, hi = self.box
+        if len(q) == 1 and not (lo[0] <= q[0, 0] <= hi[0] and lo[1] <= q[0, 1] <= hi[1]):
+            return np.zeros(1, dtype=bool)
         a, b = self.edges
         x, y = q[:, 0:1], q[:, 1:2]
         ay, by = a[None, :, 1], b[None, :, 1]

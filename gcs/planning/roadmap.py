@@ -15,6 +15,7 @@ from __future__ import annotations
 import itertools
 import math
 from collections.abc import Sequence
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
@@ -23,7 +24,7 @@ from scipy.sparse.csgraph import csgraph_from_dense, dijkstra
 from gcs.planning.dubins import WORDS, Path, Pose, length_matrix, word_path
 
 MAX_ROUNDS = 2000  # lazy search rounds before giving up (each checks the best chain's new pairs)
-REFINE_TURNS_DEG = (8.0, 4.0, 2.0, 1.0, 0.5)  # heading moves tried at each via pose
+REFINE_TURNS_DEG = (4.0, 1.0)  # heading moves tried at each via pose
 
 
 def _clear(path: Path, obstacles: Sequence, bounds: NDArray[np.float64]) -> bool:
@@ -69,20 +70,45 @@ def safe_piece(a: Pose, b: Pose, r_m: float, obstacles: Sequence, bounds: NDArra
     return None
 
 
-def roadmap_poses(
-    start: Pose, goal: Pose, r_m: float, obstacles: Sequence, margin_m: float
-) -> NDArray[np.float64]:
-    """The start, the goal, and the corner poses of every obstacle at ``margin_m`` and at
-    ``margin_m + r_m`` beyond it, less those inside some obstacle (n, 3)."""
-    rows = [np.array([start, goal], dtype=float)]
-    for ob in obstacles:
-        rows.append(ob.corner_poses((margin_m, margin_m + r_m)))
-    poses = np.concatenate(rows)
+def corner_poses(r_m: float, obstacles: Sequence, margin_m: float) -> NDArray[np.float64]:
+    """The corner poses of every obstacle at ``margin_m`` and at ``margin_m + r_m`` beyond it,
+    less those inside some obstacle (m, 3)."""
+    poses = np.concatenate([ob.corner_poses((margin_m, margin_m + r_m)) for ob in obstacles])
     inside = np.zeros(len(poses), dtype=bool)
     for ob in obstacles:
         inside |= ob.point_clearance_m(poses[:, :2]) < 0.0
-    inside[:2] = False
     return poses[~inside]
+
+
+@dataclass
+class _Roadmap:
+    """What does not depend on the start and the goal: the corner poses, their pairs' lengths
+    (the shortest safe word's once checked, inf when none is safe) and the pieces checked."""
+
+    corners: NDArray[np.float64]
+    w: NDArray[np.float64]
+    pieces: dict[tuple[int, int], Path | None] = field(default_factory=dict)
+
+
+_ROADMAPS: dict[tuple, _Roadmap] = {}
+ROADMAPS_KEPT = 8  # roadmaps remembered (a mission plans its nominal path, then from where it assembled)
+
+
+def _roadmap(r_m: float, obstacles: Sequence, margin_m: float) -> _Roadmap:
+    """The roadmap of these obstacles, turning radius and margin, made once: a mission's
+    second plan (from where the formation assembled) reuses every corner pair checked for
+    its first."""
+    key = (tuple(obstacles), float(r_m), float(margin_m))
+    rm = _ROADMAPS.get(key)
+    if rm is None:
+        corners = corner_poses(r_m, obstacles, margin_m)
+        w = length_matrix(corners, corners, r_m) if len(corners) else np.zeros((0, 0))
+        np.fill_diagonal(w, np.inf)
+        rm = _Roadmap(corners, w)
+        if len(_ROADMAPS) >= ROADMAPS_KEPT:
+            _ROADMAPS.pop(next(iter(_ROADMAPS)))
+        _ROADMAPS[key] = rm
+    return rm
 
 
 def roadmap_path(
@@ -91,13 +117,15 @@ def roadmap_path(
     """The shortest safe chain of Dubins paths from ``start`` to ``goal`` through the roadmap,
     refined; with the number of pairs checked. None when no chain is safe."""
     bounds = bounding_circles(obstacles)
-    poses = roadmap_poses(start, goal, r_m, obstacles, margin_m)
-    len(poses)
-    w = length_matrix(poses, poses, r_m)
-    np.fill_diagonal(w, np.inf)
-    w[:, 0] = np.inf  # nothing returns to the start
-    w[1, :] = np.inf  # nor leaves the goal
-    pieces: dict[tuple[int, int], Path | None] = {}
+    rm = _roadmap(r_m, obstacles, margin_m)
+    ends = np.array([start, goal], dtype=float)
+    poses = np.concatenate([ends, rm.corners])
+    n = len(poses)
+    w = np.full((n, n), np.inf)
+    w[2:, 2:] = rm.w
+    w[0, 1:] = length_matrix(ends[:1], poses[1:], r_m)[0]  # nothing returns to the start
+    w[2:, 1] = length_matrix(rm.corners, ends[1:], r_m)[:, 0] if len(rm.corners) else w[2:, 1]
+    own: dict[tuple[int, int], Path | None] = {}  # pieces from the start or to the goal
     for _ in range(MAX_ROUNDS):
         dist, pred = dijkstra(csgraph_from_dense(w, null_value=np.inf), indices=0, return_predecessors=True)
         if not math.isfinite(dist[1]):
@@ -108,17 +136,22 @@ def roadmap_path(
         chain.reverse()
         changed = False
         for i, j in itertools.pairwise(chain):
-            if (i, j) in pieces:
+            corner = i >= 2 and j >= 2
+            store = rm.pieces if corner else own
+            key = (i - 2, j - 2) if corner else (i, j)
+            if key in store:
                 continue
             p = safe_piece(tuple(poses[i]), tuple(poses[j]), r_m, obstacles, bounds)
-            pieces[(i, j)] = p
+            store[key] = p
             new = math.inf if p is None else p.length_m
             if new > w[i, j] + 1e-9:
                 changed = True
             w[i, j] = new
+            if corner:
+                rm.w[key] = new
         if not changed:
             via = [tuple(float(x) for x in poses[k]) for k in chain]
-            return _refine(via, r_m, obstacles, bounds), len(pieces)
+            return _refine(via, r_m, obstacles, bounds), len(own) + len(rm.pieces)
     return None
 
 
