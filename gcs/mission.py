@@ -21,6 +21,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from gcs.config import ScenarioConfig
+from gcs.errors import PlanningError
 from gcs.formation.gains import GainDesign
 from gcs.formation.law import LawGraph, LawParams, formation_step, keep_gaps
 from gcs.formation.safety import SAFETY_SIGMAS, Response, Traffic, safety_filter
@@ -220,7 +221,11 @@ class Mission(RendezvousPhase):
             path: Path = nominal.path.translated(start[0] - sx, start[1] - sy)
             self.plan = nominal
         else:
-            self.plan = plan_for(cfg, (float(start[0]), float(start[1]), psi), self.wind_mps, speed)
+            try:
+                self.plan = plan_for(cfg, (float(start[0]), float(start[1]), psi), self.wind_mps, speed)
+            except PlanningError as e:  # said, and the run stops with the vehicles loitering
+                self.unreachable = f"path: none from where the formation assembled: {e}"
+                return
             path = self.plan.path
         self.plan_time_s = self.timer() - t0
         self.anchor_offset_m = float(math.hypot(start[0] - cfg.path.start[0], start[1] - cfg.path.start[1]))

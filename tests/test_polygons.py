@@ -215,3 +215,62 @@ def test_check_names_the_obstacle_that_makes_the_path_impossible() -> None:
     bad = [f for f in preflight(cfg, d) if not f.ok]
     assert [f.key for f in bad] == ["path_planned"], [f.problem for f in bad]
     assert "without obstacle 3 (polygon of 8 vertices" in bad[0].problem, bad[0].problem
+
+
+def _six_round_polygons(tmp_path: Path, tracking: bool, shift_m: float) -> Path:
+    """Six vehicles from a chaotic start, a path through three polygons on the straight line to
+    the goal (a U, an L, a triangle), the polygons ``shift_m`` further along."""
+    import tomli_w
+
+    doc = tomllib.loads((ROOT / "configs" / "sweeps" / "lattice-chaotic.toml").read_text())
+    doc["initial"]["seed"] = 1
+    doc["law"]["path_tracking"] = tracking
+    goal = 1300.0 + shift_m
+    doc["path"] = {"start": [0.0, 0.0, 0.0], "goal": [goal, 0.0, 0.0], "radius_m": 150.0, "margin_m": 5.0}
+    polys = [
+        [[350, -60], [470, -60], [470, 180], [350, 180], [350, 120], [420, 120], [420, 0], [350, 0]],
+        [[650, -200], [700, -200], [700, -20], [800, -20], [800, 30], [650, 30]],
+        [[950, 60], [1100, 0], [1000, 200]],
+    ]
+    doc["obstacles"] = [{"polygon_m": [[x + shift_m, y] for x, y in pg]} for pg in polys]
+    p = tmp_path / "polygons.toml"
+    p.write_text(tomli_w.dumps(doc))
+    return p
+
+
+def _fly_six(cfg: Path, out: Path) -> dict:
+    from gcs.fleet import Fleet
+
+    with Fleet.connect(cfg, sim=True, lockstep=True, out_dir=out) as fleet:
+        fleet.arm()
+        fleet.fly()
+        return fleet.write_report(compare_model=False, figures_png=False)
+
+
+def test_a_fleet_flies_round_polygons_over_the_pool_in_lockstep(tmp_path: Path) -> None:
+    """Over real UDP to the pool on its clock: the path is the roadmap's, and every vehicle
+    keeps the path margin from every polygon itself. Law-only: the paper's law on the path
+    (with tracking, 0.0017 m and 5.74 m)."""
+    m = _fly_six(_six_round_polygons(tmp_path, False, 300.0), tmp_path / "run")
+    assert m["completed"], m["events"]
+    assert m["plan_method"] == "roadmap"
+    assert m["min_obstacle_clearance_m"] >= 5.0  # every vehicle keeps the path margin
+    assert m["min_interagent_distance_m"] >= 10.0
+    print(
+        f"polygons (law-only): waypoint {m['waypoint_error_max_m']} m, "
+        f"obstacle clearance {m['min_obstacle_clearance_m']:.2f} m, "
+        f"closest {m['min_interagent_distance_m']:.2f} m, "
+        f"path {m['path_length_m']:.0f} m planned in {m['plan_time_s']:.2f} s"
+    )
+
+
+def test_a_formation_that_assembles_inside_a_grown_polygon_stops_and_says_why(tmp_path: Path) -> None:
+    """The assembly does not plan round obstacles: this start assembles with the formation's
+    centre 355 m along, inside the U grown by the formation's radius. No path can start there;
+    the run ends with the vehicles loitering and the report names the obstacle."""
+    m = _fly_six(_six_round_polygons(tmp_path, False, 0.0), tmp_path / "run")
+    assert not m["completed"] and m["final_state"] == "stalled"
+    why = m["phase_unreachable"]
+    assert why.startswith(
+        "path: none from where the formation assembled: start: expected a pose outside obstacle 1"
+    ), why
