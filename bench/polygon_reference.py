@@ -53,7 +53,9 @@ def corner_samples(ob: PolygonObstacle, step_deg: float) -> tuple[np.ndarray, np
     return np.array(pts).reshape(-1, 2), np.array(normals).reshape(-1, 2)
 
 
-def lower_bound_m(start: np.ndarray, goal: np.ndarray, obstacles: list[PolygonObstacle], step_deg: float) -> float:
+def lower_bound_m(
+    start: np.ndarray, goal: np.ndarray, obstacles: list[PolygonObstacle], step_deg: float
+) -> float:
     """The Euclidean shortest path from ``start`` to ``goal`` (2,) round the grown polygons."""
     chunks = [corner_samples(ob, step_deg) for ob in obstacles]
     pts = np.concatenate([np.array([start, goal])] + [c[0] for c in chunks])
