@@ -347,6 +347,7 @@ class Fleet:
         A law faster than the vehicles answer (``gcs check``'s ``loop_gain``, with an
         ArduPlane's own ``RLL2SRV_TCONST``) is said as an event."""
         self.supervisor.prepare()
+        self.cfg = self.supervisor.mission.cfg  # with the obstacles of the vehicles' fences
         from gcs.preflight import loop_gain
 
         com = getattr(self.supervisor, "commander", None)

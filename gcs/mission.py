@@ -15,7 +15,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 import numpy as np
 from numpy.typing import NDArray
@@ -29,7 +29,7 @@ from gcs.formation.shapes import fit_nominal
 from gcs.phases import ASSEMBLE, DONE, PATH, RENDEZVOUS, Command, distance_errors_m, wrap_rad
 from gcs.planning.dubins import Path
 from gcs.planning.fleetplans import plan_for
-from gcs.planning.obstacles import Plan
+from gcs.planning.obstacles import AnyObstacle, Plan
 from gcs.planning.reference import PathFollower, Reference
 from gcs.planning.rendezvous import BANK_TURN_HEADROOM, RendezvousPlan
 from gcs.planning.wind import WIND_CALM_MPS, cruise_in_wind, path_speed_in_wind, wind_radius_m
@@ -126,6 +126,13 @@ class Mission(RendezvousPhase):
         self.assembled_tol_m: float | None = None  # the distance tolerance the assembly ended on
         self._tols = (cfg.assembly.distance_tol_m, math.radians(cfg.assembly.heading_tol_deg))
         self._assemble_t0_s: float | None = None
+
+    def add_obstacles(self, obstacles: Sequence[AnyObstacle]) -> None:
+        """Plan round ``obstacles`` too (a fence read from the vehicles), before the path."""
+        if not obstacles or self.cfg.path is None:
+            return
+        self.cfg = dataclasses.replace(self.cfg, obstacles=(*self.cfg.obstacles, *obstacles))
+        self._nominal_plan = plan_for(self.cfg, self.cfg.path.start)
 
     @property
     def nominal_plan(self) -> Plan | None:

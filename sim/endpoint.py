@@ -22,6 +22,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from sim import signing, wire
 from sim.linkstats import LinkStats, SeqTracker
+from sim.missions import MissionStore
 from sim.traffic import ADSB_RATE_HZ, Intruder, latlon, send_adsb
 from sim.vehicle import Mode, Telemetry, Vehicle
 
@@ -73,6 +74,19 @@ MAX_DATAGRAM_BYTES = 1400  # frames packed per datagram: below an Ethernet MTU's
 UNSIGNED_OK = frozenset({mavlink.MAVLINK_MSG_ID_RADIO_STATUS})
 
 
+MISSION_MESSAGES = frozenset(
+    (
+        mavlink.MAVLINK_MSG_ID_MISSION_REQUEST_LIST,
+        mavlink.MAVLINK_MSG_ID_MISSION_REQUEST_INT,
+        mavlink.MAVLINK_MSG_ID_MISSION_REQUEST,
+        mavlink.MAVLINK_MSG_ID_MISSION_COUNT,
+        mavlink.MAVLINK_MSG_ID_MISSION_ITEM_INT,
+        mavlink.MAVLINK_MSG_ID_MISSION_CLEAR_ALL,
+        mavlink.MAVLINK_MSG_ID_MISSION_ACK,
+    )
+)
+
+
 class _Collector:
     def __init__(self) -> None:
         self.frames: list[bytes] = []
@@ -112,6 +126,7 @@ class Endpoint:
         self.peers: OrderedDict[Address, float] = OrderedDict()
         self.senders: OrderedDict[tuple[int, int], SeqTracker] = OrderedDict()
         self.stats = LinkStats()
+        self.missions = MissionStore(self.mav, self.stats.count)
         self.periods_s: dict[int, float] = {m: 1.0 / hz for m, hz in DEFAULT_RATES_HZ.items()}
         self.arduplane = vehicle.autopilot == "arduplane"
         if self.arduplane:
@@ -419,23 +434,9 @@ class Endpoint:
         elif mid == mavlink.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET:
             if self._for_me(m):
                 v.attitude_target(m.type_mask, tuple(m.q), m.thrust)
-        elif mid == mavlink.MAVLINK_MSG_ID_MISSION_REQUEST_LIST:
-            # no mission storage: answer as an empty mission (QGroundControl and MAVProxy's
-            # wp module ask at connect), per the mission protocol
+        elif mid in MISSION_MESSAGES:
             if self._for_me(m):
-                mtype = getattr(m, "mission_type", 0)
-                self.mav.mission_count_send(m.get_srcSystem(), m.get_srcComponent(), 0, mtype)
-                self.stats.count("mission_list_requests")
-        elif mid in (mavlink.MAVLINK_MSG_ID_MISSION_REQUEST_INT, mavlink.MAVLINK_MSG_ID_MISSION_REQUEST):
-            if self._for_me(m):  # an empty mission has no item of any sequence number
-                mtype = getattr(m, "mission_type", 0)
-                self.mav.mission_ack_send(
-                    m.get_srcSystem(), m.get_srcComponent(), mavlink.MAV_MISSION_INVALID_SEQUENCE, mtype
-                )
-                self.stats.count("mission_item_requests")
-        elif mid == mavlink.MAVLINK_MSG_ID_MISSION_ACK:
-            if self._for_me(m):
-                self.stats.count("mission_acks")  # the end of the ground station's transaction
+                self.missions.handle(m)
         elif mid == mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_LIST:
             if self._for_me(m):
                 for name in v.param_table:

@@ -21,6 +21,7 @@ from gcs.config.bus import BusConfig, parse_bus
 from gcs.config.estimation import FilterConfig, parse_filter
 from gcs.config.links import parse_url
 from gcs.config.obstacles import parse_obstacles
+from gcs.config.section import _MISSING, _Section
 from gcs.config.sim import SimConfig, parse_sim
 from gcs.errors import ConfigError, GcsError, describe
 from gcs.formation.law import LawParams
@@ -42,105 +43,8 @@ from gcs.planning.dubins import WORDS
 from gcs.planning.obstacles import AnyObstacle
 from gcs.profiles import PROFILES
 
-_MISSING = object()
+FENCE_MODES = ("read", "write", "off")
 SHAPES = ("triangle", "square-triangle", "lattice", "v", "echelon", "line", "circle", "explicit")
-
-
-class _Section:
-    """Typed reads from one TOML table, tracking the dotted key for messages and unknown keys."""
-
-    def __init__(self, data: Mapping[str, Any], prefix: str) -> None:
-        if not isinstance(data, Mapping):
-            raise ConfigError(f"{prefix}: expected a table, got {describe(data)}")
-        self.data = data
-        self.prefix = prefix
-        self.used: set[str] = set()
-
-    def key(self, name: str) -> str:
-        return f"{self.prefix}.{name}" if self.prefix else name
-
-    def _get(self, name: str, default: Any) -> Any:
-        self.used.add(name)
-        if name in self.data:
-            return self.data[name]
-        if default is _MISSING:
-            raise ConfigError(f"{self.key(name)}: expected a value, got nothing (the key is missing)")
-        return default
-
-    def number(
-        self,
-        name: str,
-        default: Any = _MISSING,
-        *,
-        lo: float | None = None,
-        hi: float | None = None,
-        lo_open: bool = False,
-    ) -> float:
-        v = self._get(name, default)
-        if isinstance(v, bool) or not isinstance(v, int | float):
-            raise ConfigError(f"{self.key(name)}: expected a number, got {describe(v)}")
-        v = float(v)
-        if not math.isfinite(v):
-            raise ConfigError(f"{self.key(name)}: expected a finite number, got {describe(v)}")
-        if lo is not None and (v <= lo if lo_open else v < lo):
-            raise ConfigError(
-                f"{self.key(name)}: expected a number {'>' if lo_open else '>='} {lo:g}, got {v:g}"
-            )
-        if hi is not None and v > hi:
-            raise ConfigError(f"{self.key(name)}: expected a number <= {hi:g}, got {v:g}")
-        return v
-
-    def integer(
-        self, name: str, default: Any = _MISSING, *, lo: int | None = None, hi: int | None = None
-    ) -> int:
-        v = self._get(name, default)
-        if isinstance(v, bool) or not isinstance(v, int):
-            raise ConfigError(f"{self.key(name)}: expected an integer, got {describe(v)}")
-        if lo is not None and v < lo:
-            raise ConfigError(f"{self.key(name)}: expected an integer >= {lo}, got {v}")
-        if hi is not None and v > hi:
-            raise ConfigError(f"{self.key(name)}: expected an integer <= {hi}, got {v}")
-        return v
-
-    def boolean(self, name: str, default: Any = _MISSING) -> bool:
-        v = self._get(name, default)
-        if not isinstance(v, bool):
-            raise ConfigError(f"{self.key(name)}: expected true or false, got {describe(v)}")
-        return v
-
-    def string(self, name: str, default: Any = _MISSING, *, choices: tuple[str, ...] | None = None) -> str:
-        v = self._get(name, default)
-        if not isinstance(v, str):
-            raise ConfigError(f"{self.key(name)}: expected a string, got {describe(v)}")
-        if choices is not None and v not in choices:
-            raise ConfigError(
-                f"{self.key(name)}: expected one of {', '.join(repr(c) for c in choices)}, got {v!r}"
-            )
-        return v
-
-    def vector(self, name: str, length: int | None, default: Any = _MISSING) -> tuple[float, ...]:
-        v = self._get(name, default)
-        if v is None:
-            return ()
-        what = f"a list of {length} numbers" if length else "a list of numbers"
-        if not isinstance(v, list | tuple) or (length is not None and len(v) != length):
-            raise ConfigError(f"{self.key(name)}: expected {what}, got {describe(v)}")
-        for k, x in enumerate(v):
-            if isinstance(x, bool) or not isinstance(x, int | float) or not math.isfinite(float(x)):
-                raise ConfigError(f"{self.key(name)}[{k}]: expected a finite number, got {describe(x)}")
-        return tuple(float(x) for x in v)
-
-    def table(self, name: str, required: bool = False) -> _Section:
-        v = self._get(name, _MISSING if required else {})
-        return _Section(v, self.key(name))
-
-    def check_unknown(self) -> None:
-        extra = sorted(set(self.data) - self.used)
-        if extra:
-            raise ConfigError(
-                f"{self.key(extra[0])}: expected one of the known keys "
-                f"({', '.join(sorted(self.used))}), got an unknown key"
-            )
 
 
 @dataclass(frozen=True)
@@ -264,6 +168,10 @@ class LiveConfig:
     # cruise: SIM_CRUISE / AIRSPEED_CRUISE); unset: [sim] cruise_mps, else the pool's own
     # default (v_min + v_max) / 2 (resolved when the scenario is read)
     failsafe_hold_mps: float | None = None
+    # the vehicles' fence mission at connect: "read" (its exclusion polygons and circles are
+    # planned round with [[obstacles]]), "write" ([[obstacles]] uploaded as every vehicle's
+    # fence) or "off"
+    fence: str = "read"
 
     def vehicle_url(self, k: int) -> str:
         """Vehicle ``k``'s address: ``urls[k - 1]``, else ``udpout:host:(base_port + k)``."""
@@ -567,6 +475,7 @@ def _live(sec: _Section, n: int, v_min_mps: float, v_max_mps: float) -> LiveConf
         sockets=sec.string("sockets", "shared", choices=("shared", "per-vehicle")),
         command=sec.string("command", "auto", choices=("auto", *PROFILES)),
         wind_compensation=sec.string("wind_compensation", "auto", choices=("auto", "on", "off")),
+        fence=sec.string("fence", "read", choices=FENCE_MODES),
         failsafe_hold_mps=(
             sec.number("failsafe_hold_mps", lo=v_min_mps, hi=v_max_mps)
             if "failsafe_hold_mps" in sec.data

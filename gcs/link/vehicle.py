@@ -18,6 +18,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from gcs.link import codec, signing
 from gcs.link.adsb import EARTH_RADIUS_M, AdsbTable
 from gcs.link.estimators import LoopDelay, SeqWindow, VehicleClock, older
+from gcs.link.fence import MISSION_MESSAGES, Transfer
 from gcs.link.frames import body_command
 from gcs.link.ids import (
     FORCE_DISARM,
@@ -85,6 +86,7 @@ class VehicleLink:
         self.pending: dict[int, _Pending] = {}
         self.setpoints = SetpointSender()  # ArduPlane GUIDED set-points: what was sent, what came back
         self.params: dict[str, float] = {}  # PARAM_VALUEs heard
+        self.mission_transfer: Transfer | None = None  # a fence transfer in progress
         self.adsb = AdsbTable()  # the traffic its ADS-B receiver reports (ADSB_VEHICLE)
         self._global_ms = -1  # time_boot_ms of the last GLOBAL_POSITION_INT
         self.texts: deque[str] = deque(maxlen=20)
@@ -441,6 +443,9 @@ class VehicleLink:
             t.t_wind_s = now
         elif mid == mavlink.MAVLINK_MSG_ID_PARAM_VALUE:
             self.params[m.param_id] = float(m.param_value)
+        elif mid in MISSION_MESSAGES:
+            if self.mission_transfer is not None:
+                self.mission_transfer.take(m)
         elif mid == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
             t.capabilities = int(m.capabilities)
         elif mid == mavlink.MAVLINK_MSG_ID_COMMAND_ACK:

@@ -42,6 +42,7 @@ from gcs.link.ids import GUIDED, LOITER, RTL
 from gcs.link.linkset import LinkSet
 from gcs.link.telemetry import FleetTelemetry, LinkHealth
 from gcs.link.vehicle import VehicleLink
+from gcs.live.fence import sync_fence
 from gcs.live.loop import RENDEZVOUS_LEAD_REAL_S, RENDEZVOUS_LEAD_S, Stepper, SupervisorLoop
 from gcs.live.pools import TrueStates
 from gcs.live.records import HealthRow, Observation, VehicleRow
@@ -188,6 +189,7 @@ class Supervisor(SupervisorLoop):
         self.links.wait(
             lambda: all(lk.tel.armed and lk.tel.mode == GUIDED and lk.tel.valid for lk in lks), 5.0
         )
+        sync_fence(self)  # [live] fence: read (planned round) or written
 
     # ------------------------------------------------------------------ time
 
