@@ -3,8 +3,8 @@ a pseudo-terminal (the console drawn, as `make demo` in a terminal) or not, with
 telemetry delay, and optionally with one core kept busy (``--load``, as a loaded CI box).
 Prints one JSON line per run and a min / median / max summary.
 
-    .venv/bin/python bench/live_spread.py --runs 5 [--distributed] [--tty] [--load]
-        [--delay-ms D] [--jitter-ms J] [--bus-delay-ms B]
+    .venv/bin/python bench/live_spread.py --runs 5 [--config CONFIG] [--tracking] [--distributed]
+        [--tty] [--load] [--delay-ms D] [--jitter-ms J] [--bus-delay-ms B]
 """
 
 from __future__ import annotations
@@ -27,6 +27,9 @@ FIELDS = (
     "ticks",
     "min_interagent_distance_m",
     "speedup_final",
+    "completed",
+    "min_obstacle_clearance_m",
+    "plan_time_s",
 )
 
 
@@ -69,6 +72,7 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--config", default="configs/paper-example1-16.toml")
     ap.add_argument("--runs", type=int, default=5)
+    ap.add_argument("--tracking", action="store_true", help="the config with [law] path_tracking = true")
     ap.add_argument("--distributed", action="store_true")
     ap.add_argument("--tty", action="store_true")
     ap.add_argument("--load", action="store_true", help="one core kept busy meanwhile")
@@ -85,6 +89,7 @@ def main() -> None:
         "telemetry_jitter_ms": args.jitter_ms,
         "bus_delay_ms": args.bus_delay_ms,
         "load": args.load,
+        "tracking": args.tracking,
     }
     rows = []
     busy = None
@@ -92,9 +97,16 @@ def main() -> None:
         busy = subprocess.Popen([sys.executable, "-c", "while True: pass"])
     try:
         with tempfile.TemporaryDirectory() as tmp:
+            config = args.config
+            if args.tracking:
+                text = Path(config).read_text()
+                if "path_tracking = false" not in text:
+                    raise SystemExit(f"--tracking: expected 'path_tracking = false' in {config}")
+                config = str(Path(tmp) / Path(config).name)
+                Path(config).write_text(text.replace("path_tracking = false", "path_tracking = true"))
             for i in range(args.runs):
                 r = one(
-                    args.config,
+                    config,
                     args.distributed,
                     args.tty,
                     args.delay_ms,
