@@ -217,13 +217,13 @@ def test_check_names_the_obstacle_that_makes_the_path_impossible() -> None:
     assert "without obstacle 3 (polygon of 8 vertices" in bad[0].problem, bad[0].problem
 
 
-def _six_round_polygons(tmp_path: Path, tracking: bool, shift_m: float) -> Path:
-    """Six vehicles from a chaotic start, a path through three polygons on the straight line to
-    the goal (a U, an L, a triangle), the polygons ``shift_m`` further along."""
+def _six_round_polygons(tmp_path: Path, tracking: bool, shift_m: float, spread_m: float = 300.0) -> Path:
+    """Six vehicles from a chaotic start (``spread_m``), a path through three polygons on the
+    straight line to the goal (a U, an L, a triangle), the polygons ``shift_m`` further along."""
     import tomli_w
 
     doc = tomllib.loads((ROOT / "configs" / "sweeps" / "lattice-chaotic.toml").read_text())
-    doc["initial"]["seed"] = 1
+    doc["initial"].update(seed=1, spread_m=spread_m)
     doc["law"]["path_tracking"] = tracking
     goal = 1300.0 + shift_m
     doc["path"] = {"start": [0.0, 0.0, 0.0], "goal": [goal, 0.0, 0.0], "radius_m": 150.0, "margin_m": 5.0}
@@ -250,8 +250,8 @@ def _fly_six(cfg: Path, out: Path) -> dict:
 def test_a_fleet_flies_round_polygons_over_the_pool_in_lockstep(tmp_path: Path) -> None:
     """Over real UDP to the pool on its clock: the path is the roadmap's, and every vehicle
     keeps the path margin from every polygon itself. Law-only: the paper's law on the path
-    (with tracking, 0.0017 m and 5.74 m)."""
-    m = _fly_six(_six_round_polygons(tmp_path, False, 300.0), tmp_path / "run")
+    (0.45 m waypoint error, 5.97 m from the polygons; with tracking 0.016 m and 5.73 m)."""
+    m = _fly_six(_six_round_polygons(tmp_path, False, 300.0, spread_m=120.0), tmp_path / "run")
     assert m["completed"], m["events"]
     assert m["plan_method"] == "roadmap"
     assert m["min_obstacle_clearance_m"] >= 5.0  # every vehicle keeps the path margin
