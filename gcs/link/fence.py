@@ -15,7 +15,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
+from typing import Any, Protocol
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
@@ -23,8 +23,16 @@ from gcs.link.adsb import EARTH_RADIUS_M
 from gcs.planning.obstacles import AnyObstacle, Obstacle
 from gcs.planning.polygons import PolygonObstacle
 
-if TYPE_CHECKING:
-    from gcs.link.vehicle import VehicleLink
+
+class VehicleLink(Protocol):
+    """What a transfer uses of a link (:class:`gcs.link.vehicle.VehicleLink`)."""
+
+    sysid: int | None
+    mission_transfer: Any
+    tel: Any
+
+    def send(self, msg: mavlink.MAVLink_message) -> None: ...
+
 
 FENCE = mavlink.MAV_MISSION_TYPE_FENCE
 POLYGON_EXCLUSION = mavlink.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION
