@@ -1,1 +1,2 @@
-"""Closed-form Dubins planning, obstacles (circles and polygons, a roadmap round them) and the formation reference (Sec. 4.3-4.4)."""
+"""Closed-form Dubins planning, obstacles (circles, polygons, a roadmap round them) and the
+formation reference (Sec. 4.3-4.4)."""
