@@ -131,12 +131,14 @@ def test_each_profile_assembles_six_fixed_wing_arduplanes_in_wind(tmp_path: Path
     steady = _steady_turns(RunFolder(tmp_path / "run").flight_tlog())
     assert len(steady) > 50
     worst = max(abs(w - G_MPS2 * math.tan(roll) / v) / abs(w) for roll, w, v in steady)
-    assert worst < 0.03, worst  # the recorded flight: turn rate = g tan(bank) / V in steady turns
+    assert worst < 1e-4, worst  # the recorded flight: turn rate = g tan(bank) / V (float32) in steady turns
 
 
 def _steady_turns(tlog: Path) -> list[tuple[float, float, float]]:
     """(roll, yaw rate, airspeed) of each vehicle's recorded ATTITUDE in a steady turn: banked
-    more than 3 degrees, its roll and airspeed unchanged since the vehicle's last samples."""
+    more than 3 degrees, its roll unchanged since the vehicle's last sample, and paired with the
+    VFR_HUD of the same step (the pool sends the two in one datagram, so the VFR_HUD comes
+    next in the log; a VFR_HUD of an earlier step would miss the airspeed's change since)."""
     log = mavutil.mavlink_connection(str(tlog), dialect="ardupilotmega")
     try:
         return _steady_of(log)
@@ -146,21 +148,21 @@ def _steady_turns(tlog: Path) -> list[tuple[float, float, float]]:
 
 def _steady_of(log: mavutil.mavfile) -> list[tuple[float, float, float]]:
     last_att: dict[int, tuple[float, float]] = {}
-    air: dict[int, tuple[float, float]] = {}
+    pending: dict[int, tuple[float, float] | None] = {}  # an ATTITUDE waiting for its VFR_HUD
+    air: dict[int, float] = {}
     out = []
     while (m := log.recv_match(type=["ATTITUDE", "VFR_HUD"])) is not None:
         k = m.get_srcSystem()
         if m.get_type() == "VFR_HUD":
-            prev = air.get(k)
-            air[k] = (m.airspeed, m.airspeed if prev is None else prev[0])
+            att, prev_air = pending.pop(k, None), air.get(k)
+            air[k] = m.airspeed
+            if att is not None and prev_air is not None and abs(m.airspeed - prev_air) < 0.02:
+                out.append((att[0], att[1], m.airspeed))
             continue
         prev_att = last_att.get(k)
         last_att[k] = (m.roll, m.yawspeed)
-        a = air.get(k)
-        if prev_att is None or a is None or abs(m.roll) < math.radians(3.0):
-            continue
-        if abs(m.roll - prev_att[0]) < math.radians(0.05) and abs(a[0] - a[1]) < 0.02:
-            out.append((m.roll, m.yawspeed, a[0]))
+        steady = prev_att is not None and abs(m.roll - prev_att[0]) < math.radians(0.05)
+        pending[k] = (m.roll, m.yawspeed) if steady and abs(m.roll) >= math.radians(3.0) else None
     return out
 
 
