@@ -41,3 +41,20 @@ def designs(load_cfg):
         return cfg, cache[key]
 
     return get
+
+
+@pytest.fixture()
+def one():
+    """One lockstep vehicle of the pool with pymavlink as its ground station:
+    ``(pool, control client, ground station)``."""
+    from simtools import Gcs, running_pool
+
+    from sim.pool import VehicleSpec
+    from sim.vehicle import VehicleParams
+
+    with running_pool([VehicleSpec(1, 0.0, 0.0, 0.0, VehicleParams(), seed=1)], lockstep=True) as (pool, ctl):
+        gcs = Gcs(pool.ports[1])
+        try:
+            yield pool, ctl, gcs
+        finally:
+            gcs.close()

@@ -10,13 +10,10 @@ from pathlib import Path
 
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
-from simtools import Gcs, running_pool
 
 from gcs.link.fence import FenceItem, fence_items, fence_obstacles, to_global, to_planar
 from gcs.planning.obstacles import Obstacle
 from gcs.planning.polygons import PolygonObstacle
-from sim.pool import VehicleSpec
-from sim.vehicle import VehicleParams
 
 pytestmark = pytest.mark.deterministic
 
@@ -25,16 +22,6 @@ FENCE = mavlink.MAV_MISSION_TYPE_FENCE
 POLY = mavlink.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION
 CIRCLE = mavlink.MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION
 INCLUSION = mavlink.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION
-
-
-@pytest.fixture()
-def one():
-    with running_pool([VehicleSpec(1, 0.0, 0.0, 0.0, VehicleParams(), seed=1)], lockstep=True) as (pool, ctl):
-        gcs = Gcs(pool.ports[1])
-        try:
-            yield pool, ctl, gcs
-        finally:
-            gcs.close()
 
 
 def _of(msgs: list, name: str) -> list:

@@ -27,16 +27,6 @@ def f32(x: float) -> float:
     return float(np.float32(x))
 
 
-@pytest.fixture()
-def one():
-    with running_pool([VehicleSpec(1, 0.0, 0.0, 0.0, VehicleParams(), seed=1)], lockstep=True) as (pool, ctl):
-        gcs = Gcs(pool.ports[1])
-        try:
-            yield pool, ctl, gcs
-        finally:
-            gcs.close()
-
-
 def _types(msgs, name):
     return [m for m in msgs if m.get_type() == name]
 
