@@ -32,6 +32,7 @@ from gcs.planning.fleetplans import plan_for
 from gcs.planning.obstacles import AnyObstacle, Plan
 from gcs.planning.reference import PathFollower, Reference
 from gcs.planning.rendezvous import BANK_TURN_HEADROOM, RendezvousPlan
+from gcs.planning.roadmap import Roadmaps
 from gcs.planning.wind import WIND_CALM_MPS, cruise_in_wind, path_speed_in_wind, wind_radius_m
 from gcs.rendezvousphase import RendezvousPhase
 from gcs.stats import median
@@ -106,7 +107,10 @@ class Mission(RendezvousPhase):
         self.anchor_offset_m: float | None = None
         self.done_time_s: float | None = None
         self._follower = PathFollower()  # path-tracking guidance (beyond the paper)
-        self._nominal_plan = plan_for(cfg, cfg.path.start) if cfg.path is not None else None
+        self._roadmaps = Roadmaps()  # the nominal plan's roadmap, reused by the plan at the switch
+        self._nominal_plan = (
+            plan_for(cfg, cfg.path.start, roadmaps=self._roadmaps) if cfg.path is not None else None
+        )
         self.retimes = 0
         self.tracking = cfg.tracking.enabled  # path-tracking guidance (config, or engaged on a fault)
         self.guidance_engaged_s: float | None = None
@@ -132,7 +136,7 @@ class Mission(RendezvousPhase):
         if not obstacles or self.cfg.path is None:
             return
         self.cfg = dataclasses.replace(self.cfg, obstacles=(*self.cfg.obstacles, *obstacles))
-        self._nominal_plan = plan_for(self.cfg, self.cfg.path.start)
+        self._nominal_plan = plan_for(self.cfg, self.cfg.path.start, roadmaps=self._roadmaps)
 
     @property
     def nominal_plan(self) -> Plan | None:
@@ -222,14 +226,15 @@ class Mission(RendezvousPhase):
             nominal = (
                 self._nominal_plan
                 if radius == cfg.path.radius_m
-                else plan_for(cfg, cfg.path.start, self.wind_mps, speed)
+                else plan_for(cfg, cfg.path.start, self.wind_mps, speed, self._roadmaps)
             )
             assert nominal is not None
             path: Path = nominal.path.translated(start[0] - sx, start[1] - sy)
             self.plan = nominal
         else:
             try:
-                self.plan = plan_for(cfg, (float(start[0]), float(start[1]), psi), self.wind_mps, speed)
+                pose = (float(start[0]), float(start[1]), psi)
+                self.plan = plan_for(cfg, pose, self.wind_mps, speed, self._roadmaps)
             except PlanningError as e:  # said, and the run stops with the vehicles loitering
                 self.unreachable = f"path: none from where the formation assembled: {e}"
                 return

@@ -170,12 +170,16 @@ def predict(
 
 
 def open_turn_steps(
-    s: NDArray[np.float64], p: NDArray[np.float64], z: NDArray[np.float64], r_diag: NDArray[np.float64]
+    p: NDArray[np.float64],
+    z: NDArray[np.float64],
+    zh: NDArray[np.float64],
+    hj: NDArray[np.float64],
+    r_diag: NDArray[np.float64],
 ) -> NDArray[np.float64]:
     """The prior covariance ``p`` with the turn rate's variance widened to cover a yaw-rate
-    innovation of more than ``STEP_SIGMAS``: a commanded turn-rate step (a unicycle's, or a
-    reversal) is a change of the turn rate, not of the wind the yaw rate also depends on."""
-    zh, hj = measure(s)
+    innovation of more than ``STEP_SIGMAS`` (``zh``, ``hj``: the prior's :func:`measure`): a
+    commanded turn-rate step (a unicycle's, or a reversal) is a change of the turn rate, not
+    of the wind the yaw rate also depends on."""
     y = z[:, 5] - zh[:, 5]
     h = hj[:, 5, :]
     var = np.einsum("ni,nij,nj->n", h, p, h) + r_diag[5]
@@ -194,8 +198,10 @@ def update(
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
     """The posterior ``(s, P)`` after measurements ``z`` (n, 7) with variances ``r_diag`` (7,);
     NaN entries are not taken. Also returns each row's normalised position innovation
-    (its Mahalanobis distance, NaN where no position was measured)."""
+    (its Mahalanobis distance, NaN where no position was measured). A turn-rate step is
+    taken into the turn rate first (:func:`open_turn_steps`)."""
     zh, hj = measure(s)
+    p = open_turn_steps(p, z, zh, hj, r_diag)
     taken = np.isfinite(z)
     y = np.where(taken, z - zh, 0.0)
     y[:, 4] = np.where(taken[:, 4], wrap_pi(y[:, 4]), 0.0)
@@ -283,8 +289,7 @@ class CtrvFilter:
             return
         idx = np.flatnonzero(go)
         s, p = predict(self.s[idx], self.p[idx], dt[idx], self.noise)
-        r = self.noise.r_diag()
-        s, p, d = update(s, open_turn_steps(s, p, zz[idx], r), zz[idx], r)
+        s, p, d = update(s, p, zz[idx], self.noise.r_diag())
         jump = d > GATE_SIGMAS
         if jump.any():
             bad = np.zeros(self.n, dtype=bool)

@@ -39,3 +39,14 @@ def running_pool(specs: list[VehicleSpec], **cfg: Any):
 def arm_guided(gcs: Gcs, ctl: PoolControl) -> None:
     """Heartbeat, arm, GUIDED on an in-process pool; checks both ACKs."""
     _arm_guided(gcs, ctl.step)
+
+
+def fly_lockstep_report(cfg: Any, out: Any) -> dict:
+    """Fly scenario ``cfg`` (a path) over the pool on its clock, arm to the end, and return its
+    report's metrics (no model comparison, no figures)."""
+    from gcs.fleet import Fleet
+
+    with Fleet.connect(cfg, sim=True, lockstep=True, out_dir=out) as fleet:
+        fleet.arm()
+        fleet.fly()
+        return fleet.write_report(compare_model=False, figures_png=False)

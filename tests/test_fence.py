@@ -5,6 +5,7 @@ plans round its exclusion areas, or writes its obstacles as their fence."""
 
 from __future__ import annotations
 
+import math
 import tomllib
 from pathlib import Path
 
@@ -145,7 +146,7 @@ def test_the_bridge_plans_round_the_fence_its_vehicles_hold(tmp_path: Path) -> N
         sup = fleet.supervisor
         assert sup.mission.nominal_plan.method == "direct"
         lks = sup.by_agent
-        sup.links.wait(lambda: all(lk.tel.origin_lat_deg == lk.tel.origin_lat_deg for lk in lks), 5.0)
+        sup.links.wait(lambda: all(math.isfinite(lk.tel.origin_lat_deg) for lk in lks), 5.0)
         uploads = [fence_items([wall], (lk.tel.origin_lat_deg, lk.tel.origin_lon_deg)) for lk in lks]
         ts = transfer_all(lks, sup.links.wait, uploads, 0.5, 3)
         assert [t.result for t in ts] == [mavlink.MAV_MISSION_ACCEPTED] * len(lks)

@@ -11,10 +11,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from simtools import fly_lockstep_report
 
 from gcs import config as config_mod
 from gcs import model
-from gcs.fleet import Fleet
 from gcs.formation.cache import cached_design
 from gcs.mission import Mission
 from gcs.planning.wind import cruise_in_wind, path_speed_in_wind, wind_radius_m
@@ -49,17 +49,10 @@ def _example1(tmp_path: Path, extra: str = "", tracking: bool = True) -> Path:
     return p
 
 
-def _fly(cfg: Path, out: Path) -> dict:
-    with Fleet.connect(cfg, sim=True, lockstep=True, out_dir=out) as fleet:
-        fleet.arm()
-        fleet.fly()
-        return fleet.write_report(compare_model=False, figures_png=False)
-
-
 def test_example1_in_wind_with_noise_and_lags_completes_on_its_path(tmp_path: Path) -> None:
     """Velocity profile on the paper's unicycles (fixed-wing MAV_TYPE: their speeds are
     airspeeds), path tracking on."""
-    m = _fly(_example1(tmp_path), tmp_path / "run")
+    m = fly_lockstep_report(_example1(tmp_path), tmp_path / "run")
     events = [e["event"] for e in m["events"]]
     assert m["completed"], events
     assert m["waypoint_error_max_m"] <= 2.98  # the paper's Table 3
@@ -87,7 +80,7 @@ def test_without_the_filter_the_assembly_stops_at_its_timeout_and_says_why(tmp_p
     cfg = _example1(tmp_path, extra).read_text().replace("timeout_s = 600.0", "timeout_s = 60.0")
     p = tmp_path / "none.toml"
     p.write_text(cfg)
-    m = _fly(p, tmp_path / "run")
+    m = fly_lockstep_report(p, tmp_path / "run")
     assert m["final_state"] == "stalled" and not m["completed"]
     why = m["phase_unreachable"]
     assert why.startswith("assembly not reached in 60 s: distance error "), why

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from simtools import fly_lockstep_report
 
 from gcs import config as config_mod
 from gcs.errors import ConfigError, InputError, PlanningError
@@ -238,20 +239,11 @@ def _six_round_polygons(tmp_path: Path, tracking: bool, shift_m: float, spread_m
     return p
 
 
-def _fly_six(cfg: Path, out: Path) -> dict:
-    from gcs.fleet import Fleet
-
-    with Fleet.connect(cfg, sim=True, lockstep=True, out_dir=out) as fleet:
-        fleet.arm()
-        fleet.fly()
-        return fleet.write_report(compare_model=False, figures_png=False)
-
-
 def test_a_fleet_flies_round_polygons_over_the_pool_in_lockstep(tmp_path: Path) -> None:
     """Over real UDP to the pool on its clock: the path is the roadmap's, and every vehicle
     keeps the path margin from every polygon itself. Law-only: the paper's law on the path
     (0.45 m waypoint error, 5.97 m from the polygons; with tracking 0.016 m and 5.73 m)."""
-    m = _fly_six(_six_round_polygons(tmp_path, False, 300.0, spread_m=120.0), tmp_path / "run")
+    m = fly_lockstep_report(_six_round_polygons(tmp_path, False, 300.0, spread_m=120.0), tmp_path / "run")
     assert m["completed"], m["events"]
     assert m["plan_method"] == "roadmap"
     assert m["min_obstacle_clearance_m"] >= 5.0  # every vehicle keeps the path margin
@@ -268,7 +260,7 @@ def test_a_formation_that_assembles_inside_a_grown_polygon_stops_and_says_why(tm
     """The assembly does not plan round obstacles: this start assembles with the formation's
     centre 355 m along, inside the U grown by the formation's radius. No path can start there;
     the run ends with the vehicles loitering and the report names the obstacle."""
-    m = _fly_six(_six_round_polygons(tmp_path, False, 0.0), tmp_path / "run")
+    m = fly_lockstep_report(_six_round_polygons(tmp_path, False, 0.0), tmp_path / "run")
     assert not m["completed"] and m["final_state"] == "stalled"
     why = m["phase_unreachable"]
     assert why.startswith(

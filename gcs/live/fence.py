@@ -5,6 +5,7 @@ fence. What was read, written or refused is said as an event."""
 from __future__ import annotations
 
 import logging
+import math
 from typing import Any
 
 import numpy as np
@@ -30,14 +31,19 @@ def _same(a: AnyObstacle, b: AnyObstacle) -> bool:
     return max(abs(a.x_m - b.x_m), abs(a.y_m - b.y_m), abs(a.radius_m - b.radius_m)) <= SAME_M  # type: ignore[union-attr]
 
 
+def _placed(lk: Any) -> bool:
+    """Whether the link knows its planar origin's latitude and longitude."""
+    return math.isfinite(lk.tel.origin_lat_deg) and math.isfinite(lk.tel.origin_lon_deg)
+
+
 def sync_fence(sup: Any) -> None:
     """Read or write every vehicle's fence (``sup``: a centralised supervisor after arming)."""
     mode = sup.cfg.live.fence
     if mode == "off":
         return
     lks = sup.by_agent
-    sup.links.wait(lambda: all(lk.tel.origin_lat_deg == lk.tel.origin_lat_deg for lk in lks), ORIGIN_WAIT_S)
-    placed = [lk for lk in lks if lk.tel.origin_lat_deg == lk.tel.origin_lat_deg]  # not NaN
+    sup.links.wait(lambda: all(_placed(lk) for lk in lks), ORIGIN_WAIT_S)
+    placed = [lk for lk in lks if _placed(lk)]
     if len(placed) < len(lks):
         missing = sorted(lk.sysid for lk in lks if lk not in placed)
         sup.event(f"fence: vehicles {missing} report no position origin yet; their fences are not {mode}")

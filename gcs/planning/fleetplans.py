@@ -9,6 +9,7 @@ from numpy.typing import NDArray
 from gcs.config import ScenarioConfig
 from gcs.planning.obstacles import Plan, plan
 from gcs.planning.rendezvous import TURN_HEADROOM, RendezvousPlan, plan_rendezvous
+from gcs.planning.roadmap import Roadmaps
 from gcs.planning.wind import ground_speed_window, wind_radius_m
 
 
@@ -17,6 +18,7 @@ def plan_for(
     start: tuple[float, float, float],
     wind_mps: float = 0.0,
     speed_mps: float | None = None,
+    roadmaps: Roadmaps | None = None,
 ) -> Plan:
     """Formation-aware plan from ``start`` to the goal: obstacles grown by the formation's
     radius plus the path margin, so every agent (not only the centre) clears them; in a wind of
@@ -30,6 +32,7 @@ def plan_for(
         inflate_m=cfg.formation.radius_m + cfg.path.margin_m,
         word=cfg.path.word,
         margin_m=cfg.path.margin_m,
+        roadmaps=roadmaps,
     )
 
 

@@ -40,7 +40,7 @@ from gcs.planning.dubins import (
     word_path,
 )
 from gcs.planning.polygons import PolygonObstacle
-from gcs.planning.roadmap import roadmap_path
+from gcs.planning.roadmap import Roadmaps, roadmap_path
 
 
 @dataclass(frozen=True)
@@ -245,8 +245,9 @@ def plan(
     via_angles: int = 72,
     max_radius_factor: float = 4.0,
     radius_steps: int = 31,
+    roadmaps: Roadmaps | None = None,
 ) -> Plan:
-    """Plan a safe curvature-bounded path between two poses around circular obstacles.
+    """Plan a safe curvature-bounded path between two poses around obstacles.
 
     Parameters
     ----------
@@ -257,6 +258,8 @@ def plan(
     word : force one Dubins word (e.g. the paper flies RSR in Example 1, LSR in Example 2);
         it must be feasible and safe.
     margin_m : clearance kept by re-planned via points beyond the inflated radius.
+    roadmaps : the caller's roadmaps (:class:`~gcs.planning.roadmap.Roadmaps`), reused by its
+        next plan round the same obstacles.
 
     Raises
     ------
@@ -311,7 +314,7 @@ def plan(
         else []
     )
     if not options:  # polygons, or circles the paper's two re-plans do not pass
-        found = roadmap_path(s, g, r, obs, margin_m)
+        found = roadmap_path(s, g, r, obs, margin_m, roadmaps)
         if found is not None:
             options = [(found[0], "roadmap")]
     if not options:

@@ -22,6 +22,7 @@ from numpy.typing import NDArray
 from scipy.sparse.csgraph import csgraph_from_dense, dijkstra
 
 from gcs.planning.dubins import WORDS, Path, Pose, length_matrix, word_path
+from gcs.planning.polygons import PolygonObstacle
 
 MAX_ROUNDS = 2000  # lazy search rounds before giving up (each checks the best chain's new pairs)
 REFINE_TURNS_DEG = (4.0, 1.0)  # heading moves tried at each via pose
@@ -52,7 +53,7 @@ def bounding_circles(obstacles: Sequence) -> NDArray[np.float64]:
     """Each obstacle's bounding circle, its growth included: rows (x, y, radius)."""
     rows = []
     for ob in obstacles:
-        if hasattr(ob, "vertices"):
+        if isinstance(ob, PolygonObstacle):
             v = ob.vertices
             c = 0.5 * (v.min(axis=0) + v.max(axis=0))
             rows.append((c[0], c[1], float(np.linalg.norm(v - c, axis=1).max()) + ob.inflate_m))
@@ -90,34 +91,48 @@ class _Roadmap:
     pieces: dict[tuple[int, int], Path | None] = field(default_factory=dict)
 
 
-_ROADMAPS: dict[tuple, _Roadmap] = {}
-ROADMAPS_KEPT = 8  # roadmaps remembered (a mission plans its nominal path, then from where it assembled)
+class Roadmaps:
+    """The roadmaps made so far, each kept for its obstacles, turning radius and margin: held
+    by a caller that plans more than once round the same obstacles (a mission plans its nominal
+    path, then from where the formation assembled), so the second plan reuses every corner
+    pair the first checked. Without one, each plan makes its own."""
+
+    KEPT = 8  # roadmaps remembered, the oldest dropped first
+
+    def __init__(self) -> None:
+        self._maps: dict[tuple, _Roadmap] = {}
+
+    def get(self, r_m: float, obstacles: Sequence, margin_m: float) -> _Roadmap:
+        key = (tuple(obstacles), float(r_m), float(margin_m))
+        rm = self._maps.get(key)
+        if rm is None:
+            rm = _new_roadmap(r_m, obstacles, margin_m)
+            if len(self._maps) >= self.KEPT:
+                self._maps.pop(next(iter(self._maps)))
+            self._maps[key] = rm
+        return rm
 
 
-def _roadmap(r_m: float, obstacles: Sequence, margin_m: float) -> _Roadmap:
-    """The roadmap of these obstacles, turning radius and margin, made once: a mission's
-    second plan (from where the formation assembled) reuses every corner pair checked for
-    its first."""
-    key = (tuple(obstacles), float(r_m), float(margin_m))
-    rm = _ROADMAPS.get(key)
-    if rm is None:
-        corners = corner_poses(r_m, obstacles, margin_m)
-        w = length_matrix(corners, corners, r_m) if len(corners) else np.zeros((0, 0))
-        np.fill_diagonal(w, np.inf)
-        rm = _Roadmap(corners, w)
-        if len(_ROADMAPS) >= ROADMAPS_KEPT:
-            _ROADMAPS.pop(next(iter(_ROADMAPS)))
-        _ROADMAPS[key] = rm
-    return rm
+def _new_roadmap(r_m: float, obstacles: Sequence, margin_m: float) -> _Roadmap:
+    corners = corner_poses(r_m, obstacles, margin_m)
+    w = length_matrix(corners, corners, r_m) if len(corners) else np.zeros((0, 0))
+    np.fill_diagonal(w, np.inf)
+    return _Roadmap(corners, w)
 
 
 def roadmap_path(
-    start: Pose, goal: Pose, r_m: float, obstacles: Sequence, margin_m: float
+    start: Pose,
+    goal: Pose,
+    r_m: float,
+    obstacles: Sequence,
+    margin_m: float,
+    roadmaps: Roadmaps | None = None,
 ) -> tuple[Path, int] | None:
-    """The shortest safe chain of Dubins paths from ``start`` to ``goal`` through the roadmap,
-    refined; with the number of pairs checked. None when no chain is safe."""
+    """The shortest safe chain of Dubins paths from ``start`` to ``goal`` through the roadmap
+    (``roadmaps``' own for these obstacles, else a new one), refined; with the number of pairs
+    checked. None when no chain is safe."""
     bounds = bounding_circles(obstacles)
-    rm = _roadmap(r_m, obstacles, margin_m)
+    rm = (roadmaps or Roadmaps()).get(r_m, obstacles, margin_m)
     ends = np.array([start, goal], dtype=float)
     poses = np.concatenate([ends, rm.corners])
     n = len(poses)
